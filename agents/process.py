@@ -1,0 +1,241 @@
+"""The follower agent process: one follower's NFTSM-CNN controller on the bus.
+
+Step k as agent i sees it:
+1. wait for its state (k, t_k, q_i, v_i) from the plant;
+2. compute s_i(k) (13) and publish it to each graph neighbour (sender, k, t_k, sequence
+   number, Zenoh HLC timestamp), then the rest of (14)/(43) but the consensus term;
+3. wait for s_j(k) from every neighbour j, add the consensus term, publish u_i(k);
+4. integrate the weight law (16) over the step.
+The agent fetches its scenario from the plant, so the same command works on another machine.
+It exits when the plant says the run is over, and with an error when the plant vanishes.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import zenoh
+
+from bus.inbox import Event, Inbox, Rejections
+from bus.keys import Keys, sliding_link
+from bus.messages import Control, MessageRejected, Sliding, State, Stop
+from bus.process import RunFailed, Terminated
+from bus.session import open_session
+from scenarios.loader import ScenarioError, load_scenario_text
+from scenarios.model import build_controller, build_desired
+from scenarios.schema import Scenario
+
+log = logging.getLogger(__name__)
+
+SCENARIO_QUERY_TIMEOUT_S = 1.0
+
+
+class PlantGone(Exception):
+    pass
+
+
+class Agent:
+    def __init__(
+        self,
+        follower_id: int,
+        run_id: str,
+        connect: list[str],
+        listen: list[str] | None = None,
+        lease_s: float = 0.5,
+        startup_timeout_s: float = 60.0,
+        bare: bool = False,
+    ) -> None:
+        self.id = follower_id
+        self.keys = Keys(run_id)
+        self.connect = connect
+        self.listen = listen if listen is not None else ["tcp/127.0.0.1:0"]
+        self.lease_s = lease_s
+        self.startup_timeout_s = startup_timeout_s
+        self.bare = bare
+        self.rejections = Rejections()
+        self.messages_sent = 0
+        self.step = 0  # the step whose state is awaited next
+        self.state: State | None = None
+        self.matched: set[str] = set()
+        self.stopped: Stop | None = None
+        self.plant_seen = False
+        self.neighbour_sliding: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self.last_sequence: dict[int, int] = {}
+
+    # -- events -------------------------------------------------------------------------
+    def _handle(self, event: Event) -> None:
+        kind = event.kind
+        if kind == "state":
+            self._on_state(event)
+        elif kind == "sliding":
+            self._on_sliding(event)
+        elif kind == "stop":
+            try:
+                self.stopped = Stop.decode(event.payload)
+            except MessageRejected as error:
+                self.rejections.add(error, event.key)
+        elif kind == "alive":
+            self.plant_seen = True
+        elif kind == "gone":
+            raise PlantGone(f"follower {self.id}: the plant left the run (liveliness token vanished) at step {self.step}")
+        elif kind == "matched":
+            self.matched.add(event.key)
+
+    def _on_state(self, event: Event) -> None:
+        try:
+            msg = State.decode(event.payload)
+            if msg.step != self.step or self.state is not None:
+                raise MessageRejected("state", f"step {msg.step} is not the awaited step {self.step}")
+        except MessageRejected as error:
+            self.rejections.add(error, event.key)
+            return
+        self.state = msg
+
+    def _on_sliding(self, event: Event) -> None:
+        try:
+            msg = Sliding.decode(event.payload)
+            link = sliding_link(event.key)
+            if link is None or link != (msg.sender, self.id) or msg.sender not in self.neighbour_sliding:
+                raise MessageRejected("sliding", f"sender {msg.sender} is not a neighbour sending on {event.key}")
+            if event.timestamp is None:
+                raise MessageRejected("sliding", "no Zenoh timestamp")
+            if msg.sequence <= self.last_sequence.get(msg.sender, -1):
+                raise MessageRejected("sliding", f"sequence {msg.sequence} from {msg.sender} already seen")
+            if not self.step - 1 <= msg.step <= self.step + 1:
+                raise MessageRejected("sliding", f"step {msg.step} implausible at step {self.step}")
+        except MessageRejected as error:
+            self.rejections.add(error, event.key)
+            return
+        self.last_sequence[msg.sender] = msg.sequence
+        self.neighbour_sliding[msg.sender][msg.step] = msg.sliding_m
+
+    def _wait(self, done, timeout_s: float, missing) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            if self.stopped is not None:
+                return
+            event = self.inbox.get(deadline)
+            if event is None:
+                raise RunFailed(missing())
+            self._handle(event)
+
+    # -- the run --------------------------------------------------------------------------
+    def run(self) -> int:
+        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s)
+        try:
+            scenario = self._fetch_scenario(session)
+            self._declare(session, scenario)
+            self._loop(scenario)
+            return 0
+        except (RunFailed, PlantGone) as failure:
+            log.error("%s", failure)
+            return 1
+        except ScenarioError as error:
+            log.error("scenario from the plant is invalid: %s", error)
+            return 2
+        except (KeyboardInterrupt, Terminated):
+            log.warning("follower %d interrupted at step %d", self.id, self.step)
+            return 130
+        finally:
+            session.close()
+
+    def _fetch_scenario(self, session: zenoh.Session) -> Scenario:
+        """Ask the plant's queryable for the run's scenario, retrying until the startup timeout."""
+        deadline = time.monotonic() + self.startup_timeout_s
+        while time.monotonic() < deadline:
+            for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S):
+                if reply.ok is not None:
+                    text = reply.ok.payload.to_string()
+                    scenario = load_scenario_text(text, f"scenario of run {self.keys.run_id}")
+                    if self.id not in scenario.follower_ids:
+                        raise ScenarioError(f"follower id {self.id} is not in the scenario (ids {scenario.follower_ids})")
+                    return scenario
+        raise RunFailed(
+            f"follower {self.id}: no plant answered on {self.keys.scenario} within {self.startup_timeout_s:g} s"
+        )
+
+    def _declare(self, session: zenoh.Session, scenario: Scenario) -> None:
+        keys = self.keys
+        self.session = session
+        self.inbox = Inbox(session)
+        self.neighbours = scenario.neighbours(self.id)
+        self.neighbour_sliding = {j: {} for j, _ in self.neighbours}
+        self._entities = [
+            session.declare_subscriber(keys.state(self.id), self.inbox.messages("state")),
+            session.declare_subscriber(keys.sliding_to(self.id), self.inbox.messages("sliding")),
+            session.declare_subscriber(keys.stop, self.inbox.messages("stop")),
+            session.liveliness().declare_subscriber(keys.alive_plant, self.inbox.liveliness(), history=True),
+        ]
+        self.sliding_pub = {j: session.declare_publisher(keys.sliding(self.id, j)) for j, _ in self.neighbours}
+        self.control_pub = session.declare_publisher(keys.control(self.id))
+        publishers = {f"sliding:{j}": p for j, p in self.sliding_pub.items()} | {"control": self.control_pub}
+        for name, pub in publishers.items():
+            self._entities.append(pub.declare_matching_listener(self.inbox.matching(name)))
+            if pub.matching_status.matching:
+                self.matched.add(name)
+        # Live only once every publisher reaches its subscriber: then step 0 loses nothing.
+        self._wait(
+            lambda: set(publishers) <= self.matched,
+            self.startup_timeout_s,
+            lambda: f"follower {self.id}: startup: no subscriber for {sorted(set(publishers) - self.matched)} "
+            f"within {self.startup_timeout_s:g} s; are the neighbours and the plant running?",
+        )
+        self.token = session.liveliness().declare_token(keys.alive_agent(self.id))
+
+    def _loop(self, scenario: Scenario) -> None:
+        dt = scenario.sim.dt_s
+        timeout = scenario.sim.step_timeout_s
+        controller = build_controller(scenario, self.id)
+        desired = build_desired(scenario).subset(scenario.index_of(self.id))
+        closed_loop = scenario.controller.law != "none"
+        neighbour_ids = [j for j, _ in self.neighbours]
+        zero = (0.0, 0.0, 0.0)
+        sequence = 0
+        while True:
+            self._wait(
+                lambda: self.state is not None,
+                timeout,
+                lambda: f"follower {self.id}: no state from the plant for step {self.step} within {timeout:g} s",
+            )
+            if self.stopped is not None:
+                return
+            state = self.state
+            k = state.step
+            if self.bare:
+                sliding = zero
+            else:
+                q_d, v_d, a_d = desired.evaluate(state.time_s)
+                terms = controller.begin_step(
+                    np.array(state.position_m), np.array(state.velocity_m_s), q_d[0], v_d[0], a_d[0]
+                )
+                sliding = tuple(terms.sliding.tolist())
+            for j, pub in self.sliding_pub.items():
+                pub.put(Sliding(self.id, k, state.time_s, sequence, sliding).encode(), timestamp=self.session.new_timestamp())
+            sequence += 1
+            self.messages_sent += len(self.sliding_pub)
+            self._wait(
+                lambda: all(k in self.neighbour_sliding[j] for j in neighbour_ids),
+                timeout,
+                lambda: f"follower {self.id}: step {k}: no sliding variable from neighbour(s) "
+                f"{[j for j in neighbour_ids if k not in self.neighbour_sliding[j]]} within {timeout:g} s",
+            )
+            if self.stopped is not None:
+                return
+            if self.bare:
+                thrust, weights_norm, nn_active = zero, 0.0, False
+            else:
+                neighbour_s = np.array([self.neighbour_sliding[j][k] for j in neighbour_ids]).reshape(-1, 3)
+                thrust = tuple(controller.finish_step(neighbour_s).tolist()) if closed_loop else zero
+                weights_norm, nn_active = controller.weights_norm, terms.nn_active
+            self.messages_sent += 1
+            self.control_pub.put(
+                Control(self.id, k, thrust, sliding, weights_norm, nn_active, self.messages_sent, self.rejections.total).encode()
+            )
+            for j in neighbour_ids:
+                self.neighbour_sliding[j].pop(k - 1, None)
+            if closed_loop and not self.bare:
+                controller.adapt(dt)
+            self.state = None
+            self.step = k + 1

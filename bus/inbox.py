@@ -1,0 +1,97 @@
+"""One queue per process for everything Zenoh delivers, and the count of rejected messages.
+
+Zenoh calls subscriber, liveliness and matching callbacks on its own threads; the callbacks
+here only copy the sample into a queue. The process's main thread takes events one at a time
+with a bounded wait, decodes and validates them, so all the process's state is touched by one
+thread and every wait has a timeout.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import zenoh
+
+from bus.messages import MessageRejected
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    kind: str  # the subscription's name, "alive", "gone" or "matched"
+    key: str
+    payload: bytes = b""
+    timestamp: Any = None  # zenoh.Timestamp of the sample, if it had one
+    received_ntp64: int = 0  # the receiver's HLC time when the sample arrived (0 if not taken)
+
+
+class Inbox:
+    def __init__(self, session: zenoh.Session | None = None) -> None:
+        self._queue: queue.SimpleQueue[Event] = queue.SimpleQueue()
+        self._session = session
+
+    def messages(self, kind: str, stamp_arrival: bool = False) -> Callable[[zenoh.Sample], None]:
+        """A subscriber callback that queues each sample as an Event of this kind."""
+        put = self._queue.put
+        session = self._session
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            received = session.new_timestamp().get_time_as_ntp64() if stamp_arrival and session else 0
+            put(Event(kind, str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp, received))
+
+        return on_sample
+
+    def liveliness(self) -> Callable[[zenoh.Sample], None]:
+        """A liveliness-subscriber callback: tokens appearing ("alive") and vanishing ("gone")."""
+        put = self._queue.put
+
+        def on_token(sample: zenoh.Sample) -> None:
+            kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+            put(Event(kind, str(sample.key_expr)))
+
+        return on_token
+
+    def matching(self, name: str) -> Callable[[zenoh.MatchingStatus], None]:
+        """A publisher matching-listener callback: queues ("matched", name) once subscribers appear."""
+        put = self._queue.put
+
+        def on_status(status: zenoh.MatchingStatus) -> None:
+            if status.matching:
+                put(Event("matched", name))
+
+        return on_status
+
+    def post(self, event: Event) -> None:
+        self._queue.put(event)
+
+    def get(self, deadline: float) -> Event | None:
+        """The next event, or None once time.monotonic() passes the deadline."""
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return None
+        try:
+            return self._queue.get(timeout=remaining)
+        except queue.Empty:
+            return None
+
+
+class Rejections:
+    """Counts rejected messages by kind and logs the first of each kind."""
+
+    def __init__(self) -> None:
+        self.by_kind: dict[str, int] = {}
+
+    def add(self, error: MessageRejected, key: str) -> None:
+        first = error.kind not in self.by_kind
+        self.by_kind[error.kind] = self.by_kind.get(error.kind, 0) + 1
+        if first:
+            log.warning("rejected a %s message on %s: %s (further rejections are only counted)", error.kind, key, error.reason)
+
+    @property
+    def total(self) -> int:
+        return sum(self.by_kind.values())

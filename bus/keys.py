@@ -1,0 +1,85 @@
+"""Key expressions of one run. Every key of a run lives under ``sff/<run_id>/``."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+RUN_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_run_id(run_id: str) -> str:
+    if not RUN_ID_PATTERN.match(run_id):
+        raise ValueError(f"run id must be 1-64 characters of A-Z a-z 0-9 _ -, found {run_id!r}")
+    return run_id
+
+
+@dataclass(frozen=True)
+class Keys:
+    run_id: str
+
+    def __post_init__(self) -> None:
+        check_run_id(self.run_id)
+
+    @property
+    def prefix(self) -> str:
+        return f"sff/{self.run_id}"
+
+    def state(self, follower_id: int) -> str:
+        return f"{self.prefix}/state/{follower_id}"
+
+    def sliding(self, sender_id: int, receiver_id: int) -> str:
+        return f"{self.prefix}/sliding/{sender_id}/{receiver_id}"
+
+    def sliding_to(self, receiver_id: int) -> str:
+        return f"{self.prefix}/sliding/*/{receiver_id}"
+
+    def control(self, follower_id: int) -> str:
+        return f"{self.prefix}/control/{follower_id}"
+
+    @property
+    def control_all(self) -> str:
+        return f"{self.prefix}/control/*"
+
+    @property
+    def progress(self) -> str:
+        return f"{self.prefix}/progress"
+
+    @property
+    def stop(self) -> str:
+        return f"{self.prefix}/stop"
+
+    @property
+    def scenario(self) -> str:
+        return f"{self.prefix}/scenario"
+
+    @property
+    def alive_plant(self) -> str:
+        return f"{self.prefix}/alive/plant"
+
+    def alive_agent(self, follower_id: int) -> str:
+        return f"{self.prefix}/alive/agent/{follower_id}"
+
+    @property
+    def alive_agents(self) -> str:
+        return f"{self.prefix}/alive/agent/*"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/**"
+
+
+def last_int(key: str) -> int | None:
+    """The trailing integer of a key (the follower id of state/control/alive keys)."""
+    tail = key.rsplit("/", 1)[-1]
+    return int(tail) if tail.isdigit() and len(tail) < 6 else None
+
+
+def sliding_link(key: str) -> tuple[int, int] | None:
+    """(sender, receiver) of a sliding key, or None if the key is not one."""
+    parts = key.rsplit("/", 3)
+    if len(parts) != 4 or parts[1] != "sliding":
+        return None
+    if not (parts[2].isdigit() and parts[3].isdigit() and len(parts[2]) < 6 and len(parts[3]) < 6):
+        return None
+    return int(parts[2]), int(parts[3])

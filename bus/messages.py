@@ -1,0 +1,202 @@
+"""Every message that travels on a run's keys: fields, units, key expression, msgpack codec.
+
+Each message is a msgpack array whose first element is the message's tag; the decoder checks
+the tag, the length, the type of every field (integers are integers, floats are finite floats)
+and raises ``MessageRejected`` for anything else. Nothing a decoder is given can raise any
+other exception. Key expressions are in ``bus.keys``.
+
+    tag  message   key                          direction
+    1    State     sff/<run>/state/<i>           plant -> agent i
+    2    Sliding   sff/<run>/sliding/<j>/<i>     agent j -> agent i (a graph neighbour)
+    3    Control   sff/<run>/control/<i>         agent i -> plant
+    4    Progress  sff/<run>/progress            plant -> launcher / observers
+    5    Stop      sff/<run>/stop                plant -> everyone (the run is over)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import msgpack
+
+MAX_PAYLOAD_BYTES = 4096
+MAX_STEP = 2**53
+
+
+class MessageRejected(Exception):
+    """A payload that is not a valid message of the expected type."""
+
+    def __init__(self, kind: str, reason: str) -> None:
+        super().__init__(f"{kind}: {reason}")
+        self.kind = kind
+        self.reason = reason
+
+
+def _int(value: object, name: str, kind: str, low: int = 0, high: int = MAX_STEP) -> int:
+    if type(value) is not int or not low <= value <= high:
+        raise MessageRejected(kind, f"{name} must be an integer in [{low}, {high}], found {value!r:.40}")
+    return value
+
+
+def _float(value: object, name: str, kind: str) -> float:
+    if type(value) is not float or not math.isfinite(value):
+        raise MessageRejected(kind, f"{name} must be a finite float, found {value!r:.40}")
+    return value
+
+
+def _floats(values: list, name: str, kind: str) -> tuple[float, ...]:
+    for v in values:
+        if type(v) is not float or not math.isfinite(v):
+            raise MessageRejected(kind, f"{name} must be finite floats, found {v!r:.40}")
+    return tuple(values)
+
+
+def _unpack(payload: bytes, kind: str, tag: int, length: int) -> list:
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageRejected(kind, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        items = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
+    except Exception as error:  # msgpack raises many types on garbage; all mean the same here
+        raise MessageRejected(kind, f"not msgpack ({type(error).__name__})") from None
+    if type(items) is not list or len(items) != length:
+        raise MessageRejected(kind, f"expected an array of {length} items, found {type(items).__name__}")
+    if items[0] != tag or type(items[0]) is not int:
+        raise MessageRejected(kind, f"expected tag {tag}, found {items[0]!r:.40}")
+    return items
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """The plant's state of one follower at step k (before the step's thrust is applied)."""
+
+    KIND: ClassVar[str] = "state"
+    TAG: ClassVar[int] = 1
+    step: int
+    time_s: float
+    position_m: tuple[float, float, float]
+    velocity_m_s: tuple[float, float, float]
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.step, self.time_s, *self.position_m, *self.velocity_m_s])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "State":
+        m = _unpack(payload, cls.KIND, cls.TAG, 9)
+        return cls(
+            _int(m[1], "step", cls.KIND),
+            _float(m[2], "time_s", cls.KIND),
+            _floats(m[3:6], "position_m", cls.KIND),
+            _floats(m[6:9], "velocity_m_s", cls.KIND),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Sliding:
+    """Follower j's sliding variable s_j (13) at step k, sent to one neighbour.
+
+    The send time on the wire is the Zenoh HLC timestamp of the sample (not in the payload).
+    ``sequence`` counts the sender's messages on this link from 0.
+    """
+
+    KIND: ClassVar[str] = "sliding"
+    TAG: ClassVar[int] = 2
+    sender: int
+    step: int
+    time_s: float
+    sequence: int
+    sliding_m: tuple[float, float, float]
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.sender, self.step, self.time_s, self.sequence, *self.sliding_m])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "Sliding":
+        m = _unpack(payload, cls.KIND, cls.TAG, 8)
+        return cls(
+            _int(m[1], "sender", cls.KIND, 1, 9999),
+            _int(m[2], "step", cls.KIND),
+            _float(m[3], "time_s", cls.KIND),
+            _int(m[4], "sequence", cls.KIND),
+            _floats(m[5:8], "sliding_m", cls.KIND),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """Follower i's commanded thrust for step k, with what the plant records of the agent."""
+
+    KIND: ClassVar[str] = "control"
+    TAG: ClassVar[int] = 3
+    sender: int
+    step: int
+    thrust_n: tuple[float, float, float]  # commanded u_i (14)/(43), before the thrust limit
+    sliding_m: tuple[float, float, float]  # s_i(k)
+    weights_norm: float  # |W_i|_F
+    nn_active: bool  # mu_i(t) of (15)
+    messages_sent: int  # the agent's running totals
+    messages_rejected: int
+
+    def encode(self) -> bytes:
+        return msgpack.packb(
+            [
+                self.TAG, self.sender, self.step, *self.thrust_n, *self.sliding_m,
+                self.weights_norm, self.nn_active, self.messages_sent, self.messages_rejected,
+            ]
+        )
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "Control":
+        m = _unpack(payload, cls.KIND, cls.TAG, 13)
+        if type(m[10]) is not bool:
+            raise MessageRejected(cls.KIND, f"nn_active must be a boolean, found {m[10]!r:.40}")
+        return cls(
+            _int(m[1], "sender", cls.KIND, 1, 9999),
+            _int(m[2], "step", cls.KIND),
+            _floats(m[3:6], "thrust_n", cls.KIND),
+            _floats(m[6:9], "sliding_m", cls.KIND),
+            _float(m[9], "weights_norm", cls.KIND),
+            m[10],
+            _int(m[11], "messages_sent", cls.KIND),
+            _int(m[12], "messages_rejected", cls.KIND),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Progress:
+    """The plant's progress, published a few times a second."""
+
+    KIND: ClassVar[str] = "progress"
+    TAG: ClassVar[int] = 4
+    step: int  # steps completed
+    steps_total: int
+    time_s: float
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.step, self.steps_total, self.time_s])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "Progress":
+        m = _unpack(payload, cls.KIND, cls.TAG, 4)
+        return cls(_int(m[1], "step", cls.KIND), _int(m[2], "steps_total", cls.KIND), _float(m[3], "time_s", cls.KIND))
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    """The run is over (completed, interrupted or failed); every process exits."""
+
+    KIND: ClassVar[str] = "stop"
+    TAG: ClassVar[int] = 5
+    step: int
+    status: str
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.step, self.status])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "Stop":
+        m = _unpack(payload, cls.KIND, cls.TAG, 3)
+        if type(m[2]) is not str or len(m[2]) > 200:
+            raise MessageRejected(cls.KIND, f"status must be a short string, found {m[2]!r:.40}")
+        return cls(_int(m[1], "step", cls.KIND), m[2])

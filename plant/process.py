@@ -1,0 +1,257 @@
+"""The plant process: the lockstep clock of a run.
+
+Step k (t_k = k dt) as the plant sees it:
+1. publish every follower's state (k, t_k, q_i, v_i);
+2. meanwhile record step k-1 and evaluate the desired motion at t_k;
+3. wait, bounded by sim.step_timeout_s, for every follower's control of step k;
+4. apply the thrust limit, integrate (1) to t_{k+1} with the thrust held.
+Before step 0 it waits until every agent is live and subscribed; a follower whose liveliness
+token vanishes, or a control that does not come in time, ends the run with an error that names
+the follower and the step.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from bus.inbox import Event, Inbox, Rejections
+from bus.keys import Keys, last_int
+from bus.messages import Control, MessageRejected, Progress, State, Stop
+from bus.process import RunFailed, Terminated
+from bus.session import open_session
+from plant.dynamics import saturate_thrust
+from plant.recorder import Recorder
+from plant.results import summarize, write_json_atomic
+from scenarios.model import build_desired, build_dynamics, initial_state
+from scenarios.schema import Scenario
+
+log = logging.getLogger(__name__)
+
+PROGRESS_INTERVAL_S = 0.2
+EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+
+
+class Plant:
+    def __init__(
+        self,
+        scenario: Scenario,
+        scenario_text: str,
+        run_dir: Path,
+        run_id: str,
+        listen: list[str],
+        connect: list[str] | None = None,
+        bare: bool = False,
+    ) -> None:
+        self.scenario = scenario
+        self.scenario_text = scenario_text
+        self.run_dir = Path(run_dir)
+        self.keys = Keys(run_id)
+        self.listen = listen
+        self.connect = connect or []
+        self.bare = bare
+        self.ids = scenario.follower_ids
+        self.index = {fid: i for i, fid in enumerate(self.ids)}
+        n = len(self.ids)
+        self.alive: set[int] = set()
+        self.matched: set[str] = set()
+        self.step = -1  # the step whose controls are awaited
+        self.command = np.zeros((n, 3))
+        self.sliding = np.zeros((n, 3))
+        self.weights_norm = np.zeros(n)
+        self.nn_active = np.zeros(n, dtype=np.int8)
+        self.received = np.zeros(n, dtype=bool)
+        self.n_received = 0
+        self.counters: dict[int, dict[str, int]] = {}
+        self.rejections = Rejections()
+        self.steps_done = 0
+        self.stepping_time_s = 0.0
+
+    # -- events -------------------------------------------------------------------------
+    def _handle(self, event: Event) -> None:
+        if event.kind == "control":
+            self._on_control(event)
+        elif event.kind == "alive":
+            fid = last_int(event.key)
+            if fid in self.index:
+                self.alive.add(fid)
+        elif event.kind == "gone":
+            fid = last_int(event.key)
+            if fid in self.alive:
+                self.alive.discard(fid)
+                raise RunFailed(
+                    f"follower {fid} left the run (its liveliness token vanished) at step {max(self.step, 0)}"
+                )
+        elif event.kind == "matched":
+            self.matched.add(event.key)
+
+    def _on_control(self, event: Event) -> None:
+        try:
+            msg = Control.decode(event.payload)
+            if last_int(event.key) != msg.sender or msg.sender not in self.index:
+                raise MessageRejected("control", f"sender {msg.sender} does not match key {event.key}")
+            if msg.step != self.step:
+                raise MessageRejected("control", f"step {msg.step} is not the current step {self.step}")
+            i = self.index[msg.sender]
+            if self.received[i]:
+                raise MessageRejected("control", f"second control from follower {msg.sender} for step {msg.step}")
+        except MessageRejected as error:
+            self.rejections.add(error, event.key)
+            return
+        self.command[i] = msg.thrust_n
+        self.sliding[i] = msg.sliding_m
+        self.weights_norm[i] = msg.weights_norm
+        self.nn_active[i] = msg.nn_active
+        self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
+        self.received[i] = True
+        self.n_received += 1
+
+    def _wait(self, done, timeout_s: float, missing) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            event = self.inbox.get(deadline)
+            if event is None:
+                raise RunFailed(missing())
+            self._handle(event)
+
+    # -- the run --------------------------------------------------------------------------
+    def run(self, on_listening=None) -> int:
+        """The whole run; returns the process's exit code. on_listening() is called once the
+        session listens (the launcher waits for that before it starts the agents)."""
+        started = time.monotonic()
+        status, error = "failed", None
+        self.recorder = None
+        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s)
+        if on_listening is not None:
+            on_listening()
+        try:
+            self._declare(session)
+            self._wait_for_agents()
+            self._step_loop()
+            status = "completed"
+        except RunFailed as failure:
+            error = str(failure)
+            log.error("run failed: %s", error)
+        except (KeyboardInterrupt, Terminated):
+            status = "interrupted"
+            log.warning("interrupted at step %d", self.steps_done)
+        finally:
+            self._finish(session, status, error, time.monotonic() - started)
+        return {"completed": EXIT_COMPLETED, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
+
+    def _declare(self, session: zenoh.Session) -> None:
+        keys = self.keys
+        self.session = session
+        self.inbox = Inbox(session)
+        text = self.scenario_text.encode()
+        self._entities = [
+            session.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, text)),
+            session.declare_subscriber(keys.control_all, self.inbox.messages("control")),
+            session.liveliness().declare_subscriber(keys.alive_agents, self.inbox.liveliness(), history=True),
+        ]
+        self.state_pub = {fid: session.declare_publisher(keys.state(fid)) for fid in self.ids}
+        for fid, pub in self.state_pub.items():
+            self._entities.append(pub.declare_matching_listener(self.inbox.matching(f"state:{fid}")))
+            if pub.matching_status.matching:
+                self.matched.add(f"state:{fid}")
+        self.progress_pub = session.declare_publisher(keys.progress)
+        self.stop_pub = session.declare_publisher(keys.stop)
+        self.token = session.liveliness().declare_token(keys.alive_plant)
+
+    def _wait_for_agents(self) -> None:
+        wanted = {f"state:{fid}" for fid in self.ids}
+        timeout = self.scenario.sim.startup_timeout_s
+        self._wait(
+            lambda: len(self.alive) == len(self.ids) and wanted <= self.matched,
+            timeout,
+            lambda: f"startup: follower(s) {sorted(set(self.ids) - self.alive) or sorted(wanted - self.matched)} "
+            f"not live within {timeout:g} s (sim.startup_timeout_s); is every agent started and connected?",
+        )
+        log.info("all %d followers live; starting", len(self.ids))
+
+    def _step_loop(self) -> None:
+        sc = self.scenario
+        dt = sc.sim.dt_s
+        steps = sc.sim.steps
+        timeout = sc.sim.step_timeout_s
+        dynamics = build_dynamics(sc)
+        desired = build_desired(sc)
+        limit, mode = sc.plant.thrust_limit_n, sc.plant.thrust_limit_mode
+        q, v = initial_state(sc)
+        if not self.bare:
+            self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
+        row = None
+        wall_start = time.perf_counter()
+        next_progress = wall_start
+        for k in range(steps):
+            t = k * dt
+            self.step = k
+            self.received[:] = False
+            self.n_received = 0
+            for i, fid in enumerate(self.ids):
+                self.state_pub[fid].put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist())).encode())
+            if row is not None:
+                self.recorder.append(**row)  # step k-1, while the agents work on step k
+            now = time.perf_counter()
+            if now >= next_progress:
+                self.progress_pub.put(Progress(k, steps, t).encode())
+                next_progress = now + PROGRESS_INTERVAL_S
+            if not self.bare:
+                q_d, v_d, _ = desired.evaluate(t)
+            self._wait(
+                lambda: self.n_received == len(self.ids),
+                timeout,
+                lambda: f"step {k}: no control from follower(s) "
+                f"{[fid for i, fid in enumerate(self.ids) if not self.received[i]]} within {timeout:g} s "
+                f"(sim.step_timeout_s)",
+            )
+            if not self.bare:
+                thrust = saturate_thrust(self.command, limit, mode)
+                row = dict(
+                    t=t, q=q, v=v, q_des=q_d, v_des=v_d, u=thrust, u_cmd=self.command.copy(),
+                    s=self.sliding.copy(), weights_norm=self.weights_norm.copy(), nn_active=self.nn_active.copy(),
+                )
+                q, v = dynamics.step(t, dt, q, v, thrust)
+            self.steps_done = k + 1
+            self.stepping_time_s = time.perf_counter() - wall_start
+        if row is not None:
+            self.recorder.append(**row)
+        self.progress_pub.put(Progress(steps, steps, steps * dt).encode())
+
+    def _attrs(self) -> dict:
+        sc = self.scenario
+        return {
+            "scenario": sc.name,
+            "follower_ids": np.array(self.ids),
+            "dt_s": sc.sim.dt_s,
+            "thrust_limit_n": sc.plant.thrust_limit_n,
+            "thrust_limit_mode": sc.plant.thrust_limit_mode,
+            "tolerance_m": sc.sim.tolerance_m,
+            "law": sc.controller.law,
+            "frame": "leader LVLH-like: y radial, z orbit normal, x completes the right-handed set",
+        }
+
+    def _finish(self, session: zenoh.Session, status: str, error: str | None, wall_time_s: float) -> None:
+        try:
+            if self.recorder is not None:
+                self.recorder.close()
+            try:
+                self.stop_pub.put(Stop(self.steps_done, status).encode())
+            except (AttributeError, zenoh.ZError):
+                pass
+            sc = self.scenario
+            extra = {"error": error, "plant_messages_rejected": self.rejections.total,
+                     "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done}
+            summary = summarize(
+                None if self.bare else self.run_dir / "results.h5",
+                scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,
+                status=status, wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
+                agent_counters=self.counters, extra=extra,
+            )
+            write_json_atomic(self.run_dir / "summary.json", summary)
+        finally:
+            session.close()

@@ -1,0 +1,111 @@
+"""Reading a run's results.h5: the digest and the per-follower figures of summary.json."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+# The recorded time series the digest covers, in this order. Everything in them is a
+# deterministic function of the scenario and seed; wall-clock measurements are not included.
+DIGEST_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "u_cmd", "s", "weights_norm", "nn_active")
+
+
+def read_datasets(path: Path, names: tuple[str, ...] = DIGEST_DATASETS) -> dict[str, np.ndarray]:
+    with h5py.File(path, "r") as f:
+        return {name: f[name][()] for name in names if name in f}
+
+
+def digest_of(data: dict[str, np.ndarray]) -> str:
+    """sha256 over the recorded time series (little-endian, C order, fixed dataset order)."""
+    h = hashlib.sha256()
+    for name in DIGEST_DATASETS:
+        if name in data:
+            array = np.ascontiguousarray(data[name])
+            h.update(name.encode())
+            h.update(str(array.shape).encode())
+            h.update(array.astype(array.dtype.newbyteorder("<"), copy=False).tobytes())
+    return h.hexdigest()
+
+
+def settle_time_s(time_s: np.ndarray, error_m: np.ndarray, tolerance_m: float) -> float | None:
+    """The time after which error_m stays below tolerance_m, or None if it ends above it."""
+    if len(error_m) == 0 or error_m[-1] >= tolerance_m:
+        return None
+    above = np.nonzero(error_m >= tolerance_m)[0]
+    return float(time_s[0]) if len(above) == 0 else float(time_s[above[-1] + 1])
+
+
+def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], tolerance_m: float) -> list[dict]:
+    t = data["t"]
+    out = []
+    for i, fid in enumerate(follower_ids):
+        entry: dict = {"id": fid}
+        if len(t):
+            error = np.linalg.norm(data["q"][:, i] - data["q_des"][:, i], axis=1)
+            entry["final_position_error_m"] = float(error[-1])
+            entry["final_velocity_error_m_s"] = float(np.linalg.norm(data["v"][-1, i] - data["v_des"][-1, i]))
+            entry["settle_time_s"] = settle_time_s(t, error, tolerance_m)
+            entry["max_thrust_n"] = float(np.max(np.abs(data["u"][:, i])))
+            entry["max_thrust_norm_n"] = float(np.max(np.linalg.norm(data["u"][:, i], axis=1)))
+        else:
+            entry.update(final_position_error_m=None, final_velocity_error_m_s=None, settle_time_s=None,
+                         max_thrust_n=None, max_thrust_norm_n=None)
+        out.append(entry)
+    return out
+
+
+def write_json_atomic(path: Path, content: dict) -> None:
+    """Write via a temporary file and rename, so a reader never sees half a file."""
+    tmp = Path(f"{path}.tmp")
+    tmp.write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def summarize(
+    results_path: Path | None,
+    *,
+    scenario_name: str,
+    follower_ids: list[int],
+    dt_s: float,
+    tolerance_m: float,
+    status: str,
+    wall_time_s: float,
+    stepping_time_s: float,
+    agent_counters: dict[int, dict[str, int]],
+    extra: dict | None = None,
+) -> dict:
+    """The content of summary.json, computed from results.h5 (None for a run that records nothing)."""
+    data = read_datasets(results_path) if results_path is not None and Path(results_path).exists() else {}
+    steps = int(len(data["t"])) if "t" in data else int((extra or {}).get("steps", 0))
+    followers = follower_metrics(data, follower_ids, tolerance_m) if data else [{"id": i} for i in follower_ids]
+    for entry in followers:
+        counters = agent_counters.get(entry["id"], {})
+        entry["messages_sent"] = counters.get("messages_sent", 0)
+        entry["messages_rejected"] = counters.get("messages_rejected", 0)
+    converged = bool(data) and steps > 0 and all(
+        f["final_position_error_m"] is not None and f["final_position_error_m"] < tolerance_m for f in followers
+    )
+    summary = {
+        "scenario": scenario_name,
+        "status": status,
+        "n_followers": len(follower_ids),
+        "dt_s": dt_s,
+        "steps": steps,
+        "sim_time_s": steps * dt_s,
+        "wall_time_s": wall_time_s,
+        "stepping_time_s": stepping_time_s,
+        "steps_per_s": steps / stepping_time_s if stepping_time_s > 0 else 0.0,
+        "real_time_factor": steps * dt_s / stepping_time_s if stepping_time_s > 0 else 0.0,
+        "tolerance_m": tolerance_m,
+        "converged": converged,
+        "digest": digest_of(data) if data else None,
+        "followers": followers,
+    }
+    summary.update(extra or {})
+    summary["steps"] = steps
+    return summary

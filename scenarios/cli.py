@@ -1,0 +1,231 @@
+"""The ``sff`` command line.
+
+    sff run [SCENARIO] [--out DIR] [--set KEY=VALUE ...] [--listen ENDPOINT]
+    sff plot DIR
+    sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
+    sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
+    sff router --listen ENDPOINT
+    sff bench [--steps N] [--repeats R]
+
+Exit codes: 0 success, 1 a run that failed, 2 bad input (scenario, arguments), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _bad_input(message: str) -> int:
+    print(f"sff: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from scenarios.launcher import run_scenario
+    from scenarios.loader import ScenarioError
+
+    try:
+        result = run_scenario(args.scenario, args.set, args.out, args.listen, show_progress=not args.quiet)
+    except ScenarioError as error:
+        return _bad_input(str(error))
+    s = result.summary
+    print(f"run directory: {result.run_dir}")
+    if s:
+        print(
+            f"{s.get('status')}: {s.get('steps')} steps, {s.get('sim_time_s', 0):.2f} s simulated in "
+            f"{s.get('stepping_time_s', 0):.2f} s ({s.get('steps_per_s', 0):.0f} steps/s); "
+            f"converged: {'yes' if s.get('converged') else 'no'}"
+        )
+        for f in s.get("followers", []):
+            e = f.get("final_position_error_m")
+            settle = f.get("settle_time_s")
+            print(
+                f"  follower {f['id']}: final |e1| = {e:.3e} m, settled at "
+                f"{'-' if settle is None else f'{settle:.2f} s'}, max |u| = {f.get('max_thrust_n', 0):.3f} N"
+                if e is not None else f"  follower {f['id']}: no steps recorded"
+            )
+    if result.message:
+        print(f"sff: {result.message}", file=sys.stderr)
+    return result.exit_code
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from plant.recorder import recover
+    from scenarios.figures import make_figures
+
+    run_dir = Path(args.run_dir)
+    results = run_dir / "results.h5"
+    if not results.is_file():
+        return _bad_input(f"{run_dir}: no results.h5 here (is this a run directory?)")
+    recovered = recover(results)
+    if recovered:
+        print(f"recovered {recovered} steps from the journal of an interrupted plant")
+    for path in make_figures(run_dir):
+        print(path)
+    return EXIT_OK
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    from bus.process import die_with_parent, install_signal_handlers, setup_logging
+    from scenarios.launcher import READY_LINE
+    from scenarios.loader import ScenarioError, dump_scenario, load_scenario
+
+    setup_logging("plant")
+    install_signal_handlers()
+    die_with_parent()
+    try:
+        scenario = load_scenario(args.scenario, args.set)
+    except ScenarioError as error:
+        return _bad_input(str(error))
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.run_id}"
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    text = dump_scenario(scenario)
+    (out / "scenario.toml").write_text(text)
+
+    import zenoh
+
+    from plant.process import Plant
+
+    plant = Plant(scenario, text, out, args.run_id, listen=[args.listen], connect=args.connect, bare=args.bare)
+    try:
+        # The session opens inside run(); announce readiness from its first moment.
+        return plant.run(on_listening=lambda: print(f"{READY_LINE} {args.listen}", flush=True))
+    except zenoh.ZError as error:
+        print(f"sff plant: cannot open the Zenoh session on {args.listen}: {error}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agents.process import Agent
+    from bus.process import die_with_parent, install_signal_handlers, setup_logging
+
+    setup_logging(f"agent-{args.id}")
+    install_signal_handlers()
+    die_with_parent()
+    agent = Agent(
+        args.id, args.run_id, connect=args.connect, listen=args.listen, lease_s=args.lease_s,
+        startup_timeout_s=args.startup_timeout_s, bare=args.bare,
+    )
+    return agent.run()
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    import threading
+
+    from bus.process import install_signal_handlers, setup_logging, Terminated
+    from bus.session import open_session
+
+    setup_logging("router")
+    install_signal_handlers()
+    session = open_session(listen=args.listen, connect=args.connect, mode="router")
+    print(f"router listening on {', '.join(args.listen)}; Ctrl-C to stop", flush=True)
+    try:
+        threading.Event().wait()
+    except (KeyboardInterrupt, Terminated):
+        pass
+    finally:
+        session.close()
+    return EXIT_OK
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from scenarios.bench import run_bench
+
+    report = run_bench(steps=args.steps, repeats=args.repeats, scenarios=args.scenario)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return EXIT_OK
+
+
+def _run_id(text: str) -> str:
+    from bus.keys import check_run_id
+
+    try:
+        return check_run_id(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _follower_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a follower id (an integer >= 1), found {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a follower id >= 1, found {value}")
+    return value
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, found {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, found {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sff", description="Distributed spacecraft formation flying simulator.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a scenario on this machine (plant + one process per follower)")
+    run.add_argument("scenario", nargs="?", default="paper", help="scenario file or shipped preset (default: paper)")
+    run.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-<timestamp>)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a scenario key by its dotted path, e.g. sim.duration_s=30 (repeatable)")
+    run.add_argument("--listen", help="the plant's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default: a free port)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    plot = sub.add_parser("plot", help="redraw the figures of a run directory")
+    plot.add_argument("run_dir")
+    plot.set_defaults(func=cmd_plot)
+
+    plant = sub.add_parser("plant", help="the plant process alone (for several machines)")
+    plant.add_argument("scenario")
+    plant.add_argument("--run-id", required=True, type=_run_id)
+    plant.add_argument("--listen", default="tcp/0.0.0.0:7447")
+    plant.add_argument("--connect", action="append", default=[])
+    plant.add_argument("--out")
+    plant.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    plant.add_argument("--bare", action="store_true", help="messaging only, no physics (benchmark)")
+    plant.set_defaults(func=cmd_plant)
+
+    agent = sub.add_parser("agent", help="one follower's agent process (for several machines)")
+    agent.add_argument("--id", required=True, type=_follower_id)
+    agent.add_argument("--run-id", required=True, type=_run_id)
+    agent.add_argument("--connect", action="append", required=True, help="the plant's (or a router's) endpoint")
+    agent.add_argument("--listen", action="append", default=None, help="endpoint for neighbours (default tcp/127.0.0.1:0)")
+    agent.add_argument("--lease-s", type=_positive, default=0.5)
+    agent.add_argument("--startup-timeout-s", type=_positive, default=60.0)
+    agent.add_argument("--bare", action="store_true", help="messaging only, no control law (benchmark)")
+    agent.set_defaults(func=cmd_agent)
+
+    router = sub.add_parser("router", help="a Zenoh router for deployments across machines")
+    router.add_argument("--listen", action="append", required=True)
+    router.add_argument("--connect", action="append", default=[])
+    router.set_defaults(func=cmd_router)
+
+    bench = sub.add_parser("bench", help="steps/s of the full system against the bare messaging protocol")
+    bench.add_argument("--steps", type=int, default=3000)
+    bench.add_argument("--repeats", type=int, default=5)
+    bench.add_argument("--scenario", action="append", default=None, help="scenario(s) to measure (default: paper, ring10)")
+    bench.add_argument("--json", action="store_true", help="also print the report as JSON")
+    bench.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,375 @@
+"""Post-run figures for an sff simulation (analogues of the paper's Figs 2-6).
+
+``make_figures(run_dir)`` reads ``run_dir/results.h5`` (read-only) and writes
+five PNGs into ``run_dir/figures/``:
+
+* ``position_error.png`` - |q - q_des| per follower (log) and per-axis errors
+* ``velocity_error.png`` - |v - v_des| per follower (log) and per-axis errors
+* ``thrust.png``         - applied thrust per follower with the thrust limit
+* ``formation_3d.png``   - follower trajectories in the leader's frame
+* ``sliding.png``        - |s| per follower, NN weight norm and NN activity
+
+Frame convention: x along-track, y radial, z orbit-normal; SI units.
+Figures are drawn on ``matplotlib.figure.Figure`` objects with the Agg
+canvas, so no pyplot global state is touched.  A run that was interrupted
+early (zero or one recorded step) still yields all five files; empty plots
+carry a "no samples recorded" note.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import h5py
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
+
+LOG_FLOOR = 1e-9
+FIGSIZE_IN = (9.0, 6.0)
+DPI = 120
+AXIS_NAMES = ("x", "y", "z")
+AXIS_LABELS_M = ("x along-track [m]", "y radial [m]", "z normal [m]")
+REQUIRED_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")
+OPTIONAL_DATASETS = ("weights_norm", "nn_active")
+
+
+# --------------------------------------------------------------------------
+# input
+# --------------------------------------------------------------------------
+
+def _attr_str(value, default: str) -> str:
+    if value is None:
+        return default
+    if isinstance(value, (bytes, np.bytes_)):
+        return value.decode("utf-8", errors="replace")
+    return str(value)
+
+
+def _attr_float(value) -> float | None:
+    if value is None:
+        return None
+    value = float(np.asarray(value).reshape(-1)[0])
+    return value if np.isfinite(value) else None
+
+
+def _read_results(results_path: pathlib.Path) -> dict:
+    """Load the datasets and attributes needed for the figures.
+
+    All per-step arrays are truncated to the shortest recorded length, so a
+    run interrupted between dataset writes is still plotted consistently.
+    """
+    with h5py.File(results_path, "r") as h5:
+        attrs = dict(h5.attrs)
+        arrays = {name: np.asarray(h5[name][()]) for name in REQUIRED_DATASETS}
+        for name in OPTIONAL_DATASETS:
+            if name in h5:
+                arrays[name] = np.asarray(h5[name][()])
+
+    if "follower_ids" in attrs:
+        follower_ids = [int(i) for i in np.asarray(attrs["follower_ids"]).reshape(-1)]
+    else:
+        n_followers = arrays["q"].shape[1] if arrays["q"].ndim == 3 else 0
+        follower_ids = list(range(1, n_followers + 1))
+    n_followers = len(follower_ids)
+
+    # Give empty datasets their nominal shape so indexing below works.
+    arrays["t"] = arrays["t"].reshape(-1).astype(float)
+    for name in ("q", "v", "q_des", "v_des", "u", "s"):
+        arrays[name] = arrays[name].astype(float).reshape(-1, n_followers, 3)
+    for name in OPTIONAL_DATASETS:
+        if name in arrays:
+            arrays[name] = arrays[name].astype(float).reshape(-1, n_followers)
+
+    n_steps = min(len(a) for a in arrays.values())
+    data = {name: a[:n_steps] for name, a in arrays.items()}
+    data.update(
+        follower_ids=follower_ids,
+        n_steps=n_steps,
+        scenario=_attr_str(attrs.get("scenario"), "unnamed scenario"),
+        thrust_limit_n=_attr_float(attrs.get("thrust_limit_n")),
+        thrust_limit_mode=_attr_str(attrs.get("thrust_limit_mode"), "per_axis"),
+        tolerance_m=_attr_float(attrs.get("tolerance_m")),
+    )
+    return data
+
+
+# --------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------
+
+def _new_figure(figsize_in=FIGSIZE_IN) -> Figure:
+    fig = Figure(figsize=figsize_in, dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path: pathlib.Path) -> pathlib.Path:
+    """Write the PNG and release the figure (it is not registered with pyplot)."""
+    fig.savefig(path, dpi=DPI)
+    fig.clear()
+    return path
+
+
+def _follower_color(index: int) -> str:
+    return f"C{index % 10}"
+
+
+def _line_style(n_steps: int) -> dict:
+    """Show a marker when there are too few samples to draw a line."""
+    return {"marker": "o", "markersize": 4} if n_steps < 2 else {}
+
+
+def _note_if_empty(ax, n_steps: int) -> None:
+    if n_steps == 0:
+        ax.text(0.5, 0.5, "no samples recorded", transform=ax.transAxes,
+                ha="center", va="center", color="0.4")
+
+
+def _symlog_threshold(values: np.ndarray, preferred: float | None = None) -> float:
+    """Linear range of a symlog axis, rounded down to a power of ten.
+
+    At least 1e-2 of the peak (``preferred`` may raise it, e.g. the tolerance),
+    so the log part spans a few readable decades; a power of ten keeps the
+    ticks evenly spaced and clear of the zero label.
+    """
+    finite = np.abs(values[np.isfinite(values)])
+    peak = float(finite.max()) if finite.size else 0.0
+    threshold = max(peak * 1e-2, preferred or 0.0, LOG_FLOOR)
+    return float(10.0 ** np.floor(np.log10(threshold)))
+
+
+def _error_figure(time_s, error_xyz, follower_ids, title, symbol, unit,
+                  tolerance=None) -> Figure:
+    """Norm of the error (log) on top, one per-axis panel per axis below."""
+    n_steps = len(time_s)
+    error_norm = np.maximum(np.linalg.norm(error_xyz, axis=2), LOG_FLOOR)
+    style = _line_style(n_steps)
+
+    fig = _new_figure()
+    grid = fig.add_gridspec(2, 3, height_ratios=(1.3, 1.0))
+    ax_norm = fig.add_subplot(grid[0, :])
+    for i, follower_id in enumerate(follower_ids):
+        ax_norm.plot(time_s, error_norm[:, i], color=_follower_color(i),
+                     label=f"follower {follower_id}", **style)
+    if tolerance is not None and tolerance > 0:
+        ax_norm.axhline(tolerance, color="k", linestyle="--", linewidth=1.0,
+                        label=f"tolerance {tolerance:g} {unit}")
+    if n_steps:
+        ax_norm.set_yscale("log")
+    ax_norm.set_ylabel(f"|{symbol}| [{unit}]")
+    ax_norm.set_xlabel("time [s]")
+    ax_norm.grid(True, which="major", alpha=0.4)
+    ax_norm.legend(loc="upper right", fontsize="small")
+    _note_if_empty(ax_norm, n_steps)
+
+    linthresh = _symlog_threshold(error_xyz, tolerance)
+    axes_xyz = []
+    for k, axis_name in enumerate(AXIS_NAMES):
+        share_y = axes_xyz[0] if axes_xyz else None
+        ax = fig.add_subplot(grid[1, k], sharex=ax_norm, sharey=share_y)
+        axes_xyz.append(ax)
+        for i in range(len(follower_ids)):
+            ax.plot(time_s, error_xyz[:, i, k], color=_follower_color(i),
+                    linewidth=1.0, **style)
+        ax.axhline(0.0, color="0.5", linewidth=0.6)
+        if n_steps:
+            ax.set_yscale("symlog", linthresh=linthresh)
+        ax.set_title(f"{symbol}_{axis_name}", fontsize="medium")
+        ax.set_xlabel("time [s]")
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.grid(True, alpha=0.4)
+        if k == 0:
+            ax.set_ylabel(f"[{unit}] (symlog)")
+        else:
+            ax.tick_params(labelleft=False)
+    fig.suptitle(title)
+    return fig
+
+
+# --------------------------------------------------------------------------
+# figures
+# --------------------------------------------------------------------------
+
+def plot_position_error(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    position_error_m = data["q"] - data["q_des"]
+    title = f"{data['scenario']}: position error e1 = q - q_des"
+    fig = _error_figure(data["t"], position_error_m, data["follower_ids"],
+                        title, "e1", "m",
+                        tolerance=data["tolerance_m"])
+    return _save(fig, out_path)
+
+
+def plot_velocity_error(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    velocity_error_mps = data["v"] - data["v_des"]
+    title = f"{data['scenario']}: velocity error e2 = v - v_des"
+    fig = _error_figure(data["t"], velocity_error_mps, data["follower_ids"],
+                        title, "e2", "m/s")
+    return _save(fig, out_path)
+
+
+def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    time_s = data["t"]
+    thrust_n = data["u"]
+    follower_ids = data["follower_ids"]
+    thrust_limit_n = data["thrust_limit_n"]
+    norm_mode = data["thrust_limit_mode"] == "norm"
+    n_steps = len(time_s)
+    style = _line_style(n_steps)
+
+    n_rows = max(len(follower_ids), 1)
+    height_in = max(FIGSIZE_IN[1], 2.0 * n_rows)
+    fig = _new_figure((FIGSIZE_IN[0], height_in))
+    axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
+    for i, follower_id in enumerate(follower_ids):
+        ax = axes[i]
+        for k, axis_name in enumerate(AXIS_NAMES):
+            ax.plot(time_s, thrust_n[:, i, k], color=f"C{k}", linewidth=1.0,
+                    label=f"u_{axis_name}", **style)
+        if norm_mode:
+            ax.plot(time_s, np.linalg.norm(thrust_n[:, i], axis=1), color="k",
+                    linewidth=1.0, label="|u|", **style)
+        if thrust_limit_n is not None:
+            limit_label = f"limit ±{thrust_limit_n:g} N ({data['thrust_limit_mode']})"
+            ax.axhline(thrust_limit_n, color="0.3", linestyle="--", linewidth=1.0,
+                       label=limit_label)
+            ax.axhline(-thrust_limit_n, color="0.3", linestyle="--", linewidth=1.0)
+        ax.set_ylabel("thrust [N]")
+        ax.set_title(f"follower {follower_id}", fontsize="medium", loc="left")
+        ax.grid(True, alpha=0.4)
+        _note_if_empty(ax, n_steps)
+    if follower_ids:
+        # Outside the axes: saturated thrust would hide under an inner legend.
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center",
+                   fontsize="small", ncol=5)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{data['scenario']}: applied thrust")
+    return _save(fig, out_path)
+
+
+def plot_formation_3d(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    position_m = data["q"]
+    desired_position_m = data["q_des"]
+    follower_ids = data["follower_ids"]
+    n_steps = data["n_steps"]
+
+    fig = _new_figure()
+    ax = fig.add_subplot(projection="3d")
+    handles = []
+    for i, follower_id in enumerate(follower_ids):
+        color = _follower_color(i)
+        x_m, y_m, z_m = position_m[:, i].T
+        ax.plot(x_m, y_m, z_m, color=color, linewidth=1.2)
+        xd_m, yd_m, zd_m = desired_position_m[:, i].T
+        ax.plot(xd_m, yd_m, zd_m, color=color, linestyle="--", linewidth=0.9,
+                alpha=0.7)
+        if n_steps:
+            ax.scatter(x_m[0], y_m[0], z_m[0], color=color, marker="o", s=30)
+            ax.scatter(x_m[-1], y_m[-1], z_m[-1], color=color, marker="x", s=40)
+        handles.append(Line2D([], [], color=color, label=f"follower {follower_id}"))
+    ax.scatter(0.0, 0.0, 0.0, color="gold", edgecolor="k", marker="*", s=160)
+    handles += [
+        Line2D([], [], color="0.4", linestyle="--", label="desired"),
+        Line2D([], [], color="0.4", marker="o", linestyle="", label="start"),
+        Line2D([], [], color="0.4", marker="x", linestyle="", label="end"),
+        Line2D([], [], color="gold", markeredgecolor="k", marker="*",
+               markersize=12, linestyle="", label="leader"),
+    ]
+
+    # Equal scaling on all axes (the formation geometry matters), leader in view.
+    points_m = np.concatenate(
+        [position_m.reshape(-1, 3), desired_position_m.reshape(-1, 3), np.zeros((1, 3))])
+    points_m = points_m[np.all(np.isfinite(points_m), axis=1)]
+    low_m, high_m = points_m.min(axis=0), points_m.max(axis=0)
+    center_m = 0.5 * (low_m + high_m)
+    half_span_m = max(0.5 * float(np.max(high_m - low_m)) * 1.05, 1.0)
+    ax.set_xlim(center_m[0] - half_span_m, center_m[0] + half_span_m)
+    ax.set_ylim(center_m[1] - half_span_m, center_m[1] + half_span_m)
+    ax.set_zlim(center_m[2] - half_span_m, center_m[2] + half_span_m)
+    ax.set_box_aspect((1, 1, 1))
+
+    ax.set_xlabel(AXIS_LABELS_M[0])
+    ax.set_ylabel(AXIS_LABELS_M[1])
+    ax.set_zlabel(AXIS_LABELS_M[2])
+    ax.legend(handles=handles, loc="upper left", fontsize="small")
+    if n_steps == 0:
+        ax.text2D(0.5, 0.5, "no samples recorded", transform=ax.transAxes,
+                  ha="center", va="center", color="0.4")
+    fig.suptitle(f"{data['scenario']}: formation in the leader's frame")
+    return _save(fig, out_path)
+
+
+def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    time_s = data["t"]
+    follower_ids = data["follower_ids"]
+    n_steps = len(time_s)
+    style = _line_style(n_steps)
+    sliding_norm_m = np.maximum(np.linalg.norm(data["s"], axis=2), LOG_FLOOR)
+    weights_norm = data.get("weights_norm")
+    nn_active = data.get("nn_active")
+
+    n_panels = 1 + (weights_norm is not None) + (nn_active is not None)
+    height_ratios = [1.5, 1.0, 1.0][:n_panels]
+    if nn_active is not None:
+        height_ratios[-1] = 0.4 + 0.25 * len(follower_ids)
+    fig = _new_figure()
+    axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False,
+                        height_ratios=height_ratios)[:, 0]
+
+    ax = axes[0]
+    for i, follower_id in enumerate(follower_ids):
+        ax.plot(time_s, sliding_norm_m[:, i], color=_follower_color(i),
+                label=f"follower {follower_id}", **style)
+    if n_steps:
+        ax.set_yscale("log")
+    ax.set_ylabel("|s| [m]")
+    ax.grid(True, alpha=0.4)
+    ax.legend(loc="upper right", fontsize="small")
+    _note_if_empty(ax, n_steps)
+
+    panel = 1
+    if weights_norm is not None:
+        ax = axes[panel]
+        panel += 1
+        for i in range(len(follower_ids)):
+            ax.plot(time_s, weights_norm[:, i], color=_follower_color(i), **style)
+        ax.set_ylabel(r"NN weights $\|W\|_F$")
+        ax.grid(True, alpha=0.4)
+
+    if nn_active is not None:
+        # One lane per follower: the step sits at the lane's base when the
+        # network is off and 0.7 above it when on.
+        ax = axes[panel]
+        for i in range(len(follower_ids)):
+            ax.step(time_s, i + 0.7 * nn_active[:, i], where="post",
+                    color=_follower_color(i), **style)
+        ax.set_yticks(np.arange(len(follower_ids)) + 0.35,
+                      [f"follower {fid}" for fid in follower_ids], fontsize="small")
+        ax.set_ylim(-0.3, len(follower_ids))
+        ax.set_ylabel("NN active")
+        ax.grid(True, axis="x", alpha=0.4)
+
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{data['scenario']}: sliding variable and neural network")
+    return _save(fig, out_path)
+
+
+# --------------------------------------------------------------------------
+# entry point
+# --------------------------------------------------------------------------
+
+def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
+    """Write the five result figures into ``run_dir/figures/``; return their paths."""
+    run_dir = pathlib.Path(run_dir)
+    data = _read_results(run_dir / "results.h5")
+    figures_dir = run_dir / "figures"
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    return [
+        plot_position_error(data, figures_dir / "position_error.png"),
+        plot_velocity_error(data, figures_dir / "velocity_error.png"),
+        plot_thrust(data, figures_dir / "thrust.png"),
+        plot_formation_3d(data, figures_dir / "formation_3d.png"),
+        plot_sliding(data, figures_dir / "sliding.png"),
+    ]

@@ -1,0 +1,324 @@
+"""``sff run``: start a plant and one agent process per follower on this machine, watch, stop.
+
+The launcher starts every process with ``subprocess`` in a process group of its own (so a
+terminal's Ctrl-C reaches only the launcher), gives each the launcher's PID so the kernel ends
+it if the launcher dies, shows the plant's progress, and stops everything in stages (SIGINT,
+SIGTERM, SIGKILL) whatever happens. The run directory is written before any process starts.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import re
+import secrets
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from bus.inbox import Inbox
+from bus.keys import Keys
+from bus.messages import MessageRejected, Progress
+from bus.process import PARENT_ENV
+from bus.session import open_session
+from plant.recorder import recover
+from plant.results import summarize, write_json_atomic
+from scenarios.loader import ScenarioError, dump_scenario, load_scenario
+from scenarios.schema import Scenario
+
+READY_LINE = "SFF-PLANT-LISTENING"
+PLANT_READY_TIMEOUT_S = 30.0
+STOP_GRACE_S = (5.0, 3.0, 2.0)  # after SIGINT, after SIGTERM, after SIGKILL
+POLL_S = 0.1
+
+
+@dataclass
+class Child:
+    role: str  # "plant" or "agent-<id>"
+    process: subprocess.Popen
+    log_path: Path
+    expected_exit: bool = False
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            try:
+                os.killpg(self.process.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def log_tail(self, lines: int = 8) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + line for line in text[-lines:])
+
+
+@dataclass
+class RunResult:
+    exit_code: int
+    run_dir: Path
+    summary: dict = field(default_factory=dict)
+    message: str = ""
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def default_run_dir(scenario: Scenario) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / f"{scenario.name}-{stamp}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = Path(f"{base}-{n}")
+    return path
+
+
+def prepare_run_dir(scenario: Scenario, out: Path | None) -> Path:
+    run_dir = Path(out) if out is not None else default_run_dir(scenario)
+    if (run_dir / "results.h5").exists() or (run_dir / "summary.json").exists():
+        raise ScenarioError(f"--out {run_dir}: already holds a run; choose another directory")
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    (run_dir / "scenario.toml").write_text(dump_scenario(scenario))
+    return run_dir
+
+
+def child_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "scenarios.cli", *args]
+
+
+def start_child(role: str, args: list[str], log_path: Path, stdout=None) -> Child:
+    env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
+    log = open(log_path, "ab")
+    try:
+        process = subprocess.Popen(
+            child_command(*args),
+            stdin=subprocess.DEVNULL,
+            stdout=stdout if stdout is not None else log,
+            stderr=log,
+            env=env,
+            start_new_session=True,
+        )
+    finally:
+        log.close()
+    return Child(role, process, log_path)
+
+
+def wait_for_ready_line(child: Child, timeout_s: float) -> str:
+    """The plant prints one line when it listens; read it with a bounded wait."""
+    deadline = time.monotonic() + timeout_s
+    out = child.process.stdout
+    buffer = b""
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([out], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            break
+        chunk = os.read(out.fileno(), 4096)
+        if not chunk:
+            break
+        buffer += chunk
+        for line in buffer.decode(errors="replace").splitlines():
+            if line.startswith(READY_LINE):
+                return line.split(maxsplit=1)[1].strip()
+    raise RuntimeError(f"the plant did not start listening within {timeout_s:g} s:\n{child.log_tail()}")
+
+
+def stop_all(children: list[Child]) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL, each to the children still alive, with a grace period."""
+    for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE_S):
+        living = [c for c in children if c.alive()]
+        if not living:
+            return
+        for c in living:
+            c.signal(sig)
+        deadline = time.monotonic() + grace
+        for c in living:
+            try:
+                c.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+class Launcher:
+    def __init__(
+        self,
+        scenario: Scenario,
+        run_dir: Path,
+        listen: str | None = None,
+        bare: bool = False,
+        show_progress: bool = True,
+    ) -> None:
+        self.scenario = scenario
+        self.run_dir = run_dir
+        self.listen = listen
+        self.bare = bare
+        self.show_progress = show_progress
+        name = re.sub(r"[^A-Za-z0-9_-]", "-", scenario.name)[:40]
+        self.run_id = f"{name}-{secrets.token_hex(4)}"
+        self.keys = Keys(self.run_id)
+        self.children: list[Child] = []
+        self.plant: Child | None = None
+
+    def run(self) -> RunResult:
+        try:
+            return self._run()
+        except KeyboardInterrupt:
+            return self._interrupted()
+        finally:
+            stop_all(self.children)
+
+    def _start(self) -> str:
+        logs = self.run_dir / "logs"
+        listen = self.listen or f"tcp/127.0.0.1:{free_port()}"
+        plant_args = ["plant", str(self.run_dir / "scenario.toml"), "--run-id", self.run_id, "--listen", listen,
+                      "--out", str(self.run_dir)] + (["--bare"] if self.bare else [])
+        self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE)
+        self.children.append(self.plant)
+        endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
+        connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+        sc = self.scenario
+        for fid in sc.follower_ids:
+            args = ["agent", "--id", str(fid), "--run-id", self.run_id, "--connect", connect,
+                    "--lease-s", str(sc.bus.lease_s), "--startup-timeout-s", str(sc.sim.startup_timeout_s)]
+            args += ["--bare"] if self.bare else []
+            self.children.append(start_child(f"agent-{fid}", args, logs / f"agent-{fid}.log"))
+        return connect
+
+    def _run(self) -> RunResult:
+        connect = self._start()
+        steps = self.scenario.sim.steps
+        session = open_session(connect=[connect], lease_s=self.scenario.bus.lease_s)
+        inbox = Inbox()
+        try:
+            sub = session.declare_subscriber(self.keys.progress, inbox.messages("progress"))
+            bar = tqdm(total=steps, unit="step", disable=not self.show_progress, dynamic_ncols=True,
+                       desc=self.scenario.name, mininterval=0.25, file=sys.stderr)
+            failure = self._watch(inbox, bar)
+            bar.close()
+            sub.undeclare()
+        finally:
+            session.close()
+        return self._conclude(failure)
+
+    def _watch(self, inbox: Inbox, bar: tqdm) -> str | None:
+        """Follow progress until the plant exits; the first unexpected child exit is a failure."""
+        total_sim_s = self.scenario.sim.duration_s
+        started = time.monotonic()
+        failure = None
+        while self.plant.alive():
+            event = inbox.get(time.monotonic() + POLL_S)
+            if event is not None:
+                try:
+                    p = Progress.decode(event.payload)
+                except MessageRejected:
+                    continue
+                bar.update(max(0, p.step - bar.n))
+                rtf = p.time_s / max(1e-9, time.monotonic() - started)
+                bar.set_postfix_str(f"t={p.time_s:.1f}/{total_sim_s:g} s, RTF {rtf:.1f}x", refresh=False)
+            for child in self.children[1:]:
+                if not child.alive() and child.process.returncode != 0 and failure is None:
+                    failure = (f"{child.role} process ended ({describe_exit(child.process.returncode)}) while the run "
+                               f"was going; see {child.log_path}:\n{child.log_tail()}")
+        return failure
+
+    def _conclude(self, failure: str | None) -> RunResult:
+        # Agents exit on the plant's Stop; give them the grace period, then stop the rest.
+        deadline = time.monotonic() + STOP_GRACE_S[0]
+        for child in self.children[1:]:
+            try:
+                child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        stop_all(self.children)
+        code = self.plant.process.returncode
+        summary_path = self.run_dir / "summary.json"
+        if code not in (0, 1, 130) or not summary_path.exists():
+            failure = failure or f"the plant process ended ({describe_exit(code)}); see {self.plant.log_path}"
+            self._write_summary_for_dead_plant(failure)
+        summary = json.loads(summary_path.read_text())
+        if summary.get("status") == "completed" and failure is None:
+            for child in self.children[1:]:
+                if child.process.returncode != 0:
+                    failure = f"{child.role} process ended ({describe_exit(child.process.returncode)}); see {child.log_path}"
+        if summary.get("status") == "interrupted":
+            return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
+        if summary.get("status") != "completed" or failure:
+            message = failure or summary.get("error") or "the run failed"
+            if summary.get("error") and failure and summary["error"] not in failure:
+                message = f"{failure}\nplant: {summary['error']}"
+            return RunResult(1, self.run_dir, summary, message)
+        return RunResult(0, self.run_dir, summary, "")
+
+    def _write_summary_for_dead_plant(self, error: str) -> None:
+        results = self.run_dir / "results.h5"
+        recovered = recover(results) if results.exists() else 0
+        sc = self.scenario
+        summary = summarize(
+            results if results.exists() else None,
+            scenario_name=sc.name, follower_ids=sc.follower_ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,
+            status="failed", wall_time_s=0.0, stepping_time_s=0.0, agent_counters={},
+            extra={"error": error, "steps_recovered_from_journal": recovered},
+        )
+        write_json_atomic(self.run_dir / "summary.json", summary)
+
+    def _interrupted(self) -> RunResult:
+        """Ctrl-C: ask the plant to stop after its current step; it writes what it has."""
+        if self.plant is not None:
+            self.plant.signal(signal.SIGINT)
+            try:
+                self.plant.process.wait(timeout=STOP_GRACE_S[0])
+            except subprocess.TimeoutExpired:
+                pass
+        stop_all(self.children)
+        summary_path = self.run_dir / "summary.json"
+        if self.plant is not None and not summary_path.exists():
+            self._write_summary_for_dead_plant("interrupted before the plant wrote its summary")
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+        return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
+
+
+def run_scenario(
+    ref: str | Path,
+    overrides: list[str] | None = None,
+    out: Path | None = None,
+    listen: str | None = None,
+    bare: bool = False,
+    show_progress: bool = True,
+    figures: bool = True,
+) -> RunResult:
+    """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input."""
+    scenario = load_scenario(ref, overrides)
+    run_dir = prepare_run_dir(scenario, out)
+    result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress).run()
+    if figures and not bare and (run_dir / "results.h5").exists():
+        from scenarios.figures import make_figures
+
+        try:
+            make_figures(run_dir)
+        except Exception as error:  # a figure must never hide the run's own outcome
+            result.message += f"\n(figures not drawn: {error})"
+    return result

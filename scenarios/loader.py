@@ -1,0 +1,151 @@
+"""Load, override (--set) and validate scenario files; write the resolved scenario.
+
+Every failure raises ``ScenarioError`` whose message names the file, the key, what was
+expected and what was found; the command line prints it and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+from pydantic import ValidationError
+
+from scenarios.schema import Scenario
+
+
+class ScenarioError(Exception):
+    """A scenario (file, preset name or --set override) that cannot be used."""
+
+
+def preset_names() -> list[str]:
+    """Names of the scenarios shipped inside the package."""
+    return sorted(p.name[:-5] for p in resources.files("scenarios.presets").iterdir() if p.name.endswith(".toml"))
+
+
+def resolve_path(ref: str | Path) -> Path:
+    """A scenario reference is a path to a TOML file or the name of a shipped preset."""
+    path = Path(ref)
+    if path.is_file():
+        return path
+    name = str(ref).removesuffix(".toml")
+    if name in preset_names():
+        return Path(str(resources.files("scenarios.presets") / f"{name}.toml"))
+    if path.exists():
+        raise ScenarioError(f"{path}: not a file")
+    raise ScenarioError(f"{ref}: no such scenario file, and not a shipped preset ({', '.join(preset_names())})")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """KEY=VALUE with a dotted TOML path; VALUE is read as a TOML value, or else as a string."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text!r}: expected KEY=VALUE, e.g. sim.duration_s=30")
+    key, _, raw = text.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ScenarioError(f"--set {text!r}: expected a dotted key such as sim.duration_s, found {key!r}")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return parts, value
+
+
+def apply_override(data: dict, parts: list[str], value: Any, origin: str) -> None:
+    """Set data[parts] = value; numeric parts index arrays of tables (0-based, e.g. follower.0.mass_kg)."""
+    node: Any = data
+    for depth, part in enumerate(parts[:-1]):
+        where = ".".join(parts[: depth + 1])
+        if isinstance(node, list):
+            node = _list_item(node, part, where, origin)
+        elif isinstance(node, dict):
+            if part not in node or not isinstance(node[part], (dict, list)):
+                node[part] = {}
+            node = node[part]
+        else:
+            raise ScenarioError(f"{origin}: {where} is a value, not a table")
+    last = parts[-1]
+    if isinstance(node, list):
+        index = _index(node, last, ".".join(parts), origin)
+        node[index] = value
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise ScenarioError(f"{origin}: {'.'.join(parts[:-1])} is a value, not a table")
+
+
+def _index(items: list, part: str, where: str, origin: str) -> int:
+    if not part.isdigit() or int(part) >= len(items):
+        raise ScenarioError(f"{origin}: {where}: expected an index 0..{len(items) - 1}, found {part!r}")
+    return int(part)
+
+
+def _list_item(items: list, part: str, where: str, origin: str) -> Any:
+    return items[_index(items, part, where, origin)]
+
+
+def format_validation_error(origin: str, error: ValidationError) -> str:
+    lines = []
+    for e in error.errors(include_url=False):
+        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            lines.append(f"{origin}: {loc}: unknown key (found {e['input']!r})")
+            continue
+        if e["type"] == "missing":
+            lines.append(f"{origin}: {loc}: required key is missing")
+            continue
+        msg = msg.removeprefix("Value error, ")
+        found = e.get("input")
+        found_text = "" if isinstance(found, dict) else f" (found {found!r})"
+        lines.append(f"{origin}: {loc}: {msg}{found_text}")
+    return "\n".join(lines)
+
+
+def validate(data: dict, origin: str) -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as error:
+        raise ScenarioError(format_validation_error(origin, error)) from None
+
+
+def read_toml(path: Path) -> dict:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise ScenarioError(f"{path}: cannot read ({error.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not UTF-8 text") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(f"{path}: TOML syntax error: {error}") from None
+
+
+def load_scenario(ref: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Read a scenario file or preset, apply --set overrides, validate."""
+    path = resolve_path(ref)
+    data = read_toml(path)
+    origin = str(path)
+    for text in overrides or []:
+        parts, value = parse_override(text)
+        apply_override(data, parts, value, f"--set {text}")
+        origin = f"{path} (with --set)"
+    return validate(data, origin)
+
+
+def load_scenario_text(text: str, origin: str) -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(f"{origin}: TOML syntax error: {error}") from None
+    return validate(data, origin)
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """The fully resolved scenario as TOML (defaults filled in; absent optional keys omitted)."""
+    return tomli_w.dumps(scenario.model_dump(mode="json", exclude_none=True))

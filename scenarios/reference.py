@@ -1,0 +1,53 @@
+"""The whole formation in one process: the same numeric core, no bus.
+
+Used by the tests as the oracle that the distributed swarm must reproduce exactly (without
+network emulation), and handy for quick studies of gains.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant.dynamics import saturate_thrust
+from scenarios.model import build_controller, build_desired, build_dynamics, initial_state
+from scenarios.schema import Scenario
+
+
+def simulate(scenario: Scenario, steps: int | None = None) -> dict[str, np.ndarray]:
+    """Run the scenario's lockstep loop in-process; returns the datasets of results.h5."""
+    steps = scenario.sim.steps if steps is None else steps
+    dt = scenario.sim.dt_s
+    ids = scenario.follower_ids
+    n = len(ids)
+    dynamics = build_dynamics(scenario)
+    desired = build_desired(scenario)
+    controllers = [build_controller(scenario, i) for i in ids]
+    neighbour_index = [[scenario.index_of(j) for j, _ in scenario.neighbours(i)] for i in ids]
+    closed_loop = scenario.controller.law != "none"
+    q, v = initial_state(scenario)
+    out = {name: np.zeros((steps, n, 3)) for name in ("q", "v", "q_des", "v_des", "u", "s")}
+    out["t"] = np.zeros(steps)
+    out["weights_norm"] = np.zeros((steps, n))
+    out["nn_active"] = np.zeros((steps, n), dtype=np.int8)
+    for k in range(steps):
+        t = k * dt
+        q_d, v_d, a_d = desired.evaluate(t)
+        sliding = np.zeros((n, 3))
+        for i, c in enumerate(controllers):
+            terms = c.begin_step(q[i], v[i], q_d[i], v_d[i], a_d[i])
+            sliding[i] = terms.sliding
+            out["nn_active"][k, i] = terms.nn_active
+        command = np.zeros((n, 3))
+        if closed_loop:
+            for i, c in enumerate(controllers):
+                command[i] = c.finish_step(sliding[neighbour_index[i]])
+        thrust = saturate_thrust(command, scenario.plant.thrust_limit_n, scenario.plant.thrust_limit_mode)
+        out["t"][k] = t
+        out["q"][k], out["v"][k], out["q_des"][k], out["v_des"][k] = q, v, q_d, v_d
+        out["u"][k], out["s"][k] = thrust, sliding
+        for i, c in enumerate(controllers):
+            out["weights_norm"][k, i] = c.weights_norm
+            if closed_loop:
+                c.adapt(dt)
+        q, v = dynamics.step(t, dt, q, v, thrust)
+    return out

@@ -1,0 +1,201 @@
+"""The scenario schema: every key a scenario TOML may hold, its type, unit, range and default.
+
+Validation is strict: unknown keys, wrong types and out-of-range values are errors. The
+loader (``scenarios.loader``) turns pydantic's errors into messages that name the file, the
+key, what was expected and what was found.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import numpy as np
+from annotated_types import Len
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
+
+Vector3 = Annotated[list[float], Len(3, 3)]
+Vector6 = Annotated[list[float], Len(6, 6)]
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, validate_default=True)
+
+
+class Sim(Section):
+    duration_s: PositiveFloat = 60.0
+    dt_s: PositiveFloat = 0.01
+    seed: Annotated[int, Field(ge=0)] = 1
+    tolerance_m: PositiveFloat = 0.01  # |e_i1| bound for "converged" and settle time
+    step_timeout_s: PositiveFloat = 10.0  # longest wait for any message within a step
+    startup_timeout_s: PositiveFloat = 60.0  # longest wait for every process to be live before step 0
+
+    @model_validator(mode="after")
+    def _steps(self) -> "Sim":
+        steps = self.duration_s / self.dt_s
+        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+            raise ValueError(
+                f"duration_s ({self.duration_s}) must be a whole number of steps of dt_s ({self.dt_s}); "
+                f"found {steps:.6g} steps"
+            )
+        return self
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration_s / self.dt_s))
+
+
+class Orbit(Section):
+    radius_m: PositiveFloat = 6728e3
+    mu_m3_s2: PositiveFloat = EARTH_MU_M3_S2
+
+
+class Leader(Section):
+    mass_kg: PositiveFloat = 1.0
+    thrust_n: Annotated[list[FiniteFloat], Len(3, 3)] = [0.0, 0.0, 0.0]  # u_l of (1), held constant
+
+
+class Plant(Section):
+    thrust_limit_n: PositiveFloat = 2.0  # u_max of the example
+    thrust_limit_mode: Literal["per_axis", "norm"] = "per_axis"
+    record_flush_steps: Annotated[int, Field(ge=1, le=100_000)] = 50  # results.h5 is flushed every this many steps
+
+
+class Disturbance(Section):
+    kind: Literal["paper", "none"] = "paper"
+    amplitude_m_s2: NonNegativeFloat = 1e-6  # 0.001 mN on 1 kg
+
+
+class Chebyshev(Section):
+    order: Annotated[int, Field(ge=1, le=10)] = 2
+    # Input scales; when absent each follower uses the amplitudes of its own desired trajectory.
+    position_scale_m: PositiveFloat | None = None
+    velocity_scale_m_s: PositiveFloat | None = None
+    acceleration_scale_m_s2: PositiveFloat | None = None
+
+
+class Controller(Section):
+    law: Literal["nftsm-cnn", "nftsm-cnn-delay", "none"] = "nftsm-cnn"
+    a: PositiveFloat = 0.002
+    b: PositiveFloat = 0.2
+    g: PositiveFloat = 1.2
+    h: PositiveFloat = 1.0
+    p: PositiveFloat = 10.0
+    q: PositiveFloat = 9.0
+    nu: PositiveFloat | None = None  # exponent of K_2 sig^nu(s); the paper prints nu = p/q
+    k1: Annotated[list[PositiveFloat], Len(3, 3)] = [0.2, 0.2, 0.2]
+    k2: Annotated[list[PositiveFloat], Len(3, 3)] = [0.02, 0.02, 0.02]
+    kappa1: NonNegativeFloat = 10.0
+    kappa2: NonNegativeFloat = 2.0
+    iota: PositiveFloat = 0.008
+    k_u: PositiveFloat = 0.2785
+    sigma1: NonNegativeFloat = 100.0
+    sigma2: NonNegativeFloat = 0.001
+    switch_threshold: NonNegativeFloat | None = None  # F_iM of (15); the paper leaves it open, default kappa2
+    rho: NonNegativeFloat = 1.0  # rho_i of (43), used only by law "nftsm-cnn-delay"
+    chebyshev: Chebyshev = Chebyshev()
+
+    @model_validator(mode="after")
+    def _exponents(self) -> "Controller":
+        if not 1.0 < self.p / self.q < 2.0:
+            raise ValueError(f"p/q must lie in (1, 2) for (13); found p/q = {self.p}/{self.q} = {self.p / self.q:.4g}")
+        if not self.g / self.h > self.p / self.q:
+            raise ValueError(
+                f"g/h must exceed p/q for (13); found g/h = {self.g / self.h:.4g}, p/q = {self.p / self.q:.4g}"
+            )
+        if self.nu is None:
+            self.nu = self.p / self.q
+        if self.switch_threshold is None:
+            self.switch_threshold = self.kappa2
+        return self
+
+
+class Graph(Section):
+    # Symmetric weighted adjacency a_ij over the followers, in the order of [[follower]].
+    adjacency: list[list[NonNegativeFloat]]
+
+    @model_validator(mode="after")
+    def _shape(self) -> "Graph":
+        a = self.adjacency
+        n = len(a)
+        for i, row in enumerate(a):
+            if len(row) != n:
+                raise ValueError(f"adjacency must be square; row {i} has {len(row)} entries, expected {n}")
+        m = np.asarray(a, dtype=float) if n else np.zeros((0, 0))
+        if n and np.any(np.diag(m) != 0.0):
+            raise ValueError(f"adjacency diagonal must be zero (no self-loops); found {np.diag(m).tolist()}")
+        if n and not np.array_equal(m, m.T):
+            i, j = np.argwhere(m != m.T)[0]
+            raise ValueError(
+                f"adjacency must be symmetric (undirected graph); a[{i}][{j}] = {m[i, j]} but a[{j}][{i}] = {m[j, i]}"
+            )
+        return self
+
+
+class Desired(Section):
+    kind: Literal["pco", "along_track"] = "pco"
+    rho_m: NonNegativeFloat = 0.0  # pco radius
+    phase_deg: FiniteFloat = 0.0  # pco phase phi
+    offset_m: FiniteFloat = 0.0  # along_track station on x
+
+
+class Follower(Section):
+    id: Annotated[int, Field(ge=1, le=9999)]
+    mass_kg: PositiveFloat = 1.0
+    initial_state: Annotated[list[FiniteFloat], Len(6, 6)]  # [x, y, z, vx, vy, vz] in m and m/s
+    desired: Desired
+
+
+class Bus(Section):
+    lease_s: Annotated[float, Field(ge=0.05, le=60.0, allow_inf_nan=False)] = 0.5  # Zenoh liveliness lease
+
+
+class Scenario(Section):
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    sim: Sim = Sim()
+    orbit: Orbit = Orbit()
+    leader: Leader = Leader()
+    plant: Plant = Plant()
+    disturbance: Disturbance = Disturbance()
+    controller: Controller = Controller()
+    bus: Bus = Bus()
+    graph: Graph
+    follower: Annotated[list[Follower], Len(1, 1000)]
+
+    @model_validator(mode="after")
+    def _followers_match_graph(self) -> "Scenario":
+        ids = [f.id for f in self.follower]
+        dupes = sorted({i for i in ids if ids.count(i) > 1})
+        if dupes:
+            raise ValueError(f"follower ids must be unique; found repeated ids {dupes}")
+        n = len(self.graph.adjacency)
+        if n != len(self.follower):
+            raise ValueError(
+                f"graph.adjacency is {n}x{n} but there are {len(self.follower)} [[follower]] entries; "
+                f"expected a {len(self.follower)}x{len(self.follower)} matrix"
+            )
+        return self
+
+    # Convenience views used by the processes.
+    @property
+    def follower_ids(self) -> list[int]:
+        return [f.id for f in self.follower]
+
+    def index_of(self, follower_id: int) -> int:
+        return self.follower_ids.index(follower_id)
+
+    def neighbours(self, follower_id: int) -> list[tuple[int, float]]:
+        """(neighbour id, a_ij) for follower_id, in [[follower]] order."""
+        i = self.index_of(follower_id)
+        row = self.graph.adjacency[i]
+        return [(f.id, row[j]) for j, f in enumerate(self.follower) if row[j] > 0.0]
+
+    @property
+    def mean_motion_rad_s(self) -> float:
+        return math.sqrt(self.orbit.mu_m3_s2 / self.orbit.radius_m**3)

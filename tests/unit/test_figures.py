@@ -1,0 +1,110 @@
+"""Unit tests for scenarios.figures on small synthetic results.h5 files."""
+
+import hashlib
+
+import h5py
+import numpy as np
+import pytest
+
+from scenarios.figures import make_figures
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+EXPECTED_NAMES = [
+    "position_error.png",
+    "velocity_error.png",
+    "thrust.png",
+    "formation_3d.png",
+    "sliding.png",
+]
+FOLLOWER_IDS = np.array([1, 2, 3])
+THRUST_LIMIT_N = 0.5
+
+
+def write_results(run_dir, n_steps=200, optional=True, limit_mode="per_axis"):
+    """Synthetic run: followers on circles, errors decaying exponentially."""
+    n_followers = len(FOLLOWER_IDS)
+    time_s = np.arange(n_steps) * 10.0
+    phase = 2 * np.pi * time_s / 1000.0
+    offsets = 2 * np.pi * np.arange(n_followers) / n_followers
+    angle = phase[:, None] + offsets[None, :]
+    q_des = np.stack([100 * np.cos(angle), 50 * np.sin(angle), 30 * np.sin(angle)], axis=2)
+    v_des = np.gradient(q_des, time_s, axis=0) if n_steps > 1 else np.zeros_like(q_des)
+    time_constant_s = np.array([300.0, 400.0, 500.0])
+    decay = np.exp(-time_s[:, None] / time_constant_s[None, :])[:, :, None]
+    direction = np.array([[1.0, -0.5, 0.3], [-0.4, 1.0, 0.2], [0.3, 0.6, -1.0]])
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    q = q_des + 20.0 * decay * direction
+    v = v_des - 0.05 * decay * direction
+    u = -0.9 * THRUST_LIMIT_N * decay * direction  # |u| stays within the limit
+    s = (q - q_des) + 100.0 * (v - v_des)
+
+    with h5py.File(run_dir / "results.h5", "w") as h5:
+        for name, value in {"t": time_s, "q": q, "v": v, "q_des": q_des,
+                            "v_des": v_des, "u": u, "s": s}.items():
+            h5.create_dataset(name, data=value)
+        if optional:
+            weights_norm = 1.0 - decay[:, :, 0]
+            nn_active = (time_s[:, None] > 500 + 200 * np.arange(n_followers)).astype(np.int8)
+            h5.create_dataset("weights_norm", data=weights_norm)
+            h5.create_dataset("nn_active", data=nn_active)
+        h5.create_dataset("unrelated", data=np.arange(5))
+        h5.attrs["follower_ids"] = FOLLOWER_IDS
+        h5.attrs["thrust_limit_n"] = THRUST_LIMIT_N
+        h5.attrs["thrust_limit_mode"] = limit_mode
+        h5.attrs["tolerance_m"] = 0.1
+        h5.attrs["scenario"] = "synthetic"
+    return run_dir / "results.h5"
+
+
+def assert_valid_pngs(run_dir, paths, min_bytes=5_000):
+    assert [p.name for p in paths] == EXPECTED_NAMES
+    for path in paths:
+        assert path.parent == run_dir / "figures"
+        assert path.is_file()
+        content = path.read_bytes()
+        assert content[:8] == PNG_SIGNATURE
+        assert len(content) > min_bytes
+
+
+def digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("limit_mode", ["per_axis", "norm"])
+def test_full_run_writes_five_pngs(tmp_path, limit_mode):
+    results = write_results(tmp_path, limit_mode=limit_mode)
+    before = digest(results)
+    paths = make_figures(tmp_path)
+    assert_valid_pngs(tmp_path, paths)
+    assert digest(results) == before  # opened read-only
+
+
+def test_accepts_str_path_and_reruns(tmp_path):
+    write_results(tmp_path)
+    first = make_figures(str(tmp_path))
+    second = make_figures(str(tmp_path))
+    assert first == second
+    assert_valid_pngs(tmp_path, second)
+
+
+def test_empty_run_still_writes_placeholder_figures(tmp_path):
+    write_results(tmp_path, n_steps=0)
+    paths = make_figures(tmp_path)
+    assert_valid_pngs(tmp_path, paths)
+
+
+def test_single_step_run(tmp_path):
+    write_results(tmp_path, n_steps=1)
+    paths = make_figures(tmp_path)
+    assert_valid_pngs(tmp_path, paths)
+
+
+def test_without_optional_datasets(tmp_path):
+    write_results(tmp_path, optional=False)
+    paths = make_figures(tmp_path)
+    assert_valid_pngs(tmp_path, paths)
+
+
+def test_missing_results_file_raises(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        make_figures(tmp_path)
