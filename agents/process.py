@@ -24,7 +24,7 @@ from bus.messages import Control, MessageRejected, Sliding, State, Stop
 from bus.process import RunFailed, Terminated
 from bus.session import open_session
 from scenarios.loader import ScenarioError, load_scenario_text
-from scenarios.model import build_controller, build_desired
+from scenarios.model import build_controller
 from scenarios.schema import Scenario
 
 log = logging.getLogger(__name__)
@@ -126,8 +126,11 @@ class Agent:
         session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s)
         try:
             scenario = self._fetch_scenario(session)
+            controller = build_controller(scenario, self.id)
+            if not self.bare:
+                controller.warm_up()  # before the token: the plant starts step 0 when all are live
             self._declare(session, scenario)
-            self._loop(scenario)
+            self._loop(scenario, controller)
             return 0
         except (RunFailed, PlantGone) as failure:
             log.error("%s", failure)
@@ -184,15 +187,17 @@ class Agent:
         )
         self.token = session.liveliness().declare_token(keys.alive_agent(self.id))
 
-    def _loop(self, scenario: Scenario) -> None:
+    def _loop(self, scenario: Scenario, controller) -> None:
         dt = scenario.sim.dt_s
         timeout = scenario.sim.step_timeout_s
-        controller = build_controller(scenario, self.id)
-        desired = build_desired(scenario).subset(scenario.index_of(self.id))
-        closed_loop = scenario.controller.law != "none"
+        closed_loop = scenario.controller.law != "none" and not self.bare
         neighbour_ids = [j for j, _ in self.neighbours]
+        buffers = [self.neighbour_sliding[j] for j in neighbour_ids]
+        publishers = list(self.sliding_pub.values())
         zero = (0.0, 0.0, 0.0)
         sequence = 0
+        if not self.bare:
+            controller.prepare(0.0)
         while True:
             self._wait(
                 lambda: self.state is not None,
@@ -202,40 +207,30 @@ class Agent:
             if self.stopped is not None:
                 return
             state = self.state
-            k = state.step
-            if self.bare:
-                sliding = zero
-            else:
-                q_d, v_d, a_d = desired.evaluate(state.time_s)
-                terms = controller.begin_step(
-                    np.array(state.position_m), np.array(state.velocity_m_s), q_d[0], v_d[0], a_d[0]
-                )
-                sliding = tuple(terms.sliding.tolist())
-            for j, pub in self.sliding_pub.items():
-                pub.put(Sliding(self.id, k, state.time_s, sequence, sliding).encode(), timestamp=self.session.new_timestamp())
+            k, t = state.step, state.time_s
+            sliding = zero if self.bare else controller.sliding(t, state.position_m + state.velocity_m_s)
+            stamp = self.session.new_timestamp()
+            payload = Sliding(self.id, k, t, sequence, sliding).encode()
+            for pub in publishers:
+                pub.put(payload, timestamp=stamp)
             sequence += 1
-            self.messages_sent += len(self.sliding_pub)
+            self.messages_sent += len(publishers)
             self._wait(
-                lambda: all(k in self.neighbour_sliding[j] for j in neighbour_ids),
+                lambda: all(k in b for b in buffers),
                 timeout,
                 lambda: f"follower {self.id}: step {k}: no sliding variable from neighbour(s) "
-                f"{[j for j in neighbour_ids if k not in self.neighbour_sliding[j]]} within {timeout:g} s",
+                f"{[j for j, b in zip(neighbour_ids, buffers) if k not in b]} within {timeout:g} s",
             )
             if self.stopped is not None:
                 return
-            if self.bare:
-                thrust, weights_norm, nn_active = zero, 0.0, False
-            else:
-                neighbour_s = np.array([self.neighbour_sliding[j][k] for j in neighbour_ids]).reshape(-1, 3)
-                thrust = tuple(controller.finish_step(neighbour_s).tolist()) if closed_loop else zero
-                weights_norm, nn_active = controller.weights_norm, terms.nn_active
+            neighbour_s = tuple(b.pop(k) for b in buffers)
+            thrust = controller.finish(neighbour_s) if closed_loop else zero
             self.messages_sent += 1
             self.control_pub.put(
-                Control(self.id, k, thrust, sliding, weights_norm, nn_active, self.messages_sent, self.rejections.total).encode()
+                Control(self.id, k, thrust, sliding, controller.weights_norm, controller.nn_active,
+                        self.messages_sent, self.rejections.total).encode()
             )
-            for j in neighbour_ids:
-                self.neighbour_sliding[j].pop(k - 1, None)
-            if closed_loop and not self.bare:
-                controller.adapt(dt)
+            if not self.bare:
+                controller.advance(dt, (k + 1) * dt, adapt=closed_loop)
             self.state = None
             self.step = k + 1

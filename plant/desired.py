@@ -16,9 +16,37 @@ dynamics (1), so the network has a small residual F_i to learn even on the desir
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def evaluate_desired(time_s, n, kind_is_pco, rho_m, phase_rad, offset_m):
+    count = rho_m.shape[0]
+    q = np.zeros((count, 3))
+    v = np.zeros((count, 3))
+    a = np.zeros((count, 3))
+    for i in range(count):
+        if kind_is_pco[i]:
+            rho = rho_m[i]
+            theta = n * time_s + phase_rad[i]
+            c = math.cos(theta)
+            s = math.sin(theta)
+            q[i, 0] = -rho * c
+            q[i, 1] = 0.5 * rho * s
+            q[i, 2] = rho * s
+            v[i, 0] = rho * n * s
+            v[i, 1] = 0.5 * rho * n * c
+            v[i, 2] = rho * n * c
+            a[i, 0] = rho * n * n * c
+            a[i, 1] = -0.5 * rho * n * n * s
+            a[i, 2] = -rho * n * n * s
+        else:
+            q[i, 0] = offset_m[i]
+    return q, v, a
 
 
 @dataclass(frozen=True)
@@ -52,16 +80,7 @@ class DesiredTrajectory:
 
     def evaluate(self, time_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q_d, q_d', q_d'' at time_s, each (N, 3)."""
-        n = self.n_rad_s
-        theta = n * time_s + self.phase_rad
-        c = np.cos(theta)
-        s = np.sin(theta)
-        rho = np.where(self.kind_is_pco, self.rho_m, 0.0)
-        q = np.stack([-rho * c, 0.5 * rho * s, rho * s], axis=1)
-        v = np.stack([rho * n * s, 0.5 * rho * n * c, rho * n * c], axis=1)
-        a = np.stack([rho * n * n * c, -0.5 * rho * n * n * s, -rho * n * n * s], axis=1)
-        q[:, 0] += np.where(self.kind_is_pco, 0.0, self.offset_m)
-        return q, v, a
+        return evaluate_desired(time_s, self.n_rad_s, self.kind_is_pco, self.rho_m, self.phase_rad, self.offset_m)
 
     def amplitude(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Upper bounds of |q_d|, |q_d'|, |q_d''| per follower (N,), used to scale the network input."""

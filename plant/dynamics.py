@@ -2,15 +2,22 @@
 
 Frame (EQUATIONS.md): rotating with the leader at the mean motion n about +z, origin at the
 leader, y radial (the leader sits at R = [0, r, 0] from the Earth's centre), z orbit-normal.
-Everything here is plain numpy on arrays shaped (N, 3) and vectorised over followers; nothing
-imports the bus.
+States are arrays shaped (N, 3); every kernel treats all followers in one call. The kernels are
+compiled with numba (cached on disk), so one RK4 step of the whole formation costs about a
+microsecond and the plant's physics stays small next to its messaging. Nothing here imports
+the bus.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+
+PER_AXIS, BY_NORM = 0, 1
+THRUST_LIMIT_MODES = {"per_axis": PER_AXIS, "norm": BY_NORM}
 
 
 @dataclass(frozen=True)
@@ -22,63 +29,93 @@ class Orbit:
 
     @property
     def mean_motion_rad_s(self) -> float:
-        return float(np.sqrt(self.mu_m3_s2 / self.radius_m**3))
+        return math.sqrt(self.mu_m3_s2 / self.radius_m**3)
 
 
-def gravity_and_frame_acceleration(
-    position_m: np.ndarray, velocity_m_s: np.ndarray, orbit: Orbit
-) -> np.ndarray:
-    """Right-hand side of (1) without disturbance and thrust, for a circular leader orbit (n' = 0).
-
-    position_m, velocity_m_s: (N, 3). Returns the relative acceleration (N, 3) in m/s^2.
-    """
-    n = orbit.mean_motion_rad_s
-    r = orbit.radius_m
-    mu = orbit.mu_m3_s2
-    x = position_m[:, 0]
-    y = position_m[:, 1]
-    z = position_m[:, 2]
-    vx = velocity_m_s[:, 0]
-    vy = velocity_m_s[:, 1]
-    yr = y + r
-    d2 = x * x + yr * yr + z * z
-    mu_d3 = mu / (d2 * np.sqrt(d2))  # mu / |R + q|^3
+@njit(cache=True)
+def _acceleration(time_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, out):
+    """(1) for every follower: gravity and frame terms (n' = 0), thrust/m_f, the disturbance
+    w = A (sin nt, cos 2nt, sin 3nt), and minus the leader's thrust acceleration u_l/m_l."""
     n2 = n * n
-    acc = np.empty_like(position_m)
-    acc[:, 0] = 2.0 * n * vy + n2 * x - mu_d3 * x  # (1), x
-    acc[:, 1] = -2.0 * n * vx + n2 * y - mu_d3 * yr + mu / (r * r)  # (1), y
-    acc[:, 2] = -mu_d3 * z  # (1), z
-    return acc
+    mu_r2 = mu / (r * r)
+    wx = disturbance_m_s2 * math.sin(n * time_s)
+    wy = disturbance_m_s2 * math.cos(2.0 * n * time_s)
+    wz = disturbance_m_s2 * math.sin(3.0 * n * time_s)
+    for i in range(q.shape[0]):
+        x = q[i, 0]
+        yr = q[i, 1] + r
+        z = q[i, 2]
+        d2 = x * x + yr * yr + z * z
+        mu_d3 = mu / (d2 * math.sqrt(d2))  # mu / |R + q|^3
+        out[i, 0] = 2.0 * n * v[i, 1] + n2 * x - mu_d3 * x + wx + thrust_n[i, 0] * inv_mass[i] - leader_acc[0]
+        out[i, 1] = -2.0 * n * v[i, 0] + n2 * q[i, 1] - mu_d3 * yr + mu_r2 + wy + thrust_n[i, 1] * inv_mass[i] - leader_acc[1]
+        out[i, 2] = -mu_d3 * z + wz + thrust_n[i, 2] * inv_mass[i] - leader_acc[2]
 
 
-def paper_disturbance(time_s: float, n_followers: int, amplitude_m_s2: float, n_rad_s: float) -> np.ndarray:
-    """The example's disturbance w_i = A (sin nt, cos 2nt, sin 3nt), the same for every follower.
+@njit(cache=True)
+def _rk4(time_s, dt_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc):
+    """Classic fourth-order Runge-Kutta over one step, thrust held (zero-order hold)."""
+    half = 0.5 * dt_s
+    a1 = np.empty_like(q)
+    a2 = np.empty_like(q)
+    a3 = np.empty_like(q)
+    a4 = np.empty_like(q)
+    _acceleration(time_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a1)
+    q2 = q + half * v
+    v2 = v + half * a1
+    _acceleration(time_s + half, q2, v2, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a2)
+    q3 = q + half * v2
+    v3 = v + half * a2
+    _acceleration(time_s + half, q3, v3, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a3)
+    q4 = q + dt_s * v3
+    v4 = v + dt_s * a3
+    _acceleration(time_s + dt_s, q4, v4, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a4)
+    sixth = dt_s / 6.0
+    q_next = q + sixth * (v + 2.0 * v2 + 2.0 * v3 + v4)
+    v_next = v + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    return q_next, v_next
 
-    The paper prints 0.001 mN; with m_f = 1 kg that is A = 1e-6 m/s^2 (EQUATIONS.md, units).
-    """
-    w = amplitude_m_s2 * np.array(
-        [np.sin(n_rad_s * time_s), np.cos(2.0 * n_rad_s * time_s), np.sin(3.0 * n_rad_s * time_s)]
-    )
-    return np.broadcast_to(w, (n_followers, 3))
+
+@njit(cache=True)
+def _saturate(thrust_n, limit_n, mode):
+    out = np.empty_like(thrust_n)
+    for i in range(thrust_n.shape[0]):
+        if mode == PER_AXIS:
+            for k in range(3):
+                out[i, k] = min(limit_n, max(-limit_n, thrust_n[i, k]))
+        else:
+            norm = math.sqrt(thrust_n[i, 0] ** 2 + thrust_n[i, 1] ** 2 + thrust_n[i, 2] ** 2)
+            scale = limit_n / norm if norm > limit_n else 1.0
+            for k in range(3):
+                out[i, k] = thrust_n[i, k] * scale
+    return out
+
+
+@njit(cache=True)
+def _advance(time_s, dt_s, q, v, command_n, limit_n, mode, inv_mass, n, r, mu, disturbance_m_s2, leader_acc):
+    thrust = _saturate(command_n, limit_n, mode)
+    q_next, v_next = _rk4(time_s, dt_s, q, v, thrust, inv_mass, n, r, mu, disturbance_m_s2, leader_acc)
+    return q_next, v_next, thrust
 
 
 def saturate_thrust(thrust_n: np.ndarray, limit_n: float, mode: str) -> np.ndarray:
     """Apply |u| <= u_max: per axis (thruster-like clip, the default) or by the vector's norm."""
-    if mode == "per_axis":
-        return np.clip(thrust_n, -limit_n, limit_n)
-    if mode == "norm":
-        norm = np.linalg.norm(thrust_n, axis=1, keepdims=True)
-        scale = np.minimum(1.0, limit_n / np.maximum(norm, np.finfo(float).tiny))
-        return thrust_n * scale
-    raise ValueError(f"thrust limit mode must be 'per_axis' or 'norm', not {mode!r}")
+    if mode not in THRUST_LIMIT_MODES:
+        raise ValueError(f"thrust limit mode must be 'per_axis' or 'norm', not {mode!r}")
+    return _saturate(np.asarray(thrust_n, dtype=np.float64), float(limit_n), THRUST_LIMIT_MODES[mode])
+
+
+def gravity_and_frame_acceleration(q: np.ndarray, v: np.ndarray, orbit: Orbit) -> np.ndarray:
+    """Right-hand side of (1) without disturbance and thrust, for a circular leader orbit."""
+    out = np.empty_like(q, dtype=np.float64)
+    zeros = np.zeros_like(out)
+    _acceleration(0.0, q, v, zeros, np.ones(len(q)), orbit.mean_motion_rad_s, orbit.radius_m,
+                  orbit.mu_m3_s2, 0.0, np.zeros(3), out)
+    return out
 
 
 class RelativeDynamics:
-    """The plant's equations of motion (1) with disturbance and zero-order-hold thrust.
-
-    Integrates the stacked state (q, q') of all followers with classic fourth-order Runge-Kutta:
-    the thrust is held constant over a step, the disturbance is evaluated at each stage's time.
-    """
+    """The plant's equations of motion (1) with the disturbance and zero-order-hold thrust."""
 
     def __init__(
         self,
@@ -90,41 +127,31 @@ class RelativeDynamics:
     ) -> None:
         self.orbit = orbit
         self.n_rad_s = orbit.mean_motion_rad_s
-        self.inv_mass = 1.0 / np.asarray(mass_kg, dtype=float).reshape(-1, 1)
-        self.n_followers = self.inv_mass.shape[0]
+        self.inv_mass = 1.0 / np.asarray(mass_kg, dtype=np.float64).ravel()
+        self.n_followers = len(self.inv_mass)
         self.disturbance_amplitude_m_s2 = float(disturbance_amplitude_m_s2)
-        lt = np.zeros(3) if leader_thrust_n is None else np.asarray(leader_thrust_n, dtype=float)
-        self.leader_acceleration_m_s2 = lt / float(leader_mass_kg)  # - u_l / m_l in (1)
-
-    def disturbance(self, time_s: float) -> np.ndarray:
-        if self.disturbance_amplitude_m_s2 == 0.0:
-            return np.zeros((self.n_followers, 3))
-        return paper_disturbance(time_s, self.n_followers, self.disturbance_amplitude_m_s2, self.n_rad_s)
+        lt = np.zeros(3) if leader_thrust_n is None else np.asarray(leader_thrust_n, dtype=np.float64)
+        self.leader_acceleration_m_s2 = lt / float(leader_mass_kg)  # u_l / m_l in (1)
 
     def acceleration(self, time_s: float, q: np.ndarray, v: np.ndarray, thrust_n: np.ndarray) -> np.ndarray:
-        acc = gravity_and_frame_acceleration(q, v, self.orbit)
-        acc += thrust_n * self.inv_mass
-        acc -= self.leader_acceleration_m_s2
-        if self.disturbance_amplitude_m_s2 != 0.0:
-            acc += self.disturbance(time_s)
-        return acc
+        out = np.empty_like(q, dtype=np.float64)
+        _acceleration(time_s, q, v, thrust_n, self.inv_mass, self.n_rad_s, self.orbit.radius_m,
+                      self.orbit.mu_m3_s2, self.disturbance_amplitude_m_s2, self.leader_acceleration_m_s2, out)
+        return out
+
+    def advance(
+        self, time_s: float, dt_s: float, q: np.ndarray, v: np.ndarray, command_n: np.ndarray,
+        limit_n: float, mode: str,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The plant's step: apply the thrust limit to the commands, then one RK4 step.
+        Returns (q, v) at time_s + dt_s and the thrust that acted."""
+        return _advance(time_s, dt_s, q, v, command_n, float(limit_n), THRUST_LIMIT_MODES[mode], self.inv_mass,
+                        self.n_rad_s, self.orbit.radius_m, self.orbit.mu_m3_s2, self.disturbance_amplitude_m_s2,
+                        self.leader_acceleration_m_s2)
 
     def step(
         self, time_s: float, dt_s: float, q: np.ndarray, v: np.ndarray, thrust_n: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step of length dt_s from (q, v) at time_s with thrust held constant."""
-        half = 0.5 * dt_s
-        a1 = self.acceleration(time_s, q, v, thrust_n)
-        q2 = q + half * v
-        v2 = v + half * a1
-        a2 = self.acceleration(time_s + half, q2, v2, thrust_n)
-        q3 = q + half * v2
-        v3 = v + half * a2
-        a3 = self.acceleration(time_s + half, q3, v3, thrust_n)
-        q4 = q + dt_s * v3
-        v4 = v + dt_s * a3
-        a4 = self.acceleration(time_s + dt_s, q4, v4, thrust_n)
-        sixth = dt_s / 6.0
-        q_next = q + sixth * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v_next = v + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        return q_next, v_next
+        """One RK4 step of length dt_s from (q, v) at time_s with the thrust held constant."""
+        return _rk4(time_s, dt_s, q, v, thrust_n, self.inv_mass, self.n_rad_s, self.orbit.radius_m,
+                    self.orbit.mu_m3_s2, self.disturbance_amplitude_m_s2, self.leader_acceleration_m_s2)

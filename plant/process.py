@@ -2,9 +2,9 @@
 
 Step k (t_k = k dt) as the plant sees it:
 1. publish every follower's state (k, t_k, q_i, v_i);
-2. meanwhile record step k-1 and evaluate the desired motion at t_k;
-3. wait, bounded by sim.step_timeout_s, for every follower's control of step k;
-4. apply the thrust limit, integrate (1) to t_{k+1} with the thrust held.
+2. wait, bounded by sim.step_timeout_s, for every follower's control of step k;
+3. apply the thrust limit, record step k, integrate (1) to t_{k+1} with the thrust held
+   (one compiled call, plant.stepper).
 Before step 0 it waits until every agent is live and subscribed; a follower whose liveliness
 token vanishes, or a control that does not come in time, ends the run with an error that names
 the follower and the step.
@@ -24,8 +24,8 @@ from bus.keys import Keys, last_int
 from bus.messages import Control, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
 from bus.session import open_session
-from plant.dynamics import saturate_thrust
 from plant.recorder import Recorder
+from plant.stepper import PlantStepper
 from plant.results import summarize, write_json_atomic
 from scenarios.model import build_desired, build_dynamics, initial_state
 from scenarios.schema import Scenario
@@ -163,6 +163,11 @@ class Plant:
         self.token = session.liveliness().declare_token(keys.alive_plant)
 
     def _wait_for_agents(self) -> None:
+        sc = self.scenario
+        self.stepper = PlantStepper(build_dynamics(sc), build_desired(sc), sc.plant.thrust_limit_n,
+                                    sc.plant.thrust_limit_mode)
+        if not self.bare:
+            self.stepper.warm_up(len(self.ids))
         wanted = {f"state:{fid}" for fid in self.ids}
         timeout = self.scenario.sim.startup_timeout_s
         self._wait(
@@ -178,13 +183,12 @@ class Plant:
         dt = sc.sim.dt_s
         steps = sc.sim.steps
         timeout = sc.sim.step_timeout_s
-        dynamics = build_dynamics(sc)
-        desired = build_desired(sc)
-        limit, mode = sc.plant.thrust_limit_n, sc.plant.thrust_limit_mode
+        stepper = self.stepper
         q, v = initial_state(sc)
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
-        row = None
+        ids = self.ids
+        state_pubs = [self.state_pub[fid] for fid in ids]
         wall_start = time.perf_counter()
         next_progress = wall_start
         for k in range(steps):
@@ -192,34 +196,27 @@ class Plant:
             self.step = k
             self.received[:] = False
             self.n_received = 0
-            for i, fid in enumerate(self.ids):
-                self.state_pub[fid].put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist())).encode())
-            if row is not None:
-                self.recorder.append(**row)  # step k-1, while the agents work on step k
+            for i, pub in enumerate(state_pubs):
+                pub.put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist())).encode())
+            if self.recorder is not None:
+                self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
             now = time.perf_counter()
             if now >= next_progress:
                 self.progress_pub.put(Progress(k, steps, t).encode())
                 next_progress = now + PROGRESS_INTERVAL_S
-            if not self.bare:
-                q_d, v_d, _ = desired.evaluate(t)
             self._wait(
-                lambda: self.n_received == len(self.ids),
+                lambda: self.n_received == len(ids),
                 timeout,
                 lambda: f"step {k}: no control from follower(s) "
-                f"{[fid for i, fid in enumerate(self.ids) if not self.received[i]]} within {timeout:g} s "
+                f"{[fid for i, fid in enumerate(ids) if not self.received[i]]} within {timeout:g} s "
                 f"(sim.step_timeout_s)",
             )
             if not self.bare:
-                thrust = saturate_thrust(self.command, limit, mode)
-                row = dict(
-                    t=t, q=q, v=v, q_des=q_d, v_des=v_d, u=thrust, u_cmd=self.command.copy(),
-                    s=self.sliding.copy(), weights_norm=self.weights_norm.copy(), nn_active=self.nn_active.copy(),
-                )
-                q, v = dynamics.step(t, dt, q, v, thrust)
+                q, v = stepper.step(k, t, dt, q, v, self.command, self.sliding, self.weights_norm, self.nn_active,
+                                    self.recorder.next_record())
+                self.recorder.commit()
             self.steps_done = k + 1
             self.stepping_time_s = time.perf_counter() - wall_start
-        if row is not None:
-            self.recorder.append(**row)
         self.progress_pub.put(Progress(steps, steps, steps * dt).encode())
 
     def _attrs(self) -> dict:

@@ -1,24 +1,24 @@
 """results.h5: one row per step, written as the run goes, and nothing lost on a kill.
 
-Rows are written to HDF5 in blocks of ``flush_steps`` and the file is flushed after each block,
-so a file cut at any moment still opens and holds every block written before. The rows of the
-block in progress also go, one write per step, to a journal beside it (``results.h5.journal``,
-fixed-size float64 records that start with the step index). A run that stops normally (also on
-Ctrl-C, SIGTERM or a failure) writes its partial block and removes the journal; after a kill,
-``recover`` appends the journal's complete records to the file, so results.h5 then holds every
-step the plant completed.
+Rows go first into a journal beside the file (``results.h5.journal``), a memory-mapped array of
+``flush_steps`` float64 records that each start with their step index. Writing a row is a few
+stores into the mapping: no system call, and the kernel keeps the data when the process is
+killed. Every ``flush_steps`` steps the block is appended to the HDF5 datasets and the file is
+flushed, so a file cut at any moment still opens and holds every block written before. A run
+that stops normally (also on Ctrl-C, SIGTERM or a failure) writes its partial block and
+removes the journal; after a kill, ``recover`` appends the journal's complete records, so
+results.h5 then holds every step the plant completed.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import os
-
 import h5py
 import numpy as np
+from numba import njit
 
-# name: (shape of one row after the step axis, per follower?, dtype, unit)
+# name: (shape of one row per follower, or () for the time, dtype, unit). Order = record layout.
 DATASETS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "t": ((), "f8", "s"),
     "q": ((3,), "f8", "m"),
@@ -32,105 +32,149 @@ DATASETS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "nn_active": ((), "i1", "1"),
 }
 PER_FOLLOWER = {name for name in DATASETS if name != "t"}
+EMPTY = -1.0  # step index of a journal record not (completely) written
 
 
-class Recorder:
-    def __init__(self, path: Path, n_followers: int, attrs: dict, flush_steps: int = 50) -> None:
-        self.path = Path(path)
-        self.n_followers = n_followers
-        self.flush_steps = int(flush_steps)
-        self.file = h5py.File(self.path, "w", track_order=True)
-        for key, value in attrs.items():
-            self.file.attrs[key] = value
-        self.buffers: dict[str, np.ndarray] = {}
-        self.datasets: dict[str, h5py.Dataset] = {}
-        for name, (row_shape, dtype, unit) in DATASETS.items():
-            shape = ((n_followers,) if name in PER_FOLLOWER else ()) + row_shape
-            self.buffers[name] = np.zeros((self.flush_steps, *shape), dtype=dtype)
-            ds = self.file.create_dataset(
-                name,
-                shape=(0, *shape),
-                maxshape=(None, *shape),
-                chunks=(self.flush_steps, *shape),
-                dtype=dtype,
-                track_times=False,
-            )
-            ds.attrs["units"] = unit
-            self.datasets[name] = ds
-        self.file.attrs["steps_written"] = 0
-        self.file.flush()
-        self.pending = 0
-        self.steps_written = 0
-        self.journal_path = journal_path(self.path)
-        self.journal = os.open(self.journal_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+def row_shape(name: str, n_followers: int) -> tuple[int, ...]:
+    return ((n_followers,) if name in PER_FOLLOWER else ()) + DATASETS[name][0]
 
-    def append(self, **row: np.ndarray | float) -> None:
-        """One step's values, one keyword per dataset."""
-        i = self.pending
-        for name, buffer in self.buffers.items():
-            buffer[i] = row[name]
-        record = [np.array([self.steps_written + i], dtype="f8")]
-        record += [buffer[i].ravel().astype("f8", copy=False) for buffer in self.buffers.values()]
-        os.write(self.journal, np.concatenate(record).tobytes())
-        self.pending += 1
-        if self.pending == self.flush_steps:
-            self.flush()
 
-    def flush(self) -> None:
-        if self.pending == 0:
-            return
-        start = self.steps_written
-        stop = start + self.pending
-        for name, buffer in self.buffers.items():
-            ds = self.datasets[name]
-            ds.resize(stop, axis=0)
-            ds[start:stop] = buffer[: self.pending]
-        self.steps_written = stop
-        self.pending = 0
-        self.file.attrs["steps_written"] = stop
-        self.file.flush()
-        os.ftruncate(self.journal, 0)
-        os.lseek(self.journal, 0, os.SEEK_SET)
+def record_width(n_followers: int) -> int:
+    return 1 + sum(int(np.prod(row_shape(name, n_followers))) for name in DATASETS)
 
-    def close(self) -> None:
-        if self.file.id.valid:
-            self.flush()
-            self.file.close()
-            os.close(self.journal)
-            os.unlink(self.journal_path)
+
+@njit(cache=True)
+def _put(record, column, values):
+    flat = values.ravel()
+    for j in range(flat.shape[0]):
+        record[column + j] = flat[j]
+    return column + flat.shape[0]
+
+
+@njit(cache=True)
+def _write_record(record, step, t, q, v, q_des, v_des, u, u_cmd, s, weights_norm, nn_active):
+    record[1] = t
+    c = _put(record, 2, q)
+    c = _put(record, c, v)
+    c = _put(record, c, q_des)
+    c = _put(record, c, v_des)
+    c = _put(record, c, u)
+    c = _put(record, c, u_cmd)
+    c = _put(record, c, s)
+    c = _put(record, c, weights_norm)
+    for j in range(nn_active.shape[0]):
+        record[c + j] = nn_active[j]
+    record[0] = step  # last: a record cut by a kill keeps EMPTY and is ignored
 
 
 def journal_path(results_path: Path) -> Path:
     return Path(f"{results_path}.journal")
 
 
+def _append_block(f: h5py.File, records: np.ndarray, n_followers: int) -> None:
+    """Append journal records (rows, in step order) to the file's datasets."""
+    start = f["t"].shape[0]
+    stop = start + len(records)
+    column = 1
+    for name in DATASETS:
+        shape = row_shape(name, n_followers)
+        width = int(np.prod(shape))
+        ds = f[name]
+        ds.resize(stop, axis=0)
+        ds[start:stop] = records[:, column : column + width].reshape(len(records), *shape).astype(ds.dtype)
+        column += width
+    f.attrs["steps_written"] = stop
+
+
+class Recorder:
+    def __init__(self, path: Path, n_followers: int, attrs: dict, flush_steps: int = 250) -> None:
+        self.path = Path(path)
+        self.n_followers = n_followers
+        self.flush_steps = int(flush_steps)
+        self.file = h5py.File(self.path, "w", track_order=True)
+        for key, value in attrs.items():
+            self.file.attrs[key] = value
+        for name, (_, dtype, unit) in DATASETS.items():
+            shape = row_shape(name, n_followers)
+            ds = self.file.create_dataset(
+                name, shape=(0, *shape), maxshape=(None, *shape), chunks=(min(self.flush_steps, 1024), *shape),
+                dtype=dtype, track_times=False,
+            )
+            ds.attrs["units"] = unit
+        self.file.attrs["steps_written"] = 0
+        self.file.flush()
+        self.journal_path = journal_path(self.path)
+        self.journal = np.memmap(
+            self.journal_path, dtype="f8", mode="w+", shape=(self.flush_steps, record_width(n_followers))
+        )
+        self.journal[:, 0] = EMPTY
+        self.rows = self.journal.view(np.ndarray)  # the same memory, without memmap's per-index overhead
+        self.pending = 0
+        self.steps_written = 0
+
+    @property
+    def next_step(self) -> int:
+        return self.steps_written + self.pending
+
+    def next_record(self) -> np.ndarray:
+        """The journal record for the next step, for a kernel to fill (see plant.stepper); then commit()."""
+        return self.rows[self.pending]
+
+    def commit(self) -> None:
+        """The next record is complete. When the journal is full the block goes to HDF5 here,
+        unless the caller took care of it sooner with ``flush_if_due`` (off its critical path)."""
+        self.pending += 1
+        if self.pending == self.flush_steps:
+            self.flush()
+
+    def flush_if_due(self, margin: int = 1) -> None:
+        """Write the block now if the journal would be full within ``margin`` more records."""
+        if self.pending + margin >= self.flush_steps:
+            self.flush()
+
+    def append(self, t, q, v, q_des, v_des, u, u_cmd, s, weights_norm, nn_active) -> None:
+        """One step's row from Python; arrays per follower are (N, 3) or (N,)."""
+        _write_record(self.next_record(), float(self.next_step), t, q, v, q_des, v_des, u, u_cmd, s,
+                      weights_norm, nn_active)
+        self.commit()
+
+    def flush(self) -> None:
+        if self.pending == 0:
+            return
+        _append_block(self.file, np.asarray(self.journal[: self.pending]), self.n_followers)
+        self.file.flush()
+        self.steps_written += self.pending
+        self.pending = 0
+        self.rows[:, 0] = EMPTY
+
+    def close(self) -> None:
+        if self.file.id.valid:
+            self.flush()
+            self.file.close()
+            del self.rows, self.journal
+            self.journal_path.unlink(missing_ok=True)
+
+
 def recover(results_path: Path) -> int:
-    """Append the journal's complete rows to a results.h5 left by a killed plant.
+    """Append the journal's complete records to a results.h5 left by a killed plant.
 
     Returns the number of rows recovered (0 when there is no journal). Records of steps the file
-    already holds (a kill between a block's flush and the journal's truncation) are skipped.
+    already holds (a kill between a block's flush and the journal's reset) are skipped.
     """
     path = journal_path(results_path)
     if not path.exists():
         return 0
-    raw = path.read_bytes()
     with h5py.File(results_path, "a") as f:
-        shapes = [f[name].shape[1:] for name in DATASETS]
-        widths = [int(np.prod(shape)) for shape in shapes]
-        record_floats = 1 + sum(widths)
-        records = np.frombuffer(raw[: len(raw) - len(raw) % (8 * record_floats)], dtype="f8")
-        records = records.reshape(-1, record_floats)
-        have = int(f.attrs.get("steps_written", f["t"].shape[0]))
+        n_followers = f["q"].shape[1]
+        width = record_width(n_followers)
+        raw = np.fromfile(path, dtype="f8")
+        records = raw[: len(raw) - len(raw) % width].reshape(-1, width)
+        have = f["t"].shape[0]
         records = records[records[:, 0] >= have]
+        records = records[np.argsort(records[:, 0], kind="stable")]
         in_order = records[:, 0] == np.arange(have, have + len(records))
         records = records[: len(records) if in_order.all() else int(np.argmin(in_order))]
         if len(records):
-            column = 1
-            for name, shape, width in zip(DATASETS, shapes, widths):
-                ds = f[name]
-                ds.resize(have + len(records), axis=0)
-                ds[have:] = records[:, column : column + width].reshape(-1, *shape).astype(ds.dtype)
-                column += width
-            f.attrs["steps_written"] = have + len(records)
+            _append_block(f, records, n_followers)
     path.unlink()
     return len(records)

@@ -61,10 +61,12 @@ def build_basis(scenario: Scenario, follower_id: int) -> ChebyshevBasis:
 
 def build_controller(scenario: Scenario, follower_id: int) -> NftsmCnnController:
     neighbours = scenario.neighbours(follower_id)
+    index = scenario.index_of(follower_id)
     return NftsmCnnController(
         law_gains(scenario),
-        mass_kg=scenario.follower[scenario.index_of(follower_id)].mass_kg,
+        mass_kg=scenario.follower[index].mass_kg,
         basis=build_basis(scenario, follower_id),
+        desired=build_desired(scenario).subset(index),
         neighbour_weights=np.array([w for _, w in neighbours]),
         delay_aware=scenario.controller.law == "nftsm-cnn-delay",
     )

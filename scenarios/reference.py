@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant.dynamics import saturate_thrust
 from scenarios.model import build_controller, build_desired, build_dynamics, initial_state
 from scenarios.schema import Scenario
 
@@ -24,30 +23,32 @@ def simulate(scenario: Scenario, steps: int | None = None) -> dict[str, np.ndarr
     controllers = [build_controller(scenario, i) for i in ids]
     neighbour_index = [[scenario.index_of(j) for j, _ in scenario.neighbours(i)] for i in ids]
     closed_loop = scenario.controller.law != "none"
+    sc_plant = scenario.plant
     q, v = initial_state(scenario)
-    out = {name: np.zeros((steps, n, 3)) for name in ("q", "v", "q_des", "v_des", "u", "s")}
+    out = {name: np.zeros((steps, n, 3)) for name in ("q", "v", "q_des", "v_des", "u", "u_cmd", "s")}
     out["t"] = np.zeros(steps)
     out["weights_norm"] = np.zeros((steps, n))
     out["nn_active"] = np.zeros((steps, n), dtype=np.int8)
     for k in range(steps):
         t = k * dt
-        q_d, v_d, a_d = desired.evaluate(t)
+        q_d, v_d, _ = desired.evaluate(t)
+        state = np.concatenate((q, v), axis=1)
         sliding = np.zeros((n, 3))
         for i, c in enumerate(controllers):
-            terms = c.begin_step(q[i], v[i], q_d[i], v_d[i], a_d[i])
-            sliding[i] = terms.sliding
-            out["nn_active"][k, i] = terms.nn_active
+            c.prepare(t)
+            sliding[i] = c.sliding(t, tuple(state[i].tolist()))
+            out["nn_active"][k, i] = c.nn_active
+            out["weights_norm"][k, i] = c.weights_norm
         command = np.zeros((n, 3))
         if closed_loop:
             for i, c in enumerate(controllers):
-                command[i] = c.finish_step(sliding[neighbour_index[i]])
-        thrust = saturate_thrust(command, scenario.plant.thrust_limit_n, scenario.plant.thrust_limit_mode)
+                command[i] = c.finish(sliding[neighbour_index[i]])
+        q_next, v_next, thrust = dynamics.advance(t, dt, q, v, command, sc_plant.thrust_limit_n, sc_plant.thrust_limit_mode)
         out["t"][k] = t
         out["q"][k], out["v"][k], out["q_des"][k], out["v_des"][k] = q, v, q_d, v_d
-        out["u"][k], out["s"][k] = thrust, sliding
-        for i, c in enumerate(controllers):
-            out["weights_norm"][k, i] = c.weights_norm
-            if closed_loop:
-                c.adapt(dt)
-        q, v = dynamics.step(t, dt, q, v, thrust)
+        out["u"][k], out["u_cmd"][k], out["s"][k] = thrust, command, sliding
+        if closed_loop:
+            for c in controllers:
+                c.advance(dt, t + dt)
+        q, v = q_next, v_next
     return out

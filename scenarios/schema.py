@@ -63,7 +63,7 @@ class Leader(Section):
 class Plant(Section):
     thrust_limit_n: PositiveFloat = 2.0  # u_max of the example
     thrust_limit_mode: Literal["per_axis", "norm"] = "per_axis"
-    record_flush_steps: Annotated[int, Field(ge=1, le=100_000)] = 50  # results.h5 is flushed every this many steps
+    record_flush_steps: Annotated[int, Field(ge=1, le=100_000)] = 250  # results.h5 gets a block (and a flush) every this many steps; the journal holds the rest
 
 
 class Disturbance(Section):

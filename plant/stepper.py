@@ -1,0 +1,59 @@
+"""One compiled step of the plant: thrust limit, record the step, integrate (1) to the next.
+
+The plant process calls this once per step with the controls of all followers. Doing the
+thrust limit, the desired motion for the record, the journal record and the RK4 step in one
+call into compiled code keeps the plant's own work far below the cost of its messages.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from plant.desired import DesiredTrajectory, evaluate_desired
+from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, _rk4, _saturate
+from plant.recorder import _write_record
+
+
+# Layout of the parameter vector of the compiled step.
+LIMIT, MODE, MEAN_MOTION, RADIUS, MU, DISTURBANCE, LEADER_ACC = 0, 1, 2, 3, 4, 5, 6
+PARAMETER_SIZE = 9
+
+
+@njit(cache=True)
+def _plant_step(step, t, dt, q, v, command, sliding, weights_norm, nn_active, record, p, inv_mass, desired):
+    """desired: rows kind_is_pco, rho_m, phase_rad, offset_m of the followers' desired motions."""
+    n, r, mu, w = p[MEAN_MOTION], p[RADIUS], p[MU], p[DISTURBANCE]
+    thrust = _saturate(command, p[LIMIT], int(p[MODE]))  # |u_i| <= u_max
+    q_d, v_d, _ = evaluate_desired(t, n, desired[0], desired[1], desired[2], desired[3])
+    _write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, weights_norm, nn_active)
+    return _rk4(t, dt, q, v, thrust, inv_mass, n, r, mu, w, p[LEADER_ACC : LEADER_ACC + 3])  # (1), ZOH thrust
+
+
+class PlantStepper:
+    def __init__(self, dynamics: RelativeDynamics, desired: DesiredTrajectory, limit_n: float, mode: str) -> None:
+        self.dynamics = dynamics
+        self.inv_mass = dynamics.inv_mass
+        p = np.zeros(PARAMETER_SIZE)
+        p[[LIMIT, MODE, MEAN_MOTION, RADIUS, MU, DISTURBANCE]] = [
+            limit_n, THRUST_LIMIT_MODES[mode], dynamics.n_rad_s, dynamics.orbit.radius_m, dynamics.orbit.mu_m3_s2,
+            dynamics.disturbance_amplitude_m_s2]
+        p[LEADER_ACC : LEADER_ACC + 3] = dynamics.leader_acceleration_m_s2
+        self.parameters = p
+        self.desired = np.stack([desired.kind_is_pco.astype(np.float64), desired.rho_m, desired.phase_rad,
+                                 desired.offset_m])
+
+    def warm_up(self, n_followers: int) -> None:
+        """Compile (or load from numba's cache) the step before the run starts."""
+        from plant.recorder import record_width
+
+        zeros = np.zeros((n_followers, 3))
+        self.step(0, 0.0, 1e-3, zeros, zeros, zeros, zeros, np.zeros(n_followers), np.zeros(n_followers, dtype=np.int8),
+                  np.zeros(record_width(n_followers)))
+
+    def step(self, k: int, t: float, dt: float, q: np.ndarray, v: np.ndarray, command: np.ndarray,
+             sliding: np.ndarray, weights_norm: np.ndarray, nn_active: np.ndarray, record: np.ndarray):
+        """Write step k's record (state, desired state, thrust, agents' values) into ``record``
+        and return the state at step k + 1."""
+        return _plant_step(float(k), t, dt, q, v, command, sliding, weights_norm, nn_active, record, self.parameters,
+                           self.inv_mass, self.desired)
