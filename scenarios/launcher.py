@@ -206,7 +206,14 @@ class Launcher:
                     "--lease-s", str(sc.bus.lease_s), "--startup-timeout-s", str(sc.sim.startup_timeout_s)]
             args += ["--bare"] if self.bare else []
             self.children.append(start_child(f"agent-{fid}", args, logs / f"agent-{fid}.log"))
+        self._write_process_table(connect)
         return connect
+
+    def _write_process_table(self, endpoint: str) -> None:
+        """processes.json: who runs where, for users (and tests) who want to signal one of them."""
+        table = {"launcher": os.getpid(), "run_id": self.run_id, "endpoint": endpoint,
+                 "processes": {c.role: c.process.pid for c in self.children}}
+        write_json_atomic(self.run_dir / "processes.json", table)
 
     def _run(self) -> RunResult:
         connect = self._start()

@@ -1,0 +1,101 @@
+"""Running real sff processes from tests, and making sure none outlives its test."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+
+SFF = [sys.executable, "-m", "scenarios.cli"]
+
+
+def sff(*args: str, timeout: float = 240.0, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run an sff command to completion; the launcher cleans up its own children."""
+    return subprocess.run([*SFF, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd)
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie (exited, not yet reaped by its parent) is not running.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def process_table(run_dir: Path) -> dict:
+    path = Path(run_dir) / "processes.json"
+    return json.loads(path.read_text()) if path.exists() else {"processes": {}}
+
+
+def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
+    """Poll a condition in a test (the system under test never sleeps to synchronise; tests may)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def steps_written(run_dir: Path) -> int:
+    try:
+        # The plant holds the file open for writing; peek without HDF5's file lock.
+        with h5py.File(Path(run_dir) / "results.h5", "r", locking=False) as f:
+            return int(f.attrs.get("steps_written", 0))
+    except (OSError, KeyError):
+        return 0
+
+
+class LiveRun:
+    """`sff run` started in the background; on exit every process it started is gone."""
+
+    def __init__(self, run_dir: Path, *args: str) -> None:
+        self.run_dir = Path(run_dir)
+        self.process = subprocess.Popen(
+            [*SFF, "run", *args, "--out", str(self.run_dir), "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        )
+        self.stdout = self.stderr = ""
+
+    def pids(self) -> dict[str, int]:
+        return process_table(self.run_dir)["processes"]
+
+    def wait_until_stepping(self, min_steps: int = 1, timeout_s: float = 120.0) -> None:
+        wait_for(lambda: self.process.poll() is not None or len(self.pids()) > 0, timeout_s, "the process table")
+        wait_for(lambda: self.process.poll() is not None or (self.run_dir / "results.h5").exists(), timeout_s,
+                 "results.h5")
+        assert self.process.poll() is None, f"the run ended early: {self.communicate()}"
+
+    def communicate(self, timeout_s: float = 60.0) -> tuple[int, str, str]:
+        out, err = self.process.communicate(timeout=timeout_s)
+        self.stdout += out or ""
+        self.stderr += err or ""
+        return self.process.returncode, self.stdout, self.stderr
+
+    def __enter__(self) -> "LiveRun":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGKILL)
+            self.process.wait(timeout=10)
+        for pid in self.pids().values():
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def assert_all_gone(pids: dict[str, int], timeout_s: float = 10.0) -> None:
+    wait_for(lambda: not [r for r, p in pids.items() if pid_alive(p)], timeout_s,
+             f"processes to exit: {[r for r, p in pids.items() if pid_alive(p)]}")

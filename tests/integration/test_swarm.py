@@ -1,0 +1,165 @@
+"""The paper's swarm as real OS processes over real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import tomllib
+
+import h5py
+import numpy as np
+import pytest
+import tomli_w
+
+from plant.results import digest_of, read_datasets
+from scenarios.loader import load_scenario, load_scenario_text, preset_names, resolve_path
+from scenarios.reference import simulate
+from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
+
+DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")
+
+
+def summary_of(run_dir) -> dict:
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+def test_paper_run_converges_within_thrust_limit_and_equals_the_in_process_reference(tmp_path):
+    out = tmp_path / "paper"
+    result = sff("run", "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = summary_of(out)
+    assert summary["status"] == "completed" and summary["converged"] is True
+    assert summary["steps"] == 6000 and summary["n_followers"] == 3
+    for follower in summary["followers"]:
+        assert follower["final_position_error_m"] < 0.01, follower
+        assert follower["settle_time_s"] is not None and follower["settle_time_s"] < 30.0
+        assert follower["max_thrust_n"] <= 2.0
+        assert follower["messages_sent"] == 6000 * 3  # two sliding messages and one control per step
+        assert follower["messages_rejected"] == 0
+    with h5py.File(out / "results.h5", "r") as f:
+        for name in DATASETS:
+            assert f[name].shape[0] == 6000
+        assert f["q"].shape == (6000, 3, 3)
+        assert np.max(np.abs(f["u"][()])) <= 2.0
+        assert f["q"].attrs["units"] == "m"
+    # The distributed run is exactly the in-process computation with the same numeric core.
+    reference = simulate(load_scenario("paper"))
+    recorded = read_datasets(out / "results.h5")
+    for name in reference:
+        np.testing.assert_array_equal(recorded[name], reference[name], err_msg=name)
+    assert summary["digest"] == digest_of(reference)
+    # The run directory holds the resolved scenario and the figures.
+    resolved = load_scenario_text((out / "scenario.toml").read_text(), "scenario.toml")
+    assert resolved == load_scenario("paper")
+    for name in ("position_error", "velocity_error", "thrust", "formation_3d", "sliding"):
+        assert (out / "figures" / f"{name}.png").stat().st_size > 5000
+    assert_all_gone(process_table(out)["processes"])
+
+
+def test_two_runs_of_one_scenario_give_the_same_digest(tmp_path):
+    digests = []
+    for name in ("a", "b"):
+        result = sff("run", "--out", str(tmp_path / name), "--set", "sim.duration_s=3", "--quiet")
+        assert result.returncode == 0, result.stderr
+        digests.append(summary_of(tmp_path / name)["digest"])
+    assert digests[0] == digests[1]
+    a, b = read_datasets(tmp_path / "a" / "results.h5"), read_datasets(tmp_path / "b" / "results.h5")
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+
+
+@pytest.mark.parametrize("preset", preset_names())
+def test_every_shipped_scenario_runs(tmp_path, preset):
+    out = tmp_path / preset
+    result = sff("run", preset, "--out", str(out), "--set", "sim.duration_s=1", "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = summary_of(out)
+    scenario = load_scenario(preset)
+    assert summary["status"] == "completed"
+    assert summary["steps"] == round(1.0 / scenario.sim.dt_s)
+    assert summary["n_followers"] == len(scenario.follower)
+
+
+def test_open_loop_law_none_applies_zero_thrust(tmp_path):
+    out = tmp_path / "open"
+    result = sff("run", "--out", str(out), "--set", "controller.law=none", "--set", "sim.duration_s=2", "--quiet")
+    assert result.returncode == 0, result.stderr
+    with h5py.File(out / "results.h5", "r") as f:
+        assert np.all(f["u"][()] == 0.0)
+        assert np.all(f["weights_norm"][()] == 0.0)
+        assert np.any(f["s"][()] != 0.0)
+
+
+def test_a_killed_agent_fails_the_run_fast_with_a_clear_error_and_no_orphans(tmp_path):
+    out = tmp_path / "killed"
+    with LiveRun(out, "--set", "sim.duration_s=600") as run:
+        run.wait_until_stepping()
+        pids = run.pids()
+        os.kill(pids["agent-2"], signal.SIGKILL)
+        code, _, stderr = run.communicate(timeout_s=30)
+        assert code == 1
+        assert "agent-2" in stderr and "SIGKILL" in stderr
+        assert "follower 2" in stderr  # the plant's own diagnosis, naming the follower and the step
+        summary = summary_of(out)
+        assert summary["status"] == "failed" and "follower 2" in summary["error"]
+        assert_all_gone(pids)
+        assert_all_gone({"launcher": run.process.pid})
+
+
+def test_ctrl_c_stops_everything_and_keeps_the_completed_steps(tmp_path):
+    out = tmp_path / "interrupted"
+    with LiveRun(out, "--set", "sim.duration_s=600") as run:
+        run.wait_until_stepping()
+        wait_for(lambda: steps_written(out) >= 250, 60, "a first block of results")
+        pids = run.pids()
+        os.kill(run.process.pid, signal.SIGINT)
+        code, stdout, _ = run.communicate(timeout_s=30)
+        assert code == 130
+        assert_all_gone(pids)
+    summary = summary_of(out)
+    assert summary["status"] == "interrupted"
+    with h5py.File(out / "results.h5", "r") as f:
+        steps = f["t"].shape[0]
+        assert steps == summary["steps"] >= 250
+        np.testing.assert_allclose(f["t"][()], np.arange(steps) * 0.01, atol=1e-9)
+    assert not (out / "results.h5.journal").exists()
+    replot = sff("plot", str(out))
+    assert replot.returncode == 0, replot.stderr
+    assert (out / "figures" / "thrust.png").exists()
+
+
+def test_a_killed_plant_ends_the_run_and_leaves_every_completed_step_readable(tmp_path):
+    out = tmp_path / "plant-killed"
+    with LiveRun(out, "--set", "sim.duration_s=600") as run:
+        run.wait_until_stepping()
+        wait_for(lambda: steps_written(out) >= 250, 60, "a first block of results")
+        pids = run.pids()
+        os.kill(pids["plant"], signal.SIGKILL)
+        code, _, stderr = run.communicate(timeout_s=30)
+        assert code == 1 and "plant" in stderr
+        assert_all_gone(pids)
+    summary = summary_of(out)
+    assert summary["status"] == "failed"
+    assert summary["steps_recovered_from_journal"] > 0 or summary["steps"] % 250 == 0
+    with h5py.File(out / "results.h5", "r") as f:
+        steps = f["t"].shape[0]
+        assert steps == summary["steps"] > 250
+        np.testing.assert_allclose(f["t"][()], np.arange(steps) * 0.01, atol=1e-9)
+        # every recovered row is a real step: q(k+1) = q(k) + v(k) dt + O(dt^2 u_max) up to the end
+        q, v = f["q"][()], f["v"][()]
+        assert np.max(np.abs(q[1:] - q[:-1] - v[:-1] * 0.01)) < 0.5 * 2.0 * 0.01**2 * 1.01
+    assert sff("plot", str(out)).returncode == 0
+
+
+def test_bad_scenario_exits_2_before_any_process_starts(tmp_path):
+    bad = tmp_path / "bad.toml"
+    data = tomllib.loads(resolve_path("paper").read_text())
+    data["sim"]["dt_s"] = -0.01
+    bad.write_text(tomli_w.dumps(data))
+    out = tmp_path / "never"
+    result = sff("run", str(bad), "--out", str(out))
+    assert result.returncode == 2
+    assert str(bad) in result.stderr and "sim.dt_s" in result.stderr and "-0.01" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()

@@ -1,0 +1,733 @@
+"""Scenario loading, --set overrides and validation errors (scenarios.loader, scenarios.schema, the CLI).
+
+Every bad input must raise ``ScenarioError`` (the CLI: exit code 2, ``sff: error: ...``, no
+traceback) with a message naming the file, the key and what was found.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from scenarios import loader
+from scenarios.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text, preset_names, validate
+from scenarios.schema import Scenario
+
+REPO = Path(__file__).resolve().parents[2]
+PAPER_PATH = REPO / "scenarios" / "presets" / "paper.toml"
+PAPER_TEXT = PAPER_PATH.read_text(encoding="utf-8")
+PAPER = tomllib.loads(PAPER_TEXT)
+VENV_BIN = Path(sys.executable).parent
+SFF = VENV_BIN / "sff"
+
+
+def paper() -> dict:
+    return copy.deepcopy(PAPER)
+
+
+def write(tmp_path: Path, data: dict, name: str = "bad.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(tomli_w.dumps(data), encoding="utf-8")
+    return path
+
+
+def error_of(ref, overrides=None) -> str:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(ref, overrides)
+    return str(info.value)
+
+
+# --------------------------------------------------------------------------------------------
+# Presets and dump round trip
+
+
+def test_there_are_presets():
+    names = preset_names()
+    assert "paper" in names
+    assert names == sorted(names)
+
+
+@pytest.mark.parametrize("name", preset_names())
+def test_every_preset_loads_and_validates(name):
+    scenario = load_scenario(name)
+    assert isinstance(scenario, Scenario)
+    assert scenario.name
+    assert len(scenario.graph.adjacency) == len(scenario.follower)
+    # the same preset by its file name, and by its path
+    assert load_scenario(f"{name}.toml") == scenario
+    path = loader.resolve_path(name)
+    assert path.is_file()
+    assert load_scenario(path) == scenario
+
+
+def test_paper_values():
+    s = load_scenario("paper")
+    assert s.name == "paper"
+    assert s.follower_ids == [1, 2, 3]
+    assert s.sim.steps == 6000
+    assert s.controller.nu == pytest.approx(10.0 / 9.0)  # resolved default p/q
+    assert s.controller.switch_threshold == 2.0
+    assert s.neighbours(1) == [(2, 1.1), (3, 1.1)]
+    assert s.mean_motion_rad_s == pytest.approx(math.sqrt(3.986004418e14 / 6728e3**3))
+
+
+@pytest.mark.parametrize("name", preset_names())
+def test_dump_round_trips(name):
+    scenario = load_scenario(name)
+    text = dump_scenario(scenario)
+    again = load_scenario_text(text, "dumped")
+    assert again == scenario
+    assert dump_scenario(again) == text  # idempotent
+    # the dump is fully resolved: every section is present
+    data = tomllib.loads(text)
+    for section in ("sim", "orbit", "leader", "plant", "disturbance", "controller", "bus", "graph", "follower"):
+        assert section in data
+
+
+def test_dump_round_trips_with_optional_keys_set():
+    scenario = load_scenario(
+        "paper",
+        [
+            "controller.chebyshev.position_scale_m=50.0",
+            "controller.chebyshev.velocity_scale_m_s=0.1",
+            "controller.nu=1.05",
+            "controller.law=nftsm-cnn-delay",
+            'description="with \\"quotes\\" and unicode é"',
+        ],
+    )
+    assert scenario.controller.chebyshev.position_scale_m == 50.0
+    assert scenario.description == 'with "quotes" and unicode é'
+    again = load_scenario_text(dump_scenario(scenario), "dumped")
+    assert again == scenario
+    assert again.controller.nu == 1.05
+    assert again.controller.chebyshev.acceleration_scale_m_s2 is None
+
+
+def test_dump_of_minimal_scenario_fills_defaults():
+    minimal = {
+        "name": "tiny",
+        "graph": {"adjacency": [[0.0]]},
+        "follower": [{"id": 7, "initial_state": [1.0, 2, 3, 0, 0, 0], "desired": {}}],
+    }
+    s = validate(minimal, "minimal")
+    assert s.sim.dt_s == 0.01 and s.sim.duration_s == 60.0
+    assert s.follower[0].initial_state == [1.0, 2.0, 3.0, 0.0, 0.0, 0.0]
+    assert load_scenario_text(dump_scenario(s), "dumped") == s
+
+
+# --------------------------------------------------------------------------------------------
+# --set overrides
+
+
+def test_override_float():
+    s = load_scenario("paper", ["sim.duration_s=30.0"])
+    assert s.sim.duration_s == 30.0
+    assert s.sim.steps == 3000
+
+
+def test_override_int_given_for_float():
+    s = load_scenario("paper", ["sim.duration_s=30", "plant.thrust_limit_n=3"])
+    assert s.sim.duration_s == 30.0
+    assert s.plant.thrust_limit_n == 3.0
+    assert s.sim.steps == 3000
+
+
+def test_override_bare_string():
+    s = load_scenario("paper", ["controller.law=none"])
+    assert s.controller.law == "none"
+
+
+def test_override_quoted_string():
+    s = load_scenario("paper", ['disturbance.kind="none"', "name = renamed "])
+    assert s.disturbance.kind == "none"
+    assert s.name == "renamed"
+
+
+def test_override_nested_key():
+    s = load_scenario("paper", ["controller.chebyshev.order=3"])
+    assert s.controller.chebyshev.order == 3
+
+
+def test_override_array_of_tables_index():
+    s = load_scenario("paper", ["follower.0.mass_kg=2.0", "follower.2.desired.phase_deg=10"])
+    assert [f.mass_kg for f in s.follower] == [2.0, 1.0, 1.0]
+    assert s.follower[2].desired.phase_deg == 10.0
+
+
+def test_override_list_value():
+    s = load_scenario("paper", ["controller.k1=[0.1,0.1,0.1]"])
+    assert s.controller.k1 == [0.1, 0.1, 0.1]
+
+
+def test_override_list_element():
+    s = load_scenario("paper", ["controller.k2.1=0.5"])
+    assert s.controller.k2 == [0.02, 0.5, 0.02]
+
+
+def test_override_adds_a_section_absent_from_the_file():
+    s = load_scenario("paper", ["bus.lease_s=1.5"])
+    assert s.bus.lease_s == 1.5
+
+
+def test_later_override_wins():
+    s = load_scenario("paper", ["sim.seed=5", "sim.seed=9"])
+    assert s.sim.seed == 9
+
+
+def test_overrides_do_not_touch_the_file(tmp_path):
+    path = write(tmp_path, paper(), "ok.toml")
+    before = path.read_text()
+    assert load_scenario(path, ["sim.seed=42"]).sim.seed == 42
+    assert path.read_text() == before
+    assert load_scenario(path).sim.seed == 1
+
+
+@pytest.mark.parametrize(
+    "override, must_contain",
+    [
+        ("sim.duration_s", ["sim.duration_s", "KEY=VALUE"]),  # missing '='
+        ("sim.bogus=1", ["sim.bogus", "unknown key"]),  # unknown key
+        ("bogus=1", ["bogus", "unknown key"]),
+        ("controller.chebyshev.nope=2", ["controller.chebyshev.nope", "unknown key"]),
+        ("sim.dt_s=abc", ["sim.dt_s", "'abc'"]),  # wrong type
+        ("sim.seed=1.5", ["sim.seed", "1.5"]),
+        ("sim.seed=true", ["sim.seed", "True"]),
+        ("controller.law=fancy", ["controller.law", "'fancy'"]),
+        ("follower.9.mass_kg=1", ["follower.9", "'9'"]),  # index out of range
+        ("follower.3.mass_kg=1", ["follower.3", "0..2"]),
+        ("follower.x.mass_kg=1", ["follower.x", "'x'"]),
+        ("follower.-1.mass_kg=1", ["follower.-1", "'-1'"]),
+        ("controller.k1.3=0.1", ["controller.k1.3", "'3'"]),
+        ("controller.k1.0.x=1", ["controller.k1.0", "not a table"]),
+        ("sim.dt_s.x=1", ["sim.dt_s"]),
+        ("follower.0.mass_kg=-2.0", ["follower.0.mass_kg", "-2.0"]),
+        ("controller.k1=[0.1,0.1]", ["controller.k1", "2"]),
+        ("=3", ["=3"]),
+        ("sim..dt_s=1", ["sim..dt_s"]),
+        ("sim.dt_s=0.007", ["sim", "dt_s", "duration_s"]),
+    ],
+)
+def test_bad_override(override, must_contain):
+    message = error_of("paper", [override])
+    for text in must_contain:
+        assert text in message, (text, message)
+
+
+def test_bad_override_names_the_file_when_validation_fails():
+    message = error_of("paper", ["sim.dt_s=abc"])
+    assert str(PAPER_PATH) in message and "--set" in message
+
+
+def test_bad_override_on_missing_scenario():
+    message = error_of("/nonexistent/x.toml", ["sim.seed=1"])
+    assert "/nonexistent/x.toml" in message
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG scenarios/loader.py _index: str.isdigit() accepts '²' but int('²') raises ValueError",
+)
+def test_override_index_with_a_unicode_digit_is_a_scenario_error():
+    message = error_of("paper", ["follower.².mass_kg=1"])
+    assert "follower.²" in message
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG scenarios/schema.py Sim._steps: round(inf) raises OverflowError when duration_s/dt_s overflows",
+)
+@pytest.mark.parametrize(
+    "overrides",
+    [["sim.duration_s=1e308"], ["sim.duration_s=1e300", "sim.dt_s=1e-10"], ["sim.dt_s=5e-324"]],
+)
+def test_overflowing_step_count_is_a_scenario_error(overrides):
+    message = error_of("paper", overrides)
+    assert "sim" in message and "duration_s" in message
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG scenarios/loader.py load_scenario_text/read_toml/parse_override catch only TOMLDecodeError; "
+    "tomllib raises RecursionError on deeply nested arrays",
+)
+@pytest.mark.parametrize("where", ["text", "file", "override"])
+def test_deeply_nested_toml_is_a_scenario_error(where, tmp_path):
+    deep = "[" * 5000
+    with pytest.raises(ScenarioError):
+        if where == "text":
+            load_scenario_text(f"name = {deep}", "deep")
+        elif where == "file":
+            path = tmp_path / "deep.toml"
+            path.write_text(f"name = {deep}")
+            load_scenario(path)
+        else:
+            load_scenario("paper", [f"name={deep}"])
+
+
+# --------------------------------------------------------------------------------------------
+# Bad scenario files
+
+
+def _mut(fn):
+    def build():
+        data = paper()
+        fn(data)
+        return data
+
+    return build
+
+
+def _set(path, value):
+    def fn(data):
+        node = data
+        for p in path[:-1]:
+            node = node[p]
+        node[path[-1]] = value
+
+    return _mut(fn)
+
+
+def _delete(key):
+    return _mut(lambda d: d.pop(key))
+
+
+# (case id, builder of the TOML data, strings the message must contain besides the file path)
+BAD_FILES = [
+    ("unknown-top-level", _set(["bogus_key"], 1), ["bogus_key", "unknown key", "found 1"]),
+    ("unknown-in-sim", _set(["sim", "stepsize"], 0.1), ["sim.stepsize", "unknown key", "found 0.1"]),
+    ("unknown-in-follower", _set(["follower", 1, "colour"], "red"), ["follower.1.colour", "unknown key", "'red'"]),
+    ("string-dt", _set(["sim", "dt_s"], "fast"), ["sim.dt_s", "valid number", "found 'fast'"]),
+    ("bool-dt", _set(["sim", "dt_s"], True), ["sim.dt_s", "found True"]),
+    ("string-seed", _set(["sim", "seed"], "1"), ["sim.seed", "found '1'"]),
+    ("zero-dt", _set(["sim", "dt_s"], 0.0), ["sim.dt_s", "greater than 0", "found 0.0"]),
+    ("negative-dt", _set(["sim", "dt_s"], -0.01), ["sim.dt_s", "greater than 0", "found -0.01"]),
+    ("duration-not-multiple", _set(["sim", "duration_s"], 60.005), ["sim", "duration_s", "dt_s", "6000.5"]),
+    ("initial-state-5", _set(["follower", 0, "initial_state"], [1.0, 2.0, 3.0, 4.0, 5.0]),
+     ["follower.0.initial_state", "6", "5"]),
+    ("initial-state-string", _set(["follower", 2, "initial_state"], [1.0, 2.0, "x", 4.0, 5.0, 6.0]),
+     ["follower.2.initial_state.2", "'x'"]),
+    ("adjacency-2x2", _set(["graph", "adjacency"], [[0.0, 1.0], [1.0, 0.0]]),
+     ["graph.adjacency", "2x2", "3 [[follower]]"]),
+    ("too-few-followers", _mut(lambda d: d["follower"].pop()), ["graph.adjacency", "3x3", "2 [[follower]]"]),
+    ("non-square", _set(["graph", "adjacency"], [[0.0, 1.0, 1.0], [1.0, 0.0], [1.0, 1.0, 0.0]]),
+     ["graph", "adjacency", "square", "row 1 has 2"]),
+    ("non-symmetric", _set(["graph", "adjacency"], [[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [1.0, 1.0, 0.0]]),
+     ["graph", "adjacency", "symmetric", "a[0][2] = 2.0"]),
+    ("non-zero-diagonal", _set(["graph", "adjacency"], [[0.0, 1.1, 1.1], [1.1, 0.5, 1.1], [1.1, 1.1, 0.0]]),
+     ["graph", "adjacency", "diagonal", "0.5"]),
+    ("negative-weight", _set(["graph", "adjacency", 0, 1], -1.1), ["graph.adjacency.0.1", "-1.1"]),
+    ("duplicate-ids", _set(["follower", 2, "id"], 1), ["follower", "id", "unique", "[1]"]),
+    ("id-zero", _set(["follower", 0, "id"], 0), ["follower.0.id", "found 0"]),
+    ("p-over-q-too-big", _set(["controller", "p"], 20.0), ["controller", "p/q", "(1, 2)", "20"]),
+    ("p-over-q-one", _set(["controller", "p"], 9.0), ["controller", "p/q", "(1, 2)", "9.0/9.0"]),
+    ("p-over-q-below-one", _set(["controller", "q"], 11.0), ["controller", "p/q", "(1, 2)", "11"]),
+    ("g-over-h-too-small", _set(["controller", "g"], 1.05), ["controller", "g/h", "p/q", "1.05"]),
+    ("missing-graph", _delete("graph"), ["graph", "required key is missing"]),
+    ("missing-follower", _delete("follower"), ["follower", "required key is missing"]),
+    ("missing-name", _delete("name"), ["name", "required key is missing"]),
+    ("missing-initial-state", _mut(lambda d: d["follower"][1].pop("initial_state")),
+     ["follower.1.initial_state", "required key is missing"]),
+    ("nan-dt", _set(["sim", "dt_s"], math.nan), ["sim.dt_s", "finite", "found nan"]),
+    ("inf-mu", _set(["orbit", "mu_m3_s2"], math.inf), ["orbit.mu_m3_s2", "finite", "found inf"]),
+    ("minus-inf-offset", _set(["follower", 0, "initial_state", 3], -math.inf),
+     ["follower.0.initial_state.3", "found -inf"]),
+    ("nan-thrust", _set(["leader", "thrust_n"], [0.0, math.nan, 0.0]), ["leader.thrust_n.1", "found nan"]),
+    ("bad-literal", _set(["plant", "thrust_limit_mode"], "box"), ["plant.thrust_limit_mode", "'box'"]),
+    ("bad-name", _set(["name"], "has space"), ["name", "'has space'"]),
+    ("table-for-value", _set(["sim", "dt_s"], {"value": 0.01}), ["sim.dt_s", "valid number"]),
+    ("value-for-table", _set(["sim"], 3), ["sim", "found 3"]),
+]
+
+
+@pytest.mark.parametrize("build, must_contain", [c[1:] for c in BAD_FILES], ids=[c[0] for c in BAD_FILES])
+def test_bad_scenario_file(tmp_path, build, must_contain):
+    path = write(tmp_path, build())
+    message = error_of(path)
+    assert message.startswith(str(path)), message
+    for text in must_contain:
+        assert text in message, (text, message)
+    # the same data given as text names the origin given instead
+    text_message = str(pytest.raises(ScenarioError, load_scenario_text, path.read_text(), "ORIGIN").value)
+    assert text_message.startswith("ORIGIN:")
+
+
+def test_every_error_is_reported_not_just_the_first(tmp_path):
+    data = paper()
+    data["sim"]["dt_s"] = "x"
+    data["orbit"]["radius_m"] = -1.0
+    data["zzz"] = 1
+    message = error_of(write(tmp_path, data))
+    assert "sim.dt_s" in message and "orbit.radius_m" in message and "zzz" in message
+    assert len(message.splitlines()) == 3
+
+
+def test_toml_syntax_error(tmp_path):
+    path = tmp_path / "syntax.toml"
+    lines = PAPER_TEXT.splitlines()
+    at = lines.index("dt_s = 0.01")
+    lines[at] = "dt_s = = 0.01"
+    path.write_text("\n".join(lines))
+    message = error_of(path)
+    assert message.startswith(str(path))
+    assert "TOML syntax error" in message
+    assert f"line {at + 1}" in message  # tomllib gives the place, not the key
+
+
+def test_unclosed_table_header(tmp_path):
+    path = tmp_path / "header.toml"
+    path.write_text(PAPER_TEXT.replace("[orbit]", "[orbit"))
+    message = error_of(path)
+    assert str(path) in message and "TOML syntax error" in message
+
+
+def test_duplicate_key_is_a_syntax_error(tmp_path):
+    path = tmp_path / "dup.toml"
+    text = PAPER_TEXT.replace("seed = 1\n", "seed = 1\nseed = 2\n")
+    path.write_text(text)
+    line = text.splitlines().index("seed = 2") + 1
+    message = error_of(path)
+    assert str(path) in message and "TOML syntax error" in message
+    assert f"line {line}," in message  # tomllib names the place, not the key
+
+
+def test_nan_and_inf_written_as_toml_literals(tmp_path):
+    for literal, key in (("nan", "dt_s"), ("inf", "duration_s"), ("-inf", "tolerance_m")):
+        path = tmp_path / f"{literal}.toml"
+        path.write_text(PAPER_TEXT.replace(f"{key} = ", f"{key} = {literal} #", 1))
+        message = error_of(path)
+        assert str(path) in message and f"sim.{key}" in message and f"found {literal}" in message
+
+
+def test_missing_file(tmp_path):
+    path = tmp_path / "nope.toml"
+    message = error_of(path)
+    assert str(path) in message
+    assert "no such scenario file" in message
+    assert "paper" in message  # lists the presets
+
+
+def test_missing_preset_name():
+    message = error_of("no-such-preset")
+    assert "no-such-preset" in message and "not a shipped preset" in message
+
+
+def test_directory_instead_of_file(tmp_path):
+    directory = tmp_path / "adir.toml"
+    directory.mkdir()
+    message = error_of(directory)
+    assert str(directory) in message and "not a file" in message
+
+
+def test_non_utf8_file(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(PAPER_TEXT.replace('name = "paper"', 'name = "p\xe4per"').encode("latin-1"))
+    message = error_of(path)
+    assert str(path) in message and "UTF-8" in message
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root reads everything")
+def test_unreadable_file(tmp_path):
+    path = write(tmp_path, paper(), "locked.toml")
+    path.chmod(0)
+    try:
+        message = error_of(path)
+    finally:
+        path.chmod(0o644)
+    assert str(path) in message and "cannot read" in message
+
+
+def test_empty_file(tmp_path):
+    path = tmp_path / "empty.toml"
+    path.write_text("")
+    message = error_of(path)
+    assert str(path) in message
+    for key in ("name", "graph", "follower"):
+        assert f"{key}: required key is missing" in message
+
+
+def test_validate_rejects_non_dict():
+    for data in ([], None, 3, "text"):
+        with pytest.raises(ScenarioError, match="origin"):
+            validate(data, "origin")
+
+
+# --------------------------------------------------------------------------------------------
+# Command line (validation failures only: no swarm is started)
+
+CLI_BAD_FILES = {c[0]: c for c in BAD_FILES if c[0] in ("unknown-in-sim", "string-dt", "adjacency-2x2", "nan-dt")}
+
+
+def run_cli(args, cwd, module=False):
+    command = [sys.executable, "-m", "scenarios.cli", *args] if module else [str(SFF), *args]
+    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.parametrize("module", [False, True], ids=["sff", "python-m"])
+@pytest.mark.parametrize("case", sorted(CLI_BAD_FILES))
+def test_cli_run_bad_file_exits_2(tmp_path, case, module):
+    _, build, must_contain = CLI_BAD_FILES[case]
+    path = write(tmp_path, build(), f"{case}.toml")
+    out = tmp_path / "out"
+    result = run_cli(["run", str(path), "--out", str(out), "--quiet"], tmp_path, module)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.startswith("sff: error: ")
+    assert path.name in result.stderr
+    assert must_contain[0] in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()  # nothing was prepared, nothing started
+
+
+@pytest.mark.parametrize("module", [False, True], ids=["sff", "python-m"])
+def test_cli_run_bad_set_exits_2(tmp_path, module):
+    path = write(tmp_path, paper(), "good.toml")
+    out = tmp_path / "out"
+    result = run_cli(["run", str(path), "--out", str(out), "--quiet", "--set", "sim.dt_s=abc"], tmp_path, module)
+    assert result.returncode == 2, result.stderr
+    assert "good.toml" in result.stderr and "sim.dt_s" in result.stderr and "'abc'" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_cli_run_bad_index_and_syntax_exit_2(tmp_path):
+    out = tmp_path / "out"
+    result = run_cli(["run", "paper", "--out", str(out), "--quiet", "--set", "follower.9.mass_kg=1"], tmp_path)
+    assert result.returncode == 2 and "follower.9" in result.stderr and "Traceback" not in result.stderr
+    path = tmp_path / "syntax.toml"
+    path.write_text("name = \n")
+    result = run_cli(["run", str(path), "--out", str(out), "--quiet"], tmp_path)
+    assert result.returncode == 2 and "syntax.toml" in result.stderr and "TOML syntax error" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG scenarios/schema.py Sim._steps OverflowError escapes validation: sff prints a traceback, exits 1",
+)
+def test_cli_run_overflowing_duration_exits_2(tmp_path):
+    out = tmp_path / "out"
+    result = run_cli(["run", "paper", "--out", str(out), "--quiet", "--set", "sim.duration_s=1e308"], tmp_path)
+    assert "Traceback" not in result.stderr
+    assert result.returncode == 2 and "duration_s" in result.stderr
+
+
+def test_cli_plot_nonexistent_exits_2(tmp_path):
+    result = run_cli(["plot", "/nonexistent"], tmp_path)
+    assert result.returncode == 2
+    assert result.stderr.startswith("sff: error: ") and "/nonexistent" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("bad_id", ["0", "-3", "x"])
+def test_cli_agent_invalid_id_exits_2(tmp_path, bad_id):
+    result = run_cli(["agent", "--id", bad_id, "--run-id", "r1", "--connect", "tcp/127.0.0.1:1"], tmp_path)
+    assert result.returncode == 2
+    assert "--id" in result.stderr and bad_id in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_cli_agent_invalid_run_id_exits_2(tmp_path):
+    result = run_cli(["agent", "--id", "1", "--run-id", "a/b", "--connect", "tcp/127.0.0.1:1"], tmp_path)
+    assert result.returncode == 2 and "run id" in result.stderr and "Traceback" not in result.stderr
+
+
+# --------------------------------------------------------------------------------------------
+# Property-based: nothing but a Scenario or a ScenarioError, whatever the input
+
+
+def _schema_keys(model, out: set[str]) -> set[str]:
+    for name, field in model.model_fields.items():
+        out.add(name)
+        annotation = field.annotation
+        for candidate in (annotation, *getattr(annotation, "__args__", ())):
+            if isinstance(candidate, type) and hasattr(candidate, "model_fields"):
+                _schema_keys(candidate, out)
+    return out
+
+
+SCHEMA_KEYS = sorted(_schema_keys(Scenario, set()) | {"follower", "desired", "chebyshev"})
+keys = st.one_of(st.sampled_from(SCHEMA_KEYS), st.text(max_size=8))
+toml_scalars = st.one_of(
+    st.booleans(),
+    st.integers(),
+    st.integers(min_value=-(2**63), max_value=2**63 - 1),
+    st.floats(),
+    st.floats(min_value=1e-6, max_value=1e6),
+    st.text(max_size=20),
+    st.sampled_from(["paper", "none", "pco", "along_track", "per_axis", "norm", "nftsm-cnn"]),
+    st.dates(),
+    st.datetimes(),
+    st.times(),
+)
+toml_values = st.recursive(
+    toml_scalars,
+    lambda children: st.one_of(st.lists(children, max_size=7), st.dictionaries(keys, children, max_size=6)),
+    max_leaves=30,
+)
+toml_documents = st.dictionaries(keys, toml_values, max_size=10)
+
+
+def _known_overflow(data) -> bool:
+    """The known Sim._steps bug (test_overflowing_step_count_is_a_scenario_error): a [sim] whose
+    duration_s / dt_s overflows to inf raises OverflowError. Only that exact case is excused."""
+    if not isinstance(data, dict) or not isinstance(data.get("sim"), dict):
+        return False
+    sim = data["sim"]
+    d, dt = sim.get("duration_s", 60.0), sim.get("dt_s", 0.01)
+    if type(d) not in (int, float) or type(dt) not in (int, float):
+        return False
+    try:
+        return d > 0 and dt > 0 and math.isfinite(d) and math.isfinite(dt) and math.isinf(d / dt)
+    except OverflowError:  # int too large for a float
+        return False
+
+
+def check_validate(data, origin="x"):
+    """validate() gives a Scenario or a ScenarioError naming the origin; returns the message or None."""
+    try:
+        scenario = validate(data, origin)
+    except ScenarioError as error:
+        message = str(error)
+        assert message
+        assert message.startswith(f"{origin}: "), message
+        return message
+    except OverflowError:
+        assert _known_overflow(data), data
+        return None
+    assert isinstance(scenario, Scenario)
+    return None
+
+
+FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@FUZZ
+@given(toml_documents)
+def test_validate_never_raises_anything_else(data):
+    check_validate(data)
+
+
+@FUZZ
+@given(
+    st.fixed_dictionaries(
+        {},
+        optional={
+            "name": toml_values,
+            "sim": st.fixed_dictionaries({}, optional={"duration_s": toml_scalars, "dt_s": toml_scalars}),
+            "controller": st.dictionaries(st.sampled_from(["p", "q", "g", "h", "nu", "k1", "law"]), toml_values),
+            "graph": st.fixed_dictionaries({}, optional={"adjacency": toml_values}),
+            "follower": st.lists(st.dictionaries(keys, toml_values, max_size=5), max_size=3),
+        },
+    )
+)
+def test_validate_never_raises_anything_else_on_near_scenarios(data):
+    check_validate(data)
+
+
+@st.composite
+def mutated_paper_text(draw):
+    text = PAPER_TEXT
+    for _ in range(draw(st.integers(1, 3))):
+        i = draw(st.integers(0, len(text)))
+        j = draw(st.integers(i, min(len(text), i + 20)))
+        text = text[:i] + draw(st.text(max_size=10)) + text[j:]
+    return text
+
+
+toml_texts = st.one_of(
+    st.text(max_size=200),
+    toml_documents.map(tomli_w.dumps),
+    mutated_paper_text(),
+)
+
+
+@FUZZ
+@given(toml_texts)
+def test_load_scenario_text_never_raises_anything_else(text):
+    try:
+        scenario = load_scenario_text(text, "x")
+    except ScenarioError as error:
+        assert str(error).startswith("x: ")
+        return
+    except OverflowError:
+        assert _known_overflow(tomllib.loads(text))
+        return
+    assert isinstance(scenario, Scenario)
+
+
+def _leaf_paths(node, prefix=()):
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from _leaf_paths(value, (*prefix, key))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _leaf_paths(value, (*prefix, i))
+    else:
+        yield prefix
+
+
+PAPER_LEAVES = sorted(_leaf_paths(PAPER), key=lambda p: tuple(map(str, p)))
+
+
+def test_paper_has_many_leaves():
+    assert len(PAPER_LEAVES) > 50
+    assert ("graph", "adjacency", 1, 2) in PAPER_LEAVES
+    assert ("follower", 2, "desired", "phase_deg") in PAPER_LEAVES
+
+
+@FUZZ
+@given(st.sampled_from(PAPER_LEAVES), toml_values)
+def test_replacing_one_leaf_gives_a_scenario_or_an_error_naming_the_path(path, value):
+    data = paper()
+    node = data
+    for part in path[:-1]:
+        node = node[part]
+    node[path[-1]] = value
+    message = check_validate(data)
+    if message is not None:
+        named = [str(p) for p in path if isinstance(p, str)]
+        assert path[0] in message, (path, message)
+        assert any(part in message for part in named)
+
+
+@FUZZ
+@given(st.sampled_from(PAPER_LEAVES), toml_scalars)
+def test_set_override_of_one_leaf_gives_a_scenario_or_an_error_naming_the_path(path, value):
+    key = ".".join(map(str, path))
+    text = tomli_w.dumps({"v": value}).partition("=")[2].strip()
+    try:
+        scenario = load_scenario("paper", [f"{key}={text}"])
+    except ScenarioError as error:
+        assert str(path[0]) in str(error), (key, str(error))
+        return
+    except OverflowError:
+        assert path[:2] in (("sim", "duration_s"), ("sim", "dt_s"))  # the known Sim._steps bug
+        return
+    assert isinstance(scenario, Scenario)
+
+
+@FUZZ
+@given(st.text(max_size=40))
+def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
+    try:
+        scenario = load_scenario("paper", [text])
+    except ScenarioError as error:
+        assert "--set" in str(error)
+        return
+    except ValueError:
+        # the known loader._index bug (test_override_index_with_a_unicode_digit_is_a_scenario_error)
+        assert any(c.isdigit() and not c.isascii() for c in text.partition("=")[0]), text
+        return
+    except OverflowError:
+        return  # pragma: no cover - the known Sim._steps bug, not reachable from one override of paper
+    assert isinstance(scenario, Scenario)
