@@ -20,11 +20,12 @@ import zenoh
 
 from bus.inbox import Event, Inbox, Rejections
 from bus.keys import Keys, sliding_link
-from bus.messages import Control, MessageRejected, Sliding, State, Stop
+from bus.messages import Control, LinkReport, MessageRejected, Sliding, State, Stop
+from bus.network import LinkReceiver
 from bus.process import RunFailed, Terminated
 from bus.session import open_session
 from scenarios.loader import ScenarioError, load_scenario_text
-from scenarios.model import build_controller
+from scenarios.model import build_controller, build_link_model
 from scenarios.schema import Scenario
 
 log = logging.getLogger(__name__)
@@ -109,7 +110,15 @@ class Agent:
             self.rejections.add(error, event.key)
             return
         self.last_sequence[msg.sender] = msg.sequence
-        self.neighbour_sliding[msg.sender][msg.step] = msg.sliding_m
+        latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9
+        self.neighbour_sliding[msg.sender][msg.step] = (msg.sequence, msg.time_s, msg.sliding_m, latency_s)
+
+    @staticmethod
+    def _deliver(link: LinkReceiver, received: tuple, step: int) -> tuple:
+        """Take the message of this step through the link's emulation; the value to use now."""
+        sequence, time_s, value, latency_s = received
+        link.receive(sequence, step, time_s, value, latency_s)
+        return link.advance_to(step)
 
     def _wait(self, done, timeout_s: float, missing) -> None:
         deadline = time.monotonic() + timeout_s
@@ -144,6 +153,11 @@ class Agent:
         finally:
             session.close()
 
+    def _reply_report(self, query) -> None:
+        """The plant asks at the end of the run what this agent measured on its links."""
+        report = LinkReport(self.id, tuple(link.report() for link in self.links.values()))
+        query.reply(self.keys.report(self.id), report.encode())
+
     def _fetch_scenario(self, session: zenoh.Session) -> Scenario:
         """Ask the plant's queryable for the run's scenario, retrying until the startup timeout."""
         deadline = time.monotonic() + self.startup_timeout_s
@@ -165,9 +179,12 @@ class Agent:
         self.inbox = Inbox(session)
         self.neighbours = scenario.neighbours(self.id)
         self.neighbour_sliding = {j: {} for j, _ in self.neighbours}
+        self.links = {j: LinkReceiver(build_link_model(scenario, j, self.id), scenario.sim.dt_s)
+                      for j, _ in self.neighbours}
         self._entities = [
             session.declare_subscriber(keys.state(self.id), self.inbox.messages("state")),
-            session.declare_subscriber(keys.sliding_to(self.id), self.inbox.messages("sliding")),
+            session.declare_subscriber(keys.sliding_to(self.id), self.inbox.messages("sliding", stamp_arrival=True)),
+            session.declare_queryable(keys.report(self.id), self._reply_report),
             session.declare_subscriber(keys.stop, self.inbox.messages("stop")),
             session.liveliness().declare_subscriber(keys.alive_plant, self.inbox.liveliness(), history=True),
         ]
@@ -193,6 +210,7 @@ class Agent:
         closed_loop = scenario.controller.law != "none" and not self.bare
         neighbour_ids = [j for j, _ in self.neighbours]
         buffers = [self.neighbour_sliding[j] for j in neighbour_ids]
+        receivers = [self.links[j] for j in neighbour_ids]
         publishers = list(self.sliding_pub.values())
         zero = (0.0, 0.0, 0.0)
         sequence = 0
@@ -223,7 +241,7 @@ class Agent:
             )
             if self.stopped is not None:
                 return
-            neighbour_s = tuple(b.pop(k) for b in buffers)
+            neighbour_s = tuple(self._deliver(link, b.pop(k), k) for link, b in zip(receivers, buffers))
             thrust = controller.finish(neighbour_s) if closed_loop else zero
             self.messages_sent += 1
             self.control_pub.put(

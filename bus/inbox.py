@@ -27,7 +27,7 @@ class Event:
     key: str
     payload: bytes = b""
     timestamp: Any = None  # zenoh.Timestamp of the sample, if it had one
-    received_ntp64: int = 0  # the receiver's HLC time when the sample arrived (0 if not taken)
+    received_ns: int = 0  # the receiver's HLC time (ns) when the sample arrived (0 if not taken)
 
 
 class Inbox:
@@ -41,7 +41,7 @@ class Inbox:
         session = self._session
 
         def on_sample(sample: zenoh.Sample) -> None:
-            received = session.new_timestamp().get_time_as_ntp64() if stamp_arrival and session else 0
+            received = session.new_timestamp().get_time_as_ntp64().as_nanos() if stamp_arrival and session else 0
             put(Event(kind, str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp, received))
 
         return on_sample

@@ -53,6 +53,9 @@ class Keys:
     def scenario(self) -> str:
         return f"{self.prefix}/scenario"
 
+    def report(self, follower_id: int) -> str:
+        return f"{self.prefix}/report/{follower_id}"
+
     @property
     def alive_plant(self) -> str:
         return f"{self.prefix}/alive/plant"

@@ -11,6 +11,7 @@ other exception. Key expressions are in ``bus.keys``.
     3    Control   sff/<run>/control/<i>         agent i -> plant
     4    Progress  sff/<run>/progress            plant -> launcher / observers
     5    Stop      sff/<run>/stop                plant -> everyone (the run is over)
+    6    LinkReport sff/<run>/report/<i>         agent i -> plant (a reply, at the end)
 """
 
 from __future__ import annotations
@@ -200,3 +201,77 @@ class Stop:
         if type(m[2]) is not str or len(m[2]) > 200:
             raise MessageRejected(cls.KIND, f"status must be a short string, found {m[2]!r:.40}")
         return cls(_int(m[1], "step", cls.KIND), m[2])
+
+
+MAX_REPORT_BYTES = 64 * 2**20
+_REPORT_ARRAYS = {
+    "received_send_step": "<i8", "imposed_delay_s": "<f8", "transport_latency_s": "<f8", "fate": "i1",
+    "delivered_send_step": "<i8", "delivered_step": "<i8",
+}
+
+
+@dataclass(frozen=True)
+class LinkReport:
+    """What one receiver measured on each of its incoming links, sent once, when the plant asks
+    at the end of the run (key sff/<run>/report/<i>, a queryable of agent i).
+
+    Per message received: its send step, imposed delay (s, sim time), transport latency (s, wall
+    clock, receiver HLC minus sender HLC) and fate (0 delivered, 1 lost, 2 delivered and
+    duplicated); per delivery: the send step and the delivery step.
+    """
+
+    KIND: ClassVar[str] = "link_report"
+    TAG: ClassVar[int] = 6
+    receiver: int
+    links: tuple[dict, ...]
+
+    def encode(self) -> bytes:
+        links = []
+        for link in self.links:
+            entry = {k: link[k] for k in ("sender", "receiver", "duplicates_discarded", "out_of_order")}
+            for name, dtype in _REPORT_ARRAYS.items():
+                entry[name] = link[name].astype(dtype).tobytes()
+            links.append(entry)
+        return msgpack.packb([self.TAG, self.receiver, links], use_bin_type=True)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "LinkReport":
+        import numpy as np
+
+        kind = cls.KIND
+        if len(payload) > MAX_REPORT_BYTES:
+            raise MessageRejected(kind, f"payload of {len(payload)} bytes exceeds {MAX_REPORT_BYTES}")
+        try:
+            items = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
+        except Exception as error:
+            raise MessageRejected(kind, f"not msgpack ({type(error).__name__})") from None
+        if type(items) is not list or len(items) != 3 or items[0] != cls.TAG or type(items[2]) is not list:
+            raise MessageRejected(kind, "expected [tag, receiver, links]")
+        receiver = _int(items[1], "receiver", kind, 1, 9999)
+        links = []
+        for entry in items[2]:
+            if type(entry) is not dict:
+                raise MessageRejected(kind, "a link entry is not a map")
+            link = {
+                "sender": _int(entry.get("sender"), "sender", kind, 1, 9999),
+                "receiver": _int(entry.get("receiver"), "receiver", kind, 1, 9999),
+                "duplicates_discarded": _int(entry.get("duplicates_discarded"), "duplicates_discarded", kind),
+                "out_of_order": _int(entry.get("out_of_order"), "out_of_order", kind),
+            }
+            for name, dtype in _REPORT_ARRAYS.items():
+                raw = entry.get(name)
+                width = np.dtype(dtype).itemsize
+                if type(raw) is not bytes or len(raw) % width:
+                    raise MessageRejected(kind, f"{name} must be packed {dtype} bytes")
+                link[name] = np.frombuffer(raw, dtype=dtype)
+            n = len(link["received_send_step"])
+            if not all(len(link[k]) == n for k in ("imposed_delay_s", "transport_latency_s", "fate")):
+                raise MessageRejected(kind, "per-reception arrays differ in length")
+            if len(link["delivered_send_step"]) != len(link["delivered_step"]):
+                raise MessageRejected(kind, "per-delivery arrays differ in length")
+            if not (np.all(np.isfinite(link["imposed_delay_s"])) and np.all(np.isfinite(link["transport_latency_s"]))):
+                raise MessageRejected(kind, "delays must be finite")
+            if link["receiver"] != receiver:
+                raise MessageRejected(kind, f"a link to {link['receiver']} in the report of {receiver}")
+            links.append(link)
+        return cls(receiver, tuple(links))

@@ -21,18 +21,20 @@ import zenoh
 
 from bus.inbox import Event, Inbox, Rejections
 from bus.keys import Keys, last_int
-from bus.messages import Control, MessageRejected, Progress, State, Stop
+from bus.messages import Control, LinkReport, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
 from bus.session import open_session
 from plant.recorder import Recorder
 from plant.stepper import PlantStepper
-from plant.results import summarize, write_json_atomic
+from plant.results import link_summary, summarize, write_json_atomic, write_link_series
+from scenarios.checks import scenario_warnings
 from scenarios.model import build_desired, build_dynamics, initial_state
 from scenarios.schema import Scenario
 
 log = logging.getLogger(__name__)
 
 PROGRESS_INTERVAL_S = 0.2
+REPORT_TIMEOUT_S = 5.0
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -232,16 +234,36 @@ class Plant:
             "frame": "leader LVLH-like: y radial, z orbit normal, x completes the right-handed set",
         }
 
+    def _collect_reports(self) -> list[dict]:
+        """Ask every agent what it measured on its links (bounded; a dead agent has no report)."""
+        reports: list[dict] = []
+        try:
+            handlers = [self.session.get(self.keys.report(fid), timeout=REPORT_TIMEOUT_S) for fid in self.ids]
+        except (AttributeError, zenoh.ZError):
+            return reports
+        for handler in handlers:
+            for reply in handler:
+                if reply.ok is None:
+                    continue
+                try:
+                    reports.extend(LinkReport.decode(reply.ok.payload.to_bytes()).links)
+                except MessageRejected as error:
+                    self.rejections.add(error, str(reply.ok.key_expr))
+        return sorted(reports, key=lambda r: (int(r["sender"]), int(r["receiver"])))
+
     def _finish(self, session: zenoh.Session, status: str, error: str | None, wall_time_s: float) -> None:
         try:
+            reports = self._collect_reports()
             if self.recorder is not None:
                 self.recorder.close()
+                write_link_series(self.run_dir / "results.h5", reports, self.scenario.sim.dt_s)
             try:
                 self.stop_pub.put(Stop(self.steps_done, status).encode())
             except (AttributeError, zenoh.ZError):
                 pass
             sc = self.scenario
-            extra = {"error": error, "plant_messages_rejected": self.rejections.total,
+            extra = {"error": error, "warnings": scenario_warnings(sc), "plant_messages_rejected": self.rejections.total,
+                     "links": [link_summary(r, sc.sim.dt_s) for r in reports],
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done}
             summary = summarize(
                 None if self.bare else self.run_dir / "results.h5",

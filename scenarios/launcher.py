@@ -31,6 +31,7 @@ from bus.process import PARENT_ENV
 from bus.session import open_session
 from plant.recorder import recover
 from plant.results import summarize, write_json_atomic
+from scenarios.checks import scenario_warnings
 from scenarios.loader import ScenarioError, dump_scenario, load_scenario
 from scenarios.schema import Scenario
 
@@ -319,6 +320,8 @@ def run_scenario(
 ) -> RunResult:
     """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input."""
     scenario = load_scenario(ref, overrides)
+    for warning in scenario_warnings(scenario):
+        print(f"sff: warning: {warning}", file=sys.stderr)
     run_dir = prepare_run_dir(scenario, out)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress).run()
     if figures and not bare and (run_dir / "results.h5").exists():

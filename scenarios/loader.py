@@ -126,8 +126,33 @@ def read_toml(path: Path) -> dict:
         raise ScenarioError(f"{path}: TOML syntax error: {error}") from None
 
 
+def inline_traces(data: dict, base_dir: Path, origin: str) -> None:
+    """Read every delay trace file (relative to the scenario's folder) into times_s/delays_s."""
+    from bus.network import read_trace
+
+    network = data.get("network")
+    if not isinstance(network, dict):
+        return
+    places = [("network.default.delay", (network.get("default") or {}).get("delay") if isinstance(network.get("default"), dict) else None)]
+    links = network.get("link")
+    if isinstance(links, list):
+        places += [(f"network.link.{k}.delay", link.get("delay")) for k, link in enumerate(links) if isinstance(link, dict)]
+    for where, delay in places:
+        if not (isinstance(delay, dict) and delay.get("kind") == "trace" and "file" in delay and "times_s" not in delay):
+            continue
+        if not isinstance(delay["file"], str):
+            raise ScenarioError(f"{origin}: {where}.file: expected a path, found {delay['file']!r}")
+        path = Path(delay["file"])
+        path = path if path.is_absolute() else base_dir / path
+        try:
+            times, delays = read_trace(path)
+        except ValueError as error:
+            raise ScenarioError(f"{origin}: {where}.file: {error}") from None
+        delay["times_s"], delay["delays_s"] = times.tolist(), delays.tolist()
+
+
 def load_scenario(ref: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Read a scenario file or preset, apply --set overrides, validate."""
+    """Read a scenario file or preset, apply --set overrides, read trace files, validate."""
     path = resolve_path(ref)
     data = read_toml(path)
     origin = str(path)
@@ -135,6 +160,7 @@ def load_scenario(ref: str | Path, overrides: list[str] | None = None) -> Scenar
         parts, value = parse_override(text)
         apply_override(data, parts, value, f"--set {text}")
         origin = f"{path} (with --set)"
+    inline_traces(data, path.parent, origin)
     return validate(data, origin)
 
 
@@ -148,4 +174,4 @@ def load_scenario_text(text: str, origin: str) -> Scenario:
 
 def dump_scenario(scenario: Scenario) -> str:
     """The fully resolved scenario as TOML (defaults filled in; absent optional keys omitted)."""
-    return tomli_w.dumps(scenario.model_dump(mode="json", exclude_none=True))
+    return tomli_w.dumps(scenario.model_dump(mode="json", exclude_none=True, by_alias=True))

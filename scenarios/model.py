@@ -70,3 +70,62 @@ def build_controller(scenario: Scenario, follower_id: int) -> NftsmCnnController
         neighbour_weights=np.array([w for _, w in neighbours]),
         delay_aware=scenario.controller.law == "nftsm-cnn-delay",
     )
+
+
+def build_delay(spec, draws):
+    from bus import network as net
+
+    if spec.kind == "none":
+        return net.NoDelay()
+    if spec.kind == "constant":
+        return net.ConstantDelay(spec.value_s)
+    if spec.kind == "sinusoid":
+        return net.SinusoidDelay(spec.c_s, spec.amplitude_s, spec.omega_rad_s, spec.phase_rad)
+    if spec.kind == "uniform":
+        return net.JitterDelay("uniform", spec.low_s, spec.high_s, draws)
+    if spec.kind == "normal":
+        return net.JitterDelay("normal", spec.mean_s, spec.std_s, draws)
+    if spec.kind == "lognormal":
+        return net.JitterDelay("lognormal", spec.mu, spec.sigma, draws)
+    return net.TraceDelay(np.array(spec.times_s), np.array(spec.delays_s), spec.at_end)
+
+
+def build_loss(spec, draws):
+    from bus import network as net
+
+    if spec.kind == "none":
+        return net.NoLoss()
+    if spec.kind == "bernoulli":
+        return net.BernoulliLoss(spec.p, draws)
+    return net.GilbertElliottLoss(spec.p_good_to_bad, spec.p_bad_to_good, spec.loss_good, spec.loss_bad, draws)
+
+
+def build_link_model(scenario: Scenario, sender: int, receiver: int):
+    """The emulated link sender -> receiver, with its own seeded random streams."""
+    from bus import network as net
+
+    seed = scenario.sim.seed
+    spec = scenario.network.link_spec(sender, receiver)
+
+    def stream(purpose: int) -> net.DrawStream:
+        return net.DrawStream(seed, sender, receiver, purpose)
+
+    windows = [
+        net.Window(p.start_s, p.end_s)
+        for p in scenario.network.partition
+        if sender in p.followers or receiver in p.followers or [sender, receiver] in p.links
+    ]
+    return net.LinkModel(
+        sender, receiver,
+        delay=build_delay(spec.delay, stream(net.DELAY)),
+        loss=build_loss(spec.loss, stream(net.LOSS)),
+        duplicate_p=spec.duplicate_p, reorder_p=spec.reorder_p, reorder_extra_s=spec.reorder_extra_s,
+        delay_scale=scenario.network.delay_scale, partitions=windows,
+        duplicate_draws=stream(net.DUPLICATE), reorder_draws=stream(net.REORDER),
+        duplicate_delay_draws=stream(net.DUPLICATE_DELAY),
+    )
+
+
+def directed_links(scenario: Scenario) -> list[tuple[int, int]]:
+    """Every (sender, receiver) pair of the graph, sorted."""
+    return sorted((j, i) for i in scenario.follower_ids for j, _ in scenario.neighbours(i))

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenarios.model import build_controller, build_desired, build_dynamics, initial_state
+from bus.network import LinkReceiver
+from scenarios.model import build_controller, build_desired, build_dynamics, build_link_model, initial_state
 from scenarios.schema import Scenario
 
 
-def simulate(scenario: Scenario, steps: int | None = None) -> dict[str, np.ndarray]:
-    """Run the scenario's lockstep loop in-process; returns the datasets of results.h5."""
+def simulate(scenario: Scenario, steps: int | None = None, links_out: list | None = None) -> dict[str, np.ndarray]:
+    """Run the scenario's lockstep loop in-process, network emulation included; returns the
+    datasets of results.h5 (and, into links_out, the links' receivers)."""
     steps = scenario.sim.steps if steps is None else steps
     dt = scenario.sim.dt_s
     ids = scenario.follower_ids
@@ -22,6 +24,7 @@ def simulate(scenario: Scenario, steps: int | None = None) -> dict[str, np.ndarr
     desired = build_desired(scenario)
     controllers = [build_controller(scenario, i) for i in ids]
     neighbour_index = [[scenario.index_of(j) for j, _ in scenario.neighbours(i)] for i in ids]
+    links = [[LinkReceiver(build_link_model(scenario, j, i), dt) for j, _ in scenario.neighbours(i)] for i in ids]
     closed_loop = scenario.controller.law != "none"
     sc_plant = scenario.plant
     q, v = initial_state(scenario)
@@ -40,9 +43,14 @@ def simulate(scenario: Scenario, steps: int | None = None) -> dict[str, np.ndarr
             out["nn_active"][k, i] = c.nn_active
             out["weights_norm"][k, i] = c.weights_norm
         command = np.zeros((n, 3))
-        if closed_loop:
-            for i, c in enumerate(controllers):
-                command[i] = c.finish(sliding[neighbour_index[i]])
+        for i, c in enumerate(controllers):
+            # each message of step k goes through its link's emulation, as in the agents
+            delivered = tuple(
+                link.receive(k, k, t, tuple(sliding[j].tolist()), 0.0) or link.advance_to(k)
+                for j, link in zip(neighbour_index[i], links[i])
+            )
+            if closed_loop:
+                command[i] = c.finish(delivered)
         q_next, v_next, thrust = dynamics.advance(t, dt, q, v, command, sc_plant.thrust_limit_n, sc_plant.thrust_limit_mode)
         out["t"][k] = t
         out["q"][k], out["v"][k], out["q_des"][k], out["v_des"][k] = q, v, q_d, v_d
@@ -51,4 +59,6 @@ def simulate(scenario: Scenario, steps: int | None = None) -> dict[str, np.ndarr
             for c in controllers:
                 c.advance(dt, t + dt)
         q, v = q_next, v_next
+    if links_out is not None:
+        links_out.extend(link for row in links for link in row)
     return out

@@ -8,7 +8,7 @@ key, what was expected and what was found.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Union
 
 import numpy as np
 from annotated_types import Len
@@ -151,6 +151,173 @@ class Follower(Section):
     desired: Desired
 
 
+Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+
+
+# -- network emulation (per directed link j -> i) --------------------------------------------
+class NoDelaySpec(Section):
+    kind: Literal["none"]
+
+
+class ConstantDelaySpec(Section):
+    kind: Literal["constant"]
+    value_s: NonNegativeFloat
+
+
+class SinusoidDelaySpec(Section):
+    """T(t) = c_s + amplitude_s sin(omega_rad_s t + phase_rad), the form of the paper's (51)."""
+
+    kind: Literal["sinusoid"]
+    c_s: NonNegativeFloat
+    amplitude_s: FiniteFloat
+    omega_rad_s: FiniteFloat
+    phase_rad: FiniteFloat = 0.0
+
+    @model_validator(mode="after")
+    def _non_negative(self) -> "SinusoidDelaySpec":
+        if self.c_s - abs(self.amplitude_s) < 0:
+            raise ValueError(
+                f"the delay c_s - |amplitude_s| = {self.c_s - abs(self.amplitude_s):g} s would be negative; "
+                f"expected c_s >= |amplitude_s|"
+            )
+        return self
+
+
+class UniformDelaySpec(Section):
+    kind: Literal["uniform"]
+    low_s: NonNegativeFloat
+    high_s: NonNegativeFloat
+
+    @model_validator(mode="after")
+    def _order(self) -> "UniformDelaySpec":
+        if self.high_s < self.low_s:
+            raise ValueError(f"high_s ({self.high_s}) must be >= low_s ({self.low_s})")
+        return self
+
+
+class NormalDelaySpec(Section):
+    """Normal(mean_s, std_s) truncated at 0."""
+
+    kind: Literal["normal"]
+    mean_s: FiniteFloat
+    std_s: PositiveFloat
+
+
+class LogNormalDelaySpec(Section):
+    """exp(Normal(mu, sigma)) seconds."""
+
+    kind: Literal["lognormal"]
+    mu: FiniteFloat
+    sigma: PositiveFloat
+
+
+class TraceDelaySpec(Section):
+    """Replay of a (time_s, delay_s) CSV measured on a real network, interpolated linearly.
+
+    ``file`` is read when the scenario is loaded (relative to the scenario file) and replaced by
+    ``times_s`` and ``delays_s`` in the resolved scenario, so every process has the trace."""
+
+    kind: Literal["trace"]
+    file: str | None = None
+    times_s: list[FiniteFloat] | None = None
+    delays_s: list[NonNegativeFloat] | None = None
+    at_end: Literal["hold", "loop"] = "hold"
+
+    @model_validator(mode="after")
+    def _data(self) -> "TraceDelaySpec":
+        if self.times_s is None or self.delays_s is None:
+            raise ValueError("a trace needs `file` (a CSV of time_s, delay_s) or inline times_s and delays_s")
+        if len(self.times_s) != len(self.delays_s) or not self.times_s:
+            raise ValueError(f"times_s and delays_s must be non-empty and of equal length "
+                             f"(found {len(self.times_s)} and {len(self.delays_s)})")
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:])):
+            raise ValueError("times_s must be strictly increasing")
+        return self
+
+
+DelaySpec = Annotated[
+    Union[NoDelaySpec, ConstantDelaySpec, SinusoidDelaySpec, UniformDelaySpec, NormalDelaySpec,
+          LogNormalDelaySpec, TraceDelaySpec],
+    Field(discriminator="kind"),
+]
+
+
+class NoLossSpec(Section):
+    kind: Literal["none"]
+
+
+class BernoulliLossSpec(Section):
+    kind: Literal["bernoulli"]
+    p: Probability
+
+
+class GilbertElliottLossSpec(Section):
+    """Bursty loss: a two-state chain (good/bad) stepped once per message."""
+
+    kind: Literal["gilbert_elliott"]
+    p_good_to_bad: Probability
+    p_bad_to_good: Probability
+    loss_good: Probability = 0.0
+    loss_bad: Probability = 1.0
+
+
+LossSpec = Annotated[Union[NoLossSpec, BernoulliLossSpec, GilbertElliottLossSpec], Field(discriminator="kind")]
+
+
+class LinkSpec(Section):
+    delay: DelaySpec = NoDelaySpec(kind="none")
+    loss: LossSpec = NoLossSpec(kind="none")
+    duplicate_p: Probability = 0.0  # a delivered message is delivered again 1-3 steps later
+    reorder_p: Probability = 0.0  # a message is held back by reorder_extra_s, so later ones overtake it
+    reorder_extra_s: NonNegativeFloat = 0.05
+
+
+class LinkOverride(Section):
+    """A per-link override: the keys given replace the default's."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, validate_default=True, populate_by_name=True)
+    sender: Annotated[int, Field(alias="from", ge=1)]
+    receiver: Annotated[int, Field(alias="to", ge=1)]
+    delay: DelaySpec | None = None
+    loss: LossSpec | None = None
+    duplicate_p: Probability | None = None
+    reorder_p: Probability | None = None
+    reorder_extra_s: NonNegativeFloat | None = None
+
+
+class Partition(Section):
+    """From start_s to end_s nothing is delivered on the named links, or on every link to or from
+    the named followers (a message is dropped if it is sent or due inside the window)."""
+
+    start_s: NonNegativeFloat
+    end_s: NonNegativeFloat
+    followers: list[Annotated[int, Field(ge=1)]] = []
+    links: list[Annotated[list[Annotated[int, Field(ge=1)]], Len(2, 2)]] = []
+
+    @model_validator(mode="after")
+    def _window(self) -> "Partition":
+        if self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after start_s ({self.start_s})")
+        if not self.followers and not self.links:
+            raise ValueError("a partition names `followers` or `links` (pairs [from, to])")
+        return self
+
+
+class Network(Section):
+    default: LinkSpec = LinkSpec()
+    delay_scale: NonNegativeFloat = 1.0  # multiplies every imposed delay (for delay-margin sweeps)
+    link: list[LinkOverride] = []
+    partition: list[Partition] = []
+
+    def link_spec(self, sender: int, receiver: int) -> LinkSpec:
+        spec = self.default
+        for override in self.link:
+            if (override.sender, override.receiver) == (sender, receiver):
+                changes = {k: v for k, v in override.model_dump(exclude={"sender", "receiver"}).items() if v is not None}
+                spec = LinkSpec.model_validate({**spec.model_dump(), **changes})
+        return spec
+
+
 class Bus(Section):
     lease_s: Annotated[float, Field(ge=0.05, le=60.0, allow_inf_nan=False)] = 0.5  # Zenoh liveliness lease
 
@@ -165,6 +332,7 @@ class Scenario(Section):
     disturbance: Disturbance = Disturbance()
     controller: Controller = Controller()
     bus: Bus = Bus()
+    network: Network = Network()
     graph: Graph
     follower: Annotated[list[Follower], Len(1, 1000)]
 
@@ -175,6 +343,15 @@ class Scenario(Section):
         if dupes:
             raise ValueError(f"follower ids must be unique; found repeated ids {dupes}")
         n = len(self.graph.adjacency)
+        known = set(ids)
+        for k, override in enumerate(self.network.link):
+            for end in (override.sender, override.receiver):
+                if end not in known:
+                    raise ValueError(f"network.link.{k}: follower {end} is not in [[follower]] (ids {sorted(known)})")
+        for k, part in enumerate(self.network.partition):
+            for end in part.followers + [e for pair in part.links for e in pair]:
+                if end not in known:
+                    raise ValueError(f"network.partition.{k}: follower {end} is not in [[follower]] (ids {sorted(known)})")
         if n != len(self.follower):
             raise ValueError(
                 f"graph.adjacency is {n}x{n} but there are {len(self.follower)} [[follower]] entries; "

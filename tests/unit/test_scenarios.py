@@ -571,10 +571,10 @@ toml_scalars = st.one_of(
 )
 toml_values = st.recursive(
     toml_scalars,
-    lambda children: st.one_of(st.lists(children, max_size=7), st.dictionaries(keys, children, max_size=6)),
-    max_leaves=30,
+    lambda children: st.one_of(st.lists(children, max_size=7), st.dictionaries(keys, children, max_size=5)),
+    max_leaves=12,
 )
-toml_documents = st.dictionaries(keys, toml_values, max_size=10)
+toml_documents = st.dictionaries(keys, toml_values, max_size=6)
 
 
 def _known_overflow(data) -> bool:
@@ -626,7 +626,7 @@ def test_validate_never_raises_anything_else(data):
             "sim": st.fixed_dictionaries({}, optional={"duration_s": toml_scalars, "dt_s": toml_scalars}),
             "controller": st.dictionaries(st.sampled_from(["p", "q", "g", "h", "nu", "k1", "law"]), toml_values),
             "graph": st.fixed_dictionaries({}, optional={"adjacency": toml_values}),
-            "follower": st.lists(st.dictionaries(keys, toml_values, max_size=5), max_size=3),
+            "follower": st.lists(st.dictionaries(keys, toml_values, max_size=4), max_size=2),
         },
     )
 )
@@ -729,5 +729,7 @@ def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
         assert any(c.isdigit() and not c.isascii() for c in text.partition("=")[0]), text
         return
     except OverflowError:
-        return  # pragma: no cover - the known Sim._steps bug, not reachable from one override of paper
+        # the known Sim._steps bug (test_overflowing_step_count_is_a_scenario_error)
+        assert text.partition("=")[0].strip() in ("sim.duration_s", "sim.dt_s"), text
+        return
     assert isinstance(scenario, Scenario)

@@ -1,0 +1,362 @@
+"""Network emulation of the sliding-variable links: delays, loss, duplication, reordering, partitions.
+
+Every directed link j -> i (sender j, receiver i) has a model built from the scenario's
+``[network]`` section. The receiver applies it to each message it takes off the wire, in lockstep
+semantics (DESIGN.md): a message sent at t is visible from the first step k with
+t_k >= t + T_ij(t); a lost message is never delivered; duplicate copies and copies overtaken by
+newer ones are recognised by sequence number; the receiver uses the newest delivered message by
+send time and, before the first one, the initial value zero (the paper's delayed term
+s_j(t - T_ij) with s_j = 0 before the run, as the integral in its Lyapunov function (46)
+implies).
+
+Everything is deterministic for a given seed: each link draws its random numbers from its own
+stream (seeded by the run's seed and the link's ends), indexed by the message's sequence
+number, so the outcome does not depend on the machine, the process schedule or arrival order.
+Plain Python and numpy; nothing here imports zenoh.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+# Purposes of the per-link random streams.
+DELAY, LOSS, DUPLICATE, REORDER, DUPLICATE_DELAY = range(5)  # purposes of the streams
+_BLOCK = 4096
+
+
+class DrawStream:
+    """Uniform draws u[0], u[1], ... of one link and purpose, computed in blocks on demand."""
+
+    def __init__(self, seed: int, sender: int, receiver: int, purpose: int) -> None:
+        self._rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, sender, receiver, purpose])))
+        self._values = np.empty(0)
+
+    def __getitem__(self, index: int) -> float:
+        while index >= len(self._values):
+            self._values = np.concatenate((self._values, self._rng.random(_BLOCK)))
+        return float(self._values[index])
+
+
+# -- delay models -----------------------------------------------------------------------------
+class DelayModel:
+    """T_ij for the message with sequence number ``seq`` sent at ``time_s`` (seconds, >= 0)."""
+
+    max_rate: float = 0.0  # a bound on dT/dt (h_ij of Remark 3); inf for jitter
+
+    def delay_s(self, time_s: float, seq: int) -> float:
+        raise NotImplementedError
+
+
+@dataclass
+class NoDelay(DelayModel):
+    def delay_s(self, time_s: float, seq: int) -> float:
+        return 0.0
+
+
+@dataclass
+class ConstantDelay(DelayModel):
+    value_s: float
+
+    def delay_s(self, time_s: float, seq: int) -> float:
+        return self.value_s
+
+
+@dataclass
+class SinusoidDelay(DelayModel):
+    """T(t) = c + A sin(omega t + phi), the form of the paper's (51)."""
+
+    c_s: float
+    amplitude_s: float
+    omega_rad_s: float
+    phase_rad: float = 0.0
+
+    @property
+    def max_rate(self) -> float:  # type: ignore[override]
+        return abs(self.amplitude_s * self.omega_rad_s)
+
+    def delay_s(self, time_s: float, seq: int) -> float:
+        return max(0.0, self.c_s + self.amplitude_s * math.sin(self.omega_rad_s * time_s + self.phase_rad))
+
+
+@dataclass
+class JitterDelay(DelayModel):
+    """Independent random delays: uniform(low, high), normal(mean, std) truncated at 0, or
+    log-normal(mu, sigma of the underlying normal)."""
+
+    distribution: str
+    a: float
+    b: float
+    draws: DrawStream
+    max_rate: float = math.inf
+
+    def delay_s(self, time_s: float, seq: int) -> float:
+        u = self.draws[seq]
+        if self.distribution == "uniform":
+            return self.a + (self.b - self.a) * u
+        if self.distribution == "normal":  # truncated at 0: the inverse CDF over [Phi(-mean/std), 1)
+            from scipy.special import ndtr, ndtri
+
+            low = float(ndtr(-self.a / self.b))
+            return max(0.0, self.a + self.b * float(ndtri(low + (1.0 - low) * u)))
+        from scipy.special import ndtri  # log-normal
+
+        return float(math.exp(self.a + self.b * float(ndtri(min(max(u, 1e-300), 1.0 - 1e-16)))))
+
+
+@dataclass
+class TraceDelay(DelayModel):
+    """Replay of a measured (time, delay) trace, linearly interpolated; after its end it loops
+    or holds the last value."""
+
+    times_s: np.ndarray
+    delays_s: np.ndarray
+    at_end: str = "hold"  # or "loop"
+
+    @property
+    def max_rate(self) -> float:  # type: ignore[override]
+        if len(self.times_s) < 2:
+            return 0.0
+        return float(np.max(np.abs(np.diff(self.delays_s) / np.diff(self.times_s))))
+
+    def delay_s(self, time_s: float, seq: int) -> float:
+        t = time_s
+        start, end = float(self.times_s[0]), float(self.times_s[-1])
+        if self.at_end == "loop" and end > start and t > end:
+            t = start + (t - start) % (end - start)
+        return float(np.interp(t, self.times_s, self.delays_s))
+
+
+def read_trace(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A CSV of (time_s, delay_s) rows, optionally with a header line; sorted by time."""
+    import csv
+
+    try:
+        text = Path(path).read_text()
+    except OSError as error:
+        raise ValueError(f"cannot read the trace file {path} ({error.strerror})") from None
+    rows = [r for r in csv.reader(text.splitlines()) if r and not r[0].lstrip().startswith("#")]
+    if rows and not _is_number(rows[0][0]):
+        rows = rows[1:]  # header
+    if not rows:
+        raise ValueError(f"trace file {path} has no (time, delay) rows")
+    values = []
+    for n, row in enumerate(rows, start=1):
+        if len(row) < 2 or not (_is_number(row[0]) and _is_number(row[1])):
+            raise ValueError(f"trace file {path}, data row {n}: expected two numbers (time_s, delay_s), found {row!r}")
+        values.append((float(row[0]), float(row[1])))
+    times, delays = np.array(values).T
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(delays))):
+        raise ValueError(f"trace file {path}: times and delays must be finite")
+    if np.any(np.diff(times) <= 0):
+        bad = int(np.argmax(np.diff(times) <= 0)) + 2
+        raise ValueError(f"trace file {path}: times must be strictly increasing (data row {bad} is not)")
+    if np.any(delays < 0):
+        raise ValueError(f"trace file {path}: delays must be >= 0, found {float(delays.min())}")
+    return times, delays
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+# -- loss models ------------------------------------------------------------------------------
+class LossModel:
+    def lost(self, seq: int) -> bool:
+        raise NotImplementedError
+
+    expected_rate: float = 0.0
+
+
+@dataclass
+class NoLoss(LossModel):
+    def lost(self, seq: int) -> bool:
+        return False
+
+
+@dataclass
+class BernoulliLoss(LossModel):
+    p: float
+    draws: DrawStream
+
+    @property
+    def expected_rate(self) -> float:  # type: ignore[override]
+        return self.p
+
+    def lost(self, seq: int) -> bool:
+        return self.draws[seq] < self.p
+
+
+@dataclass
+class GilbertElliottLoss(LossModel):
+    """Two-state bursty loss: good -> bad with p_gb, bad -> good with p_bg per message; a message
+    is lost with loss_good in the good state and loss_bad in the bad state. The state sequence is
+    a function of the sequence numbers only (it starts good)."""
+
+    p_gb: float
+    p_bg: float
+    loss_good: float
+    loss_bad: float
+    draws: DrawStream  # two draws per message: transition, then loss
+    _states: list[bool] = field(default_factory=list)  # True = bad, per seq
+
+    @property
+    def expected_rate(self) -> float:  # type: ignore[override]
+        total = self.p_gb + self.p_bg
+        bad = self.p_gb / total if total > 0 else 0.0
+        return (1 - bad) * self.loss_good + bad * self.loss_bad
+
+    def _state(self, seq: int) -> bool:
+        while len(self._states) <= seq:
+            n = len(self._states)
+            previous = self._states[-1] if self._states else False
+            u = self.draws[2 * n]
+            self._states.append((u >= self.p_bg) if previous else (u < self.p_gb))
+        return self._states[seq]
+
+    def lost(self, seq: int) -> bool:
+        p = self.loss_bad if self._state(seq) else self.loss_good
+        return self.draws[2 * seq + 1] < p
+
+
+# -- one link ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Window:
+    start_s: float
+    end_s: float
+
+    def covers(self, time_s: float) -> bool:
+        return self.start_s <= time_s < self.end_s
+
+
+@dataclass
+class LinkModel:
+    sender: int
+    receiver: int
+    delay: DelayModel
+    loss: LossModel
+    duplicate_p: float = 0.0
+    reorder_p: float = 0.0
+    reorder_extra_s: float = 0.0
+    delay_scale: float = 1.0
+    partitions: list[Window] = field(default_factory=list)
+    duplicate_draws: DrawStream | None = None
+    reorder_draws: DrawStream | None = None
+    duplicate_delay_draws: DrawStream | None = None
+
+    @property
+    def is_ideal(self) -> bool:
+        return (isinstance(self.delay, NoDelay) and isinstance(self.loss, NoLoss) and self.duplicate_p == 0.0
+                and self.reorder_p == 0.0 and not self.partitions)
+
+    def imposed_delay_s(self, time_s: float, seq: int) -> float:
+        extra = self.reorder_extra_s if self.reorder_p > 0 and self.reorder_draws[seq] < self.reorder_p else 0.0
+        return self.delay_scale * self.delay.delay_s(time_s, seq) + extra
+
+    def partitioned(self, time_s: float) -> bool:
+        return any(w.covers(time_s) for w in self.partitions)
+
+
+def delivery_step(send_step: int, delay_s: float, dt_s: float) -> int:
+    """The first step k with t_k >= t_send + T, for t_send = send_step * dt (integer arithmetic
+    on the step count, so no float drift: a zero delay is delivered at the send step)."""
+    return send_step + max(0, math.ceil(delay_s / dt_s - 1e-9))
+
+
+@dataclass
+class Delivery:
+    step: int  # delivery step
+    seq: int
+    send_step: int
+    imposed_delay_s: float
+    value: tuple
+    duplicate: bool
+
+    def __lt__(self, other: "Delivery") -> bool:
+        return (self.step, self.seq, self.duplicate) < (other.step, other.seq, other.duplicate)
+
+
+class LinkReceiver:
+    """The receiving end of one link: applies the model, holds pending messages, and tracks the
+    value in use, with everything it measures."""
+
+    def __init__(self, model: LinkModel, dt_s: float, initial_value: tuple = (0.0, 0.0, 0.0)) -> None:
+        self.model = model
+        self.dt_s = dt_s
+        self.ideal = model.is_ideal
+        self.pending: list[Delivery] = []
+        self.value = initial_value  # the newest delivered s_j by send time, or the initial value
+        self.value_send_step = -1
+        self.delivered_seqs: set[int] = set()
+        # Per physical reception (one per message sent on the link):
+        self.received_send_steps: list[int] = []
+        self.received_imposed_s: list[float] = []
+        self.received_transport_s: list[float] = []
+        self.received_fate: list[int] = []  # 0 delivered (possibly later), 1 lost, 2 delivered and duplicated
+        # Per delivery:
+        self.delivered_send_steps: list[int] = []
+        self.delivered_steps: list[int] = []
+        self.duplicates_discarded = 0
+        self.out_of_order = 0
+
+    def receive(self, seq: int, send_step: int, time_s: float, value: tuple, transport_latency_s: float) -> None:
+        m = self.model
+        self.received_send_steps.append(send_step)
+        self.received_transport_s.append(transport_latency_s)
+        if self.ideal:
+            self.received_imposed_s.append(0.0)
+            self.received_fate.append(0)
+            heapq.heappush(self.pending, Delivery(send_step, seq, send_step, 0.0, value, False))
+            return
+        imposed = m.imposed_delay_s(time_s, seq)
+        self.received_imposed_s.append(imposed)
+        step = delivery_step(send_step, imposed, self.dt_s)
+        if m.loss.lost(seq) or m.partitioned(time_s) or m.partitioned(step * self.dt_s):
+            self.received_fate.append(1)
+            return
+        heapq.heappush(self.pending, Delivery(step, seq, send_step, imposed, value, False))
+        if m.duplicate_p > 0 and m.duplicate_draws[seq] < m.duplicate_p:
+            extra_steps = 1 + int(m.duplicate_delay_draws[seq] * 3)  # the copy trails by 1-3 steps
+            heapq.heappush(self.pending, Delivery(step + extra_steps, seq, send_step, imposed, value, True))
+            self.received_fate.append(2)
+        else:
+            self.received_fate.append(0)
+
+    def advance_to(self, step: int) -> tuple:
+        """Deliver everything due by ``step``; returns the value to use at that step."""
+        while self.pending and self.pending[0].step <= step:
+            d = heapq.heappop(self.pending)
+            if d.seq in self.delivered_seqs:
+                self.duplicates_discarded += 1
+                continue
+            self.delivered_seqs.add(d.seq)
+            self.delivered_send_steps.append(d.send_step)
+            self.delivered_steps.append(step)
+            if d.send_step > self.value_send_step:
+                self.value, self.value_send_step = d.value, d.send_step
+            else:
+                self.out_of_order += 1
+        return self.value
+
+    def report(self) -> dict:
+        return {
+            "sender": self.model.sender,
+            "receiver": self.model.receiver,
+            "received_send_step": np.asarray(self.received_send_steps, dtype=np.int64),
+            "imposed_delay_s": np.asarray(self.received_imposed_s, dtype=np.float64),
+            "transport_latency_s": np.asarray(self.received_transport_s, dtype=np.float64),
+            "fate": np.asarray(self.received_fate, dtype=np.int8),
+            "delivered_send_step": np.asarray(self.delivered_send_steps, dtype=np.int64),
+            "delivered_step": np.asarray(self.delivered_steps, dtype=np.int64),
+            "duplicates_discarded": self.duplicates_discarded,
+            "out_of_order": self.out_of_order,
+        }
+
