@@ -9,7 +9,7 @@ RUN_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
 def check_run_id(run_id: str) -> str:
-    if not RUN_ID_PATTERN.match(run_id):
+    if not isinstance(run_id, str) or not RUN_ID_PATTERN.fullmatch(run_id):
         raise ValueError(f"run id must be 1-64 characters of A-Z a-z 0-9 _ -, found {run_id!r}")
     return run_id
 
@@ -72,10 +72,14 @@ class Keys:
         return f"{self.prefix}/alive/**"
 
 
+def _is_small_int(text: str) -> bool:
+    return text.isascii() and text.isdigit() and len(text) < 6
+
+
 def last_int(key: str) -> int | None:
     """The trailing integer of a key (the follower id of state/control/alive keys)."""
     tail = key.rsplit("/", 1)[-1]
-    return int(tail) if tail.isdigit() and len(tail) < 6 else None
+    return int(tail) if _is_small_int(tail) else None
 
 
 def sliding_link(key: str) -> tuple[int, int] | None:
@@ -83,6 +87,6 @@ def sliding_link(key: str) -> tuple[int, int] | None:
     parts = key.rsplit("/", 3)
     if len(parts) != 4 or parts[1] != "sliding":
         return None
-    if not (parts[2].isdigit() and parts[3].isdigit() and len(parts[2]) < 6 and len(parts[3]) < 6):
+    if not (_is_small_int(parts[2]) and _is_small_int(parts[3])):
         return None
     return int(parts[2]), int(parts[3])

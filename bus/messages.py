@@ -210,7 +210,7 @@ _REPORT_ARRAYS = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LinkReport:
     """What one receiver measured on each of its incoming links, sent once, when the plant asks
     at the end of the run (key sff/<run>/report/<i>, a queryable of agent i).
@@ -245,7 +245,8 @@ class LinkReport:
             items = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
         except Exception as error:
             raise MessageRejected(kind, f"not msgpack ({type(error).__name__})") from None
-        if type(items) is not list or len(items) != 3 or items[0] != cls.TAG or type(items[2]) is not list:
+        if type(items) is not list or len(items) != 3 or type(items[0]) is not int or items[0] != cls.TAG \
+                or type(items[2]) is not list:
             raise MessageRejected(kind, "expected [tag, receiver, links]")
         receiver = _int(items[1], "receiver", kind, 1, 9999)
         links = []
@@ -271,6 +272,10 @@ class LinkReport:
                 raise MessageRejected(kind, "per-delivery arrays differ in length")
             if not (np.all(np.isfinite(link["imposed_delay_s"])) and np.all(np.isfinite(link["transport_latency_s"]))):
                 raise MessageRejected(kind, "delays must be finite")
+            if np.any(link["fate"] < 0) or np.any(link["fate"] > 2):
+                raise MessageRejected(kind, "fate must be 0, 1 or 2")
+            if np.any(link["received_send_step"] < 0) or np.any(link["delivered_step"] < link["delivered_send_step"]):
+                raise MessageRejected(kind, "steps must be >= 0 and deliveries not before their send step")
             if link["receiver"] != receiver:
                 raise MessageRejected(kind, f"a link to {link['receiver']} in the report of {receiver}")
             links.append(link)

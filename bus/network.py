@@ -254,7 +254,8 @@ class LinkModel:
 
     @property
     def is_ideal(self) -> bool:
-        return (isinstance(self.delay, NoDelay) and isinstance(self.loss, NoLoss) and self.duplicate_p == 0.0
+        return ((isinstance(self.delay, NoDelay) or self.delay_scale == 0.0) and isinstance(self.loss, NoLoss)
+                and self.duplicate_p == 0.0
                 and self.reorder_p == 0.0 and not self.partitions)
 
     def imposed_delay_s(self, time_s: float, seq: int) -> float:

@@ -2,6 +2,8 @@
 
     sff run [SCENARIO] [--out DIR] [--set KEY=VALUE ...] [--listen ENDPOINT]
     sff plot DIR
+    sff compare RUN_A RUN_B [--out FILE]
+    sff sweep SCENARIO --grid KEY=v1,v2,... [--grid ...] [--out DIR] [--jobs N]
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
@@ -68,6 +70,33 @@ def cmd_plot(args: argparse.Namespace) -> int:
     for path in make_figures(run_dir):
         print(path)
     return EXIT_OK
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from scenarios.figures import compare_runs
+
+    dirs = [Path(d) for d in args.run_dirs]
+    for d in dirs:
+        if not (d / "results.h5").is_file():
+            return _bad_input(f"{d}: no results.h5 here (is this a run directory?)")
+    out = Path(args.out) if args.out else dirs[-1] / "figures" / "compare.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    print(compare_runs(dirs, out))
+    return EXIT_OK
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from scenarios.loader import ScenarioError
+    from scenarios.sweep import run_sweep
+
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
+    try:
+        code, table = run_sweep(args.scenario, args.grid, args.set, out, args.jobs, show_progress=not args.quiet)
+    except ScenarioError as error:
+        return _bad_input(str(error))
+    print(table.read_text(), end="")
+    print(f"table: {table}; heat maps: {out}/sweep_*.png")
+    return code
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
@@ -187,6 +216,20 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="redraw the figures of a run directory")
     plot.add_argument("run_dir")
     plot.set_defaults(func=cmd_plot)
+
+    compare = sub.add_parser("compare", help="plot the position errors of several runs together (cf. the paper's Fig. 2)")
+    compare.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    compare.add_argument("--out", help="PNG to write (default: <last run>/figures/compare.png)")
+    compare.set_defaults(func=cmd_compare)
+
+    sweep = sub.add_parser("sweep", help="run a scenario over a grid of overrides (in parallel)")
+    sweep.add_argument("scenario")
+    sweep.add_argument("--grid", action="append", default=[], metavar="KEY=v1,v2,...", help="one axis (repeatable)")
+    sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed override for every run")
+    sweep.add_argument("--out", help="sweep directory (default runs/sweep-<scenario>)")
+    sweep.add_argument("--jobs", type=int, default=None, help="runs at once (default: number of cores)")
+    sweep.add_argument("--quiet", action="store_true")
+    sweep.set_defaults(func=cmd_sweep)
 
     plant = sub.add_parser("plant", help="the plant process alone (for several machines)")
     plant.add_argument("scenario")

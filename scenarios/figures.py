@@ -1,13 +1,17 @@
 """Post-run figures for an sff simulation (analogues of the paper's Figs 2-6).
 
 ``make_figures(run_dir)`` reads ``run_dir/results.h5`` (read-only) and writes
-five PNGs into ``run_dir/figures/``:
+five PNGs into ``run_dir/figures/``, and two more when the file holds link series:
 
 * ``position_error.png`` - |q - q_des| per follower (log) and per-axis errors
 * ``velocity_error.png`` - |v - v_des| per follower (log) and per-axis errors
 * ``thrust.png``         - applied thrust per follower with the thrust limit
 * ``formation_3d.png``   - follower trajectories in the leader's frame
 * ``sliding.png``        - |s| per follower, NN weight norm and NN activity
+* ``network_delays.png`` - imposed T_ij(t) against the measured delay, per link
+* ``transport_latency.png`` - histogram of the wire latency of the messages
+
+``compare_runs`` draws |e_i1| of several runs together (the analogue of Fig. 2).
 
 Frame convention: x along-track, y radial, z orbit-normal; SI units.
 Figures are drawn on ``matplotlib.figure.Figure`` objects with the Agg
@@ -92,6 +96,7 @@ def _read_results(results_path: pathlib.Path) -> dict:
         thrust_limit_n=_attr_float(attrs.get("thrust_limit_n")),
         thrust_limit_mode=_attr_str(attrs.get("thrust_limit_mode"), "per_axis"),
         tolerance_m=_attr_float(attrs.get("tolerance_m")),
+        law=_attr_str(attrs.get("law"), "?"),
     )
     return data
 
@@ -357,6 +362,93 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
 
 
 # --------------------------------------------------------------------------
+# network: imposed against measured delays, transport latency
+# --------------------------------------------------------------------------
+
+def _read_links(results_path: pathlib.Path) -> list[dict]:
+    links = []
+    with h5py.File(results_path, "r") as f:
+        if "links" not in f:
+            return links
+        for name in sorted(f["links"], key=lambda n: tuple(int(x) for x in n.split("-"))):
+            g = f["links"][name]
+            links.append({key: g[key][()] for key in g} | {"name": name.replace("-", "->")})
+    return links
+
+
+def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pathlib.Path) -> pathlib.Path:
+    """Per directed link: the imposed delay T_ij(t) of each message (line) against the delay
+    measured at the receiver (delivery step time minus send time, dots), and the losses."""
+    fig = _new_figure((9.0, max(3.0, 1.9 * len(links))))
+    axes = fig.subplots(len(links), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, link in zip(axes, links):
+        send_t = link["send_time_s"]
+        lost = link["fate"] == 1
+        ax.plot(send_t[~lost], link["imposed_delay_s"][~lost], color="C0", lw=1.2, label="imposed T_ij(t)")
+        measured_t = link["delivered_send_step"] * dt_s
+        ax.plot(measured_t, link["measured_delay_s"], ".", color="C1", ms=2, label="measured at the receiver")
+        if lost.any():
+            ax.plot(send_t[lost], np.zeros(int(lost.sum())), "x", color="C3", ms=3, label="lost")
+        ax.set_ylabel("delay [s]")
+        ax.set_title(f"link {link['name']}", loc="left", fontsize=9)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("send time [s]")
+    axes[0].legend(loc="upper right", fontsize=8, ncols=3)
+    fig.suptitle(f"{scenario}: imposed and measured delays per link")
+    return _save(fig, out_path)
+
+
+def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.Path) -> pathlib.Path:
+    """Histogram of the wall-clock latency on the wire (receiver HLC minus sender HLC)."""
+    fig = _new_figure()
+    ax = fig.subplots()
+    values = [link["transport_latency_s"] * 1e6 for link in links if len(link["transport_latency_s"])]
+    if values:
+        upper = float(np.percentile(np.concatenate(values), 99.5))
+        bins = np.linspace(0.0, max(upper, 1.0), 60)
+        for link, v in zip(links, values):
+            ax.hist(np.clip(v, 0.0, bins[-1]), bins=bins, histtype="step", label=link["name"])
+        ax.legend(fontsize=8, ncols=2)
+    ax.set_xlabel("transport latency [us] (last bin: everything beyond the 99.5th percentile)")
+    ax.set_ylabel("messages")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(f"{scenario}: latency of sliding-variable messages on the wire")
+    return _save(fig, out_path)
+
+
+def plot_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pathlib.Path:
+    """|e_i1| of several runs, one panel per follower (the analogue of the paper's Figure 2)."""
+    ids = runs[0][1]["follower_ids"]
+    fig = _new_figure((9.0, 2.4 * len(ids)))
+    axes = fig.subplots(len(ids), 1, sharex=True, squeeze=False)[:, 0]
+    for i, (ax, fid) in enumerate(zip(axes, ids)):
+        for k, (label, data) in enumerate(runs):
+            if i >= data["q"].shape[1]:
+                continue
+            error = np.linalg.norm(data["q"][:, i] - data["q_des"][:, i], axis=1)
+            ax.semilogy(data["t"], np.maximum(error, LOG_FLOOR), color=f"C{k}", label=label)
+        tolerance = runs[0][1].get("tolerance_m")
+        if tolerance:
+            ax.axhline(tolerance, color="k", ls="--", lw=0.8)
+        ax.set_ylabel("|e1| [m]")
+        ax.set_title(f"follower {fid}", loc="left", fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("position tracking error")
+    return _save(fig, out_path)
+
+
+def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> pathlib.Path:
+    runs = []
+    for run_dir in run_dirs:
+        data = _read_results(pathlib.Path(run_dir) / "results.h5")
+        label = f"{pathlib.Path(run_dir).name} ({data['scenario']}, law {data['law']})"
+        runs.append((label, data))
+    return plot_comparison(runs, pathlib.Path(out_path))
+
+
+# --------------------------------------------------------------------------
 # entry point
 # --------------------------------------------------------------------------
 
@@ -366,10 +458,17 @@ def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
     data = _read_results(run_dir / "results.h5")
     figures_dir = run_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
-    return [
+    paths = [
         plot_position_error(data, figures_dir / "position_error.png"),
         plot_velocity_error(data, figures_dir / "velocity_error.png"),
         plot_thrust(data, figures_dir / "thrust.png"),
         plot_formation_3d(data, figures_dir / "formation_3d.png"),
         plot_sliding(data, figures_dir / "sliding.png"),
     ]
+    links = _read_links(run_dir / "results.h5")
+    if links:
+        with h5py.File(run_dir / "results.h5", "r") as f:
+            dt_s = float(f.attrs.get("dt_s", 0.0))
+        paths.append(plot_link_delays(links, dt_s, data["scenario"], figures_dir / "network_delays.png"))
+        paths.append(plot_transport_latency(links, data["scenario"], figures_dir / "transport_latency.png"))
+    return paths

@@ -52,6 +52,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except RecursionError:
+        raise ScenarioError(f"--set {text!r}: the value is nested too deeply") from None
     return parts, value
 
 
@@ -79,7 +81,7 @@ def apply_override(data: dict, parts: list[str], value: Any, origin: str) -> Non
 
 
 def _index(items: list, part: str, where: str, origin: str) -> int:
-    if not part.isdigit() or int(part) >= len(items):
+    if not (part.isascii() and part.isdigit()) or int(part) >= len(items):
         raise ScenarioError(f"{origin}: {where}: expected an index 0..{len(items) - 1}, found {part!r}")
     return int(part)
 
@@ -124,6 +126,8 @@ def read_toml(path: Path) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{path}: TOML syntax error: {error}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: TOML nested too deeply") from None
 
 
 def inline_traces(data: dict, base_dir: Path, origin: str) -> None:
@@ -169,6 +173,8 @@ def load_scenario_text(text: str, origin: str) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{origin}: TOML syntax error: {error}") from None
+    except RecursionError:
+        raise ScenarioError(f"{origin}: TOML nested too deeply") from None
     return validate(data, origin)
 
 

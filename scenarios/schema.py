@@ -14,7 +14,8 @@ import numpy as np
 from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
+EARTH_MU_M3_S2 = 3.986004418e14
+MAX_STEPS = 1e9  # the paper does not print mu; the standard Earth value
 
 Vector3 = Annotated[list[float], Len(3, 3)]
 Vector6 = Annotated[list[float], Len(6, 6)]
@@ -38,6 +39,8 @@ class Sim(Section):
     @model_validator(mode="after")
     def _steps(self) -> "Sim":
         steps = self.duration_s / self.dt_s
+        if not math.isfinite(steps) or steps > MAX_STEPS:
+            raise ValueError(f"duration_s / dt_s must be at most {MAX_STEPS:.0e} steps; found {steps:.3g}")
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ValueError(
                 f"duration_s ({self.duration_s}) must be a whole number of steps of dt_s ({self.dt_s}); "

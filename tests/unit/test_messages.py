@@ -378,10 +378,6 @@ def test_keys_rejects_bad_run_ids(run_id):
         check_run_id(run_id)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG bus/keys.py RUN_ID_PATTERN: '$' also matches before a trailing newline, so 'abc\\n' passes",
-)
 def test_keys_rejects_run_id_with_trailing_newline():
     with pytest.raises(ValueError):
         Keys("abc\n")
@@ -391,8 +387,6 @@ def test_keys_rejects_run_id_with_trailing_newline():
 @FUZZ
 def test_run_id_check_matches_the_documented_alphabet(text):
     ok = 1 <= len(text) <= 64 and all(c.isascii() and (c.isalnum() or c in "_-") for c in text)
-    if text.endswith("\n"):
-        return  # the known RUN_ID_PATTERN bug (test_keys_rejects_run_id_with_trailing_newline)
     try:
         Keys(text)
     except ValueError:
@@ -451,19 +445,11 @@ def test_sliding_link_of_valid_keys():
     assert sliding_link("sff/run-7/sliding/9999/12") == (9999, 12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG bus/keys.py last_int/sliding_link: str.isdigit() accepts '²' but int('²') raises ValueError",
-)
 @pytest.mark.parametrize("fn, key", [(last_int, "sff/r/state/²"), (sliding_link, "sff/r/sliding/²/1")], ids=["last_int", "sliding_link"])
 def test_unicode_digit_keys_are_none_not_an_exception(fn, key):
     assert fn(key) is None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bus/keys.py last_int/sliding_link: str.isdigit() accepts non-ASCII digits such as '٣' (parsed as 3)",
-)
 @pytest.mark.parametrize("fn, key", [(last_int, "sff/r/state/٣"), (sliding_link, "sff/r/sliding/٣/1")], ids=["last_int", "sliding_link"])
 def test_non_ascii_digit_keys_are_none(fn, key):
     assert fn(key) is None
@@ -472,12 +458,7 @@ def test_non_ascii_digit_keys_are_none(fn, key):
 @given(st.text(max_size=30))
 @FUZZ
 def test_key_parsers_never_raise_on_arbitrary_text(key):
-    try:
-        n = last_int(key)
-        link = sliding_link(key)
-    except ValueError:
-        # the known isdigit()/int() mismatch (test_unicode_digit_keys_are_none_not_an_exception)
-        assert any(c.isdigit() and not c.isdecimal() for c in key), key
-        return
+    n = last_int(key)
+    link = sliding_link(key)
     assert n is None or (type(n) is int and 0 <= n < 100000)
     assert link is None or (len(link) == 2 and all(type(v) is int and 0 <= v < 100000 for v in link))

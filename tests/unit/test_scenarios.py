@@ -233,19 +233,11 @@ def test_bad_override_on_missing_scenario():
     assert "/nonexistent/x.toml" in message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG scenarios/loader.py _index: str.isdigit() accepts '²' but int('²') raises ValueError",
-)
 def test_override_index_with_a_unicode_digit_is_a_scenario_error():
     message = error_of("paper", ["follower.².mass_kg=1"])
     assert "follower.²" in message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG scenarios/schema.py Sim._steps: round(inf) raises OverflowError when duration_s/dt_s overflows",
-)
 @pytest.mark.parametrize(
     "overrides",
     [["sim.duration_s=1e308"], ["sim.duration_s=1e300", "sim.dt_s=1e-10"], ["sim.dt_s=5e-324"]],
@@ -255,11 +247,6 @@ def test_overflowing_step_count_is_a_scenario_error(overrides):
     assert "sim" in message and "duration_s" in message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG scenarios/loader.py load_scenario_text/read_toml/parse_override catch only TOMLDecodeError; "
-    "tomllib raises RecursionError on deeply nested arrays",
-)
 @pytest.mark.parametrize("where", ["text", "file", "override"])
 def test_deeply_nested_toml_is_a_scenario_error(where, tmp_path):
     deep = "[" * 5000
@@ -510,10 +497,6 @@ def test_cli_run_bad_index_and_syntax_exit_2(tmp_path):
     assert not out.exists()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG scenarios/schema.py Sim._steps OverflowError escapes validation: sff prints a traceback, exits 1",
-)
 def test_cli_run_overflowing_duration_exits_2(tmp_path):
     out = tmp_path / "out"
     result = run_cli(["run", "paper", "--out", str(out), "--quiet", "--set", "sim.duration_s=1e308"], tmp_path)
@@ -577,21 +560,6 @@ toml_values = st.recursive(
 toml_documents = st.dictionaries(keys, toml_values, max_size=6)
 
 
-def _known_overflow(data) -> bool:
-    """The known Sim._steps bug (test_overflowing_step_count_is_a_scenario_error): a [sim] whose
-    duration_s / dt_s overflows to inf raises OverflowError. Only that exact case is excused."""
-    if not isinstance(data, dict) or not isinstance(data.get("sim"), dict):
-        return False
-    sim = data["sim"]
-    d, dt = sim.get("duration_s", 60.0), sim.get("dt_s", 0.01)
-    if type(d) not in (int, float) or type(dt) not in (int, float):
-        return False
-    try:
-        return d > 0 and dt > 0 and math.isfinite(d) and math.isfinite(dt) and math.isinf(d / dt)
-    except OverflowError:  # int too large for a float
-        return False
-
-
 def check_validate(data, origin="x"):
     """validate() gives a Scenario or a ScenarioError naming the origin; returns the message or None."""
     try:
@@ -601,9 +569,6 @@ def check_validate(data, origin="x"):
         assert message
         assert message.startswith(f"{origin}: "), message
         return message
-    except OverflowError:
-        assert _known_overflow(data), data
-        return None
     assert isinstance(scenario, Scenario)
     return None
 
@@ -659,9 +624,6 @@ def test_load_scenario_text_never_raises_anything_else(text):
     except ScenarioError as error:
         assert str(error).startswith("x: ")
         return
-    except OverflowError:
-        assert _known_overflow(tomllib.loads(text))
-        return
     assert isinstance(scenario, Scenario)
 
 
@@ -710,9 +672,6 @@ def test_set_override_of_one_leaf_gives_a_scenario_or_an_error_naming_the_path(p
     except ScenarioError as error:
         assert str(path[0]) in str(error), (key, str(error))
         return
-    except OverflowError:
-        assert path[:2] in (("sim", "duration_s"), ("sim", "dt_s"))  # the known Sim._steps bug
-        return
     assert isinstance(scenario, Scenario)
 
 
@@ -723,13 +682,5 @@ def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
         scenario = load_scenario("paper", [text])
     except ScenarioError as error:
         assert "--set" in str(error)
-        return
-    except ValueError:
-        # the known loader._index bug (test_override_index_with_a_unicode_digit_is_a_scenario_error)
-        assert any(c.isdigit() and not c.isascii() for c in text.partition("=")[0]), text
-        return
-    except OverflowError:
-        # the known Sim._steps bug (test_overflowing_step_count_is_a_scenario_error)
-        assert text.partition("=")[0].strip() in ("sim.duration_s", "sim.dt_s"), text
         return
     assert isinstance(scenario, Scenario)

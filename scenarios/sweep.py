@@ -1,0 +1,157 @@
+"""``sff sweep``: run a scenario over a grid of overrides and map where the formation converges.
+
+    sff sweep paper-delay --grid network.delay_scale=0,1,2,4 --grid network.default.loss={kind="bernoulli",p=0.5}
+
+Every grid point is a full swarm (its own launcher, plant, agents and ports), run in parallel up
+to ``--jobs`` (default: the number of cores). The sweep writes ``sweep.csv`` (one row per point:
+the grid values, status, convergence, the worst final |e_i1| and settle time) and heat maps of
+the worst final error and settle time over the first two grid keys (one panel per value of
+any further keys).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from scenarios.loader import ScenarioError, load_scenario, parse_override
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    key: str
+    values: tuple[str, ...]  # the raw texts, each a TOML value
+
+
+def parse_grid(text: str) -> GridAxis:
+    """KEY=v1,v2,... ; commas inside brackets or braces do not split (TOML arrays, tables)."""
+    if "=" not in text:
+        raise ScenarioError(f"--grid {text!r}: expected KEY=v1,v2,...")
+    key, _, raw = text.partition("=")
+    values, depth, current = [], 0, ""
+    for ch in raw:
+        depth += ch in "[{"
+        depth -= ch in "]}"
+        if ch == "," and depth == 0:
+            values.append(current.strip())
+            current = ""
+        else:
+            current += ch
+    values.append(current.strip())
+    if not key.strip() or not all(values):
+        raise ScenarioError(f"--grid {text!r}: expected KEY=v1,v2,... with no empty value")
+    for v in values:
+        parse_override(f"{key.strip()}={v}")
+    return GridAxis(key.strip(), tuple(values))
+
+
+def _row(point: dict[str, str], run_dir: Path, code: int) -> dict:
+    row = dict(point)
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    followers = summary.get("followers", [])
+    errors = [f.get("final_position_error_m") for f in followers]
+    settles = [f.get("settle_time_s") for f in followers]
+    row.update(
+        status=summary.get("status", f"failed (exit {code})"),
+        converged=bool(summary.get("converged", False)),
+        final_position_error_m=max(errors) if errors and None not in errors else "",
+        settle_time_s=max(settles) if settles and None not in settles else "",
+        steps_per_s=round(summary.get("steps_per_s", 0.0), 1),
+        warnings=len(summary.get("warnings") or []),
+        run_dir=str(run_dir),
+    )
+    return row
+
+
+def run_sweep(scenario: str, grid: list[str], sets: list[str], out: Path, jobs: int | None = None,
+              show_progress: bool = True) -> tuple[int, Path]:
+    axes = [parse_grid(g) for g in grid]
+    if not axes:
+        raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,...")
+    points = [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*[a.values for a in axes])]
+    for point in points:  # every point must be a valid scenario before anything starts
+        load_scenario(scenario, sets + [f"{k}={v}" for k, v in point.items()])
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = jobs or os.cpu_count() or 1
+
+    def run(index: int, point: dict) -> dict:
+        run_dir = out / f"run-{index:03d}"
+        args = [sys.executable, "-m", "scenarios.cli", "run", scenario, "--out", str(run_dir), "--quiet"]
+        for k, v in list(point.items()):
+            args += ["--set", f"{k}={v}"]
+        for s in sets:
+            args += ["--set", s]
+        result = subprocess.run(args, capture_output=True, text=True)
+        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        (run_dir / "logs" / "launcher.log").write_text(result.stdout + result.stderr)
+        return _row(point, run_dir, result.returncode)
+
+    rows: list[dict] = [{}] * len(points)
+    with ThreadPoolExecutor(max_workers=jobs) as pool, tqdm(total=len(points), unit="run", desc="sweep",
+                                                             disable=not show_progress, file=sys.stderr) as bar:
+        futures = {pool.submit(run, i, p): i for i, p in enumerate(points)}
+        for future in as_completed(futures):
+            rows[futures[future]] = future.result()
+            bar.update(1)
+    table = out / "sweep.csv"
+    with table.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    heat_maps(rows, [a.key for a in axes], out)
+    failed = sum(1 for r in rows if r["status"] != "completed")
+    return (1 if failed else 0), table
+
+
+def heat_maps(rows: list[dict], keys: list[str], out: Path) -> list[Path]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    x_key = keys[0]
+    y_key = keys[1] if len(keys) > 1 else None
+    rest = keys[2:]
+    x_values = list(dict.fromkeys(r[x_key] for r in rows))
+    y_values = list(dict.fromkeys(r[y_key] for r in rows)) if y_key else [""]
+    panels = list(dict.fromkeys(tuple(r[k] for k in rest) for r in rows))
+    paths = []
+    for metric, label, log in (("final_position_error_m", "worst final |e_i1| [m] (log10)", True),
+                               ("settle_time_s", "worst settle time [s] (blank: never settled)", False)):
+        fig = Figure(figsize=(4.5 * len(panels) + 1.5, 4.2), dpi=120, layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(1, len(panels), squeeze=False)[0]
+        for ax, panel in zip(axes, panels):
+            grid = np.full((len(y_values), len(x_values)), np.nan)
+            for r in rows:
+                if tuple(r[k] for k in rest) != panel or r[metric] == "":
+                    continue
+                value = float(r[metric])
+                grid[y_values.index(r[y_key]) if y_key else 0, x_values.index(r[x_key])] = (
+                    np.log10(max(value, 1e-12)) if log else value)
+            image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+            for (yi, xi), value in np.ndenumerate(grid):
+                if np.isfinite(value):
+                    ax.text(xi, yi, f"{value:.2g}", ha="center", va="center", color="w", fontsize=8)
+            ax.set_xticks(range(len(x_values)), x_values, rotation=30, fontsize=7)
+            ax.set_yticks(range(len(y_values)), y_values, fontsize=7)
+            ax.set_xlabel(x_key)
+            if y_key:
+                ax.set_ylabel(y_key)
+            if rest:
+                ax.set_title(", ".join(f"{k}={v}" for k, v in zip(rest, panel)), fontsize=8)
+            fig.colorbar(image, ax=ax, shrink=0.8)
+        fig.suptitle(label)
+        path = out / f"sweep_{metric}.png"
+        fig.savefig(path)
+        paths.append(path)
+    return paths
