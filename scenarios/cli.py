@@ -87,11 +87,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.loader import ScenarioError
-    from scenarios.sweep import run_sweep
+    from scenarios.sweep import is_sweep_file, read_sweep_file, run_sweep
 
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
     try:
-        code, table = run_sweep(args.scenario, args.grid, args.set, out, args.jobs, show_progress=not args.quiet)
+        scenario, grid, sets = args.scenario, list(args.grid), list(args.set)
+        if is_sweep_file(args.scenario):
+            scenario, file_grid, file_sets = read_sweep_file(args.scenario)
+            grid, sets = file_grid + grid, file_sets + sets
+        code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet)
     except ScenarioError as error:
         return _bad_input(str(error))
     print(table.read_text(), end="")
@@ -223,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.set_defaults(func=cmd_compare)
 
     sweep = sub.add_parser("sweep", help="run a scenario over a grid of overrides (in parallel)")
-    sweep.add_argument("scenario")
+    sweep.add_argument("scenario", help="a scenario (then give --grid) or a sweep definition (e.g. delay-margin)")
     sweep.add_argument("--grid", action="append", default=[], metavar="KEY=v1,v2,...", help="one axis (repeatable)")
     sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed override for every run")
     sweep.add_argument("--out", help="sweep directory (default runs/sweep-<scenario>)")

@@ -1,6 +1,7 @@
 """``sff sweep``: run a scenario over a grid of overrides and map where the formation converges.
 
     sff sweep paper-delay --grid network.delay_scale=0,1,2,4 --grid network.default.loss={kind="bernoulli",p=0.5}
+    sff sweep delay-margin          (a shipped sweep definition: scenarios/sweeps/delay-margin.toml)
 
 Every grid point is a full swarm (its own launcher, plant, agents and ports), run in parallel up
 to ``--jobs`` (default: the number of cores). The sweep writes ``sweep.csv`` (one row per point:
@@ -55,6 +56,63 @@ def parse_grid(text: str) -> GridAxis:
     return GridAxis(key.strip(), tuple(values))
 
 
+def toml_value(value) -> str:
+    """A TOML value as inline text (for --set)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
+    raise ScenarioError(f"sweep: cannot use {value!r} as a value")
+
+
+def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
+    """A sweep definition: scenario, set (list of KEY=VALUE), [grid] KEY = [values]. Returns the
+    scenario and the --grid and --set texts. ``ref`` is a path or a shipped sweep's name."""
+    import tomllib
+    from importlib import resources
+
+    path = Path(ref)
+    if not path.is_file():
+        path = Path(str(resources.files("scenarios.sweeps") / f"{str(ref).removesuffix('.toml')}.toml"))
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as error:
+        raise ScenarioError(f"{path}: cannot read the sweep ({error})") from None
+    unknown = set(data) - {"scenario", "set", "grid"}
+    if unknown or not isinstance(data.get("scenario"), str) or not isinstance(data.get("grid"), dict):
+        raise ScenarioError(f"{path}: a sweep has `scenario`, optional `set` and a [grid] table; found {sorted(data)}")
+    grid = []
+    for key, values in data["grid"].items():
+        if not isinstance(values, list) or not values:
+            raise ScenarioError(f"{path}: grid.{key}: expected a non-empty list of values, found {values!r}")
+        grid.append(GridAxis(key, tuple(toml_value(v) for v in values)))
+    sets = data.get("set", [])
+    if not isinstance(sets, list) or not all(isinstance(x, str) for x in sets):
+        raise ScenarioError(f"{path}: set: expected a list of KEY=VALUE strings")
+    return data["scenario"], grid, sets
+
+
+def is_sweep_file(ref: str) -> bool:
+    """A file with a top-level ``scenario`` and a [grid] table, or a shipped sweep's name."""
+    import tomllib
+    from importlib import resources
+
+    path = Path(ref)
+    if path.is_file():
+        try:
+            data = tomllib.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
+            return False
+        return "scenario" in data and isinstance(data.get("grid"), dict)
+    return (resources.files("scenarios.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
+
+
 def _row(point: dict[str, str], run_dir: Path, code: int) -> dict:
     row = dict(point)
     summary_path = run_dir / "summary.json"
@@ -74,9 +132,10 @@ def _row(point: dict[str, str], run_dir: Path, code: int) -> dict:
     return row
 
 
-def run_sweep(scenario: str, grid: list[str], sets: list[str], out: Path, jobs: int | None = None,
+def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int | None = None,
               show_progress: bool = True) -> tuple[int, Path]:
-    axes = [parse_grid(g) for g in grid]
+    """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects."""
+    axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
     if not axes:
         raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,...")
     points = [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*[a.values for a in axes])]

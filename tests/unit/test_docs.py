@@ -12,7 +12,8 @@ README = Path(__file__).resolve().parents[2] / "README.md"
 
 def leaf_keys(model: type[BaseModel], prefix: str = "") -> list[str]:
     keys = []
-    for name, field in model.model_fields.items():
+    for field_name, field in model.model_fields.items():
+        name = field.alias or field_name  # the key as written in TOML
         annotation = field.annotation
         inner = getattr(annotation, "__args__", ())
         nested = annotation if isinstance(annotation, type) and issubclass(annotation, BaseModel) else None

@@ -1,0 +1,166 @@
+"""The network-emulation layer in real runs: imposed against measured delays, loss, partitions."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from plant.results import digest_of, read_datasets
+from scenarios.loader import load_scenario
+from scenarios.reference import simulate
+from tests.helpers import sff
+
+DT = 0.01
+
+
+def read_links(path) -> dict[tuple[int, int], dict]:
+    with h5py.File(path, "r") as f:
+        return {(int(g.attrs["from"]), int(g.attrs["to"])): {k: g[k][()] for k in g} for g in f["links"].values()}
+
+
+@pytest.fixture(scope="module")
+def mixed_run(tmp_path_factory):
+    """One 6 s run of the paper's formation with a different model on every directed link."""
+    root = tmp_path_factory.mktemp("network")
+    trace = root / "trace.csv"
+    trace.write_text("time_s,delay_s\n0,0.02\n2,0.30\n4,0.05\n6,0.12\n")
+    scenario = root / "mixed.toml"
+    base = load_scenario("paper")
+    import tomli_w
+
+    data = base.model_dump(mode="json", exclude_none=True, by_alias=True)
+    data["name"] = "mixed"
+    data["sim"]["duration_s"] = 6.0
+    data["network"] = {
+        "link": [
+            {"from": 1, "to": 2, "delay": {"kind": "constant", "value_s": 0.137}, "loss": {"kind": "bernoulli", "p": 0.3}},
+            {"from": 2, "to": 1, "delay": {"kind": "sinusoid", "c_s": 0.5, "amplitude_s": -0.3, "omega_rad_s": 2.0},
+             "duplicate_p": 0.5},
+            {"from": 1, "to": 3, "delay": {"kind": "uniform", "low_s": 0.0, "high_s": 0.2}, "reorder_p": 0.2},
+            {"from": 3, "to": 1, "delay": {"kind": "normal", "mean_s": 0.05, "std_s": 0.05},
+             "loss": {"kind": "gilbert_elliott", "p_good_to_bad": 0.05, "p_bad_to_good": 0.3}},
+            {"from": 2, "to": 3, "delay": {"kind": "lognormal", "mu": -3.0, "sigma": 0.5}},
+            {"from": 3, "to": 2, "delay": {"kind": "trace", "file": "trace.csv", "at_end": "hold"}},
+        ],
+        "partition": [{"start_s": 2.0, "end_s": 3.0, "links": [[2, 3]]}],
+    }
+    scenario.write_text(tomli_w.dumps(data))
+    out = root / "run"
+    result = sff("run", str(scenario), "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    return {"scenario": scenario, "out": out, "links": read_links(out / "results.h5"),
+            "summary": json.loads((out / "summary.json").read_text())}
+
+
+def test_imposed_equals_measured_to_the_step_for_every_delay_model(mixed_run):
+    for (j, i), link in mixed_run["links"].items():
+        delivered = link["delivered_send_step"]
+        assert len(delivered) > 100, (j, i)
+        imposed_by_step = dict(zip(link["send_step"].tolist(), link["imposed_delay_s"].tolist()))
+        imposed = np.array([imposed_by_step[k] for k in delivered])
+        lag = link["measured_delay_s"] - imposed
+        assert np.all(lag >= -1e-9) and np.all(lag < DT + 1e-9), ((j, i), lag.min(), lag.max())
+        assert np.all(link["transport_latency_s"] > 0) and np.median(link["transport_latency_s"]) < 0.05
+
+
+def test_the_distributed_run_equals_the_in_process_emulation(mixed_run):
+    scenario = load_scenario(mixed_run["scenario"])
+    receivers: list = []
+    reference = simulate(scenario, links_out=receivers)
+    assert mixed_run["summary"]["digest"] == digest_of(reference)
+    for receiver in receivers:
+        expected = receiver.report()
+        got = mixed_run["links"][(receiver.model.sender, receiver.model.receiver)]
+        np.testing.assert_array_equal(got["imposed_delay_s"], expected["imposed_delay_s"])
+        np.testing.assert_array_equal(got["fate"], expected["fate"])
+        np.testing.assert_array_equal(got["delivered_step"], expected["delivered_step"])
+
+
+def test_trace_replay_reproduces_the_trace(mixed_run):
+    link = mixed_run["links"][(3, 2)]
+    t = link["send_time_s"]
+    np.testing.assert_allclose(link["imposed_delay_s"], np.interp(t, [0, 2, 4, 6], [0.02, 0.30, 0.05, 0.12]), atol=1e-12)
+
+
+def test_observed_loss_rates_match_the_models(mixed_run):
+    bernoulli = mixed_run["links"][(1, 2)]
+    n = len(bernoulli["fate"])
+    lost = np.mean(bernoulli["fate"] == 1)
+    assert abs(lost - 0.3) < 5 * np.sqrt(0.3 * 0.7 / n), lost
+    ge = mixed_run["links"][(3, 1)]
+    expected = 0.05 / (0.05 + 0.3)  # loss_bad = 1 in the bad state, 0 in the good one
+    assert abs(np.mean(ge["fate"] == 1) - expected) < 0.08
+    for entry in mixed_run["summary"]["links"]:
+        link = mixed_run["links"][(entry["from"], entry["to"])]
+        assert entry["sent"] == len(link["fate"]) == 600
+        assert entry["lost"] == int(np.sum(link["fate"] == 1))
+        assert entry["delivered"] == len(link["delivered_step"])
+
+
+def test_partition_delivers_nothing_inside_the_window_and_resumes_after(mixed_run):
+    link = mixed_run["links"][(2, 3)]
+    delivered_t = link["delivered_step"] * DT
+    sent_t = link["delivered_send_step"] * DT
+    assert not np.any((delivered_t >= 2.0) & (delivered_t < 3.0))
+    assert not np.any((sent_t >= 2.0) & (sent_t < 3.0))
+    assert np.any(delivered_t >= 3.0) and np.any(delivered_t < 2.0)
+    other = mixed_run["links"][(3, 2)]
+    assert np.any((other["delivered_step"] * DT >= 2.0) & (other["delivered_step"] * DT < 3.0))
+
+
+def test_duplicates_and_reordering_never_change_the_value_in_use(mixed_run):
+    duplicated = mixed_run["links"][(2, 1)]
+    assert np.sum(duplicated["fate"] == 2) > 100
+    assert len(np.unique(duplicated["delivered_send_step"])) == len(duplicated["delivered_send_step"])
+    summary = {(e["from"], e["to"]): e for e in mixed_run["summary"]["links"]}
+    assert summary[(2, 1)]["duplicates_discarded"] > 0
+    # The same run without the duplicates gives exactly the same trajectories.
+    without = simulate(load_scenario(mixed_run["scenario"], ["network.link.1.duplicate_p=0.0"]))
+    recorded = read_datasets(mixed_run["out"] / "results.h5")
+    for name in ("q", "v", "u", "s"):
+        np.testing.assert_array_equal(recorded[name], without[name])
+    assert summary[(1, 3)]["out_of_order"] > 0
+
+
+def test_no_delay_layer_gives_the_plain_digest(tmp_path):
+    plain = sff("run", "--out", str(tmp_path / "plain"), "--set", "sim.duration_s=2", "--quiet")
+    zero = sff("run", "--out", str(tmp_path / "zero"), "--set", "sim.duration_s=2", "--quiet",
+               "--set", 'network.default.delay={kind="constant",value_s=0.0}',
+               "--set", 'network.default.loss={kind="bernoulli",p=0.0}')
+    assert plain.returncode == 0 and zero.returncode == 0, plain.stderr + zero.stderr
+    digests = [json.loads((tmp_path / d / "summary.json").read_text())["digest"] for d in ("plain", "zero")]
+    assert digests[0] == digests[1]
+
+
+def test_paper_delay_run_with_law_43_converges_within_60_s(tmp_path):
+    out = tmp_path / "paper-delay"
+    result = sff("run", "paper-delay", "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["warnings"] == []
+    for follower in summary["followers"]:
+        assert follower["final_position_error_m"] < 0.05
+        assert follower["max_thrust_n"] <= 2.0
+    for entry in summary["links"]:
+        assert 0.7 - 1e-9 <= entry["measured_delay_s"]["min"] and entry["measured_delay_s"]["max"] <= 1.7 + DT
+    assert (out / "figures" / "network_delays.png").exists() and (out / "figures" / "transport_latency.png").exists()
+
+
+def test_sweep_writes_a_table_and_heat_maps(tmp_path):
+    out = tmp_path / "sweep"
+    result = sff("sweep", "paper-delay", "--grid", "network.delay_scale=0,1",
+                 "--grid", "controller.law=nftsm-cnn,nftsm-cnn-delay", "--set", "sim.duration_s=1", "--out", str(out),
+                 "--quiet", timeout=600)
+    assert result.returncode == 0, result.stderr
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert len(rows) == 4
+    assert {(r["network.delay_scale"], r["controller.law"]) for r in rows} == {
+        ("0", "nftsm-cnn"), ("0", "nftsm-cnn-delay"), ("1", "nftsm-cnn"), ("1", "nftsm-cnn-delay")}
+    assert all(r["status"] == "completed" for r in rows)
+    assert (out / "sweep_final_position_error_m.png").stat().st_size > 5000
+    bad = sff("sweep", "paper-delay", "--grid", "network.delay_scale=-1", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "delay_scale" in bad.stderr
