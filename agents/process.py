@@ -18,7 +18,7 @@ import time
 import numpy as np
 import zenoh
 
-from bus.inbox import Event, Inbox, Rejections
+from bus.inbox import Event, Inbox, Rejections, Senders
 from bus.keys import Keys, sliding_link
 from bus.messages import Control, LinkReport, MessageRejected, Sliding, State, Stop
 from bus.network import LinkReceiver
@@ -56,6 +56,7 @@ class Agent:
         self.startup_timeout_s = startup_timeout_s
         self.bare = bare
         self.rejections = Rejections()
+        self.senders = Senders()
         self.messages_sent = 0
         self.step = 0  # the step whose state is awaited next
         self.state: State | None = None
@@ -74,9 +75,12 @@ class Agent:
             self._on_sliding(event)
         elif kind == "stop":
             try:
-                self.stopped = Stop.decode(event.payload)
+                stop = Stop.decode(event.payload)
+                self.senders.check("plant", event.source, "stop")
             except MessageRejected as error:
                 self.rejections.add(error, event.key)
+                return
+            self.stopped = stop
         elif kind == "alive":
             self.plant_seen = True
         elif kind == "gone":
@@ -89,6 +93,7 @@ class Agent:
             msg = State.decode(event.payload)
             if msg.step != self.step or self.state is not None:
                 raise MessageRejected("state", f"step {msg.step} is not the awaited step {self.step}")
+            self.senders.check("plant", event.source, "state")
         except MessageRejected as error:
             self.rejections.add(error, event.key)
             return
@@ -106,9 +111,11 @@ class Agent:
                 raise MessageRejected("sliding", f"sequence {msg.sequence} from {msg.sender} already seen")
             if not self.step - 1 <= msg.step <= self.step + 1:
                 raise MessageRejected("sliding", f"step {msg.step} implausible at step {self.step}")
+            self.senders.check(msg.sender, event.source, "sliding")
         except MessageRejected as error:
             self.rejections.add(error, event.key)
             return
+        self.senders.learn(msg.sender, event.source)
         self.last_sequence[msg.sender] = msg.sequence
         latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9
         self.neighbour_sliding[msg.sender][msg.step] = (msg.sequence, msg.time_s, msg.sliding_m, latency_s)
@@ -164,6 +171,7 @@ class Agent:
         while time.monotonic() < deadline:
             for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S):
                 if reply.ok is not None:
+                    self.senders.learn("plant", str(reply.replier_id.zid))
                     text = reply.ok.payload.to_string()
                     scenario = load_scenario_text(text, f"scenario of run {self.keys.run_id}")
                     if self.id not in scenario.follower_ids:
@@ -246,7 +254,8 @@ class Agent:
             self.messages_sent += 1
             self.control_pub.put(
                 Control(self.id, k, thrust, sliding, controller.weights_norm, controller.nn_active,
-                        self.messages_sent, self.rejections.total).encode()
+                        self.messages_sent, self.rejections.total).encode(),
+                timestamp=self.session.new_timestamp(),
             )
             if not self.bare:
                 controller.advance(dt, (k + 1) * dt, adapt=closed_loop)

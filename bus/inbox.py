@@ -28,6 +28,7 @@ class Event:
     payload: bytes = b""
     timestamp: Any = None  # zenoh.Timestamp of the sample, if it had one
     received_ns: int = 0  # the receiver's HLC time (ns) when the sample arrived (0 if not taken)
+    source: str | None = None  # the Zenoh id in the sample's HLC timestamp: the session that sent it
 
 
 class Inbox:
@@ -42,7 +43,9 @@ class Inbox:
 
         def on_sample(sample: zenoh.Sample) -> None:
             received = session.new_timestamp().get_time_as_ntp64().as_nanos() if stamp_arrival and session else 0
-            put(Event(kind, str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp, received))
+            stamp = sample.timestamp
+            source = str(stamp.get_id()) if stamp is not None else None
+            put(Event(kind, str(sample.key_expr), sample.payload.to_bytes(), stamp, received, source))
 
         return on_sample
 
@@ -78,6 +81,28 @@ class Inbox:
             return self._queue.get(timeout=remaining)
         except queue.Empty:
             return None
+
+
+class Senders:
+    """Which Zenoh session speaks for each sender: learnt from the first valid message (or told),
+    forgotten when the sender's liveliness token comes back (a restarted process is a new session).
+    A message whose HLC timestamp names another session is not from that sender."""
+
+    def __init__(self) -> None:
+        self.known: dict[object, str] = {}
+
+    def check(self, sender: object, source: str | None, kind: str) -> None:
+        if source is None:
+            raise MessageRejected(kind, "no Zenoh timestamp, so no sender identity")
+        expected = self.known.get(sender)
+        if expected is not None and source != expected:
+            raise MessageRejected(kind, f"claims to be from {sender} but was sent by session {source[:8]}..")
+
+    def learn(self, sender: object, source: str) -> None:
+        self.known.setdefault(sender, source)
+
+    def forget(self, sender: object) -> None:
+        self.known.pop(sender, None)
 
 
 class Rejections:

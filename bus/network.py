@@ -98,11 +98,11 @@ class JitterDelay(DelayModel):
         u = self.draws[seq]
         if self.distribution == "uniform":
             return self.a + (self.b - self.a) * u
-        if self.distribution == "normal":  # truncated at 0: the inverse CDF over [Phi(-mean/std), 1)
+        if self.distribution == "normal":  # truncated at 0, sampled from the upper tail (exact far out)
             from scipy.special import ndtr, ndtri
 
-            low = float(ndtr(-self.a / self.b))
-            return max(0.0, self.a + self.b * float(ndtri(low + (1.0 - low) * u)))
+            tail = max((1.0 - u) * float(ndtr(self.a / self.b)), 1e-300)  # P(T > t) = (1 - u) P(T > 0)
+            return max(0.0, self.a - self.b * float(ndtri(tail)))
         from scipy.special import ndtri  # log-normal
 
         return float(math.exp(self.a + self.b * float(ndtri(min(max(u, 1e-300), 1.0 - 1e-16)))))
@@ -254,7 +254,8 @@ class LinkModel:
 
     @property
     def is_ideal(self) -> bool:
-        return ((isinstance(self.delay, NoDelay) or self.delay_scale == 0.0) and isinstance(self.loss, NoLoss)
+        no_delay = isinstance(self.delay, NoDelay) or (isinstance(self.delay, ConstantDelay) and self.delay.value_s == 0.0)
+        return ((no_delay or self.delay_scale == 0.0) and isinstance(self.loss, NoLoss)
                 and self.duplicate_p == 0.0
                 and self.reorder_p == 0.0 and not self.partitions)
 

@@ -13,13 +13,14 @@ the follower and the step.
 from __future__ import annotations
 
 import logging
+import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
-from bus.inbox import Event, Inbox, Rejections
+from bus.inbox import Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Control, LinkReport, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
@@ -70,6 +71,7 @@ class Plant:
         self.n_received = 0
         self.counters: dict[int, dict[str, int]] = {}
         self.rejections = Rejections()
+        self.senders = Senders()
         self.steps_done = 0
         self.stepping_time_s = 0.0
 
@@ -81,6 +83,7 @@ class Plant:
             fid = last_int(event.key)
             if fid in self.index:
                 self.alive.add(fid)
+                self.senders.forget(fid)  # a (re)started agent is a new Zenoh session
         elif event.kind == "gone":
             fid = last_int(event.key)
             if fid in self.alive:
@@ -101,9 +104,11 @@ class Plant:
             i = self.index[msg.sender]
             if self.received[i]:
                 raise MessageRejected("control", f"second control from follower {msg.sender} for step {msg.step}")
+            self.senders.check(msg.sender, event.source, "control")
         except MessageRejected as error:
             self.rejections.add(error, event.key)
             return
+        self.senders.learn(msg.sender, event.source)
         self.command[i] = msg.thrust_n
         self.sliding[i] = msg.sliding_m
         self.weights_norm[i] = msg.weights_norm
@@ -190,6 +195,7 @@ class Plant:
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
         ids = self.ids
+        session = self.session
         state_pubs = [self.state_pub[fid] for fid in ids]
         wall_start = time.perf_counter()
         next_progress = wall_start
@@ -199,7 +205,7 @@ class Plant:
             self.received[:] = False
             self.n_received = 0
             for i, pub in enumerate(state_pubs):
-                pub.put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist())).encode())
+                pub.put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist())).encode(), timestamp=session.new_timestamp())
             if self.recorder is not None:
                 self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
             now = time.perf_counter()
@@ -252,13 +258,16 @@ class Plant:
         return sorted(reports, key=lambda r: (int(r["sender"]), int(r["receiver"])))
 
     def _finish(self, session: zenoh.Session, status: str, error: str | None, wall_time_s: float) -> None:
+        # Write what the run has, whatever else arrives now; the launcher's SIGKILL is the bound.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:
             reports = self._collect_reports()
             if self.recorder is not None:
                 self.recorder.close()
                 write_link_series(self.run_dir / "results.h5", reports, self.scenario.sim.dt_s)
             try:
-                self.stop_pub.put(Stop(self.steps_done, status).encode())
+                self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
             except (AttributeError, zenoh.ZError):
                 pass
             sc = self.scenario

@@ -27,9 +27,17 @@ def _bad_input(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
+def _terminate_like_ctrl_c(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    import signal
+
     from scenarios.launcher import run_scenario
     from scenarios.loader import ScenarioError
+
+    signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
 
     try:
         result = run_scenario(args.scenario, args.set, args.out, args.listen, show_progress=not args.quiet)

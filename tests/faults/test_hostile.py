@@ -1,0 +1,61 @@
+"""Hostile input on a live run's keys, and two runs side by side: nothing changes the result."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from plant.results import digest_of
+from scenarios.loader import load_scenario
+from scenarios.reference import simulate
+from tests.helpers import SFF, LiveRun, assert_all_gone, sff
+
+FUZZER = Path(__file__).resolve().parents[1] / "fuzz_bus.py"
+DURATION = ["--set", "sim.duration_s=40"]
+
+
+def test_ten_thousand_hostile_payloads_change_nothing_and_are_counted(tmp_path):
+    out = tmp_path / "fuzzed"
+    with LiveRun(out, *DURATION) as run:
+        run.wait_until_stepping()
+        fuzz = subprocess.run([sys.executable, str(FUZZER), str(out), "10000", "7"], capture_output=True, text=True,
+                              timeout=180)
+        assert fuzz.returncode == 0, fuzz.stderr
+        sent = json.loads(fuzz.stdout.strip().splitlines()[-1])
+        assert sum(sent.values()) == 10000
+        code, _, stderr = run.communicate(timeout_s=240)
+        assert code == 0, stderr
+        pids = run.pids()
+    assert_all_gone(pids)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    clean = simulate(load_scenario("paper", ["sim.duration_s=40"]))
+    assert summary["digest"] == digest_of(clean)
+    rejected_by_agents = sum(f["messages_rejected"] for f in summary["followers"])
+    rejected_by_plant = summary["plant_messages_rejected"]
+    assert rejected_by_plant >= 0.9 * sent["control"] * 3 / 4  # keys control/1..3 of the 4 the fuzzer uses
+    # state/1..3 (3 of 5 keys), sliding to 1..3 (all), stop (all three agents)
+    assert rejected_by_agents >= 0.9 * (sent["state"] * 3 / 5 + sent["sliding"] + 3 * sent["stop"])
+
+
+def test_two_concurrent_runs_do_not_see_each_other(tmp_path):
+    runs = [subprocess.Popen([*SFF, "run", "--out", str(tmp_path / name), "--quiet", "--set", "sim.duration_s=10"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for name in ("a", "b")]
+    try:
+        for p in runs:
+            _, err = p.communicate(timeout=240)
+            assert p.returncode == 0, err
+    finally:
+        for p in runs:
+            if p.poll() is None:
+                p.kill()
+    solo = digest_of(simulate(load_scenario("paper", ["sim.duration_s=10"])))
+    for name in ("a", "b"):
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["digest"] == solo
+        assert summary["plant_messages_rejected"] == 0
+        assert all(f["messages_rejected"] == 0 for f in summary["followers"])
+    tables = [json.loads((tmp_path / n / "processes.json").read_text()) for n in ("a", "b")]
+    assert tables[0]["run_id"] != tables[1]["run_id"] and tables[0]["endpoint"] != tables[1]["endpoint"]
