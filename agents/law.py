@@ -274,12 +274,14 @@ class NftsmCnnController:
             self.prepare(time_s)
         return _sliding(state, self.parameters, self.work)
 
-    def finish(self, neighbour_sliding) -> tuple[float, float, float]:
+    def finish(self, neighbour_sliding, neighbour_weights: np.ndarray | None = None) -> tuple[float, float, float]:
         """Phase 3: u_i of (14)/(43) in N, before the plant's thrust limit. neighbour_sliding:
-        the s_j in the order of ``neighbour_weights``, as a (degree, 3) array or a tuple of 3-tuples."""
+        the s_j in the order of ``neighbour_weights``, as a (degree, 3) array or a tuple of 3-tuples;
+        neighbour_weights overrides the a_ij (a neighbour that is gone gets 0)."""
         if len(neighbour_sliding) == 0:
             neighbour_sliding = np.zeros((0, 3))
-        return _finish(neighbour_sliding, self.neighbour_weights, self.parameters, self.work)
+        weights = self.neighbour_weights if neighbour_weights is None else neighbour_weights
+        return _finish(neighbour_sliding, weights, self.parameters, self.work)
 
     def advance(self, dt_s: float, next_time_s: float, adapt: bool = True) -> None:
         """Phase 4: integrate (16) over the step (W_i frozen while mu_i = 0), then prepare the next."""

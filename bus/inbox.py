@@ -73,11 +73,11 @@ class Inbox:
         self._queue.put(event)
 
     def get(self, deadline: float) -> Event | None:
-        """The next event, or None once time.monotonic() passes the deadline."""
+        """The next event; None if none comes before time.monotonic() passes the deadline."""
         remaining = deadline - time.monotonic()
-        if remaining <= 0.0:
-            return None
         try:
+            if remaining <= 0.0:
+                return self._queue.get_nowait()  # past the deadline: only what is already there
             return self._queue.get(timeout=remaining)
         except queue.Empty:
             return None

@@ -53,6 +53,20 @@ class Keys:
     def scenario(self) -> str:
         return f"{self.prefix}/scenario"
 
+    def checkpoint(self, follower_id: int) -> str:
+        return f"{self.prefix}/checkpoint/{follower_id}"
+
+    @property
+    def checkpoint_all(self) -> str:
+        return f"{self.prefix}/checkpoint/*"
+
+    def fault(self, index: int) -> str:
+        return f"{self.prefix}/fault/{index}"
+
+    @property
+    def fault_all(self) -> str:
+        return f"{self.prefix}/fault/*"
+
     def report(self, follower_id: int) -> str:
         return f"{self.prefix}/report/{follower_id}"
 

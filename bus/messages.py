@@ -12,10 +12,13 @@ other exception. Key expressions are in ``bus.keys``.
     4    Progress  sff/<run>/progress            plant -> launcher / observers
     5    Stop      sff/<run>/stop                plant -> everyone (the run is over)
     6    LinkReport sff/<run>/report/<i>         agent i -> plant (a reply, at the end)
+    7    Checkpoint sff/<run>/checkpoint/<i>     agent i -> plant (W_i, periodically); the plant
+                                                 answers a restarted agent's query on the same key
 """
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from typing import ClassVar
@@ -78,18 +81,20 @@ class State:
     time_s: float
     position_m: tuple[float, float, float]
     velocity_m_s: tuple[float, float, float]
+    present: int = 0  # bit n set: the n-th follower (scenario order) takes part in this step; 0 = all
 
     def encode(self) -> bytes:
-        return msgpack.packb([self.TAG, self.step, self.time_s, *self.position_m, *self.velocity_m_s])
+        return msgpack.packb([self.TAG, self.step, self.time_s, *self.position_m, *self.velocity_m_s, self.present])
 
     @classmethod
     def decode(cls, payload: bytes) -> "State":
-        m = _unpack(payload, cls.KIND, cls.TAG, 9)
+        m = _unpack(payload, cls.KIND, cls.TAG, 10)
         return cls(
             _int(m[1], "step", cls.KIND),
             _float(m[2], "time_s", cls.KIND),
             _floats(m[3:6], "position_m", cls.KIND),
             _floats(m[6:9], "velocity_m_s", cls.KIND),
+            _int(m[9], "present", cls.KIND, 0, 2**1000),
         )
 
 
@@ -224,6 +229,7 @@ class LinkReport:
     TAG: ClassVar[int] = 6
     receiver: int
     links: tuple[dict, ...]
+    events: str = "[]"  # JSON: the receiver's view of its neighbours going and coming back
 
     def encode(self) -> bytes:
         links = []
@@ -232,7 +238,7 @@ class LinkReport:
             for name, dtype in _REPORT_ARRAYS.items():
                 entry[name] = link[name].astype(dtype).tobytes()
             links.append(entry)
-        return msgpack.packb([self.TAG, self.receiver, links], use_bin_type=True)
+        return msgpack.packb([self.TAG, self.receiver, links, self.events], use_bin_type=True)
 
     @classmethod
     def decode(cls, payload: bytes) -> "LinkReport":
@@ -245,9 +251,9 @@ class LinkReport:
             items = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
         except Exception as error:
             raise MessageRejected(kind, f"not msgpack ({type(error).__name__})") from None
-        if type(items) is not list or len(items) != 3 or type(items[0]) is not int or items[0] != cls.TAG \
-                or type(items[2]) is not list:
-            raise MessageRejected(kind, "expected [tag, receiver, links]")
+        if type(items) is not list or len(items) != 4 or type(items[0]) is not int or items[0] != cls.TAG \
+                or type(items[2]) is not list or type(items[3]) is not str:
+            raise MessageRejected(kind, "expected [tag, receiver, links, events]")
         receiver = _int(items[1], "receiver", kind, 1, 9999)
         links = []
         for entry in items[2]:
@@ -279,4 +285,31 @@ class LinkReport:
             if link["receiver"] != receiver:
                 raise MessageRejected(kind, f"a link to {link['receiver']} in the report of {receiver}")
             links.append(link)
-        return cls(receiver, tuple(links))
+        try:
+            events = json.loads(items[3])
+        except ValueError:
+            raise MessageRejected(kind, "events are not JSON") from None
+        if type(events) is not list or not all(type(e) is dict for e in events):
+            raise MessageRejected(kind, "events must be a list of objects")
+        return cls(receiver, tuple(links), items[3])
+
+
+@dataclass(frozen=True, eq=False)
+class Checkpoint:
+    """Follower i's adaptive state at a step: the network weights W_i (3 x m, row-major)."""
+
+    KIND: ClassVar[str] = "checkpoint"
+    TAG: ClassVar[int] = 7
+    sender: int
+    step: int
+    weights: tuple[float, ...]
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.sender, self.step, list(self.weights)])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> "Checkpoint":
+        m = _unpack(payload, cls.KIND, cls.TAG, 4)
+        if type(m[3]) is not list or not 3 <= len(m[3]) <= 3 * 1000 or len(m[3]) % 3:
+            raise MessageRejected(cls.KIND, "weights must be a list of 3 m floats")
+        return cls(_int(m[1], "sender", cls.KIND, 1, 9999), _int(m[2], "step", cls.KIND), _floats(m[3], "weights", cls.KIND))

@@ -12,6 +12,7 @@ the follower and the step.
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 import time
@@ -22,12 +23,13 @@ import zenoh
 
 from bus.inbox import Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
-from bus.messages import Control, LinkReport, MessageRejected, Progress, State, Stop
+from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
 from bus.session import open_session
 from plant.recorder import Recorder
 from plant.stepper import PlantStepper
-from plant.results import link_summary, summarize, write_json_atomic, write_link_series
+from plant.results import (analyse_faults, link_summary, read_datasets, summarize, write_json_atomic,
+                           write_link_series)
 from scenarios.checks import scenario_warnings
 from scenarios.model import build_desired, build_dynamics, initial_state
 from scenarios.schema import Scenario
@@ -36,6 +38,7 @@ log = logging.getLogger(__name__)
 
 PROGRESS_INTERVAL_S = 0.2
 REPORT_TIMEOUT_S = 5.0
+FAULT_TIMEOUT_S = 10.0
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -74,23 +77,46 @@ class Plant:
         self.senders = Senders()
         self.steps_done = 0
         self.stepping_time_s = 0.0
+        self.present: set[int] = set(self.ids)  # the followers taking part in the current step
+        self.gone_at: dict[int, float] = {}  # monotonic time at which a follower's token vanished
+        self.rejoining: set[int] = set()  # back, taking part again from the next step
+        self.events: list[dict] = []  # faults executed, detections, rejoins
+        self.checkpoints: dict[int, bytes] = {}
+        self.last_command_step = np.zeros(n, dtype=np.int64)
+
+    def _event(self, **fields) -> None:
+        fields.setdefault("step", max(self.step, 0))
+        fields.setdefault("sim_time_s", max(self.step, 0) * self.scenario.sim.dt_s)
+        fields.setdefault("wall_time", time.time())
+        self.events.append(fields)
+        log.info("event: %s", fields)
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
         if event.kind == "control":
             self._on_control(event)
+        elif event.kind == "checkpoint":
+            self._on_checkpoint(event)
         elif event.kind == "alive":
             fid = last_int(event.key)
-            if fid in self.index:
+            if fid in self.index and fid not in self.alive:
                 self.alive.add(fid)
                 self.senders.forget(fid)  # a (re)started agent is a new Zenoh session
+                if self.step >= 0 and fid not in self.present:
+                    self.rejoining.add(fid)
+                    self._event(event="back", follower=fid)
         elif event.kind == "gone":
             fid = last_int(event.key)
             if fid in self.alive:
                 self.alive.discard(fid)
-                raise RunFailed(
-                    f"follower {fid} left the run (its liveliness token vanished) at step {max(self.step, 0)}"
-                )
+                if self.step < 0 or self.scenario.degraded.on_loss == "fail":
+                    raise RunFailed(
+                        f"follower {fid} left the run (its liveliness token vanished) at step {max(self.step, 0)}"
+                    )
+                self.present.discard(fid)
+                self.rejoining.discard(fid)
+                self.gone_at[fid] = time.monotonic()
+                self._event(event="gone", follower=fid, policy=self.scenario.degraded.thrust)
         elif event.kind == "matched":
             self.matched.add(event.key)
 
@@ -117,12 +143,33 @@ class Plant:
         self.received[i] = True
         self.n_received += 1
 
-    def _wait(self, done, timeout_s: float, missing) -> None:
+    def _on_checkpoint(self, event: Event) -> None:
+        try:
+            msg = Checkpoint.decode(event.payload)
+            if last_int(event.key) != msg.sender or msg.sender not in self.index:
+                raise MessageRejected("checkpoint", f"sender {msg.sender} does not match key {event.key}")
+            self.senders.check(msg.sender, event.source, "checkpoint")
+        except MessageRejected as error:
+            self.rejections.add(error, event.key)
+            return
+        self.checkpoints[msg.sender] = event.payload
+
+    def _reply_checkpoint(self, query) -> None:
+        """A restarted agent asks for its last checkpoint (nothing is answered before the first)."""
+        fid = last_int(str(query.key_expr))
+        payload = self.checkpoints.get(fid)
+        if payload is not None:
+            query.reply(self.keys.checkpoint(fid), payload)
+
+    def _wait(self, done, timeout_s: float, missing, wake_at=None) -> None:
         deadline = time.monotonic() + timeout_s
         while not done():
-            event = self.inbox.get(deadline)
+            until = deadline if wake_at is None else min(deadline, wake_at())
+            event = self.inbox.get(until)
             if event is None:
-                raise RunFailed(missing())
+                if time.monotonic() >= deadline:
+                    raise RunFailed(missing())
+                continue
             self._handle(event)
 
     # -- the run --------------------------------------------------------------------------
@@ -158,6 +205,8 @@ class Plant:
         self._entities = [
             session.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, text)),
             session.declare_subscriber(keys.control_all, self.inbox.messages("control")),
+            session.declare_subscriber(keys.checkpoint_all, self.inbox.messages("checkpoint")),
+            session.declare_queryable(keys.checkpoint_all, self._reply_checkpoint),
             session.liveliness().declare_subscriber(keys.alive_agents, self.inbox.liveliness(), history=True),
         ]
         self.state_pub = {fid: session.declare_publisher(keys.state(fid)) for fid in self.ids}
@@ -199,13 +248,23 @@ class Plant:
         state_pubs = [self.state_pub[fid] for fid in ids]
         wall_start = time.perf_counter()
         next_progress = wall_start
+        schedule = self._fault_schedule()
+        degraded = sc.degraded
+        hold_steps = round(degraded.hold_max_s / dt)
         for k in range(steps):
             t = k * dt
             self.step = k
+            for n, phase in schedule.get(k, []):
+                self._execute_fault(n, phase)
+            self.present |= self.rejoining
+            self.rejoining.clear()
+            expected = [(i, fid) for i, fid in enumerate(ids) if fid in self.present]
+            mask = 0 if len(expected) == len(ids) else sum(1 << i for i, _ in expected)
             self.received[:] = False
             self.n_received = 0
             for i, pub in enumerate(state_pubs):
-                pub.put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist())).encode(), timestamp=session.new_timestamp())
+                pub.put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist()), mask).encode(),
+                        timestamp=session.new_timestamp())
             if self.recorder is not None:
                 self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
             now = time.perf_counter()
@@ -213,12 +272,23 @@ class Plant:
                 self.progress_pub.put(Progress(k, steps, t).encode())
                 next_progress = now + PROGRESS_INTERVAL_S
             self._wait(
-                lambda: self.n_received == len(ids),
+                lambda: all(self.received[i] or self._given_up(fid) for i, fid in expected),
                 timeout,
                 lambda: f"step {k}: no control from follower(s) "
-                f"{[fid for i, fid in enumerate(ids) if not self.received[i]]} within {timeout:g} s "
+                f"{[fid for i, fid in expected if not self.received[i]]} within {timeout:g} s "
                 f"(sim.step_timeout_s)",
+                wake_at=self._next_grace_expiry,
             )
+            for i, fid in enumerate(ids):
+                if self.received[i]:
+                    self.last_command_step[i] = k
+                    continue
+                # Degraded operation: the follower is gone; its spacecraft flies on under the policy.
+                if degraded.thrust == "zero" or k - self.last_command_step[i] > hold_steps:
+                    self.command[i] = 0.0
+                self.sliding[i] = np.nan
+                self.weights_norm[i] = np.nan
+                self.nn_active[i] = 0
             if not self.bare:
                 q, v = stepper.step(k, t, dt, q, v, self.command, self.sliding, self.weights_norm, self.nn_active,
                                     self.recorder.next_record())
@@ -226,6 +296,41 @@ class Plant:
             self.steps_done = k + 1
             self.stepping_time_s = time.perf_counter() - wall_start
         self.progress_pub.put(Progress(steps, steps, steps * dt).encode())
+
+    def _given_up(self, fid: int) -> bool:
+        """A gone follower's control is no longer awaited once the grace period has passed."""
+        gone = self.gone_at.get(fid)
+        return fid not in self.present and gone is not None and time.monotonic() - gone >= self.scenario.degraded.grace_s
+
+    def _next_grace_expiry(self) -> float:
+        grace = self.scenario.degraded.grace_s
+        now = time.monotonic()
+        pending = [t + grace for fid, t in self.gone_at.items() if fid not in self.present and t + grace > now]
+        return min(pending) if pending else float("inf")
+
+    def _fault_schedule(self) -> dict[int, list[tuple[int, str]]]:
+        dt = self.scenario.sim.dt_s
+        schedule: dict[int, list[tuple[int, str]]] = {}
+        for n, fault in enumerate(self.scenario.faults):
+            schedule.setdefault(round(fault.at_s / dt), []).append((n, "start"))
+            if fault.kind == "freeze":
+                schedule.setdefault(round(fault.until_s / dt), []).append((n, "end"))
+        return schedule
+
+    def _execute_fault(self, n: int, phase: str) -> None:
+        """Ask the launcher to carry out fault n now, at this step, and record when it did."""
+        fault = self.scenario.faults[n]
+        executed = None
+        for reply in self.session.get(self.keys.fault(f"{n}-{phase}"), timeout=FAULT_TIMEOUT_S):
+            if reply.ok is not None:
+                try:
+                    executed = float(json.loads(reply.ok.payload.to_string())["executed_wall_time"])
+                except (ValueError, KeyError, TypeError):
+                    pass
+        self._event(event="fault", index=n, kind=fault.kind, phase=phase, follower=fault.follower,
+                    executed_wall_time=executed)
+        if executed is None:
+            log.warning("fault %d (%s %s) was not executed: no launcher answered", n, fault.kind, phase)
 
     def _attrs(self) -> dict:
         sc = self.scenario
@@ -243,6 +348,7 @@ class Plant:
     def _collect_reports(self) -> list[dict]:
         """Ask every agent what it measured on its links (bounded; a dead agent has no report)."""
         reports: list[dict] = []
+        self.agent_events: dict[str, list] = {}
         try:
             handlers = [self.session.get(self.keys.report(fid), timeout=REPORT_TIMEOUT_S) for fid in self.ids]
         except (AttributeError, zenoh.ZError):
@@ -252,7 +358,9 @@ class Plant:
                 if reply.ok is None:
                     continue
                 try:
-                    reports.extend(LinkReport.decode(reply.ok.payload.to_bytes()).links)
+                    report = LinkReport.decode(reply.ok.payload.to_bytes())
+                    reports.extend(report.links)
+                    self.agent_events[str(report.receiver)] = json.loads(report.events)
                 except MessageRejected as error:
                     self.rejections.add(error, str(reply.ok.key_expr))
         return sorted(reports, key=lambda r: (int(r["sender"]), int(r["receiver"])))
@@ -280,6 +388,10 @@ class Plant:
                 status=status, wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
                 agent_counters=self.counters, extra=extra,
             )
+            data = read_datasets(self.run_dir / "results.h5") if not self.bare else {}
+            summary["events"] = self.events
+            summary["faults"] = analyse_faults(self.events, data, self.ids, sc.sim.tolerance_m)
+            summary["neighbour_events"] = getattr(self, "agent_events", {})
             write_json_atomic(self.run_dir / "summary.json", summary)
         finally:
             session.close()

@@ -158,3 +158,36 @@ def write_link_series(path: Path, reports: list[dict], dt_s: float) -> None:
                 if name in g:
                     del g[name]
                 g.create_dataset(name, data=values, track_times=False).attrs["units"] = unit
+
+
+def analyse_faults(events: list[dict], data: dict[str, np.ndarray], follower_ids: list[int],
+                   tolerance_m: float) -> list[dict]:
+    """One entry per executed fault: what was detected when, and (for a restart or a thaw) when
+    the follower took part again and how long it took to re-converge."""
+    out = []
+    for n, e in enumerate(events):
+        if e.get("event") != "fault":
+            continue
+        entry = {k: e.get(k) for k in ("index", "kind", "phase", "follower", "step", "sim_time_s", "executed_wall_time")}
+        later = events[n + 1 :]
+        executed = e.get("executed_wall_time")
+        fid = e.get("follower")
+        if e["kind"] in ("kill", "freeze") and e["phase"] == "start":
+            gone = next((x for x in later if x.get("event") == "gone" and x.get("follower") == fid), None)
+            if gone is not None and executed is not None:
+                entry.update(detected_at_step=gone["step"], detected_after_s=gone["wall_time"] - executed,
+                             policy=gone.get("policy"))
+        if e["kind"] == "restart" or (e["kind"] == "freeze" and e["phase"] == "end"):
+            back = next((x for x in later if x.get("event") == "back" and x.get("follower") == fid), None)
+            if back is not None:
+                entry.update(rejoined_at_step=back["step"], rejoined_at_sim_s=back["sim_time_s"],
+                             rejoined_after_s=(back["wall_time"] - executed) if executed is not None else None)
+                if data and fid in follower_ids and len(data.get("t", [])):
+                    i = follower_ids.index(fid)
+                    t = data["t"]
+                    after = t >= back["sim_time_s"]
+                    error = np.linalg.norm(data["q"][after, i] - data["q_des"][after, i], axis=1)
+                    settled = settle_time_s(t[after], error, tolerance_m)
+                    entry["reconverged_after_sim_s"] = None if settled is None else settled - back["sim_time_s"]
+        out.append(entry)
+    return out

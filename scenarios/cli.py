@@ -40,7 +40,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
 
     try:
-        result = run_scenario(args.scenario, args.set, args.out, args.listen, show_progress=not args.quiet)
+        result = run_scenario(args.scenario, args.set, args.out, args.listen, show_progress=not args.quiet,
+                              faults=args.fault)
     except ScenarioError as error:
         return _bad_input(str(error))
     s = result.summary
@@ -222,6 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario key by its dotted path, e.g. sim.duration_s=30 (repeatable)")
     run.add_argument("--listen", help="the plant's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default: a free port)")
+    run.add_argument("--fault", action="append", default=[], metavar="FAULT",
+                     help="schedule a fault: kill:ID@T, freeze:ID@T1-T2, restart:ID@T, kill_plant@T (repeatable)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 

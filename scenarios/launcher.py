@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import queue
 import re
 import secrets
 import select
@@ -18,13 +19,14 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
 
-from bus.inbox import Inbox
+from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
 from bus.process import PARENT_ENV
@@ -39,6 +41,7 @@ READY_LINE = "SFF-PLANT-LISTENING"
 PLANT_READY_TIMEOUT_S = 30.0
 STOP_GRACE_S = (5.0, 3.0, 2.0)  # after SIGINT, after SIGTERM, after SIGKILL
 POLL_S = 0.1
+FAULT_ACTION_TIMEOUT_S = 5.0
 
 
 @dataclass
@@ -140,7 +143,10 @@ def wait_for_ready_line(child: Child, timeout_s: float) -> str:
 
 
 def stop_all(children: list[Child]) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL, each to the children still alive, with a grace period."""
+    """SIGINT, then SIGTERM, then SIGKILL, each to the children still alive, with a grace period
+    (a frozen child is thawed first, or it could not act on the first two)."""
+    for c in children:
+        c.signal(signal.SIGCONT)
     for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE_S):
         living = [c for c in children if c.alive()]
         if not living:
@@ -183,6 +189,9 @@ class Launcher:
         self.keys = Keys(self.run_id)
         self.children: list[Child] = []
         self.plant: Child | None = None
+        self.lock = threading.Lock()  # guards self.children against the fault queryable's thread
+        self.fault_requests: queue.SimpleQueue = queue.SimpleQueue()
+        self.endpoint = ""
 
     def run(self) -> RunResult:
         try:
@@ -201,33 +210,91 @@ class Launcher:
         self.children.append(self.plant)
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
-        sc = self.scenario
-        for fid in sc.follower_ids:
-            args = ["agent", "--id", str(fid), "--run-id", self.run_id, "--connect", connect,
-                    "--lease-s", str(sc.bus.lease_s), "--startup-timeout-s", str(sc.sim.startup_timeout_s)]
-            args += ["--bare"] if self.bare else []
-            self.children.append(start_child(f"agent-{fid}", args, logs / f"agent-{fid}.log"))
+        self.endpoint = connect
+        for fid in self.scenario.follower_ids:
+            self.children.append(start_child(f"agent-{fid}", self._agent_args(fid), logs / f"agent-{fid}.log"))
         self._write_process_table(connect)
         return connect
+
+    def _agent_args(self, fid: int) -> list[str]:
+        sc = self.scenario
+        args = ["agent", "--id", str(fid), "--run-id", self.run_id, "--connect", self.endpoint,
+                "--lease-s", str(sc.bus.lease_s), "--startup-timeout-s", str(sc.sim.startup_timeout_s)]
+        return args + (["--bare"] if self.bare else [])
+
+    def _agent(self, fid: int) -> Child | None:
+        matches = [c for c in self.children if c.role == f"agent-{fid}"]
+        return matches[-1] if matches else None
+
+    def _on_fault(self, query) -> None:
+        """The plant reached a scheduled fault's step: have the main thread carry it out, then
+        answer. (Processes are started from the main thread only: a child's parent-death signal
+        follows the thread that started it, and Zenoh's threads come and go.)"""
+        key = str(query.key_expr)
+        name = key.rsplit("/", 1)[-1]
+        number, _, phase = name.partition("-")
+        if not number.isascii() or not number.isdigit() or int(number) >= len(self.scenario.faults):
+            return
+        done = threading.Event()
+        request = {"fault": self.scenario.faults[int(number)], "phase": phase, "done": done, "action": ""}
+        self.fault_requests.put(request)
+        self.inbox.post(Event("fault", name))
+        if done.wait(FAULT_ACTION_TIMEOUT_S):
+            query.reply(key, json.dumps({"executed_wall_time": request["executed_wall_time"],
+                                         "action": request["action"]}))
+
+    def _run_fault_requests(self) -> None:
+        while not self.fault_requests.empty():
+            request = self.fault_requests.get_nowait()
+            with self.lock:
+                request["action"] = self._apply_fault(request["fault"], request["phase"])
+            request["executed_wall_time"] = time.time()
+            request["done"].set()
+
+    def _apply_fault(self, fault, phase: str) -> str:
+        if fault.kind == "kill_plant":
+            self.plant.expected_exit = True
+            self.plant.signal(signal.SIGKILL)
+            return "SIGKILL plant"
+        child = self._agent(fault.follower)
+        if fault.kind == "restart":
+            if child is not None and child.alive():
+                return f"follower {fault.follower} is running; not restarted"
+            n = sum(1 for c in self.children if c.role == f"agent-{fault.follower}")
+            log_path = self.run_dir / "logs" / f"agent-{fault.follower}.restart-{n}.log"
+            self.children.append(start_child(f"agent-{fault.follower}", self._agent_args(fault.follower), log_path))
+            self._write_process_table(self.endpoint)
+            return f"started a new process for follower {fault.follower}"
+        if child is None or not child.alive():
+            return f"follower {fault.follower} is not running"
+        if fault.kind == "kill":
+            child.expected_exit = True
+            child.signal(signal.SIGKILL)
+            return f"SIGKILL follower {fault.follower}"
+        child.signal(signal.SIGSTOP if phase == "start" else signal.SIGCONT)
+        return f"{'SIGSTOP' if phase == 'start' else 'SIGCONT'} follower {fault.follower}"
 
     def _write_process_table(self, endpoint: str) -> None:
         """processes.json: who runs where, for users (and tests) who want to signal one of them."""
         table = {"launcher": os.getpid(), "run_id": self.run_id, "endpoint": endpoint,
-                 "processes": {c.role: c.process.pid for c in self.children}}
+                 "processes": {c.role: c.process.pid for c in self.children},
+                 "all": [c.process.pid for c in self.children]}
         write_json_atomic(self.run_dir / "processes.json", table)
 
     def _run(self) -> RunResult:
         connect = self._start()
         steps = self.scenario.sim.steps
         session = open_session(connect=[connect], lease_s=self.scenario.bus.lease_s)
-        inbox = Inbox()
+        inbox = self.inbox = Inbox()
         try:
             sub = session.declare_subscriber(self.keys.progress, inbox.messages("progress"))
+            faults = session.declare_queryable(self.keys.fault_all, self._on_fault)
             bar = tqdm(total=steps, unit="step", disable=not self.show_progress, dynamic_ncols=True,
                        desc=self.scenario.name, mininterval=0.25, file=sys.stderr)
             failure = self._watch(inbox, bar)
             bar.close()
             sub.undeclare()
+            faults.undeclare()
         finally:
             session.close()
         return self._conclude(failure)
@@ -239,7 +306,9 @@ class Launcher:
         failure = None
         while self.plant.alive():
             event = inbox.get(time.monotonic() + POLL_S)
-            if event is not None:
+            if event is not None and event.kind == "fault":
+                self._run_fault_requests()
+            elif event is not None:
                 try:
                     p = Progress.decode(event.payload)
                 except MessageRejected:
@@ -247,7 +316,9 @@ class Launcher:
                 bar.update(max(0, p.step - bar.n))
                 rtf = p.time_s / max(1e-9, time.monotonic() - started)
                 bar.set_postfix_str(f"t={p.time_s:.1f}/{total_sim_s:g} s, RTF {rtf:.1f}x", refresh=False)
-            for child in self.children[1:]:
+            with self.lock:
+                agents = [c for c in self.children if c is not self.plant and not c.expected_exit]
+            for child in agents:
                 if not child.alive() and child.process.returncode != 0 and failure is None:
                     failure = (f"{child.role} process ended ({describe_exit(child.process.returncode)}) while the run "
                                f"was going; see {child.log_path}:\n{child.log_tail()}")
@@ -256,11 +327,11 @@ class Launcher:
     def _conclude(self, failure: str | None) -> RunResult:
         # Agents exit on the plant's Stop; give them the grace period, then stop the rest.
         deadline = time.monotonic() + STOP_GRACE_S[0]
-        for child in self.children[1:]:
+        for child in [c for c in self.children if c is not self.plant and c.alive()]:
             try:
                 child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                pass
+                child.expected_exit = True  # still running after the run ended (e.g. a restart still starting)
         stop_all(self.children)
         code = self.plant.process.returncode
         summary_path = self.run_dir / "summary.json"
@@ -270,7 +341,7 @@ class Launcher:
         summary = json.loads(summary_path.read_text())
         if summary.get("status") == "completed" and failure is None:
             for child in self.children[1:]:
-                if child.process.returncode != 0:
+                if child.process.returncode != 0 and not child.expected_exit:
                     failure = f"{child.role} process ended ({describe_exit(child.process.returncode)}); see {child.log_path}"
         if summary.get("status") == "interrupted":
             return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
@@ -317,9 +388,10 @@ def run_scenario(
     bare: bool = False,
     show_progress: bool = True,
     figures: bool = True,
+    faults: list[str] | None = None,
 ) -> RunResult:
     """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input."""
-    scenario = load_scenario(ref, overrides)
+    scenario = load_scenario(ref, overrides, faults)
     for warning in scenario_warnings(scenario):
         print(f"sff: warning: {warning}", file=sys.stderr)
     run_dir = prepare_run_dir(scenario, out)

@@ -6,6 +6,7 @@ expected and what was found; the command line prints it and exits with code 2.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -155,8 +156,34 @@ def inline_traces(data: dict, base_dir: Path, origin: str) -> None:
         delay["times_s"], delay["delays_s"] = times.tolist(), delays.tolist()
 
 
-def load_scenario(ref: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Read a scenario file or preset, apply --set overrides, read trace files, validate."""
+_NUMBER = r"\d+(?:\.\d*)?(?:[eE][+-]?\d+)?"
+FAULT_SYNTAX = re.compile(
+    rf"^(?P<kind>kill|freeze|restart):(?P<follower>\d+)@(?P<at>{_NUMBER})(?:-(?P<until>{_NUMBER}))?$"
+    rf"|^(?P<plant>kill_plant)@(?P<plant_at>{_NUMBER})$"
+)
+
+
+def parse_fault(text: str) -> dict:
+    """--fault KIND:FOLLOWER@T (kill, restart), freeze:FOLLOWER@T1-T2, kill_plant@T."""
+    m = FAULT_SYNTAX.match(text.strip())
+    try:
+        if m and m["plant"]:
+            return {"kind": "kill_plant", "at_s": float(m["plant_at"])}
+        if m:
+            fault = {"kind": m["kind"], "follower": int(m["follower"]), "at_s": float(m["at"])}
+            if m["until"] is not None:
+                fault["until_s"] = float(m["until"])
+            return fault
+    except ValueError:
+        pass
+    raise ScenarioError(
+        f"--fault {text!r}: expected kill:ID@T, restart:ID@T, freeze:ID@T1-T2 or kill_plant@T (T in seconds of sim time)"
+    )
+
+
+def load_scenario(ref: str | Path, overrides: list[str] | None = None, faults: list[str] | None = None) -> Scenario:
+    """Read a scenario file or preset, apply --set overrides and --fault additions, read trace
+    files, validate."""
     path = resolve_path(ref)
     data = read_toml(path)
     origin = str(path)
@@ -164,6 +191,11 @@ def load_scenario(ref: str | Path, overrides: list[str] | None = None) -> Scenar
         parts, value = parse_override(text)
         apply_override(data, parts, value, f"--set {text}")
         origin = f"{path} (with --set)"
+    if faults:
+        if not isinstance(data.get("faults", []), list):
+            raise ScenarioError(f"{origin}: faults: expected an array of tables")
+        data["faults"] = list(data.get("faults", [])) + [parse_fault(text) for text in faults]
+        origin = f"{path} (with --fault)"
     inline_traces(data, path.parent, origin)
     return validate(data, origin)
 

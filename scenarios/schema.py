@@ -321,6 +321,41 @@ class Network(Section):
         return spec
 
 
+class Fault(Section):
+    """One scheduled fault, executed by the launcher when the plant reaches the step of ``at_s``.
+
+    kill: SIGKILL follower's process; freeze: SIGSTOP it at at_s and SIGCONT at until_s;
+    restart: start a new process for a follower that is not running (after a kill);
+    kill_plant: SIGKILL the plant."""
+
+    kind: Literal["kill", "freeze", "restart", "kill_plant"]
+    at_s: NonNegativeFloat
+    follower: Annotated[int, Field(ge=1)] | None = None
+    until_s: NonNegativeFloat | None = None
+
+    @model_validator(mode="after")
+    def _fields(self) -> "Fault":
+        if self.kind != "kill_plant" and self.follower is None:
+            raise ValueError(f"a {self.kind} fault names its `follower`")
+        if self.kind == "freeze" and (self.until_s is None or self.until_s <= self.at_s):
+            raise ValueError(f"a freeze needs until_s after at_s ({self.at_s}); found {self.until_s}")
+        if self.kind != "freeze" and self.until_s is not None:
+            raise ValueError(f"until_s belongs to freeze faults, not {self.kind}")
+        return self
+
+
+class Degraded(Section):
+    """What the run does while a follower is gone (its liveliness token vanished)."""
+
+    on_loss: Literal["continue", "fail"] = "continue"  # a follower gone without a scheduled fault: go on, or end the run
+    grace_s: NonNegativeFloat = 0.0  # the plant waits this long (wall) for a gone follower's control
+    thrust: Literal["zero", "hold"] = "zero"  # the plant applies zero thrust, or holds the last command
+    hold_max_s: NonNegativeFloat = 1.0  # ... for at most this long (sim), then zero
+    neighbours: Literal["drop", "hold"] = "drop"  # neighbours drop it from (14), or hold its last s_j
+    plant_grace_s: PositiveFloat = 2.0  # agents wait this long (wall) for a vanished plant to come back
+    checkpoint_every_s: PositiveFloat = 1.0  # agents send W_i to the plant this often (sim time)
+
+
 class Bus(Section):
     lease_s: Annotated[float, Field(ge=0.05, le=60.0, allow_inf_nan=False)] = 0.5  # Zenoh liveliness lease
 
@@ -336,6 +371,8 @@ class Scenario(Section):
     controller: Controller = Controller()
     bus: Bus = Bus()
     network: Network = Network()
+    faults: list[Fault] = []
+    degraded: Degraded = Degraded()
     graph: Graph
     follower: Annotated[list[Follower], Len(1, 1000)]
 
@@ -351,6 +388,11 @@ class Scenario(Section):
             for end in (override.sender, override.receiver):
                 if end not in known:
                     raise ValueError(f"network.link.{k}: follower {end} is not in [[follower]] (ids {sorted(known)})")
+        for k, fault in enumerate(self.faults):
+            if fault.follower is not None and fault.follower not in known:
+                raise ValueError(f"faults.{k}: follower {fault.follower} is not in [[follower]] (ids {sorted(known)})")
+            if fault.at_s > self.sim.duration_s:
+                raise ValueError(f"faults.{k}: at_s = {fault.at_s} is after the end of the run ({self.sim.duration_s} s)")
         for k, part in enumerate(self.network.partition):
             for end in part.followers + [e for pair in part.links for e in pair]:
                 if end not in known:

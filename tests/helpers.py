@@ -70,7 +70,13 @@ class LiveRun:
         self.stdout = self.stderr = ""
 
     def pids(self) -> dict[str, int]:
-        return process_table(self.run_dir)["processes"]
+        """Every process the run started (restarted followers included), by role."""
+        table = process_table(self.run_dir)
+        pids = dict(table["processes"])
+        for n, pid in enumerate(table.get("all", [])):
+            if pid not in pids.values():
+                pids[f"earlier-{n}"] = pid
+        return pids
 
     def wait_until_stepping(self, min_steps: int = 1, timeout_s: float = 120.0) -> None:
         wait_for(lambda: self.process.poll() is not None or len(self.pids()) > 0, timeout_s, "the process table")

@@ -93,7 +93,7 @@ def test_open_loop_law_none_applies_zero_thrust(tmp_path):
 
 def test_a_killed_agent_fails_the_run_fast_with_a_clear_error_and_no_orphans(tmp_path):
     out = tmp_path / "killed"
-    with LiveRun(out, "--set", "sim.duration_s=600") as run:
+    with LiveRun(out, "--set", "sim.duration_s=600", "--set", "degraded.on_loss=fail") as run:
         run.wait_until_stepping()
         pids = run.pids()
         os.kill(pids["agent-2"], signal.SIGKILL)

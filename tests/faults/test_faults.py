@@ -1,0 +1,103 @@
+"""Scheduled faults on real processes: kill, freeze, restart, plant loss; degraded operation."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import h5py
+import numpy as np
+
+from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
+
+LEASE_S = 0.5
+DT = 0.01
+
+
+def run_with_faults(tmp_path, name: str, duration_s: float, *faults: str, extra: tuple = ()) -> tuple[dict, object]:
+    out = tmp_path / name
+    args = ["run", "--out", str(out), "--quiet", "--set", f"sim.duration_s={duration_s}", *extra]
+    for fault in faults:
+        args += ["--fault", fault]
+    result = sff(*args, timeout=400)
+    summary = json.loads((out / "summary.json").read_text())
+    assert_all_gone({k: v for k, v in enumerate(process_table(out).get("all", []))})
+    return summary, result
+
+
+def final_errors(summary) -> dict[int, float]:
+    return {f["id"]: f["final_position_error_m"] for f in summary["followers"]}
+
+
+def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_path):
+    summary, result = run_with_faults(tmp_path, "kill", 20, "kill:2@3")
+    assert result.returncode == 0, result.stderr
+    assert summary["status"] == "completed"
+    (fault,) = summary["faults"]
+    assert fault["kind"] == "kill" and fault["follower"] == 2 and fault["step"] == 300
+    assert fault["detected_at_step"] == 300
+    assert 0.0 <= fault["detected_after_s"] < 0.25, fault  # ~5-20 ms on an idle host
+    assert fault["policy"] == "zero"
+    for neighbour in ("1", "3"):
+        assert any(e["neighbour"] == 2 and e["event"] == "gone" for e in summary["neighbour_events"][neighbour])
+    errors = final_errors(summary)
+    assert errors[1] < 0.01 and errors[3] < 0.01
+    with h5py.File(tmp_path / "kill" / "results.h5", "r") as f:
+        u = f["u"][()]
+        s = f["s"][()]
+    assert np.all(u[301:, 1] == 0.0)  # the policy: zero thrust for the gone follower
+    assert np.all(np.isnan(s[301:, 1])) and not np.any(np.isnan(s[:300, 1]))
+
+
+def test_a_frozen_follower_is_detected_within_the_lease_and_rejoins_when_thawed(tmp_path):
+    summary, result = run_with_faults(tmp_path, "freeze", 30, "freeze:3@3-6")
+    assert result.returncode == 0, result.stderr
+    start, end = summary["faults"]
+    assert start["phase"] == "start" and end["phase"] == "end"
+    assert start["detected_after_s"] < LEASE_S + DT + 0.3, start
+    assert start["detected_after_s"] > 0.2  # a frozen process is only seen when its lease runs out
+    assert end["rejoined_at_step"] >= 600
+    assert end["reconverged_after_sim_s"] is not None
+    assert all(e < 0.01 for e in final_errors(summary).values())
+
+
+def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_path):
+    # Killed after the formation settled, restarted 1 s later; a new process takes a few seconds of
+    # wall time to join, during which the run goes on (the follower coasts with zero thrust).
+    summary, result = run_with_faults(tmp_path, "restart", 200, "kill:2@15", "restart:2@16")
+    assert result.returncode == 0, result.stderr
+    kill, restart = summary["faults"]
+    assert restart["kind"] == "restart" and restart["rejoined_at_step"] > 1600
+    assert restart["rejoined_after_s"] < 30.0
+    assert restart["reconverged_after_sim_s"] is not None and restart["reconverged_after_sim_s"] < 30.0, restart
+    assert all(e < 0.01 for e in final_errors(summary).values())
+    log = (tmp_path / "restart" / "logs" / "agent-2.restart-1.log").read_text()
+    assert "restored W from the checkpoint" in log
+
+
+def test_a_scheduled_plant_kill_ends_the_run_and_keeps_the_completed_steps(tmp_path):
+    summary, result = run_with_faults(tmp_path, "plant", 100, "kill_plant@4")
+    assert result.returncode == 1 and "plant" in result.stderr
+    assert summary["status"] == "failed"
+    with h5py.File(tmp_path / "plant" / "results.h5", "r") as f:
+        steps = f["t"].shape[0]
+    assert steps == summary["steps"] and 390 <= steps <= 401
+    assert sff("plot", str(tmp_path / "plant")).returncode == 0
+
+
+def test_an_unscheduled_death_degrades_the_run_and_is_reported(tmp_path):
+    out = tmp_path / "crash"
+    with LiveRun(out, "--set", "sim.duration_s=60") as run:
+        run.wait_until_stepping()
+        wait_for(lambda: steps_written(out) >= 250, 60, "a first block of results")
+        os.kill(run.pids()["agent-3"], signal.SIGKILL)
+        code, _, stderr = run.communicate(timeout_s=120)
+        pids = run.pids()
+    assert_all_gone(pids)
+    assert code == 1 and "agent-3" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    assert any(e["event"] == "gone" and e["follower"] == 3 for e in summary["events"])
+    errors = final_errors(summary)
+    assert errors[1] < 0.01 and errors[2] < 0.01
