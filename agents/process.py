@@ -1,13 +1,17 @@
 """The follower agent process: one follower's NFTSM-CNN controller on the bus.
 
 Step k as agent i sees it:
-1. wait for its state (k, t_k, q_i, v_i) from the plant;
+1. wait for its state (k, t_k, q_i, v_i, the step's membership) from the plant;
 2. compute s_i(k) (13) and publish it to each graph neighbour (sender, k, t_k, sequence
-   number, Zenoh HLC timestamp), then the rest of (14)/(43) but the consensus term;
-3. wait for s_j(k) from every neighbour j, add the consensus term, publish u_i(k);
-4. integrate the weight law (16) over the step.
-The agent fetches its scenario from the plant, so the same command works on another machine.
-It exits when the plant says the run is over, and with an error when the plant vanishes.
+   number = k, Zenoh HLC timestamp), then the rest of (14)/(43) but the consensus term;
+3. wait for s_j(k) from every neighbour taking part in step k and still alive, take each through
+   its link's emulation (bus.network), add the consensus term, publish u_i(k);
+4. integrate the weight law (16) over the step, prepare the next step, now and then send W_i to
+   the plant as a checkpoint.
+The agent fetches its scenario (and, after a restart, its checkpoint) from the plant, so the same
+command works on another machine. A state newer than the one awaited (after a freeze) makes it
+resynchronise. It exits when the plant says the run is over, and with an error when the plant has
+been gone for degraded.plant_grace_s.
 """
 
 from __future__ import annotations
@@ -71,7 +75,6 @@ class Agent:
         self.events: list[dict] = []  # what this agent saw of its neighbours coming and going
         self.matched: set[str] = set()
         self.stopped: Stop | None = None
-        self.plant_seen = False
         self.neighbour_sliding: dict[int, dict[int, tuple[float, float, float]]] = {}
         self.last_sequence: dict[int, int] = {}
 
@@ -97,7 +100,6 @@ class Agent:
 
     def _on_liveliness(self, kind: str, key: str) -> None:
         if key == self.keys.alive_plant:
-            self.plant_seen = self.plant_seen or kind == "alive"
             self.plant_gone_at = time.monotonic() if kind == "gone" else None
             return
         j = last_int(key)

@@ -1,13 +1,15 @@
 """The plant process: the lockstep clock of a run.
 
 Step k (t_k = k dt) as the plant sees it:
-1. publish every follower's state (k, t_k, q_i, v_i);
-2. wait, bounded by sim.step_timeout_s, for every follower's control of step k;
-3. apply the thrust limit, record step k, integrate (1) to t_{k+1} with the thrust held
-   (one compiled call, plant.stepper).
-Before step 0 it waits until every agent is live and subscribed; a follower whose liveliness
-token vanishes, or a control that does not come in time, ends the run with an error that names
-the follower and the step.
+0. have the launcher carry out the faults scheduled for this step;
+1. publish every follower's state (k, t_k, q_i, v_i, and who takes part in the step);
+2. wait, bounded by sim.step_timeout_s, for the control of every follower taking part;
+3. apply the degraded policy to the followers that are gone, apply the thrust limit, record
+   step k, integrate (1) to t_{k+1} with the thrust held (one compiled call, plant.stepper).
+Before step 0 it waits until every agent is live and subscribed. A follower whose liveliness
+token vanishes leaves the membership (or ends the run, with degraded.on_loss = "fail") and comes
+back when its token does; a control that does not come in time ends the run with an error that
+names the follower and the step.
 """
 
 from __future__ import annotations
@@ -250,6 +252,8 @@ class Plant:
         next_progress = wall_start
         schedule = self._fault_schedule()
         degraded = sc.degraded
+        pace = sc.sim.real_time_factor
+        paced_from = time.monotonic()
         hold_steps = round(degraded.hold_max_s / dt)
         for k in range(steps):
             t = k * dt
@@ -294,6 +298,10 @@ class Plant:
                                     self.recorder.next_record())
                 self.recorder.commit()
             self.steps_done = k + 1
+            if pace > 0.0:  # hold simulated time to pace x wall time, handling events meanwhile
+                target = paced_from + (k + 1) * dt / pace
+                self._wait(lambda: time.monotonic() >= target, timeout + (k + 1) * dt / pace,
+                           lambda: "pacing", wake_at=lambda: target)
             self.stepping_time_s = time.perf_counter() - wall_start
         self.progress_pub.put(Progress(steps, steps, steps * dt).encode())
 

@@ -35,6 +35,7 @@ class Sim(Section):
     tolerance_m: PositiveFloat = 0.01  # |e_i1| bound for "converged" and settle time
     step_timeout_s: PositiveFloat = 10.0  # longest wait for any message within a step
     startup_timeout_s: PositiveFloat = 60.0  # longest wait for every process to be live before step 0
+    real_time_factor: NonNegativeFloat = 0.0  # pace simulated time at this many times wall time; 0 = as fast as possible
 
     @model_validator(mode="after")
     def _steps(self) -> "Sim":

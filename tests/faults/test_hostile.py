@@ -10,7 +10,7 @@ from pathlib import Path
 from plant.results import digest_of
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
-from tests.helpers import SFF, LiveRun, assert_all_gone, sff
+from tests.helpers import SFF, LiveRun, assert_all_gone
 
 FUZZER = Path(__file__).resolve().parents[1] / "fuzz_bus.py"
 DURATION = ["--set", "sim.duration_s=40"]

@@ -163,3 +163,12 @@ def test_bad_scenario_exits_2_before_any_process_starts(tmp_path):
     assert str(bad) in result.stderr and "sim.dt_s" in result.stderr and "-0.01" in result.stderr
     assert "Traceback" not in result.stderr
     assert not out.exists()
+
+
+def test_real_time_factor_paces_the_run(tmp_path):
+    out = tmp_path / "paced"
+    result = sff("run", "--out", str(out), "--quiet", "--set", "sim.duration_s=3", "--set", "sim.real_time_factor=2.0")
+    assert result.returncode == 0, result.stderr
+    summary = summary_of(out)
+    assert summary["stepping_time_s"] >= 1.45  # 3 s of sim at 2x wall
+    assert summary["real_time_factor"] <= 2.05
