@@ -283,16 +283,15 @@ class Plant:
                 f"(sim.step_timeout_s)",
                 wake_at=self._next_grace_expiry,
             )
-            for i, fid in enumerate(ids):
-                if self.received[i]:
-                    self.last_command_step[i] = k
-                    continue
-                # Degraded operation: the follower is gone; its spacecraft flies on under the policy.
-                if degraded.thrust == "zero" or k - self.last_command_step[i] > hold_steps:
-                    self.command[i] = 0.0
-                self.sliding[i] = np.nan
-                self.weights_norm[i] = np.nan
-                self.nn_active[i] = 0
+            self.last_command_step[self.received] = k
+            if not self.received.all():
+                # Degraded operation: a follower is gone; its spacecraft flies on under the policy.
+                for i in np.flatnonzero(~self.received):
+                    if degraded.thrust == "zero" or k - self.last_command_step[i] > hold_steps:
+                        self.command[i] = 0.0
+                    self.sliding[i] = np.nan
+                    self.weights_norm[i] = np.nan
+                    self.nn_active[i] = 0
             if not self.bare:
                 q, v = stepper.step(k, t, dt, q, v, self.command, self.sliding, self.weights_norm, self.nn_active,
                                     self.recorder.next_record())
