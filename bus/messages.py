@@ -57,9 +57,9 @@ def _floats(values: list, name: str, kind: str) -> tuple[float, ...]:
     return tuple(values)
 
 
-def _unpack(payload: bytes, kind: str, tag: int, length: int) -> list:
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise MessageRejected(kind, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+def _unpack(payload: bytes, kind: str, tag: int, length: int, max_bytes: int = MAX_PAYLOAD_BYTES) -> list:
+    if len(payload) > max_bytes:
+        raise MessageRejected(kind, f"payload of {len(payload)} bytes exceeds {max_bytes}")
     try:
         items = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
     except Exception as error:  # msgpack raises many types on garbage; all mean the same here
@@ -245,14 +245,8 @@ class LinkReport:
         import numpy as np
 
         kind = cls.KIND
-        if len(payload) > MAX_REPORT_BYTES:
-            raise MessageRejected(kind, f"payload of {len(payload)} bytes exceeds {MAX_REPORT_BYTES}")
-        try:
-            items = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
-        except Exception as error:
-            raise MessageRejected(kind, f"not msgpack ({type(error).__name__})") from None
-        if type(items) is not list or len(items) != 4 or type(items[0]) is not int or items[0] != cls.TAG \
-                or type(items[2]) is not list or type(items[3]) is not str:
+        items = _unpack(payload, kind, cls.TAG, 4, MAX_REPORT_BYTES)
+        if type(items[2]) is not list or type(items[3]) is not str:
             raise MessageRejected(kind, "expected [tag, receiver, links, events]")
         receiver = _int(items[1], "receiver", kind, 1, 9999)
         links = []

@@ -73,7 +73,6 @@ class Plant:
         self.weights_norm = np.zeros(n)
         self.nn_active = np.zeros(n, dtype=np.int8)
         self.received = np.zeros(n, dtype=bool)
-        self.n_received = 0
         self.counters: dict[int, dict[str, int]] = {}
         self.rejections = Rejections()
         self.senders = Senders()
@@ -143,7 +142,6 @@ class Plant:
         self.nn_active[i] = msg.nn_active
         self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
         self.received[i] = True
-        self.n_received += 1
 
     def _on_checkpoint(self, event: Event) -> None:
         try:
@@ -265,7 +263,6 @@ class Plant:
             expected = [(i, fid) for i, fid in enumerate(ids) if fid in self.present]
             mask = 0 if len(expected) == len(ids) else sum(1 << i for i, _ in expected)
             self.received[:] = False
-            self.n_received = 0
             for i, pub in enumerate(state_pubs):
                 pub.put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist()), mask).encode(),
                         timestamp=session.new_timestamp())

@@ -6,6 +6,7 @@ import numpy as np
 
 from agents.chebyshev import ChebyshevBasis
 from agents.law import LawGains, NftsmCnnController
+from bus import network as net
 from plant.desired import DesiredTrajectory
 from plant.dynamics import Orbit, RelativeDynamics
 from scenarios.schema import Scenario
@@ -73,8 +74,6 @@ def build_controller(scenario: Scenario, follower_id: int) -> NftsmCnnController
 
 
 def build_delay(spec, draws):
-    from bus import network as net
-
     if spec.kind == "none":
         return net.NoDelay()
     if spec.kind == "constant":
@@ -91,8 +90,6 @@ def build_delay(spec, draws):
 
 
 def build_loss(spec, draws):
-    from bus import network as net
-
     if spec.kind == "none":
         return net.NoLoss()
     if spec.kind == "bernoulli":
@@ -102,8 +99,6 @@ def build_loss(spec, draws):
 
 def build_link_model(scenario: Scenario, sender: int, receiver: int):
     """The emulated link sender -> receiver, with its own seeded random streams."""
-    from bus import network as net
-
     seed = scenario.sim.seed
     spec = scenario.network.link_spec(sender, receiver)
 
