@@ -8,13 +8,10 @@ pattern" of Patra and Kot and of Zou and Kumar (the paper's refs [9], [12]):
 
 with x = clip(input / scale, -1, 1), the scales being the follower's position, velocity and
 acceleration scales (by default the amplitudes of its desired trajectory), so that every
-input uses the interval [-1, 1] on which the polynomials are bounded by 1.
+input uses the interval [-1, 1] on which the polynomials are bounded by 1. Plain Python.
 """
 
 from __future__ import annotations
-
-import numpy as np
-from numba import njit
 
 N_INPUTS = 9
 
@@ -24,24 +21,15 @@ def basis_size(order: int) -> int:
     return 1 + N_INPUTS * order
 
 
-@njit(cache=True)
-def chebyshev_basis(q_d, v_d, a_d, inverse_scale, order):
-    """zeta of (10)-(11): T_0 = 1, T_1 = x, T_{k+1} = 2 x T_k - T_{k-1} on the scaled inputs."""
-    x = np.empty(N_INPUTS)
-    for k in range(3):
-        x[k] = q_d[k]
-        x[3 + k] = v_d[k]
-        x[6 + k] = a_d[k]
-    zeta = np.empty(1 + N_INPUTS * order)
-    zeta[0] = 1.0
-    for j in range(N_INPUTS):
-        xj = min(1.0, max(-1.0, x[j] * inverse_scale[j]))
-        t_prev = 1.0
-        t_curr = xj
-        zeta[1 + j] = t_curr
-        for k in range(2, order + 1):
-            t_prev, t_curr = t_curr, 2.0 * xj * t_curr - t_prev
-            zeta[1 + (k - 1) * N_INPUTS + j] = t_curr
+def chebyshev_basis(inputs, inverse_scale, order: int) -> list[float]:
+    """zeta of (10)-(11): T_0 = 1, T_1 = x, T_{k+1} = 2 x T_k - T_{k-1} on the scaled inputs
+    (inputs: q_d, q_d', q_d'' as 9 floats)."""
+    x = [min(1.0, max(-1.0, u * w)) for u, w in zip(inputs, inverse_scale)]
+    zeta = [1.0, *x]
+    previous, current = [1.0] * N_INPUTS, x
+    for _ in range(2, order + 1):
+        previous, current = current, [2.0 * xj * c - p for xj, c, p in zip(x, current, previous)]
+        zeta.extend(current)
     return zeta
 
 
@@ -60,7 +48,8 @@ class ChebyshevBasis:
                 raise ValueError(f"Chebyshev {name} must be > 0, not {value}")
         self.order = int(order)
         self.size = basis_size(order)
-        self.inverse_scale = 1.0 / np.repeat([position_scale_m, velocity_scale_m_s, acceleration_scale_m_s2], 3)
+        self.inverse_scale = tuple(1.0 / s for s in (position_scale_m,) * 3 + (velocity_scale_m_s,) * 3
+                                   + (acceleration_scale_m_s2,) * 3)
 
-    def __call__(self, q_d: np.ndarray, v_d: np.ndarray, a_d: np.ndarray) -> np.ndarray:
-        return chebyshev_basis(q_d, v_d, a_d, self.inverse_scale, self.order)
+    def __call__(self, reference) -> list[float]:
+        return chebyshev_basis(reference, self.inverse_scale, self.order)

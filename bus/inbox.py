@@ -72,6 +72,24 @@ class Inbox:
     def post(self, event: Event) -> None:
         self._queue.put(event)
 
+    def serve(self, handle: Callable[[Event], None], done: Callable[[], bool], timeout_s: float,
+              on_timeout: Callable[[], Any], wake_at: Callable[[], float] | None = None) -> Any:
+        """The one bounded wait of every sff process: hand events to ``handle`` until ``done()``.
+
+        ``done()`` is checked before every wait (it may raise to end the wait its own way).
+        When ``timeout_s`` passes first, returns ``on_timeout()`` (which may raise); ``wake_at()``
+        may name an earlier time (monotonic) at which ``done()`` is checked again, such as the end
+        of a grace period. Returns None when done.
+        """
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            event = self.get(deadline if wake_at is None else min(deadline, wake_at()))
+            if event is not None:
+                handle(event)
+            elif time.monotonic() >= deadline:
+                return on_timeout()
+        return None
+
     def get(self, deadline: float) -> Event | None:
         """The next event; None if none comes before time.monotonic() passes the deadline."""
         remaining = deadline - time.monotonic()

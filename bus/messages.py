@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+from array import array
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -57,6 +59,12 @@ def _floats(values: list, name: str, kind: str) -> tuple[float, ...]:
     return tuple(values)
 
 
+def _bitmap(value: object, name: str, kind: str, max_bytes: int = 125) -> bytes:
+    if type(value) is not bytes or len(value) > max_bytes:
+        raise MessageRejected(kind, f"{name} must be a bitmap of at most {max_bytes} bytes, found {value!r:.40}")
+    return value
+
+
 def _unpack(payload: bytes, kind: str, tag: int, length: int, max_bytes: int = MAX_PAYLOAD_BYTES) -> list:
     if len(payload) > max_bytes:
         raise MessageRejected(kind, f"payload of {len(payload)} bytes exceeds {max_bytes}")
@@ -81,7 +89,7 @@ class State:
     time_s: float
     position_m: tuple[float, float, float]
     velocity_m_s: tuple[float, float, float]
-    present: int = 0  # bit n set: the n-th follower (scenario order) takes part in this step; 0 = all
+    present: bytes = b""  # bit n (byte n // 8, bit n % 8) set: the n-th follower (scenario order) takes part; b"" = all
 
     def encode(self) -> bytes:
         return msgpack.packb([self.TAG, self.step, self.time_s, *self.position_m, *self.velocity_m_s, self.present])
@@ -94,7 +102,7 @@ class State:
             _float(m[2], "time_s", cls.KIND),
             _floats(m[3:6], "position_m", cls.KIND),
             _floats(m[6:9], "velocity_m_s", cls.KIND),
-            _int(m[9], "present", cls.KIND, 0, 2**1000),
+            _bitmap(m[9], "present", cls.KIND),
         )
 
 
@@ -178,14 +186,16 @@ class Progress:
     step: int  # steps completed
     steps_total: int
     time_s: float
+    stepping_time_s: float = 0.0  # wall time spent stepping so far (start-up excluded)
 
     def encode(self) -> bytes:
-        return msgpack.packb([self.TAG, self.step, self.steps_total, self.time_s])
+        return msgpack.packb([self.TAG, self.step, self.steps_total, self.time_s, self.stepping_time_s])
 
     @classmethod
     def decode(cls, payload: bytes) -> "Progress":
-        m = _unpack(payload, cls.KIND, cls.TAG, 4)
-        return cls(_int(m[1], "step", cls.KIND), _int(m[2], "steps_total", cls.KIND), _float(m[3], "time_s", cls.KIND))
+        m = _unpack(payload, cls.KIND, cls.TAG, 5)
+        return cls(_int(m[1], "step", cls.KIND), _int(m[2], "steps_total", cls.KIND), _float(m[3], "time_s", cls.KIND),
+                   _float(m[4], "stepping_time_s", cls.KIND))
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,6 +225,19 @@ _REPORT_ARRAYS = {
 }
 
 
+def _packed(values, dtype: str) -> bytes:
+    """Little-endian bytes of an ``array.array`` (as the agents keep them) or of a numpy array."""
+    if isinstance(values, array) and values.itemsize == int(dtype[-1]):
+        if sys.byteorder == "little":
+            return values.tobytes()
+        swapped = array(values.typecode, values)
+        swapped.byteswap()
+        return swapped.tobytes()
+    import numpy as np
+
+    return np.asarray(values).astype(dtype).tobytes()
+
+
 @dataclass(frozen=True, eq=False)
 class LinkReport:
     """What one receiver measured on each of its incoming links, sent once, when the plant asks
@@ -236,7 +259,7 @@ class LinkReport:
         for link in self.links:
             entry = {k: link[k] for k in ("sender", "receiver", "duplicates_discarded", "out_of_order")}
             for name, dtype in _REPORT_ARRAYS.items():
-                entry[name] = link[name].astype(dtype).tobytes()
+                entry[name] = _packed(link[name], dtype)
             links.append(entry)
         return msgpack.packb([self.TAG, self.receiver, links, self.events], use_bin_type=True)
 

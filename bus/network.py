@@ -12,17 +12,17 @@ implies).
 Everything is deterministic for a given seed: each link draws its random numbers from its own
 stream (seeded by the run's seed and the link's ends), indexed by the message's sequence
 number, so the outcome does not depend on the machine, the process schedule or arrival order.
-Plain Python and numpy; nothing here imports zenoh.
+Plain Python; numpy is imported only by the models that draw random numbers or replay a trace,
+so an agent on ideal links runs without it. Nothing here imports zenoh.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
 
 # Purposes of the per-link random streams.
 DELAY, LOSS, DUPLICATE, REORDER, DUPLICATE_DELAY = range(5)  # purposes of the streams
@@ -33,12 +33,15 @@ class DrawStream:
     """Uniform draws u[0], u[1], ... of one link and purpose, computed in blocks on demand."""
 
     def __init__(self, seed: int, sender: int, receiver: int, purpose: int) -> None:
+        import numpy as np
+
+        self._np = np
         self._rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, sender, receiver, purpose])))
         self._values = np.empty(0)
 
     def __getitem__(self, index: int) -> float:
         while index >= len(self._values):
-            self._values = np.concatenate((self._values, self._rng.random(_BLOCK)))
+            self._values = self._np.concatenate((self._values, self._rng.random(_BLOCK)))
         return float(self._values[index])
 
 
@@ -113,17 +116,21 @@ class TraceDelay(DelayModel):
     """Replay of a measured (time, delay) trace, linearly interpolated; after its end it loops
     or holds the last value."""
 
-    times_s: np.ndarray
-    delays_s: np.ndarray
+    times_s: "np.ndarray"
+    delays_s: "np.ndarray"
     at_end: str = "hold"  # or "loop"
 
     @property
     def max_rate(self) -> float:  # type: ignore[override]
+        import numpy as np
+
         if len(self.times_s) < 2:
             return 0.0
         return float(np.max(np.abs(np.diff(self.delays_s) / np.diff(self.times_s))))
 
     def delay_s(self, time_s: float, seq: int) -> float:
+        import numpy as np
+
         t = time_s
         start, end = float(self.times_s[0]), float(self.times_s[-1])
         if self.at_end == "loop" and end > start and t > end:
@@ -131,8 +138,10 @@ class TraceDelay(DelayModel):
         return float(np.interp(t, self.times_s, self.delays_s))
 
 
-def read_trace(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def read_trace(path: Path) -> tuple["np.ndarray", "np.ndarray"]:
     """A CSV of (time_s, delay_s) rows, optionally with a header line; sorted by time."""
+    import numpy as np
+
     import csv
 
     try:
@@ -298,14 +307,14 @@ class LinkReceiver:
         self.value = initial_value  # the newest delivered s_j by send time, or the initial value
         self.value_send_step = -1
         self.delivered_seqs: set[int] = set()
-        # Per physical reception (one per message sent on the link):
-        self.received_send_steps: list[int] = []
-        self.received_imposed_s: list[float] = []
-        self.received_transport_s: list[float] = []
-        self.received_fate: list[int] = []  # 0 delivered (possibly later), 1 lost, 2 delivered and duplicated
+        # Per physical reception (one per message sent on the link), packed (8 bytes a value):
+        self.received_send_steps = array("q")
+        self.received_imposed_s = array("d")
+        self.received_transport_s = array("d")
+        self.received_fate = array("b")  # 0 delivered (possibly later), 1 lost, 2 delivered and duplicated
         # Per delivery:
-        self.delivered_send_steps: list[int] = []
-        self.delivered_steps: list[int] = []
+        self.delivered_send_steps = array("q")
+        self.delivered_steps = array("q")
         self.duplicates_discarded = 0
         self.out_of_order = 0
 
@@ -349,16 +358,106 @@ class LinkReceiver:
         return self.value
 
     def report(self) -> dict:
+        """What the link measured, as numpy arrays (for analysis and tests)."""
+        import numpy as np
+
+        return {k: (np.asarray(v) if isinstance(v, array) else v) for k, v in self.packed_report().items()}
+
+    def packed_report(self) -> dict:
+        """What the link measured, as packed ``array.array`` (what an agent sends; no numpy needed)."""
         return {
             "sender": self.model.sender,
             "receiver": self.model.receiver,
-            "received_send_step": np.asarray(self.received_send_steps, dtype=np.int64),
-            "imposed_delay_s": np.asarray(self.received_imposed_s, dtype=np.float64),
-            "transport_latency_s": np.asarray(self.received_transport_s, dtype=np.float64),
-            "fate": np.asarray(self.received_fate, dtype=np.int8),
-            "delivered_send_step": np.asarray(self.delivered_send_steps, dtype=np.int64),
-            "delivered_step": np.asarray(self.delivered_steps, dtype=np.int64),
+            "received_send_step": self.received_send_steps,
+            "imposed_delay_s": self.received_imposed_s,
+            "transport_latency_s": self.received_transport_s,
+            "fate": self.received_fate,
+            "delivered_send_step": self.delivered_send_steps,
+            "delivered_step": self.delivered_steps,
             "duplicates_discarded": self.duplicates_discarded,
             "out_of_order": self.out_of_order,
         }
 
+
+
+# -- building a link from the scenario's [network] table (plain dicts, as in the resolved TOML) ---
+def link_spec(network: dict, sender: int, receiver: int) -> dict:
+    """The model of link sender -> receiver: network.default with the keys of every matching
+    [[network.link]] override replaced."""
+    spec = dict(network.get("default", {}))
+    for override in network.get("link", []):
+        if (override["from"], override["to"]) == (sender, receiver):
+            spec.update({k: v for k, v in override.items() if k not in ("from", "to") and v is not None})
+    return spec
+
+
+def build_delay(spec: dict, draws: DrawStream | None) -> DelayModel:
+    kind = spec["kind"]
+    if kind == "none":
+        return NoDelay()
+    if kind == "constant":
+        return ConstantDelay(float(spec["value_s"]))
+    if kind == "sinusoid":
+        return SinusoidDelay(float(spec["c_s"]), float(spec["amplitude_s"]), float(spec["omega_rad_s"]),
+                             float(spec.get("phase_rad", 0.0)))
+    if kind == "uniform":
+        return JitterDelay("uniform", float(spec["low_s"]), float(spec["high_s"]), draws)
+    if kind == "normal":
+        return JitterDelay("normal", float(spec["mean_s"]), float(spec["std_s"]), draws)
+    if kind == "lognormal":
+        return JitterDelay("lognormal", float(spec["mu"]), float(spec["sigma"]), draws)
+    if kind == "trace":
+        import numpy as np
+
+        return TraceDelay(np.array(spec["times_s"], dtype=float), np.array(spec["delays_s"], dtype=float),
+                          spec.get("at_end", "hold"))
+    raise ValueError(f"unknown delay kind {kind!r}")
+
+
+def build_loss(spec: dict, draws: DrawStream | None) -> LossModel:
+    kind = spec["kind"]
+    if kind == "none":
+        return NoLoss()
+    if kind == "bernoulli":
+        return BernoulliLoss(float(spec["p"]), draws)
+    if kind == "gilbert_elliott":
+        return GilbertElliottLoss(float(spec["p_good_to_bad"]), float(spec["p_bad_to_good"]),
+                                  float(spec.get("loss_good", 0.0)), float(spec.get("loss_bad", 1.0)), draws)
+    raise ValueError(f"unknown loss kind {kind!r}")
+
+
+class _LazyDraws:
+    """A DrawStream made on first use, so that a model that never draws never imports numpy."""
+
+    def __init__(self, *key: int) -> None:
+        self._key = key
+        self._stream: DrawStream | None = None
+
+    def __getitem__(self, index: int) -> float:
+        if self._stream is None:
+            self._stream = DrawStream(*self._key)
+        return self._stream[index]
+
+
+def build_link_model(network: dict, seed: int, sender: int, receiver: int) -> LinkModel:
+    """The emulated link sender -> receiver, with its own seeded random streams."""
+    spec = link_spec(network, sender, receiver)
+
+    def stream(purpose: int) -> _LazyDraws:
+        return _LazyDraws(seed, sender, receiver, purpose)
+
+    windows = [
+        Window(float(p["start_s"]), float(p["end_s"]))
+        for p in network.get("partition", [])
+        if sender in p.get("followers", []) or receiver in p.get("followers", []) or [sender, receiver] in p.get("links", [])
+    ]
+    return LinkModel(
+        sender, receiver,
+        delay=build_delay(spec.get("delay", {"kind": "none"}), stream(DELAY)),
+        loss=build_loss(spec.get("loss", {"kind": "none"}), stream(LOSS)),
+        duplicate_p=float(spec.get("duplicate_p", 0.0)), reorder_p=float(spec.get("reorder_p", 0.0)),
+        reorder_extra_s=float(spec.get("reorder_extra_s", 0.05)),
+        delay_scale=float(network.get("delay_scale", 1.0)), partitions=windows,
+        duplicate_draws=stream(DUPLICATE), reorder_draws=stream(REORDER),
+        duplicate_delay_draws=stream(DUPLICATE_DELAY),
+    )

@@ -1,4 +1,13 @@
-"""Zenoh session setup: peer mode, no multicast scouting, explicit endpoints, a short lease."""
+"""Zenoh session setup: no scouting of any kind, explicit endpoints, a short lease.
+
+Multicast scouting is off (two runs on one machine must never find each other) and so is gossip:
+with gossip on, every peer learns every other peer's locator from the plant and connects to it,
+so a swarm of N processes holds N (N - 1) / 2 connections and each process grows with N (at
+N = 100 that was 16 GB and 7,858 threads; no step 0 after five minutes). With gossip off a
+session talks to exactly the endpoints it is given: the launcher wires each agent process to the
+plant and to the processes of its graph neighbours (``scenarios.launcher``). In client mode
+(``bus.topology = "star"``) an agent connects to the plant's router only, which routes for it.
+"""
 
 from __future__ import annotations
 
@@ -21,6 +30,7 @@ def session_config(
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen or []))
     conf.insert_json5("connect/endpoints", json.dumps(connect or []))
     conf.insert_json5("transport/link/tx/lease", str(max(50, int(round(lease_s * 1000)))))

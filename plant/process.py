@@ -28,12 +28,10 @@ from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
 from bus.session import open_session
+from plant.core import PlantCore
 from plant.recorder import Recorder
-from plant.stepper import PlantStepper
 from plant.results import (analyse_faults, link_summary, read_datasets, summarize, write_json_atomic,
                            write_link_series)
-from scenarios.checks import scenario_warnings
-from scenarios.model import build_desired, build_dynamics, initial_state
 from scenarios.schema import Scenario
 
 log = logging.getLogger(__name__)
@@ -54,8 +52,10 @@ class Plant:
         listen: list[str],
         connect: list[str] | None = None,
         bare: bool = False,
+        warnings: list[str] | None = None,
     ) -> None:
         self.scenario = scenario
+        self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.checks), for the summary
         self.scenario_text = scenario_text
         self.run_dir = Path(run_dir)
         self.keys = Keys(run_id)
@@ -68,10 +68,7 @@ class Plant:
         self.alive: set[int] = set()
         self.matched: set[str] = set()
         self.step = -1  # the step whose controls are awaited
-        self.command = np.zeros((n, 3))
-        self.sliding = np.zeros((n, 3))
-        self.weights_norm = np.zeros(n)
-        self.nn_active = np.zeros(n, dtype=np.int8)
+        self.core = PlantCore(scenario, bare=bare)
         self.received = np.zeros(n, dtype=bool)
         self.counters: dict[int, dict[str, int]] = {}
         self.rejections = Rejections()
@@ -83,7 +80,6 @@ class Plant:
         self.rejoining: set[int] = set()  # back, taking part again from the next step
         self.events: list[dict] = []  # faults executed, detections, rejoins
         self.checkpoints: dict[int, bytes] = {}
-        self.last_command_step = np.zeros(n, dtype=np.int64)
 
     def _event(self, **fields) -> None:
         fields.setdefault("step", max(self.step, 0))
@@ -136,10 +132,7 @@ class Plant:
             self.rejections.add(error, event.key)
             return
         self.senders.learn(msg.sender, event.source)
-        self.command[i] = msg.thrust_n
-        self.sliding[i] = msg.sliding_m
-        self.weights_norm[i] = msg.weights_norm
-        self.nn_active[i] = msg.nn_active
+        self.core.set_control(i, msg.thrust_n, msg.sliding_m, msg.weights_norm, msg.nn_active)
         self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
         self.received[i] = True
 
@@ -162,15 +155,10 @@ class Plant:
             query.reply(self.keys.checkpoint(fid), payload)
 
     def _wait(self, done, timeout_s: float, missing, wake_at=None) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not done():
-            until = deadline if wake_at is None else min(deadline, wake_at())
-            event = self.inbox.get(until)
-            if event is None:
-                if time.monotonic() >= deadline:
-                    raise RunFailed(missing())
-                continue
-            self._handle(event)
+        def timed_out():
+            raise RunFailed(missing())
+
+        self.inbox.serve(self._handle, done, timeout_s, timed_out, wake_at)
 
     # -- the run --------------------------------------------------------------------------
     def run(self, on_listening=None) -> int:
@@ -179,7 +167,8 @@ class Plant:
         started = time.monotonic()
         status, error = "failed", None
         self.recorder = None
-        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s)
+        mode = "router" if self.scenario.bus.topology == "star" else "peer"  # star: the agents are our clients
+        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s, mode=mode)
         if on_listening is not None:
             on_listening()
         try:
@@ -210,6 +199,7 @@ class Plant:
             session.liveliness().declare_subscriber(keys.alive_agents, self.inbox.liveliness(), history=True),
         ]
         self.state_pub = {fid: session.declare_publisher(keys.state(fid)) for fid in self.ids}
+        self.state_pubs = [self.state_pub[fid] for fid in self.ids]
         for fid, pub in self.state_pub.items():
             self._entities.append(pub.declare_matching_listener(self.inbox.matching(f"state:{fid}")))
             if pub.matching_status.matching:
@@ -219,11 +209,7 @@ class Plant:
         self.token = session.liveliness().declare_token(keys.alive_plant)
 
     def _wait_for_agents(self) -> None:
-        sc = self.scenario
-        self.stepper = PlantStepper(build_dynamics(sc), build_desired(sc), sc.plant.thrust_limit_n,
-                                    sc.plant.thrust_limit_mode)
-        if not self.bare:
-            self.stepper.warm_up(len(self.ids))
+        self.core.warm_up()
         wanted = {f"state:{fid}" for fid in self.ids}
         timeout = self.scenario.sim.startup_timeout_s
         self._wait(
@@ -238,68 +224,69 @@ class Plant:
         sc = self.scenario
         dt = sc.sim.dt_s
         steps = sc.sim.steps
-        timeout = sc.sim.step_timeout_s
-        stepper = self.stepper
-        q, v = initial_state(sc)
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
-        ids = self.ids
-        session = self.session
-        state_pubs = [self.state_pub[fid] for fid in ids]
         wall_start = time.perf_counter()
-        next_progress = wall_start
+        self._next_progress = wall_start
         schedule = self._fault_schedule()
-        degraded = sc.degraded
         pace = sc.sim.real_time_factor
         paced_from = time.monotonic()
-        hold_steps = round(degraded.hold_max_s / dt)
         for k in range(steps):
-            t = k * dt
             self.step = k
             for n, phase in schedule.get(k, []):
                 self._execute_fault(n, phase)
-            self.present |= self.rejoining
-            self.rejoining.clear()
-            expected = [(i, fid) for i, fid in enumerate(ids) if fid in self.present]
-            mask = 0 if len(expected) == len(ids) else sum(1 << i for i, _ in expected)
-            self.received[:] = False
-            for i, pub in enumerate(state_pubs):
-                pub.put(State(k, t, tuple(q[i].tolist()), tuple(v[i].tolist()), mask).encode(),
-                        timestamp=session.new_timestamp())
+            expected = self._publish_states(k)
+            self._await_controls(k, expected)
+            self.core.step(k, self.received, None if self.recorder is None else self.recorder.next_record())
             if self.recorder is not None:
-                self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
-            now = time.perf_counter()
-            if now >= next_progress:
-                self.progress_pub.put(Progress(k, steps, t).encode())
-                next_progress = now + PROGRESS_INTERVAL_S
-            self._wait(
-                lambda: all(self.received[i] or self._given_up(fid) for i, fid in expected),
-                timeout,
-                lambda: f"step {k}: no control from follower(s) "
-                f"{[fid for i, fid in expected if not self.received[i]]} within {timeout:g} s "
-                f"(sim.step_timeout_s)",
-                wake_at=self._next_grace_expiry,
-            )
-            self.last_command_step[self.received] = k
-            if not self.received.all():
-                # Degraded operation: a follower is gone; its spacecraft flies on under the policy.
-                for i in np.flatnonzero(~self.received):
-                    if degraded.thrust == "zero" or k - self.last_command_step[i] > hold_steps:
-                        self.command[i] = 0.0
-                    self.sliding[i] = np.nan
-                    self.weights_norm[i] = np.nan
-                    self.nn_active[i] = 0
-            if not self.bare:
-                q, v = stepper.step(k, t, dt, q, v, self.command, self.sliding, self.weights_norm, self.nn_active,
-                                    self.recorder.next_record())
                 self.recorder.commit()
             self.steps_done = k + 1
             if pace > 0.0:  # hold simulated time to pace x wall time, handling events meanwhile
                 target = paced_from + (k + 1) * dt / pace
-                self._wait(lambda: time.monotonic() >= target, timeout + (k + 1) * dt / pace,
+                self._wait(lambda: time.monotonic() >= target, sc.sim.step_timeout_s + (k + 1) * dt / pace,
                            lambda: "pacing", wake_at=lambda: target)
             self.stepping_time_s = time.perf_counter() - wall_start
-        self.progress_pub.put(Progress(steps, steps, steps * dt).encode())
+        self.progress_pub.put(Progress(steps, steps, steps * dt, self.stepping_time_s).encode())
+
+    def _publish_states(self, k: int) -> list[tuple[int, int]]:
+        """Phase 1: the membership of step k and every follower's state; returns the (index, id)
+        of the followers whose control is awaited."""
+        t = k * self.scenario.sim.dt_s
+        self.present |= self.rejoining
+        self.rejoining.clear()
+        expected = [(i, fid) for i, fid in enumerate(self.ids) if fid in self.present]
+        membership = b""
+        if len(expected) != len(self.ids):
+            bits = bytearray((len(self.ids) + 7) // 8)
+            for i, _ in expected:
+                bits[i >> 3] |= 1 << (i & 7)
+            membership = bytes(bits)
+        self.received[:] = False
+        session, core = self.session, self.core
+        for i, pub in enumerate(self.state_pubs):
+            q, v = core.state(i)
+            pub.put(State(k, t, q, v, membership).encode(), timestamp=session.new_timestamp())
+        if self.recorder is not None:
+            self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
+        now = time.perf_counter()
+        if now >= self._next_progress:
+            self.progress_pub.put(Progress(k, self.scenario.sim.steps, t, self.stepping_time_s).encode())
+            self._next_progress = now + PROGRESS_INTERVAL_S
+        return expected
+
+    def _await_controls(self, k: int, expected: list[tuple[int, int]]) -> None:
+        """Phase 2: every awaited control, bounded by sim.step_timeout_s (a gone follower's
+        only for its grace period)."""
+        timeout = self.scenario.sim.step_timeout_s
+        received = self.received
+        self._wait(
+            lambda: all(received[i] or self._given_up(fid) for i, fid in expected),
+            timeout,
+            lambda: f"step {k}: no control from follower(s) "
+            f"{[fid for i, fid in expected if not received[i]]} within {timeout:g} s "
+            f"(sim.step_timeout_s)",
+            wake_at=self._next_grace_expiry,
+        )
 
     def _given_up(self, fid: int) -> bool:
         """A gone follower's control is no longer awaited once the grace period has passed."""
@@ -383,7 +370,7 @@ class Plant:
             except (AttributeError, zenoh.ZError):
                 pass
             sc = self.scenario
-            extra = {"error": error, "warnings": scenario_warnings(sc), "plant_messages_rejected": self.rejections.total,
+            extra = {"error": error, "warnings": self.warnings, "plant_messages_rejected": self.rejections.total,
                      "links": [link_summary(r, sc.sim.dt_s) for r in reports],
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done}
             summary = summarize(

@@ -71,18 +71,25 @@ def journal_path(results_path: Path) -> Path:
     return Path(f"{results_path}.journal")
 
 
+def split_records(records: np.ndarray, n_followers: int) -> dict[str, np.ndarray]:
+    """The datasets held by a block of records (rows in step order), typed as in results.h5."""
+    out, column = {}, 1
+    for name, (_, dtype, _) in DATASETS.items():
+        shape = row_shape(name, n_followers)
+        width = int(np.prod(shape))
+        out[name] = records[:, column : column + width].reshape(len(records), *shape).astype(dtype)
+        column += width
+    return out
+
+
 def _append_block(f: h5py.File, records: np.ndarray, n_followers: int) -> None:
     """Append journal records (rows, in step order) to the file's datasets."""
     start = f["t"].shape[0]
     stop = start + len(records)
-    column = 1
-    for name in DATASETS:
-        shape = row_shape(name, n_followers)
-        width = int(np.prod(shape))
+    for name, values in split_records(records, n_followers).items():
         ds = f[name]
         ds.resize(stop, axis=0)
-        ds[start:stop] = records[:, column : column + width].reshape(len(records), *shape).astype(ds.dtype)
-        column += width
+        ds[start:stop] = values
     f.attrs["steps_written"] = stop
 
 

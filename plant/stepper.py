@@ -1,8 +1,8 @@
 """One compiled step of the plant: thrust limit, record the step, integrate (1) to the next.
 
-The plant process calls this once per step with the controls of all followers. Doing the
-thrust limit, the desired motion for the record, the journal record and the RK4 step in one
-call into compiled code keeps the plant's own work far below the cost of its messages.
+The plant calls this once per step with the controls of all followers. Doing the thrust limit,
+the desired motion for the record, the journal record and the RK4 step in one call into
+compiled code keeps the plant's own work far below the cost of its messages.
 """
 
 from __future__ import annotations
@@ -10,28 +10,41 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from plant.desired import DesiredTrajectory, evaluate_desired
+from plant.desired import Desired, desired_motion
 from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, _rk4, _saturate
-from plant.recorder import _write_record
-
+from plant.recorder import _write_record, record_width
 
 # Layout of the parameter vector of the compiled step.
 LIMIT, MODE, MEAN_MOTION, RADIUS, MU, DISTURBANCE, LEADER_ACC = 0, 1, 2, 3, 4, 5, 6
 PARAMETER_SIZE = 9
 
+_desired_motion = njit(cache=True)(desired_motion)  # the agents' own formula, compiled
+
+
+@njit(cache=True)
+def _desired_states(t, n, desired):
+    """q_d, q_d' of every follower (rows of desired: kind_is_pco, rho_m, phase_rad, offset_m)."""
+    count = desired.shape[1]
+    q_d = np.empty((count, 3))
+    v_d = np.empty((count, 3))
+    for i in range(count):
+        m = _desired_motion(t, n, desired[0, i] > 0.5, desired[1, i], desired[2, i], desired[3, i])
+        q_d[i, 0], q_d[i, 1], q_d[i, 2] = m[0], m[1], m[2]
+        v_d[i, 0], v_d[i, 1], v_d[i, 2] = m[3], m[4], m[5]
+    return q_d, v_d
+
 
 @njit(cache=True)
 def _plant_step(step, t, dt, q, v, command, sliding, weights_norm, nn_active, record, p, inv_mass, desired):
-    """desired: rows kind_is_pco, rho_m, phase_rad, offset_m of the followers' desired motions."""
     n, r, mu, w = p[MEAN_MOTION], p[RADIUS], p[MU], p[DISTURBANCE]
     thrust = _saturate(command, p[LIMIT], int(p[MODE]))  # |u_i| <= u_max
-    q_d, v_d, _ = evaluate_desired(t, n, desired[0], desired[1], desired[2], desired[3])
+    q_d, v_d = _desired_states(t, n, desired)
     _write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, weights_norm, nn_active)
     return _rk4(t, dt, q, v, thrust, inv_mass, n, r, mu, w, p[LEADER_ACC : LEADER_ACC + 3])  # (1), ZOH thrust
 
 
 class PlantStepper:
-    def __init__(self, dynamics: RelativeDynamics, desired: DesiredTrajectory, limit_n: float, mode: str) -> None:
+    def __init__(self, dynamics: RelativeDynamics, desired: list[Desired], limit_n: float, mode: str) -> None:
         self.dynamics = dynamics
         self.inv_mass = dynamics.inv_mass
         p = np.zeros(PARAMETER_SIZE)
@@ -40,13 +53,14 @@ class PlantStepper:
             dynamics.disturbance_amplitude_m_s2]
         p[LEADER_ACC : LEADER_ACC + 3] = dynamics.leader_acceleration_m_s2
         self.parameters = p
-        self.desired = np.stack([desired.kind_is_pco.astype(np.float64), desired.rho_m, desired.phase_rad,
-                                 desired.offset_m])
+        self.desired = np.array([[float(d.kind_is_pco), d.rho_m, d.phase_rad, d.offset_m] for d in desired]).T.copy()
+
+    def desired_states(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """q_d and q_d' of every follower at time_s, (N, 3) each, as recorded."""
+        return _desired_states(time_s, self.dynamics.n_rad_s, self.desired)
 
     def warm_up(self, n_followers: int) -> None:
         """Compile (or load from numba's cache) the step before the run starts."""
-        from plant.recorder import record_width
-
         zeros = np.zeros((n_followers, 3))
         self.step(0, 0.0, 1e-3, zeros, zeros, zeros, zeros, np.zeros(n_followers), np.zeros(n_followers, dtype=np.int8),
                   np.zeros(record_width(n_followers)))

@@ -39,8 +39,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
 
+    overrides = list(args.set)
+    if args.followers_per_process is not None:
+        overrides.append(f"processes.followers_per_process={args.followers_per_process}")
     try:
-        result = run_scenario(args.scenario, args.set, args.out, args.listen, show_progress=not args.quiet,
+        result = run_scenario(args.scenario, overrides, args.out, args.listen, show_progress=not args.quiet,
                               faults=args.fault)
     except ScenarioError as error:
         return _bad_input(str(error))
@@ -133,7 +136,10 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
     from plant.process import Plant
 
-    plant = Plant(scenario, text, out, args.run_id, listen=[args.listen], connect=args.connect, bare=args.bare)
+    from scenarios.checks import scenario_warnings
+
+    plant = Plant(scenario, text, out, args.run_id, listen=[args.listen], connect=args.connect, bare=args.bare,
+                  warnings=scenario_warnings(scenario))
     try:
         # The session opens inside run(); announce readiness from its first moment.
         return plant.run(on_listening=lambda: print(f"{READY_LINE} {args.listen}", flush=True))
@@ -143,17 +149,19 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agents.process import Agent
+    from agents.process import AgentHost
     from bus.process import die_with_parent, install_signal_handlers, setup_logging
 
-    setup_logging(f"agent-{args.id}")
+    if len(set(args.id)) != len(args.id):
+        return _bad_input(f"--id: each follower once, found {args.id}")
+    setup_logging("agent-" + ",".join(map(str, args.id)))
     install_signal_handlers()
     die_with_parent()
-    agent = Agent(
+    host = AgentHost(
         args.id, args.run_id, connect=args.connect, listen=args.listen, lease_s=args.lease_s,
-        startup_timeout_s=args.startup_timeout_s, bare=args.bare,
+        startup_timeout_s=args.startup_timeout_s, bare=args.bare, mode=args.mode,
     )
-    return agent.run()
+    return host.run()
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -203,6 +211,16 @@ def _follower_id(text: str) -> int:
     return value
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, found {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, found {value}")
+    return value
+
+
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -225,6 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--listen", help="the plant's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default: a free port)")
     run.add_argument("--fault", action="append", default=[], metavar="FAULT",
                      help="schedule a fault: kill:ID@T, freeze:ID@T1-T2, restart:ID@T, kill_plant@T (repeatable)")
+    run.add_argument("--followers-per-process", type=_positive_int, metavar="K",
+                     help="followers hosted by one agent process (default 1; processes.followers_per_process)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 
@@ -256,11 +276,17 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--bare", action="store_true", help="messaging only, no physics (benchmark)")
     plant.set_defaults(func=cmd_plant)
 
-    agent = sub.add_parser("agent", help="one follower's agent process (for several machines)")
-    agent.add_argument("--id", required=True, type=_follower_id)
+    agent = sub.add_parser("agent", help="the agent process of one or more followers (for several machines)")
+    agent.add_argument("--id", required=True, type=_follower_id, action="append",
+                       help="a follower this process runs (repeat to host several in one process)")
     agent.add_argument("--run-id", required=True, type=_run_id)
-    agent.add_argument("--connect", action="append", required=True, help="the plant's (or a router's) endpoint")
-    agent.add_argument("--listen", action="append", default=None, help="endpoint for neighbours (default tcp/127.0.0.1:0)")
+    agent.add_argument("--connect", action="append", required=True,
+                       help="the plant's endpoint, and those of the neighbours' agent processes (repeatable); "
+                            "with --mode client the plant's router only")
+    agent.add_argument("--listen", action="append", default=None,
+                       help="endpoint neighbours connect to (default tcp/127.0.0.1:0; none in client mode)")
+    agent.add_argument("--mode", choices=("peer", "client"), default="peer",
+                       help="peer (graph topology, the default) or client of the plant's router (bus.topology = star)")
     agent.add_argument("--lease-s", type=_positive, default=0.5)
     agent.add_argument("--startup-timeout-s", type=_positive, default=60.0)
     agent.add_argument("--bare", action="store_true", help="messaging only, no control law (benchmark)")

@@ -1,9 +1,18 @@
-"""``sff run``: start a plant and one agent process per follower on this machine, watch, stop.
+"""``sff run``: start a plant and the agent processes on this machine, watch, stop.
+
+Followers are grouped K to a process (``processes.followers_per_process``, default 1: one OS
+process per follower). The launcher wires the bus along the formation's graph: every process
+listens on an endpoint of its own and connects to the plant and to the processes of its
+followers' graph neighbours, nothing else (``bus.session`` turns Zenoh's gossip off), so a
+process's connections, threads and memory do not grow with N. With ``bus.topology = "star"``
+the plant is a Zenoh router and the agents are its clients instead.
 
 The launcher starts every process with ``subprocess`` in a process group of its own (so a
 terminal's Ctrl-C reaches only the launcher), gives each the launcher's PID so the kernel ends
-it if the launcher dies, shows the plant's progress, and stops everything in stages (SIGINT,
-SIGTERM, SIGKILL) whatever happens. The run directory is written before any process starts.
+it if the launcher dies, sizes the thread pools of Zenoh and the numeric libraries for many
+small processes on few cores, shows the plant's progress, and stops everything in stages
+(SIGINT, SIGTERM, SIGKILL) whatever happens. The run directory is written before any process
+starts.
 """
 
 from __future__ import annotations
@@ -38,6 +47,13 @@ from scenarios.loader import ScenarioError, dump_scenario, load_scenario
 from scenarios.schema import Scenario
 
 READY_LINE = "SFF-PLANT-LISTENING"
+# Thread pools for processes that each do one small thing: one worker per Zenoh runtime, one
+# thread for the numeric libraries (set only where the user has not set them).
+CHILD_ENV = {
+    "ZENOH_RUNTIME": "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
+                     "rx: (worker_threads: 1), net: (worker_threads: 1))",
+    "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+}
 PLANT_READY_TIMEOUT_S = 30.0
 STOP_GRACE_S = (5.0, 3.0, 2.0)  # after SIGINT, after SIGTERM, after SIGKILL
 POLL_S = 0.1
@@ -107,7 +123,7 @@ def child_command(*args: str) -> list[str]:
 
 
 def start_child(role: str, args: list[str], log_path: Path, stdout=None) -> Child:
-    env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
+    env = {**CHILD_ENV, **os.environ, PARENT_ENV: str(os.getpid())}
     log = open(log_path, "ab")
     try:
         process = subprocess.Popen(
@@ -192,6 +208,11 @@ class Launcher:
         self.lock = threading.Lock()  # guards self.children against the fault queryable's thread
         self.fault_requests: queue.SimpleQueue = queue.SimpleQueue()
         self.endpoint = ""
+        k = scenario.processes.followers_per_process
+        ids = scenario.follower_ids
+        self.hosts = [ids[n : n + k] for n in range(0, len(ids), k)]  # the followers of each agent process
+        self.host_of = {fid: h for h, group in enumerate(self.hosts) for fid in group}
+        self.host_listen: list[str] = []
 
     def run(self) -> RunResult:
         try:
@@ -211,19 +232,40 @@ class Launcher:
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
         self.endpoint = connect
-        for fid in self.scenario.follower_ids:
-            self.children.append(start_child(f"agent-{fid}", self._agent_args(fid), logs / f"agent-{fid}.log"))
+        star = self.scenario.bus.topology == "star"
+        self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_port()}" for _ in self.hosts]
+        for h in range(len(self.hosts)):
+            role = self._role(h)
+            self.children.append(start_child(role, self._agent_args(h), logs / f"{role}.log"))
         self._write_process_table(connect)
         return connect
 
-    def _agent_args(self, fid: int) -> list[str]:
+    def _role(self, host: int) -> str:
+        group = self.hosts[host]
+        return f"agent-{group[0]}" if len(group) == 1 else f"agents-{group[0]}-{group[-1]}"
+
+    def _agent_args(self, host: int) -> list[str]:
+        """Agent process ``host``: its followers, and the endpoints it connects to: the plant's,
+        and (graph topology) those of the earlier processes that host a graph neighbour."""
         sc = self.scenario
-        args = ["agent", "--id", str(fid), "--run-id", self.run_id, "--connect", self.endpoint,
+        args = ["agent", "--run-id", self.run_id, "--connect", self.endpoint,
                 "--lease-s", str(sc.bus.lease_s), "--startup-timeout-s", str(sc.sim.startup_timeout_s)]
+        for fid in self.hosts[host]:
+            args += ["--id", str(fid)]
+        if sc.bus.topology == "star":
+            args += ["--mode", "client"]
+        else:
+            neighbours = {j for fid in self.hosts[host] for j, _ in sc.neighbours(fid)}
+            for h in sorted({self.host_of[j] for j in neighbours}):
+                if h < host:
+                    args += ["--connect", self.host_listen[h]]
+            args += ["--listen", self.host_listen[host]]
         return args + (["--bare"] if self.bare else [])
 
     def _agent(self, fid: int) -> Child | None:
-        matches = [c for c in self.children if c.role == f"agent-{fid}"]
+        """The process (the newest, after restarts) that hosts follower fid."""
+        role = self._role(self.host_of[fid])
+        matches = [c for c in self.children if c.role == role]
         return matches[-1] if matches else None
 
     def _on_fault(self, query) -> None:
@@ -260,9 +302,11 @@ class Launcher:
         if fault.kind == "restart":
             if child is not None and child.alive():
                 return f"follower {fault.follower} is running; not restarted"
-            n = sum(1 for c in self.children if c.role == f"agent-{fault.follower}")
-            log_path = self.run_dir / "logs" / f"agent-{fault.follower}.restart-{n}.log"
-            self.children.append(start_child(f"agent-{fault.follower}", self._agent_args(fault.follower), log_path))
+            host = self.host_of[fault.follower]
+            role = self._role(host)
+            n = sum(1 for c in self.children if c.role == role)
+            log_path = self.run_dir / "logs" / f"{role}.restart-{n}.log"
+            self.children.append(start_child(role, self._agent_args(host), log_path))
             self._write_process_table(self.endpoint)
             return f"started a new process for follower {fault.follower}"
         if child is None or not child.alive():
@@ -277,6 +321,7 @@ class Launcher:
     def _write_process_table(self, endpoint: str) -> None:
         """processes.json: who runs where, for users (and tests) who want to signal one of them."""
         table = {"launcher": os.getpid(), "run_id": self.run_id, "endpoint": endpoint,
+                 "endpoints": {self._role(h): ep for h, ep in enumerate(self.host_listen)},
                  "processes": {c.role: c.process.pid for c in self.children},
                  "all": [c.process.pid for c in self.children]}
         write_json_atomic(self.run_dir / "processes.json", table)
@@ -302,7 +347,6 @@ class Launcher:
     def _watch(self, inbox: Inbox, bar: tqdm) -> str | None:
         """Follow progress until the plant exits; the first unexpected child exit is a failure."""
         total_sim_s = self.scenario.sim.duration_s
-        started = time.monotonic()
         failure = None
         while self.plant.alive():
             event = inbox.get(time.monotonic() + POLL_S)
@@ -314,7 +358,7 @@ class Launcher:
                 except MessageRejected:
                     continue
                 bar.update(max(0, p.step - bar.n))
-                rtf = p.time_s / max(1e-9, time.monotonic() - started)
+                rtf = p.time_s / max(1e-9, p.stepping_time_s)  # stepping only, start-up excluded
                 bar.set_postfix_str(f"t={p.time_s:.1f}/{total_sim_s:g} s, RTF {rtf:.1f}x", refresh=False)
             with self.lock:
                 agents = [c for c in self.children if c is not self.plant and not c.expected_exit]

@@ -110,10 +110,32 @@ def format_validation_error(origin: str, error: ValidationError) -> str:
 
 
 def validate(data: dict, origin: str) -> Scenario:
+    expand_formation(data, origin)
     try:
         return Scenario.model_validate(data)
     except ValidationError as error:
         raise ScenarioError(format_validation_error(origin, error)) from None
+
+
+def expand_formation(data: dict, origin: str) -> None:
+    """A [formation] table becomes [[follower]] blocks and graph.adjacency (scenarios.formation)."""
+    if "formation" not in data:
+        return
+    from scenarios.formation import Formation, expand
+
+    table = data["formation"]
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{origin}: formation: expected a table, found {table!r:.60}")
+    graph = data.get("graph")
+    if "follower" in data or (isinstance(graph, dict) and "adjacency" in graph):
+        raise ScenarioError(f"{origin}: formation: give either [formation] or [[follower]] with graph.adjacency, not both")
+    try:
+        formation = Formation.model_validate(table)
+    except ValidationError as error:
+        text = format_validation_error(origin, error)
+        text = text.replace(f"{origin}: ", f"{origin}: formation.").replace("formation.(top level)", "formation")
+        raise ScenarioError(text) from None
+    expand(data, formation)
 
 
 def read_toml(path: Path) -> dict:

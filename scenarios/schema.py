@@ -359,6 +359,13 @@ class Degraded(Section):
 
 class Bus(Section):
     lease_s: Annotated[float, Field(ge=0.05, le=60.0, allow_inf_nan=False)] = 0.5  # Zenoh liveliness lease
+    # "graph": peers wired along the formation's graph (each agent process connects to the plant and
+    # to its neighbours' processes); "star": the plant is a Zenoh router, the agents its clients.
+    topology: Literal["graph", "star"] = "graph"
+
+
+class Processes(Section):
+    followers_per_process: Annotated[int, Field(ge=1, le=1000)] = 1  # followers hosted by one agent process
 
 
 class Scenario(Section):
@@ -371,6 +378,7 @@ class Scenario(Section):
     disturbance: Disturbance = Disturbance()
     controller: Controller = Controller()
     bus: Bus = Bus()
+    processes: Processes = Processes()
     network: Network = Network()
     faults: list[Fault] = []
     degraded: Degraded = Degraded()

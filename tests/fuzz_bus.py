@@ -2,8 +2,9 @@
 
     python tests/fuzz_bus.py RUN_DIR COUNT SEED
 
-Reads RUN_DIR/processes.json for the run id and the plant's endpoint, connects as one more
-Zenoh peer and publishes COUNT payloads: random bytes, random msgpack, and valid messages of
+Reads RUN_DIR/processes.json for the run id and the endpoints of the plant and of every agent
+process (with gossip off a session reaches only what it connects to), connects to all of them as
+one more Zenoh peer and publishes COUNT payloads: random bytes, random msgpack, and valid messages of
 every type mutated field by field (NaN, inf, wrong types, unknown ids, stale, current and
 far-future steps, replayed sequence numbers, bit flips), with and without HLC timestamps. Prints
 a JSON line with how many went to each kind of key.
@@ -65,7 +66,7 @@ def main() -> int:
     table = json.loads((run_dir / "processes.json").read_text())
     keys = Keys(table["run_id"])
     rng = random.Random(seed)
-    session = open_session(connect=[table["endpoint"]])
+    session = open_session(connect=[table["endpoint"], *table.get("endpoints", {}).values()])
     try:
         return fuzz(session, keys, count, rng)
     finally:

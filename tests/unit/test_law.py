@@ -8,7 +8,7 @@ import pytest
 from agents.chebyshev import ChebyshevBasis, basis_size
 from agents.law import LawGains, NftsmCnnController
 from agents.surface import sig, sliding_variable, sliding_variable_rate
-from plant.desired import DesiredTrajectory
+from plant.desired import Desired
 
 N_RAD_S = 0.0011440365869807487
 RNG = np.random.default_rng(20171114)
@@ -23,14 +23,14 @@ def gains(**changes) -> LawGains:
 
 
 def controller(g: LawGains, neighbours=(1.1, 1.1), delay_aware=False, mass_kg=1.3) -> NftsmCnnController:
-    desired = DesiredTrajectory.from_specs(N_RAD_S, [{"kind": "pco", "rho_m": 100.0, "phase_deg": 30.0}])
+    desired = Desired.from_spec({"kind": "pco", "rho_m": 100.0, "phase_deg": 30.0})
     basis = ChebyshevBasis(2, 100.0, 100.0 * N_RAD_S, 100.0 * N_RAD_S**2)
-    return NftsmCnnController(g, mass_kg, basis, desired, np.array(neighbours), delay_aware)
+    return NftsmCnnController(g, mass_kg, basis, desired, N_RAD_S, neighbours, delay_aware)
 
 
 def state_with_errors(c: NftsmCnnController, t: float, e1, e2):
-    q_d, v_d, a_d = c.desired.evaluate(t)
-    return tuple(np.concatenate((q_d[0] + e1, v_d[0] + e2)).tolist()), a_d[0]
+    m = np.array(c.desired.motion(t, N_RAD_S))
+    return tuple(np.concatenate((m[:3] + e1, m[3:6] + e2)).tolist()), m[6:]
 
 
 def test_sig_is_signed_power():
@@ -60,7 +60,7 @@ def test_closed_loop_sliding_rate_has_the_structure_of_14(trial):
     neighbour_s = RNG.uniform(-1, 1, (2, 3))
     state, a_d = state_with_errors(c, t, e1, e2)
     s = np.array(c.sliding(t, state))
-    assert c.nn_active and np.all(c.network_output_m_s2 == 0.0)  # W_i = 0: no network output
+    assert c.nn_active and np.all(np.array(c.network_output_m_s2) == 0.0)  # W_i = 0: no network output
     u = np.array(c.finish(neighbour_s))
     e2_dot = F + u / c.mass_kg
     s_dot = sliding_variable_rate(e1, e2, e2_dot, g.a, g.b, g.g_over_h, g.p_over_q)
@@ -87,14 +87,15 @@ def test_robust_terms_17_and_network_switch_15():
     np.testing.assert_allclose(u_nn - u_bare, -c.mass_kg * psi, rtol=1e-12, atol=1e-12)
 
     # A network output above F_iM switches to the robust term psibar (18) and freezes W.
-    c.weights[:, 0] = 5.0  # zeta_0 = 1, so |W zeta| >= 5 > F_iM = 2
+    for row in c.weights:
+        row[0] = 5.0  # zeta_0 = 1, so |W zeta| >= 5 > F_iM = 2
     c.prepare(t)
     assert not c.nn_active
     c.sliding(t, state)
     u_robust = np.array(c.finish(()))
     psibar = g.kappa2 * np.tanh(3 * g.k_u * g.kappa2 * s / g.iota)
     np.testing.assert_allclose(u_robust - u_bare, -c.mass_kg * psibar, rtol=1e-12, atol=1e-12)
-    frozen = c.weights.copy()
+    frozen = np.array(c.weights)
     c.advance(0.01, t + 0.01)
     np.testing.assert_array_equal(c.weights, frozen)
 
@@ -105,12 +106,12 @@ def test_adaptive_law_16_is_integrated_every_step():
     t, dt = 3.0, 0.01
     state, _ = state_with_errors(c, t, np.array([0.3, -0.1, 0.2]), np.array([0.01, 0.02, -0.01]))
     c.prepare(t)
-    c.weights[:] = RNG.uniform(-0.01, 0.01, c.weights.shape)
+    c.set_weights(RNG.uniform(-0.01, 0.01, 3 * c.basis.size).tolist())
     c.prepare(t)
     s = np.array(c.sliding(t, state))
     c.finish(((0.0, 0.0, 0.0),))
-    zeta = c.zeta.copy()
-    before = c.weights.copy()
+    zeta = np.array(c.zeta)
+    before = np.array(c.weights)
     assert c.nn_active
     c.advance(dt, t + dt)
     expected = before + dt * (g.sigma1 * np.outer(s, zeta) - g.sigma1 * g.sigma2 * before)
@@ -140,12 +141,12 @@ def test_chebyshev_basis_10_11():
     theta = RNG.uniform(0, math.pi, 9)
     x = np.cos(theta)  # T_k(cos theta) = cos(k theta)
     q_d, v_d, a_d = 2.0 * x[:3], 3.0 * x[3:6], 4.0 * x[6:]
-    zeta = basis(q_d, v_d, a_d)
+    zeta = basis([*q_d, *v_d, *a_d])
     assert zeta[0] == 1.0
     for k in range(1, order + 1):
         np.testing.assert_allclose(zeta[1 + (k - 1) * 9 : 1 + k * 9], np.cos(k * theta), atol=1e-12)
     # inputs beyond the scale are clipped to [-1, 1], so the basis stays bounded by 1
-    big = basis(np.full(3, 1e3), np.full(3, -1e3), np.zeros(3))
+    big = basis([1e3] * 3 + [-1e3] * 3 + [0.0] * 3)
     assert np.max(np.abs(big)) <= 1.0
     with pytest.raises(ValueError, match="order"):
         ChebyshevBasis(0, 1.0, 1.0, 1.0)
@@ -154,16 +155,21 @@ def test_chebyshev_basis_10_11():
 
 
 def test_desired_pco_is_a_solution_of_the_linearised_dynamics():
-    desired = DesiredTrajectory.from_specs(N_RAD_S, [{"kind": "pco", "rho_m": 150.0, "phase_deg": 75.0},
-                                                     {"kind": "along_track", "offset_m": -40.0}])
+    desired = [Desired.from_spec({"kind": "pco", "rho_m": 150.0, "phase_deg": 75.0}),
+               Desired.from_spec({"kind": "along_track", "offset_m": -40.0})]
     n = N_RAD_S
+
+    def evaluate(t):
+        m = np.array([d.motion(t, n) for d in desired])
+        return m[:, :3], m[:, 3:6], m[:, 6:]
+
     for t in (0.0, 123.4, 4000.0):
-        q, v, a = desired.evaluate(t)
+        q, v, a = evaluate(t)
         hill = np.stack([2 * n * v[:, 1], -2 * n * v[:, 0] + 3 * n**2 * q[:, 1], -(n**2) * q[:, 2]], axis=1)
         np.testing.assert_allclose(a, hill, atol=1e-15)
         h = 1e-3
-        q_plus, v_plus, _ = desired.evaluate(t + h)
-        q_minus, v_minus, _ = desired.evaluate(t - h)
+        q_plus, v_plus, _ = evaluate(t + h)
+        q_minus, v_minus, _ = evaluate(t - h)
         np.testing.assert_allclose((q_plus - q_minus) / (2 * h), v, rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose((v_plus - v_minus) / (2 * h), a, rtol=1e-6, atol=1e-12)
-    np.testing.assert_array_equal(desired.evaluate(10.0)[0][1], [-40.0, 0.0, 0.0])
+    np.testing.assert_array_equal(evaluate(10.0)[0][1], [-40.0, 0.0, 0.0])

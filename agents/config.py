@@ -1,0 +1,114 @@
+"""What one follower's agent needs of the run, read from the resolved scenario (plain data).
+
+The plant hands every agent the resolved scenario as TOML text (defaults filled in, validated by
+the plant's loader); an agent reads it with the standard library's ``tomllib`` and takes from it
+only what its law, its links and its policies need. So an agent process needs neither pydantic
+nor the scenario schema, and one definition (the schema) says what a valid scenario is.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+
+from agents.chebyshev import ChebyshevBasis
+from agents.law import LawGains, NftsmCnnController
+from bus.network import LinkModel, build_link_model
+from plant.desired import Desired
+
+
+class ConfigError(Exception):
+    """The scenario an agent was given does not describe its follower (or is not a scenario)."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """The run-wide values every agent of a run shares."""
+
+    dt_s: float
+    step_timeout_s: float
+    startup_timeout_s: float
+    follower_ids: tuple[int, ...]  # scenario order: bit n of a State's membership is follower_ids[n]
+    law: str
+    neighbours_policy: str  # degraded.neighbours: "drop" or "hold"
+    plant_grace_s: float
+    checkpoint_every_steps: int
+
+
+@dataclass(frozen=True)
+class FollowerConfig:
+    id: int
+    index: int  # position in the scenario's [[follower]] list
+    neighbours: tuple[tuple[int, float], ...]  # (j, a_ij) for every graph neighbour j, in scenario order
+    controller_args: dict
+    links: dict[int, LinkModel]  # incoming link j -> id, per neighbour
+
+    def controller(self) -> NftsmCnnController:
+        return NftsmCnnController(**self.controller_args)
+
+
+def parse_scenario(text: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError) as error:
+        raise ConfigError(f"not a TOML scenario: {error}") from None
+
+
+def run_settings(data: dict) -> RunSettings:
+    try:
+        sim, degraded = data["sim"], data["degraded"]
+        dt = float(sim["dt_s"])
+        return RunSettings(
+            dt_s=dt,
+            step_timeout_s=float(sim["step_timeout_s"]),
+            startup_timeout_s=float(sim["startup_timeout_s"]),
+            follower_ids=tuple(int(f["id"]) for f in data["follower"]),
+            law=str(data["controller"]["law"]),
+            neighbours_policy=str(degraded["neighbours"]),
+            plant_grace_s=float(degraded["plant_grace_s"]),
+            checkpoint_every_steps=max(1, round(float(degraded["checkpoint_every_s"]) / dt)),
+        )
+    except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
+        raise ConfigError(f"the scenario lacks or mistypes {error}") from None
+
+
+def follower_config(data: dict, follower_id: int) -> FollowerConfig:
+    """Everything follower ``follower_id``'s law and links need, from the resolved scenario."""
+    try:
+        ids = [int(f["id"]) for f in data["follower"]]
+        if follower_id not in ids:
+            raise ConfigError(f"follower id {follower_id} is not in the scenario (ids {ids})")
+        index = ids.index(follower_id)
+        follower = data["follower"][index]
+        row = data["graph"]["adjacency"][index]
+        neighbours = tuple((ids[j], float(a)) for j, a in enumerate(row) if a > 0.0)
+        c = data["controller"]
+        orbit = data["orbit"]
+        n_rad_s = math.sqrt(float(orbit["mu_m3_s2"]) / float(orbit["radius_m"]) ** 3)
+        desired = Desired.from_spec(follower["desired"])
+        gains = LawGains(
+            a=c["a"], b=c["b"], g=c["g"], h=c["h"], p=c["p"], q=c["q"], nu=float(c["nu"]),
+            k1=tuple(c["k1"]), k2=tuple(c["k2"]), kappa1=c["kappa1"], kappa2=c["kappa2"], iota=c["iota"],
+            k_u=c["k_u"], sigma1=c["sigma1"], sigma2=c["sigma2"], switch_threshold=float(c["switch_threshold"]),
+            rho=c["rho"],
+        )
+        cheb = c.get("chebyshev", {})
+        pos, vel, acc = desired.amplitudes(n_rad_s)
+        floor = 1.0  # a stationary desired motion has zero rate amplitudes; its inputs are then 0 anyway
+        basis = ChebyshevBasis(
+            int(cheb.get("order", 2)),
+            cheb.get("position_scale_m") or (pos or floor),
+            cheb.get("velocity_scale_m_s") or (vel or floor),
+            cheb.get("acceleration_scale_m_s2") or (acc or floor),
+        )
+        controller_args = dict(gains=gains, mass_kg=float(follower["mass_kg"]), basis=basis, desired=desired,
+                               n_rad_s=n_rad_s, neighbour_weights=[a for _, a in neighbours],
+                               delay_aware=c["law"] == "nftsm-cnn-delay")
+        seed = int(data["sim"]["seed"])
+        links = {j: build_link_model(data.get("network", {}), seed, j, follower_id) for j, _ in neighbours}
+    except ConfigError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError, ZeroDivisionError) as error:
+        raise ConfigError(f"the scenario does not describe follower {follower_id}: {type(error).__name__} {error}") from None
+    return FollowerConfig(follower_id, index, neighbours, controller_args, links)

@@ -1,0 +1,109 @@
+"""One follower's side of the lockstep step, with no transport: what an agent computes.
+
+The agent process (``agents.process``) moves messages in and out of one or more cores; the
+in-process reference (``scenarios.reference``) wires the same cores to the plant's core
+directly. Step k as a core sees it:
+
+1. ``sliding(k, t_k, x)``: s_i(k) (13) from the follower's state, to be sent to each neighbour;
+2. ``deliver(j, ...)``: a neighbour's s_j as it came off the wire (validated by the process);
+3. ``control(k, membership)``: every message of step k through its link's emulation, the
+   neighbour policy for neighbours that are gone (drop: a_ij = 0; hold: the last s_j), and
+   u_i(k) of (14)/(43);
+4. ``advance(k)``: the weight law (16) over the step, and the next step's preparation.
+"""
+
+from __future__ import annotations
+
+from agents.config import FollowerConfig, RunSettings
+from bus.network import LinkReceiver
+
+MAX_STEPS_AHEAD = 10**6  # a lagging (thawed) agent keeps what its neighbours sent ahead of it
+ZERO = (0.0, 0.0, 0.0)
+
+
+def is_member(membership: bytes, index: int) -> bool:
+    """Whether the follower at scenario position ``index`` takes part in a step; an empty
+    membership means everyone does (bit n of byte n // 8)."""
+    return not membership or bool(membership[index >> 3] >> (index & 7) & 1)
+
+
+class AgentCore:
+    def __init__(self, config: FollowerConfig, settings: RunSettings, bare: bool = False) -> None:
+        self.id = config.id
+        self.config = config
+        self.settings = settings
+        self.bare = bare
+        self.controller = config.controller()
+        self.closed_loop = settings.law != "none" and not bare
+        self.hold_gone = settings.neighbours_policy == "hold"
+        self.neighbour_ids = [j for j, _ in config.neighbours]
+        index = {fid: n for n, fid in enumerate(settings.follower_ids)}
+        self._neighbour_index = [index[j] for j in self.neighbour_ids]
+        self.links = {j: LinkReceiver(config.links[j], settings.dt_s) for j in self.neighbour_ids}
+        self._receivers = [self.links[j] for j in self.neighbour_ids]
+        self.buffers: dict[int, dict[int, tuple]] = {j: {} for j in self.neighbour_ids}
+        self._buffers = [self.buffers[j] for j in self.neighbour_ids]
+        self.last_sequence: dict[int, int] = {}
+        self.present = {j: True for j in self.neighbour_ids}  # liveliness of each neighbour
+        self._weights = list(self.controller.neighbour_weights)
+        self.sliding_m = ZERO
+        self.messages_sent = 0
+
+    # -- receiving --------------------------------------------------------------------------
+    def rejects(self, sender: int, step: int, sequence: int, current_step: int | None) -> str | None:
+        """Why a sliding message from ``sender`` cannot be used, or None if it can."""
+        if sender not in self.buffers:
+            return f"sender {sender} is not a neighbour of {self.id}"
+        if sequence <= self.last_sequence.get(sender, -1):
+            return f"sequence {sequence} from {sender} already seen"
+        # Neighbours are at most one step ahead, unless this agent lags (it was frozen).
+        if current_step is not None and not current_step - 1 <= step <= current_step + MAX_STEPS_AHEAD:
+            return f"step {step} implausible at step {current_step}"
+        return None
+
+    def deliver(self, sender: int, step: int, sequence: int, time_s: float, value: tuple, latency_s: float) -> None:
+        self.last_sequence[sender] = sequence
+        self.buffers[sender][step] = (sequence, time_s, value, latency_s)
+
+    def expected(self, membership: bytes) -> list[int]:
+        """Positions (in neighbour order) of the neighbours taking part in the step."""
+        return [n for n, index in enumerate(self._neighbour_index) if is_member(membership, index)]
+
+    def missing(self, step: int, expected: list[int]) -> list[int]:
+        """The expected, live neighbours whose s_j(step) has not arrived."""
+        ids, buffers, present = self.neighbour_ids, self._buffers, self.present
+        return [ids[n] for n in expected if step not in buffers[n] and present[ids[n]]]
+
+    # -- the step ---------------------------------------------------------------------------
+    def sliding(self, step: int, time_s: float, state) -> tuple[float, float, float]:
+        """Phase 2: s_i(k) (13) from the state [q_i, q_i'] at t_k (zero in bare mode)."""
+        self.sliding_m = ZERO if self.bare else self.controller.sliding(time_s, state)
+        return self.sliding_m
+
+    def control(self, step: int, expected: list[int]) -> tuple[float, float, float]:
+        """Phase 3: each neighbour's message of this step through its link, then u_i(k)."""
+        values, weights, a = [], self._weights, self.controller.neighbour_weights
+        ids, present, hold = self.neighbour_ids, self.present, self.hold_gone
+        for n, (link, buffer) in enumerate(zip(self._receivers, self._buffers)):
+            received = buffer.pop(step, None)
+            if received is not None:
+                sequence, time_s, value, latency_s = received
+                link.receive(sequence, step, time_s, value, latency_s)
+            values.append(link.advance_to(step))
+            taking_part = n in expected and present[ids[n]]
+            weights[n] = a[n] if taking_part or hold else 0.0  # degraded: drop a gone neighbour
+            if buffer and min(buffer) < step:
+                for stale in [k for k in buffer if k < step]:
+                    del buffer[stale]
+        return self.controller.finish(values, weights) if self.closed_loop else ZERO
+
+    def advance(self, step: int) -> tuple[float, ...] | None:
+        """Phase 4: (16) over the step and the next step's preparation; returns W_i when a
+        checkpoint is due after this step."""
+        if self.bare:
+            return None
+        dt = self.settings.dt_s
+        self.controller.advance(dt, (step + 1) * dt, adapt=self.closed_loop)
+        if step % self.settings.checkpoint_every_steps == 0:
+            return self.controller.flat_weights()
+        return None

@@ -1,0 +1,88 @@
+"""The plant's side of the lockstep step, with no transport: what the plant computes.
+
+The plant process (``plant.process``) moves messages in and out of the core; the in-process
+reference (``scenarios.reference``) wires it to the agents' cores directly. Step k as the core
+sees it: ``states()`` gives every follower's state at t_k; ``set_control(i, ...)`` takes a
+follower's control message; ``step(k, received, record)`` applies the degraded policy to the
+followers whose control did not come (zero thrust, or the last command for at most
+degraded.hold_max_s), applies the thrust limit, writes step k's record and integrates (1) to
+t_{k+1} with the thrust held (one compiled call, ``plant.stepper``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant.desired import Desired
+from plant.dynamics import Orbit, RelativeDynamics
+from plant.stepper import PlantStepper
+from scenarios.schema import Scenario
+
+
+def build_dynamics(scenario: Scenario) -> RelativeDynamics:
+    amplitude = scenario.disturbance.amplitude_m_s2 if scenario.disturbance.kind == "paper" else 0.0
+    return RelativeDynamics(
+        Orbit(radius_m=scenario.orbit.radius_m, mu_m3_s2=scenario.orbit.mu_m3_s2),
+        mass_kg=np.array([f.mass_kg for f in scenario.follower]),
+        disturbance_amplitude_m_s2=amplitude,
+        leader_thrust_n=np.array(scenario.leader.thrust_n),
+        leader_mass_kg=scenario.leader.mass_kg,
+    )
+
+
+def build_desired(scenario: Scenario) -> list[Desired]:
+    return [Desired.from_spec(f.desired.model_dump()) for f in scenario.follower]
+
+
+def initial_state(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    x0 = np.array([f.initial_state for f in scenario.follower], dtype=float)
+    return x0[:, :3].copy(), x0[:, 3:].copy()
+
+
+class PlantCore:
+    def __init__(self, scenario: Scenario, bare: bool = False) -> None:
+        sc = scenario
+        n = len(sc.follower)
+        self.dt_s = sc.sim.dt_s
+        self.bare = bare
+        self.stepper = PlantStepper(build_dynamics(sc), build_desired(sc), sc.plant.thrust_limit_n,
+                                    sc.plant.thrust_limit_mode)
+        self.q, self.v = initial_state(sc)
+        self.command = np.zeros((n, 3))
+        self.sliding = np.zeros((n, 3))
+        self.weights_norm = np.zeros(n)
+        self.nn_active = np.zeros(n, dtype=np.int8)
+        self.last_command_step = np.zeros(n, dtype=np.int64)
+        self.zero_when_gone = sc.degraded.thrust == "zero"
+        self.hold_steps = round(sc.degraded.hold_max_s / self.dt_s)
+
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the compiled step before the run starts."""
+        if not self.bare:
+            self.stepper.warm_up(len(self.q))
+
+    def state(self, i: int) -> tuple[tuple, tuple]:
+        """Follower i's (q_i, q_i') at the current step, as plain floats."""
+        return tuple(self.q[i].tolist()), tuple(self.v[i].tolist())
+
+    def set_control(self, i: int, thrust_n, sliding_m, weights_norm: float, nn_active: bool) -> None:
+        self.command[i] = thrust_n
+        self.sliding[i] = sliding_m
+        self.weights_norm[i] = weights_norm
+        self.nn_active[i] = nn_active
+
+    def step(self, k: int, received: np.ndarray, record: np.ndarray | None) -> None:
+        """Step k with the controls of the followers marked ``received``; the others are gone."""
+        self.last_command_step[received] = k
+        if not received.all():
+            # Degraded operation: a follower is gone; its spacecraft flies on under the policy.
+            for i in np.flatnonzero(~received):
+                if self.zero_when_gone or k - self.last_command_step[i] > self.hold_steps:
+                    self.command[i] = 0.0
+                self.sliding[i] = np.nan
+                self.weights_norm[i] = np.nan
+                self.nn_active[i] = 0
+        if self.bare:
+            return
+        self.q, self.v = self.stepper.step(k, k * self.dt_s, self.dt_s, self.q, self.v, self.command, self.sliding,
+                                           self.weights_norm, self.nn_active, record)

@@ -1,0 +1,100 @@
+"""Scale: followers grouped per process, a 30-follower ring, and a large run stopped cleanly."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import h5py
+import numpy as np
+
+from plant.results import digest_of
+from scenarios.loader import load_scenario
+from scenarios.reference import simulate
+from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
+
+
+def summary_of(run_dir) -> dict:
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+def sockets_of(pid: int) -> int:
+    count = 0
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            count += os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:")
+        except OSError:
+            pass
+    return count
+
+
+def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
+    digests = {}
+    for k in (1, 4):  # 4, 4 and 2 followers per process
+        out = tmp_path / f"k{k}"
+        result = sff("run", "ring10", "--out", str(out), "--set", "sim.duration_s=2", "--followers-per-process", str(k),
+                     "--quiet")
+        assert result.returncode == 0, result.stderr
+        digests[k] = summary_of(out)["digest"]
+        roles = sorted(process_table(out)["processes"])
+        assert len(roles) == 1 + (10 if k == 1 else 3), roles
+    assert "agents-1-4" in process_table(tmp_path / "k4")["processes"]
+    assert digests[1] == digests[4] == digest_of(simulate(load_scenario("ring10", ["sim.duration_s=2"])))
+
+
+def test_a_30_follower_ring_completes_and_each_process_keeps_to_its_neighbours(tmp_path):
+    out = tmp_path / "ring30"
+    with LiveRun(out, "ring30", "--set", "sim.duration_s=600") as run:
+        run.wait_until_stepping()
+        wait_for(lambda: steps_written(out) >= 250, 120, "a first block of results")
+        pids = run.pids()
+        agents = {role: pid for role, pid in pids.items() if role.startswith("agent-")}
+        assert len(agents) == 30
+        # A listening socket, the plant and two ring neighbours (and, briefly, a retried connect):
+        # the same whatever the number of followers (a full mesh would hold 30).
+        counts = {role: sockets_of(pid) for role, pid in agents.items()}
+        assert max(counts.values()) <= 8, counts
+        threads = {role: len(os.listdir(f"/proc/{pid}/task")) for role, pid in agents.items()}
+        assert max(threads.values()) <= 16, threads
+        os.kill(run.process.pid, signal.SIGTERM)
+        code, _, stderr = run.communicate(timeout_s=60)
+        assert code == 130, stderr
+        assert_all_gone(pids, timeout_s=10)
+    summary = summary_of(out)
+    assert summary["status"] == "interrupted" and summary["n_followers"] == 30
+    with h5py.File(out / "results.h5", "r") as f:
+        assert f["t"].shape[0] == summary["steps"] >= 250
+        assert f["q"].shape[1] == 30
+
+
+def test_a_short_ring30_run_completes_and_converges_on_its_way(tmp_path):
+    out = tmp_path / "ring30-short"
+    result = sff("run", "ring30", "--out", str(out), "--set", "sim.duration_s=3", "--quiet")
+    assert result.returncode == 0, result.stderr
+    summary = summary_of(out)
+    assert summary["status"] == "completed" and summary["steps"] == 300
+    assert all(f["messages_rejected"] == 0 for f in summary["followers"])
+    assert len(summary["links"]) == 60
+    with h5py.File(out / "results.h5", "r") as f:
+        error = np.linalg.norm(f["q"][()] - f["q_des"][()], axis=2)
+        assert np.all(error[-1] < error[0])  # every follower closes in on its place
+
+
+def test_sigterm_stops_a_large_run_within_seconds_without_a_traceback(tmp_path):
+    out = tmp_path / "ring100"
+    with LiveRun(out, "ring100", "--set", "sim.duration_s=600", "--followers-per-process", "10") as run:
+        run.wait_until_stepping(timeout_s=180)
+        wait_for(lambda: steps_written(out) >= 250, 120, "a first block of results")
+        pids = run.pids()
+        assert len(pids) == 11
+        os.kill(run.process.pid, signal.SIGTERM)
+        code, stdout, stderr = run.communicate(timeout_s=30)
+        assert code == 130
+        assert_all_gone(pids, timeout_s=10)
+    assert "Traceback" not in stderr
+    for log in (out / "logs").iterdir():
+        assert "Traceback" not in log.read_text(), log.name
+    summary = summary_of(out)
+    with h5py.File(out / "results.h5", "r") as f:
+        assert f["t"].shape[0] == summary["steps"] >= 250

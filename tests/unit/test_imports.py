@@ -1,0 +1,82 @@
+"""The import rule: imports point one way, and an agent process carries nothing it does not use.
+
+    bus/                transport and network emulation; imports nothing of plant/, agents/, scenarios/
+    plant/desired.py    a leaf: imports nothing of the project (the agents and the plant share it)
+    agents/             may import bus/ and plant.desired, never the rest of plant/ or scenarios/
+    plant/              may import bus/ and scenarios.schema, never agents/ or the rest of scenarios/
+    numeric cores       (everything but the *process.py adapters) import neither zenoh nor msgpack
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("bus", "plant", "agents", "scenarios")
+ADAPTERS = {"bus/session.py", "bus/inbox.py", "bus/messages.py", "bus/process.py", "agents/process.py",
+            "plant/process.py"}
+
+
+def imports_of(path: Path) -> set[str]:
+    """Every module a file imports, at any depth (lazy imports inside functions count too)."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def ours(names: set[str]) -> set[str]:
+    return {n for n in names if n.split(".")[0] in PACKAGES}
+
+
+def files(package: str) -> list[Path]:
+    return sorted((ROOT / package).glob("*.py"))
+
+
+@pytest.mark.parametrize("path", files("bus"), ids=lambda p: p.name)
+def test_bus_imports_no_role(path):
+    bad = {n for n in ours(imports_of(path)) if not n.startswith("bus")}
+    assert not bad, f"{path.name} imports {bad}"
+
+
+def test_desired_motion_is_a_leaf():
+    assert not ours(imports_of(ROOT / "plant" / "desired.py"))
+    assert imports_of(ROOT / "plant" / "desired.py") <= {"__future__", "math", "dataclasses"}
+
+
+@pytest.mark.parametrize("path", files("agents"), ids=lambda p: p.name)
+def test_agents_import_only_the_bus_and_the_desired_motion(path):
+    bad = {n for n in ours(imports_of(path)) if not (n.startswith(("agents", "bus")) or n == "plant.desired")}
+    assert not bad, f"{path.name} imports {bad}"
+
+
+@pytest.mark.parametrize("path", files("plant"), ids=lambda p: p.name)
+def test_plant_imports_no_agent_and_only_the_schema(path):
+    bad = {n for n in ours(imports_of(path)) if not (n.startswith(("plant", "bus")) or n == "scenarios.schema")}
+    assert not bad, f"{path.name} imports {bad}"
+
+
+CORES = [p for pkg in ("bus", "plant", "agents") for p in files(pkg) if f"{pkg}/{p.name}" not in ADAPTERS]
+
+
+@pytest.mark.parametrize("path", CORES, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_numeric_cores_import_neither_zenoh_nor_msgpack(path):
+    assert not {n.split(".")[0] for n in imports_of(path)} & {"zenoh", "msgpack"}
+
+
+def test_an_agent_process_loads_no_heavy_library():
+    """What `sff agent` loads before it opens its session: no numpy, numba, pydantic, scipy,
+    h5py, matplotlib (a 100-follower swarm is 100 of these processes)."""
+    code = ("import sys, scenarios.cli as c; c.build_parser(); import agents.process, agents.config, agents.core; "
+            "print(sorted(m for m in ('numpy', 'numba', 'pydantic', 'scipy', 'h5py', 'matplotlib', 'tqdm') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "[]"
