@@ -27,6 +27,7 @@ class RunSettings:
     """The run-wide values every agent of a run shares."""
 
     dt_s: float
+    steps: int  # the run's length: a plant that leaves after the last step has ended the run
     step_timeout_s: float
     startup_timeout_s: float
     follower_ids: tuple[int, ...]  # scenario order: bit n of a State's membership is follower_ids[n]
@@ -61,6 +62,7 @@ def run_settings(data: dict) -> RunSettings:
         dt = float(sim["dt_s"])
         return RunSettings(
             dt_s=dt,
+            steps=round(float(sim["duration_s"]) / dt),
             step_timeout_s=float(sim["step_timeout_s"]),
             startup_timeout_s=float(sim["startup_timeout_s"]),
             follower_ids=tuple(int(f["id"]) for f in data["follower"]),

@@ -34,11 +34,12 @@ from bus.inbox import Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int, sliding_link
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop
 from bus.process import RunFailed, Terminated
-from bus.session import open_session
+from bus.session import declare_publisher, open_session, unmatched
 
 log = logging.getLogger(__name__)
 
 SCENARIO_QUERY_TIMEOUT_S = 1.0
+MATCHING_POLL_S = 0.05
 REJOIN_WAIT_S = 0.5  # after a restart, how long the first step waits for its neighbours' messages
 
 
@@ -77,7 +78,6 @@ class AgentHost:
         self.plant_gone_at: float | None = None
         self.plant_grace_s = 2.0
         self.events: dict[int, list[dict]] = {fid: [] for fid in self.ids}  # what each saw of its neighbours
-        self.matched: set[str] = set()
         self.stopped: Stop | None = None
         self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
 
@@ -98,8 +98,6 @@ class AgentHost:
             self.stopped = stop
         elif kind in ("alive", "gone"):
             self._on_liveliness(kind, event.key)
-        elif kind == "matched":
-            self.matched.add(event.key)
 
     def _on_liveliness(self, kind: str, key: str) -> None:
         if key == self.keys.alive_plant:
@@ -156,13 +154,17 @@ class AgentHost:
         latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9
         core.deliver(msg.sender, msg.step, msg.sequence, msg.time_s, msg.sliding_m, latency_s)
 
-    def _wait(self, done, timeout_s: float, missing, on_timeout=None) -> None:
+    def _wait(self, done, timeout_s: float, missing, on_timeout=None, poll_s: float | None = None) -> None:
         """Handle events until done(), or until the run stops or resynchronises; bounded by
         timeout_s (then on_timeout() or RunFailed) and by the plant's grace period once its
         token has vanished."""
 
         def finished() -> bool:
             if self.stopped is not None or self.resync:
+                return True
+            if self.plant_gone_at is not None and self.step == self.settings.steps:
+                log.info("%s: the plant left after the last step; the run is over", self.name)
+                self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
                 return True
             if self.plant_gone_at is not None and time.monotonic() >= self.plant_gone_at + self.plant_grace_s:
                 raise PlantGone(f"{self.name}: the plant left the run (liveliness token vanished) at step {self.step}")
@@ -174,12 +176,16 @@ class AgentHost:
             raise RunFailed(missing())
 
         def grace_end() -> float:
-            return float("inf") if self.plant_gone_at is None else self.plant_gone_at + self.plant_grace_s
+            wake = float("inf") if poll_s is None else time.monotonic() + poll_s
+            return wake if self.plant_gone_at is None else min(wake, self.plant_gone_at + self.plant_grace_s)
 
         self.inbox.serve(self._handle, finished, timeout_s, timed_out, wake_at=grace_end)
 
     # -- the run --------------------------------------------------------------------------
-    def run(self) -> int:
+    def run(self, on_declared=None) -> int:
+        """The whole life of the process; returns its exit code. on_declared() is called once
+        its subscriptions and publishers are declared (the launcher starts the next process then)."""
+        self.on_declared = on_declared
         session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode)
         try:
             data = self._fetch_scenario(session)
@@ -247,15 +253,13 @@ class AgentHost:
         self.session = session
         self.inbox = inbox = Inbox(session)
         self.plant_grace_s = self.settings.plant_grace_s
+        # zenoh-python runs each callback on a thread of its own: as few callbacks as will do.
         self._entities = [
             session.declare_subscriber(keys.stop, inbox.messages("stop")),
-            session.liveliness().declare_subscriber(keys.alive_plant, inbox.liveliness(), history=True),
+            session.liveliness().declare_subscriber(keys.alive_all, inbox.liveliness(), history=True),  # plant + agents
         ]
-        neighbours = sorted({j for core in self.cores.values() for j in core.neighbour_ids})
-        for j in neighbours:
+        for j in sorted({j for core in self.cores.values() for j in core.neighbour_ids}):
             self.watchers[j] = [core for core in self.cores.values() if j in core.present]
-            self._entities.append(
-                session.liveliness().declare_subscriber(keys.alive_agent(j), inbox.liveliness(), history=True))
         self.sliding_pubs: dict[int, list] = {}
         self.control_pubs, self.checkpoint_pubs = {}, {}
         publishers = {}
@@ -265,21 +269,21 @@ class AgentHost:
                 session.declare_subscriber(keys.sliding_to(fid), inbox.messages("sliding", stamp_arrival=True)),
                 session.declare_queryable(keys.report(fid), self._reply_report),
             ]
-            self.sliding_pubs[fid] = [session.declare_publisher(keys.sliding(fid, j)) for j in core.neighbour_ids]
-            self.control_pubs[fid] = session.declare_publisher(keys.control(fid))
-            self.checkpoint_pubs[fid] = session.declare_publisher(keys.checkpoint(fid))
+            self.sliding_pubs[fid] = [declare_publisher(session, keys.sliding(fid, j)) for j in core.neighbour_ids]
+            self.control_pubs[fid] = declare_publisher(session, keys.control(fid))
+            self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid))
             publishers |= {f"sliding:{fid}->{j}": p for j, p in zip(core.neighbour_ids, self.sliding_pubs[fid])}
             publishers[f"control:{fid}"] = self.control_pubs[fid]
-        for name, pub in publishers.items():
-            self._entities.append(pub.declare_matching_listener(inbox.matching(name)))
-            if pub.matching_status.matching:
-                self.matched.add(name)
-        # Live only once every publisher reaches its subscriber: then step 0 loses nothing.
+        if self.on_declared is not None:
+            self.on_declared()
+        # Live only once every publisher reaches its subscriber: then step 0 loses nothing. (Polled:
+        # a matching listener would hold a thread per publisher.)
         self._wait(
-            lambda: set(publishers) <= self.matched,
+            lambda: not unmatched(publishers),
             self.startup_timeout_s,
-            lambda: f"{self.name}: startup: no subscriber for {sorted(set(publishers) - self.matched)[:10]} "
+            lambda: f"{self.name}: startup: no subscriber for {sorted(publishers)[:10]} "
             f"within {self.startup_timeout_s:g} s; are the neighbours and the plant running and connected?",
+            poll_s=MATCHING_POLL_S,
         )
         self.tokens = [session.liveliness().declare_token(keys.alive_agent(fid)) for fid in self.ids]
         self.live = True
@@ -292,10 +296,12 @@ class AgentHost:
         first = True
         while True:
             self.resync = False
+            # Step 0 comes once every follower of the run is live: the first wait is a start-up wait.
+            wait_s = self.startup_timeout_s if self.step is None else timeout
             self._wait(
                 lambda: len(self.states) == len(ids),
-                timeout,
-                lambda: f"{self.name}: no state from the plant for step {self.step} within {timeout:g} s "
+                wait_s,
+                lambda: f"{self.name}: no state from the plant for step {self.step} within {wait_s:g} s "
                 f"(missing for {sorted(set(ids) - set(self.states))})",
             )
             if self.stopped is not None:

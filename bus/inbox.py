@@ -1,6 +1,7 @@
 """One queue per process for everything Zenoh delivers, and the count of rejected messages.
 
-Zenoh calls subscriber, liveliness and matching callbacks on its own threads; the callbacks
+Zenoh calls subscriber and liveliness callbacks on threads of its own (zenoh-python gives each
+callback a thread, so a process declares as few as it can); the callbacks
 here only copy the sample into a queue. The process's main thread takes events one at a time
 with a bounded wait, decodes and validates them, so all the process's state is touched by one
 thread and every wait has a timeout.
@@ -23,7 +24,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class Event:
-    kind: str  # the subscription's name, "alive", "gone" or "matched"
+    kind: str  # the subscription's name, "alive" or "gone"
     key: str
     payload: bytes = b""
     timestamp: Any = None  # zenoh.Timestamp of the sample, if it had one
@@ -58,16 +59,6 @@ class Inbox:
             put(Event(kind, str(sample.key_expr)))
 
         return on_token
-
-    def matching(self, name: str) -> Callable[[zenoh.MatchingStatus], None]:
-        """A publisher matching-listener callback: queues ("matched", name) once subscribers appear."""
-        put = self._queue.put
-
-        def on_status(status: zenoh.MatchingStatus) -> None:
-            if status.matching:
-                put(Event("matched", name))
-
-        return on_status
 
     def post(self, event: Event) -> None:
         self._queue.put(event)

@@ -10,6 +10,8 @@ import sys
 
 PR_SET_PDEATHSIG = 1
 PARENT_ENV = "SFF_PARENT_PID"
+READY_LINE = "SFF-PLANT-LISTENING"  # the plant's first line on stdout, with its endpoint
+AGENT_READY_LINE = "SFF-AGENT-DECLARED"  # an agent process has imported, parsed and declared: its start-up work is done
 
 
 class Terminated(Exception):

@@ -31,6 +31,9 @@ def session_config(
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
+    # Shared memory would map a segment (and a watchdog thread) into every process on the host:
+    # ~18 MB more RSS each, for payloads of a few dozen bytes.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen or []))
     conf.insert_json5("connect/endpoints", json.dumps(connect or []))
     conf.insert_json5("transport/link/tx/lease", str(max(50, int(round(lease_s * 1000)))))
@@ -47,3 +50,22 @@ def open_session(
     mode: str = "peer",
 ) -> zenoh.Session:
     return zenoh.open(session_config(listen, connect, lease_s, mode))
+
+
+def declare_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher of the lockstep's messages (state, sliding, control, stop, checkpoint).
+
+    Zenoh's default congestion control drops a message when the transmission queue is full;
+    for a lockstep step a dropped message is a stalled step (and a dropped Stop an agent that
+    takes the plant's departure for a failure), so these block instead. Blocking costs nothing
+    measurable on an idle link.
+    """
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def unmatched(publishers: dict) -> dict:
+    """Drop from ``publishers`` (name -> publisher) those that have reached a subscriber; returns
+    what is left. Polled during start-up (a matching listener would cost a thread each)."""
+    for name in [name for name, pub in publishers.items() if pub.matching_status.matching]:
+        del publishers[name]
+    return publishers

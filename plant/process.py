@@ -27,7 +27,7 @@ from bus.inbox import Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
-from bus.session import open_session
+from bus.session import declare_publisher, open_session, unmatched
 from plant.core import PlantCore
 from plant.recorder import Recorder
 from plant.results import (analyse_faults, link_summary, read_datasets, summarize, write_json_atomic,
@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 PROGRESS_INTERVAL_S = 0.2
 REPORT_TIMEOUT_S = 5.0
 FAULT_TIMEOUT_S = 10.0
+DEPARTURE_TIMEOUT_S = 3.0
+MATCHING_POLL_S = 0.05
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -66,7 +68,6 @@ class Plant:
         self.index = {fid: i for i, fid in enumerate(self.ids)}
         n = len(self.ids)
         self.alive: set[int] = set()
-        self.matched: set[str] = set()
         self.step = -1  # the step whose controls are awaited
         self.core = PlantCore(scenario, bare=bare)
         self.received = np.zeros(n, dtype=bool)
@@ -114,8 +115,6 @@ class Plant:
                 self.rejoining.discard(fid)
                 self.gone_at[fid] = time.monotonic()
                 self._event(event="gone", follower=fid, policy=self.scenario.degraded.thrust)
-        elif event.kind == "matched":
-            self.matched.add(event.key)
 
     def _on_control(self, event: Event) -> None:
         try:
@@ -164,7 +163,7 @@ class Plant:
     def run(self, on_listening=None) -> int:
         """The whole run; returns the process's exit code. on_listening() is called once the
         session listens (the launcher waits for that before it starts the agents)."""
-        started = time.monotonic()
+        started = self.started = time.monotonic()
         status, error = "failed", None
         self.recorder = None
         mode = "router" if self.scenario.bus.topology == "star" else "peer"  # star: the agents are our clients
@@ -198,25 +197,22 @@ class Plant:
             session.declare_queryable(keys.checkpoint_all, self._reply_checkpoint),
             session.liveliness().declare_subscriber(keys.alive_agents, self.inbox.liveliness(), history=True),
         ]
-        self.state_pub = {fid: session.declare_publisher(keys.state(fid)) for fid in self.ids}
+        self.state_pub = {fid: declare_publisher(session, keys.state(fid)) for fid in self.ids}
         self.state_pubs = [self.state_pub[fid] for fid in self.ids]
-        for fid, pub in self.state_pub.items():
-            self._entities.append(pub.declare_matching_listener(self.inbox.matching(f"state:{fid}")))
-            if pub.matching_status.matching:
-                self.matched.add(f"state:{fid}")
         self.progress_pub = session.declare_publisher(keys.progress)
-        self.stop_pub = session.declare_publisher(keys.stop)
+        self.stop_pub = declare_publisher(session, keys.stop)
         self.token = session.liveliness().declare_token(keys.alive_plant)
 
     def _wait_for_agents(self) -> None:
         self.core.warm_up()
-        wanted = {f"state:{fid}" for fid in self.ids}
+        waiting = dict(self.state_pub)  # polled: a matching listener would hold a thread per follower
         timeout = self.scenario.sim.startup_timeout_s
         self._wait(
-            lambda: len(self.alive) == len(self.ids) and wanted <= self.matched,
+            lambda: len(self.alive) == len(self.ids) and not unmatched(waiting),
             timeout,
-            lambda: f"startup: follower(s) {sorted(set(self.ids) - self.alive) or sorted(wanted - self.matched)} "
+            lambda: f"startup: follower(s) {sorted(set(self.ids) - self.alive) or sorted(waiting)} "
             f"not live within {timeout:g} s (sim.startup_timeout_s); is every agent started and connected?",
+            wake_at=lambda: time.monotonic() + MATCHING_POLL_S,
         )
         log.info("all %d followers live; starting", len(self.ids))
 
@@ -227,6 +223,8 @@ class Plant:
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
         wall_start = time.perf_counter()
+        self.step0_wall_time = time.time()
+        self.startup_time_s = time.monotonic() - self.started
         self._next_progress = wall_start
         schedule = self._fault_schedule()
         pace = sc.sim.real_time_factor
@@ -336,6 +334,17 @@ class Plant:
             "frame": "leader LVLH-like: y radial, z orbit normal, x completes the right-handed set",
         }
 
+    def _await_departures(self, timeout_s: float) -> None:
+        """After the Stop, wait (bounded) until the agents have left: closing the session at once
+        could drop the Stop on its way to some of a hundred agents, which would then take the
+        plant's vanished token for a failure."""
+        inbox = getattr(self, "inbox", None)
+        deadline = time.monotonic() + timeout_s
+        while inbox is not None and self.alive and time.monotonic() < deadline:
+            event = inbox.get(deadline)
+            if event is not None and event.kind == "gone":
+                self.alive.discard(last_int(event.key))
+
     def _collect_reports(self) -> list[dict]:
         """Ask every agent what it measured on its links (bounded; a dead agent has no report)."""
         reports: list[dict] = []
@@ -372,17 +381,21 @@ class Plant:
             sc = self.scenario
             extra = {"error": error, "warnings": self.warnings, "plant_messages_rejected": self.rejections.total,
                      "links": [link_summary(r, sc.sim.dt_s) for r in reports],
-                     "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done}
+                     "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done,
+                     "startup_time_s": getattr(self, "startup_time_s", None),
+                     "step0_wall_time": getattr(self, "step0_wall_time", None)}
             summary = summarize(
                 None if self.bare else self.run_dir / "results.h5",
                 scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,
                 status=status, wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
                 agent_counters=self.counters, extra=extra,
             )
-            data = read_datasets(self.run_dir / "results.h5") if not self.bare else {}
+            results = self.run_dir / "results.h5"
+            data = read_datasets(results) if self.recorder is not None and results.exists() else {}
             summary["events"] = self.events
             summary["faults"] = analyse_faults(self.events, data, self.ids, sc.sim.tolerance_m)
             summary["neighbour_events"] = getattr(self, "agent_events", {})
             write_json_atomic(self.run_dir / "summary.json", summary)
+            self._await_departures(DEPARTURE_TIMEOUT_S)
         finally:
             session.close()

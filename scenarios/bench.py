@@ -1,69 +1,293 @@
-"""``sff bench``: steps/s of the full system against the bare messaging protocol, in one run.
+"""``sff bench``: the benchmark suite (not part of the tests).
 
-For each scenario the benchmark alternates full runs (physics, control law, recording) and bare
-runs (the same processes, keys, message types, sizes and lockstep pattern; no physics, no law,
-no recording), so that both see the same machine load, and reports the median of each and the
-ratio of the medians. steps/s is the plant's own count over its stepping loop (start-up and
-shutdown excluded). A warm-up run first fills numba's on-disk cache.
+1. **The messaging floor**: the paper preset against ``floor.py 3`` (a minimal Python + Zenoh
+   implementation of the same three-phase step, kept outside the project in
+   ``shared/bench/floor.py``), alternated in one session so both see the same machine load.
+2. **Scale**: rings of N = 3, 10, 30, 100 followers, one process per follower, in full mode
+   (physics, law, network emulation, recording) and bare mode (the same processes, keys, message
+   types, sizes and validation; no physics, no law, no recording), alternated; and N = 100 with
+   10 followers per process. For each: time per step, peak RSS of all the run's processes
+   together, threads and sockets per agent process, and the wall time from launch to step 0.
+
+Every figure is a median over repeats; steps/s is the plant's own count over its stepping loop
+(start-up and shutdown excluded). A warm-up run first fills numba's on-disk cache. The report
+goes to the terminal as tables, to JSON (for history) and to a plot of time per step against N.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import socket
 import statistics
+import subprocess
 import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 from scenarios.launcher import run_scenario
-from scenarios.loader import load_scenario
 
-DEFAULT_SCENARIOS = ("paper", "ring10")
-
-
-def _steps_per_s(summary: dict) -> float:
-    return summary["steps"] / summary["stepping_time_s"]
+RING_STEPS = {3: 3000, 10: 2000, 30: 600, 100: 200}
+FLOOR_LINE = re.compile(r"floor N=(\d+): (\d+) steps in ([0-9.]+) s")
 
 
-def measure(scenario: str, steps: int, repeats: int, workdir: Path, log=print) -> dict:
-    dt = load_scenario(scenario).sim.dt_s
-    overrides = [f"sim.duration_s={steps * dt!r}"]
-    samples: dict[str, list[float]] = {"full": [], "bare": []}
+def default_floor() -> Path | None:
+    """shared/bench/floor.py beside the checkout (or beside the working directory)."""
+    for base in (Path(__file__).resolve().parents[1], Path.cwd()):
+        candidate = base.parent / "shared" / "bench" / "floor.py"
+        if candidate.is_file():
+            return candidate
+    return None
 
-    def once(mode: str, tag: str) -> float:
-        result = run_scenario(scenario, overrides, out=workdir / f"{scenario}-{tag}", bare=(mode == "bare"),
-                              show_progress=False, figures=False)
-        if result.exit_code != 0:
-            raise RuntimeError(f"{scenario} ({mode}) failed: {result.message}")
-        return _steps_per_s(result.summary)
 
-    once("full", "warmup")
+def _free_port_block(count: int) -> int:
+    """A base port with ``count`` consecutive free ports after it (floor.py uses port + i)."""
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + count >= 65535:
+            continue
+        try:
+            probes = []
+            for port in range(base, base + count + 1):
+                p = socket.socket()
+                probes.append(p)
+                p.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for p in probes:
+                p.close()
+    raise RuntimeError("no block of free ports for floor.py")
+
+
+def run_floor(floor: Path, n: int, steps: int) -> float:
+    """steps/s of floor.py N STEPS PORT."""
+    port = _free_port_block(n + 1)
+    out = subprocess.run([sys.executable, str(floor), str(n), str(steps), str(port)], capture_output=True, text=True,
+                         timeout=600)
+    m = FLOOR_LINE.search(out.stdout)
+    if out.returncode != 0 or not m:
+        raise RuntimeError(f"floor.py failed: {out.stdout}{out.stderr}")
+    return int(m[2]) / float(m[3])
+
+
+class ProcessSampler:
+    """Samples the run's processes (processes.json) from /proc while it runs: the peak of the
+    summed RSS, each process's own peak (VmHWM), its threads and its sockets."""
+
+    def __init__(self, run_dir: Path, interval_s: float = 0.25) -> None:
+        self.run_dir = run_dir
+        self.interval_s = interval_s
+        self.peak_rss_total_b = 0
+        self.peak_pss_total_b = 0
+        self.hwm_b: dict[int, int] = {}
+        self.threads: dict[str, int] = {}
+        self.sockets: dict[str, int] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self) -> "ProcessSampler":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    @staticmethod
+    def _status(pid: int) -> dict[str, int]:
+        fields = {}
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key in ("VmRSS", "VmHWM", "Threads"):
+                    fields[key] = int(value.split()[0])
+        return fields
+
+    @staticmethod
+    def _pss_kb(pid: int) -> int:
+        """Proportional set size: shared pages (the libraries every process maps) counted once."""
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1])
+        return 0
+
+    @staticmethod
+    def _sockets(pid: int) -> int:
+        count = 0
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                count += os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:")
+            except OSError:
+                pass
+        return count
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            try:
+                table = json.loads((self.run_dir / "processes.json").read_text())
+            except (OSError, ValueError):
+                continue
+            total = pss = 0
+            for role, pid in table.get("processes", {}).items():
+                try:
+                    status = self._status(pid)
+                    sockets = self._sockets(pid)
+                    pss += self._pss_kb(pid) * 1024
+                except (OSError, ValueError):
+                    continue
+                total += status.get("VmRSS", 0) * 1024
+                self.hwm_b[pid] = max(self.hwm_b.get(pid, 0), status.get("VmHWM", 0) * 1024)
+                self.threads[role] = max(self.threads.get(role, 0), status.get("Threads", 0))
+                self.sockets[role] = max(self.sockets.get(role, 0), sockets)
+            self.peak_rss_total_b = max(self.peak_rss_total_b, total)
+            self.peak_pss_total_b = max(self.peak_pss_total_b, pss)
+
+    def figures(self) -> dict:
+        agents = [r for r in self.threads if r.startswith("agent")]
+        return {
+            "peak_rss_total_mb": self.peak_rss_total_b / 2**20,
+            "peak_pss_total_mb": self.peak_pss_total_b / 2**20,
+            "sum_of_process_peaks_mb": sum(self.hwm_b.values()) / 2**20,
+            "max_threads_per_agent": max((self.threads[r] for r in agents), default=0),
+            "max_sockets_per_agent": max((self.sockets[r] for r in agents), default=0),
+            "plant_threads": self.threads.get("plant", 0),
+            "plant_sockets": self.sockets.get("plant", 0),
+        }
+
+
+def one_run(scenario: str, overrides: list[str], workdir: Path, tag: str, bare: bool = False) -> dict:
+    out = workdir / tag
+    launched = time.time()
+    with ProcessSampler(out) as sampler:
+        result = run_scenario(scenario, overrides, out=out, bare=bare, show_progress=False, figures=False)
+    if result.exit_code != 0:
+        raise RuntimeError(f"{scenario} {overrides} ({'bare' if bare else 'full'}) failed: {result.message}")
+    s = result.summary
+    step0 = s.get("step0_wall_time")
+    return {"steps_per_s": s["steps"] / s["stepping_time_s"], "time_per_step_ms": 1e3 * s["stepping_time_s"] / s["steps"],
+            "launch_to_step0_s": (step0 - launched) if step0 else None, **sampler.figures()}
+
+
+def _median(rows: list[dict], key: str) -> float | None:
+    values = [r[key] for r in rows if r.get(key) is not None]
+    return statistics.median(values) if values else None
+
+
+def measure_floor(floor: Path, steps: int, repeats: int, workdir: Path, log) -> dict:
+    overrides = [f"sim.duration_s={steps * 0.01!r}"]
+    one_run("paper", overrides, workdir, "paper-warmup")
+    full, bare = [], []
     for r in range(repeats):
-        for mode in ("bare", "full") if r % 2 == 0 else ("full", "bare"):
-            value = once(mode, f"{mode}-{r}")
-            samples[mode].append(value)
-            log(f"  {scenario:8s} {mode:4s} run {r + 1}/{repeats}: {value:7.0f} steps/s")
-    full = statistics.median(samples["full"])
-    bare = statistics.median(samples["bare"])
-    return {
-        "scenario": scenario,
-        "steps": steps,
-        "repeats": repeats,
-        "full_steps_per_s": samples["full"],
-        "bare_steps_per_s": samples["bare"],
-        "full_median_steps_per_s": full,
-        "bare_median_steps_per_s": bare,
-        "ratio_full_to_bare": full / bare,
-    }
+        order = ("floor", "full") if r % 2 == 0 else ("full", "floor")
+        for what in order:
+            if what == "floor":
+                bare.append(run_floor(floor, 3, steps))
+                log(f"  floor.py 3  pair {r + 1}/{repeats}: {bare[-1]:7.0f} steps/s")
+            else:
+                full.append(one_run("paper", overrides, workdir, f"paper-{r}")["steps_per_s"])
+                log(f"  sff paper   pair {r + 1}/{repeats}: {full[-1]:7.0f} steps/s")
+    return {"steps": steps, "repeats": repeats, "paper_steps_per_s": full, "floor_steps_per_s": bare,
+            "paper_median": statistics.median(full), "floor_median": statistics.median(bare),
+            "ratio": statistics.median(full) / statistics.median(bare)}
 
 
-def run_bench(steps: int = 3000, repeats: int = 5, scenarios: list[str] | None = None) -> dict:
+def measure_ring(n: int, k: int, repeats: int, workdir: Path, log, modes=("full", "bare")) -> dict:
+    steps = RING_STEPS[n]
+    overrides = [f"formation.followers={n}", f"sim.duration_s={steps * 0.01!r}", f"processes.followers_per_process={k}",
+                 "sim.startup_timeout_s=300"]
+    rows: dict[str, list[dict]] = {m: [] for m in modes}
+    for r in range(repeats):
+        for mode in modes if r % 2 == 0 else modes[::-1]:
+            row = one_run("ring30", overrides, workdir, f"ring{n}-k{k}-{mode}-{r}", bare=(mode == "bare"))
+            rows[mode].append(row)
+            log(f"  ring N={n:3d} K={k:2d} {mode:4s} run {r + 1}/{repeats}: {row['time_per_step_ms']:7.2f} ms/step, "
+                f"step 0 after {row['launch_to_step0_s']:.1f} s, RSS {row['sum_of_process_peaks_mb']:.0f} MB")
+    result = {"n": n, "k": k, "steps": steps, "repeats": repeats, "runs": rows}
+    for mode, mode_rows in rows.items():
+        result[mode] = {key: _median(mode_rows, key) for key in mode_rows[0]}
+    return result
+
+
+def print_tables(report: dict) -> None:
+    f = report.get("floor")
+    if f:
+        print(f"\nmessaging floor (medians of {f['repeats']} alternated pairs, {f['steps']} steps):")
+        print(f"  sff run paper {f['paper_median']:7.0f} steps/s   floor.py 3 {f['floor_median']:7.0f} steps/s   "
+              f"ratio {f['ratio']:.2f}")
+    print(f"\n{'N':>4} {'K':>3} {'mode':5} {'steps/s':>8} {'ms/step':>8} {'step0 s':>8} {'RSS MB':>8} "
+          f"{'threads':>8} {'sockets':>8}")
+    for ring in report.get("rings", []):
+        for mode in ("full", "bare"):
+            m = ring.get(mode)
+            if m:
+                print(f"{ring['n']:4d} {ring['k']:3d} {mode:5} {m['steps_per_s']:8.1f} {m['time_per_step_ms']:8.2f} "
+                      f"{m['launch_to_step0_s']:8.1f} {m['sum_of_process_peaks_mb']:8.0f} "
+                      f"{m['max_threads_per_agent']:8.0f} {m['max_sockets_per_agent']:8.0f}")
+    by_n = {r["n"]: r for r in report.get("rings", []) if r["k"] == 1 and "full" in r}
+    if 10 in by_n:
+        base = by_n[10]["full"]["time_per_step_ms"]
+        for n in (30, 100):
+            if n in by_n:
+                print(f"time per step at N={n} / N=10 (full, K=1): {by_n[n]['full']['time_per_step_ms'] / base:.2f}")
+
+
+def plot(report: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for k, marker in ((1, "o"), (10, "s")):
+        for mode, style in (("full", "-"), ("bare", "--")):
+            rows = sorted((r for r in report.get("rings", []) if r["k"] == k and mode in r), key=lambda r: r["n"])
+            if rows:
+                ax.loglog([r["n"] for r in rows], [r[mode]["time_per_step_ms"] for r in rows], style, marker=marker,
+                          label=f"{mode}, {k} follower{'s' if k > 1 else ''} per process")
+    rows = [r for r in report.get("rings", []) if r["k"] == 1 and "full" in r]
+    if rows:
+        n0 = min(rows, key=lambda r: r["n"])
+        ns = [r["n"] for r in rows]
+        ax.loglog(ns, [n0["full"]["time_per_step_ms"] * n / n0["n"] for n in ns], ":", color="grey", label="linear in N")
+    ax.set_xlabel("followers N (ring graph)")
+    ax.set_ylabel("time per step (ms)")
+    ax.set_title("sff bench: lockstep step time against formation size")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_bench(steps: int = 3000, repeats: int = 5, ring_repeats: int = 3, sizes: list[int] | None = None,
+              floor: Path | None = None, out: Path | None = None, per_process: int = 10) -> dict:
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
-    results = []
+    sizes = sizes or list(RING_STEPS)
+    floor = floor or default_floor()
+    report: dict = {"machine": {"cores": os.cpu_count(), "python": sys.version.split()[0]}, "rings": []}
     with tempfile.TemporaryDirectory(prefix="sff-bench-") as tmp:
-        for name in scenarios or DEFAULT_SCENARIOS:
-            results.append(measure(name, steps, repeats, Path(tmp), log))
-    print(f"{'scenario':10s} {'full steps/s':>14s} {'bare steps/s':>14s} {'full/bare':>10s}   (medians of {repeats})")
-    for r in results:
-        print(f"{r['scenario']:10s} {r['full_median_steps_per_s']:14.0f} {r['bare_median_steps_per_s']:14.0f} "
-              f"{r['ratio_full_to_bare']:10.2f}")
-    return {"results": results}
+        workdir = Path(tmp)
+        if floor is not None:
+            log(f"paper preset against {floor} (alternated pairs):")
+            report["floor"] = measure_floor(floor, steps, repeats, workdir, log)
+        else:
+            log("floor.py not found (give --floor PATH): the messaging-floor comparison is skipped")
+        for n in sizes:
+            report["rings"].append(measure_ring(n, 1, ring_repeats, workdir, log))
+        if 100 in sizes and per_process > 1:
+            report["rings"].append(measure_ring(100, per_process, ring_repeats, workdir, log, modes=("full",)))
+    out = out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(report, indent=2))
+    plot(report, out / "time_per_step.png")
+    print_tables(report)
+    print(f"\nreport: {out / 'bench.json'}; plot: {out / 'time_per_step.png'}")
+    return report

@@ -7,7 +7,7 @@
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
-    sff bench [--steps N] [--repeats R]
+    sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100] [--floor PATH]
 
 Exit codes: 0 success, 1 a run that failed, 2 bad input (scenario, arguments), 130 interrupted.
 """
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -117,7 +118,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     from bus.process import die_with_parent, install_signal_handlers, setup_logging
-    from scenarios.launcher import READY_LINE
+    from bus.process import READY_LINE
     from scenarios.loader import ScenarioError, dump_scenario, load_scenario
 
     setup_logging("plant")
@@ -161,7 +162,15 @@ def cmd_agent(args: argparse.Namespace) -> int:
         args.id, args.run_id, connect=args.connect, listen=args.listen, lease_s=args.lease_s,
         startup_timeout_s=args.startup_timeout_s, bare=args.bare, mode=args.mode,
     )
-    return host.run()
+    from bus.process import AGENT_READY_LINE
+
+    def declared() -> None:
+        try:  # one write: the launcher closes its end once it has read the line
+            os.write(sys.stdout.fileno(), f"{AGENT_READY_LINE}\n".encode())
+        except OSError:
+            pass
+
+    return host.run(on_declared=declared)
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -186,7 +195,13 @@ def cmd_router(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from scenarios.bench import run_bench
 
-    report = run_bench(steps=args.steps, repeats=args.repeats, scenarios=args.scenario)
+    if args.floor is not None and not args.floor.is_file():
+        return _bad_input(f"--floor {args.floor}: no such file")
+    sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None
+    if sizes and not set(sizes) <= {3, 10, 30, 100}:
+        return _bad_input(f"--sizes: expected some of 3,10,30,100, found {args.sizes}")
+    report = run_bench(steps=args.steps, repeats=args.repeats, ring_repeats=args.ring_repeats, sizes=sizes,
+                       floor=args.floor, out=args.out, per_process=args.per_process)
     if args.json:
         print(json.dumps(report, indent=2))
     return EXIT_OK
@@ -297,10 +312,16 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument("--connect", action="append", default=[])
     router.set_defaults(func=cmd_router)
 
-    bench = sub.add_parser("bench", help="steps/s of the full system against the bare messaging protocol")
-    bench.add_argument("--steps", type=int, default=3000)
-    bench.add_argument("--repeats", type=int, default=5)
-    bench.add_argument("--scenario", action="append", default=None, help="scenario(s) to measure (default: paper, ring10)")
+    bench = sub.add_parser("bench", help="the benchmark suite: the messaging floor, and rings of 3 to 100 followers")
+    bench.add_argument("--steps", type=_positive_int, default=3000, help="steps of each paper/floor run (default 3000)")
+    bench.add_argument("--repeats", type=_positive_int, default=5, help="alternated paper/floor pairs (default 5)")
+    bench.add_argument("--ring-repeats", type=_positive_int, default=3, help="repeats of each ring size (default 3)")
+    bench.add_argument("--sizes", help="ring sizes to measure, a subset of 3,10,30,100 (default all)")
+    bench.add_argument("--per-process", type=_positive_int, default=10,
+                       help="followers per process for the extra N = 100 run (default 10)")
+    bench.add_argument("--floor", type=Path, default=None,
+                       help="the minimal protocol to compare with (default ../shared/bench/floor.py)")
+    bench.add_argument("--out", type=Path, default=None, help="report directory (default runs/bench-<time>)")
     bench.add_argument("--json", action="store_true", help="also print the report as JSON")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -38,7 +38,7 @@ from tqdm import tqdm
 from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
-from bus.process import PARENT_ENV
+from bus.process import AGENT_READY_LINE, PARENT_ENV, READY_LINE
 from bus.session import open_session
 from plant.recorder import recover
 from plant.results import summarize, write_json_atomic
@@ -46,7 +46,7 @@ from scenarios.checks import scenario_warnings
 from scenarios.loader import ScenarioError, dump_scenario, load_scenario
 from scenarios.schema import Scenario
 
-READY_LINE = "SFF-PLANT-LISTENING"
+STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # agent processes in start-up at a time (start-up is CPU-bound)
 # Thread pools for processes that each do one small thing: one worker per Zenoh runtime, one
 # thread for the numeric libraries (set only where the user has not set them).
 CHILD_ENV = {
@@ -123,7 +123,8 @@ def child_command(*args: str) -> list[str]:
 
 
 def start_child(role: str, args: list[str], log_path: Path, stdout=None) -> Child:
-    env = {**CHILD_ENV, **os.environ, PARENT_ENV: str(os.getpid())}
+    env = {**os.environ, PARENT_ENV: str(os.getpid())}
+    env.update({key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)})
     log = open(log_path, "ab")
     try:
         process = subprocess.Popen(
@@ -234,11 +235,34 @@ class Launcher:
         self.endpoint = connect
         star = self.scenario.bus.topology == "star"
         self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_port()}" for _ in self.hosts]
-        for h in range(len(self.hosts)):
-            role = self._role(h)
-            self.children.append(start_child(role, self._agent_args(h), logs / f"{role}.log"))
-        self._write_process_table(connect)
+        self._start_agents(logs)
         return connect
+
+    def _start_agents(self, logs: Path) -> None:
+        """Start the agent processes a few at a time: start-up (imports, the scenario, the
+        session) is CPU-bound, and a hundred at once on two cores starve each other's Zenoh
+        threads until their leases expire. The next starts when one has printed its
+        AGENT_READY_LINE (or ended)."""
+        pending = list(range(len(self.hosts)))
+        starting: dict[int, Child] = {}
+        deadline = time.monotonic() + self.scenario.sim.startup_timeout_s
+        while pending or starting:
+            while pending and len(starting) < STARTING_AT_ONCE:
+                h = pending.pop(0)
+                role = self._role(h)
+                child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE)
+                self.children.append(child)
+                starting[child.process.stdout.fileno()] = child
+                self._write_process_table(self.endpoint)
+            if time.monotonic() > deadline or not self.plant.alive():
+                break  # the plant's own start-up timeout (or its exit) reports what is missing
+            ready, _, _ = select.select(list(starting), [], [], POLL_S)
+            for fd in ready:
+                chunk = os.read(fd, 4096)
+                if not chunk or AGENT_READY_LINE.encode() in chunk:  # declared, or ended (EOF)
+                    starting.pop(fd).process.stdout.close()
+        for child in starting.values():
+            child.process.stdout.close()
 
     def _role(self, host: int) -> str:
         group = self.hosts[host]
@@ -440,7 +464,9 @@ def run_scenario(
         print(f"sff: warning: {warning}", file=sys.stderr)
     run_dir = prepare_run_dir(scenario, out)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress).run()
-    if figures and not bare and (run_dir / "results.h5").exists():
+    if figures and result.exit_code == 130:  # stop promptly when asked to; the figures can wait
+        result.message += f"\nfigures not drawn: sff plot {run_dir} draws them"
+    elif figures and not bare and (run_dir / "results.h5").exists():
         from scenarios.figures import make_figures
 
         try:

@@ -119,7 +119,7 @@ def validate(data: dict, origin: str) -> Scenario:
 
 def expand_formation(data: dict, origin: str) -> None:
     """A [formation] table becomes [[follower]] blocks and graph.adjacency (scenarios.formation)."""
-    if "formation" not in data:
+    if not isinstance(data, dict) or "formation" not in data:
         return
     from scenarios.formation import Formation, expand
 

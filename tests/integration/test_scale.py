@@ -55,8 +55,10 @@ def test_a_30_follower_ring_completes_and_each_process_keeps_to_its_neighbours(t
         # the same whatever the number of followers (a full mesh would hold 30).
         counts = {role: sockets_of(pid) for role, pid in agents.items()}
         assert max(counts.values()) <= 8, counts
+        # Zenoh's runtimes (sized to one worker each by the launcher), its timer and blocking
+        # threads, and Python's main thread: about 19, whatever N is (the full mesh had ~78 at N = 100).
         threads = {role: len(os.listdir(f"/proc/{pid}/task")) for role, pid in agents.items()}
-        assert max(threads.values()) <= 16, threads
+        assert max(threads.values()) <= 24, threads
         os.kill(run.process.pid, signal.SIGTERM)
         code, _, stderr = run.communicate(timeout_s=60)
         assert code == 130, stderr
