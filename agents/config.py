@@ -35,6 +35,7 @@ class RunSettings:
     neighbours_policy: str  # degraded.neighbours: "drop" or "hold"
     plant_grace_s: float
     checkpoint_every_steps: int
+    topology: str  # bus.topology: "graph" (agents are peers) or "star" (agents are clients of the plant's router)
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ def run_settings(data: dict) -> RunSettings:
             neighbours_policy=str(degraded["neighbours"]),
             plant_grace_s=float(degraded["plant_grace_s"]),
             checkpoint_every_steps=max(1, round(float(degraded["checkpoint_every_s"]) / dt)),
+            topology=str(data.get("bus", {}).get("topology", "graph")),
         )
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario lacks or mistypes {error}") from None

@@ -190,6 +190,9 @@ class AgentHost:
         try:
             data = self._fetch_scenario(session)
             settings = run_settings(data)
+            if (settings.topology == "star") != (self.mode == "client"):
+                raise ConfigError(f"the run's bus.topology is {settings.topology!r}: start its agents with "
+                                  f"--mode {'client' if settings.topology == 'star' else 'peer'} (this one: --mode {self.mode})")
             for fid in self.ids:
                 self.cores[fid] = AgentCore(follower_config(data, fid), settings, bare=self.bare)
             self.settings = settings

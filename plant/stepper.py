@@ -7,6 +7,8 @@ compiled code keeps the plant's own work far below the cost of its messages.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from numba import njit
 
@@ -71,3 +73,12 @@ class PlantStepper:
         and return the state at step k + 1."""
         return _plant_step(float(k), t, dt, q, v, command, sliding, weights_norm, nn_active, record, self.parameters,
                            self.inv_mass, self.desired)
+
+
+def numeric_core_is_cached() -> bool:
+    """Whether numba's on-disk cache holds the compiled step (else the first run compiles it,
+    which takes tens of seconds on a small machine)."""
+    try:
+        return Path(_plant_step._cache._cache_file._index_path).exists()
+    except AttributeError:  # numba's cache layout is not public; if it moves, assume a compile
+        return False

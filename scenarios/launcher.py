@@ -448,6 +448,18 @@ class Launcher:
         return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
 
 
+def compile_numeric_core(scenario: Scenario) -> None:
+    """Compile the plant's kernels here, saying so, when numba's cache does not hold them yet
+    (a fresh install): otherwise the progress bar would sit at 0 for half a minute."""
+    from plant.core import PlantCore
+    from plant.stepper import numeric_core_is_cached
+
+    if not numeric_core_is_cached():
+        print("sff: compiling the numeric core once, about 30 s (numba keeps it for every later run)...",
+              file=sys.stderr, flush=True)
+        PlantCore(scenario).warm_up()
+
+
 def run_scenario(
     ref: str | Path,
     overrides: list[str] | None = None,
@@ -463,6 +475,8 @@ def run_scenario(
     for warning in scenario_warnings(scenario):
         print(f"sff: warning: {warning}", file=sys.stderr)
     run_dir = prepare_run_dir(scenario, out)
+    if not bare:
+        compile_numeric_core(scenario)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress).run()
     if figures and result.exit_code == 130:  # stop promptly when asked to; the figures can wait
         result.message += f"\nfigures not drawn: sff plot {run_dir} draws them"
