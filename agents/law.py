@@ -89,6 +89,7 @@ class NftsmCnnController:
         self.sliding_m = (0.0, 0.0, 0.0)
         self._local = (0.0, 0.0, 0.0)
         self._prepared_for: float | None = None
+        self._weights_changed = True
 
     def prepare(self, time_s: float) -> None:
         """Phase 1 for step t_k: everything that does not depend on the measured state."""
@@ -96,7 +97,9 @@ class NftsmCnnController:
         zeta = self.zeta = self.basis(self.reference)  # (9)-(10)
         net = self.network_output_m_s2 = tuple(sum(w * z for w, z in zip(row, zeta)) for row in self.weights)  # (11)
         self.nn_active = math.sqrt(net[0] ** 2 + net[1] ** 2 + net[2] ** 2) <= self.gains.switch_threshold  # (15)
-        self.weights_norm = math.sqrt(sum(w * w for row in self.weights for w in row))
+        if self._weights_changed:  # |W_i|_F; W_i changes only while mu_i = 1
+            self.weights_norm = math.sqrt(sum(w * w for row in self.weights for w in row))
+            self._weights_changed = False
         self._prepared_for = time_s
 
     def sliding(self, time_s: float, state) -> tuple[float, float, float]:
@@ -150,12 +153,14 @@ class NftsmCnnController:
             for row, s_k in zip(self.weights, self.sliding_m):
                 for j, z in enumerate(zeta):
                     row[j] += rate * (s_k * z - decay * row[j])
+            self._weights_changed = True
         self.prepare(next_time_s)
 
     def set_weights(self, flat) -> None:
         """W_i from a row-major sequence of 3 m floats (a checkpoint)."""
         m = self.basis.size
         self.weights = [list(map(float, flat[k * m : (k + 1) * m])) for k in range(3)]
+        self._weights_changed = True
         if self._prepared_for is not None:
             self.prepare(self._prepared_for)
 

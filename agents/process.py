@@ -31,7 +31,7 @@ import zenoh
 from agents.config import ConfigError, follower_config, parse_scenario, run_settings
 from agents.core import AgentCore
 from bus.inbox import Event, Inbox, Rejections, Senders
-from bus.keys import Keys, last_int, sliding_link
+from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop
 from bus.process import RunFailed, Terminated
 from bus.session import declare_publisher, open_session, unmatched
@@ -137,22 +137,23 @@ class AgentHost:
     def _on_sliding(self, event: Event) -> None:
         try:
             msg = Sliding.decode(event.payload)
-            link = sliding_link(event.key)
-            core = self.cores.get(link[1]) if link is not None else None
-            if core is None or link[0] != msg.sender:
-                raise MessageRejected("sliding", f"sender {msg.sender} does not match key {event.key}")
+            watchers = self.watchers.get(msg.sender)
+            if last_int(event.key) != msg.sender or not watchers:
+                raise MessageRejected("sliding", f"sender {msg.sender} on {event.key} is no neighbour's")
             if event.timestamp is None:
                 raise MessageRejected("sliding", "no Zenoh timestamp")
-            reason = core.rejects(msg.sender, msg.step, msg.sequence, self.step)
-            if reason is not None:
-                raise MessageRejected("sliding", reason)
+            for core in watchers:
+                reason = core.rejects(msg.sender, msg.step, msg.sequence, self.step)
+                if reason is not None:
+                    raise MessageRejected("sliding", reason)
             self.senders.check(msg.sender, event.source, "sliding")
         except MessageRejected as error:
             self.rejections.add(error, event.key)
             return
         self.senders.learn(msg.sender, event.source)
         latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9
-        core.deliver(msg.sender, msg.step, msg.sequence, msg.time_s, msg.sliding_m, latency_s)
+        for core in watchers:
+            core.deliver(msg.sender, msg.step, msg.sequence, msg.time_s, msg.sliding_m, latency_s)
 
     def _wait(self, done, timeout_s: float, missing, on_timeout=None, poll_s: float | None = None) -> None:
         """Handle events until done(), or until the run stops or resynchronises; bounded by
@@ -261,21 +262,22 @@ class AgentHost:
             session.declare_subscriber(keys.stop, inbox.messages("stop")),
             session.liveliness().declare_subscriber(keys.alive_all, inbox.liveliness(), history=True),  # plant + agents
         ]
+        on_sliding = inbox.messages("sliding", stamp_arrival=True)
         for j in sorted({j for core in self.cores.values() for j in core.neighbour_ids}):
             self.watchers[j] = [core for core in self.cores.values() if j in core.present]
-        self.sliding_pubs: dict[int, list] = {}
-        self.control_pubs, self.checkpoint_pubs = {}, {}
+            self._entities.append(session.declare_subscriber(keys.sliding(j), on_sliding))
+        self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
         for fid, core in self.cores.items():
             self._entities += [
                 session.declare_subscriber(keys.state(fid), inbox.messages("state")),
-                session.declare_subscriber(keys.sliding_to(fid), inbox.messages("sliding", stamp_arrival=True)),
                 session.declare_queryable(keys.report(fid), self._reply_report),
             ]
-            self.sliding_pubs[fid] = [declare_publisher(session, keys.sliding(fid, j)) for j in core.neighbour_ids]
+            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid))  # one put reaches every neighbour
             self.control_pubs[fid] = declare_publisher(session, keys.control(fid))
             self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid))
-            publishers |= {f"sliding:{fid}->{j}": p for j, p in zip(core.neighbour_ids, self.sliding_pubs[fid])}
+            if core.neighbour_ids:
+                publishers[f"sliding:{fid}"] = self.sliding_pubs[fid]
             publishers[f"control:{fid}"] = self.control_pubs[fid]
         if self.on_declared is not None:
             self.on_declared()
@@ -316,10 +318,10 @@ class AgentHost:
             for core in cores:
                 state = self.states[core.id]
                 sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
-                payload = Sliding(core.id, k, state.time_s, k, sliding).encode()  # the sequence number is the step
-                for pub in self.sliding_pubs[core.id]:
-                    pub.put(payload, timestamp=session.new_timestamp())
-                core.messages_sent += len(self.sliding_pubs[core.id])
+                if core.neighbour_ids:  # the sequence number is the step
+                    self.sliding_pubs[core.id].put(Sliding(core.id, k, state.time_s, k, sliding).encode(),
+                                                   timestamp=session.new_timestamp())
+                    core.messages_sent += 1
                 expected[core.id] = core.expected(state.present)
 
             # After a (re)start the neighbours may not know our subscribers yet: do not stall on them.

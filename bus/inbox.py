@@ -12,8 +12,7 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import zenoh
 
@@ -22,8 +21,7 @@ from bus.messages import MessageRejected
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True, slots=True)
-class Event:
+class Event(NamedTuple):
     kind: str  # the subscription's name, "alive" or "gone"
     key: str
     payload: bytes = b""

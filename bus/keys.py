@@ -28,11 +28,9 @@ class Keys:
     def state(self, follower_id: int) -> str:
         return f"{self.prefix}/state/{follower_id}"
 
-    def sliding(self, sender_id: int, receiver_id: int) -> str:
-        return f"{self.prefix}/sliding/{sender_id}/{receiver_id}"
-
-    def sliding_to(self, receiver_id: int) -> str:
-        return f"{self.prefix}/sliding/*/{receiver_id}"
+    def sliding(self, sender_id: int) -> str:
+        """s_i of follower i, put once per step; each graph neighbour subscribes to it."""
+        return f"{self.prefix}/sliding/{sender_id}"
 
     def control(self, follower_id: int) -> str:
         return f"{self.prefix}/control/{follower_id}"
@@ -94,13 +92,3 @@ def last_int(key: str) -> int | None:
     """The trailing integer of a key (the follower id of state/control/alive keys)."""
     tail = key.rsplit("/", 1)[-1]
     return int(tail) if _is_small_int(tail) else None
-
-
-def sliding_link(key: str) -> tuple[int, int] | None:
-    """(sender, receiver) of a sliding key, or None if the key is not one."""
-    parts = key.rsplit("/", 3)
-    if len(parts) != 4 or parts[1] != "sliding":
-        return None
-    if not (_is_small_int(parts[2]) and _is_small_int(parts[3])):
-        return None
-    return int(parts[2]), int(parts[3])

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import threading
 from array import array
 from dataclasses import dataclass
 from typing import ClassVar
@@ -28,6 +29,15 @@ from typing import ClassVar
 import msgpack
 
 MAX_PAYLOAD_BYTES = 4096
+_local = threading.local()
+
+
+def _pack(items: list) -> bytes:
+    """msgpack of a per-step message with a Packer kept per thread (packb builds one per call)."""
+    packer = getattr(_local, "packer", None)
+    if packer is None:
+        packer = _local.packer = msgpack.Packer(autoreset=True)
+    return packer.pack(items)
 MAX_STEP = 2**53
 
 
@@ -92,7 +102,7 @@ class State:
     present: bytes = b""  # bit n (byte n // 8, bit n % 8) set: the n-th follower (scenario order) takes part; b"" = all
 
     def encode(self) -> bytes:
-        return msgpack.packb([self.TAG, self.step, self.time_s, *self.position_m, *self.velocity_m_s, self.present])
+        return _pack([self.TAG, self.step, self.time_s, *self.position_m, *self.velocity_m_s, self.present])
 
     @classmethod
     def decode(cls, payload: bytes) -> "State":
@@ -123,7 +133,7 @@ class Sliding:
     sliding_m: tuple[float, float, float]
 
     def encode(self) -> bytes:
-        return msgpack.packb([self.TAG, self.sender, self.step, self.time_s, self.sequence, *self.sliding_m])
+        return _pack([self.TAG, self.sender, self.step, self.time_s, self.sequence, *self.sliding_m])
 
     @classmethod
     def decode(cls, payload: bytes) -> "Sliding":
@@ -153,7 +163,7 @@ class Control:
     messages_rejected: int
 
     def encode(self) -> bytes:
-        return msgpack.packb(
+        return _pack(
             [
                 self.TAG, self.sender, self.step, *self.thrust_n, *self.sliding_m,
                 self.weights_norm, self.nn_active, self.messages_sent, self.messages_rejected,

@@ -88,7 +88,7 @@ def fuzz(session, keys: Keys, count: int, rng: random.Random) -> int:
     sub = session.declare_subscriber(keys.progress, on_progress)
     key_of = {
         "state": lambda: keys.state(rng.choice([1, 2, 3, 4, 77])),
-        "sliding": lambda: keys.sliding(rng.choice([1, 2, 3, 9]), rng.choice([1, 2, 3])),
+        "sliding": lambda: keys.sliding(rng.choice([1, 2, 3, 9])),
         "control": lambda: keys.control(rng.choice([1, 2, 3, 5])),
         "stop": lambda: keys.stop,
         "progress": lambda: keys.progress,

@@ -36,8 +36,8 @@ def test_ten_thousand_hostile_payloads_change_nothing_and_are_counted(tmp_path):
     rejected_by_agents = sum(f["messages_rejected"] for f in summary["followers"])
     rejected_by_plant = summary["plant_messages_rejected"]
     assert rejected_by_plant >= 0.9 * sent["control"] * 3 / 4  # keys control/1..3 of the 4 the fuzzer uses
-    # state/1..3 (3 of 5 keys), sliding to 1..3 (all), stop (all three agents)
-    assert rejected_by_agents >= 0.9 * (sent["state"] * 3 / 5 + sent["sliding"] + 3 * sent["stop"])
+    # state/1..3 (3 of 5 keys); sliding/1..3 (3 of 4 keys, each heard by the two neighbours); stop (all three)
+    assert rejected_by_agents >= 0.9 * (sent["state"] * 3 / 5 + sent["sliding"] * 3 / 4 * 2 + 3 * sent["stop"])
 
 
 def test_two_concurrent_runs_do_not_see_each_other(tmp_path):

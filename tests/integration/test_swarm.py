@@ -35,7 +35,7 @@ def test_paper_run_converges_within_thrust_limit_and_equals_the_in_process_refer
         assert follower["final_position_error_m"] < 0.01, follower
         assert follower["settle_time_s"] is not None and follower["settle_time_s"] < 30.0
         assert follower["max_thrust_n"] <= 2.0
-        assert follower["messages_sent"] == 6000 * 3  # two sliding messages and one control per step
+        assert follower["messages_sent"] == 6000 * 2  # one sliding message (heard by both neighbours) and one control
         assert follower["messages_rejected"] == 0
     with h5py.File(out / "results.h5", "r") as f:
         for name in DATASETS:

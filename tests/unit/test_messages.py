@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.keys import Keys, check_run_id, last_int, sliding_link
+from bus.keys import Keys, check_run_id, last_int
 from bus.messages import MAX_PAYLOAD_BYTES, MAX_STEP, Control, MessageRejected, Progress, Sliding, State, Stop
 
 TYPES = [State, Sliding, Control, Progress, Stop]
@@ -355,8 +355,7 @@ def test_keys_accepts_good_run_ids(run_id):
     assert check_run_id(run_id) == run_id
     assert keys.prefix == f"sff/{run_id}"
     assert keys.state(3) == f"sff/{run_id}/state/3"
-    assert keys.sliding(2, 5) == f"sff/{run_id}/sliding/2/5"
-    assert keys.sliding_to(5) == f"sff/{run_id}/sliding/*/5"
+    assert keys.sliding(2) == f"sff/{run_id}/sliding/2"
     assert keys.control(4) == f"sff/{run_id}/control/4"
     assert keys.control_all == f"sff/{run_id}/control/*"
     assert keys.progress == f"sff/{run_id}/progress"
@@ -402,9 +401,7 @@ def test_keys_parse_back(run_id, i, j):
     assert last_int(keys.state(i)) == i
     assert last_int(keys.control(i)) == i
     assert last_int(keys.alive_agent(i)) == i
-    assert sliding_link(keys.sliding(j, i)) == (j, i)
-    assert sliding_link(keys.state(i)) is None
-    assert sliding_link(keys.sliding_to(i)) is None
+    assert last_int(keys.sliding(j)) == j
 
 
 @pytest.mark.parametrize(
@@ -426,39 +423,13 @@ def test_last_int_of_valid_keys():
     assert last_int("7") == 7
 
 
-@pytest.mark.parametrize(
-    "key",
-    [
-        "", "sff/r/sliding/*/3", "sff/r/sliding/3/*", "sff/r/sliding/1", "sff/r/state/1/2", "sliding/1/2",
-        "sff/r/sliding/a/2", "sff/r/sliding/1/b", "sff/r/sliding/1/2/3", "sff/r/sliding/-1/2",
-        "sff/r/sliding/123456/2", "sff/r/sliding/1/123456", "sff/r/sliding//2", "sff/r/sliding/1/",
-        "sff/r/sliding/1.0/2",
-    ],
-    ids=repr,
-)
-def test_sliding_link_of_malformed_keys_is_none(key):
-    assert sliding_link(key) is None
-
-
-def test_sliding_link_of_valid_keys():
-    assert sliding_link("sff/r/sliding/1/2") == (1, 2)
-    assert sliding_link("sff/run-7/sliding/9999/12") == (9999, 12)
-
-
-@pytest.mark.parametrize("fn, key", [(last_int, "sff/r/state/²"), (sliding_link, "sff/r/sliding/²/1")], ids=["last_int", "sliding_link"])
-def test_unicode_digit_keys_are_none_not_an_exception(fn, key):
-    assert fn(key) is None
-
-
-@pytest.mark.parametrize("fn, key", [(last_int, "sff/r/state/٣"), (sliding_link, "sff/r/sliding/٣/1")], ids=["last_int", "sliding_link"])
-def test_non_ascii_digit_keys_are_none(fn, key):
-    assert fn(key) is None
+@pytest.mark.parametrize("key", ["sff/r/state/²", "sff/r/state/٣", "sff/r/sliding/²"])
+def test_non_ascii_digit_keys_are_none_not_an_exception(key):
+    assert last_int(key) is None
 
 
 @given(st.text(max_size=30))
 @FUZZ
 def test_key_parsers_never_raise_on_arbitrary_text(key):
     n = last_int(key)
-    link = sliding_link(key)
     assert n is None or (type(n) is int and 0 <= n < 100000)
-    assert link is None or (len(link) == 2 and all(type(v) is int and 0 <= v < 100000 for v in link))
