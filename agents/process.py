@@ -187,7 +187,12 @@ class AgentHost:
         """The whole life of the process; returns its exit code. on_declared() is called once
         its subscriptions and publishers are declared (the launcher starts the next process then)."""
         self.on_declared = on_declared
-        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode)
+        try:
+            session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode)
+        except zenoh.ZError as error:
+            log.error("%s: cannot open a Zenoh session (mode %s, listen %s, connect %s): %s", self.name, self.mode,
+                      self.listen, self.connect, error)
+            return 2
         try:
             data = self._fetch_scenario(session)
             settings = run_settings(data)

@@ -99,6 +99,32 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def free_listen_port(rng=secrets.SystemRandom()) -> int:
+    """A free port below the kernel's ephemeral range, for an endpoint chosen now and bound later.
+
+    A port picked from the ephemeral range (bind to port 0) can be taken, before its process binds
+    it, as the source port of one of the hundreds of connections a large swarm opens; ports below
+    that range are never handed out that way."""
+    low, _ = _ephemeral_range()
+    for _ in range(200):
+        port = rng.randrange(10000, max(10001, low))
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        return port
+    return free_port()
+
+
 def default_run_dir(scenario: Scenario) -> Path:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     base = Path("runs") / f"{scenario.name}-{stamp}"
@@ -214,6 +240,7 @@ class Launcher:
         self.hosts = [ids[n : n + k] for n in range(0, len(ids), k)]  # the followers of each agent process
         self.host_of = {fid: h for h, group in enumerate(self.hosts) for fid in group}
         self.host_listen: list[str] = []
+        self.stepping = False  # a progress message has come: step 0 has begun
 
     def run(self) -> RunResult:
         try:
@@ -234,7 +261,7 @@ class Launcher:
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
         self.endpoint = connect
         star = self.scenario.bus.topology == "star"
-        self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_port()}" for _ in self.hosts]
+        self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_listen_port()}" for _ in self.hosts]
         self._start_agents(logs)
         return connect
 
@@ -381,6 +408,7 @@ class Launcher:
                     p = Progress.decode(event.payload)
                 except MessageRejected:
                     continue
+                self.stepping = True
                 bar.update(max(0, p.step - bar.n))
                 rtf = p.time_s / max(1e-9, p.stepping_time_s)  # stepping only, start-up excluded
                 bar.set_postfix_str(f"t={p.time_s:.1f}/{total_sim_s:g} s, RTF {rtf:.1f}x", refresh=False)
@@ -390,6 +418,8 @@ class Launcher:
                 if not child.alive() and child.process.returncode != 0 and failure is None:
                     failure = (f"{child.role} process ended ({describe_exit(child.process.returncode)}) while the run "
                                f"was going; see {child.log_path}:\n{child.log_tail()}")
+                    if bar.n == 0 and not self.stepping:
+                        return failure  # before step 0 the run cannot start without it: stop now
         return failure
 
     def _conclude(self, failure: str | None) -> RunResult:
@@ -411,7 +441,7 @@ class Launcher:
             for child in self.children[1:]:
                 if child.process.returncode != 0 and not child.expected_exit:
                     failure = f"{child.role} process ended ({describe_exit(child.process.returncode)}); see {child.log_path}"
-        if summary.get("status") == "interrupted":
+        if summary.get("status") == "interrupted" and failure is None:
             return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
         if summary.get("status") != "completed" or failure:
             message = failure or summary.get("error") or "the run failed"

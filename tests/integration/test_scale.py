@@ -100,3 +100,29 @@ def test_sigterm_stops_a_large_run_within_seconds_without_a_traceback(tmp_path):
     summary = summary_of(out)
     with h5py.File(out / "results.h5", "r") as f:
         assert f["t"].shape[0] == summary["steps"] >= 250
+
+
+def test_an_agent_whose_mode_does_not_fit_the_topology_exits_2_naming_the_mode(tmp_path):
+    from scenarios.launcher import free_port
+    from tests.helpers import SFF
+    import subprocess
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "mode-test", "--listen", endpoint, "--out",
+                              str(tmp_path / "plant"), "--set", "sim.startup_timeout_s=20"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        wait_for(lambda: (tmp_path / "plant" / "scenario.toml").exists(), 60, "the plant")
+        agent = sff("agent", "--id", "1", "--run-id", "mode-test", "--connect", endpoint, "--mode", "client",
+                    timeout=60)
+        assert agent.returncode == 2, agent.stderr
+        assert "bus.topology is 'graph'" in agent.stderr and "--mode peer" in agent.stderr
+        assert "Traceback" not in agent.stderr
+    finally:
+        os.killpg(plant.pid, signal.SIGKILL)
+        plant.wait(timeout=10)
+
+
+def test_one_follower_twice_in_one_agent_is_bad_input():
+    result = sff("agent", "--id", "1", "--id", "1", "--run-id", "x", "--connect", "tcp/127.0.0.1:9")
+    assert result.returncode == 2 and "each follower once" in result.stderr
