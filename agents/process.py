@@ -34,7 +34,7 @@ from bus.inbox import Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop
 from bus.process import RunFailed, Terminated
-from bus.session import declare_publisher, open_session, unmatched
+from bus.session import close as close_session, declare_publisher, open_session, unmatched
 
 log = logging.getLogger(__name__)
 
@@ -190,8 +190,10 @@ class AgentHost:
         try:
             session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode)
         except zenoh.ZError as error:
-            log.error("%s: cannot open a Zenoh session (mode %s, listen %s, connect %s): %s", self.name, self.mode,
-                      self.listen, self.connect, error)
+            hint = " (a client needs a router: is the run's bus.topology \"star\"? else use --mode peer)" \
+                if self.mode == "client" else ""
+            log.error("%s: cannot open a Zenoh session (mode %s, listen %s, connect %s): %s%s", self.name, self.mode,
+                      self.listen, self.connect, error, hint)
             return 2
         try:
             data = self._fetch_scenario(session)
@@ -216,7 +218,7 @@ class AgentHost:
             log.warning("%s interrupted at step %s", self.name, self.step)
             return 130
         finally:
-            session.close()
+            close_session(session)
 
     def _reply_report(self, query) -> None:
         """The plant asks at the end of the run what a follower measured on its links."""
@@ -299,63 +301,85 @@ class AgentHost:
         self.live = True
 
     def _loop(self) -> None:
-        timeout = self.settings.step_timeout_s
-        cores = list(self.cores.values())
-        ids = self.ids
-        session = self.session
+        """Step after step until the plant's Stop: the phases below, each a bounded wait or a send."""
         first = True
         while True:
             self.resync = False
-            # Step 0 comes once every follower of the run is live: the first wait is a start-up wait.
-            wait_s = self.startup_timeout_s if self.step is None else timeout
-            self._wait(
-                lambda: len(self.states) == len(ids),
-                wait_s,
-                lambda: f"{self.name}: no state from the plant for step {self.step} within {wait_s:g} s "
-                f"(missing for {sorted(set(ids) - set(self.states))})",
-            )
+            self._await_states()
             if self.stopped is not None:
                 return
             if self.resync:
                 continue
             k = self.step
-            expected = {}
-            for core in cores:
-                state = self.states[core.id]
-                sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
-                if core.neighbour_ids:  # the sequence number is the step
-                    self.sliding_pubs[core.id].put(Sliding(core.id, k, state.time_s, k, sliding).encode(),
-                                                   timestamp=session.new_timestamp())
-                    core.messages_sent += 1
-                expected[core.id] = core.expected(state.present)
-
-            # After a (re)start the neighbours may not know our subscribers yet: do not stall on them.
-            rejoining = first and k > 0
-            self._wait(
-                lambda: not any(core.missing(k, expected[core.id]) for core in cores),
-                REJOIN_WAIT_S if rejoining else timeout,
-                lambda: f"{self.name}: step {k}: no sliding variable from neighbour(s) "
-                f"{sorted({j for core in cores for j in core.missing(k, expected[core.id])})} within {timeout:g} s",
-                on_timeout=(lambda: None) if rejoining else None,
-            )
+            expected = self._send_sliding(k)
+            self._await_neighbours(k, expected, rejoining=first and k > 0)
             if self.stopped is not None:
                 return
             if self.resync:
                 continue
             first = False
-            for core in cores:
-                thrust = core.control(k, expected[core.id])
-                controller = core.controller
-                core.messages_sent += 1
-                self.control_pubs[core.id].put(
-                    Control(core.id, k, thrust, core.sliding_m, controller.weights_norm, controller.nn_active,
-                            core.messages_sent, self.rejections.total).encode(),
-                    timestamp=session.new_timestamp(),
-                )
-            for core in cores:
-                weights = core.advance(k)
-                if weights is not None:
-                    self.checkpoint_pubs[core.id].put(Checkpoint(core.id, k + 1, weights).encode(),
-                                                      timestamp=session.new_timestamp())
+            self._send_controls(k, expected)
+            self._advance(k)
             self.states.clear()
             self.step = k + 1
+
+    def _await_states(self) -> None:
+        """Phase 1: the state of every hosted follower for the awaited step. Step 0 comes once
+        every follower of the run is live, so the first wait is a start-up wait."""
+        ids = self.ids
+        wait_s = self.startup_timeout_s if self.step is None else self.settings.step_timeout_s
+        self._wait(
+            lambda: len(self.states) == len(ids),
+            wait_s,
+            lambda: f"{self.name}: no state from the plant for step {self.step} within {wait_s:g} s "
+            f"(missing for {sorted(set(ids) - set(self.states))})",
+        )
+
+    def _send_sliding(self, k: int) -> dict[int, list[int]]:
+        """Phase 2: each s_i(k) (13), one put reaching every neighbour; returns, per follower, the
+        neighbours taking part in the step (from the state's membership)."""
+        expected = {}
+        session = self.session
+        for core in self.cores.values():
+            state = self.states[core.id]
+            sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
+            if core.neighbour_ids:  # the sequence number is the step
+                self.sliding_pubs[core.id].put(Sliding(core.id, k, state.time_s, k, sliding).encode(),
+                                               timestamp=session.new_timestamp())
+                core.messages_sent += 1
+            expected[core.id] = core.expected(state.present)
+        return expected
+
+    def _await_neighbours(self, k: int, expected: dict[int, list[int]], rejoining: bool) -> None:
+        """Phase 3: s_j(k) from every expected, live neighbour. After a (re)start the neighbours
+        may not know our subscribers yet: then the first step does not stall on them."""
+        cores = list(self.cores.values())
+        timeout = self.settings.step_timeout_s
+        self._wait(
+            lambda: not any(core.missing(k, expected[core.id]) for core in cores),
+            REJOIN_WAIT_S if rejoining else timeout,
+            lambda: f"{self.name}: step {k}: no sliding variable from neighbour(s) "
+            f"{sorted({j for core in cores for j in core.missing(k, expected[core.id])})} within {timeout:g} s",
+            on_timeout=(lambda: None) if rejoining else None,
+        )
+
+    def _send_controls(self, k: int, expected: dict[int, list[int]]) -> None:
+        """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""
+        session = self.session
+        for core in self.cores.values():
+            thrust = core.control(k, expected[core.id])
+            controller = core.controller
+            core.messages_sent += 1
+            self.control_pubs[core.id].put(
+                Control(core.id, k, thrust, core.sliding_m, controller.weights_norm, controller.nn_active,
+                        core.messages_sent, self.rejections.total).encode(),
+                timestamp=session.new_timestamp(),
+            )
+
+    def _advance(self, k: int) -> None:
+        """Phase 5: the weight law (16) and the next step's preparation; W_i to the plant when due."""
+        for core in self.cores.values():
+            weights = core.advance(k)
+            if weights is not None:
+                self.checkpoint_pubs[core.id].put(Checkpoint(core.id, k + 1, weights).encode(),
+                                                  timestamp=self.session.new_timestamp())

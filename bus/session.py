@@ -12,6 +12,7 @@ plant and to the processes of its graph neighbours (``scenarios.launcher``). In 
 from __future__ import annotations
 
 import json
+import logging
 
 import zenoh
 
@@ -69,3 +70,12 @@ def unmatched(publishers: dict) -> dict:
     for name in [name for name, pub in publishers.items() if pub.matching_status.matching]:
         del publishers[name]
     return publishers
+
+
+def close(session: zenoh.Session) -> None:
+    """Close a session at the end of a process; a close that times out (Zenoh gives up after
+    10 s when a peer does not drain) is logged in one line, not raised."""
+    try:
+        session.close()
+    except zenoh.ZError as error:
+        logging.getLogger(__name__).warning("closing the Zenoh session: %s", error)

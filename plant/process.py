@@ -27,7 +27,7 @@ from bus.inbox import Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
-from bus.session import declare_publisher, open_session, unmatched
+from bus.session import close as close_session, declare_publisher, open_session, unmatched
 from plant.core import PlantCore
 from plant.recorder import Recorder
 from plant.results import (analyse_faults, link_summary, read_datasets, summarize, write_json_atomic,
@@ -398,4 +398,4 @@ class Plant:
             write_json_atomic(self.run_dir / "summary.json", summary)
             self._await_departures(DEPARTURE_TIMEOUT_S)
         finally:
-            session.close()
+            close_session(session)

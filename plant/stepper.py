@@ -16,9 +16,12 @@ from plant.desired import Desired, desired_motion
 from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, _rk4, _saturate
 from plant.recorder import _write_record, record_width
 
-# Layout of the parameter vector of the compiled step.
-LIMIT, MODE, MEAN_MOTION, RADIUS, MU, DISTURBANCE, LEADER_ACC = 0, 1, 2, 3, 4, 5, 6
-PARAMETER_SIZE = 9
+# The parameter vector of the compiled step: one definition, the offsets derived from it.
+PARAMETERS = (("limit", 1), ("mode", 1), ("mean_motion", 1), ("radius", 1), ("mu", 1), ("disturbance", 1),
+              ("leader_acc", 3))
+OFFSETS = {name: sum(size for _, size in PARAMETERS[:n]) for n, (name, _) in enumerate(PARAMETERS)}
+PARAMETER_SIZE = sum(size for _, size in PARAMETERS)
+LIMIT, MODE, MEAN_MOTION, RADIUS, MU, DISTURBANCE, LEADER_ACC = (OFFSETS[name] for name, _ in PARAMETERS)
 
 _desired_motion = njit(cache=True)(desired_motion)  # the agents' own formula, compiled
 

@@ -177,7 +177,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
     from bus.process import install_signal_handlers, setup_logging, Terminated
-    from bus.session import open_session
+    from bus.session import close as close_session, open_session
 
     setup_logging("router")
     install_signal_handlers()
@@ -188,7 +188,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     except (KeyboardInterrupt, Terminated):
         pass
     finally:
-        session.close()
+        close_session(session)
     return EXIT_OK
 
 

@@ -39,7 +39,7 @@ from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
 from bus.process import AGENT_READY_LINE, PARENT_ENV, READY_LINE
-from bus.session import open_session
+from bus.session import close as close_session, open_session
 from plant.recorder import recover
 from plant.results import summarize, write_json_atomic
 from scenarios.checks import scenario_warnings
@@ -392,7 +392,7 @@ class Launcher:
             sub.undeclare()
             faults.undeclare()
         finally:
-            session.close()
+            close_session(session)
         return self._conclude(failure)
 
     def _watch(self, inbox: Inbox, bar: tqdm) -> str | None:

@@ -6,13 +6,17 @@ import json
 import os
 import signal
 
+import subprocess
+
 import h5py
 import numpy as np
+import pytest
 
 from plant.results import digest_of
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
-from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
+from scenarios.launcher import free_port
+from tests.helpers import SFF, LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
 
 
 def summary_of(run_dir) -> dict:
@@ -102,22 +106,22 @@ def test_sigterm_stops_a_large_run_within_seconds_without_a_traceback(tmp_path):
         assert f["t"].shape[0] == summary["steps"] >= 250
 
 
-def test_an_agent_whose_mode_does_not_fit_the_topology_exits_2_naming_the_mode(tmp_path):
-    from scenarios.launcher import free_port
-    from tests.helpers import SFF
-    import subprocess
-
+@pytest.mark.parametrize("topology, mode, says", [
+    ("star", "peer", "bus.topology is 'star': start its agents with --mode client"),
+    ("graph", "client", "a client needs a router"),
+])
+def test_an_agent_whose_mode_does_not_fit_the_topology_exits_2_saying_which(tmp_path, topology, mode, says):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "mode-test", "--listen", endpoint, "--out",
-                              str(tmp_path / "plant"), "--set", "sim.startup_timeout_s=20"],
+                              str(tmp_path / "plant"), "--set", "sim.startup_timeout_s=20",
+                              "--set", f"bus.topology={topology!r}"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         wait_for(lambda: (tmp_path / "plant" / "scenario.toml").exists(), 60, "the plant")
-        agent = sff("agent", "--id", "1", "--run-id", "mode-test", "--connect", endpoint, "--mode", "client",
+        agent = sff("agent", "--id", "1", "--run-id", "mode-test", "--connect", endpoint, "--mode", mode,
                     timeout=60)
         assert agent.returncode == 2, agent.stderr
-        assert "bus.topology is 'graph'" in agent.stderr and "--mode peer" in agent.stderr
-        assert "Traceback" not in agent.stderr
+        assert says in agent.stderr and "Traceback" not in agent.stderr
     finally:
         os.killpg(plant.pid, signal.SIGKILL)
         plant.wait(timeout=10)
