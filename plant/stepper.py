@@ -60,10 +60,6 @@ class PlantStepper:
         self.parameters = p
         self.desired = np.array([[float(d.kind_is_pco), d.rho_m, d.phase_rad, d.offset_m] for d in desired]).T.copy()
 
-    def desired_states(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """q_d and q_d' of every follower at time_s, (N, 3) each, as recorded."""
-        return _desired_states(time_s, self.dynamics.n_rad_s, self.desired)
-
     def warm_up(self, n_followers: int) -> None:
         """Compile (or load from numba's cache) the step before the run starts."""
         zeros = np.zeros((n_followers, 3))

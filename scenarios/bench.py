@@ -77,6 +77,17 @@ def run_floor(floor: Path, n: int, steps: int) -> float:
     return int(m[2]) / float(m[3])
 
 
+def sockets_of(pid: int) -> int:
+    """The sockets a process holds (listening and connected)."""
+    count = 0
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            count += os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:")
+        except OSError:
+            pass
+    return count
+
+
 class ProcessSampler:
     """Samples the run's processes (processes.json) from /proc while it runs: the peak of the
     summed RSS, each process's own peak (VmHWM), its threads and its sockets."""
@@ -119,16 +130,6 @@ class ProcessSampler:
                     return int(line.split()[1])
         return 0
 
-    @staticmethod
-    def _sockets(pid: int) -> int:
-        count = 0
-        for fd in os.listdir(f"/proc/{pid}/fd"):
-            try:
-                count += os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:")
-            except OSError:
-                pass
-        return count
-
     def _loop(self) -> None:
         while not self._stop.wait(self.interval_s):
             try:
@@ -139,7 +140,7 @@ class ProcessSampler:
             for role, pid in table.get("processes", {}).items():
                 try:
                     status = self._status(pid)
-                    sockets = self._sockets(pid)
+                    sockets = sockets_of(pid)
                     pss += self._pss_kb(pid) * 1024
                 except (OSError, ValueError):
                     continue

@@ -8,7 +8,7 @@ reference the same views of a ``Scenario``.
 
 from __future__ import annotations
 
-from agents.config import FollowerConfig, follower_config, parse_scenario
+from agents.config import parse_scenario
 from bus import network as net
 from scenarios.loader import dump_scenario
 from scenarios.schema import Scenario
@@ -17,10 +17,6 @@ from scenarios.schema import Scenario
 def resolved_data(scenario: Scenario) -> dict:
     """The resolved scenario as an agent reads it: the TOML text the plant hands out, parsed."""
     return parse_scenario(dump_scenario(scenario))
-
-
-def build_follower_config(scenario: Scenario, follower_id: int) -> FollowerConfig:
-    return follower_config(resolved_data(scenario), follower_id)
 
 
 def network_data(scenario: Scenario) -> dict:
