@@ -107,20 +107,24 @@ def _ephemeral_range() -> tuple[int, int]:
         return 32768, 60999
 
 
-def free_listen_port(rng=secrets.SystemRandom()) -> int:
+def free_listen_port(taken: set[int], rng=secrets.SystemRandom()) -> int:
     """A free port below the kernel's ephemeral range, for an endpoint chosen now and bound later.
 
     A port picked from the ephemeral range (bind to port 0) can be taken, before its process binds
     it, as the source port of one of the hundreds of connections a large swarm opens; ports below
-    that range are never handed out that way."""
+    that range are never handed out that way. ``taken`` holds the ports chosen already (they are
+    free until their processes bind them, so a probe alone would hand them out twice)."""
     low, _ = _ephemeral_range()
     for _ in range(200):
         port = rng.randrange(10000, max(10001, low))
+        if port in taken:
+            continue
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             try:
                 s.bind(("127.0.0.1", port))
             except OSError:
                 continue
+        taken.add(port)
         return port
     return free_port()
 
@@ -261,7 +265,8 @@ class Launcher:
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
         self.endpoint = connect
         star = self.scenario.bus.topology == "star"
-        self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_listen_port()}" for _ in self.hosts]
+        taken: set[int] = set()
+        self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_listen_port(taken)}" for _ in self.hosts]
         self._start_agents(logs)
         return connect
 
@@ -441,6 +446,10 @@ class Launcher:
             for child in self.children[1:]:
                 if child.process.returncode != 0 and not child.expected_exit:
                     failure = f"{child.role} process ended ({describe_exit(child.process.returncode)}); see {child.log_path}"
+        if summary.get("status") == "interrupted" and failure is not None and not self.stepping:
+            # stopped by the launcher because a process died during start-up: that is a failure
+            summary.update(status="failed", error=failure)
+            write_json_atomic(summary_path, summary)
         if summary.get("status") == "interrupted" and failure is None:
             return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
         if summary.get("status") != "completed" or failure:
