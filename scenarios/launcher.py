@@ -277,6 +277,9 @@ class Launcher:
         AGENT_READY_LINE (or ended)."""
         pending = list(range(len(self.hosts)))
         starting: dict[int, Child] = {}
+        if self.show_progress and len(pending) > STARTING_AT_ONCE:  # a large swarm takes seconds to start
+            print(f"sff: starting {len(pending)} agent processes, {STARTING_AT_ONCE} at a time...",
+                  file=sys.stderr, flush=True)
         deadline = time.monotonic() + self.scenario.sim.startup_timeout_s
         while pending or starting:
             while pending and len(starting) < STARTING_AT_ONCE:
