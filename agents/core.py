@@ -6,7 +6,7 @@ directly. Step k as a core sees it:
 
 1. ``sliding(k, t_k, x)``: s_i(k) (13) from the follower's state, to be sent to each neighbour;
 2. ``deliver(j, ...)``: a neighbour's s_j as it came off the wire (validated by the process);
-3. ``control(k, membership)``: every message of step k through its link's emulation, the
+3. ``control(k, expected)``: every message of step k through its link's emulation, the
    neighbour policy for neighbours that are gone (drop: a_ij = 0; hold: the last s_j), and
    u_i(k) of (14)/(43);
 4. ``advance(k)``: the weight law (16) over the step, and the next step's preparation.
@@ -30,7 +30,6 @@ def is_member(membership: bytes, index: int) -> bool:
 class AgentCore:
     def __init__(self, config: FollowerConfig, settings: RunSettings, bare: bool = False) -> None:
         self.id = config.id
-        self.config = config
         self.settings = settings
         self.bare = bare
         self.controller = config.controller()
