@@ -263,6 +263,7 @@ class AgentHost:
         keys = self.keys
         self.session = session
         self.inbox = inbox = Inbox(session)
+        self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         self.plant_grace_s = self.settings.plant_grace_s
         # zenoh-python runs each callback on a thread of its own: as few callbacks as will do.
         self._entities = [

@@ -17,12 +17,15 @@ from typing import Any, Callable, NamedTuple
 import zenoh
 
 from bus.messages import MessageRejected
+from bus.process import deliver_signals_to, interruption
 
 log = logging.getLogger(__name__)
 
+SIGNAL = "signal"  # the kind of the event a SIGINT or SIGTERM becomes (see take_signals)
+
 
 class Event(NamedTuple):
-    kind: str  # the subscription's name, "alive" or "gone"
+    kind: str  # the subscription's name, "alive", "gone" or SIGNAL
     key: str
     payload: bytes = b""
     timestamp: Any = None  # zenoh.Timestamp of the sample, if it had one
@@ -61,6 +64,10 @@ class Inbox:
     def post(self, event: Event) -> None:
         self._queue.put(event)
 
+    def take_signals(self) -> None:
+        """From now on SIGINT and SIGTERM arrive here as events, and ``serve`` raises them."""
+        deliver_signals_to(lambda signum: self._queue.put(Event(SIGNAL, str(signum))))
+
     def serve(self, handle: Callable[[Event], None], done: Callable[[], bool], timeout_s: float,
               on_timeout: Callable[[], Any], wake_at: Callable[[], float] | None = None) -> Any:
         """The one bounded wait of every sff process: hand events to ``handle`` until ``done()``.
@@ -74,6 +81,8 @@ class Inbox:
         while not done():
             event = self.get(deadline if wake_at is None else min(deadline, wake_at()))
             if event is not None:
+                if event.kind == SIGNAL:
+                    raise interruption(int(event.key))
                 handle(event)
             elif time.monotonic() >= deadline:
                 return on_timeout()

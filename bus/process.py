@@ -7,6 +7,7 @@ import logging
 import os
 import signal
 import sys
+from typing import Callable
 
 PR_SET_PDEATHSIG = 1
 PARENT_ENV = "SFF_PARENT_PID"
@@ -30,14 +31,35 @@ def setup_logging(role: str) -> None:
     )
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
-    raise Terminated()
+_signal_sink: Callable[[int], None] | None = None
+
+
+def interruption(signum: int) -> BaseException:
+    """What a signal becomes in the main thread: KeyboardInterrupt for SIGINT, Terminated for SIGTERM."""
+    return KeyboardInterrupt() if signum == signal.SIGINT else Terminated()
+
+
+def _on_signal(signum: int, frame: object) -> None:
+    if _signal_sink is not None:
+        _signal_sink(signum)  # raised where the process waits, not inside a compiled or native call
+        return
+    raise interruption(signum)
 
 
 def install_signal_handlers() -> None:
-    """SIGTERM raises Terminated in the main thread; SIGINT keeps raising KeyboardInterrupt."""
-    signal.signal(signal.SIGTERM, _on_sigterm)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    """SIGTERM raises Terminated in the main thread, SIGINT KeyboardInterrupt; once the process
+    has an inbox (``deliver_signals_to``), both are queued there instead."""
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+
+
+def deliver_signals_to(sink: Callable[[int], None] | None) -> None:
+    """Hand SIGINT and SIGTERM to ``sink`` (called in the main thread by the signal handler) rather
+    than raising at whatever bytecode runs: an exception raised while numba unpickles or h5py
+    writes comes out as a SystemError with a traceback. The sink must be reentrant
+    (queue.SimpleQueue.put is)."""
+    global _signal_sink
+    _signal_sink = sink
 
 
 def die_with_parent() -> None:

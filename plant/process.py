@@ -189,6 +189,7 @@ class Plant:
         keys = self.keys
         self.session = session
         self.inbox = Inbox(session)
+        self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         text = self.scenario_text.encode()
         self._entities = [
             session.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, text)),
