@@ -22,6 +22,8 @@ a 100-follower swarm is 100 of these processes.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import logging
 import time
@@ -30,7 +32,7 @@ import zenoh
 
 from agents.config import ConfigError, follower_config, parse_scenario, run_settings
 from agents.core import AgentCore
-from bus.inbox import Event, Inbox, Rejections, Senders
+from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop
 from bus.process import RunFailed, Terminated
@@ -41,6 +43,8 @@ log = logging.getLogger(__name__)
 SCENARIO_QUERY_TIMEOUT_S = 1.0
 MATCHING_POLL_S = 0.05
 REJOIN_WAIT_S = 0.5  # after a restart, how long the first step waits for its neighbours' messages
+WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
+STATES, NEIGHBOURS = "states", "neighbours"  # the two waits of a step (see AgentHost._progress)
 
 
 class PlantGone(Exception):
@@ -80,6 +84,7 @@ class AgentHost:
         self.events: dict[int, list[dict]] = {fid: [] for fid in self.ids}  # what each saw of its neighbours
         self.stopped: Stop | None = None
         self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
+        self.dispatcher: Dispatcher | None = None  # set once the process steps
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
@@ -96,6 +101,8 @@ class AgentHost:
                 self.rejections.add(error, event.key)
                 return
             self.stopped = stop
+            if self.dispatcher is not None:
+                self.dispatcher.wake()
         elif kind in ("alive", "gone"):
             self._on_liveliness(kind, event.key)
 
@@ -138,6 +145,8 @@ class AgentHost:
         try:
             msg = Sliding.decode(event.payload)
             watchers = self.watchers.get(msg.sender)
+            if watchers is None and msg.sender in self.cores and event.source == self.zid:
+                return  # our own put, heard by the wildcard subscription
             if last_int(event.key) != msg.sender or not watchers:
                 raise MessageRejected("sliding", f"sender {msg.sender} on {event.key} is no neighbour's")
             if event.timestamp is None:
@@ -225,7 +234,9 @@ class AgentHost:
         fid = last_int(str(query.key_expr))
         core = self.cores.get(fid)
         if core is not None:
-            report = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()), json.dumps(self.events[fid]))
+            with self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext():
+                report = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()),
+                                    json.dumps(self.events[fid]))
             query.reply(self.keys.report(fid), report.encode())
 
     def _restore_checkpoints(self, session: zenoh.Session) -> None:
@@ -263,6 +274,7 @@ class AgentHost:
         keys = self.keys
         self.session = session
         self.inbox = inbox = Inbox(session)
+        self.zid = str(session.info.zid())
         self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         self.plant_grace_s = self.settings.plant_grace_s
         # zenoh-python runs each callback on a thread of its own: as few callbacks as will do.
@@ -273,7 +285,12 @@ class AgentHost:
         on_sliding = inbox.messages("sliding", stamp_arrival=True)
         for j in sorted({j for core in self.cores.values() for j in core.neighbour_ids}):
             self.watchers[j] = [core for core in self.cores.values() if j in core.present]
-            self._entities.append(session.declare_subscriber(keys.sliding(j), on_sliding))
+        if self.settings.topology == "graph":
+            # Only the graph neighbours are connected (peers do not route for each other), so one
+            # subscription hears exactly them, and our own puts: one callback thread, not one per neighbour.
+            self._entities.append(session.declare_subscriber(keys.sliding_all, on_sliding))
+        else:  # behind a router, a wildcard would bring every follower's s_i
+            self._entities += [session.declare_subscriber(keys.sliding(j), on_sliding) for j in self.watchers]
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
         for fid, core in self.cores.items():
@@ -302,39 +319,75 @@ class AgentHost:
         self.live = True
 
     def _loop(self) -> None:
-        """Step after step until the plant's Stop: the phases below, each a bounded wait or a send."""
-        first = True
-        while True:
-            self.resync = False
-            self._await_states()
-            if self.stopped is not None:
-                return
-            if self.resync:
-                continue
-            k = self.step
-            expected = self._send_sliding(k)
-            self._await_neighbours(k, expected, rejoining=first and k > 0)
-            if self.stopped is not None:
-                return
-            if self.resync:
-                continue
-            first = False
-            self._send_controls(k, expected)
-            self._advance(k)
-            self.states.clear()
-            self.step = k + 1
+        """Step after step until the plant's Stop. Each event is handled on the Zenoh thread that
+        delivered it, and the step goes on from there (``_progress``); this thread watches the
+        deadlines (``_check``)."""
+        self.phase, self.phase_since, self.first = STATES, time.monotonic(), True
+        self.expected: dict[int, list[int]] = {}
+        gc.collect()
+        gc.freeze()  # what start-up built is never collected: the collector looks at the step's objects only
+        self.dispatcher = Dispatcher(self.inbox, self._handle, self._progress)
+        self.dispatcher.watch(self._check, WATCH_POLL_S)
 
-    def _await_states(self) -> None:
-        """Phase 1: the state of every hosted follower for the awaited step. Step 0 comes once
-        every follower of the run is live, so the first wait is a start-up wait."""
-        ids = self.ids
-        wait_s = self.startup_timeout_s if self.step is None else self.settings.step_timeout_s
-        self._wait(
-            lambda: len(self.states) == len(ids),
-            wait_s,
-            lambda: f"{self.name}: no state from the plant for step {self.step} within {wait_s:g} s "
-            f"(missing for {sorted(set(ids) - set(self.states))})",
-        )
+    def _progress(self) -> None:
+        """After every event: as far through the step as the messages in hand allow.
+
+        Phase STATES: the state of every hosted follower for the awaited step (step 0 comes
+        once every follower of the run is live). Phase NEIGHBOURS: s_j(k) from every expected,
+        live neighbour. A newer state in either (after a freeze) starts over from it."""
+        while self.stopped is None:
+            if self.phase is STATES:
+                if self.resync:
+                    self.resync, self.phase_since = False, time.monotonic()
+                if len(self.states) < len(self.ids):
+                    return
+                self.expected = self._send_sliding(self.step)
+                self.phase, self.phase_since = NEIGHBOURS, time.monotonic()
+            elif self.resync:
+                self.phase = STATES
+            elif any(core.missing(self.step, self.expected[core.id]) for core in self.cores.values()):
+                return
+            else:
+                self._complete_step()
+
+    def _complete_step(self) -> None:
+        k = self.step
+        self._send_controls(k, self.expected)
+        self._advance(k)
+        self.states.clear()
+        self.step, self.first = k + 1, False
+        self.phase, self.phase_since = STATES, time.monotonic()
+
+    def _check(self) -> bool:
+        """The watcher's look (under the lock): True once the run is over; raises when the plant
+        has been gone for its grace period or a phase has waited past its timeout. After a
+        (re)start the neighbours may not know our subscribers yet: then the first step does not
+        stall on them."""
+        if self.stopped is not None:
+            return True
+        now = time.monotonic()
+        if self.plant_gone_at is not None:
+            if self.step == self.settings.steps:
+                log.info("%s: the plant left after the last step; the run is over", self.name)
+                self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
+                return True
+            if now >= self.plant_gone_at + self.plant_grace_s:
+                raise PlantGone(f"{self.name}: the plant left the run (liveliness token vanished) at step {self.step}")
+        waited_s = now - self.phase_since
+        if self.phase is STATES:
+            wait_s = self.startup_timeout_s if self.step is None else self.settings.step_timeout_s
+            if waited_s >= wait_s:
+                raise RunFailed(f"{self.name}: no state from the plant for step {self.step} within {wait_s:g} s "
+                                f"(missing for {sorted(set(self.ids) - set(self.states))})")
+            return False
+        k, timeout = self.step, self.settings.step_timeout_s
+        if self.first and k > 0 and waited_s >= REJOIN_WAIT_S:
+            self._complete_step()
+            self._progress()
+        elif waited_s >= timeout:
+            missing = sorted({j for core in self.cores.values() for j in core.missing(k, self.expected[core.id])})
+            raise RunFailed(f"{self.name}: step {k}: no sliding variable from neighbour(s) {missing} within {timeout:g} s")
+        return False
 
     def _send_sliding(self, k: int) -> dict[int, list[int]]:
         """Phase 2: each s_i(k) (13), one put reaching every neighbour; returns, per follower, the
@@ -350,19 +403,6 @@ class AgentHost:
                 core.messages_sent += 1
             expected[core.id] = core.expected(state.present)
         return expected
-
-    def _await_neighbours(self, k: int, expected: dict[int, list[int]], rejoining: bool) -> None:
-        """Phase 3: s_j(k) from every expected, live neighbour. After a (re)start the neighbours
-        may not know our subscribers yet: then the first step does not stall on them."""
-        cores = list(self.cores.values())
-        timeout = self.settings.step_timeout_s
-        self._wait(
-            lambda: not any(core.missing(k, expected[core.id]) for core in cores),
-            REJOIN_WAIT_S if rejoining else timeout,
-            lambda: f"{self.name}: step {k}: no sliding variable from neighbour(s) "
-            f"{sorted({j for core in cores for j in core.missing(k, expected[core.id])})} within {timeout:g} s",
-            on_timeout=(lambda: None) if rejoining else None,
-        )
 
     def _send_controls(self, k: int, expected: dict[int, list[int]]) -> None:
         """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""

@@ -1,16 +1,20 @@
-"""One queue per process for everything Zenoh delivers, and the count of rejected messages.
+"""Everything Zenoh delivers to a process, the process's one bounded wait, and the count of
+rejected messages.
 
 Zenoh calls subscriber and liveliness callbacks on threads of its own (zenoh-python gives each
-callback a thread, so a process declares as few as it can); the callbacks
-here only copy the sample into a queue. The process's main thread takes events one at a time
-with a bounded wait, decodes and validates them, so all the process's state is touched by one
-thread and every wait has a timeout.
+callback a thread, so a process declares as few as it can). The callbacks here only copy the
+sample into an Event. While a process starts up, events go into a queue and the main thread takes
+them one at a time with a bounded wait (``Inbox.serve``). Once it steps, a ``Dispatcher`` handles
+each event on the thread that delivered it, under the process's one lock, and carries the step on
+from there; the main thread then only watches deadlines, signals and failures. Either way the
+process's state is touched by one thread at a time and every wait has a timeout.
 """
 
 from __future__ import annotations
 
 import logging
 import queue
+import threading
 import time
 from typing import Any, Callable, NamedTuple
 
@@ -37,27 +41,25 @@ class Inbox:
     def __init__(self, session: zenoh.Session | None = None) -> None:
         self._queue: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self._session = session
+        self.deliver: Callable[[Event], None] = self._queue.put  # a Dispatcher's once it has started
 
     def messages(self, kind: str, stamp_arrival: bool = False) -> Callable[[zenoh.Sample], None]:
-        """A subscriber callback that queues each sample as an Event of this kind."""
-        put = self._queue.put
+        """A subscriber callback that delivers each sample as an Event of this kind."""
         session = self._session
 
         def on_sample(sample: zenoh.Sample) -> None:
             received = session.new_timestamp().get_time_as_ntp64().as_nanos() if stamp_arrival and session else 0
             stamp = sample.timestamp
             source = str(stamp.get_id()) if stamp is not None else None
-            put(Event(kind, str(sample.key_expr), sample.payload.to_bytes(), stamp, received, source))
+            self.deliver(Event(kind, str(sample.key_expr), sample.payload.to_bytes(), stamp, received, source))
 
         return on_sample
 
     def liveliness(self) -> Callable[[zenoh.Sample], None]:
         """A liveliness-subscriber callback: tokens appearing ("alive") and vanishing ("gone")."""
-        put = self._queue.put
-
         def on_token(sample: zenoh.Sample) -> None:
             kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
-            put(Event(kind, str(sample.key_expr)))
+            self.deliver(Event(kind, str(sample.key_expr)))
 
         return on_token
 
@@ -97,6 +99,75 @@ class Inbox:
             return self._queue.get(timeout=remaining)
         except queue.Empty:
             return None
+
+
+class Dispatcher:
+    """Live stepping without a hand-off: each event is handled (``handle``) on the Zenoh thread that
+    delivered it, one at a time under ``lock``, and ``advance()`` then does whatever step work the
+    event made possible (compute, publish) on that same thread. Measured on 2 cores, waking the
+    main thread for every message cost a third of the N = 3 step rate.
+
+    The main thread ``watch``es: every ``poll_s`` (or at once after ``wake()``) it takes, under the
+    lock, what is still queued (a signal raises there; events that raced the start are handled),
+    raises what a handler raised, and calls ``check()``, which may raise (a deadline passed), do
+    work itself (a grace period ended) or return True (the run is over).
+    """
+
+    def __init__(self, inbox: Inbox, handle: Callable[[Event], None], advance: Callable[[], None]) -> None:
+        self.inbox = inbox
+        self.lock = threading.RLock()  # reentrant: a handler may ask for a report while it holds it
+        self._handle = handle
+        self._advance = advance
+        self._woken = threading.Event()
+        self._error: BaseException | None = None
+        self._closed = False
+
+    def deliver(self, event: Event) -> None:
+        with self.lock:
+            if self._closed or self._error is not None:
+                return
+            try:
+                self._handle(event)
+                self._advance()
+            except Exception as error:  # for the main thread to raise
+                self._error = error
+                self._woken.set()
+
+    def wake(self) -> None:
+        """Have the main thread check now (a Stop came, say)."""
+        self._woken.set()
+
+    def _take_queued(self) -> None:
+        inbox = self.inbox
+        while (event := inbox.get(0.0)) is not None:
+            if event.kind == SIGNAL:
+                raise interruption(int(event.key))
+            self._handle(event)
+            self._advance()
+
+    def watch(self, check: Callable[[], bool], poll_s: float, next_wake: Callable[[], float] | None = None) -> None:
+        """Start delivering here, then watch until ``check()`` is True, waking every ``poll_s`` or
+        at ``next_wake()`` (monotonic) if sooner; stops delivering on the way out."""
+        try:
+            with self.lock:
+                self.inbox.deliver = self.deliver
+                self._take_queued()  # what came before the switch, in order
+                self._advance()
+            while True:
+                with self.lock:
+                    if self._error is not None:
+                        raise self._error
+                    self._take_queued()
+                    if check():
+                        return
+                    wait_s = poll_s if next_wake is None else min(poll_s, next_wake() - time.monotonic())
+                if wait_s > 0.0:
+                    self._woken.wait(wait_s)
+                self._woken.clear()
+        finally:
+            with self.lock:
+                self._closed = True
+                self.inbox.deliver = self.inbox.post
 
 
 class Senders:

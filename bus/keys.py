@@ -32,6 +32,10 @@ class Keys:
         """s_i of follower i, put once per step; each graph neighbour subscribes to it."""
         return f"{self.prefix}/sliding/{sender_id}"
 
+    @property
+    def sliding_all(self) -> str:
+        return f"{self.prefix}/sliding/*"
+
     def control(self, follower_id: int) -> str:
         return f"{self.prefix}/control/{follower_id}"
 

@@ -14,6 +14,7 @@ names the follower and the step.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import signal
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bus.inbox import Event, Inbox, Rejections, Senders
+from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Progress, State, Stop
 from bus.process import RunFailed, Terminated
@@ -41,6 +42,7 @@ REPORT_TIMEOUT_S = 5.0
 FAULT_TIMEOUT_S = 10.0
 DEPARTURE_TIMEOUT_S = 3.0
 MATCHING_POLL_S = 0.05
+WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -218,34 +220,85 @@ class Plant:
         log.info("all %d followers live; starting", len(self.ids))
 
     def _step_loop(self) -> None:
+        """Step after step. The control that completes a step is handled on the Zenoh thread
+        that delivered it, which integrates the step and publishes the next states right there
+        (``_progress``); this thread watches the deadlines and grace periods, paces the run and
+        has the launcher carry out the faults (``_check``)."""
         sc = self.scenario
-        dt = sc.sim.dt_s
-        steps = sc.sim.steps
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
-        wall_start = time.perf_counter()
+        self.wall_start = time.perf_counter()
         self.step0_wall_time = time.time()
         self.startup_time_s = time.monotonic() - self.started
-        self._next_progress = wall_start
-        schedule = self._fault_schedule()
-        pace = sc.sim.real_time_factor
-        paced_from = time.monotonic()
-        for k in range(steps):
-            self.step = k
-            for n, phase in schedule.get(k, []):
+        self._next_progress = self.wall_start
+        self.schedule = self._fault_schedule()
+        self.paced_from = time.monotonic()
+        self.awaiting: list[tuple[int, int]] | None = None  # (index, id) of the controls awaited for self.step
+        self.finished = False
+        gc.collect()
+        gc.freeze()  # what start-up built is never collected: the collector looks at the step's objects only
+        self.dispatcher = Dispatcher(self.inbox, self._handle, self._progress)
+        self.dispatcher.watch(self._check, WATCH_POLL_S, self._next_wake)
+        steps = sc.sim.steps
+        self.progress_pub.put(Progress(steps, steps, steps * sc.sim.dt_s, self.stepping_time_s).encode())
+
+    def _begin_step(self, k: int) -> None:
+        self.step = k
+        self.awaiting = self._publish_states(k)
+        self.step_since = time.monotonic()
+
+    def _paced_start(self, k: int) -> float:
+        """When step k may begin: simulated time held to sim.real_time_factor x wall time (0: at once)."""
+        pace = self.scenario.sim.real_time_factor
+        return self.paced_from + k * self.scenario.sim.dt_s / pace if pace > 0.0 else 0.0
+
+    def _progress(self) -> None:
+        """After every event: once every awaited control is in (or its follower's grace period
+        is over), phase 3, and the next step's states unless it is paced or has faults."""
+        awaiting, received = self.awaiting, self.received
+        if awaiting is None or not all(received[i] or self._given_up(fid) for i, fid in awaiting):
+            return
+        k = self.step
+        self.core.step(k, received, None if self.recorder is None else self.recorder.next_record())
+        if self.recorder is not None:
+            self.recorder.commit()
+        self.steps_done = k + 1
+        self.stepping_time_s = time.perf_counter() - self.wall_start
+        self.awaiting = None
+        if k + 1 >= self.scenario.sim.steps:
+            self.finished = True
+        elif k + 1 not in self.schedule and self.scenario.sim.real_time_factor == 0.0:
+            self._begin_step(k + 1)
+            return
+        self.dispatcher.wake()  # the end, a paced step or faults: the main thread's business
+
+    def _check(self) -> bool:
+        """The watcher's look (under the lock): True once the last step is done; begins a step
+        that waited for its pacing time or its faults (phase 0); ends grace periods; raises when
+        a control is later than sim.step_timeout_s."""
+        if self.finished:
+            return True
+        k = self.steps_done
+        if self.awaiting is None:
+            if time.monotonic() < self._paced_start(k):
+                return False
+            self.step = k  # the faults belong to the step they precede
+            for n, phase in self.schedule.get(k, []):
                 self._execute_fault(n, phase)
-            expected = self._publish_states(k)
-            self._await_controls(k, expected)
-            self.core.step(k, self.received, None if self.recorder is None else self.recorder.next_record())
-            if self.recorder is not None:
-                self.recorder.commit()
-            self.steps_done = k + 1
-            if pace > 0.0:  # hold simulated time to pace x wall time, handling events meanwhile
-                target = paced_from + (k + 1) * dt / pace
-                self._wait(lambda: time.monotonic() >= target, sc.sim.step_timeout_s + (k + 1) * dt / pace,
-                           lambda: "pacing", wake_at=lambda: target)
-            self.stepping_time_s = time.perf_counter() - wall_start
-        self.progress_pub.put(Progress(steps, steps, steps * dt, self.stepping_time_s).encode())
+            self._begin_step(k)
+        self._progress()
+        timeout = self.scenario.sim.step_timeout_s
+        if self.awaiting is not None and time.monotonic() - self.step_since >= timeout:
+            late = [fid for i, fid in self.awaiting if not self.received[i] and not self._given_up(fid)]
+            raise RunFailed(f"step {self.step}: no control from follower(s) {late} within {timeout:g} s "
+                            f"(sim.step_timeout_s)")
+        return self.finished
+
+    def _next_wake(self) -> float:
+        """The next time (monotonic) the watcher has something to do: a paced step or a grace expiry."""
+        if self.awaiting is None:
+            return self._paced_start(self.steps_done)
+        return self._next_grace_expiry()
 
     def _publish_states(self, k: int) -> list[tuple[int, int]]:
         """Phase 1: the membership of step k and every follower's state; returns the (index, id)
@@ -272,20 +325,6 @@ class Plant:
             self.progress_pub.put(Progress(k, self.scenario.sim.steps, t, self.stepping_time_s).encode())
             self._next_progress = now + PROGRESS_INTERVAL_S
         return expected
-
-    def _await_controls(self, k: int, expected: list[tuple[int, int]]) -> None:
-        """Phase 2: every awaited control, bounded by sim.step_timeout_s (a gone follower's
-        only for its grace period)."""
-        timeout = self.scenario.sim.step_timeout_s
-        received = self.received
-        self._wait(
-            lambda: all(received[i] or self._given_up(fid) for i, fid in expected),
-            timeout,
-            lambda: f"step {k}: no control from follower(s) "
-            f"{[fid for i, fid in expected if not received[i]]} within {timeout:g} s "
-            f"(sim.step_timeout_s)",
-            wake_at=self._next_grace_expiry,
-        )
 
     def _given_up(self, fid: int) -> bool:
         """A gone follower's control is no longer awaited once the grace period has passed."""
