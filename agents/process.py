@@ -412,7 +412,8 @@ class AgentHost:
             controller = core.controller
             core.messages_sent += 1
             self.control_pubs[core.id].put(
-                Control(core.id, k, thrust, core.sliding_m, controller.weights_norm, controller.nn_active,
+                Control(core.id, k, thrust, core.sliding_m, controller.network_output_m_s2, controller.weights_norm,
+                        controller.nn_active,
                         core.messages_sent, self.rejections.total).encode(),
                 timestamp=session.new_timestamp(),
             )

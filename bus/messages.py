@@ -157,6 +157,7 @@ class Control:
     step: int
     thrust_n: tuple[float, float, float]  # commanded u_i (14)/(43), before the thrust limit
     sliding_m: tuple[float, float, float]  # s_i(k)
+    network_output_m_s2: tuple[float, float, float]  # W_i zeta (11), the network's estimate of F_i
     weights_norm: float  # |W_i|_F
     nn_active: bool  # mu_i(t) of (15)
     messages_sent: int  # the agent's running totals
@@ -165,25 +166,26 @@ class Control:
     def encode(self) -> bytes:
         return _pack(
             [
-                self.TAG, self.sender, self.step, *self.thrust_n, *self.sliding_m,
+                self.TAG, self.sender, self.step, *self.thrust_n, *self.sliding_m, *self.network_output_m_s2,
                 self.weights_norm, self.nn_active, self.messages_sent, self.messages_rejected,
             ]
         )
 
     @classmethod
     def decode(cls, payload: bytes) -> "Control":
-        m = _unpack(payload, cls.KIND, cls.TAG, 13)
-        if type(m[10]) is not bool:
-            raise MessageRejected(cls.KIND, f"nn_active must be a boolean, found {m[10]!r:.40}")
+        m = _unpack(payload, cls.KIND, cls.TAG, 16)
+        if type(m[13]) is not bool:
+            raise MessageRejected(cls.KIND, f"nn_active must be a boolean, found {m[13]!r:.40}")
         return cls(
             _int(m[1], "sender", cls.KIND, 1, 9999),
             _int(m[2], "step", cls.KIND),
             _floats(m[3:6], "thrust_n", cls.KIND),
             _floats(m[6:9], "sliding_m", cls.KIND),
-            _float(m[9], "weights_norm", cls.KIND),
-            m[10],
-            _int(m[11], "messages_sent", cls.KIND),
-            _int(m[12], "messages_rejected", cls.KIND),
+            _floats(m[9:12], "network_output_m_s2", cls.KIND),
+            _float(m[12], "weights_norm", cls.KIND),
+            m[13],
+            _int(m[14], "messages_sent", cls.KIND),
+            _int(m[15], "messages_rejected", cls.KIND),
         )
 
 

@@ -50,6 +50,7 @@ class PlantCore:
         self.q, self.v = initial_state(sc)
         self.command = np.zeros((n, 3))
         self.sliding = np.zeros((n, 3))
+        self.network_output = np.zeros((n, 3))  # W_i zeta, as each agent reported it
         self.weights_norm = np.zeros(n)
         self.nn_active = np.zeros(n, dtype=np.int8)
         self.last_command_step = np.zeros(n, dtype=np.int64)
@@ -65,9 +66,10 @@ class PlantCore:
         """Follower i's (q_i, q_i') at the current step, as plain floats."""
         return tuple(self.q[i].tolist()), tuple(self.v[i].tolist())
 
-    def set_control(self, i: int, thrust_n, sliding_m, weights_norm: float, nn_active: bool) -> None:
+    def set_control(self, i: int, thrust_n, sliding_m, network_output_m_s2, weights_norm: float, nn_active: bool) -> None:
         self.command[i] = thrust_n
         self.sliding[i] = sliding_m
+        self.network_output[i] = network_output_m_s2
         self.weights_norm[i] = weights_norm
         self.nn_active[i] = nn_active
 
@@ -80,9 +82,10 @@ class PlantCore:
                 if self.zero_when_gone or k - self.last_command_step[i] > self.hold_steps:
                     self.command[i] = 0.0
                 self.sliding[i] = np.nan
+                self.network_output[i] = np.nan
                 self.weights_norm[i] = np.nan
                 self.nn_active[i] = 0
         if self.bare:
             return
         self.q, self.v = self.stepper.step(k, k * self.dt_s, self.dt_s, self.q, self.v, self.command, self.sliding,
-                                           self.weights_norm, self.nn_active, record)
+                                           self.network_output, self.weights_norm, self.nn_active, record)

@@ -133,7 +133,7 @@ class Plant:
             self.rejections.add(error, event.key)
             return
         self.senders.learn(msg.sender, event.source)
-        self.core.set_control(i, msg.thrust_n, msg.sliding_m, msg.weights_norm, msg.nn_active)
+        self.core.set_control(i, msg.thrust_n, msg.sliding_m, msg.network_output_m_s2, msg.weights_norm, msg.nn_active)
         self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
         self.received[i] = True
 

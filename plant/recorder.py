@@ -28,6 +28,8 @@ DATASETS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "u": ((3,), "f8", "N"),
     "u_cmd": ((3,), "f8", "N"),
     "s": ((3,), "f8", "m"),
+    "f_true": ((3,), "f8", "m/s^2"),  # F_i = f_i + w_i, the lumped term of (3)-(4) the network approximates
+    "f_hat": ((3,), "f8", "m/s^2"),  # W_i zeta (11), the agent's estimate of it
     "weights_norm": ((), "f8", "1"),
     "nn_active": ((), "i1", "1"),
 }
@@ -52,7 +54,7 @@ def _put(record, column, values):
 
 
 @njit(cache=True)
-def _write_record(record, step, t, q, v, q_des, v_des, u, u_cmd, s, weights_norm, nn_active):
+def _write_record(record, step, t, q, v, q_des, v_des, u, u_cmd, s, f_true, f_hat, weights_norm, nn_active):
     record[1] = t
     c = _put(record, 2, q)
     c = _put(record, c, v)
@@ -61,6 +63,8 @@ def _write_record(record, step, t, q, v, q_des, v_des, u, u_cmd, s, weights_norm
     c = _put(record, c, u)
     c = _put(record, c, u_cmd)
     c = _put(record, c, s)
+    c = _put(record, c, f_true)
+    c = _put(record, c, f_hat)
     c = _put(record, c, weights_norm)
     for j in range(nn_active.shape[0]):
         record[c + j] = nn_active[j]
@@ -138,12 +142,6 @@ class Recorder:
         """Write the block now if the journal would be full within ``margin`` more records."""
         if self.pending + margin >= self.flush_steps:
             self.flush()
-
-    def append(self, t, q, v, q_des, v_des, u, u_cmd, s, weights_norm, nn_active) -> None:
-        """One step's row from Python; arrays per follower are (N, 3) or (N,)."""
-        _write_record(self.next_record(), float(self.next_step), t, q, v, q_des, v_des, u, u_cmd, s,
-                      weights_norm, nn_active)
-        self.commit()
 
     def flush(self) -> None:
         if self.pending == 0:

@@ -12,7 +12,7 @@ import numpy as np
 
 # The recorded time series the digest covers, in this order. Everything in them is a
 # deterministic function of the scenario and seed; wall-clock measurements are not included.
-DIGEST_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "u_cmd", "s", "weights_norm", "nn_active")
+DIGEST_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "u_cmd", "s", "f_true", "f_hat", "weights_norm", "nn_active")
 
 
 def read_datasets(path: Path, names: tuple[str, ...] = DIGEST_DATASETS) -> dict[str, np.ndarray]:
@@ -40,6 +40,27 @@ def settle_time_s(time_s: np.ndarray, error_m: np.ndarray, tolerance_m: float) -
     return float(time_s[0]) if len(above) == 0 else float(time_s[above[-1] + 1])
 
 
+def network_metrics(f_true: np.ndarray, f_hat: np.ndarray, nn_active: np.ndarray) -> dict:
+    """How well one follower's network W_i zeta approximated F_i = f_i + w_i (both [K, 3]): the
+    RMS of |F_i| and of |F_i - W_i zeta| over the first and the last 10 % of the steps, and the
+    fraction of steps with mu_i = 1 (15). Steps in which the follower was gone (NaN) are left out."""
+    error = np.linalg.norm(f_true - f_hat, axis=1)
+    size = np.linalg.norm(f_true, axis=1)
+    tenth = max(1, len(error) // 10)
+
+    def rms(values: np.ndarray) -> float | None:
+        values = values[np.isfinite(values)]
+        return float(np.sqrt(np.mean(values**2))) if len(values) else None
+
+    return {
+        "active_fraction": float(np.mean(nn_active == 1)),
+        "f_true_rms_first_m_s2": rms(size[:tenth]),
+        "f_true_rms_last_m_s2": rms(size[-tenth:]),
+        "error_rms_first_m_s2": rms(error[:tenth]),
+        "error_rms_last_m_s2": rms(error[-tenth:]),
+    }
+
+
 def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], tolerance_m: float) -> list[dict]:
     t = data["t"]
     out = []
@@ -52,6 +73,10 @@ def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], toler
             entry["settle_time_s"] = settle_time_s(t, error, tolerance_m)
             entry["max_thrust_n"] = float(np.max(np.abs(data["u"][:, i])))
             entry["max_thrust_norm_n"] = float(np.max(np.linalg.norm(data["u"][:, i], axis=1)))
+            if "u_cmd" in data:  # what the law asked for, before the plant's thrust limit
+                entry["max_command_n"] = float(np.nanmax(np.abs(data["u_cmd"][:, i])))
+            if "f_true" in data and "f_hat" in data:
+                entry["network"] = network_metrics(data["f_true"][:, i], data["f_hat"][:, i], data["nn_active"][:, i])
         else:
             entry.update(final_position_error_m=None, final_velocity_error_m_s=None, settle_time_s=None,
                          max_thrust_n=None, max_thrust_norm_n=None)

@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 from plant.desired import Desired, desired_motion
-from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, _rk4, _saturate
+from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, _acceleration, _rk4, _saturate
 from plant.recorder import _write_record, record_width
 
 # The parameter vector of the compiled step: one definition, the offsets derived from it.
@@ -28,23 +28,31 @@ _desired_motion = njit(cache=True)(desired_motion)  # the agents' own formula, c
 
 @njit(cache=True)
 def _desired_states(t, n, desired):
-    """q_d, q_d' of every follower (rows of desired: kind_is_pco, rho_m, phase_rad, offset_m)."""
+    """q_d, q_d', q_d'' of every follower (rows of desired: kind_is_pco, rho_m, phase_rad, offset_m)."""
     count = desired.shape[1]
     q_d = np.empty((count, 3))
     v_d = np.empty((count, 3))
+    a_d = np.empty((count, 3))
     for i in range(count):
         m = _desired_motion(t, n, desired[0, i] > 0.5, desired[1, i], desired[2, i], desired[3, i])
         q_d[i, 0], q_d[i, 1], q_d[i, 2] = m[0], m[1], m[2]
         v_d[i, 0], v_d[i, 1], v_d[i, 2] = m[3], m[4], m[5]
-    return q_d, v_d
+        a_d[i, 0], a_d[i, 1], a_d[i, 2] = m[6], m[7], m[8]
+    return q_d, v_d, a_d
 
 
 @njit(cache=True)
-def _plant_step(step, t, dt, q, v, command, sliding, weights_norm, nn_active, record, p, inv_mass, desired):
+def _plant_step(step, t, dt, q, v, command, sliding, network_output, weights_norm, nn_active, record, p, inv_mass,
+                desired):
     n, r, mu, w = p[MEAN_MOTION], p[RADIUS], p[MU], p[DISTURBANCE]
+    leader_acc = p[LEADER_ACC : LEADER_ACC + 3]
     thrust = _saturate(command, p[LIMIT], int(p[MODE]))  # |u_i| <= u_max
-    q_d, v_d = _desired_states(t, n, desired)
-    _write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, weights_norm, nn_active)
+    q_d, v_d, a_d = _desired_states(t, n, desired)
+    f_true = np.empty_like(q)  # F_i = f_i + w_i of (3)-(4): e_i2' without u_i / m_f
+    _acceleration(t, q, v, np.zeros_like(q), inv_mass, n, r, mu, w, leader_acc, f_true)
+    f_true -= a_d
+    _write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, f_true, network_output, weights_norm,
+                  nn_active)
     return _rk4(t, dt, q, v, thrust, inv_mass, n, r, mu, w, p[LEADER_ACC : LEADER_ACC + 3])  # (1), ZOH thrust
 
 
@@ -63,14 +71,16 @@ class PlantStepper:
     def warm_up(self, n_followers: int) -> None:
         """Compile (or load from numba's cache) the step before the run starts."""
         zeros = np.zeros((n_followers, 3))
-        self.step(0, 0.0, 1e-3, zeros, zeros, zeros, zeros, np.zeros(n_followers), np.zeros(n_followers, dtype=np.int8),
+        self.step(0, 0.0, 1e-3, zeros, zeros, zeros, zeros, zeros, np.zeros(n_followers), np.zeros(n_followers, dtype=np.int8),
                   np.zeros(record_width(n_followers)))
 
     def step(self, k: int, t: float, dt: float, q: np.ndarray, v: np.ndarray, command: np.ndarray,
-             sliding: np.ndarray, weights_norm: np.ndarray, nn_active: np.ndarray, record: np.ndarray):
+             sliding: np.ndarray, network_output: np.ndarray, weights_norm: np.ndarray, nn_active: np.ndarray,
+             record: np.ndarray):
         """Write step k's record (state, desired state, thrust, agents' values) into ``record``
         and return the state at step k + 1."""
-        return _plant_step(float(k), t, dt, q, v, command, sliding, weights_norm, nn_active, record, self.parameters,
+        return _plant_step(float(k), t, dt, q, v, command, sliding, network_output, weights_norm, nn_active, record,
+                           self.parameters,
                            self.inv_mass, self.desired)
 
 

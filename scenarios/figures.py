@@ -8,6 +8,7 @@ five PNGs into ``run_dir/figures/``, and two more when the file holds link serie
 * ``thrust.png``         - applied thrust per follower with the thrust limit
 * ``formation_3d.png``   - follower trajectories in the leader's frame
 * ``sliding.png``        - |s| per follower, NN weight norm and NN activity
+* ``network.png``        - |F_i|, the network's estimate |W_i zeta|, the error |F_i - W_i zeta|, mu_i
 * ``network_delays.png`` - imposed T_ij(t) against the measured delay, per link
 * ``transport_latency.png`` - histogram of the wire latency of the messages
 
@@ -38,6 +39,7 @@ AXIS_NAMES = ("x", "y", "z")
 AXIS_LABELS_M = ("x along-track [m]", "y radial [m]", "z normal [m]")
 REQUIRED_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")
 OPTIONAL_DATASETS = ("weights_norm", "nn_active")
+NETWORK_DATASETS = ("f_true", "f_hat")  # [K, N, 3]; older results files lack them
 
 
 # --------------------------------------------------------------------------
@@ -68,7 +70,7 @@ def _read_results(results_path: pathlib.Path) -> dict:
     with h5py.File(results_path, "r") as h5:
         attrs = dict(h5.attrs)
         arrays = {name: np.asarray(h5[name][()]) for name in REQUIRED_DATASETS}
-        for name in OPTIONAL_DATASETS:
+        for name in OPTIONAL_DATASETS + NETWORK_DATASETS:
             if name in h5:
                 arrays[name] = np.asarray(h5[name][()])
 
@@ -81,8 +83,9 @@ def _read_results(results_path: pathlib.Path) -> dict:
 
     # Give empty datasets their nominal shape so indexing below works.
     arrays["t"] = arrays["t"].reshape(-1).astype(float)
-    for name in ("q", "v", "q_des", "v_des", "u", "s"):
-        arrays[name] = arrays[name].astype(float).reshape(-1, n_followers, 3)
+    for name in ("q", "v", "q_des", "v_des", "u", "s") + NETWORK_DATASETS:
+        if name in arrays:
+            arrays[name] = arrays[name].astype(float).reshape(-1, n_followers, 3)
     for name in OPTIONAL_DATASETS:
         if name in arrays:
             arrays[name] = arrays[name].astype(float).reshape(-1, n_followers)
@@ -361,6 +364,45 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     return _save(fig, out_path)
 
 
+def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    """What the Chebyshev network did, per follower: the true lumped term |F_i| = |f_i + w_i|,
+    its estimate |W_i zeta|, the approximation error |F_i - W_i zeta| (log scale), and mu_i (15)."""
+    time_s = data["t"]
+    follower_ids = data["follower_ids"]
+    n_steps = len(time_s)
+    style = _line_style(n_steps)
+    f_true, f_hat = data["f_true"], data["f_hat"]
+    curves = ((np.linalg.norm(f_true, axis=2), "-", r"$|F_i|$"), (np.linalg.norm(f_hat, axis=2), "--", r"$|W_i\zeta|$"),
+              (np.linalg.norm(f_true - f_hat, axis=2), ":", r"$|F_i - W_i\zeta|$"))
+    nn_active = data.get("nn_active")
+    fig = _new_figure()
+    axes = fig.subplots(2, 1, sharex=True, squeeze=False, height_ratios=[2.5, 0.4 + 0.25 * len(follower_ids)])[:, 0]
+    ax = axes[0]
+    for i in range(len(follower_ids)):
+        for values, line, _ in curves:
+            ax.plot(time_s, np.maximum(values[:, i], LOG_FLOOR * 1e-3), color=_follower_color(i), linestyle=line,
+                    **style)
+    if n_steps:
+        ax.set_yscale("log")
+    ax.set_ylabel(r"[m/s$^2$]")
+    ax.grid(True, alpha=0.4)
+    handles = [Line2D([], [], color="0.3", linestyle=line, label=label) for _, line, label in curves]
+    handles += [Line2D([], [], color=_follower_color(i), label=f"follower {fid}") for i, fid in enumerate(follower_ids)]
+    ax.legend(handles=handles, loc="upper right", fontsize="small", ncol=2)
+    _note_if_empty(ax, n_steps)
+    ax = axes[1]
+    if nn_active is not None:
+        for i in range(len(follower_ids)):
+            ax.step(time_s, i + 0.7 * nn_active[:, i], where="post", color=_follower_color(i), **style)
+    ax.set_yticks(np.arange(len(follower_ids)) + 0.35, [f"follower {fid}" for fid in follower_ids], fontsize="small")
+    ax.set_ylim(-0.3, len(follower_ids))
+    ax.set_ylabel(r"$\mu_i$ (15)")
+    ax.grid(True, axis="x", alpha=0.4)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{data['scenario']}: the Chebyshev network against the true $F_i = f_i + w_i$")
+    return _save(fig, out_path)
+
+
 # --------------------------------------------------------------------------
 # network: imposed against measured delays, transport latency
 # --------------------------------------------------------------------------
@@ -465,6 +507,8 @@ def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
         plot_formation_3d(data, figures_dir / "formation_3d.png"),
         plot_sliding(data, figures_dir / "sliding.png"),
     ]
+    if all(name in data for name in NETWORK_DATASETS):
+        paths.append(plot_network(data, figures_dir / "network.png"))
     links = _read_links(run_dir / "results.h5")
     if links:
         with h5py.File(run_dir / "results.h5", "r") as f:

@@ -34,7 +34,7 @@ def valid_messages(step: int, rng: random.Random) -> list[tuple[str, bytes]]:
     return [
         ("state", State(step, step * 0.01, v3, v3).encode()),
         ("sliding", Sliding(j, step, step * 0.01, rng.randrange(0, step + 2), v3).encode()),
-        ("control", Control(i, step, v3, v3, 1.0, True, 5, 0).encode()),
+        ("control", Control(i, step, v3, v3, v3, 1.0, True, 5, 0).encode()),
         ("stop", Stop(step, "completed").encode()),
         ("progress", Progress(step, 10, 0.1).encode()),
     ]

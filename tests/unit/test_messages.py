@@ -22,7 +22,8 @@ EXAMPLES = {
     State: State(step=42, time_s=0.42, position_m=(-88.0, -8.0, 10.0), velocity_m_s=(0.05, 0.0272018, -1e-300)),
     Sliding: Sliding(sender=2, step=7, time_s=0.07, sequence=6, sliding_m=(1.5e-3, -2.0, 0.0)),
     Control: Control(
-        sender=3, step=MAX_STEP, thrust_n=(2.0, -2.5, 1e-9), sliding_m=(0.1, 0.2, -0.3), weights_norm=0.0,
+        sender=3, step=MAX_STEP, thrust_n=(2.0, -2.5, 1e-9), sliding_m=(0.1, 0.2, -0.3),
+        network_output_m_s2=(1e-4, -2e-5, 0.0), weights_norm=0.0,
         nn_active=True, messages_sent=123456, messages_rejected=0,
     ),
     Progress: Progress(step=100, steps_total=6000, time_s=1.0),
@@ -79,7 +80,7 @@ def test_round_trip_field_types():
     state = State.decode(EXAMPLES[State].encode())
     assert type(state.position_m) is tuple and len(state.position_m) == 3
     assert state.velocity_m_s[2] == -1e-300
-    off = Control.decode(Control(1, 0, (0.0,) * 3, (0.0,) * 3, 1.0, False, 0, 0).encode())
+    off = Control.decode(Control(1, 0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 1.0, False, 0, 0).encode())
     assert off.nn_active is False
 
 
@@ -159,14 +160,14 @@ def test_wrong_length_is_rejected(cls):
 FLOAT_FIELDS = [
     (State, 2), (State, 3), (State, 8),
     (Sliding, 3), (Sliding, 5), (Sliding, 7),
-    (Control, 3), (Control, 8), (Control, 9),
+    (Control, 3), (Control, 8), (Control, 9), (Control, 11), (Control, 12),
     (Progress, 3),
 ]
 # (type, index of an int field, lowest valid value)
 INT_FIELDS = [
     (State, 1, 0),
     (Sliding, 1, 1), (Sliding, 2, 0), (Sliding, 4, 0),
-    (Control, 1, 1), (Control, 2, 0), (Control, 11, 0), (Control, 12, 0),
+    (Control, 1, 1), (Control, 2, 0), (Control, 14, 0), (Control, 15, 0),
     (Progress, 1, 0), (Progress, 2, 0),
     (Stop, 1, 0),
 ]
@@ -233,7 +234,7 @@ def test_payload_at_the_size_limit_is_not_rejected_for_size():
 
 @pytest.mark.parametrize("value", [1, 0, None, "true", 1.0, [True]], ids=repr)
 def test_control_nn_active_must_be_a_bool(value):
-    assert "nn_active" in rejected(Control, tampered(Control, 10, value)).reason
+    assert "nn_active" in rejected(Control, tampered(Control, 13, value)).reason
 
 
 @pytest.mark.parametrize("value", [5, None, b"completed", ["completed"], {"s": 1}, True, 1.0, "x" * 201], ids=repr)
@@ -324,7 +325,7 @@ senders = st.integers(1, 9999)
 valid_messages = st.one_of(
     st.builds(State, steps, finite, vec3, vec3),
     st.builds(Sliding, senders, steps, finite, steps, vec3),
-    st.builds(Control, senders, steps, vec3, vec3, finite, st.booleans(), steps, steps),
+    st.builds(Control, senders, steps, vec3, vec3, vec3, finite, st.booleans(), steps, steps),
     st.builds(Progress, steps, steps, finite),
     st.builds(Stop, steps, st.text(max_size=200)),
 )

@@ -1,0 +1,64 @@
+"""The Chebyshev network made observable: the true lumped term F_i = f_i + w_i the plant records,
+the agents' estimate W_i zeta, and the preset in which the network stays on and its error falls."""
+
+import numpy as np
+import pytest
+
+from plant.results import network_metrics
+from scenarios.loader import load_scenario
+from scenarios.reference import simulate
+
+
+@pytest.fixture(scope="module")
+def paper_start():
+    scenario = load_scenario("paper", [])
+    return scenario, simulate(scenario, steps=300)
+
+
+@pytest.mark.parametrize("law, tolerance_m_s2", [
+    ("none", 1e-8),  # no thrust: the finite difference is F_i to O(dt), the disturbance (1e-6) included
+    ("nftsm-cnn", 3 * 1.2e-3 * 2.0 * 0.01),  # the thrust's Coriolis change over a step: 2 n (u dt / m) / 2, with margin
+])
+def test_f_true_is_what_drives_the_velocity_error_besides_the_thrust(law, tolerance_m_s2):
+    """e_i2' = F_i + u_i / m_f (3)-(4): the recorded F_i must explain the recorded motion."""
+    scenario = load_scenario("paper", [f"controller.law={law!r}"])
+    data = simulate(scenario, steps=300)
+    dt = scenario.sim.dt_s
+    mass = np.array([f.mass_kg for f in scenario.follower])[None, :, None]
+    e2 = data["v"] - data["v_des"]
+    rate = (e2[1:] - e2[:-1]) / dt  # over each step, with the thrust held
+    residual = rate - data["u"][:-1] / mass - data["f_true"][:-1]
+    assert np.max(np.abs(data["f_true"])) > 100 * tolerance_m_s2  # F_i of the start-up transient
+    assert np.max(np.abs(residual)) < tolerance_m_s2
+
+
+def test_the_paper_gains_switch_the_network_off_after_one_step(paper_start):
+    scenario, data = paper_start
+    f_hat = np.linalg.norm(data["f_hat"], axis=2)
+    assert np.all(f_hat[0] == 0.0) and np.all(data["nn_active"][0] == 1)  # W_i(0) = 0
+    assert np.all(f_hat[1] > scenario.controller.switch_threshold)  # one step of (16) with sigma1 = 100
+    assert np.all(data["nn_active"][1:] == 0)  # (16) freezes W while mu_i = 0: it never comes back
+    assert np.all(data["weights_norm"][-1] == data["weights_norm"][1])
+
+
+def test_paper_learning_keeps_the_network_on_and_its_error_falls():
+    scenario = load_scenario("paper-learning", [])
+    data = simulate(scenario)
+    for i in range(len(scenario.follower)):
+        network = network_metrics(data["f_true"][:, i], data["f_hat"][:, i], data["nn_active"][:, i])
+        assert network["active_fraction"] >= 0.9, network
+        assert network["error_rms_last_m_s2"] <= 0.5 * network["error_rms_first_m_s2"], network
+    error = np.linalg.norm(data["q"][-1] - data["q_des"][-1], axis=1)
+    assert np.all(error < scenario.sim.tolerance_m)
+
+
+def test_network_metrics_leave_out_the_steps_of_a_gone_follower():
+    f_true = np.ones((20, 3))
+    f_hat = np.zeros((20, 3))
+    f_hat[-2:] = np.nan  # gone at the end
+    active = np.ones(20, dtype=np.int8)
+    active[-2:] = 0
+    metrics = network_metrics(f_true, f_hat, active)
+    assert metrics["error_rms_first_m_s2"] == pytest.approx(np.sqrt(3.0))
+    assert metrics["error_rms_last_m_s2"] is None  # the last 10 % are the two gone steps
+    assert metrics["active_fraction"] == pytest.approx(0.9)
