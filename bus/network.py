@@ -2,8 +2,17 @@
 
 Every directed link j -> i (sender j, receiver i) has a model built from the scenario's
 ``[network]`` section. The receiver applies it to each message it takes off the wire, in lockstep
-semantics (DESIGN.md): a message sent at t is visible from the first step k with
-t_k >= t + T_ij(t); a lost message is never delivered; duplicate copies and copies overtaken by
+semantics (DESIGN.md). When a message becomes visible depends on ``network.delay_reference``:
+
+* ``"receive"`` (the paper's s_j(t - T_ij(t)), the default): the delay is a function of the
+  receiver's time; at step k the receiver uses the newest message sent at or before
+  t_k - T_ij(t_k), so a message sent at t is visible from the first step k with
+  t_k - T_ij(t_k) >= t (exactly the paper's term while dT/dt < 1, Remark 3);
+* ``"send"``: the delay is a function of the sender's time; a message sent at t is visible from
+  the first step k with t_k >= t + T_ij(t).
+
+Random delays are drawn per message under "send" and per receiving step under "receive". A lost
+message is never delivered; duplicate copies and copies overtaken by
 newer ones are recognised by sequence number; the receiver uses the newest delivered message by
 send time and, before the first one, the initial value zero (the paper's delayed term
 s_j(t - T_ij) with s_j = 0 before the run, as the integral in its Lyapunov function (46)
@@ -257,6 +266,7 @@ class LinkModel:
     reorder_extra_s: float = 0.0
     delay_scale: float = 1.0
     partitions: list[Window] = field(default_factory=list)
+    reference: str = "receive"  # whose time T_ij is a function of: "receive" (the paper's) or "send"
     duplicate_draws: DrawStream | None = None
     reorder_draws: DrawStream | None = None
     duplicate_delay_draws: DrawStream | None = None
@@ -268,12 +278,46 @@ class LinkModel:
                 and self.duplicate_p == 0.0
                 and self.reorder_p == 0.0 and not self.partitions)
 
+    def _extra_s(self, seq: int) -> float:
+        return self.reorder_extra_s if self.reorder_p > 0 and self.reorder_draws[seq] < self.reorder_p else 0.0
+
     def imposed_delay_s(self, time_s: float, seq: int) -> float:
-        extra = self.reorder_extra_s if self.reorder_p > 0 and self.reorder_draws[seq] < self.reorder_p else 0.0
-        return self.delay_scale * self.delay.delay_s(time_s, seq) + extra
+        """The delay of the message ``seq`` sent at ``time_s``, under the "send" convention."""
+        return self.delay_scale * self.delay.delay_s(time_s, seq) + self._extra_s(seq)
+
+    def delivery(self, send_step: int, seq: int, dt_s: float) -> tuple[int, float]:
+        """(delivery step, delay in force then) of message ``seq`` sent at step ``send_step``."""
+        if self.reference == "send":
+            imposed = self.imposed_delay_s(send_step * dt_s, seq)
+            return delivery_step(send_step, imposed, dt_s), imposed
+        extra = self._extra_s(seq)
+
+        def lag(k: int) -> tuple[int, float]:  # T_ij(t_k) in whole steps (rounded up), and in seconds
+            delay = self.delay_scale * self.delay.delay_s(k * dt_s, k) + extra
+            return delivery_step(0, delay, dt_s), delay
+
+        k = send_step + lag(send_step)[0]  # a first guess: the delay at the send time
+        steps, delay = lag(k)
+        if k - steps >= send_step:  # visible at k: go back to the first step it is (t_k - T(t_k) >= t)
+            while k > send_step:
+                earlier, earlier_delay = lag(k - 1)
+                if k - 1 - earlier < send_step:
+                    break
+                k, delay = k - 1, earlier_delay
+            return k, delay
+        for _ in range(MAX_RECEIVE_SEARCH_STEPS):  # not yet: forward until t_k - T(t_k) reaches t
+            k += 1
+            steps, delay = lag(k)
+            if k - steps >= send_step:
+                return k, delay
+        return NEVER, delay
 
     def partitioned(self, time_s: float) -> bool:
         return any(w.covers(time_s) for w in self.partitions)
+
+
+NEVER = 2**62  # the delivery step of a message whose delay outgrows time itself (dT/dt >= 1 throughout)
+MAX_RECEIVE_SEARCH_STEPS = 1_000_000
 
 
 def delivery_step(send_step: int, delay_s: float, dt_s: float) -> int:
@@ -327,10 +371,9 @@ class LinkReceiver:
             self.received_fate.append(0)
             heapq.heappush(self.pending, Delivery(send_step, seq, send_step, 0.0, value, False))
             return
-        imposed = m.imposed_delay_s(time_s, seq)
+        step, imposed = m.delivery(send_step, seq, self.dt_s)
         self.received_imposed_s.append(imposed)
-        step = delivery_step(send_step, imposed, self.dt_s)
-        if m.loss.lost(seq) or m.partitioned(time_s) or m.partitioned(step * self.dt_s):
+        if step == NEVER or m.loss.lost(seq) or m.partitioned(time_s) or m.partitioned(step * self.dt_s):
             self.received_fate.append(1)
             return
         heapq.heappush(self.pending, Delivery(step, seq, send_step, imposed, value, False))
@@ -458,6 +501,7 @@ def build_link_model(network: dict, seed: int, sender: int, receiver: int) -> Li
         duplicate_p=float(spec.get("duplicate_p", 0.0)), reorder_p=float(spec.get("reorder_p", 0.0)),
         reorder_extra_s=float(spec.get("reorder_extra_s", 0.05)),
         delay_scale=float(network.get("delay_scale", 1.0)), partitions=windows,
+        reference=network.get("delay_reference", "receive"),
         duplicate_draws=stream(DUPLICATE), reorder_draws=stream(REORDER),
         duplicate_delay_draws=stream(DUPLICATE_DELAY),
     )

@@ -310,6 +310,10 @@ class Partition(Section):
 class Network(Section):
     default: LinkSpec = LinkSpec()
     delay_scale: NonNegativeFloat = 1.0  # multiplies every imposed delay (for delay-margin sweeps)
+    # Whose time T_ij is a function of (a trace's time_s column too): "receive" - at step time t the
+    # receiver uses the newest message sent at or before t - T_ij(t), the paper's s_j(t - T_ij(t));
+    # "send" - a message sent at tau arrives at tau + T_ij(tau).
+    delay_reference: Literal["receive", "send"] = "receive"
     link: list[LinkOverride] = []
     partition: list[Partition] = []
 

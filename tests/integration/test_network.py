@@ -22,10 +22,11 @@ def read_links(path) -> dict[tuple[int, int], dict]:
         return {(int(g.attrs["from"]), int(g.attrs["to"])): {k: g[k][()] for k in g} for g in f["links"].values()}
 
 
-@pytest.fixture(scope="module")
-def mixed_run(tmp_path_factory):
-    """One 6 s run of the paper's formation with a different model on every directed link."""
-    root = tmp_path_factory.mktemp("network")
+@pytest.fixture(scope="module", params=["receive", "send"])
+def mixed_run(tmp_path_factory, request):
+    """One 6 s run of the paper's formation with a different model on every directed link, under
+    each delay convention."""
+    root = tmp_path_factory.mktemp(f"network-{request.param}")
     trace = root / "trace.csv"
     trace.write_text("time_s,delay_s\n0,0.02\n2,0.30\n4,0.05\n6,0.12\n")
     scenario = root / "mixed.toml"
@@ -47,12 +48,13 @@ def mixed_run(tmp_path_factory):
             {"from": 3, "to": 2, "delay": {"kind": "trace", "file": "trace.csv", "at_end": "hold"}},
         ],
         "partition": [{"start_s": 2.0, "end_s": 3.0, "links": [[2, 3]]}],
+        "delay_reference": request.param,
     }
     scenario.write_text(tomli_w.dumps(data))
     out = root / "run"
     result = sff("run", str(scenario), "--out", str(out), "--quiet")
     assert result.returncode == 0, result.stderr
-    return {"scenario": scenario, "out": out, "links": read_links(out / "results.h5"),
+    return {"scenario": scenario, "out": out, "links": read_links(out / "results.h5"), "reference": request.param,
             "summary": json.loads((out / "summary.json").read_text())}
 
 
@@ -63,7 +65,9 @@ def test_imposed_equals_measured_to_the_step_for_every_delay_model(mixed_run):
         imposed_by_step = dict(zip(link["send_step"].tolist(), link["imposed_delay_s"].tolist()))
         imposed = np.array([imposed_by_step[k] for k in delivered])
         lag = link["measured_delay_s"] - imposed
-        assert np.all(lag >= -1e-9) and np.all(lag < DT + 1e-9), ((j, i), lag.min(), lag.max())
+        assert np.all(lag >= -1e-9), ((j, i), lag.min())
+        if mixed_run["reference"] == "send" or (j, i) == (1, 2):  # "receive": T at the delivery step; exact for a constant
+            assert np.all(lag < DT + 1e-9), ((j, i), lag.max())
         assert np.all(link["transport_latency_s"] > 0) and np.median(link["transport_latency_s"]) < 0.05
 
 
@@ -82,8 +86,14 @@ def test_the_distributed_run_equals_the_in_process_emulation(mixed_run):
 
 def test_trace_replay_reproduces_the_trace(mixed_run):
     link = mixed_run["links"][(3, 2)]
-    t = link["send_time_s"]
-    np.testing.assert_allclose(link["imposed_delay_s"], np.interp(t, [0, 2, 4, 6], [0.02, 0.30, 0.05, 0.12]), atol=1e-12)
+    if mixed_run["reference"] == "send":  # the trace's time is the send time
+        t, imposed = link["send_time_s"], link["imposed_delay_s"]
+    else:  # the receiver's time: the delay in force when each message was taken
+        by_step = dict(zip(link["send_step"].tolist(), link["imposed_delay_s"].tolist()))
+        t = link["delivered_step"] * DT
+        imposed = np.array([by_step[k] for k in link["delivered_send_step"]])
+    assert len(t) > 100
+    np.testing.assert_allclose(imposed, np.interp(t, [0, 2, 4, 6], [0.02, 0.30, 0.05, 0.12]), atol=1e-12)
 
 
 def test_observed_loss_rates_match_the_models(mixed_run):

@@ -62,6 +62,8 @@ def streams(seed: int = 7, sender: int = 1, receiver: int = 2) -> dict[str, Draw
 
 
 def link(delay=None, loss=None, seed: int = 7, sender: int = 1, receiver: int = 2, **kw) -> LinkModel:
+    """A link of the "send" convention unless ``reference="receive"`` is given."""
+    kw.setdefault("reference", "send")
     s = streams(seed, sender, receiver)
     return LinkModel(
         sender, receiver,
@@ -901,8 +903,24 @@ def test_zero_delay_links_reproduce_the_ideal_run_exactly():
         assert np.array_equal(r["delivered_send_step"], np.arange(300))
 
 
-def test_paper_delay_links_follow_the_sinusoids():
+def receive_oracle(delay_of, steps: int, dt: float = DT) -> list[int]:
+    """The paper's s_j(t - T_ij(t)), independently: at step k the newest send step m with
+    t_m <= t_k - T(t_k) (up to a femtosecond), else -1."""
+    out = []
+    for k in range(steps):
+        cutoff = k * dt - delay_of(k * dt)
+        newest = -1
+        for m in range(k, -1, -1):
+            if m * dt <= cutoff + 1e-12:
+                newest = m
+                break
+        out.append(newest)
+    return out
+
+
+def test_paper_delay_links_follow_the_sinusoids_of_the_receivers_time():
     s = load_scenario("paper-delay")
+    assert s.network.delay_reference == "receive"
     steps = 400
     links: list[LinkReceiver] = []
     out = simulate(s, steps=steps, links_out=links)
@@ -912,14 +930,54 @@ def test_paper_delay_links_follow_the_sinusoids():
     for rx in links:
         c, a, w = PAPER_DELAYS[(rx.model.sender, rx.model.receiver)]
         r = rx.report()
-        t_send = r["received_send_step"] * dt
-        assert np.allclose(r["imposed_delay_s"], c + a * np.sin(w * t_send), atol=1e-12)
-        send = r["delivered_send_step"]
-        measured = (r["delivered_step"] - send) * dt
-        truth = c + a * np.sin(w * send * dt)
-        assert np.all(measured - truth >= -1e-9) and np.all(measured - truth < dt)
-        # every message due within the run has been delivered, in order
-        due = [k + steps_for(c + a * math.sin(w * k * dt), dt) for k in range(steps)]
-        assert send.tolist() == [k for k in range(steps) if due[k] < steps]
-        assert rx.out_of_order == 0 and rx.duplicates_discarded == 0
-        assert rx.value_send_step == max(k for k in range(steps) if due[k] < steps)
+        send, delivered = r["delivered_send_step"], r["delivered_step"]
+        # each message is taken at the first step t with t - T(t) >= its send time, T(t) recorded
+        truth = c + a * np.sin(w * delivered * dt)
+        assert np.allclose(r["imposed_delay_s"][send], truth, atol=1e-12)
+        assert np.all(delivered * dt - truth >= send * dt - 1e-9)
+        before = delivered - 1
+        assert np.all(before * dt - (c + a * np.sin(w * before * dt)) < send * dt + 1e-9)
+        assert send.tolist() == sorted(send.tolist()) and rx.out_of_order == 0 and rx.duplicates_discarded == 0
+        newest = receive_oracle(lambda t: c + a * math.sin(w * t), steps, dt)[-1]
+        assert rx.value_send_step == newest
+
+
+@pytest.mark.parametrize("delay", [
+    SinusoidDelay(1.0, -0.3, 0.1),  # (51), T' <= 0.03
+    SinusoidDelay(0.3, -0.2, 0.5, 0.0),
+    SinusoidDelay(0.05, 0.045, 3.0, 1.0),
+    ConstantDelay(0.037),
+    TraceDelay(np.array([0.0, 1.0, 2.0, 4.0]), np.array([0.05, 0.4, 0.1, 0.3])),  # T' up to 0.35
+], ids=["paper-51", "sinusoid-slow", "sinusoid-fast", "constant", "trace"])
+def test_receive_convention_uses_the_newest_message_sent_by_t_minus_T_of_t(delay):
+    steps = 600
+    rx, in_use, in_use_step = drive(link(delay, reference="receive"), steps)
+    expected = receive_oracle(lambda t: delay.delay_s(t, 0), steps)
+    assert in_use_step == expected
+    assert in_use == expected_values(expected)
+
+
+def test_the_two_conventions_differ_by_the_delays_change_over_one_delay():
+    """For (51) t - T(t) and tau + T(tau) differ by about T T' <= 1.3 * 0.03 s: a few steps."""
+    delay = SinusoidDelay(1.0, -0.3, 0.1)
+    steps = 3000
+    _, _, receive = drive(link(delay, reference="receive"), steps)
+    _, _, send = drive(link(delay, reference="send"), steps)
+    gap = np.abs(np.array(receive) - np.array(send))
+    assert gap.max() <= math.ceil(1.3 * 0.03 / DT) + 1
+    assert gap.max() >= 1  # they are not the same convention
+
+
+def test_receive_convention_jitter_is_drawn_per_receiving_step_and_deterministic():
+    def jitter():
+        return JitterDelay("uniform", 0.0, 0.1, DrawStream(7, 1, 2, net.DELAY))
+
+    a = drive(link(jitter(), reference="receive"), 500)
+    b = drive(link(jitter(), reference="receive"), 500)
+    assert a[2] == b[2] and a[0].report()["imposed_delay_s"].tolist() == b[0].report()["imposed_delay_s"].tolist()
+    r = a[0].report()
+    draws = jitter()
+    for send, step in zip(r["delivered_send_step"], r["delivered_step"]):
+        assert step * DT - draws.delay_s(step * DT, int(step)) >= send * DT - 1e-9  # T of the receiver's step
+
+
