@@ -31,8 +31,8 @@ from bus.process import RunFailed, Terminated
 from bus.session import close as close_session, declare_publisher, open_session, unmatched
 from plant.core import PlantCore
 from plant.recorder import Recorder
-from plant.results import (analyse_faults, link_summary, read_datasets, summarize, write_json_atomic,
-                           write_link_series)
+from plant.results import (analyse_faults, link_summary, network_warnings, read_datasets, summarize,
+                           write_json_atomic, write_link_series)
 from scenarios.schema import Scenario
 
 log = logging.getLogger(__name__)
@@ -432,6 +432,7 @@ class Plant:
             )
             results = self.run_dir / "results.h5"
             data = read_datasets(results) if self.recorder is not None and results.exists() else {}
+            summary["warnings"] = self.warnings + network_warnings(data, self.ids, sc.controller.kappa1)
             summary["events"] = self.events
             summary["faults"] = analyse_faults(self.events, data, self.ids, sc.sim.tolerance_m)
             summary["neighbour_events"] = getattr(self, "agent_events", {})

@@ -61,6 +61,22 @@ def network_metrics(f_true: np.ndarray, f_hat: np.ndarray, nn_active: np.ndarray
     }
 
 
+def network_warnings(data: dict[str, np.ndarray], follower_ids: list[int], kappa1: float) -> list[str]:
+    """kappa1 >= eps_iM, checked against the run: psi_i (17) must cover the network's approximation
+    error |F_ik - (W_i zeta)_k| on every axis while mu_i = 1."""
+    if not all(name in data for name in ("f_true", "f_hat", "nn_active")) or not len(data["f_true"]):
+        return []
+    warnings = []
+    for i, fid in enumerate(follower_ids):
+        active = data["nn_active"][:, i] == 1
+        error = np.abs(data["f_true"][active, i] - data["f_hat"][active, i])
+        worst = float(np.nanmax(error)) if error.size else 0.0
+        if worst > kappa1:
+            warnings.append(f"follower {fid}: the network's approximation error reached {worst:.3g} m/s^2 while "
+                            f"mu_i = 1, above kappa1 = {kappa1:g} (psi_i (17) needs kappa1 >= eps_iM)")
+    return warnings
+
+
 def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], tolerance_m: float) -> list[dict]:
     t = data["t"]
     out = []

@@ -1,7 +1,20 @@
-"""Start-up checks of a scenario against the paper's assumptions; they warn, never refuse.
+"""Start-up checks of a scenario against every condition the paper states; they warn, never refuse.
 
 Running outside the theorems' conditions is the experiment, so these are warnings: they are
-printed by the launcher and recorded in summary.json ("warnings").
+printed by the launcher and recorded in summary.json ("warnings"). The conditions the schema
+enforces outright (1 < p/q < 2, g/h > p/q, positive gains) are errors there, not here.
+
+Checked here:
+* Remark 3, T_ij' <= h_ij < 1, with what a lossy link does to it: while a lost (or partitioned)
+  message's successor has not arrived, the receiver holds the last value, whose age grows at
+  rate 1 - the effective delay's rate reaches 1;
+* Theorem 3's (45) for law (43), with rho_ij = rho_ji, so the smallest admissible rho_ij is
+  a_ij / (1 - max(h_ij, h_ji));
+* kappa2 >= F_iM (the robust term psibar_i must cover |F_i| while the network is off);
+* the graph connected (the paper's standing assumption);
+* nu in (0, 1) for Lemma 1's finite-time reaching (the paper prints nu = p/q > 1).
+After the run, ``plant.results.network_warnings`` checks kappa1 against the approximation error
+the run measured (kappa1 >= eps_iM).
 """
 
 from __future__ import annotations
@@ -11,41 +24,95 @@ from scenarios.schema import Scenario
 
 
 def delay_rate_bound(scenario: Scenario, sender: int, receiver: int) -> float:
-    """h_ij of Remark 3: a bound on dT_ij/dt for the link's imposed delay (inf for jitter)."""
+    """h_ij of Remark 3: a bound on the rate of change of the age of the value the receiver uses
+    (inf for jitter and reordering; at least 1 when messages can be lost or partitioned)."""
     model = build_link_model(scenario, sender, receiver)
+    if model.reorder_p > 0.0:
+        return float("inf")
     rate = model.delay.max_rate * model.delay_scale
-    return rate if model.reorder_p == 0.0 else float("inf")
+    if model.loss.expected_rate > 0.0 or model.partitions:
+        rate = max(rate, 1.0)  # a held value ages at rate 1
+    return rate
+
+
+def longest_hold_s(scenario: Scenario, sender: int, receiver: int) -> float:
+    """The longest a value can be held on the link beyond its delay: a partition's length,
+    unbounded (inf) when any message can be lost at random, 0 on a lossless link."""
+    model = build_link_model(scenario, sender, receiver)
+    if model.loss.expected_rate > 0.0:
+        return float("inf")
+    return max((w.end_s - w.start_s for w in model.partitions), default=0.0)
+
+
+def connected(scenario: Scenario) -> bool:
+    ids = scenario.follower_ids
+    seen, frontier = {ids[0]}, [ids[0]]
+    while frontier:
+        i = frontier.pop()
+        for j, _ in scenario.neighbours(i):
+            if j not in seen:
+                seen.add(j)
+                frontier.append(j)
+    return len(seen) == len(ids)
 
 
 def scenario_warnings(scenario: Scenario) -> list[str]:
     warnings: list[str] = []
-    rates = {link: delay_rate_bound(scenario, *link) for link in directed_links(scenario)}
+    links = directed_links(scenario)
+    rates = {link: delay_rate_bound(scenario, *link) for link in links}
     for (j, i), h in sorted(rates.items()):
         if h >= 1.0:
-            warnings.append(
-                f"Remark 3: the delay on link {j}->{i} changes at a rate up to {h:.3g} >= 1 "
-                f"(T_ij' <= h_ij < 1 does not hold; random jitter and reordering have no bound)"
-            )
-    delayed = [link for link in directed_links(scenario) if not build_link_model(scenario, *link).is_ideal]
-    law = scenario.controller.law
+            hold = longest_hold_s(scenario, j, i)
+            why = ("random jitter and reordering have no bound" if h == float("inf") and hold == 0.0
+                   else f"a held value ages at rate 1 for up to {hold:g} s" if hold not in (0.0, float("inf"))
+                   else "random loss: a held value ages at rate 1, for an unbounded time" if hold == float("inf")
+                   else "the imposed delay itself")
+            warnings.append(f"Remark 3: the delay on link {j}->{i} changes at a rate up to {h:.3g} >= 1 "
+                            f"(T_ij' <= h_ij < 1 does not hold; {why})")
+    delayed = [link for link in links if not build_link_model(scenario, *link).is_ideal]
+    c = scenario.controller
+    law = c.law
     if law == "nftsm-cnn" and delayed:
         warnings.append(
             f"law (14) assumes instantaneous exchange, but {len(delayed)} link(s) delay, lose or partition "
             f"messages; Theorems 1-2 do not cover this run (law (43) is the paper's answer)"
         )
     if law == "nftsm-cnn-delay":
-        rho_i = scenario.controller.rho
-        for i in scenario.follower_ids:
-            neighbours = scenario.neighbours(i)
-            if any(rates[(j, i)] >= 1.0 for j, _ in neighbours):
-                warnings.append(f"Theorem 3, follower {i}: rho_ij (1 - h_ij) >= a_ij (45) cannot hold with h_ij >= 1")
-                continue
-            # The smallest rho_ij allowed by rho_ij (1 - h_ij) >= a_ij, then the second condition of (45).
-            rho_sum = sum(a / (1.0 - rates[(j, i)]) for j, a in neighbours)
-            a_sum = sum(a for _, a in neighbours)
-            if not rho_sum < 2.0 * rho_i + a_sum:
-                warnings.append(
-                    f"Theorem 3, follower {i}: sum_j rho_ij = {rho_sum:.4g} is not < 2 rho_i + sum_j a_ij = "
-                    f"{2.0 * rho_i + a_sum:.4g} (45); increase controller.rho"
-                )
+        warnings += _theorem3_warnings(scenario, rates)
+    if law != "none":
+        if c.kappa2 < c.switch_threshold:
+            warnings.append(f"kappa2 = {c.kappa2:g} < F_iM = {c.switch_threshold:g} (controller.switch_threshold): "
+                            f"psibar_i (18) does not cover |F_i| <= F_iM while the network is off (the paper needs "
+                            f"kappa2 >= F_iM)")
+        if not 0.0 < c.nu < 1.0:
+            warnings.append(f"nu = {c.nu:.4g} (controller.nu; the paper prints nu = p/q) is not in (0, 1): Lemma 1's "
+                            f"finite-time reaching of the sliding region needs 0 < (nu + 1)/2 < 1, so the reaching "
+                            f"phase is only asymptotic (the sliding phase on s = 0 stays finite-time)")
+    if len(scenario.follower) > 1 and not connected(scenario):
+        warnings.append("the communication graph is not connected (graph.adjacency): the paper assumes an "
+                        "undirected connected graph; the followers' groups do not synchronise with each other")
+    return warnings
+
+
+def _theorem3_warnings(scenario: Scenario, rates: dict[tuple[int, int], float]) -> list[str]:
+    """(45) for every follower: rho_ij (1 - h_ij) >= a_ij and sum_j rho_ij < 2 rho_i + sum_j a_ij,
+    with rho_ij = rho_ji, so rho_ij >= a_ij / (1 - max(h_ij, h_ji)) on both ends of a link."""
+    warnings = []
+    rho_i = scenario.controller.rho
+    for i in scenario.follower_ids:
+        neighbours = scenario.neighbours(i)
+        both = {j: max(rates[(j, i)], rates[(i, j)]) for j, _ in neighbours}
+        blocked = sorted(j for j, h in both.items() if h >= 1.0)
+        if blocked:
+            warnings.append(f"Theorem 3, follower {i}: rho_ij (1 - h_ij) >= a_ij (45) cannot hold with h_ij >= 1 "
+                            f"(on the links with {blocked}, either direction)")
+            continue
+        rho_sum = sum(a / (1.0 - both[j]) for j, a in neighbours)
+        a_sum = sum(a for _, a in neighbours)
+        if not rho_sum < 2.0 * rho_i + a_sum:
+            warnings.append(
+                f"Theorem 3, follower {i}: sum_j rho_ij = {rho_sum:.4g} (the smallest allowed, rho_ij = rho_ji = "
+                f"a_ij / (1 - max(h_ij, h_ji))) is not < 2 rho_i + sum_j a_ij = {2.0 * rho_i + a_sum:.4g} (45); "
+                f"increase controller.rho"
+            )
     return warnings

@@ -62,3 +62,18 @@ def test_network_metrics_leave_out_the_steps_of_a_gone_follower():
     assert metrics["error_rms_first_m_s2"] == pytest.approx(np.sqrt(3.0))
     assert metrics["error_rms_last_m_s2"] is None  # the last 10 % are the two gone steps
     assert metrics["active_fraction"] == pytest.approx(0.9)
+
+
+def test_kappa1_is_checked_against_the_measured_approximation_error_while_the_network_is_on():
+    from plant.results import network_warnings
+
+    f_true = np.zeros((10, 2, 3))
+    f_hat = np.zeros((10, 2, 3))
+    f_hat[3, 0, 1] = 2.5  # follower 1, on: above kappa1 = 2
+    f_hat[4, 1, 2] = 9.0  # follower 2, but its network is off then: psibar_i covers it, not psi_i
+    active = np.ones((10, 2), dtype=np.int8)
+    active[4, 1] = 0
+    data = {"f_true": f_true, "f_hat": f_hat, "nn_active": active}
+    (warning,) = network_warnings(data, [1, 2], kappa1=2.0)
+    assert warning.startswith("follower 1: the network's approximation error reached 2.5 m/s^2")
+    assert network_warnings(data, [1, 2], kappa1=3.0) == []

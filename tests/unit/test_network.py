@@ -821,9 +821,50 @@ def test_sff_run_bad_network_exits_2(tmp_path, network, key):
 # 7. start-up warnings
 
 
-@pytest.mark.parametrize("name", ["paper", "paper-delay"])
-def test_presets_have_no_warnings(name):
-    assert scenario_warnings(load_scenario(name)) == []
+NU_AS_PRINTED = "nu = 1.111 (controller.nu; the paper prints nu = p/q) is not in (0, 1)"
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-delay", "paper-learning"])
+def test_presets_warn_only_that_nu_as_printed_is_not_finite_time(name):
+    (warning,) = scenario_warnings(load_scenario(name))
+    assert warning.startswith(NU_AS_PRINTED)
+    assert scenario_warnings(load_scenario(name, ["controller.nu=0.5"])) == []
+
+
+def test_theorem_3_takes_rho_ij_equal_to_rho_ji():
+    """A fast delay on 1->2 only: follower 1's own incoming links are slow, but rho_12 = rho_21
+    must also satisfy rho_21 (1 - h_21)... so follower 1's (45) fails too."""
+    fast = {"from": 1, "to": 2, "delay": {"kind": "sinusoid", "c_s": 1.0, "amplitude_s": -0.9, "omega_rad_s": 1.0}}
+    s = load_scenario("paper-delay")
+    data = s.model_dump(mode="json", exclude_none=True, by_alias=True)
+    data["network"]["link"] = [fast if (l["from"], l["to"]) == (1, 2) else l for l in data["network"]["link"]]
+    theorem = [w for w in scenario_warnings(load_scenario_text(tomli_w.dumps(data), "x")) if w.startswith("Theorem 3")]
+    assert any(w.startswith("Theorem 3, follower 1:") for w in theorem), theorem
+    assert any(w.startswith("Theorem 3, follower 2:") for w in theorem), theorem
+    assert not any(w.startswith("Theorem 3, follower 3:") for w in theorem), theorem
+
+
+@pytest.mark.parametrize("network, says", [
+    ({"default": {"loss": {"kind": "bernoulli", "p": 0.05}}}, "random loss: a held value ages at rate 1"),
+    ({"partition": [{"start_s": 1.0, "end_s": 2.5, "links": [[1, 2]]}]}, "ages at rate 1 for up to 1.5 s"),
+])
+def test_remark_3_counts_loss_and_partitions(network, says):
+    s = load_scenario_text(tomli_w.dumps(paper(network, controller={"law": "nftsm-cnn-delay"})), "x")
+    remark = [w for w in scenario_warnings(s) if w.startswith("Remark 3")]
+    assert remark and all(says in w for w in remark), remark
+    assert any("cannot hold with h_ij >= 1" in w for w in scenario_warnings(s))
+
+
+def test_kappa2_below_the_switch_threshold_warns():
+    warnings = scenario_warnings(load_scenario("paper", ["controller.kappa2=0.2"]))
+    assert any(w.startswith("kappa2 = 0.2 < F_iM = 2") for w in warnings), warnings
+
+
+def test_a_disconnected_graph_warns():
+    adjacency = [[0.0, 1.1, 0.0], [1.1, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    warnings = scenario_warnings(load_scenario("paper", [f"graph.adjacency={adjacency}"]))
+    assert any("not connected" in w for w in warnings), warnings
+    assert not any("not connected" in w for w in scenario_warnings(load_scenario("paper")))
 
 
 def test_remark_3_warning_when_the_delay_changes_too_fast():
