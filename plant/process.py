@@ -429,6 +429,8 @@ class Plant:
                 scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,
                 status=status, wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
                 agent_counters=self.counters, extra=extra,
+                surface=None if sc.controller.law == "none" else
+                {name: getattr(sc.controller, name) for name in ("a", "b", "g", "h", "p", "q")},
             )
             results = self.run_dir / "results.h5"
             data = read_datasets(results) if self.recorder is not None and results.exists() else {}

@@ -77,7 +77,41 @@ def network_warnings(data: dict[str, np.ndarray], follower_ids: list[int], kappa
     return warnings
 
 
-def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], tolerance_m: float) -> list[dict]:
+def sliding_phase_time_s(from_m: float, to_m: float, surface: dict) -> float:
+    """Time the NFTSM surface (13) takes, on s = 0, to bring one axis's |e_i1| from ``from_m`` down to
+    ``to_m``: on s = 0, e_i2 = -sig^{q/p}((e_i1 + a sig^{g/h}(e_i1)) / b), so the time is
+    the integral of (b / (x + a x^{g/h}))^{q/p} dx over [to_m, from_m] - finite down to 0 because
+    q/p < 1 (the finite-time sliding phase of Theorems 1-2)."""
+    from scipy.integrate import quad
+
+    if from_m <= to_m:
+        return 0.0
+    r = surface["q"] / surface["p"]
+    a, b, gh = surface["a"], surface["b"], surface["g"] / surface["h"]
+    value, _ = quad(lambda x: b**r * (1.0 + a * x ** (gh - 1.0)) ** -r, to_m, from_m, weight="alg", wvar=(-r, 0.0))
+    return float(value)
+
+
+def finite_time_estimate(time_s: np.ndarray, e1: np.ndarray, s: np.ndarray, tolerance_m: float, surface: dict) -> dict:
+    """The paper's two phases for one follower ([K, 3] arrays): the measured reaching time (|s_i|
+    first below the tolerance) and, from the errors then, the time the surface alone needs to
+    bring every axis of e_i1 within tolerance / sqrt(3); their sum is the settle time the
+    finite-time analysis predicts (the constants of the paper's bound (7) - eps_i, r1, r2 - are
+    not given, so that bound itself cannot be evaluated)."""
+    reached = np.flatnonzero(np.linalg.norm(s, axis=1) <= tolerance_m)
+    if len(reached) == 0:
+        return {"reaching_time_s": None, "sliding_phase_time_s": None, "predicted_settle_time_s": None}
+    k = int(reached[0])
+    per_axis = tolerance_m / np.sqrt(3.0)
+    sliding = max(sliding_phase_time_s(abs(float(x)), per_axis, surface) for x in e1[k])
+    return {"reaching_time_s": float(time_s[k]), "sliding_phase_time_s": sliding,
+            "predicted_settle_time_s": float(time_s[k]) + sliding}
+
+
+def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], tolerance_m: float,
+                     surface: dict | None = None) -> list[dict]:
+    """Per follower: final errors, settle time, thrust, the network's record and (given the
+    surface's a, b, g, h, p, q) the finite-time estimate beside the settle time."""
     t = data["t"]
     out = []
     for i, fid in enumerate(follower_ids):
@@ -93,6 +127,9 @@ def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], toler
                 entry["max_command_n"] = float(np.nanmax(np.abs(data["u_cmd"][:, i])))
             if "f_true" in data and "f_hat" in data:
                 entry["network"] = network_metrics(data["f_true"][:, i], data["f_hat"][:, i], data["nn_active"][:, i])
+            if surface is not None:
+                entry["finite_time"] = finite_time_estimate(t, data["q"][:, i] - data["q_des"][:, i], data["s"][:, i],
+                                                            tolerance_m, surface)
         else:
             entry.update(final_position_error_m=None, final_velocity_error_m_s=None, settle_time_s=None,
                          max_thrust_n=None, max_thrust_norm_n=None)
@@ -119,11 +156,12 @@ def summarize(
     stepping_time_s: float,
     agent_counters: dict[int, dict[str, int]],
     extra: dict | None = None,
+    surface: dict | None = None,
 ) -> dict:
     """The content of summary.json, computed from results.h5 (None for a run that records nothing)."""
     data = read_datasets(results_path) if results_path is not None and Path(results_path).exists() else {}
     steps = int(len(data["t"])) if "t" in data else int((extra or {}).get("steps", 0))
-    followers = follower_metrics(data, follower_ids, tolerance_m) if data else [{"id": i} for i in follower_ids]
+    followers = follower_metrics(data, follower_ids, tolerance_m, surface) if data else [{"id": i} for i in follower_ids]
     for entry in followers:
         counters = agent_counters.get(entry["id"], {})
         entry["messages_sent"] = counters.get("messages_sent", 0)
