@@ -85,6 +85,7 @@ class AgentHost:
         self.stopped: Stop | None = None
         self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
         self.dispatcher: Dispatcher | None = None  # set once the process steps
+        self.seen: set[int] = set()  # followers whose liveliness token this process has seen
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
@@ -112,6 +113,8 @@ class AgentHost:
             return
         j = last_int(key)
         present = kind == "alive"
+        if present:
+            self.seen.add(j)
         for core in self.watchers.get(j, ()):
             if present != core.present[j]:
                 self.events[core.id].append({"neighbour": j, "event": "back" if present else "gone",
@@ -339,7 +342,7 @@ class AgentHost:
             if self.phase is STATES:
                 if self.resync:
                     self.resync, self.phase_since = False, time.monotonic()
-                if len(self.states) < len(self.ids):
+                if len(self.states) < len(self.ids) or self._unseen_neighbours():
                     return
                 self.expected = self._send_sliding(self.step)
                 self.phase, self.phase_since = NEIGHBOURS, time.monotonic()
@@ -349,6 +352,15 @@ class AgentHost:
                 return
             else:
                 self._complete_step()
+
+    def _unseen_neighbours(self) -> list[int]:
+        """Before the first put of the run, the neighbours whose liveliness token has not reached
+        us. A sliding put has several subscribers, and Zenoh's matching status only says that one
+        of them is known; a neighbour's token comes after its subscriptions on the same link, so
+        once we have seen it, our s_i(0) reaches it."""
+        if self.step != 0:
+            return []
+        return sorted({j for core in self.cores.values() for j in core.neighbour_ids} - self.seen)
 
     def _complete_step(self) -> None:
         k = self.step
@@ -376,6 +388,10 @@ class AgentHost:
         waited_s = now - self.phase_since
         if self.phase is STATES:
             wait_s = self.startup_timeout_s if self.step is None else self.settings.step_timeout_s
+            unseen = self._unseen_neighbours() if len(self.states) == len(self.ids) else []
+            if waited_s >= wait_s and unseen:
+                raise RunFailed(f"{self.name}: step 0: the liveliness of neighbour(s) {unseen} has not reached this "
+                                f"process within {wait_s:g} s (are they connected to it?)")
             if waited_s >= wait_s:
                 raise RunFailed(f"{self.name}: no state from the plant for step {self.step} within {wait_s:g} s "
                                 f"(missing for {sorted(set(self.ids) - set(self.states))})")

@@ -94,7 +94,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
             return _bad_input(f"{d}: no results.h5 here (is this a run directory?)")
     out = Path(args.out) if args.out else dirs[-1] / "figures" / "compare.png"
     out.parent.mkdir(parents=True, exist_ok=True)
-    print(compare_runs(dirs, out))
+    for path in compare_runs(dirs, out):
+        print(path)
     return EXIT_OK
 
 

@@ -481,13 +481,57 @@ def plot_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pat
     return _save(fig, out_path)
 
 
-def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> pathlib.Path:
+# The paper's Figures 2-4 and our sliding-variable analogue: (quantity, symbol, unit, title).
+PAPER_FIGURES = {
+    "position": (lambda d: d["q"] - d["q_des"], "e_{i1}", "m", "position tracking error (cf. the paper's Fig. 2)"),
+    "velocity": (lambda d: d["v"] - d["v_des"], "e_{i2}", "m/s", "velocity tracking error (cf. Fig. 3)"),
+    "thrust": (lambda d: d["u"], "u_i", "N", "thrust (cf. Fig. 4)"),
+    "sliding": (lambda d: d["s"], "s_i", "m", "sliding variable (13)"),
+}
+
+
+def plot_paper_style(runs: list[tuple[str, dict]], quantity: str, out_path: pathlib.Path) -> pathlib.Path:
+    """The paper's layout: one panel per follower (rows) and run (columns, e.g. law (14) and
+    law (43)), each with the x, y, z components on linear axes in SI units."""
+    values_of, symbol, unit, title = PAPER_FIGURES[quantity]
+    ids = runs[0][1]["follower_ids"]
+    fig = _new_figure((4.5 * len(runs) + 1.0, 2.3 * len(ids) + 0.6))
+    axes = fig.subplots(len(ids), len(runs), sharex=True, squeeze=False)
+    for col, (label, data) in enumerate(runs):
+        values = values_of(data)
+        for row, fid in enumerate(ids):
+            ax = axes[row, col]
+            if row < values.shape[1]:
+                for k, axis in enumerate(AXIS_NAMES):
+                    ax.plot(data["t"], values[:, row, k], color=f"C{k}", lw=1.0, label=axis)
+            if quantity == "thrust" and data.get("thrust_limit_n"):
+                for sign in (1, -1):
+                    ax.axhline(sign * data["thrust_limit_n"], color="k", ls="--", lw=0.6)
+            ax.set_title(f"({chr(97 + row * len(runs) + col)}) follower {fid}, {label}", loc="left", fontsize=8)
+            ax.grid(True, alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(f"${symbol}$ [{unit}]")
+    axes[0, 0].legend(fontsize=8, ncols=3, loc="upper right")
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(title)
+    return _save(fig, out_path)
+
+
+def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> list[pathlib.Path]:
+    """|e_i1| of the runs together (log, ``out_path``) and, beside it, the paper-style figures
+    compare_position/velocity/thrust/sliding.png (one column per run)."""
     runs = []
     for run_dir in run_dirs:
         data = _read_results(pathlib.Path(run_dir) / "results.h5")
-        label = f"{pathlib.Path(run_dir).name} ({data['scenario']}, law {data['law']})"
-        runs.append((label, data))
-    return plot_comparison(runs, pathlib.Path(out_path))
+        runs.append((f"{pathlib.Path(run_dir).name} ({data['scenario']}, law {data['law']})", data))
+    out_path = pathlib.Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    paths = [plot_comparison(runs, out_path)]
+    short = [(f"{data['scenario']}, {data['law']}", data) for _, data in runs]
+    for quantity in PAPER_FIGURES:
+        paths.append(plot_paper_style(short, quantity, out_path.with_name(f"{out_path.stem}_{quantity}.png")))
+    return paths
 
 
 # --------------------------------------------------------------------------

@@ -108,3 +108,29 @@ def test_without_optional_datasets(tmp_path):
 def test_missing_results_file_raises(tmp_path):
     with pytest.raises(FileNotFoundError):
         make_figures(tmp_path)
+
+
+def test_network_figure_when_the_file_holds_f_true_and_f_hat(tmp_path):
+    results = write_results(tmp_path)
+    with h5py.File(results, "a") as h5:
+        f_true = np.full(h5["q"].shape, 1e-3)
+        h5.create_dataset("f_true", data=f_true)
+        h5.create_dataset("f_hat", data=0.5 * f_true)
+    paths = make_figures(tmp_path)
+    assert [p.name for p in paths] == EXPECTED_NAMES + ["network.png"]
+    assert paths[-1].read_bytes()[:8] == PNG_SIGNATURE and paths[-1].stat().st_size > 5_000
+
+
+def test_compare_draws_the_papers_figures_2_to_4_with_one_column_per_run(tmp_path):
+    from scenarios.figures import compare_runs
+
+    runs = []
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        write_results(tmp_path / name)
+        runs.append(tmp_path / name)
+    paths = compare_runs(runs, tmp_path / "out" / "compare.png")
+    assert [p.name for p in paths] == ["compare.png", "compare_position.png", "compare_velocity.png",
+                                       "compare_thrust.png", "compare_sliding.png"]
+    for path in paths:
+        assert path.read_bytes()[:8] == PNG_SIGNATURE and path.stat().st_size > 5_000
