@@ -36,7 +36,7 @@ from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop
 from bus.process import RunFailed, Terminated
-from bus.session import close as close_session, declare_publisher, open_session, unmatched
+from bus.session import SessionError, close as close_session, declare_publisher, open_session, unmatched
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +62,10 @@ class AgentHost:
         startup_timeout_s: float = 60.0,
         bare: bool = False,
         mode: str = "peer",
+        zenoh_config: str | None = None,
     ) -> None:
         self.ids = list(follower_ids)
+        self.zenoh_config = zenoh_config
         self.name = "follower " + ",".join(map(str, self.ids)) if len(self.ids) < 4 else f"followers {self.ids[0]}..{self.ids[-1]}"
         self.keys = Keys(run_id)
         self.connect = connect
@@ -200,12 +202,12 @@ class AgentHost:
         its subscriptions and publishers are declared (the launcher starts the next process then)."""
         self.on_declared = on_declared
         try:
-            session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode)
-        except zenoh.ZError as error:
+            session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode,
+                                   zenoh_config=self.zenoh_config)
+        except SessionError as error:
             hint = " (a client needs a router: is the run's bus.topology \"star\"? else use --mode peer)" \
                 if self.mode == "client" else ""
-            log.error("%s: cannot open a Zenoh session (mode %s, listen %s, connect %s): %s%s", self.name, self.mode,
-                      self.listen, self.connect, error, hint)
+            log.error("%s: %s%s", self.name, error, hint)
             return 2
         try:
             data = self._fetch_scenario(session)

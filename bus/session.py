@@ -13,8 +13,49 @@ from __future__ import annotations
 
 import json
 import logging
+import re
+from pathlib import Path
 
 import zenoh
+
+# Settings sff chooses, which a user's Zenoh config file may change: (key, JSON5 value).
+# Shared memory would map a segment (and a watchdog thread) into every process on the host:
+# ~18 MB more RSS each, for payloads of a few dozen bytes. Connect retries start at 100 ms
+# (Zenoh's default 1 s) so that a process started before its peer joins promptly.
+DEFAULTS = (
+    ("scouting/multicast/enabled", "false"),
+    ("scouting/gossip/enabled", "false"),
+    ("transport/shared_memory/enabled", "false"),
+    ("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2})),
+)
+
+
+class SessionError(Exception):
+    """A Zenoh session cannot be configured or opened; the message is one line naming the cause."""
+
+
+def zenoh_reason(error: BaseException) -> str:
+    """Zenoh's message without its Rust source locations, on one line."""
+    text = re.sub(r" at /\S+\.rs:\d+\.?", "", str(error))
+    inner = re.search(r'msg: "(.*?)"', text)  # a JSON5 parse error wraps the useful part
+    return " ".join((inner.group(1) if inner else text).split())
+
+
+def _owned(lease_s: float, mode: str) -> tuple[tuple[str, str, str], ...]:
+    """The settings sff must own: (key, JSON5 value, why)."""
+    return (
+        ("mode", json.dumps(mode), "the role and bus.topology decide it"),
+        ("transport/link/tx/lease", str(max(50, int(round(lease_s * 1000)))),
+         "the liveliness lease is bus.lease_s (--lease-s)"),
+        ("transport/link/tx/keep_alive", "4", "keep-alives go out four times per lease"),
+    )
+
+
+def _endpoints(value, mode: str) -> list[str]:
+    """A config's listen/connect endpoints for this mode (a list, or a table per mode)."""
+    if isinstance(value, dict):
+        value = value.get(mode, [])
+    return [str(v) for v in value or []]
 
 
 def session_config(
@@ -22,25 +63,44 @@ def session_config(
     connect: list[str] | None = None,
     lease_s: float = 0.5,
     mode: str = "peer",
+    zenoh_config: Path | str | None = None,
 ) -> zenoh.Config:
-    """The configuration every sff process uses.
+    """The configuration every sff process uses: Zenoh's defaults, then the user's Zenoh config
+    file if given (TLS, authentication, access control...), then sff's settings - those of
+    ``DEFAULTS`` only where the file leaves them at Zenoh's default, those sff owns always (a file
+    that sets one of them to another value is an error naming it). Endpoints are the union of
+    the file's and the command line's.
 
     The liveliness lease is announced by the process that declares the token, so each process
     sets its own (ZENOH.md); keep-alives go out four times per lease.
     """
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    # Shared memory would map a segment (and a watchdog thread) into every process on the host:
-    # ~18 MB more RSS each, for payloads of a few dozen bytes.
-    conf.insert_json5("transport/shared_memory/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(listen or []))
-    conf.insert_json5("connect/endpoints", json.dumps(connect or []))
-    conf.insert_json5("transport/link/tx/lease", str(max(50, int(round(lease_s * 1000)))))
-    conf.insert_json5("transport/link/tx/keep_alive", "4")
-    # Retry a connect endpoint that is not up yet quickly (the default starts at 1 s).
-    conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
+    pristine = zenoh.Config()
+    if zenoh_config is None:
+        conf = zenoh.Config()
+    else:
+        try:
+            conf = zenoh.Config.from_file(str(zenoh_config))
+        except (zenoh.ZError, OSError, ValueError) as error:
+            raise SessionError(f"--zenoh-config {zenoh_config}: {zenoh_reason(error)}") from None
+
+    def user_set(key: str) -> bool:
+        return zenoh_config is not None and conf.get_json(key) != pristine.get_json(key)
+
+    for key, value, why in _owned(lease_s, mode):
+        if user_set(key) and json.loads(conf.get_json(key)) != json.loads(value):
+            raise SessionError(f"--zenoh-config {zenoh_config} sets {key} = {conf.get_json(key)}, but sff sets it "
+                               f"to {value} ({why}); remove it from the file")
+        conf.insert_json5(key, value)
+    for key, value in DEFAULTS:
+        if not user_set(key):
+            conf.insert_json5(key, value)
+    for key, given in (("listen/endpoints", listen), ("connect/endpoints", connect)):
+        from_file = _endpoints(json.loads(conf.get_json(key)), mode) if user_set(key) else []
+        endpoints = from_file + [e for e in given or [] if e not in from_file]
+        try:
+            conf.insert_json5(key, json.dumps(endpoints))
+        except zenoh.ZError as error:
+            raise SessionError(f"bad endpoint in {endpoints}: {zenoh_reason(error)}") from None
     return conf
 
 
@@ -49,8 +109,15 @@ def open_session(
     connect: list[str] | None = None,
     lease_s: float = 0.5,
     mode: str = "peer",
+    zenoh_config: Path | str | None = None,
 ) -> zenoh.Session:
-    return zenoh.open(session_config(listen, connect, lease_s, mode))
+    """Open the process's session; a bad endpoint or config raises SessionError (one line)."""
+    conf = session_config(listen, connect, lease_s, mode, zenoh_config)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as error:
+        raise SessionError(f"cannot open a Zenoh session ({mode}, listen {listen or []}, connect {connect or []}): "
+                           f"{zenoh_reason(error)}") from None
 
 
 def declare_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

@@ -57,8 +57,10 @@ class Plant:
         connect: list[str] | None = None,
         bare: bool = False,
         warnings: list[str] | None = None,
+        zenoh_config: Path | None = None,
     ) -> None:
         self.scenario = scenario
+        self.zenoh_config = zenoh_config
         self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.checks), for the summary
         self.scenario_text = scenario_text
         self.run_dir = Path(run_dir)
@@ -169,7 +171,8 @@ class Plant:
         status, error = "failed", None
         self.recorder = None
         mode = "router" if self.scenario.bus.topology == "star" else "peer"  # star: the agents are our clients
-        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s, mode=mode)
+        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s, mode=mode,
+                               zenoh_config=self.zenoh_config)
         if on_listening is not None:
             on_listening()
         try:

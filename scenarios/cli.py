@@ -45,7 +45,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"processes.followers_per_process={args.followers_per_process}")
     try:
         result = run_scenario(args.scenario, overrides, args.out, args.listen, show_progress=not args.quiet,
-                              faults=args.fault)
+                              faults=args.fault, zenoh_config=args.zenoh_config)
     except ScenarioError as error:
         return _bad_input(str(error))
     s = result.summary
@@ -134,20 +134,20 @@ def cmd_plant(args: argparse.Namespace) -> int:
     text = dump_scenario(scenario)
     (out / "scenario.toml").write_text(text)
 
-    import zenoh
-
     from plant.process import Plant
 
     from scenarios.checks import scenario_warnings
 
+    from bus.session import SessionError
+
     plant = Plant(scenario, text, out, args.run_id, listen=[args.listen], connect=args.connect, bare=args.bare,
-                  warnings=scenario_warnings(scenario))
+                  warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config)
     try:
         # The session opens inside run(); announce readiness from its first moment.
         return plant.run(on_listening=lambda: print(f"{READY_LINE} {args.listen}", flush=True))
-    except zenoh.ZError as error:
-        print(f"sff plant: cannot open the Zenoh session on {args.listen}: {error}", file=sys.stderr)
-        return EXIT_FAILED
+    except SessionError as error:
+        print(f"sff plant: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -161,7 +161,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     die_with_parent()
     host = AgentHost(
         args.id, args.run_id, connect=args.connect, listen=args.listen, lease_s=args.lease_s,
-        startup_timeout_s=args.startup_timeout_s, bare=args.bare, mode=args.mode,
+        startup_timeout_s=args.startup_timeout_s, bare=args.bare, mode=args.mode, zenoh_config=args.zenoh_config,
     )
     from bus.process import AGENT_READY_LINE
 
@@ -178,11 +178,15 @@ def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
     from bus.process import install_signal_handlers, setup_logging, Terminated
-    from bus.session import close as close_session, open_session
+    from bus.session import SessionError, close as close_session, open_session
 
     setup_logging("router")
     install_signal_handlers()
-    session = open_session(listen=args.listen, connect=args.connect, mode="router")
+    try:
+        session = open_session(listen=args.listen, connect=args.connect, mode="router", zenoh_config=args.zenoh_config)
+    except SessionError as error:
+        print(f"sff router: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     print(f"router listening on {', '.join(args.listen)}; Ctrl-C to stop", flush=True)
     try:
         threading.Event().wait()
@@ -247,6 +251,10 @@ def _positive(text: str) -> float:
     return value
 
 
+ZENOH_CONFIG_HELP = ("a Zenoh JSON5 config file (TLS, authentication, access control, ...), merged under the "
+                     "settings sff owns (mode, lease); its endpoints are added to the command line's")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sff", description="Distributed spacecraft formation flying simulator.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -262,15 +270,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--followers-per-process", type=_positive_int, metavar="K",
                      help="followers hosted by one agent process (default 1; processes.followers_per_process)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP + "; for sff run it must not "
+                     "list endpoints (the launcher chooses them) and goes to every process")
     run.set_defaults(func=cmd_run)
 
     plot = sub.add_parser("plot", help="redraw the figures of a run directory")
-    plot.add_argument("run_dir")
+    plot.add_argument("run_dir", help="a run directory (recovers an interrupted plant's journal first)")
     plot.set_defaults(func=cmd_plot)
 
     compare = sub.add_parser("compare", help="plot the position errors of several runs together (cf. the paper's Fig. 2)")
-    compare.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
-    compare.add_argument("--out", help="PNG to write (default: <last run>/figures/compare.png)")
+    compare.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories, one column each")
+    compare.add_argument("--out", help="PNG of |e_i1| to write, the paper-style figures beside it "
+                         "(default: <last run>/figures/compare.png)")
     compare.set_defaults(func=cmd_compare)
 
     sweep = sub.add_parser("sweep", help="run a scenario over a grid of overrides (in parallel)")
@@ -279,23 +290,28 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed override for every run")
     sweep.add_argument("--out", help="sweep directory (default runs/sweep-<scenario>)")
     sweep.add_argument("--jobs", type=int, default=None, help="runs at once (default: number of cores)")
-    sweep.add_argument("--quiet", action="store_true")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=cmd_sweep)
 
     plant = sub.add_parser("plant", help="the plant process alone (for several machines)")
-    plant.add_argument("scenario")
-    plant.add_argument("--run-id", required=True, type=_run_id)
-    plant.add_argument("--listen", default="tcp/0.0.0.0:7447")
-    plant.add_argument("--connect", action="append", default=[])
-    plant.add_argument("--out")
-    plant.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    plant.add_argument("scenario", help="scenario file or shipped preset; the agents fetch it from the plant")
+    plant.add_argument("--run-id", required=True, type=_run_id,
+                       help="names the run on the bus (sff/<run-id>/...); every agent gives the same")
+    plant.add_argument("--listen", default="tcp/0.0.0.0:7447", help="endpoint the agents connect to (default "
+                       "tcp/0.0.0.0:7447)")
+    plant.add_argument("--connect", action="append", default=[], help="an endpoint to connect to, e.g. a router "
+                       "(repeatable)")
+    plant.add_argument("--out", help="run directory (default runs/<scenario>-<run-id>)")
+    plant.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a scenario key by its dotted path (repeatable)")
     plant.add_argument("--bare", action="store_true", help="messaging only, no physics (benchmark)")
+    plant.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
     plant.set_defaults(func=cmd_plant)
 
     agent = sub.add_parser("agent", help="the agent process of one or more followers (for several machines)")
     agent.add_argument("--id", required=True, type=_follower_id, action="append",
                        help="a follower this process runs (repeat to host several in one process)")
-    agent.add_argument("--run-id", required=True, type=_run_id)
+    agent.add_argument("--run-id", required=True, type=_run_id, help="the run to join (the plant's --run-id)")
     agent.add_argument("--connect", action="append", required=True,
                        help="the plant's endpoint, and those of the neighbours' agent processes (repeatable); "
                             "with --mode client the plant's router only")
@@ -303,14 +319,18 @@ def build_parser() -> argparse.ArgumentParser:
                        help="endpoint neighbours connect to (default tcp/127.0.0.1:0; none in client mode)")
     agent.add_argument("--mode", choices=("peer", "client"), default="peer",
                        help="peer (graph topology, the default) or client of the plant's router (bus.topology = star)")
-    agent.add_argument("--lease-s", type=_positive, default=0.5)
-    agent.add_argument("--startup-timeout-s", type=_positive, default=60.0)
+    agent.add_argument("--lease-s", type=_positive, default=0.5,
+                       help="Zenoh liveliness lease in s (default 0.5; the run's bus.lease_s)")
+    agent.add_argument("--startup-timeout-s", type=_positive, default=60.0,
+                       help="how long to wait for the plant and the neighbours at start-up (default 60)")
     agent.add_argument("--bare", action="store_true", help="messaging only, no control law (benchmark)")
+    agent.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
     agent.set_defaults(func=cmd_agent)
 
     router = sub.add_parser("router", help="a Zenoh router for deployments across machines")
-    router.add_argument("--listen", action="append", required=True)
-    router.add_argument("--connect", action="append", default=[])
+    router.add_argument("--listen", action="append", required=True, help="an endpoint to listen on (repeatable)")
+    router.add_argument("--connect", action="append", default=[], help="another router's endpoint (repeatable)")
+    router.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
     router.set_defaults(func=cmd_router)
 
     bench = sub.add_parser("bench", help="the benchmark suite: the messaging floor, and rings of 3 to 100 followers")

@@ -225,8 +225,11 @@ class Launcher:
         listen: str | None = None,
         bare: bool = False,
         show_progress: bool = True,
+        zenoh_config: Path | None = None,
     ) -> None:
         self.scenario = scenario
+        self.zenoh_args = [] if zenoh_config is None else ["--zenoh-config", str(Path(zenoh_config).resolve())]
+        self.zenoh_config = zenoh_config
         self.run_dir = run_dir
         self.listen = listen
         self.bare = bare
@@ -258,7 +261,7 @@ class Launcher:
         logs = self.run_dir / "logs"
         listen = self.listen or f"tcp/127.0.0.1:{free_port()}"
         plant_args = ["plant", str(self.run_dir / "scenario.toml"), "--run-id", self.run_id, "--listen", listen,
-                      "--out", str(self.run_dir)] + (["--bare"] if self.bare else [])
+                      "--out", str(self.run_dir)] + (["--bare"] if self.bare else []) + self.zenoh_args
         self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE)
         self.children.append(self.plant)
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
@@ -319,7 +322,7 @@ class Launcher:
                 if h < host:
                     args += ["--connect", self.host_listen[h]]
             args += ["--listen", self.host_listen[host]]
-        return args + (["--bare"] if self.bare else [])
+        return args + (["--bare"] if self.bare else []) + self.zenoh_args
 
     def _agent(self, fid: int) -> Child | None:
         """The process (the newest, after restarts) that hosts follower fid."""
@@ -388,7 +391,7 @@ class Launcher:
     def _run(self) -> RunResult:
         connect = self._start()
         steps = self.scenario.sim.steps
-        session = open_session(connect=[connect], lease_s=self.scenario.bus.lease_s)
+        session = open_session(connect=[connect], lease_s=self.scenario.bus.lease_s, zenoh_config=self.zenoh_config)
         inbox = self.inbox = Inbox()
         try:
             sub = session.declare_subscriber(self.keys.progress, inbox.messages("progress"))
@@ -502,6 +505,21 @@ def compile_numeric_core(scenario: Scenario) -> None:
         PlantCore(scenario).warm_up()
 
 
+def check_run_zenoh_config(path: Path, lease_s: float) -> None:
+    """A Zenoh config for every process of ``sff run``: it must load, and list no endpoints (the
+    launcher chooses each process's). Raises ScenarioError."""
+    from bus.session import SessionError, session_config
+
+    try:
+        conf = session_config(lease_s=lease_s, zenoh_config=path)
+    except SessionError as error:
+        raise ScenarioError(str(error)) from None
+    for key in ("listen/endpoints", "connect/endpoints"):
+        if conf.get_json(key) != "[]":
+            raise ScenarioError(f"--zenoh-config {path} lists {key} ({conf.get_json(key)}): sff run chooses every "
+                                f"process's endpoints; use sff plant / sff agent to set them")
+
+
 def run_scenario(
     ref: str | Path,
     overrides: list[str] | None = None,
@@ -511,15 +529,19 @@ def run_scenario(
     show_progress: bool = True,
     figures: bool = True,
     faults: list[str] | None = None,
+    zenoh_config: Path | None = None,
 ) -> RunResult:
     """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input."""
     scenario = load_scenario(ref, overrides, faults)
+    if zenoh_config is not None:
+        check_run_zenoh_config(zenoh_config, scenario.bus.lease_s)
     for warning in scenario_warnings(scenario):
         print(f"sff: warning: {warning}", file=sys.stderr)
     run_dir = prepare_run_dir(scenario, out)
     if not bare:
         compile_numeric_core(scenario)
-    result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress).run()
+    result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress,
+                      zenoh_config=zenoh_config).run()
     if figures and result.exit_code == 130:  # stop promptly when asked to; the figures can wait
         result.message += f"\nfigures not drawn: sff plot {run_dir} draws them"
     elif figures and not bare and (run_dir / "results.h5").exists():

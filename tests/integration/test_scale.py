@@ -121,3 +121,39 @@ def test_an_agent_whose_mode_does_not_fit_the_topology_exits_2_saying_which(tmp_
 def test_one_follower_twice_in_one_agent_is_bad_input():
     result = sff("agent", "--id", "1", "--id", "1", "--run-id", "x", "--connect", "tcp/127.0.0.1:9")
     assert result.returncode == 2 and "each follower once" in result.stderr
+
+
+def test_a_run_with_a_users_zenoh_config_has_the_plain_runs_digest(tmp_path):
+    config = tmp_path / "zenoh.json5"
+    config.write_text('{ transport: { link: { tx: { batch_size: 8192 } } }, queries_default_timeout: 5000 }')
+    plain = sff("run", "paper", "--out", str(tmp_path / "plain"), "--set", "sim.duration_s=1", "--quiet")
+    configured = sff("run", "paper", "--out", str(tmp_path / "configured"), "--set", "sim.duration_s=1", "--quiet",
+                     "--zenoh-config", str(config))
+    assert plain.returncode == 0 and configured.returncode == 0, configured.stderr
+    assert summary_of(tmp_path / "configured")["digest"] == summary_of(tmp_path / "plain")["digest"]
+
+
+@pytest.mark.parametrize("role_args, says", [
+    (["router", "--listen", "tcp/127.0.0.1:99999"], "sff router: cannot open a Zenoh session"),
+    (["agent", "--id", "1", "--run-id", "x", "--connect", "tcp/127.0.0.1:7447", "--zenoh-config", "CONFLICT"],
+     "sets mode = \"router\", but sff sets it to \"peer\""),
+])
+def test_session_problems_exit_2_with_one_line(tmp_path, role_args, says):
+    config = tmp_path / "conflict.json5"
+    config.write_text('{ mode: "router" }')
+    args = [str(config) if a == "CONFLICT" else a for a in role_args]
+    result = sff(*args, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert says in result.stderr and "Traceback" not in result.stderr
+    assert len([line for line in result.stderr.splitlines() if line.strip()]) == 1
+
+
+@pytest.mark.parametrize("text, says", [
+    ('{ listen: { endpoints: ["tcp/127.0.0.1:17901"] } }', "sff run chooses every process's endpoints"),
+    ('{ transport: { link: { tx: { lease: 9000 } } } }', "sets transport/link/tx/lease = 9000, but sff sets it to 500"),
+])
+def test_sff_run_refuses_a_zenoh_config_it_cannot_use(tmp_path, text, says):
+    config = tmp_path / "bad.json5"
+    config.write_text(text)
+    result = sff("run", "paper", "--out", str(tmp_path / "r"), "--zenoh-config", str(config), "--quiet")
+    assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr
