@@ -218,6 +218,7 @@ class AgentHost:
             for fid in self.ids:
                 self.cores[fid] = AgentCore(follower_config(data, fid), settings, bare=self.bare)
             self.settings = settings
+            self._refuse_live_ids(session)
             self._restore_checkpoints(session)
             self._declare(session)
             self._loop()
@@ -226,7 +227,7 @@ class AgentHost:
             log.error("%s", failure)
             return 1
         except ConfigError as error:
-            log.error("scenario from the plant is not usable: %s", error)
+            log.error("%s, run %s: %s", self.name, self.keys.run_id, error)
             return 2
         except (KeyboardInterrupt, Terminated):
             log.warning("%s interrupted at step %s", self.name, self.step)
@@ -243,6 +244,29 @@ class AgentHost:
                 report = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()),
                                     json.dumps(self.events[fid]))
             query.reply(self.keys.report(fid), report.encode())
+
+    def _refuse_live_ids(self, session: zenoh.Session) -> None:
+        """A follower runs once per run: if the plant (its ``live`` queryable) already sees the
+        liveliness token of one of ours, refuse (ConfigError) before declaring anything, leaving
+        the run undisturbed. (Peers do not route liveliness queries for each other, so the plant
+        is asked.) A token of a process that was just killed lingers for up to a lease, so it is
+        rechecked until three leases have passed."""
+        deadline = time.monotonic() + 3 * self.lease_s
+        while True:
+            live: set[int] = set()
+            for reply in session.get(self.keys.live, timeout=SCENARIO_QUERY_TIMEOUT_S):
+                if reply.ok is not None and str(reply.replier_id.zid) == self.senders.known.get("plant"):
+                    try:
+                        live = {int(i) for i in json.loads(reply.ok.payload.to_string())} & set(self.ids)
+                    except (ValueError, TypeError):
+                        pass
+            if not live or time.monotonic() >= deadline:
+                break
+            time.sleep(self.lease_s / 2)
+        if live:
+            taken = ", ".join(str(fid) for fid in sorted(live))
+            raise ConfigError(f"follower {taken} is already live in run {self.keys.run_id} (the plant sees its "
+                              f"liveliness token); this process leaves the run alone")
 
     def _restore_checkpoints(self, session: zenoh.Session) -> None:
         """A restarted follower takes its network weights W_i from the plant's last checkpoint."""
@@ -271,8 +295,9 @@ class AgentHost:
                 if reply.ok is not None:
                     self.senders.learn("plant", str(reply.replier_id.zid))
                     return parse_scenario(reply.ok.payload.to_string())
-        raise RunFailed(
-            f"{self.name}: no plant answered on {self.keys.scenario} within {self.startup_timeout_s:g} s"
+        raise ConfigError(
+            f"no plant answered on {self.keys.scenario} within {self.startup_timeout_s:g} s (connect "
+            f"{self.connect}): is the run id right and its plant running?"
         )
 
     def _declare(self, session: zenoh.Session) -> None:

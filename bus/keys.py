@@ -55,6 +55,11 @@ class Keys:
     def scenario(self) -> str:
         return f"{self.prefix}/scenario"
 
+    @property
+    def live(self) -> str:
+        """The plant's queryable: the ids of the followers whose liveliness tokens it sees (JSON)."""
+        return f"{self.prefix}/live"
+
     def checkpoint(self, follower_id: int) -> str:
         return f"{self.prefix}/checkpoint/{follower_id}"
 

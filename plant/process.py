@@ -15,6 +15,7 @@ names the follower and the step.
 from __future__ import annotations
 
 import gc
+import contextlib
 import json
 import logging
 import signal
@@ -150,6 +151,13 @@ class Plant:
             return
         self.checkpoints[msg.sender] = event.payload
 
+    def _reply_live(self, query) -> None:
+        """Which followers are live (an agent checks that its id is not taken before it joins)."""
+        dispatcher = getattr(self, "dispatcher", None)
+        with dispatcher.lock if dispatcher is not None else contextlib.nullcontext():
+            live = sorted(self.alive)
+        query.reply(self.keys.live, json.dumps(live))
+
     def _reply_checkpoint(self, query) -> None:
         """A restarted agent asks for its last checkpoint (nothing is answered before the first)."""
         fid = last_int(str(query.key_expr))
@@ -198,6 +206,7 @@ class Plant:
         text = self.scenario_text.encode()
         self._entities = [
             session.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, text)),
+            session.declare_queryable(keys.live, self._reply_live),
             session.declare_subscriber(keys.control_all, self.inbox.messages("control")),
             session.declare_subscriber(keys.checkpoint_all, self.inbox.messages("checkpoint")),
             session.declare_queryable(keys.checkpoint_all, self._reply_checkpoint),

@@ -192,3 +192,34 @@ def test_a_link_down_for_3_s_is_detected_degraded_and_rejoined(lab, tmp_path):
         assert ("gone", fid) not in events
     final = {f["id"]: f["final_position_error_m"] for f in result["followers"]}
     assert all(error < 0.01 for error in final.values()), final
+
+
+def test_wrong_run_id_unknown_follower_and_a_second_copy_of_a_live_follower_exit_2(lab, tmp_path, reference_digest):
+    out = tmp_path / "plant"
+    run_id = "netns-ids"
+    plant = lab.start(0, *plant_args(lab, run_id, out, "sim.duration_s=5", "sim.real_time_factor=1"),
+                      log=tmp_path / "plant.log")
+    agents = [lab.start(fid, *agent_args(lab, fid, run_id), log=tmp_path / f"agent-{fid}.log") for fid in (1, 2, 3)]
+    deadline = time.monotonic() + 60
+    while not (out / "results.h5").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    connect = ["--connect", f"tcp/{lab.address(0)}:{PORT}"]
+    cases = [
+        (["agent", "--id", "2", "--run-id", run_id, *connect, "--listen", f"tcp/{lab.address(2)}:{AGENT_PORT + 1}"],
+         [f"follower 2 is already live in run {run_id}"]),
+        (["agent", "--id", "9", "--run-id", run_id, *connect], ["follower 9", run_id, "not in the scenario"]),
+        (["agent", "--id", "1", "--run-id", "no-such-run", *connect, "--startup-timeout-s", "3"],
+         ["follower 1", "no-such-run", "no plant answered"]),
+    ]
+    for n, (args, says) in enumerate(cases):
+        log = tmp_path / f"intruder-{n}.log"
+        intruder = lab.start(2, *args, log=log)
+        assert wait_exit(intruder, 30) == 2, log.read_text()
+        text = log.read_text()
+        assert all(part in text for part in says) and "Traceback" not in text, text
+    assert wait_exit(plant, 120) == 0, (tmp_path / "plant.log").read_text()[-2000:]
+    for agent in agents:
+        assert wait_exit(agent, 30) == 0
+    result = summary(out)
+    assert result["status"] == "completed" and result["digest"] == reference_digest  # the run was not disturbed
+    assert not [e for e in result["events"] if e["event"] in ("gone", "back")]
