@@ -88,8 +88,11 @@ def sliding_phase_time_s(from_m: float, to_m: float, surface: dict) -> float:
         return 0.0
     r = surface["q"] / surface["p"]
     a, b, gh = surface["a"], surface["b"], surface["g"] / surface["h"]
-    value, _ = quad(lambda x: b**r * (1.0 + a * x ** (gh - 1.0)) ** -r, to_m, from_m, weight="alg", wvar=(-r, 0.0))
-    return float(value)
+    def from_zero(upper: float) -> float:  # quad's "alg" weight is (x - lower)^-r: integrate from 0
+        value, _ = quad(lambda x: b**r * (1.0 + a * x ** (gh - 1.0)) ** -r, 0.0, upper, weight="alg", wvar=(-r, 0.0))
+        return value
+
+    return float(from_zero(from_m) - from_zero(to_m))
 
 
 def finite_time_estimate(time_s: np.ndarray, e1: np.ndarray, s: np.ndarray, tolerance_m: float, surface: dict) -> dict:

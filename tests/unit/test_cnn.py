@@ -77,3 +77,16 @@ def test_kappa1_is_checked_against_the_measured_approximation_error_while_the_ne
     (warning,) = network_warnings(data, [1, 2], kappa1=2.0)
     assert warning.startswith("follower 1: the network's approximation error reached 2.5 m/s^2")
     assert network_warnings(data, [1, 2], kappa1=3.0) == []
+
+
+def test_the_sliding_phase_time_is_the_integral_of_the_surface_dynamics():
+    """On s = 0 with a = 0, e' = -(e / b)^{q/p}: the time from e0 to e1 is b^r (e0^{1-r} - e1^{1-r}) / (1 - r)."""
+    from plant.results import sliding_phase_time_s
+
+    surface = {"a": 0.0, "b": 0.2, "g": 1.2, "h": 1.0, "p": 10.0, "q": 9.0}
+    r = 0.9
+    exact = 0.2**r * (12.0 ** (1 - r) - 0.001 ** (1 - r)) / (1 - r)
+    assert sliding_phase_time_s(12.0, 0.001, surface) == pytest.approx(exact, rel=1e-8)
+    assert sliding_phase_time_s(0.001, 0.01, surface) == 0.0  # already within
+    with_a = sliding_phase_time_s(12.0, 0.001, {**surface, "a": 0.002})
+    assert 0.0 < with_a < exact  # the a sig^{g/h} term only speeds the surface up (fast TSM)
