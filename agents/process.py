@@ -88,6 +88,8 @@ class AgentHost:
         self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
         self.dispatcher: Dispatcher | None = None  # set once the process steps
         self.seen: set[int] = set()  # followers whose liveliness token this process has seen
+        self.rejoin_step: int | None = None  # the step a resynchronisation jumped to
+        self.last_sliding: dict[int, bytes] = {}  # each hosted follower's latest Sliding message, as sent
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
@@ -117,6 +119,7 @@ class AgentHost:
         present = kind == "alive"
         if present:
             self.seen.add(j)
+            self._resend_sliding(j)
         for core in self.watchers.get(j, ()):
             if present != core.present[j]:
                 self.events[core.id].append({"neighbour": j, "event": "back" if present else "gone",
@@ -124,6 +127,15 @@ class AgentHost:
             core.present[j] = present
         if present:
             self.senders.forget(j)  # a restarted neighbour is a new Zenoh session
+
+    def _resend_sliding(self, j: int) -> None:
+        """Neighbour j's token has (re)appeared: its subscriptions have reached us just now, so the
+        s_i we put before it did may never have reached it. Put the latest again (same sequence
+        number; a receiver that has it already ignores it)."""
+        for core in self.watchers.get(j, ()):
+            payload = self.last_sliding.get(core.id)
+            if payload is not None:
+                self.sliding_pubs[core.id].put(payload, timestamp=self.session.new_timestamp())
 
     def _on_state(self, event: Event) -> None:
         if not self.live:
@@ -142,6 +154,7 @@ class AgentHost:
         if self.step is not None and msg.step > self.step:
             log.warning("%s: resynchronised from step %d to step %d", self.name, self.step, msg.step)
             self.resync = True
+            self.rejoin_step = msg.step  # back from a freeze: the neighbours may not know our subscriptions yet
             self.states.clear()
         self.states[fid] = msg
         self.step = msg.step
@@ -156,6 +169,9 @@ class AgentHost:
                 raise MessageRejected("sliding", f"sender {msg.sender} on {event.key} is no neighbour's")
             if event.timestamp is None:
                 raise MessageRejected("sliding", "no Zenoh timestamp")
+            if all(core.last_sequence.get(msg.sender) == msg.sequence for core in watchers):
+                self.senders.check(msg.sender, event.source, "sliding")
+                return  # the sender put its latest again for a neighbour that had just (re)appeared
             for core in watchers:
                 reason = core.rejects(msg.sender, msg.step, msg.sequence, self.step)
                 if reason is not None:
@@ -401,7 +417,8 @@ class AgentHost:
         """The watcher's look (under the lock): True once the run is over; raises when the plant
         has been gone for its grace period or a phase has waited past its timeout. After a
         (re)start the neighbours may not know our subscribers yet: then the first step does not
-        stall on them."""
+        stall on them, nor does the first step after a resynchronisation (after a freeze the
+        links come back with the neighbours' puts racing our re-declared subscriptions)."""
         if self.stopped is not None:
             return True
         now = time.monotonic()
@@ -424,7 +441,8 @@ class AgentHost:
                                 f"(missing for {sorted(set(self.ids) - set(self.states))})")
             return False
         k, timeout = self.step, self.settings.step_timeout_s
-        if self.first and k > 0 and waited_s >= REJOIN_WAIT_S:
+        rejoining = (self.first and k > 0) or k == self.rejoin_step
+        if rejoining and waited_s >= REJOIN_WAIT_S:
             self._complete_step()
             self._progress()
         elif waited_s >= timeout:
@@ -441,8 +459,8 @@ class AgentHost:
             state = self.states[core.id]
             sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
             if core.neighbour_ids:  # the sequence number is the step
-                self.sliding_pubs[core.id].put(Sliding(core.id, k, state.time_s, k, sliding).encode(),
-                                               timestamp=session.new_timestamp())
+                payload = self.last_sliding[core.id] = Sliding(core.id, k, state.time_s, k, sliding).encode()
+                self.sliding_pubs[core.id].put(payload, timestamp=session.new_timestamp())
                 core.messages_sent += 1
             expected[core.id] = core.expected(state.present)
         return expected

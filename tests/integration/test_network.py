@@ -151,7 +151,8 @@ def test_paper_delay_run_with_law_43_converges_within_60_s(tmp_path):
     result = sff("run", "paper-delay", "--out", str(out), "--quiet")
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["warnings"] == []
+    (warning,) = summary["warnings"]  # Theorem 3's conditions hold; only nu = p/q as printed is flagged
+    assert warning.startswith("nu = 1.111")
     for follower in summary["followers"]:
         assert follower["final_position_error_m"] < 0.05
         assert follower["max_thrust_n"] <= 2.0

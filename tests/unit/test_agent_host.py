@@ -95,3 +95,23 @@ def test_a_step_completes_on_the_thread_of_the_last_neighbour_message(host):
     assert len(host.control_pubs[1].payloads) == 1 and host.step == 1 and host.phase == STATES
     deliver(state(1))  # later steps do not wait for tokens again
     assert len(host.sliding_pubs[1].payloads) == 2
+
+
+def gone(j: int) -> Event:
+    return Event("gone", f"sff/test/alive/agent/{j}")
+
+
+def test_a_neighbour_that_reappears_gets_the_latest_sliding_again_and_a_repeat_is_not_a_rejection(host):
+    deliver = host.dispatcher.deliver
+    for j in (1, 2, 3):
+        deliver(alive(j))
+    deliver(state(0))
+    deliver(sliding(2, 0))
+    (first,) = host.sliding_pubs[1].payloads
+    deliver(gone(3))  # follower 3's process froze or restarted: our s_1(0) may not have reached it
+    deliver(alive(3))
+    assert host.sliding_pubs[1].payloads == [first, first]  # put again, same sequence number
+    deliver(sliding(2, 0))  # follower 2 did the same for someone else: we have it already
+    assert host.rejections.total == 0
+    deliver(sliding(3, 0))
+    assert len(host.control_pubs[1].payloads) == 1
