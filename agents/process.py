@@ -185,25 +185,27 @@ class AgentHost:
         for core in watchers:
             core.deliver(msg.sender, msg.step, msg.sequence, msg.time_s, msg.sliding_m, latency_s)
 
-    def _wait(self, done, timeout_s: float, missing, on_timeout=None, poll_s: float | None = None) -> None:
-        """Handle events until done(), or until the run stops or resynchronises; bounded by
-        timeout_s (then on_timeout() or RunFailed) and by the plant's grace period once its
-        token has vanished."""
+    def _plant_over(self) -> bool:
+        """True (and stopped) if the plant left after the last step; raises PlantGone once the
+        plant has been gone for its grace period."""
+        if self.plant_gone_at is None:
+            return False
+        if self.step == self.settings.steps:
+            log.info("%s: the plant left after the last step; the run is over", self.name)
+            self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
+            return True
+        if time.monotonic() >= self.plant_gone_at + self.plant_grace_s:
+            raise PlantGone(f"{self.name}: the plant left the run (liveliness token vanished) at step {self.step}")
+        return False
+
+    def _wait(self, done, timeout_s: float, missing, poll_s: float | None = None) -> None:
+        """The start-up wait: handle events until done(), or until the run stops; bounded by
+        timeout_s (then RunFailed) and by the plant's grace period once its token has vanished."""
 
         def finished() -> bool:
-            if self.stopped is not None or self.resync:
-                return True
-            if self.plant_gone_at is not None and self.step == self.settings.steps:
-                log.info("%s: the plant left after the last step; the run is over", self.name)
-                self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
-                return True
-            if self.plant_gone_at is not None and time.monotonic() >= self.plant_gone_at + self.plant_grace_s:
-                raise PlantGone(f"{self.name}: the plant left the run (liveliness token vanished) at step {self.step}")
-            return done()
+            return self.stopped is not None or self.resync or self._plant_over() or done()
 
         def timed_out():
-            if on_timeout is not None:
-                return on_timeout()
             raise RunFailed(missing())
 
         def grace_end() -> float:
@@ -419,16 +421,9 @@ class AgentHost:
         (re)start the neighbours may not know our subscribers yet: then the first step does not
         stall on them, nor does the first step after a resynchronisation (after a freeze the
         links come back with the neighbours' puts racing our re-declared subscriptions)."""
-        if self.stopped is not None:
+        if self.stopped is not None or self._plant_over():
             return True
         now = time.monotonic()
-        if self.plant_gone_at is not None:
-            if self.step == self.settings.steps:
-                log.info("%s: the plant left after the last step; the run is over", self.name)
-                self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
-                return True
-            if now >= self.plant_gone_at + self.plant_grace_s:
-                raise PlantGone(f"{self.name}: the plant left the run (liveliness token vanished) at step {self.step}")
         waited_s = now - self.phase_since
         if self.phase is STATES:
             wait_s = self.startup_timeout_s if self.step is None else self.settings.step_timeout_s
