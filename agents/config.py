@@ -13,7 +13,7 @@ import tomllib
 from dataclasses import dataclass
 
 from agents.chebyshev import ChebyshevBasis
-from agents.law import LawGains, NftsmCnnController
+from agents.law import LawGains, NftsmCnnController, PdController
 from bus.network import LinkModel, build_link_model
 from plant.desired import Desired
 
@@ -45,8 +45,13 @@ class FollowerConfig:
     neighbours: tuple[tuple[int, float], ...]  # (j, a_ij) for every graph neighbour j, in scenario order
     controller_args: dict
     links: dict[int, LinkModel]  # incoming link j -> id, per neighbour
+    law: str = "nftsm-cnn"  # this follower's: [[follower]] law, else controller.law
+    pd_gains: tuple[float, float] = (0.0, 0.0)  # (kp_per_s2, kd_per_s) of law "pd"
 
     def controller(self) -> NftsmCnnController:
+        if self.law == "pd":
+            kp, kd = self.pd_gains
+            return PdController(**self.controller_args, kp_per_s2=kp, kd_per_s=kd)
         return NftsmCnnController(**self.controller_args)
 
 
@@ -106,13 +111,16 @@ def follower_config(data: dict, follower_id: int) -> FollowerConfig:
             cheb.get("velocity_scale_m_s") or (vel or floor),
             cheb.get("acceleration_scale_m_s2") or (acc or floor),
         )
+        law = str(follower.get("law") or c["law"])
+        pd = follower.get("pd", {})
+        pd_gains = (float(pd.get("kp_per_s2", 0.0)), float(pd.get("kd_per_s", 0.0)))
         controller_args = dict(gains=gains, mass_kg=float(follower["mass_kg"]), basis=basis, desired=desired,
                                n_rad_s=n_rad_s, neighbour_weights=[a for _, a in neighbours],
-                               delay_aware=c["law"] == "nftsm-cnn-delay")
+                               delay_aware=law == "nftsm-cnn-delay")
         seed = int(data["sim"]["seed"])
         links = {j: build_link_model(data.get("network", {}), seed, j, follower_id) for j, _ in neighbours}
     except ConfigError:
         raise
     except (KeyError, IndexError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario does not describe follower {follower_id}: {type(error).__name__} {error}") from None
-    return FollowerConfig(follower_id, index, neighbours, controller_args, links)
+    return FollowerConfig(follower_id, index, neighbours, controller_args, links, law, pd_gains)

@@ -33,7 +33,7 @@ class AgentCore:
         self.settings = settings
         self.bare = bare
         self.controller = config.controller()
-        self.closed_loop = settings.law != "none" and not bare
+        self.closed_loop = config.law != "none" and not bare
         self.hold_gone = settings.neighbours_policy == "hold"
         self.neighbour_ids = [j for j, _ in config.neighbours]
         index = {fid: n for n, fid in enumerate(settings.follower_ids)}

@@ -166,3 +166,40 @@ class NftsmCnnController:
 
     def flat_weights(self) -> tuple[float, ...]:
         return tuple(w for row in self.weights for w in row)
+
+
+class PdController(NftsmCnnController):
+    """A follower's law "pd": u_i = m_i (q_id'' - k_p e_i1 - k_d e_i2), no consensus term, no
+    network (W_i stays zero, mu_i = 0). It still computes and sends s_i (13) with the run's
+    surface, so that its neighbours' laws see it as they would any follower. The law a foreign
+    agent of docs/PROTOCOL.md may implement in a few lines."""
+
+    def __init__(self, *args, kp_per_s2: float, kd_per_s: float, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.kp_per_s2, self.kd_per_s = float(kp_per_s2), float(kd_per_s)
+        self.nn_active = False
+
+    def prepare(self, time_s: float) -> None:
+        self.reference = self.desired.motion(time_s, self.n_rad_s)
+        self._prepared_for = time_s
+
+    def sliding(self, time_s: float, state) -> tuple[float, float, float]:
+        if self._prepared_for != time_s:
+            self.prepare(time_s)
+        g, ref, mass = self.gains, self.reference, self.mass_kg
+        s, local = [], []
+        for k in range(3):
+            e1 = state[k] - ref[k]  # (2)
+            e2 = state[3 + k] - ref[3 + k]
+            s.append(e1 + g.a * sig(e1, g.g_over_h) + g.b * sig(e2, g.p_over_q))  # (13)
+            local.append(mass * (ref[6 + k] - self.kp_per_s2 * e1 - self.kd_per_s * e2))
+        self.sliding_m = s = (s[0], s[1], s[2])
+        self._local = local
+        return s
+
+    def finish(self, neighbour_sliding, neighbour_weights=None) -> tuple[float, float, float]:
+        u = self._local
+        return (u[0], u[1], u[2])
+
+    def advance(self, dt_s: float, next_time_s: float, adapt: bool = True) -> None:
+        self.prepare(next_time_s)

@@ -36,7 +36,8 @@ from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop
 from bus.process import RunFailed, Terminated
-from bus.session import SessionError, close as close_session, declare_publisher, open_session, unmatched
+from bus.session import (SessionError, close as close_session, declare_publisher, file_endpoints, file_setting,
+                         open_session, unmatched)
 
 log = logging.getLogger(__name__)
 
@@ -61,9 +62,14 @@ class AgentHost:
         lease_s: float = 0.5,
         startup_timeout_s: float = 60.0,
         bare: bool = False,
-        mode: str = "peer",
+        mode: str | None = None,
         zenoh_config: str | None = None,
     ) -> None:
+        # The mode: --mode, else the Zenoh config file's (a secured deployment's agents are
+        # clients of the plant), else peer.
+        mode = mode or file_setting(zenoh_config, "mode") or "peer"
+        if mode not in ("peer", "client"):
+            raise SessionError(f"--zenoh-config {zenoh_config} sets mode = {mode!r}; an agent is a peer or a client")
         self.ids = list(follower_ids)
         self.zenoh_config = zenoh_config
         self.name = "follower " + ",".join(map(str, self.ids)) if len(self.ids) < 4 else f"followers {self.ids[0]}..{self.ids[-1]}"
@@ -221,18 +227,22 @@ class AgentHost:
         self.on_declared = on_declared
         try:
             session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode,
-                                   zenoh_config=self.zenoh_config)
+                                   zenoh_config=self.zenoh_config, connect_timeout_s=self.startup_timeout_s)
         except SessionError as error:
-            hint = " (a client needs a router: is the run's bus.topology \"star\"? else use --mode peer)" \
+            hint = (f" within {self.startup_timeout_s:g} s (--startup-timeout-s): a client needs the plant's or a "
+                    "router's endpoint; is it right and reachable, and - with TLS or passwords - were this "
+                    "session's certificate and password accepted? the other side's log says") \
                 if self.mode == "client" else ""
             log.error("%s: %s%s", self.name, error, hint)
             return 2
         try:
             data = self._fetch_scenario(session)
             settings = run_settings(data)
-            if (settings.topology == "star") != (self.mode == "client"):
-                raise ConfigError(f"the run's bus.topology is {settings.topology!r}: start its agents with "
-                                  f"--mode {'client' if settings.topology == 'star' else 'peer'} (this one: --mode {self.mode})")
+            # In a star the plant is a router and routes only for clients; in a graph a client
+            # reaches its neighbours through the session it connects to (the plant or a router).
+            if settings.topology == "star" and self.mode != "client":
+                raise ConfigError("the run's bus.topology is 'star': start its agents with --mode client "
+                                  f"(this one: --mode {self.mode})")
             for fid in self.ids:
                 self.cores[fid] = AgentCore(follower_config(data, fid), settings, bare=self.bare)
             self.settings = settings
@@ -313,10 +323,14 @@ class AgentHost:
                 if reply.ok is not None:
                     self.senders.learn("plant", str(reply.replier_id.zid))
                     return parse_scenario(reply.ok.payload.to_string())
-        raise ConfigError(
-            f"no plant answered on {self.keys.scenario} within {self.startup_timeout_s:g} s (connect "
-            f"{self.connect}): is the run id right and its plant running?"
-        )
+        connected = list(session.info.routers_zid()) + list(session.info.peers_zid())
+        endpoints = self.connect + [e for e in file_endpoints(self.zenoh_config, "connect", self.mode)
+                                    if e not in self.connect]
+        why = ("is the run id right and its plant running?" if connected else
+               "this session reached no other (is the endpoint right and reachable, and - with TLS or "
+               "passwords - were its certificate and password accepted? the other side's log says)")
+        raise ConfigError(f"no plant answered on {self.keys.scenario} within {self.startup_timeout_s:g} s "
+                          f"(connect {endpoints}): {why}")
 
     def _declare(self, session: zenoh.Session) -> None:
         keys = self.keys

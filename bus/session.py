@@ -58,12 +58,31 @@ def _endpoints(value, mode: str) -> list[str]:
     return [str(v) for v in value or []]
 
 
+def file_setting(zenoh_config: Path | str | None, key: str):
+    """What a Zenoh config file sets ``key`` to (parsed JSON), or None where the file leaves it
+    at Zenoh's default or there is no file."""
+    if zenoh_config is None:
+        return None
+    try:
+        conf = zenoh.Config.from_file(str(zenoh_config))
+    except (zenoh.ZError, OSError, ValueError) as error:
+        raise SessionError(f"--zenoh-config {zenoh_config}: {zenoh_reason(error)}") from None
+    value = conf.get_json(key)
+    return None if value == zenoh.Config().get_json(key) else json.loads(value)
+
+
+def file_endpoints(zenoh_config: Path | str | None, key: str, mode: str) -> list[str]:
+    """The ``listen`` or ``connect`` endpoints a Zenoh config file gives a session of ``mode``."""
+    return _endpoints(file_setting(zenoh_config, f"{key}/endpoints"), mode)
+
+
 def session_config(
     listen: list[str] | None = None,
     connect: list[str] | None = None,
     lease_s: float = 0.5,
     mode: str = "peer",
     zenoh_config: Path | str | None = None,
+    connect_timeout_s: float | None = None,
 ) -> zenoh.Config:
     """The configuration every sff process uses: Zenoh's defaults, then the user's Zenoh config
     file if given (TLS, authentication, access control...), then sff's settings - those of
@@ -91,7 +110,10 @@ def session_config(
             raise SessionError(f"--zenoh-config {zenoh_config} sets {key} = {conf.get_json(key)}, but sff sets it "
                                f"to {value} ({why}); remove it from the file")
         conf.insert_json5(key, value)
-    for key, value in DEFAULTS:
+    defaults = DEFAULTS
+    if connect_timeout_s is not None:
+        defaults += (("connect/timeout_ms", str(max(1, int(connect_timeout_s * 1000)))),)
+    for key, value in defaults:
         if not user_set(key):
             conf.insert_json5(key, value)
     for key, given in (("listen/endpoints", listen), ("connect/endpoints", connect)):
@@ -110,9 +132,10 @@ def open_session(
     lease_s: float = 0.5,
     mode: str = "peer",
     zenoh_config: Path | str | None = None,
+    connect_timeout_s: float | None = None,
 ) -> zenoh.Session:
     """Open the process's session; a bad endpoint or config raises SessionError (one line)."""
-    conf = session_config(listen, connect, lease_s, mode, zenoh_config)
+    conf = session_config(listen, connect, lease_s, mode, zenoh_config, connect_timeout_s)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as error:

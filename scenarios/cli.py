@@ -7,6 +7,7 @@
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
+    sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100] [--floor PATH]
 
 Exit codes: 0 success, 1 a run that failed, 2 bad input (scenario, arguments), 130 interrupted.
@@ -21,6 +22,7 @@ import sys
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+DEFAULT_PLANT_LISTEN = "tcp/0.0.0.0:7447"
 
 
 def _bad_input(message: str) -> int:
@@ -138,13 +140,20 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
     from scenarios.checks import scenario_warnings
 
-    from bus.session import SessionError
+    from bus.session import SessionError, file_endpoints
 
-    plant = Plant(scenario, text, out, args.run_id, listen=[args.listen], connect=args.connect, bare=args.bare,
+    try:
+        listen = [args.listen] if args.listen else []
+        if not listen and not file_endpoints(args.zenoh_config, "listen", "peer"):
+            listen = [DEFAULT_PLANT_LISTEN]
+    except SessionError as error:
+        print(f"sff plant: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    plant = Plant(scenario, text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
                   warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config)
     try:
         # The session opens inside run(); announce readiness from its first moment.
-        return plant.run(on_listening=lambda: print(f"{READY_LINE} {args.listen}", flush=True))
+        return plant.run(on_listening=lambda: print(f"{READY_LINE} {' '.join(listen) or 'as configured'}", flush=True))
     except SessionError as error:
         print(f"sff plant: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -153,16 +162,23 @@ def cmd_plant(args: argparse.Namespace) -> int:
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.process import AgentHost
     from bus.process import die_with_parent, install_signal_handlers, setup_logging
+    from bus.session import SessionError, file_endpoints
 
     if len(set(args.id)) != len(args.id):
         return _bad_input(f"--id: each follower once, found {args.id}")
     setup_logging("agent-" + ",".join(map(str, args.id)))
     install_signal_handlers()
     die_with_parent()
-    host = AgentHost(
-        args.id, args.run_id, connect=args.connect, listen=args.listen, lease_s=args.lease_s,
-        startup_timeout_s=args.startup_timeout_s, bare=args.bare, mode=args.mode, zenoh_config=args.zenoh_config,
-    )
+    try:
+        host = AgentHost(
+            args.id, args.run_id, connect=args.connect, listen=args.listen, lease_s=args.lease_s,
+            startup_timeout_s=args.startup_timeout_s, bare=args.bare, mode=args.mode, zenoh_config=args.zenoh_config,
+        )
+        if not args.connect and not file_endpoints(args.zenoh_config, "connect", host.mode):
+            return _bad_input("sff agent: give --connect ENDPOINT (the plant's), or a --zenoh-config that lists "
+                              "connect endpoints")
+    except SessionError as error:
+        return _bad_input(f"sff agent: {error}")
     from bus.process import AGENT_READY_LINE
 
     def declared() -> None:
@@ -178,22 +194,45 @@ def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
     from bus.process import install_signal_handlers, setup_logging, Terminated
-    from bus.session import SessionError, close as close_session, open_session
+    from bus.session import SessionError, close as close_session, file_endpoints, open_session
 
     setup_logging("router")
     install_signal_handlers()
     try:
+        listen = args.listen + [e for e in file_endpoints(args.zenoh_config, "listen", "router") if e not in args.listen]
+        if not listen:
+            return _bad_input("sff router: give --listen ENDPOINT, or a --zenoh-config that lists listen endpoints")
         session = open_session(listen=args.listen, connect=args.connect, mode="router", zenoh_config=args.zenoh_config)
     except SessionError as error:
         print(f"sff router: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    print(f"router listening on {', '.join(args.listen)}; Ctrl-C to stop", flush=True)
+    print(f"router listening on {', '.join(listen)}; Ctrl-C to stop", flush=True)
     try:
         threading.Event().wait()
     except (KeyboardInterrupt, Terminated):
         pass
     finally:
         close_session(session)
+    return EXIT_OK
+
+
+def cmd_certs(args: argparse.Namespace) -> int:
+    from scenarios.certs import CertsError, make_deployment
+    from scenarios.loader import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario, [])
+        written = make_deployment(args.directory, [f.id for f in scenario.follower], args.plant_endpoint,
+                                  args.router_endpoint)
+    except (ScenarioError, CertsError) as error:
+        return _bad_input(str(error))
+    except OSError as error:
+        return _bad_input(f"{args.directory}: {error.strerror or error}")
+    print(f"wrote a certificate authority, a certificate per role and {len(written)} Zenoh configs to "
+          f"{args.directory.resolve()}:")
+    for path in written:
+        print(f"  {path.name}")
+    print("keep ca.key offline; give each host its own .json5 with the files it names")
     return EXIT_OK
 
 
@@ -297,8 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("scenario", help="scenario file or shipped preset; the agents fetch it from the plant")
     plant.add_argument("--run-id", required=True, type=_run_id,
                        help="names the run on the bus (sff/<run-id>/...); every agent gives the same")
-    plant.add_argument("--listen", default="tcp/0.0.0.0:7447", help="endpoint the agents connect to (default "
-                       "tcp/0.0.0.0:7447)")
+    plant.add_argument("--listen", help=f"endpoint the agents connect to (default {DEFAULT_PLANT_LISTEN}, or the "
+                       "--zenoh-config file's listen endpoints)")
     plant.add_argument("--connect", action="append", default=[], help="an endpoint to connect to, e.g. a router "
                        "(repeatable)")
     plant.add_argument("--out", help="run directory (default runs/<scenario>-<run-id>)")
@@ -312,13 +351,15 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--id", required=True, type=_follower_id, action="append",
                        help="a follower this process runs (repeat to host several in one process)")
     agent.add_argument("--run-id", required=True, type=_run_id, help="the run to join (the plant's --run-id)")
-    agent.add_argument("--connect", action="append", required=True,
+    agent.add_argument("--connect", action="append", default=[],
                        help="the plant's endpoint, and those of the neighbours' agent processes (repeatable); "
-                            "with --mode client the plant's router only")
+                            "with --mode client the plant's (or a router's) only; may come from --zenoh-config")
     agent.add_argument("--listen", action="append", default=None,
                        help="endpoint neighbours connect to (default tcp/127.0.0.1:0; none in client mode)")
-    agent.add_argument("--mode", choices=("peer", "client"), default="peer",
-                       help="peer (graph topology, the default) or client of the plant's router (bus.topology = star)")
+    agent.add_argument("--mode", choices=("peer", "client"), default=None,
+                       help="peer (the default in a graph topology) or client of the plant or a router, which then "
+                            "routes for it (required for bus.topology = star); default: the --zenoh-config "
+                            "file's mode, else peer")
     agent.add_argument("--lease-s", type=_positive, default=0.5,
                        help="Zenoh liveliness lease in s (default 0.5; the run's bus.lease_s)")
     agent.add_argument("--startup-timeout-s", type=_positive, default=60.0,
@@ -328,10 +369,24 @@ def build_parser() -> argparse.ArgumentParser:
     agent.set_defaults(func=cmd_agent)
 
     router = sub.add_parser("router", help="a Zenoh router for deployments across machines")
-    router.add_argument("--listen", action="append", required=True, help="an endpoint to listen on (repeatable)")
+    router.add_argument("--listen", action="append", default=[],
+                        help="an endpoint to listen on (repeatable; may come from --zenoh-config)")
     router.add_argument("--connect", action="append", default=[], help="another router's endpoint (repeatable)")
     router.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
     router.set_defaults(func=cmd_router)
+
+    certs = sub.add_parser("certs", help="a CA, a certificate per role and secured Zenoh configs for a deployment")
+    certs.add_argument("directory", type=Path, metavar="DIR", help="an empty (or new) directory to write into")
+    certs.add_argument("--scenario", default="paper", help="the scenario whose followers get a certificate each "
+                       "(default: paper)")
+    certs.add_argument("--plant-endpoint", default="tls/127.0.0.1:7447", metavar="tls/HOST:PORT",
+                       help="where the plant listens and the agents connect (default tls/127.0.0.1:7447); HOST goes "
+                            "into the plant's certificate")
+    certs.add_argument("--router-endpoint", metavar="tls/HOST:PORT",
+                       help="where router.json5 listens; when given, the agents connect to the router instead of "
+                            "the plant (default: router.json5 listens on tls/127.0.0.1:7448, the agents connect to "
+                            "the plant)")
+    certs.set_defaults(func=cmd_certs)
 
     bench = sub.add_parser("bench", help="the benchmark suite: the messaging floor, and rings of 3 to 100 followers")
     bench.add_argument("--steps", type=_positive_int, default=3000, help="steps of each paper/floor run (default 3000)")

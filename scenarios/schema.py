@@ -148,11 +148,30 @@ class Desired(Section):
     offset_m: FiniteFloat = 0.0  # along_track station on x
 
 
+class PdGains(Section):
+    """u_i = m_i (q_id'' - kp e_i1 - kd e_i2): a follower's law "pd" (docs/PROTOCOL.md)."""
+
+    kp_per_s2: NonNegativeFloat = 0.25
+    kd_per_s: NonNegativeFloat = 0.7
+
+
 class Follower(Section):
     id: Annotated[int, Field(ge=1, le=9999)]
     mass_kg: PositiveFloat = 1.0
     initial_state: Annotated[list[FiniteFloat], Len(6, 6)]  # [x, y, z, vx, vy, vz] in m and m/s
     desired: Desired
+    # This follower's law, where it differs from controller.law (a mixed formation, or a foreign
+    # agent's): "none" commands zero thrust, "pd" the law of PdGains; every law sends s_i (13).
+    law: Literal["nftsm-cnn", "nftsm-cnn-delay", "none", "pd"] | None = None
+    pd: PdGains | None = None  # the gains of law "pd" (defaults filled in when law = "pd")
+
+    @model_validator(mode="after")
+    def _pd_gains(self) -> "Follower":
+        if self.pd is not None and self.law != "pd":
+            raise ValueError(f"follower {self.id} has a [pd] table but law = {self.law!r}; set law = \"pd\" or remove it")
+        if self.law == "pd" and self.pd is None:
+            self.pd = PdGains()
+        return self
 
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]

@@ -97,25 +97,43 @@ def test_sigterm_stops_a_large_run_within_seconds_without_a_traceback(tmp_path):
         assert f["t"].shape[0] == summary["steps"] >= 250
 
 
-@pytest.mark.parametrize("topology, mode, says", [
-    ("star", "peer", "bus.topology is 'star': start its agents with --mode client"),
-    ("graph", "client", "a client needs a router"),
-])
-def test_an_agent_whose_mode_does_not_fit_the_topology_exits_2_saying_which(tmp_path, topology, mode, says):
+def test_a_peer_agent_in_a_star_exits_2_saying_to_start_it_as_a_client(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "mode-test", "--listen", endpoint, "--out",
                               str(tmp_path / "plant"), "--set", "sim.startup_timeout_s=20",
-                              "--set", f"bus.topology={topology!r}"],
+                              "--set", "bus.topology='star'"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         wait_for(lambda: (tmp_path / "plant" / "scenario.toml").exists(), 60, "the plant")
-        agent = sff("agent", "--id", "1", "--run-id", "mode-test", "--connect", endpoint, "--mode", mode,
+        agent = sff("agent", "--id", "1", "--run-id", "mode-test", "--connect", endpoint, "--mode", "peer",
                     timeout=60)
         assert agent.returncode == 2, agent.stderr
-        assert says in agent.stderr and "Traceback" not in agent.stderr
+        assert "bus.topology is 'star': start its agents with --mode client" in agent.stderr
+        assert "Traceback" not in agent.stderr
     finally:
         os.killpg(plant.pid, signal.SIGKILL)
         plant.wait(timeout=10)
+
+
+def test_client_agents_of_a_graph_plant_reach_their_neighbours_through_it(tmp_path):
+    """The layout of a secured deployment (sff certs) without its TLS: the plant is a peer, each
+    agent a client of it with no listening port; the plant's session routes s_j between them.
+    The agents start first: a client waits for its plant (within --startup-timeout-s)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    agents = [subprocess.Popen([*SFF, "agent", "--id", str(fid), "--run-id", "clients", "--mode", "client",
+                                "--connect", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True) for fid in (1, 2, 3)]
+    try:
+        plant = sff("plant", "paper", "--run-id", "clients", "--listen", endpoint, "--out", str(tmp_path / "plant"),
+                    "--set", "sim.duration_s=2", timeout=120)
+        assert plant.returncode == 0, plant.stderr
+        assert [agent.wait(timeout=30) for agent in agents] == [0, 0, 0]
+    finally:
+        for agent in agents:
+            if agent.poll() is None:
+                os.killpg(agent.pid, signal.SIGKILL)
+            agent.wait(timeout=10)
+    assert summary_of(tmp_path / "plant")["digest"] == digest_of(simulate(load_scenario("paper", ["sim.duration_s=2"])))
 
 
 def test_one_follower_twice_in_one_agent_is_bad_input():
@@ -136,12 +154,16 @@ def test_a_run_with_a_users_zenoh_config_has_the_plain_runs_digest(tmp_path):
 @pytest.mark.parametrize("role_args, says", [
     (["router", "--listen", "tcp/127.0.0.1:99999"], "sff router: cannot open a Zenoh session"),
     (["agent", "--id", "1", "--run-id", "x", "--connect", "tcp/127.0.0.1:7447", "--zenoh-config", "CONFLICT"],
-     "sets mode = \"router\", but sff sets it to \"peer\""),
+     "sets mode = 'router'; an agent is a peer or a client"),
+    (["agent", "--id", "1", "--run-id", "x", "--connect", "tcp/127.0.0.1:7447", "--zenoh-config", "CLIENT",
+      "--mode", "peer"], "sets mode = \"client\", but sff sets it to \"peer\""),
 ])
 def test_session_problems_exit_2_with_one_line(tmp_path, role_args, says):
     config = tmp_path / "conflict.json5"
     config.write_text('{ mode: "router" }')
-    args = [str(config) if a == "CONFLICT" else a for a in role_args]
+    client = tmp_path / "client.json5"
+    client.write_text('{ mode: "client" }')
+    args = [{"CONFLICT": str(config), "CLIENT": str(client)}.get(a, a) for a in role_args]
     result = sff(*args, timeout=60)
     assert result.returncode == 2, result.stderr
     assert says in result.stderr and "Traceback" not in result.stderr

@@ -13,6 +13,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 import uuid
 from pathlib import Path
@@ -24,6 +25,7 @@ from scenarios.loader import load_scenario
 from scenarios.reference import simulate
 from tests.helpers import SFF, pid_alive
 
+PROBE = Path(__file__).with_name("probe.py")
 SUBNET = "10.77.{}.{}"
 PORT = 7447
 AGENT_PORT = 7450
@@ -88,6 +90,15 @@ class Lab:
         self.processes.append(process)
         return process
 
+    def probe(self, host: int, *args: str) -> dict:
+        """Run tests/multihost/probe.py (a foreign session) in host's namespace; its JSON line."""
+        process = subprocess.Popen(["ip", "netns", "exec", self.hosts[host], sys.executable, str(PROBE), *args],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        self.processes.append(process)
+        out, err = process.communicate(timeout=30)
+        assert process.returncode == 0, err[-2000:]
+        return json.loads(out.strip().splitlines()[-1])
+
     def link(self, host: int, up: bool) -> None:
         ip("link", "set", self.veth[host], "up" if up else "down", ns=self.bridge_ns)
 
@@ -105,7 +116,7 @@ class Lab:
 
 @pytest.fixture
 def lab():
-    lab = Lab(4)
+    lab = Lab(5)  # the plant, three agents, and a router (or an intruder)
     try:
         yield lab
     finally:
@@ -222,4 +233,92 @@ def test_wrong_run_id_unknown_follower_and_a_second_copy_of_a_live_follower_exit
         assert wait_exit(agent, 30) == 0
     result = summary(out)
     assert result["status"] == "completed" and result["digest"] == reference_digest  # the run was not disturbed
+    assert not [e for e in result["events"] if e["event"] in ("gone", "back")]
+
+
+ROUTER_HOST = 4
+
+
+def test_the_paper_example_through_a_router_in_its_own_namespace(lab, tmp_path, reference_digest):
+    """A star through `sff router`: the plant (a peer) and the agents (clients) connect to the
+    router only; the router routes every message between them."""
+    router_at = f"tcp/{lab.address(ROUTER_HOST)}:{PORT}"
+    router = lab.start(ROUTER_HOST, "router", "--listen", router_at, log=tmp_path / "router.log")
+    out = tmp_path / "plant"
+    plant = lab.start(0, "plant", "paper", "--run-id", "netns-router", "--listen", f"tcp/{lab.address(0)}:{PORT}",
+                      "--connect", router_at, "--out", str(out), "--set", "sim.duration_s=5", log=tmp_path / "plant.log")
+    agents = [lab.start(fid, "agent", "--id", str(fid), "--run-id", "netns-router", "--mode", "client",
+                        "--connect", router_at, log=tmp_path / f"agent-{fid}.log") for fid in (1, 2, 3)]
+    assert wait_exit(plant, 120) == 0, (tmp_path / "plant.log").read_text()[-2000:]
+    for agent in agents:
+        assert wait_exit(agent, 30) == 0
+    assert router.poll() is None  # the router outlives the run
+    result = summary(out)
+    assert result["status"] == "completed" and result["digest"] == reference_digest
+
+
+def _variant(source: Path, target: Path, change) -> Path:
+    """A copy of a Zenoh config (JSON after sff certs' comment lines) changed by change(config)."""
+    config = json.loads("".join(line for line in source.read_text().splitlines(True) if not line.startswith("//")))
+    change(config)
+    target.write_text(json.dumps(config))
+    return target
+
+
+def test_a_secured_run_across_namespaces_keeps_its_digest_and_refuses_outsiders(lab, tmp_path):
+    """`sff certs` configs alone (no endpoint flags) form the run: mutual TLS, passwords, access
+    control at the plant. Outsiders cannot join; an insider cannot publish another's keys."""
+    certs = tmp_path / "certs"
+    plant_at = f"tls/{lab.address(0)}:{PORT}"
+    made = subprocess.run([*SFF, "certs", str(certs), "--plant-endpoint", plant_at], capture_output=True, text=True)
+    assert made.returncode == 0, made.stderr
+    run_id, out, duration = "netns-secure", tmp_path / "plant", 20
+    plant = lab.start(0, "plant", "paper", "--run-id", run_id, "--zenoh-config", str(certs / "plant.json5"),
+                      "--out", str(out), "--set", f"sim.duration_s={duration}", "--set", "sim.real_time_factor=1",
+                      log=tmp_path / "plant.log")
+    agents = [lab.start(fid, "agent", "--id", str(fid), "--run-id", run_id, "--zenoh-config",
+                        str(certs / f"agent-{fid}.json5"), log=tmp_path / f"agent-{fid}.log") for fid in (1, 2, 3)]
+    deadline = time.monotonic() + 60
+    while not (out / "results.h5").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert plant.poll() is None, (tmp_path / "plant.log").read_text()[-2000:]
+
+    intruder, key = ROUTER_HOST, f"sff/{run_id}"
+    insider = certs / "agent-3.json5"
+    listen = ["--listen-key", f"{key}/state/3", "--listen-key", f"{key}/sliding/1"]
+    # The yardstick: follower 3's own credentials read the run.
+    seen = lab.probe(intruder, "--connect", plant_at, "--config", str(insider), *listen)
+    assert seen["opened"] and seen["received"][f"{key}/state/3"] > 0, seen
+    # Refused by Zenoh's TLS (no client certificate), its authentication (a wrong password), and a
+    # plain TCP session on the TLS port: none can open a session, so none can read or write.
+    no_cert = _variant(insider, tmp_path / "no-cert.json5", lambda c: [
+        c["transport"]["link"]["tls"].pop(k) for k in ("connect_private_key", "connect_certificate")])
+    wrong_password = _variant(insider, tmp_path / "wrong-password.json5",
+                              lambda c: c["transport"]["auth"]["usrpwd"].update(password="guess"))
+    refusals = {"no client certificate": ["--config", str(no_cert)],
+                "wrong password": ["--config", str(wrong_password)],
+                "plain tcp": ["--config", str(wrong_password), "--connect", f"tcp/{lab.address(0)}:{PORT}"]}
+    for case, args in refusals.items():
+        outcome = lab.probe(intruder, "--connect", plant_at, *args, *listen)
+        assert outcome == {"opened": False, "error": outcome.get("error")}, (case, outcome)
+    # Follower 1's credentials publishing on follower 2's keys, the plant's state and the stop:
+    # dropped by the plant's access control (the plant never sees them: no rejection counted, the
+    # run unchanged); on its own checkpoint key the same payload arrives and our validation rejects it.
+    forger = certs / "agent-1.json5"
+    forged = lab.probe(intruder, "--connect", plant_at, "--config", str(forger), "--put", f"{key}/control/2",
+                       "--put", f"{key}/sliding/2", "--put", f"{key}/state/1", "--put", f"{key}/stop")
+    assert forged["opened"] and forged["put"] > 100, forged
+    own = lab.probe(intruder, "--connect", plant_at, "--config", str(forger), "--put", f"{key}/checkpoint/1",
+                    "--listen-s", "0.3")
+    assert own["opened"] and own["put"] > 10, own
+
+    assert wait_exit(plant, 120) == 0, (tmp_path / "plant.log").read_text()[-2000:]
+    for agent in agents:
+        assert wait_exit(agent, 30) == 0
+    result = summary(out)
+    assert result["status"] == "completed"
+    assert result["digest"] == digest_of(simulate(load_scenario("paper", [f"sim.duration_s={duration}"])))
+    rejected = result["rejected_by_kind"]
+    assert rejected.get("checkpoint", 0) > 0, rejected  # what the access control lets through arrives
+    assert set(rejected) == {"checkpoint"}, rejected  # nothing on the keys it refused
     assert not [e for e in result["events"] if e["event"] in ("gone", "back")]
