@@ -34,7 +34,8 @@ from agents.config import ConfigError, follower_config, parse_scenario, run_sett
 from agents.core import AgentCore
 from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
-from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop
+from bus.messages import (PROTOCOL_VERSION, Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop,
+                          protocol_attachment, protocol_of)
 from bus.process import RunFailed, Terminated
 from bus.session import (SessionError, close as close_session, declare_publisher, file_endpoints, file_setting,
                          open_session, unmatched)
@@ -319,10 +320,19 @@ class AgentHost:
         """Ask the plant's queryable for the run's scenario, retrying until the startup timeout."""
         deadline = time.monotonic() + self.startup_timeout_s
         while time.monotonic() < deadline:
-            for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S):
-                if reply.ok is not None:
-                    self.senders.learn("plant", str(reply.replier_id.zid))
-                    return parse_scenario(reply.ok.payload.to_string())
+            for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S,
+                                     attachment=protocol_attachment()):
+                if reply.ok is None:
+                    refusal = reply.err.payload.to_string() if reply.err is not None else ""
+                    if refusal.startswith("this plant speaks sff protocol"):
+                        raise ConfigError(f"{refusal} (this agent speaks sff protocol {PROTOCOL_VERSION})")
+                    continue
+                version = protocol_of(reply.ok.attachment)
+                if version != str(PROTOCOL_VERSION):
+                    raise ConfigError(f"the plant speaks sff protocol {version}, this agent sff protocol "
+                                      f"{PROTOCOL_VERSION}: use an sff of the plant's version")
+                self.senders.learn("plant", str(reply.replier_id.zid))
+                return parse_scenario(reply.ok.payload.to_string())
         connected = list(session.info.routers_zid()) + list(session.info.peers_zid())
         endpoints = self.connect + [e for e in file_endpoints(self.zenoh_config, "connect", self.mode)
                                     if e not in self.connect]

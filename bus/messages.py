@@ -5,9 +5,12 @@ the tag, the length, the type of every field (integers are integers, floats are 
 and raises ``MessageRejected`` for anything else. Nothing a decoder is given can raise any
 other exception. Key expressions are in ``bus.keys``.
 
+The wire protocol (docs/PROTOCOL.md) has a version, ``PROTOCOL_VERSION``: an agent names it in
+the attachment of its scenario query and the plant in its reply; either refuses the other's.
+
     tag  message   key                          direction
     1    State     sff/<run>/state/<i>           plant -> agent i
-    2    Sliding   sff/<run>/sliding/<j>/<i>     agent j -> agent i (a graph neighbour)
+    2    Sliding   sff/<run>/sliding/<j>         agent j -> its graph neighbours
     3    Control   sff/<run>/control/<i>         agent i -> plant
     4    Progress  sff/<run>/progress            plant -> launcher / observers
     5    Stop      sff/<run>/stop                plant -> everyone (the run is over)
@@ -29,6 +32,22 @@ from typing import ClassVar
 import msgpack
 
 MAX_PAYLOAD_BYTES = 4096
+PROTOCOL_VERSION = 1
+PROTOCOL_PREFIX = "sff-protocol="
+
+
+def protocol_attachment(version: int = PROTOCOL_VERSION) -> bytes:
+    """The attachment of a scenario query and of its reply: ``sff-protocol=<version>``."""
+    return f"{PROTOCOL_PREFIX}{version}".encode()
+
+
+def protocol_of(attachment) -> str:
+    """The protocol version an attachment names ("none" when there is none or it is not ours)."""
+    try:
+        text = attachment.to_bytes().decode() if attachment is not None else ""
+    except (UnicodeDecodeError, AttributeError):
+        return "unreadable"
+    return text[len(PROTOCOL_PREFIX):][:20] if text.startswith(PROTOCOL_PREFIX) else "none"
 _local = threading.local()
 
 

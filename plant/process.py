@@ -27,7 +27,8 @@ import zenoh
 
 from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
-from bus.messages import Checkpoint, Control, LinkReport, MessageRejected, Progress, State, Stop
+from bus.messages import (PROTOCOL_PREFIX, PROTOCOL_VERSION, Checkpoint, Control, LinkReport, MessageRejected, Progress,
+                          State, Stop, protocol_attachment, protocol_of)
 from bus.process import RunFailed, Terminated
 from bus.session import close as close_session, declare_publisher, open_session, unmatched
 from plant.core import PlantCore
@@ -198,6 +199,18 @@ class Plant:
             self._finish(session, status, error, time.monotonic() - started)
         return {"completed": EXIT_COMPLETED, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
 
+    def _reply_scenario(self, query: zenoh.Query, text: bytes) -> None:
+        """The resolved scenario, to an agent that speaks this plant's protocol version; to any
+        other an error naming both versions (docs/PROTOCOL.md, "Versions")."""
+        version = protocol_of(query.attachment)
+        if version != str(PROTOCOL_VERSION):
+            refusal = (f"this plant speaks sff protocol {PROTOCOL_VERSION}; the query named protocol {version} "
+                       f"(attachment {PROTOCOL_PREFIX}N): the agent is refused")
+            self.rejections.add(MessageRejected("protocol", refusal), str(query.key_expr))
+            query.reply_err(refusal.encode())
+            return
+        query.reply(self.keys.scenario, text, attachment=protocol_attachment())
+
     def _declare(self, session: zenoh.Session) -> None:
         keys = self.keys
         self.session = session
@@ -205,7 +218,7 @@ class Plant:
         self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         text = self.scenario_text.encode()
         self._entities = [
-            session.declare_queryable(keys.scenario, lambda query: query.reply(keys.scenario, text)),
+            session.declare_queryable(keys.scenario, lambda query: self._reply_scenario(query, text)),
             session.declare_queryable(keys.live, self._reply_live),
             session.declare_subscriber(keys.control_all, self.inbox.messages("control")),
             session.declare_subscriber(keys.checkpoint_all, self.inbox.messages("checkpoint")),

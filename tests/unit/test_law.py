@@ -173,3 +173,33 @@ def test_desired_pco_is_a_solution_of_the_linearised_dynamics():
         np.testing.assert_allclose((q_plus - q_minus) / (2 * h), v, rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose((v_plus - v_minus) / (2 * h), a, rtol=1e-6, atol=1e-12)
     np.testing.assert_array_equal(evaluate(10.0)[0][1], [-40.0, 0.0, 0.0])
+
+
+def test_a_followers_pd_law_commands_mass_times_feedforward_minus_pd_and_still_sends_s_13():
+    from agents.config import follower_config
+    from agents.law import PdController
+    from scenarios.loader import dump_scenario, load_scenario
+    import tomllib
+
+    data = tomllib.loads(dump_scenario(load_scenario("paper", ['follower.1.law="pd"', "follower.1.mass_kg=2.0",
+                                                                "follower.1.pd.kp_per_s2=0.5", "follower.1.pd.kd_per_s=1.5"])))
+    pd, nftsm = follower_config(data, 2).controller(), follower_config(data, 1).controller()
+    assert isinstance(pd, PdController) and not isinstance(nftsm, PdController)
+    t, state = 3.0, (10.0, -20.0, 5.0, 0.1, 0.2, -0.3)
+    s = pd.sliding(t, state)
+    q_d = pd.desired.motion(t, pd.n_rad_s)
+    e1 = np.subtract(state[:3], q_d[:3])
+    e2 = np.subtract(state[3:], q_d[3:6])
+    expected = 2.0 * (np.array(q_d[6:9]) - 0.5 * e1 - 1.5 * e2)
+    assert np.allclose(pd.finish([(1.0, 1.0, 1.0), (9.0, 9.0, 9.0)]), expected, rtol=0, atol=1e-15)  # no neighbour term
+    g = pd.gains
+    assert np.allclose(s, sliding_variable(e1, e2, g.a, g.b, g.g_over_h, g.p_over_q), rtol=0, atol=1e-15)
+    pd.advance(0.01, t + 0.01)
+    assert pd.flat_weights() == (0.0,) * len(pd.flat_weights()) and not pd.nn_active  # no network
+
+
+def test_a_pd_table_without_law_pd_is_refused():
+    from scenarios.loader import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError, match='has a \\[pd\\] table but law = None'):
+        load_scenario("paper", ["follower.1.pd.kp_per_s2=0.5"])

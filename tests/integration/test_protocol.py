@@ -1,0 +1,84 @@
+"""docs/PROTOCOL.md is enough to take a follower's place: tests/conformance_agent.py, written from
+it alone (zenoh, msgpack, numpy; no sff package), flies follower 2 of the paper's example with the
+protocol's reference law "pd" beside two sff agents; and a peer of another version is refused."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from scenarios.launcher import free_port
+from scenarios.loader import load_scenario
+from scenarios.reference import simulate
+from tests.helpers import SFF, wait_for
+
+AGENT = Path(__file__).resolve().parents[1] / "conformance_agent.py"
+PD_FOLLOWER = ['follower.1.law="pd"', "sim.duration_s=5"]  # follower 2 (the second [[follower]])
+
+
+def _start(args: list[str], log: Path) -> subprocess.Popen:
+    return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=open(log, "w"), start_new_session=True)
+
+
+def _stop_all(children: list[subprocess.Popen]) -> None:
+    for child in children:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+        child.wait(timeout=10)
+
+
+@pytest.mark.parametrize("law", ["pd", "none"])
+def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, law):
+    endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "plant"
+    sets = [f'follower.1.law="{law}"', "sim.duration_s=5"]
+    children = []
+    try:
+        plant = _start([*SFF, "plant", "paper", "--run-id", "foreign", "--listen", endpoint, "--out", str(out),
+                        *[a for s in sets for a in ("--set", s)]], tmp_path / "plant.log")
+        children.append(plant)
+        children += [_start([*SFF, "agent", "--id", str(fid), "--run-id", "foreign", "--mode", "client", "--connect",
+                             endpoint], tmp_path / f"agent-{fid}.log") for fid in (1, 3)]
+        foreign = _start([sys.executable, str(AGENT), "--id", "2", "--run-id", "foreign", "--connect", endpoint],
+                         tmp_path / "foreign.log")
+        children.append(foreign)
+        wait_for(lambda: plant.poll() is not None, 120, "the plant")
+        assert plant.returncode == 0, (tmp_path / "plant.log").read_text()[-2000:]
+        assert foreign.wait(timeout=30) == 0, (tmp_path / "foreign.log").read_text()
+        assert [child.wait(timeout=30) for child in children[1:3]] == [0, 0]
+    finally:
+        _stop_all(children)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["steps"] == 500
+    assert summary["plant_messages_rejected"] == 0, summary["rejected_by_kind"]  # none of its messages rejected
+    assert all(f["messages_rejected"] == 0 for f in summary["followers"]), summary["followers"]  # by the sff agents
+    reference = simulate(load_scenario("paper", sets))
+    with h5py.File(out / "results.h5", "r") as f:
+        q, v = f["q"][:], f["v"][:]
+    deviation_m = float(np.max(np.abs(q - reference["q"])))
+    assert deviation_m <= 1e-9, deviation_m
+    assert float(np.max(np.abs(v - reference["v"]))) <= 1e-9
+    (tmp_path / "deviation.txt").write_text(f"{deviation_m:.3e}\n")
+    print(f"law {law}: the foreign agent's run deviates from the in-process run by at most {deviation_m:.3e} m")
+
+
+def test_an_agent_of_another_protocol_version_is_refused_naming_both(tmp_path):
+    endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "plant"
+    plant = _start([*SFF, "plant", "paper", "--run-id", "versions", "--listen", endpoint, "--out", str(out),
+                    "--set", "sim.startup_timeout_s=20"], tmp_path / "plant.log")
+    try:
+        wait_for(lambda: (out / "scenario.toml").exists(), 60, "the plant")
+        foreign = subprocess.run([sys.executable, str(AGENT), "--id", "2", "--run-id", "versions", "--connect",
+                                  endpoint, "--protocol", "2"], capture_output=True, text=True, timeout=60)
+    finally:
+        _stop_all([plant])
+    assert foreign.returncode == 2, foreign.stderr
+    assert "this plant speaks sff protocol 1; the query named protocol 2" in foreign.stderr
+    assert "the query named protocol 2" in (tmp_path / "plant.log").read_text()
