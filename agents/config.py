@@ -36,6 +36,7 @@ class RunSettings:
     plant_grace_s: float
     checkpoint_every_steps: int
     topology: str  # bus.topology: "graph" (agents are peers) or "star" (agents are clients of the plant's router)
+    realtime: bool = False  # sim.realtime: act on what has arrived, no waiting for the neighbours
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,7 @@ def run_settings(data: dict) -> RunSettings:
             plant_grace_s=float(degraded["plant_grace_s"]),
             checkpoint_every_steps=max(1, round(float(degraded["checkpoint_every_s"]) / dt)),
             topology=str(data.get("bus", {}).get("topology", "graph")),
+            realtime=bool(sim.get("realtime", False)),
         )
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario lacks or mistypes {error}") from None

@@ -45,6 +45,7 @@ class AgentCore:
         self.last_sequence: dict[int, int] = {}
         self.present = {j: True for j in self.neighbour_ids}  # liveliness of each neighbour
         self._weights = list(self.controller.neighbour_weights)
+        self.realtime = settings.realtime
         self.sliding_m = ZERO
         self.messages_sent = 0
 
@@ -55,8 +56,10 @@ class AgentCore:
             return f"sender {sender} is not a neighbour of {self.id}"
         if sequence <= self.last_sequence.get(sender, -1):
             return f"sequence {sequence} from {sender} already seen"
-        # Neighbours are at most one step ahead, unless this agent lags (it was frozen).
-        if current_step is not None and not current_step - 1 <= step <= current_step + MAX_STEPS_AHEAD:
+        # Neighbours are at most one step ahead, unless this agent lags (it was frozen); in real
+        # time a message may come any number of steps late (its link delivers it at once).
+        oldest = 0 if self.realtime else current_step - 1 if current_step is not None else 0
+        if current_step is not None and not oldest <= step <= current_step + MAX_STEPS_AHEAD:
             return f"step {step} implausible at step {current_step}"
         return None
 
@@ -69,7 +72,10 @@ class AgentCore:
         return [n for n, index in enumerate(self._neighbour_index) if is_member(membership, index)]
 
     def missing(self, step: int, expected: list[int]) -> list[int]:
-        """The expected, live neighbours whose s_j(step) has not arrived."""
+        """The expected, live neighbours whose s_j(step) has not arrived (none in real time: the
+        law acts on what has arrived)."""
+        if self.realtime:
+            return []
         ids, buffers, present = self.neighbour_ids, self._buffers, self.present
         return [ids[n] for n in expected if step not in buffers[n] and present[ids[n]]]
 
@@ -84,6 +90,10 @@ class AgentCore:
         values, weights, a = [], self._weights, self.controller.neighbour_weights
         ids, present, hold = self.neighbour_ids, self.present, self.hold_gone
         for n, (link, buffer) in enumerate(zip(self._receivers, self._buffers)):
+            if self.realtime:  # everything sent up to this step, in order, however late it came
+                for sent in sorted(k for k in buffer if k <= step):
+                    sequence, time_s, value, latency_s = buffer.pop(sent)
+                    link.receive(sequence, sent, time_s, value, latency_s)
             received = buffer.pop(step, None)
             if received is not None:
                 sequence, time_s, value, latency_s = received

@@ -218,15 +218,20 @@ class Progress:
     steps_total: int
     time_s: float
     stepping_time_s: float = 0.0  # wall time spent stepping so far (start-up excluded)
+    messages_rejected: int = 0  # by the plant, so far
+    deadline_misses: int = 0  # real-time mode, all followers, so far
+    worst_position_error_m: float = 0.0  # max_i |e_i1| at the step
 
     def encode(self) -> bytes:
-        return msgpack.packb([self.TAG, self.step, self.steps_total, self.time_s, self.stepping_time_s])
+        return msgpack.packb([self.TAG, self.step, self.steps_total, self.time_s, self.stepping_time_s,
+                              self.messages_rejected, self.deadline_misses, self.worst_position_error_m])
 
     @classmethod
     def decode(cls, payload: bytes) -> "Progress":
-        m = _unpack(payload, cls.KIND, cls.TAG, 5)
+        m = _unpack(payload, cls.KIND, cls.TAG, 8)
         return cls(_int(m[1], "step", cls.KIND), _int(m[2], "steps_total", cls.KIND), _float(m[3], "time_s", cls.KIND),
-                   _float(m[4], "stepping_time_s", cls.KIND))
+                   _float(m[4], "stepping_time_s", cls.KIND), _int(m[5], "messages_rejected", cls.KIND),
+                   _int(m[6], "deadline_misses", cls.KIND), _float(m[7], "worst_position_error_m", cls.KIND))
 
 
 @dataclass(frozen=True, slots=True)

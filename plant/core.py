@@ -45,7 +45,9 @@ class PlantCore:
         n = len(sc.follower)
         self.dt_s = sc.sim.dt_s
         self.bare = bare
-        self.stepper = PlantStepper(build_dynamics(sc), build_desired(sc), sc.plant.thrust_limit_n,
+        self.desired = build_desired(sc)
+        self.n_rad_s = float(np.sqrt(sc.orbit.mu_m3_s2 / sc.orbit.radius_m**3))
+        self.stepper = PlantStepper(build_dynamics(sc), self.desired, sc.plant.thrust_limit_n,
                                     sc.plant.thrust_limit_mode)
         self.q, self.v = initial_state(sc)
         self.command = np.zeros((n, 3))
@@ -65,6 +67,13 @@ class PlantCore:
     def state(self, i: int) -> tuple[tuple, tuple]:
         """Follower i's (q_i, q_i') at the current step, as plain floats."""
         return tuple(self.q[i].tolist()), tuple(self.v[i].tolist())
+
+    def worst_position_error_m(self, time_s: float) -> float:
+        """max_i |e_i1| at time_s for the current states (for the progress message; a few a second)."""
+        if self.bare:
+            return 0.0
+        q_d = np.array([d.motion(time_s, self.n_rad_s)[:3] for d in self.desired])
+        return float(np.max(np.linalg.norm(self.q - q_d, axis=1))) if len(q_d) else 0.0
 
     def set_control(self, i: int, thrust_n, sliding_m, network_output_m_s2, weights_norm: float, nn_active: bool) -> None:
         self.command[i] = thrust_n

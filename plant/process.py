@@ -32,6 +32,7 @@ from bus.messages import (PROTOCOL_PREFIX, PROTOCOL_VERSION, Checkpoint, Control
 from bus.process import RunFailed, Terminated
 from bus.session import close as close_session, declare_publisher, open_session, unmatched
 from plant.core import PlantCore
+from plant.realtime import DeadlineLog
 from plant.recorder import Recorder
 from plant.results import (analyse_faults, link_summary, network_warnings, read_datasets, summarize,
                            write_json_atomic, write_link_series)
@@ -87,6 +88,8 @@ class Plant:
         self.rejoining: set[int] = set()  # back, taking part again from the next step
         self.events: list[dict] = []  # faults executed, detections, rejoins
         self.checkpoints: dict[int, bytes] = {}
+        sim = scenario.sim
+        self.realtime = DeadlineLog(n, sim.dt_s, sim.steps, sim.real_time_factor) if sim.realtime else None
 
     def _event(self, **fields) -> None:
         fields.setdefault("step", max(self.step, 0))
@@ -127,6 +130,10 @@ class Plant:
             msg = Control.decode(event.payload)
             if last_int(event.key) != msg.sender or msg.sender not in self.index:
                 raise MessageRejected("control", f"sender {msg.sender} does not match key {event.key}")
+            if self.realtime is not None and (msg.step < self.step or (msg.step == self.step and self.awaiting is None)):
+                self.senders.check(msg.sender, event.source, "control")
+                self.realtime.late[self.index[msg.sender]] += 1  # its step was integrated without it: a miss
+                return
             if msg.step != self.step:
                 raise MessageRejected("control", f"step {msg.step} is not the current step {self.step}")
             i = self.index[msg.sender]
@@ -137,6 +144,8 @@ class Plant:
             self.rejections.add(error, event.key)
             return
         self.senders.learn(msg.sender, event.source)
+        if self.realtime is not None:
+            self.realtime.control(i, time.monotonic() - self.step_since)
         self.core.set_control(i, msg.thrust_n, msg.sliding_m, msg.network_output_m_s2, msg.weights_norm, msg.nn_active)
         self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
         self.received[i] = True
@@ -265,23 +274,35 @@ class Plant:
         self.dispatcher = Dispatcher(self.inbox, self._handle, self._progress)
         self.dispatcher.watch(self._check, WATCH_POLL_S, self._next_wake)
         steps = sc.sim.steps
-        self.progress_pub.put(Progress(steps, steps, steps * sc.sim.dt_s, self.stepping_time_s).encode())
+        self.progress_pub.put(self._progress_message(steps, steps * sc.sim.dt_s).encode())
 
     def _begin_step(self, k: int) -> None:
+        if k == 0:
+            self.paced_from = time.monotonic()  # pacing counts from step 0, start-up excluded
         self.step = k
         self.awaiting = self._publish_states(k)
         self.step_since = time.monotonic()
+        if self.realtime is not None:
+            self.realtime.started(self.step_since - self._paced_start(k))
+
+    def _deadline(self) -> float:
+        """Real-time mode: the controls of the current step are due one step period (dt_s /
+        real_time_factor of wall time) after its states went out. Measured from the states, not
+        from the schedule, so that a late start of the plant's own (an HDF5 block write, a
+        stall) is counted as the plant's lag, not as the followers' misses."""
+        return self.step_since + self.scenario.sim.dt_s / self.scenario.sim.real_time_factor
 
     def _paced_start(self, k: int) -> float:
         """When step k may begin: simulated time held to sim.real_time_factor x wall time (0: at once)."""
         pace = self.scenario.sim.real_time_factor
         return self.paced_from + k * self.scenario.sim.dt_s / pace if pace > 0.0 else 0.0
 
-    def _progress(self) -> None:
+    def _progress(self, deadline: bool = False) -> None:
         """After every event: once every awaited control is in (or its follower's grace period
-        is over), phase 3, and the next step's states unless it is paced or has faults."""
+        is over), phase 3, and the next step's states unless it is paced or has faults. In
+        real-time mode ``deadline`` integrates the step with the controls that have come."""
         awaiting, received = self.awaiting, self.received
-        if awaiting is None or not all(received[i] or self._given_up(fid) for i, fid in awaiting):
+        if awaiting is None or not (deadline or all(received[i] or self._given_up(fid) for i, fid in awaiting)):
             return
         k = self.step
         self.core.step(k, received, None if self.recorder is None else self.recorder.next_record())
@@ -312,6 +333,13 @@ class Plant:
                 self._execute_fault(n, phase)
             self._begin_step(k)
         self._progress()
+        if self.realtime is not None:
+            if self.awaiting is not None and time.monotonic() >= self._deadline():
+                for i, fid in self.awaiting:  # no control before the next step was due: a deadline miss
+                    if not self.received[i] and fid in self.present:
+                        self.realtime.miss(i, self.step)
+                self._progress(deadline=True)  # degraded.thrust for the missing
+            return self.finished
         timeout = self.scenario.sim.step_timeout_s
         if self.awaiting is not None and time.monotonic() - self.step_since >= timeout:
             late = [fid for i, fid in self.awaiting if not self.received[i] and not self._given_up(fid)]
@@ -323,6 +351,8 @@ class Plant:
         """The next time (monotonic) the watcher has something to do: a paced step or a grace expiry."""
         if self.awaiting is None:
             return self._paced_start(self.steps_done)
+        if self.realtime is not None:
+            return min(self._next_grace_expiry(), self._deadline())
         return self._next_grace_expiry()
 
     def _publish_states(self, k: int) -> list[tuple[int, int]]:
@@ -347,9 +377,15 @@ class Plant:
             self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
         now = time.perf_counter()
         if now >= self._next_progress:
-            self.progress_pub.put(Progress(k, self.scenario.sim.steps, t, self.stepping_time_s).encode())
+            self.progress_pub.put(self._progress_message(k, t).encode())
             self._next_progress = now + PROGRESS_INTERVAL_S
         return expected
+
+    def _progress_message(self, k: int, t: float) -> Progress:
+        """For the launcher's progress bar and ``sff watch``."""
+        misses = int(self.realtime.misses.sum()) if self.realtime is not None else 0
+        return Progress(k, self.scenario.sim.steps, t, self.stepping_time_s, self.rejections.total, misses,
+                        self.core.worst_position_error_m(t))
 
     def _given_up(self, fid: int) -> bool:
         """A gone follower's control is no longer awaited once the grace period has passed."""
@@ -449,6 +485,8 @@ class Plant:
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done,
                      "startup_time_s": getattr(self, "startup_time_s", None),
                      "step0_wall_time": getattr(self, "step0_wall_time", None)}
+            if self.realtime is not None:
+                extra["realtime"] = self.realtime.summary(self.ids, self.steps_done)
             summary = summarize(
                 None if self.bare else self.run_dir / "results.h5",
                 scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,

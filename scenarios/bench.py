@@ -9,6 +9,11 @@
    10 followers per process. For each: time per step, peak RSS of all the run's processes
    together, threads and sockets per agent process, and the wall time from launch to step 0.
 
+3. **Real time**: the paper preset in real-time mode (``sim.realtime``) at rising factors, each
+   for about ``REALTIME_WALL_S`` of wall time (at least 1,000 steps): deadline misses, control
+   latency (median, p99) and the plant's start lag; the highest factor with at most 0.1 % of the
+   controls late is the sustained factor.
+
 Every figure is a median over repeats; steps/s is the plant's own count over its stepping loop
 (start-up and shutdown excluded). A warm-up run first fills numba's on-disk cache. The report
 goes to the terminal as tables, to JSON (for history) and to a plot of time per step against N.
@@ -31,6 +36,9 @@ from pathlib import Path
 from scenarios.launcher import run_scenario
 
 RING_STEPS = {3: 3000, 10: 2000, 30: 600, 100: 200}
+REALTIME_FACTORS = (1, 2, 4, 8, 16, 32, 64)
+REALTIME_WALL_S = 10.0
+SUSTAINED_MISS_FRACTION = 1e-3
 FLOOR_LINE = re.compile(r"floor N=(\d+): (\d+) steps in ([0-9.]+) s")
 
 
@@ -217,6 +225,38 @@ def measure_ring(n: int, k: int, repeats: int, workdir: Path, log, modes=("full"
     return result
 
 
+def measure_realtime(factors, workdir: Path, log) -> dict:
+    """The paper preset in real-time mode at each factor, rising, until one misses more than
+    0.1 % of its deadlines (and the next one up, to show the edge)."""
+    rows, sustained, failed = [], None, 0
+    for factor in factors:
+        duration_s = max(10.0, REALTIME_WALL_S * factor)
+        out = workdir / f"realtime-{factor}"
+        result = run_scenario("paper", ["sim.realtime=true", f"sim.real_time_factor={float(factor)!r}",
+                                        f"sim.duration_s={duration_s!r}"], out=out, show_progress=False, figures=False)
+        rt = (result.summary or {}).get("realtime")
+        if result.exit_code != 0 or not rt:
+            raise RuntimeError(f"real-time run at factor {factor} failed: {result.message}")
+        p99 = max(f["latency_p99_s"] or 0.0 for f in rt["followers"].values())
+        median = max(f["latency_median_s"] or 0.0 for f in rt["followers"].values())
+        row = {"factor": factor, "steps": result.summary["steps"], "deadline_ms": 1e3 * rt["deadline_s"],
+               "deadline_misses": rt["deadline_misses"], "miss_fraction": rt["miss_fraction"],
+               "latency_median_ms": 1e3 * median, "latency_p99_ms": 1e3 * p99,
+               "max_start_lag_ms": 1e3 * rt["max_start_lag_s"], "lagging_steps": rt["lagging_steps"],
+               "achieved_factor": result.summary["sim_time_s"] / result.summary["stepping_time_s"]}
+        rows.append(row)
+        log(f"  real time x{factor:<3}: {row['deadline_misses']:5d} misses ({100 * row['miss_fraction']:.3f} %), "
+            f"latency median {row['latency_median_ms']:.2f} ms, p99 {row['latency_p99_ms']:.2f} ms "
+            f"(deadline {row['deadline_ms']:.3g} ms), plant lag max {row['max_start_lag_ms']:.1f} ms")
+        if row["miss_fraction"] <= SUSTAINED_MISS_FRACTION:
+            sustained = factor
+        else:
+            failed += 1
+            if failed >= 2:
+                break
+    return {"rows": rows, "sustained_factor": sustained, "criterion": f"miss fraction <= {SUSTAINED_MISS_FRACTION:g}"}
+
+
 def print_tables(report: dict) -> None:
     f = report.get("floor")
     if f:
@@ -232,6 +272,15 @@ def print_tables(report: dict) -> None:
                 print(f"{ring['n']:4d} {ring['k']:3d} {mode:5} {m['steps_per_s']:8.1f} {m['time_per_step_ms']:8.2f} "
                       f"{m['launch_to_step0_s']:8.1f} {m['sum_of_process_peaks_mb']:8.0f} "
                       f"{m['max_threads_per_agent']:8.0f} {m['max_sockets_per_agent']:8.0f}")
+    rt = report.get("realtime")
+    if rt:
+        print(f"\nreal time (paper preset, dt 0.01 s): sustained factor {rt['sustained_factor']} ({rt['criterion']})")
+        print(f"{'factor':>7} {'steps':>7} {'deadline ms':>12} {'misses':>7} {'miss %':>7} {'median ms':>10} "
+              f"{'p99 ms':>7} {'lag ms':>7}")
+        for row in rt["rows"]:
+            print(f"{row['factor']:7g} {row['steps']:7d} {row['deadline_ms']:12.3g} {row['deadline_misses']:7d} "
+                  f"{100 * row['miss_fraction']:7.3f} {row['latency_median_ms']:10.2f} {row['latency_p99_ms']:7.2f} "
+                  f"{row['max_start_lag_ms']:7.1f}")
     by_n = {r["n"]: r for r in report.get("rings", []) if r["k"] == 1 and "full" in r}
     if 10 in by_n:
         base = by_n[10]["full"]["time_per_step_ms"]
@@ -269,7 +318,8 @@ def plot(report: dict, path: Path) -> None:
 
 
 def run_bench(steps: int = 3000, repeats: int = 5, ring_repeats: int = 3, sizes: list[int] | None = None,
-              floor: Path | None = None, out: Path | None = None, per_process: int = 10) -> dict:
+              floor: Path | None = None, out: Path | None = None, per_process: int = 10,
+              realtime_factors=REALTIME_FACTORS) -> dict:
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     sizes = sizes or list(RING_STEPS)
     floor = floor or default_floor()
@@ -285,6 +335,9 @@ def run_bench(steps: int = 3000, repeats: int = 5, ring_repeats: int = 3, sizes:
             report["rings"].append(measure_ring(n, 1, ring_repeats, workdir, log))
         if 100 in sizes and per_process > 1:
             report["rings"].append(measure_ring(100, per_process, ring_repeats, workdir, log, modes=("full",)))
+        if realtime_factors:
+            log("paper preset in real time, rising factors:")
+            report["realtime"] = measure_realtime(realtime_factors, workdir, log)
     out = out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(report, indent=2))

@@ -15,6 +15,8 @@ JSON5 config per process:
   an agent needs no listening port and no neighbour's address.
 - ``router.json5`` is a relay for agents that cannot reach the plant directly: it listens on the
   router endpoint with the same TLS, passwords and policy, and connects to the plant.
+- ``observer.json5`` is for ``sff watch`` (a ground station): a client that may subscribe and
+  query, and publish nothing.
 
 Keys are written owner-readable only (0600). The configs name the key and certificate files by
 absolute path, so they are used from where ``sff certs`` wrote them (copy the directory whole).
@@ -148,13 +150,13 @@ def access_control(follower_ids: list[int]) -> dict:
     relay = {"id": "router-relays", "messages": ["put", "reply", "declare_queryable", "liveliness_token"],
              "flows": ["ingress"], "permission": "allow", "key_exprs": ["sff/**"]}
     rules, subjects, policies = [read, deliver, plant, relay], [], []
-    roles = ["plant", "router", *map(follower_role, follower_ids)]
-    # A follower always connects, so the hub has checked both its certificate and its password. The
+    roles = ["plant", "router", "observer", *map(follower_role, follower_ids)]
+    # A follower (or the observer) always connects, so the hub has checked both its certificate and its password. The
     # plant and the router also accept connections: on the link the router opens to the plant, the
     # router has seen the plant's certificate but no password (passwords go to the listener only).
     for role in roles:
         subjects.append({"id": role, "cert_common_names": [role]}
-                        | ({"usernames": [role]} if role.startswith("follower-") else {}))
+                        | ({"usernames": [role]} if role not in ("plant", "router") else {}))
     for fid in follower_ids:
         rules.append({"id": f"{follower_role(fid)}-writes",
                       "messages": ["put", "reply", "declare_queryable", "liveliness_token"],
@@ -212,7 +214,7 @@ def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: st
     directory = directory.resolve()
     ca = Authority(directory)
     ca_path = directory / "ca.pem"
-    roles = {"plant": [plant_at.san()], "router": [router_at.san()],
+    roles = {"plant": [plant_at.san()], "router": [router_at.san()], "observer": [],
              **{follower_role(fid): [] for fid in follower_ids}}
     passwords = {role: secrets.token_urlsafe(24) for role in roles}
     users = directory / "users.txt"
@@ -235,6 +237,12 @@ def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: st
                          _tls(ca_path, router_key, router_cert, True), "router", passwords["router"], users, acl))
     written.append(path)
     hub = router_at if router_endpoint else plant_at
+    key, cert = files["observer"]
+    path = directory / "observer.json5"
+    _write_json5(path, f"sff watch: a client of {hub.locator} that may read, not publish",
+                 _config("client", [], [hub.locator], _tls(ca_path, key, cert, False), "observer",
+                         passwords["observer"], None, None))
+    written.append(path)
     for fid in follower_ids:
         key, cert = files[follower_role(fid)]
         path = directory / f"agent-{fid}.json5"

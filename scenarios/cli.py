@@ -7,6 +7,7 @@
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
+    sff watch --connect ENDPOINT [--run-id ID] [--once]
     sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100] [--floor PATH]
 
@@ -42,7 +43,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
 
-    overrides = list(args.set)
+    overrides = list(args.set) + _realtime_sets(args.realtime)
     if args.followers_per_process is not None:
         overrides.append(f"processes.followers_per_process={args.followers_per_process}")
     try:
@@ -66,6 +67,13 @@ def cmd_run(args: argparse.Namespace) -> int:
                 f"{'-' if settle is None else f'{settle:.2f} s'}, max |u| = {f.get('max_thrust_n', 0):.3f} N"
                 if e is not None else f"  follower {f['id']}: no steps recorded"
             )
+        realtime = s.get("realtime")
+        if realtime:
+            worst = max((f["latency_p99_s"] or 0.0 for f in realtime["followers"].values()), default=0.0)
+            print(f"  real time x{realtime['factor']:g} (not bit-reproducible): {realtime['deadline_misses']} deadline "
+                  f"misses ({100 * realtime['miss_fraction']:.3g} % of controls, deadline "
+                  f"{1e3 * realtime['deadline_s']:.3g} ms), worst p99 latency {1e3 * worst:.2f} ms, plant start lag "
+                  f"max {1e3 * realtime['max_start_lag_s']:.1f} ms")
     if result.message:
         print(f"sff: {result.message}", file=sys.stderr)
     return result.exit_code
@@ -128,7 +136,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     install_signal_handlers()
     die_with_parent()
     try:
-        scenario = load_scenario(args.scenario, args.set)
+        scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
     except ScenarioError as error:
         return _bad_input(str(error))
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.run_id}"
@@ -216,6 +224,29 @@ def cmd_router(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_watch(args: argparse.Namespace) -> int:
+    from bus.process import Terminated, install_signal_handlers
+    from bus.session import SessionError, close as close_session, file_endpoints, open_session
+    from scenarios.watch import watch
+
+    install_signal_handlers()
+    try:
+        if not args.connect and not file_endpoints(args.zenoh_config, "connect", "client"):
+            return _bad_input("sff watch: give --connect ENDPOINT (a plant's or a router's), or a --zenoh-config that "
+                              "lists connect endpoints")
+        session = open_session(connect=args.connect, mode="client", zenoh_config=args.zenoh_config,
+                               connect_timeout_s=args.connect_timeout_s)
+    except SessionError as error:
+        return _bad_input(f"sff watch: {error}")
+    try:
+        return watch(session, " ".join(args.connect) or "(from --zenoh-config)", args.run_id, args.once,
+                     args.interval_s, sys.stdout)
+    except (KeyboardInterrupt, Terminated):
+        return EXIT_OK
+    finally:
+        close_session(session)
+
+
 def cmd_certs(args: argparse.Namespace) -> int:
     from scenarios.certs import CertsError, make_deployment
     from scenarios.loader import ScenarioError, load_scenario
@@ -242,13 +273,29 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.floor is not None and not args.floor.is_file():
         return _bad_input(f"--floor {args.floor}: no such file")
     sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None
+    try:
+        factors = [float(f) for f in args.realtime_factors.split(",") if f.strip()]
+    except ValueError:
+        return _bad_input(f"--realtime-factors: expected numbers separated by commas, found {args.realtime_factors!r}")
+    if any(not f > 0 for f in factors):
+        return _bad_input(f"--realtime-factors: every factor must be > 0, found {args.realtime_factors!r}")
     if sizes and not set(sizes) <= {3, 10, 30, 100}:
         return _bad_input(f"--sizes: expected some of 3,10,30,100, found {args.sizes}")
     report = run_bench(steps=args.steps, repeats=args.repeats, ring_repeats=args.ring_repeats, sizes=sizes,
-                       floor=args.floor, out=args.out, per_process=args.per_process)
+                       floor=args.floor, out=args.out, per_process=args.per_process, realtime_factors=factors)
     if args.json:
         print(json.dumps(report, indent=2))
     return EXIT_OK
+
+
+def _realtime_sets(factor: float | None) -> list[str]:
+    """--realtime [FACTOR] as scenario overrides."""
+    return [] if factor is None else ["sim.realtime=true", f"sim.real_time_factor={factor!r}"]
+
+
+REALTIME_HELP = ("real-time mode: pace simulated time to the wall clock at FACTOR (default 1), no lockstep barrier "
+                 "(the agents act on what has arrived; a control later than its step is a deadline miss, handled "
+                 "by degraded.thrust); not bit-reproducible (sim.realtime, sim.real_time_factor)")
 
 
 def _run_id(text: str) -> str:
@@ -309,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--followers-per-process", type=_positive_int, metavar="K",
                      help="followers hosted by one agent process (default 1; processes.followers_per_process)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--realtime", type=_positive, nargs="?", const=1.0, metavar="FACTOR", help=REALTIME_HELP)
     run.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP + "; for sff run it must not "
                      "list endpoints (the launcher chooses them) and goes to every process")
     run.set_defaults(func=cmd_run)
@@ -344,6 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a scenario key by its dotted path (repeatable)")
     plant.add_argument("--bare", action="store_true", help="messaging only, no physics (benchmark)")
+    plant.add_argument("--realtime", type=_positive, nargs="?", const=1.0, metavar="FACTOR", help=REALTIME_HELP)
     plant.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
     plant.set_defaults(func=cmd_plant)
 
@@ -375,6 +424,18 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
     router.set_defaults(func=cmd_router)
 
+    watch = sub.add_parser("watch", help="live status of the runs on a bus (liveliness, step rate, errors, misses)")
+    watch.add_argument("--connect", action="append", default=[],
+                       help="a plant's or a router's endpoint (repeatable; may come from --zenoh-config)")
+    watch.add_argument("--run-id", type=_run_id, help="watch this run only (default: every run on the bus)")
+    watch.add_argument("--interval-s", type=_positive, default=1.0, help="refresh interval in s (default 1)")
+    watch.add_argument("--once", action="store_true",
+                       help="print one status after --interval-s and exit (0 if a run was seen, else 1)")
+    watch.add_argument("--connect-timeout-s", type=_positive, default=10.0,
+                       help="how long to try to reach the endpoint (default 10)")
+    watch.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
+    watch.set_defaults(func=cmd_watch)
+
     certs = sub.add_parser("certs", help="a CA, a certificate per role and secured Zenoh configs for a deployment")
     certs.add_argument("directory", type=Path, metavar="DIR", help="an empty (or new) directory to write into")
     certs.add_argument("--scenario", default="paper", help="the scenario whose followers get a certificate each "
@@ -398,6 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--floor", type=Path, default=None,
                        help="the minimal protocol to compare with (default ../shared/bench/floor.py)")
     bench.add_argument("--out", type=Path, default=None, help="report directory (default runs/bench-<time>)")
+    bench.add_argument("--realtime-factors", default="1,2,4,8,16,32,64", metavar="F1,F2,...",
+                       help="real-time factors to try, rising, for the sustained factor (default 1,2,4,8,16,32,64; "
+                            "empty: skip)")
     bench.add_argument("--json", action="store_true", help="also print the report as JSON")
     bench.set_defaults(func=cmd_bench)
     return parser

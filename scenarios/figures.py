@@ -11,6 +11,8 @@ five PNGs into ``run_dir/figures/``, and two more when the file holds link serie
 * ``network.png``        - |F_i|, the network's estimate |W_i zeta|, the error |F_i - W_i zeta|, mu_i
 * ``network_delays.png`` - imposed T_ij(t) against the measured delay, per link
 * ``transport_latency.png`` - histogram of the wire latency of the messages
+* ``realtime.png``       - real-time mode (summary.json): control latencies against the deadline,
+  deadline misses per second, per follower
 
 ``compare_runs`` draws |e_i1| of several runs together (the analogue of Fig. 2).
 
@@ -23,6 +25,7 @@ carry a "no samples recorded" note.
 
 from __future__ import annotations
 
+import json
 import pathlib
 
 import h5py
@@ -538,6 +541,37 @@ def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> list[p
 # entry point
 # --------------------------------------------------------------------------
 
+def plot_realtime(realtime: dict, scenario: str, out_path: pathlib.Path) -> pathlib.Path:
+    """Real-time mode: each follower's control latency (State(k) out -> Control(k) in, wall
+    clock) against the deadline, and its deadline misses per second of simulated time."""
+    fig = _new_figure()
+    latency_ax, miss_ax = fig.subplots(1, 2)
+    edges = np.asarray(realtime["latency_histogram"]["edges_s"]) * 1e3
+    ids = list(realtime["followers"])
+    for n, (fid, counts) in enumerate(zip(ids, realtime["latency_histogram"]["counts"])):
+        counts = np.asarray(counts, dtype=float)
+        if counts.any():
+            latency_ax.stairs(counts, edges, color=_follower_color(n), label=f"follower {fid}")
+        misses = np.asarray(realtime["misses_per_s"][n])
+        miss_ax.stairs(misses, np.arange(len(misses) + 1.0), color=_follower_color(n),
+                       label=f"follower {fid}: {int(misses.sum())}")
+    latency_ax.axvline(realtime["deadline_s"] * 1e3, color="k", linestyle="--", label="deadline")
+    latency_ax.set_xscale("log")
+    lo = max(edges[0], 1e-2)
+    latency_ax.set_xlim(lo, max(realtime["deadline_s"] * 1e3 * 3, lo * 10))
+    latency_ax.set_xlabel("control latency [ms]")
+    latency_ax.set_ylabel("controls")
+    latency_ax.legend(fontsize=8)
+    latency_ax.grid(True, alpha=0.3)
+    miss_ax.set_xlabel("simulated time [s]")
+    miss_ax.set_ylabel("deadline misses per second")
+    miss_ax.legend(fontsize=8)
+    miss_ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{scenario}: real time x{realtime['factor']:g}, {realtime['deadline_misses']} misses "
+                 f"({100 * realtime['miss_fraction']:.3g} %), plant start lag max {1e3 * realtime['max_start_lag_s']:.1f} ms")
+    return _save(fig, out_path)
+
+
 def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
     """Write the five result figures into ``run_dir/figures/``; return their paths."""
     run_dir = pathlib.Path(run_dir)
@@ -559,4 +593,12 @@ def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
             dt_s = float(f.attrs.get("dt_s", 0.0))
         paths.append(plot_link_delays(links, dt_s, data["scenario"], figures_dir / "network_delays.png"))
         paths.append(plot_transport_latency(links, data["scenario"], figures_dir / "transport_latency.png"))
+    summary_path = run_dir / "summary.json"
+    if summary_path.exists():
+        try:
+            realtime = json.loads(summary_path.read_text()).get("realtime")
+        except ValueError:
+            realtime = None
+        if realtime:
+            paths.append(plot_realtime(realtime, data["scenario"], figures_dir / "realtime.png"))
     return paths

@@ -36,9 +36,14 @@ class Sim(Section):
     step_timeout_s: PositiveFloat = 10.0  # longest wait for any message within a step
     startup_timeout_s: PositiveFloat = 60.0  # longest wait for every process to be live before step 0
     real_time_factor: NonNegativeFloat = 0.0  # pace simulated time at this many times wall time; 0 = as fast as possible
+    # No lockstep barrier: each step lasts dt_s / real_time_factor of wall time, the agents act on
+    # what has arrived, a control later than its step is a deadline miss (degraded.thrust applies).
+    realtime: bool = False
 
     @model_validator(mode="after")
     def _steps(self) -> "Sim":
+        if self.realtime and self.real_time_factor <= 0.0:
+            raise ValueError("realtime = true needs real_time_factor > 0 (the wall-clock pace, e.g. 1.0)")
         steps = self.duration_s / self.dt_s
         if not math.isfinite(steps) or steps > MAX_STEPS:
             raise ValueError(f"duration_s / dt_s must be at most {MAX_STEPS:.0e} steps; found {steps:.3g}")

@@ -311,6 +311,10 @@ def test_a_secured_run_across_namespaces_keeps_its_digest_and_refuses_outsiders(
     own = lab.probe(intruder, "--connect", plant_at, "--config", str(forger), "--put", f"{key}/checkpoint/1",
                     "--listen-s", "0.3")
     assert own["opened"] and own["put"] > 10, own
+    # The observer's config (sff watch) reads the run; what it publishes goes nowhere.
+    observer = lab.probe(intruder, "--connect", plant_at, "--config", str(certs / "observer.json5"), *listen,
+                         "--put", f"{key}/control/3")
+    assert observer["opened"] and observer["received"][f"{key}/state/3"] > 0, observer
 
     assert wait_exit(plant, 120) == 0, (tmp_path / "plant.log").read_text()[-2000:]
     for agent in agents:

@@ -22,10 +22,10 @@ def _json(path):
 def test_a_deployment_has_a_verifiable_certificate_per_role_and_configs_zenoh_accepts(tmp_path):
     written = make_deployment(tmp_path / "d", [1, 2, 3], "tls/10.0.0.5:7447", "tls/ground.example:7448")
     d = tmp_path / "d"
-    assert [p.name for p in written] == ["plant.json5", "router.json5", "agent-1.json5", "agent-2.json5",
-                                         "agent-3.json5"]
+    assert [p.name for p in written] == ["plant.json5", "router.json5", "observer.json5", "agent-1.json5",
+                                         "agent-2.json5", "agent-3.json5"]
     ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
-    for role in ("plant", "router", "follower-1", "follower-2", "follower-3"):
+    for role in ("plant", "router", "observer", "follower-1", "follower-2", "follower-3"):
         cert = x509.load_pem_x509_certificate((d / f"{role}.pem").read_bytes())
         cert.verify_directly_issued_by(ca)  # raises if not signed by the CA
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == role
@@ -46,7 +46,7 @@ def test_a_deployment_has_a_verifiable_certificate_per_role_and_configs_zenoh_ac
     users = dict(line.split(":", 1) for line in (d / "users.txt").read_text().split())
     assert _json(d / "agent-2.json5")["transport"]["auth"]["usrpwd"] == {"user": "follower-2",
                                                                         "password": users["follower-2"]}
-    assert len(set(users.values())) == 5
+    assert len(set(users.values())) == 6
 
 
 def test_without_a_router_endpoint_the_agents_connect_to_the_plant(tmp_path):
@@ -66,6 +66,8 @@ def test_the_policy_lets_a_follower_publish_only_its_own_keys():
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["follower-2"] == {"id": "follower-2", "cert_common_names": ["follower-2"],
                                       "usernames": ["follower-2"]}
+    reads_only = [p["rules"] for p in acl["policies"] if "observer" in p["subjects"]]
+    assert reads_only == [["read", "deliver"]]  # the observer may subscribe and query, not publish
 
 
 @pytest.mark.parametrize("args, says", [

@@ -26,7 +26,8 @@ EXAMPLES = {
         network_output_m_s2=(1e-4, -2e-5, 0.0), weights_norm=0.0,
         nn_active=True, messages_sent=123456, messages_rejected=0,
     ),
-    Progress: Progress(step=100, steps_total=6000, time_s=1.0),
+    Progress: Progress(step=100, steps_total=6000, time_s=1.0, stepping_time_s=0.25, messages_rejected=3,
+                       deadline_misses=7, worst_position_error_m=1.5e-3),
     Stop: Stop(step=6000, status="completed"),
 }
 

@@ -1,0 +1,48 @@
+"""`sff watch`: the live status of a run, read from the bus by a client of the plant."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+
+from scenarios.launcher import free_port
+from tests.helpers import SFF, sff, wait_for
+
+
+def test_watch_shows_a_live_runs_followers_rate_error_and_misses(tmp_path):
+    endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "run"
+    run = subprocess.Popen([*SFF, "run", "paper", "--realtime", "--listen", endpoint, "--out", str(out), "--quiet",
+                            "--set", "sim.duration_s=8", "--fault", "kill:3@2"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(lambda: (out / "results.h5").exists(), 60, "the run's first step")
+        first = sff("watch", "--connect", endpoint, "--once", "--interval-s", "1.5", timeout=60)
+        wait_for(lambda: (out / "logs").exists() and "event" in (out / "logs" / "plant.log").read_text()
+                 and "'kind': 'kill'" in (out / "logs" / "plant.log").read_text(), 30, "the kill of follower 3")
+        later = sff("watch", "--connect", endpoint, "--once", "--interval-s", "1.5", timeout=60)
+        assert run.wait(timeout=60) == 0
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+        run.wait(timeout=10)
+    assert first.returncode == 0, first.stderr
+    text = first.stdout
+    assert "plant live" in text and "followers live 3/3" in text, text
+    assert "real-time factor 1.0" in text or "real-time factor 0.9" in text, text
+    assert "deadline misses" in text and "worst |e1|" in text and "messages rejected by the plant 0" in text
+    steps_per_s = float(text.split(" steps/s")[0].rsplit(" ", 1)[-1])
+    assert 80 <= steps_per_s <= 120, text  # dt = 0.01 s at the wall clock's pace
+    assert later.returncode == 0 and "followers live 2/3, gone: 3" in later.stdout, later.stdout
+
+
+def test_watch_with_nothing_on_the_bus_says_so_and_exits_1():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([*SFF, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        result = sff("watch", "--connect", endpoint, "--once", "--interval-s", "0.5", timeout=60)
+    finally:
+        os.killpg(router.pid, signal.SIGTERM)
+        router.wait(timeout=20)
+    assert result.returncode == 1 and "no run seen yet" in result.stdout, result.stdout
