@@ -26,6 +26,7 @@ import contextlib
 import gc
 import json
 import logging
+import math
 import time
 
 import zenoh
@@ -51,6 +52,14 @@ STATES, NEIGHBOURS = "states", "neighbours"  # the two waits of a step (see Agen
 
 class PlantGone(Exception):
     pass
+
+
+def _require_finite(fid: int, step: int, what: str, values, state: State) -> None:
+    """A law that yields inf or NaN has met a state it cannot handle: the run fails, naming it
+    (sending the value would only have it rejected by its receivers as malformed)."""
+    if not all(math.isfinite(v) for v in values):
+        raise RunFailed(f"follower {fid}: the {what} is not finite at step {step} (state q = {state.position_m}, "
+                        f"q' = {state.velocity_m_s}): the state is beyond what the law can handle")
 
 
 class AgentHost:
@@ -477,6 +486,7 @@ class AgentHost:
         for core in self.cores.values():
             state = self.states[core.id]
             sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
+            _require_finite(core.id, k, "sliding variable s_i", sliding, state)
             if core.neighbour_ids:  # the sequence number is the step
                 payload = self.last_sliding[core.id] = Sliding(core.id, k, state.time_s, k, sliding).encode()
                 self.sliding_pubs[core.id].put(payload, timestamp=session.new_timestamp())
@@ -489,6 +499,7 @@ class AgentHost:
         session = self.session
         for core in self.cores.values():
             thrust = core.control(k, expected[core.id])
+            _require_finite(core.id, k, "thrust u_i", thrust, self.states[core.id])
             controller = core.controller
             core.messages_sent += 1
             self.control_pubs[core.id].put(

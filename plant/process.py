@@ -33,8 +33,8 @@ from bus.process import RunFailed, Terminated
 from bus.session import close as close_session, declare_publisher, open_session, unmatched
 from plant.core import PlantCore
 from plant.realtime import DeadlineLog
-from plant.recorder import Recorder
-from plant.results import (analyse_faults, link_summary, network_warnings, read_datasets, summarize,
+from plant.recorder import DiskFull, Recorder
+from plant.results import (analyse_faults, divergence_warnings, link_summary, network_warnings, read_datasets, summarize,
                            write_json_atomic, write_link_series)
 from scenarios.schema import Scenario
 
@@ -88,6 +88,8 @@ class Plant:
         self.rejoining: set[int] = set()  # back, taking part again from the next step
         self.events: list[dict] = []  # faults executed, detections, rejoins
         self.checkpoints: dict[int, bytes] = {}
+        self.stalls: list[tuple[int, float, float]] = []  # (step, wall from, wall to) the plant process did not run
+        self._last_look: float | None = None
         sim = scenario.sim
         self.realtime = DeadlineLog(n, sim.dt_s, sim.steps, sim.real_time_factor) if sim.realtime else None
 
@@ -198,8 +200,13 @@ class Plant:
             self._wait_for_agents()
             self._step_loop()
             status = "completed"
-        except RunFailed as failure:
+            stall_error = self._stall_error()
+            if stall_error:  # the simulator itself stopped: the lockstep result is not the clean one
+                status, error = "degraded", stall_error
+                log.error("%s", error)
+        except (RunFailed, DiskFull) as failure:
             error = str(failure)
+            self.disk_full = isinstance(failure, DiskFull)
             log.error("run failed: %s", error)
         except (KeyboardInterrupt, Terminated):
             status = "interrupted"
@@ -248,7 +255,8 @@ class Plant:
             lambda: len(self.alive) == len(self.ids) and not unmatched(waiting),
             timeout,
             lambda: f"startup: follower(s) {sorted(set(self.ids) - self.alive) or sorted(waiting)} "
-            f"not live within {timeout:g} s (sim.startup_timeout_s); is every agent started and connected?",
+            f"not live within {timeout:g} s (sim.startup_timeout_s); is every agent started with --run-id "
+            f"{self.keys.run_id} and connected to this plant?",
             wake_at=lambda: time.monotonic() + MATCHING_POLL_S,
         )
         log.info("all %d followers live; starting", len(self.ids))
@@ -324,6 +332,7 @@ class Plant:
         a control is later than sim.step_timeout_s."""
         if self.finished:
             return True
+        self._look_for_a_stall()
         k = self.steps_done
         if self.awaiting is None:
             if time.monotonic() < self._paced_start(k):
@@ -331,6 +340,7 @@ class Plant:
             self.step = k  # the faults belong to the step they precede
             for n, phase in self.schedule.get(k, []):
                 self._execute_fault(n, phase)
+                self._last_look = time.monotonic()  # the launcher's time, not a stall of ours
             self._begin_step(k)
         self._progress()
         if self.realtime is not None:
@@ -346,6 +356,38 @@ class Plant:
             raise RunFailed(f"step {self.step}: no control from follower(s) {late} within {timeout:g} s "
                             f"(sim.step_timeout_s)")
         return self.finished
+
+    def _look_for_a_stall(self) -> None:
+        """The watcher looks every WATCH_POLL_S; a gap longer than the liveliness lease means this
+        process did not run (SIGSTOP, a host that froze it, swapping): the others have seen its
+        token vanish and it theirs, so what followed is not a clean lockstep result."""
+        now = time.monotonic()
+        if self._last_look is not None and now - self._last_look > self.scenario.bus.lease_s:
+            stall_s = now - self._last_look
+            wall = time.time()
+            self.stalls.append((self.step, wall - stall_s, wall))
+            self._event(event="plant_stalled", stall_s=stall_s)
+            log.warning("the plant process did not run for %.2f s at step %d (lease %g s)", stall_s, self.step,
+                        self.scenario.bus.lease_s)
+        self._last_look = now
+
+    def _stall_error(self) -> str | None:
+        """None, unless a stall of the plant's own made followers drop out (their tokens vanished
+        during it or within two leases after it): then the message that makes the run degraded.
+        A stall nobody noticed (the main thread descheduled on a loaded machine) changes nothing."""
+        margin = 2.0 * self.scenario.bus.lease_s
+        harmful = []
+        for step, start, end in self.stalls:
+            lost = sorted({e["follower"] for e in self.events
+                           if e["event"] == "gone" and start <= e["wall_time"] <= end + margin})
+            if lost:
+                harmful.append((step, end - start, lost))
+        if not harmful:
+            return None
+        step, stall_s, lost = max(harmful, key=lambda h: h[1])
+        return (f"the plant process itself stalled for {stall_s:.2f} s at step {step} (longer than the liveliness "
+                f"lease, {self.scenario.bus.lease_s:g} s), and follower(s) {lost} dropped out meanwhile: not the "
+                f"clean lockstep result")
 
     def _next_wake(self) -> float:
         """The next time (monotonic) the watcher has something to do: a paced step or a grace expiry."""
@@ -473,8 +515,10 @@ class Plant:
         try:
             reports = self._collect_reports()
             if self.recorder is not None:
-                self.recorder.close()
-                write_link_series(self.run_dir / "results.h5", reports, self.scenario.sim.dt_s)
+                full = getattr(self, "disk_full", False)
+                self.recorder.close(keep_journal=full)
+                if not full:
+                    write_link_series(self.run_dir / "results.h5", reports, self.scenario.sim.dt_s)
             try:
                 self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
             except (AttributeError, zenoh.ZError):
@@ -497,7 +541,9 @@ class Plant:
             )
             results = self.run_dir / "results.h5"
             data = read_datasets(results) if self.recorder is not None and results.exists() else {}
-            summary["warnings"] = self.warnings + network_warnings(data, self.ids, sc.controller.kappa1)
+            found = network_warnings(data, self.ids, sc.controller.kappa1) + divergence_warnings(data, self.ids)
+            summary["warnings"] = self.warnings + found
+            summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
             summary["events"] = self.events
             summary["faults"] = analyse_faults(self.events, data, self.ids, sc.sim.tolerance_m)
             summary["neighbour_events"] = getattr(self, "agent_events", {})

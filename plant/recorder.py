@@ -12,6 +12,7 @@ results.h5 then holds every step the plant completed.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import h5py
@@ -97,6 +98,13 @@ def _append_block(f: h5py.File, records: np.ndarray, n_followers: int) -> None:
     f.attrs["steps_written"] = stop
 
 
+RESERVE_BYTES = 2**20  # kept free on the run's disk for the summary and HDF5's metadata
+
+
+class DiskFull(Exception):
+    """The run's disk has no room for the next block: the run stops with every written row valid."""
+
+
 class Recorder:
     def __init__(self, path: Path, n_followers: int, attrs: dict, flush_steps: int = 250) -> None:
         self.path = Path(path)
@@ -123,10 +131,6 @@ class Recorder:
         self.pending = 0
         self.steps_written = 0
 
-    @property
-    def next_step(self) -> int:
-        return self.steps_written + self.pending
-
     def next_record(self) -> np.ndarray:
         """The journal record for the next step, for a kernel to fill (see plant.stepper); then commit()."""
         return self.rows[self.pending]
@@ -146,18 +150,30 @@ class Recorder:
     def flush(self) -> None:
         if self.pending == 0:
             return
+        # HDF5 reports a failed write only when the object is freed (h5py logs and ignores it), so
+        # a full disk would leave rows of zeros behind a steps_written that claims them: look first.
+        needed = 3 * self.rows.nbytes + RESERVE_BYTES  # the block, and the chunks it may open
+        free = shutil.disk_usage(self.path.parent).free
+        if free < needed:
+            raise DiskFull(f"the disk of {self.path.parent} has {free / 2**20:.1f} MiB free, less than the "
+                           f"{needed / 2**20:.1f} MiB the next block of results needs: results.h5 holds the "
+                           f"{self.steps_written} steps written so far, the journal the {self.pending} after them")
         _append_block(self.file, np.asarray(self.journal[: self.pending]), self.n_followers)
         self.file.flush()
         self.steps_written += self.pending
         self.pending = 0
         self.rows[:, 0] = EMPTY
 
-    def close(self) -> None:
+    def close(self, keep_journal: bool = False) -> None:
+        """Write what is pending and remove the journal; with ``keep_journal`` (the disk is full)
+        close the file as it is and leave the pending records in the journal."""
         if self.file.id.valid:
-            self.flush()
+            if not keep_journal:
+                self.flush()
             self.file.close()
             del self.rows, self.journal
-            self.journal_path.unlink(missing_ok=True)
+            if not keep_journal:
+                self.journal_path.unlink(missing_ok=True)
 
 
 def recover(results_path: Path) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 
@@ -59,6 +60,19 @@ def network_metrics(f_true: np.ndarray, f_hat: np.ndarray, nn_active: np.ndarray
         "error_rms_first_m_s2": rms(error[:tenth]),
         "error_rms_last_m_s2": rms(error[-tenth:]),
     }
+
+
+def divergence_warnings(data: dict[str, np.ndarray], follower_ids: list[int]) -> list[str]:
+    """After the run: a follower whose position error ended larger than it began diverged."""
+    if not all(name in data for name in ("q", "q_des")) or len(data["q"]) < 2:
+        return []
+    error = np.linalg.norm(data["q"] - data["q_des"], axis=2)
+    warnings = []
+    for i, fid in enumerate(follower_ids):
+        valid = error[:, i][np.isfinite(error[:, i])]
+        if len(valid) >= 2 and valid[-1] > max(valid[0], 1e-9) * 1.001:
+            warnings.append(f"follower {fid} diverged: |e_i1| grew from {valid[0]:.3g} m to {valid[-1]:.3g} m")
+    return warnings
 
 
 def network_warnings(data: dict[str, np.ndarray], follower_ids: list[int], kappa1: float) -> list[str]:
@@ -140,10 +154,24 @@ def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], toler
     return out
 
 
+def finite_json(value):
+    """``value`` with every non-finite float replaced by None (JSON has no inf or NaN: a run that
+    blew up still gets a summary, with null where a number has no value)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v) for v in value]
+    if isinstance(value, np.generic):
+        return finite_json(value.item())
+    return value
+
+
 def write_json_atomic(path: Path, content: dict) -> None:
     """Write via a temporary file and rename, so a reader never sees half a file."""
     tmp = Path(f"{path}.tmp")
-    tmp.write_text(json.dumps(content, indent=2, allow_nan=False) + "\n")
+    tmp.write_text(json.dumps(finite_json(content), indent=2, allow_nan=False) + "\n")
     os.replace(tmp, path)
 
 

@@ -91,6 +91,34 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     if len(scenario.follower) > 1 and not connected(scenario):
         warnings.append("the communication graph is not connected (graph.adjacency): the paper assumes an "
                         "undirected connected graph; the followers' groups do not synchronise with each other")
+    warnings += _reach_warnings(scenario)
+    return warnings
+
+
+COARSE_DT_S = 0.1  # ten times the paper's step
+
+
+def _reach_warnings(scenario: Scenario) -> list[str]:
+    """What the discrete loop and the thrust limit allow: a step far coarser than the paper's (the
+    law is a zero-order hold of one step), and followers too far from their desired motion to
+    reach it within the run at full thrust."""
+    from plant.core import build_desired
+
+    warnings = []
+    dt = scenario.sim.dt_s
+    if dt > COARSE_DT_S:
+        warnings.append(f"sim.dt_s = {dt:g} s is {dt / 0.01:.0f} times the paper's 0.01 s: the law is held for a "
+                        f"whole step, and a sliding-mode law held that long chatters or diverges")
+    n_rad_s = (scenario.orbit.mu_m3_s2 / scenario.orbit.radius_m**3) ** 0.5
+    a_max = scenario.plant.thrust_limit_n
+    for f, desired in zip(scenario.follower, build_desired(scenario)):
+        q_d = desired.motion(0.0, n_rad_s)[:3]
+        distance_m = sum((a - b) ** 2 for a, b in zip(f.initial_state[:3], q_d)) ** 0.5
+        reach_s = 2.0 * (distance_m * f.mass_kg / a_max) ** 0.5  # accelerate half way, brake half way
+        if reach_s > scenario.sim.duration_s:
+            warnings.append(f"follower {f.id} starts {distance_m:.3g} m from its desired motion: at the thrust limit "
+                            f"({a_max:g} N on {f.mass_kg:g} kg) that takes at least {reach_s:.3g} s, longer than the "
+                            f"run ({scenario.sim.duration_s:g} s)")
     return warnings
 
 

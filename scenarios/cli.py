@@ -67,6 +67,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 f"{'-' if settle is None else f'{settle:.2f} s'}, max |u| = {f.get('max_thrust_n', 0):.3f} N"
                 if e is not None else f"  follower {f['id']}: no steps recorded"
             )
+        for warning in s.get("run_warnings", []):
+            print(f"sff: warning: {warning}", file=sys.stderr)
         realtime = s.get("realtime")
         if realtime:
             worst = max((f["latency_p99_s"] or 0.0 for f in realtime["followers"].values()), default=0.0)
@@ -139,10 +141,14 @@ def cmd_plant(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
     except ScenarioError as error:
         return _bad_input(str(error))
+    from scenarios.launcher import claim_run_dir
+
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.run_id}"
-    (out / "logs").mkdir(parents=True, exist_ok=True)
     text = dump_scenario(scenario)
-    (out / "scenario.toml").write_text(text)
+    try:
+        claim_run_dir(out, text)
+    except ScenarioError as error:
+        return _bad_input(str(error))
 
     from plant.process import Plant
 

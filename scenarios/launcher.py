@@ -139,13 +139,25 @@ def default_run_dir(scenario: Scenario) -> Path:
     return path
 
 
-def prepare_run_dir(scenario: Scenario, out: Path | None) -> Path:
-    run_dir = Path(out) if out is not None else default_run_dir(scenario)
-    if (run_dir / "results.h5").exists() or (run_dir / "summary.json").exists():
+def claim_run_dir(run_dir: Path, scenario_text: str) -> Path:
+    """Make ``run_dir`` (and its logs/) for a new run and write the resolved scenario into it.
+    A directory that holds an earlier run's results is never reused (nothing of a run is ever
+    overwritten); a path that cannot be a directory is bad input, named in one line."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ScenarioError(f"--out {run_dir}: exists and is not a directory")
+    if any((run_dir / name).exists() for name in ("results.h5", "summary.json", "results.h5.journal")):
         raise ScenarioError(f"--out {run_dir}: already holds a run; choose another directory")
-    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-    (run_dir / "scenario.toml").write_text(dump_scenario(scenario))
+    try:
+        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        (run_dir / "scenario.toml").write_text(scenario_text)
+    except OSError as error:
+        raise ScenarioError(f"--out {run_dir}: cannot write the run there ({error.strerror or error})") from None
     return run_dir
+
+
+def prepare_run_dir(scenario: Scenario, out: Path | None) -> Path:
+    return claim_run_dir(Path(out) if out is not None else default_run_dir(scenario), dump_scenario(scenario))
 
 
 def child_command(*args: str) -> list[str]:
@@ -452,6 +464,11 @@ class Launcher:
             for child in self.children[1:]:
                 if child.process.returncode != 0 and not child.expected_exit:
                     failure = f"{child.role} process ended ({describe_exit(child.process.returncode)}); see {child.log_path}"
+        if summary.get("status") == "completed" and failure is not None:
+            # The plant finished, but a process of ours died on the way (not a scheduled fault):
+            # the result is a degraded one, and the summary says so (exit 1).
+            summary.update(status="degraded", error=failure)
+            write_json_atomic(summary_path, summary)
         if summary.get("status") == "interrupted" and failure is not None and not self.stepping:
             # stopped by the launcher because a process died during start-up: that is a failure
             summary.update(status="failed", error=failure)

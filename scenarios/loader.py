@@ -109,7 +109,25 @@ def format_validation_error(origin: str, error: ValidationError) -> str:
     return "\n".join(lines)
 
 
+MAX_NESTING = 8  # a scenario's deepest key is three tables down (network.link.delay.kind)
+
+
+def _check_nesting(data, origin: str) -> None:
+    """Refuse absurdly nested input before validating it (the validator recurses)."""
+    stack = [(data, 0, "")]
+    while stack:
+        value, depth, path = stack.pop()
+        if depth > MAX_NESTING:
+            raise ScenarioError(f"{origin}: {path[:80]}...: nested more than {MAX_NESTING} levels deep; no scenario "
+                                f"key is")
+        if isinstance(value, dict):
+            stack.extend((v, depth + 1, f"{path}.{k}" if path else str(k)) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, depth + 1, f"{path}[{n}]") for n, v in enumerate(value))
+
+
 def validate(data: dict, origin: str) -> Scenario:
+    _check_nesting(data, origin)
     expand_formation(data, origin)
     try:
         return Scenario.model_validate(data)

@@ -434,6 +434,17 @@ class Scenario(Section):
             for end in part.followers + [e for pair in part.links for e in pair]:
                 if end not in known:
                     raise ValueError(f"network.partition.{k}: follower {end} is not in [[follower]] (ids {sorted(known)})")
+        # The relative dynamics (1) hold for followers near the leader's orbit, not beyond it.
+        orbital_speed_m_s = math.sqrt(self.orbit.mu_m3_s2 / self.orbit.radius_m)
+        for k, f in enumerate(self.follower):
+            distance_m = math.hypot(*f.initial_state[:3])
+            speed_m_s = math.hypot(*f.initial_state[3:])
+            if not distance_m < self.orbit.radius_m:
+                raise ValueError(f"follower.{k}.initial_state: the follower is {distance_m:.3g} m from the leader, "
+                                 f"not less than the orbit radius ({self.orbit.radius_m:.3g} m)")
+            if not speed_m_s < orbital_speed_m_s:
+                raise ValueError(f"follower.{k}.initial_state: a relative speed of {speed_m_s:.3g} m/s is not less "
+                                 f"than the orbital speed ({orbital_speed_m_s:.3g} m/s)")
         if n != len(self.follower):
             raise ValueError(
                 f"graph.adjacency is {n}x{n} but there are {len(self.follower)} [[follower]] entries; "

@@ -38,6 +38,10 @@ def process_table(run_dir: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {"processes": {}}
 
 
+def summary_of(run_dir) -> dict:
+    return json.loads((Path(run_dir) / "summary.json").read_text())
+
+
 def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
     """Poll a condition in a test (the system under test never sleeps to synchronise; tests may)."""
     deadline = time.monotonic() + timeout_s

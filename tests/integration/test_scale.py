@@ -17,11 +17,7 @@ from scenarios.loader import load_scenario
 from scenarios.reference import simulate
 from scenarios.bench import sockets_of
 from scenarios.launcher import free_port
-from tests.helpers import SFF, LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
-
-
-def summary_of(run_dir) -> dict:
-    return json.loads((run_dir / "summary.json").read_text())
+from tests.helpers import SFF, LiveRun, assert_all_gone, process_table, sff, steps_written, summary_of, wait_for
 
 
 def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):

@@ -15,13 +15,9 @@ import tomli_w
 from plant.results import digest_of, read_datasets
 from scenarios.loader import load_scenario, load_scenario_text, preset_names, resolve_path
 from scenarios.reference import simulate
-from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
+from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, summary_of, wait_for
 
 DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")
-
-
-def summary_of(run_dir) -> dict:
-    return json.loads((run_dir / "summary.json").read_text())
 
 
 def test_paper_run_converges_within_thrust_limit_and_equals_the_in_process_reference(tmp_path):
@@ -79,6 +75,8 @@ def test_every_shipped_scenario_runs(tmp_path, preset):
     assert summary["status"] == "completed"
     assert summary["steps"] == round(1.0 / scenario.sim.dt_s)
     assert summary["n_followers"] == len(scenario.follower)
+    # every directed link recorded (issue 10, defect 9: a ring of 30 recorded 58 of its 60)
+    assert len(summary["links"]) == sum(1 for row in scenario.graph.adjacency for a in row if a > 0)
 
 
 def test_open_loop_law_none_applies_zero_thrust(tmp_path):

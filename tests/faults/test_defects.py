@@ -1,0 +1,176 @@
+"""Regression tests for the defects a hostile test of the landed main found (issue 10). Each
+test names its defect; each failed before its fix."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import h5py
+import pytest
+
+from plant.results import finite_json
+from scenarios.launcher import free_port
+from tests.helpers import SFF, LiveRun, sff, summary_of, wait_for
+
+
+def test_defect_1_a_stall_of_the_plant_itself_is_not_a_silent_clean_result(tmp_path):
+    """SIGSTOP of the plant for 1.5 s: every follower dropped out meanwhile; the run must not
+    claim a clean completion (it did: exit 0, "completed", another digest)."""
+    out = tmp_path / "stalled"
+    with LiveRun(out, "--set", "sim.duration_s=14", "--set", "sim.real_time_factor=2") as run:
+        run.wait_until_stepping()
+        time.sleep(2.0)
+        plant = run.pids()["plant"]
+        os.kill(plant, signal.SIGSTOP)
+        time.sleep(1.5)
+        os.kill(plant, signal.SIGCONT)
+        code, _, stderr = run.communicate(timeout_s=120)
+    summary = summary_of(out)
+    assert code == 1, stderr
+    assert summary["status"] == "degraded"
+    assert "the plant process itself stalled for" in summary["error"] and "dropped out" in summary["error"]
+    assert "plant_stalled" in [e["event"] for e in summary["events"]]
+
+
+def test_defect_3_sff_plant_never_overwrites_an_earlier_run(tmp_path):
+    out = tmp_path / "earlier"
+    assert sff("run", "paper", "--out", str(out), "--set", "sim.duration_s=0.2", "--quiet").returncode == 0
+    before = {name: (out / name).read_bytes() for name in ("results.h5", "summary.json")}
+    result = sff("plant", "paper", "--run-id", "x", "--out", str(out), "--listen", f"tcp/127.0.0.1:{free_port()}",
+                 "--set", "sim.startup_timeout_s=2")
+    assert result.returncode == 2 and "already holds a run" in result.stderr, result.stderr
+    assert {name: (out / name).read_bytes() for name in before} == before
+
+
+def test_defect_6_an_absurd_initial_state_is_bad_input_and_a_blown_up_value_still_gets_a_summary(tmp_path):
+    result = sff("run", "paper", "--out", str(tmp_path / "far"), "--quiet",
+                 "--set", "follower.0.initial_state=[1e200,0.0,0.0,0.0,0.0,0.0]")
+    assert result.returncode == 2 and "not less than the orbit radius" in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr
+    # What made the summary writer raise (inf in a JSON document) is written as null instead.
+    assert json.loads(json.dumps(finite_json({"e": float("inf"), "v": [1.0, float("nan")]}))) == {"e": None,
+                                                                                                 "v": [1.0, None]}
+
+
+def test_defect_6_a_law_that_yields_a_non_finite_value_fails_naming_it():
+    from agents.process import _require_finite
+    from bus.messages import State
+    from bus.process import RunFailed
+
+    state = State(7, 0.07, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
+    _require_finite(2, 7, "thrust u_i", (1.0, 2.0, 3.0), state)  # finite: nothing happens
+    with pytest.raises(RunFailed, match="follower 2: the thrust u_i is not finite at step 7"):
+        _require_finite(2, 7, "thrust u_i", (1.0, float("inf"), 3.0), state)
+
+
+def test_defect_7_a_plant_whose_agents_never_come_writes_a_summary_naming_the_run(tmp_path):
+    out = tmp_path / "alone"
+    result = sff("plant", "paper", "--run-id", "lonely", "--listen", f"tcp/127.0.0.1:{free_port()}", "--out", str(out),
+                 "--set", "sim.startup_timeout_s=2", timeout=60)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    summary = summary_of(out)
+    assert summary["status"] == "failed" and "--run-id lonely" in summary["error"] and "[1, 2, 3]" in summary["error"]
+
+
+@pytest.mark.parametrize("case", ["an existing file", "under a file", "deep toml", "deep --set"])
+def test_defect_10_bad_paths_and_absurd_nesting_exit_2_in_one_line(tmp_path, case):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("not a directory")
+    deep = tmp_path / "deep.toml"
+    deep.write_text("[" + ".".join(["a"] * 20000) + "]\n")
+    args = {"an existing file": ["paper", "--out", str(a_file)],
+            "under a file": ["paper", "--out", str(a_file / "run")],
+            "deep toml": [str(deep), "--out", str(tmp_path / "r")],
+            "deep --set": ["paper", "--out", str(tmp_path / "r"), "--set", ".".join(["a"] * 20000) + "=1"]}[case]
+    result = sff("run", *args, "--quiet")
+    lines = [line for line in result.stderr.splitlines() if line.strip() and "warning" not in line]
+    assert result.returncode == 2 and len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    assert ("not a directory" in lines[0] or "Not a directory" in lines[0]) if "file" in case \
+        else "nested more than" in lines[0]
+
+
+def test_defect_11_a_coarse_step_and_a_diverging_run_are_warned_about(tmp_path):
+    out = tmp_path / "coarse"
+    result = sff("run", "paper", "--out", str(out), "--set", "sim.dt_s=10", "--set", "sim.duration_s=100", "--quiet")
+    assert result.returncode == 0
+    assert "sim.dt_s = 10 s is 1000 times the paper's 0.01 s" in result.stderr
+    assert "follower 1 diverged" in result.stderr
+    warnings = summary_of(out)["warnings"]
+    assert any("diverged" in w for w in warnings) and any("sim.dt_s = 10 s" in w for w in warnings)
+    far = sff("run", "paper", "--out", str(tmp_path / "far"), "--set", "sim.duration_s=1", "--quiet",
+              "--set", "follower.0.initial_state=[1e6,0.0,0.0,0.0,0.0,0.0]")
+    assert "follower 1 starts 1e+06 m from its desired motion" in far.stderr, far.stderr
+
+
+def test_defect_12_an_agent_terminated_from_outside_marks_the_summary_degraded(tmp_path):
+    out = tmp_path / "terminated"
+    with LiveRun(out, "--set", "sim.duration_s=6", "--set", "sim.real_time_factor=2") as run:
+        run.wait_until_stepping()
+        time.sleep(1.0)  # well into the run (a follower lost before step 0 fails the start instead)
+        os.kill(run.pids()["agent-2"], signal.SIGTERM)
+        code, _, stderr = run.communicate(timeout_s=60)
+    summary = summary_of(out)
+    assert code == 1 and "agent-2" in stderr
+    assert summary["status"] == "degraded" and "agent-2" in summary["error"], summary["error"]
+
+
+def test_defect_13_a_killed_launcher_leaves_no_traceback_in_any_log(tmp_path):
+    out = tmp_path / "orphaned"
+    launcher = subprocess.Popen([*SFF, "run", "paper", "--out", str(out), "--quiet", "--set", "sim.duration_s=60",
+                                 "--set", "sim.real_time_factor=1"], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(lambda: (out / "results.h5").exists(), 60, "step 0")
+        pids = json.loads((out / "processes.json").read_text())["processes"]
+        launcher.send_signal(signal.SIGKILL)
+        launcher.wait(timeout=10)
+        wait_for(lambda: not any(os.path.exists(f"/proc/{pid}") and
+                                 open(f"/proc/{pid}/stat").read().split()[2] != "Z" for pid in pids.values()),
+                 30, "the children to go")
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+        launcher.wait(timeout=10)
+    for log in (out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(), log.read_text()[-2000:]
+    summary = summary_of(out)
+    assert summary["status"] == "interrupted" and summary["steps"] > 0
+    with h5py.File(out / "results.h5", "r") as f:
+        assert f["t"].shape[0] > 0
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 2 MiB tmpfs (root only); unmounted afterwards."""
+    mount_point = tmp_path / "tiny"
+    mount_point.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount_point)], capture_output=True,
+                          text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here (needs root): {made.stderr.strip()}")
+    try:
+        yield mount_point
+    finally:
+        subprocess.run(["umount", "-l", str(mount_point)], capture_output=True)
+
+
+def test_defect_2_a_full_disk_stops_the_run_with_every_written_row_valid_and_a_summary(tiny_disk):
+    import numpy as np
+
+    out = tiny_disk / "run"
+    result = sff("run", "paper", "--out", str(out), "--quiet", timeout=120)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    assert "less than the" in result.stderr and "MiB the next block of results needs" in result.stderr
+    summary = summary_of(out)
+    assert summary["status"] == "failed" and "results.h5 holds the" in summary["error"]
+    with h5py.File(out / "results.h5", "r") as f:
+        t = f["t"][()]
+        assert f.attrs["steps_written"] == len(t) == summary["steps"] > 0  # no row claimed that is not there
+        assert np.allclose(t, np.arange(len(t)) * 0.01)  # and no row of zeros among them
+        assert np.all(np.isfinite(f["q"][()])) and not np.all(f["q"][-1] == 0.0)
+    for log in (out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text()
