@@ -329,8 +329,9 @@ class AgentHost:
         """Ask the plant's queryable for the run's scenario, retrying until the startup timeout."""
         deadline = time.monotonic() + self.startup_timeout_s
         while time.monotonic() < deadline:
+            answers = {}  # replier session -> scenario text; every reply, not Zenoh's consolidated one
             for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S,
-                                     attachment=protocol_attachment()):
+                                     attachment=protocol_attachment(), consolidation=zenoh.ConsolidationMode.NONE):
                 if reply.ok is None:
                     refusal = reply.err.payload.to_string() if reply.err is not None else ""
                     if refusal.startswith("this plant speaks sff protocol"):
@@ -340,8 +341,15 @@ class AgentHost:
                 if version != str(PROTOCOL_VERSION):
                     raise ConfigError(f"the plant speaks sff protocol {version}, this agent sff protocol "
                                       f"{PROTOCOL_VERSION}: use an sff of the plant's version")
-                self.senders.learn("plant", str(reply.replier_id.zid))
-                return parse_scenario(reply.ok.payload.to_string())
+                answers[str(reply.replier_id.zid)] = reply.ok.payload.to_string()
+            if len(answers) > 1:
+                raise ConfigError(f"{len(answers)} sessions answer as the plant of this run ("
+                                  f"{', '.join(sorted(z[:8] + '..' for z in answers))}): two plants share the run id, "
+                                  f"or one is an impostor; this agent joins neither")
+            if answers:
+                (zid, text), = answers.items()
+                self.senders.learn("plant", zid)
+                return parse_scenario(text)
         connected = list(session.info.routers_zid()) + list(session.info.peers_zid())
         endpoints = self.connect + [e for e in file_endpoints(self.zenoh_config, "connect", self.mode)
                                     if e not in self.connect]

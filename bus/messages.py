@@ -299,12 +299,18 @@ class LinkReport:
             links.append(entry)
         return msgpack.packb([self.TAG, self.receiver, links, self.events], use_bin_type=True)
 
+    @staticmethod
+    def size_limit(steps: int, links_per_receiver: int) -> int:
+        """The largest report a run of ``steps`` can produce (41 bytes per message and link, plus
+        a margin), at least MAX_REPORT_BYTES: a long run's links are never refused for size."""
+        return max(MAX_REPORT_BYTES, 64 * steps * max(1, links_per_receiver) + 2**20)
+
     @classmethod
-    def decode(cls, payload: bytes) -> "LinkReport":
+    def decode(cls, payload: bytes, max_bytes: int = MAX_REPORT_BYTES) -> "LinkReport":
         import numpy as np
 
         kind = cls.KIND
-        items = _unpack(payload, kind, cls.TAG, 4, MAX_REPORT_BYTES)
+        items = _unpack(payload, kind, cls.TAG, 4, max_bytes)
         if type(items[2]) is not list or type(items[3]) is not str:
             raise MessageRejected(kind, "expected [tag, receiver, links, events]")
         receiver = _int(items[1], "receiver", kind, 1, 9999)

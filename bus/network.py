@@ -350,7 +350,7 @@ class LinkReceiver:
         self.pending: list[Delivery] = []
         self.value = initial_value  # the newest delivered s_j by send time, or the initial value
         self.value_send_step = -1
-        self.delivered_seqs: set[int] = set()
+        self.delivered_seqs = bytearray()  # bit seq set once delivered (1 bit a step, not a set entry)
         # Per physical reception (one per message sent on the link), packed (8 bytes a value):
         self.received_send_steps = array("q")
         self.received_imposed_s = array("d")
@@ -388,10 +388,14 @@ class LinkReceiver:
         """Deliver everything due by ``step``; returns the value to use at that step."""
         while self.pending and self.pending[0].step <= step:
             d = heapq.heappop(self.pending)
-            if d.seq in self.delivered_seqs:
+            byte, bit = d.seq >> 3, 1 << (d.seq & 7)
+            seen = self.delivered_seqs
+            if byte >= len(seen):
+                seen.extend(bytes(byte + 1 - len(seen) + 1024))
+            elif seen[byte] & bit:
                 self.duplicates_discarded += 1
                 continue
-            self.delivered_seqs.add(d.seq)
+            seen[byte] |= bit
             self.delivered_send_steps.append(d.send_step)
             self.delivered_steps.append(step)
             if d.send_step > self.value_send_step:

@@ -88,9 +88,10 @@ class Plant:
         self.rejoining: set[int] = set()  # back, taking part again from the next step
         self.events: list[dict] = []  # faults executed, detections, rejoins
         self.checkpoints: dict[int, bytes] = {}
+        sim = scenario.sim
+        self.report_limit = LinkReport.size_limit(sim.steps, max(len(scenario.neighbours(fid)) for fid in self.ids))
         self.stalls: list[tuple[int, float, float]] = []  # (step, wall from, wall to) the plant process did not run
         self._last_look: float | None = None
-        sim = scenario.sim
         self.realtime = DeadlineLog(n, sim.dt_s, sim.steps, sim.real_time_factor) if sim.realtime else None
 
     def _event(self, **fields) -> None:
@@ -493,15 +494,22 @@ class Plant:
         reports: list[dict] = []
         self.agent_events: dict[str, list] = {}
         try:
-            handlers = [self.session.get(self.keys.report(fid), timeout=REPORT_TIMEOUT_S) for fid in self.ids]
+            handlers = [(fid, self.session.get(self.keys.report(fid), timeout=REPORT_TIMEOUT_S,
+                                               consolidation=zenoh.ConsolidationMode.NONE)) for fid in self.ids]
         except (AttributeError, zenoh.ZError):
             return reports
-        for handler in handlers:
+        for fid, handler in handlers:
             for reply in handler:
                 if reply.ok is None:
                     continue
+                known = self.senders.known.get(fid)
+                if known is not None and str(reply.replier_id.zid) != known:
+                    self.rejections.add(MessageRejected("link_report", f"answered by session "
+                                                        f"{str(reply.replier_id.zid)[:8]}.., not follower {fid}'s"),
+                                        str(reply.ok.key_expr))
+                    continue
                 try:
-                    report = LinkReport.decode(reply.ok.payload.to_bytes())
+                    report = LinkReport.decode(reply.ok.payload.to_bytes(), self.report_limit)
                     reports.extend(report.links)
                     self.agent_events[str(report.receiver)] = json.loads(report.events)
                 except MessageRejected as error:

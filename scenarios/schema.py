@@ -14,8 +14,8 @@ import numpy as np
 from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-EARTH_MU_M3_S2 = 3.986004418e14
-MAX_STEPS = 1e9  # the paper does not print mu; the standard Earth value
+EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
+MAX_STEPS = 1e9
 
 Vector3 = Annotated[list[float], Len(3, 3)]
 Vector6 = Annotated[list[float], Len(6, 6)]

@@ -174,3 +174,50 @@ def test_defect_2_a_full_disk_stops_the_run_with_every_written_row_valid_and_a_s
         assert np.all(np.isfinite(f["q"][()])) and not np.all(f["q"][-1] == 0.0)
     for log in (out / "logs").glob("*.log"):
         assert "Traceback" not in log.read_text()
+
+
+def test_defect_8_a_links_memory_per_step_is_its_packed_records_only_and_long_runs_fit_the_report():
+    """An agent grew by ~0.37 KB per step (a Python set of delivered sequences), and reports
+    over 64 MiB were refused (link data lost from ~830 k steps on)."""
+    import tracemalloc
+
+    from bus.messages import MAX_REPORT_BYTES, LinkReport
+    from bus.network import LinkReceiver
+    from scenarios.loader import load_scenario
+    from scenarios.model import build_link_model
+
+    scenario = load_scenario("paper-delay", [])
+    receiver = LinkReceiver(build_link_model(scenario, 2, 1), 0.01)
+    for k in range(2000):  # warm up the arrays' growth
+        receiver.receive(k, k, k * 0.01, (0.0, 0.0, 0.0), 1e-4)
+        receiver.advance_to(k)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    steps = 20_000
+    for k in range(2000, 2000 + steps):
+        receiver.receive(k, k, k * 0.01, (0.0, 0.0, 0.0), 1e-4)
+        receiver.advance_to(k)
+    grown = sum(stat.size_diff for stat in tracemalloc.take_snapshot().compare_to(before, "filename"))
+    tracemalloc.stop()
+    assert grown / steps < 64, f"{grown / steps:.0f} bytes per step"  # 41 bytes of packed records, and slack
+    assert LinkReport.size_limit(1_000_000, 2) > 82_000_000 > MAX_REPORT_BYTES
+
+
+def test_defect_5_two_sessions_answering_as_the_plant_are_refused_by_the_agent(tmp_path):
+    """A foreign peer answering `scenario` could hand an agent its own scenario; an agent that
+    hears two plants for its run now joins neither and says so."""
+    first, second = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    plants = [subprocess.Popen([*SFF, "plant", "paper", "--run-id", "twin", "--listen", endpoint, "--out",
+                                str(tmp_path / f"plant-{n}"), "--set", "sim.startup_timeout_s=30"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+              for n, endpoint in enumerate((first, second))]
+    try:
+        wait_for(lambda: all((tmp_path / f"plant-{n}" / "scenario.toml").exists() for n in (0, 1)), 60, "the plants")
+        agent = sff("agent", "--id", "1", "--run-id", "twin", "--connect", first, "--connect", second,
+                    "--startup-timeout-s", "20", timeout=60)
+    finally:
+        for plant in plants:
+            os.killpg(plant.pid, signal.SIGKILL)
+            plant.wait(timeout=10)
+    assert agent.returncode == 2, agent.stderr
+    assert "2 sessions answer as the plant of this run" in agent.stderr and "Traceback" not in agent.stderr
