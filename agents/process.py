@@ -35,11 +35,21 @@ from agents.config import ConfigError, follower_config, parse_scenario, run_sett
 from agents.core import AgentCore
 from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
-from bus.messages import (PROTOCOL_VERSION, Checkpoint, Control, LinkReport, MessageRejected, Sliding, State, Stop,
-                          protocol_attachment, protocol_of)
+from bus.messages import (
+    PROTOCOL_VERSION,
+    Checkpoint,
+    Control,
+    LinkReport,
+    MessageRejected,
+    Sliding,
+    State,
+    Stop,
+    protocol_attachment,
+    protocol_of,
+)
 from bus.process import RunFailed, Terminated
-from bus.session import (SessionError, close as close_session, declare_publisher, file_endpoints, file_setting,
-                         open_session, unmatched)
+from bus.session import SessionError, declare_publisher, file_endpoints, file_setting, open_session, unmatched
+from bus.session import close as close_session
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +92,8 @@ class AgentHost:
             raise SessionError(f"--zenoh-config {zenoh_config} sets mode = {mode!r}; an agent is a peer or a client")
         self.ids = list(follower_ids)
         self.zenoh_config = zenoh_config
-        self.name = "follower " + ",".join(map(str, self.ids)) if len(self.ids) < 4 else f"followers {self.ids[0]}..{self.ids[-1]}"
+        ids = self.ids
+        self.name = "follower " + ",".join(map(str, ids)) if len(ids) < 4 else f"followers {ids[0]}..{ids[-1]}"
         self.keys = Keys(run_id)
         self.connect = connect
         self.listen = listen if listen is not None else ([] if mode == "client" else ["tcp/127.0.0.1:0"])

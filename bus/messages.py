@@ -124,7 +124,7 @@ class State:
         return _pack([self.TAG, self.step, self.time_s, *self.position_m, *self.velocity_m_s, self.present])
 
     @classmethod
-    def decode(cls, payload: bytes) -> "State":
+    def decode(cls, payload: bytes) -> State:
         m = _unpack(payload, cls.KIND, cls.TAG, 10)
         return cls(
             _int(m[1], "step", cls.KIND),
@@ -140,7 +140,9 @@ class Sliding:
     """Follower j's sliding variable s_j (13) at step k, sent to one neighbour.
 
     The send time on the wire is the Zenoh HLC timestamp of the sample (not in the payload).
-    ``sequence`` counts the sender's messages on this link from 0.
+    ``sequence`` increases strictly with each new message of the sender (sff agents send the
+    step, so a restarted agent's messages are never taken for replays); a repeat of the last
+    one, unchanged, is ignored.
     """
 
     KIND: ClassVar[str] = "sliding"
@@ -155,7 +157,7 @@ class Sliding:
         return _pack([self.TAG, self.sender, self.step, self.time_s, self.sequence, *self.sliding_m])
 
     @classmethod
-    def decode(cls, payload: bytes) -> "Sliding":
+    def decode(cls, payload: bytes) -> Sliding:
         m = _unpack(payload, cls.KIND, cls.TAG, 8)
         return cls(
             _int(m[1], "sender", cls.KIND, 1, 9999),
@@ -191,7 +193,7 @@ class Control:
         )
 
     @classmethod
-    def decode(cls, payload: bytes) -> "Control":
+    def decode(cls, payload: bytes) -> Control:
         m = _unpack(payload, cls.KIND, cls.TAG, 16)
         if type(m[13]) is not bool:
             raise MessageRejected(cls.KIND, f"nn_active must be a boolean, found {m[13]!r:.40}")
@@ -227,7 +229,7 @@ class Progress:
                               self.messages_rejected, self.deadline_misses, self.worst_position_error_m])
 
     @classmethod
-    def decode(cls, payload: bytes) -> "Progress":
+    def decode(cls, payload: bytes) -> Progress:
         m = _unpack(payload, cls.KIND, cls.TAG, 8)
         return cls(_int(m[1], "step", cls.KIND), _int(m[2], "steps_total", cls.KIND), _float(m[3], "time_s", cls.KIND),
                    _float(m[4], "stepping_time_s", cls.KIND), _int(m[5], "messages_rejected", cls.KIND),
@@ -247,7 +249,7 @@ class Stop:
         return msgpack.packb([self.TAG, self.step, self.status])
 
     @classmethod
-    def decode(cls, payload: bytes) -> "Stop":
+    def decode(cls, payload: bytes) -> Stop:
         m = _unpack(payload, cls.KIND, cls.TAG, 3)
         if type(m[2]) is not str or len(m[2]) > 200:
             raise MessageRejected(cls.KIND, f"status must be a short string, found {m[2]!r:.40}")
@@ -306,7 +308,7 @@ class LinkReport:
         return max(MAX_REPORT_BYTES, 64 * steps * max(1, links_per_receiver) + 2**20)
 
     @classmethod
-    def decode(cls, payload: bytes, max_bytes: int = MAX_REPORT_BYTES) -> "LinkReport":
+    def decode(cls, payload: bytes, max_bytes: int = MAX_REPORT_BYTES) -> LinkReport:
         import numpy as np
 
         kind = cls.KIND
@@ -367,7 +369,7 @@ class Checkpoint:
         return msgpack.packb([self.TAG, self.sender, self.step, list(self.weights)])
 
     @classmethod
-    def decode(cls, payload: bytes) -> "Checkpoint":
+    def decode(cls, payload: bytes) -> Checkpoint:
         m = _unpack(payload, cls.KIND, cls.TAG, 4)
         if type(m[3]) is not list or not 3 <= len(m[3]) <= 3 * 1000 or len(m[3]) % 3:
             raise MessageRejected(cls.KIND, "weights must be a list of 3 m floats")

@@ -32,6 +32,10 @@ import math
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # numpy only for the type names: an agent process without traces never imports it
+    import numpy as np
 
 # Purposes of the per-link random streams.
 DELAY, LOSS, DUPLICATE, REORDER, DUPLICATE_DELAY = range(5)  # purposes of the streams
@@ -125,8 +129,8 @@ class TraceDelay(DelayModel):
     """Replay of a measured (time, delay) trace, linearly interpolated; after its end it loops
     or holds the last value."""
 
-    times_s: "np.ndarray"
-    delays_s: "np.ndarray"
+    times_s: np.ndarray
+    delays_s: np.ndarray
     at_end: str = "hold"  # or "loop"
 
     @property
@@ -147,11 +151,11 @@ class TraceDelay(DelayModel):
         return float(np.interp(t, self.times_s, self.delays_s))
 
 
-def read_trace(path: Path) -> tuple["np.ndarray", "np.ndarray"]:
+def read_trace(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """A CSV of (time_s, delay_s) rows, optionally with a header line; sorted by time."""
-    import numpy as np
-
     import csv
+
+    import numpy as np
 
     try:
         text = Path(path).read_text()
@@ -335,7 +339,7 @@ class Delivery:
     value: tuple
     duplicate: bool
 
-    def __lt__(self, other: "Delivery") -> bool:
+    def __lt__(self, other: Delivery) -> bool:
         return (self.step, self.seq, self.duplicate) < (other.step, other.seq, other.duplicate)
 
 

@@ -7,7 +7,7 @@ import logging
 import os
 import signal
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 PR_SET_PDEATHSIG = 1
 PARENT_ENV = "SFF_PARENT_PID"

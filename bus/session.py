@@ -91,7 +91,8 @@ def session_config(
     the file's and the command line's.
 
     The liveliness lease is announced by the process that declares the token, so each process
-    sets its own (ZENOH.md); keep-alives go out four times per lease.
+    sets its own (measured: a lease set only on the receiving side has no effect); keep-alives go
+    out four times per lease.
     """
     pristine = zenoh.Config()
     if zenoh_config is None:

@@ -6,7 +6,7 @@ motion without numpy or numba, and the plant's compiled step can compile the sam
 The paper's Table 2 is missing from its text, so the shipped scenarios use closed natural
 motions of the linearised dynamics in the paper's frame (y radial, z normal, x along-track):
 
-* ``pco`` - projected circular orbit of radius rho (EQUATIONS.md, open points)::
+* ``pco`` - projected circular orbit of radius rho (the paper leaves the trajectories open)::
 
       x = -rho cos(n t + phi),  y = rho/2 sin(n t + phi),  z = rho sin(n t + phi)
 
@@ -47,7 +47,7 @@ class Desired:
     offset_m: float = 0.0
 
     @classmethod
-    def from_spec(cls, spec: dict) -> "Desired":
+    def from_spec(cls, spec: dict) -> Desired:
         """From a ``desired`` table: kind, rho_m, phase_deg, offset_m."""
         return cls(spec["kind"] == "pco", float(spec.get("rho_m", 0.0)), math.radians(float(spec.get("phase_deg", 0.0))),
                    float(spec.get("offset_m", 0.0)))

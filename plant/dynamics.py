@@ -1,6 +1,6 @@
 """Nonlinear relative orbital dynamics of N followers about a leader on a circular orbit.
 
-Frame (EQUATIONS.md): rotating with the leader at the mean motion n about +z, origin at the
+Frame (the paper's Section II, (1)): rotating with the leader at the mean motion n about +z, origin at the
 leader, y radial (the leader sits at R = [0, r, 0] from the Earth's centre), z orbit-normal.
 States are arrays shaped (N, 3); every kernel treats all followers in one call. The kernels are
 compiled with numba (cached on disk), so one RK4 step of the whole formation costs about a

@@ -14,8 +14,8 @@ names the follower and the step.
 
 from __future__ import annotations
 
-import gc
 import contextlib
+import gc
 import json
 import logging
 import signal
@@ -27,15 +27,35 @@ import zenoh
 
 from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
-from bus.messages import (PROTOCOL_PREFIX, PROTOCOL_VERSION, Checkpoint, Control, LinkReport, MessageRejected, Progress,
-                          State, Stop, protocol_attachment, protocol_of)
+from bus.messages import (
+    PROTOCOL_PREFIX,
+    PROTOCOL_VERSION,
+    Checkpoint,
+    Control,
+    LinkReport,
+    MessageRejected,
+    Progress,
+    State,
+    Stop,
+    protocol_attachment,
+    protocol_of,
+)
 from bus.process import RunFailed, Terminated
-from bus.session import close as close_session, declare_publisher, open_session, unmatched
+from bus.session import close as close_session
+from bus.session import declare_publisher, open_session, unmatched
 from plant.core import PlantCore
 from plant.realtime import DeadlineLog
 from plant.recorder import DiskFull, Recorder
-from plant.results import (analyse_faults, divergence_warnings, link_summary, network_warnings, read_datasets, summarize,
-                           write_json_atomic, write_link_series)
+from plant.results import (
+    analyse_faults,
+    divergence_warnings,
+    link_summary,
+    network_warnings,
+    read_datasets,
+    summarize,
+    write_json_atomic,
+    write_link_series,
+)
 from scenarios.schema import Scenario
 
 log = logging.getLogger(__name__)

@@ -52,7 +52,7 @@ class Endpoint:
     host: str
 
     @staticmethod
-    def parse(text: str, option: str) -> "Endpoint":
+    def parse(text: str, option: str) -> Endpoint:
         protocol, sep, address = text.partition("/")
         if not sep or protocol != "tls":
             raise CertsError(f"{option} {text!r}: a secured endpoint is tls/HOST:PORT")
@@ -94,7 +94,7 @@ class Authority:
     def __init__(self, directory: Path) -> None:
         self.directory = directory
         self.key = ec.generate_private_key(ec.SECP256R1())
-        now = datetime.datetime.now(datetime.timezone.utc)
+        now = datetime.datetime.now(datetime.UTC)
         self.not_before, self.not_after = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=VALID_DAYS)
         self.cert = (
             x509.CertificateBuilder().subject_name(_name("sff CA")).issuer_name(_name("sff CA"))

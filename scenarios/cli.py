@@ -130,8 +130,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from bus.process import die_with_parent, install_signal_handlers, setup_logging
-    from bus.process import READY_LINE
+    from bus.process import READY_LINE, die_with_parent, install_signal_handlers, setup_logging
     from scenarios.loader import ScenarioError, dump_scenario, load_scenario
 
     setup_logging("plant")
@@ -150,11 +149,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
     except ScenarioError as error:
         return _bad_input(str(error))
 
-    from plant.process import Plant
-
-    from scenarios.checks import scenario_warnings
-
     from bus.session import SessionError, file_endpoints
+    from plant.process import Plant
+    from scenarios.checks import scenario_warnings
 
     try:
         listen = [args.listen] if args.listen else []
@@ -207,8 +204,9 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
-    from bus.process import install_signal_handlers, setup_logging, Terminated
-    from bus.session import SessionError, close as close_session, file_endpoints, open_session
+    from bus.process import Terminated, install_signal_handlers, setup_logging
+    from bus.session import SessionError, file_endpoints, open_session
+    from bus.session import close as close_session
 
     setup_logging("router")
     install_signal_handlers()
@@ -232,7 +230,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def cmd_watch(args: argparse.Namespace) -> int:
     from bus.process import Terminated, install_signal_handlers
-    from bus.session import SessionError, close as close_session, file_endpoints, open_session
+    from bus.session import SessionError, file_endpoints, open_session
+    from bus.session import close as close_session
     from scenarios.watch import watch
 
     install_signal_handlers()

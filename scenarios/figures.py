@@ -117,9 +117,33 @@ def _new_figure(figsize_in=FIGSIZE_IN) -> Figure:
     return fig
 
 
+def describe(fig: Figure) -> dict:
+    """What a figure shows, as data: its title, and per axes the labels, scales and the labelled
+    series (lines, steps, histograms). Written beside the PNGs as figures.json, for readers
+    and programs that cannot look at a picture."""
+    title = fig._suptitle.get_text() if fig._suptitle is not None else ""
+    axes = []
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        series = [line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")]
+        series += [p.get_label() for p in ax.patches if not p.get_label().startswith("_")]
+        axes.append({"title": ax.get_title(), "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel(),
+                     "xscale": ax.get_xscale(), "yscale": ax.get_yscale(), "series": series,
+                     "lines": len(ax.get_lines()), "legend": [t.get_text() for t in legend.get_texts()] if legend else []})
+    return {"title": title, "axes": axes}
+
+
 def _save(fig: Figure, path: pathlib.Path) -> pathlib.Path:
-    """Write the PNG and release the figure (it is not registered with pyplot)."""
+    """Write the PNG, note what it shows (``describe``: figures.json beside it) and release the
+    figure (it is not registered with pyplot)."""
     fig.savefig(path, dpi=DPI)
+    index = path.parent / "figures.json"
+    try:
+        described = json.loads(index.read_text()) if index.exists() else {}
+    except ValueError:
+        described = {}
+    described[path.name] = describe(fig)
+    index.write_text(json.dumps(described, indent=1) + "\n")
     fig.clear()
     return path
 

@@ -43,7 +43,7 @@ class Formation(Section):
     seed: Annotated[int, Field(ge=0)] = 1
 
     @model_validator(mode="after")
-    def _consistent(self) -> "Formation":
+    def _consistent(self) -> Formation:
         for name in ("position_offset_m", "velocity_offset_m_s"):
             low, high = getattr(self, name)
             if high < low:

@@ -39,7 +39,8 @@ from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
 from bus.process import AGENT_READY_LINE, PARENT_ENV, READY_LINE
-from bus.session import close as close_session, open_session
+from bus.session import close as close_session
+from bus.session import open_session
 from plant.recorder import recover
 from plant.results import summarize, write_json_atomic
 from scenarios.checks import scenario_warnings
@@ -107,7 +108,10 @@ def _ephemeral_range() -> tuple[int, int]:
         return 32768, 60999
 
 
-def free_listen_port(taken: set[int], rng=secrets.SystemRandom()) -> int:
+_SYSTEM_RANDOM = secrets.SystemRandom()
+
+
+def free_listen_port(taken: set[int], rng=_SYSTEM_RANDOM) -> int:
     """A free port below the kernel's ephemeral range, for an endpoint chosen now and bound later.
 
     A port picked from the ephemeral range (bind to port 0) can be taken, before its process binds

@@ -178,7 +178,8 @@ def inline_traces(data: dict, base_dir: Path, origin: str) -> None:
     network = data.get("network")
     if not isinstance(network, dict):
         return
-    places = [("network.default.delay", (network.get("default") or {}).get("delay") if isinstance(network.get("default"), dict) else None)]
+    default = network.get("default")
+    places = [("network.default.delay", default.get("delay") if isinstance(default, dict) else None)]
     links = network.get("link")
     if isinstance(links, list):
         places += [(f"network.link.{k}.delay", link.get("delay")) for k, link in enumerate(links) if isinstance(link, dict)]

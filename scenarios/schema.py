@@ -8,7 +8,7 @@ key, what was expected and what was found.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import numpy as np
 from annotated_types import Len
@@ -41,7 +41,7 @@ class Sim(Section):
     realtime: bool = False
 
     @model_validator(mode="after")
-    def _steps(self) -> "Sim":
+    def _steps(self) -> Sim:
         if self.realtime and self.real_time_factor <= 0.0:
             raise ValueError("realtime = true needs real_time_factor > 0 (the wall-clock pace, e.g. 1.0)")
         steps = self.duration_s / self.dt_s
@@ -72,7 +72,8 @@ class Leader(Section):
 class Plant(Section):
     thrust_limit_n: PositiveFloat = 2.0  # u_max of the example
     thrust_limit_mode: Literal["per_axis", "norm"] = "per_axis"
-    record_flush_steps: Annotated[int, Field(ge=1, le=100_000)] = 250  # results.h5 gets a block (and a flush) every this many steps; the journal holds the rest
+    # results.h5 gets a block (and a flush) every this many steps; the journal holds the rest
+    record_flush_steps: Annotated[int, Field(ge=1, le=100_000)] = 250
 
 
 class Disturbance(Section):
@@ -110,7 +111,7 @@ class Controller(Section):
     chebyshev: Chebyshev = Chebyshev()
 
     @model_validator(mode="after")
-    def _exponents(self) -> "Controller":
+    def _exponents(self) -> Controller:
         if not 1.0 < self.p / self.q < 2.0:
             raise ValueError(f"p/q must lie in (1, 2) for (13); found p/q = {self.p}/{self.q} = {self.p / self.q:.4g}")
         if not self.g / self.h > self.p / self.q:
@@ -129,7 +130,7 @@ class Graph(Section):
     adjacency: list[list[NonNegativeFloat]]
 
     @model_validator(mode="after")
-    def _shape(self) -> "Graph":
+    def _shape(self) -> Graph:
         a = self.adjacency
         n = len(a)
         for i, row in enumerate(a):
@@ -171,7 +172,7 @@ class Follower(Section):
     pd: PdGains | None = None  # the gains of law "pd" (defaults filled in when law = "pd")
 
     @model_validator(mode="after")
-    def _pd_gains(self) -> "Follower":
+    def _pd_gains(self) -> Follower:
         if self.pd is not None and self.law != "pd":
             raise ValueError(f"follower {self.id} has a [pd] table but law = {self.law!r}; set law = \"pd\" or remove it")
         if self.law == "pd" and self.pd is None:
@@ -202,7 +203,7 @@ class SinusoidDelaySpec(Section):
     phase_rad: FiniteFloat = 0.0
 
     @model_validator(mode="after")
-    def _non_negative(self) -> "SinusoidDelaySpec":
+    def _non_negative(self) -> SinusoidDelaySpec:
         if self.c_s - abs(self.amplitude_s) < 0:
             raise ValueError(
                 f"the delay c_s - |amplitude_s| = {self.c_s - abs(self.amplitude_s):g} s would be negative; "
@@ -217,7 +218,7 @@ class UniformDelaySpec(Section):
     high_s: NonNegativeFloat
 
     @model_validator(mode="after")
-    def _order(self) -> "UniformDelaySpec":
+    def _order(self) -> UniformDelaySpec:
         if self.high_s < self.low_s:
             raise ValueError(f"high_s ({self.high_s}) must be >= low_s ({self.low_s})")
         return self
@@ -252,7 +253,7 @@ class TraceDelaySpec(Section):
     at_end: Literal["hold", "loop"] = "hold"
 
     @model_validator(mode="after")
-    def _data(self) -> "TraceDelaySpec":
+    def _data(self) -> TraceDelaySpec:
         if self.times_s is None or self.delays_s is None:
             raise ValueError("a trace needs `file` (a CSV of time_s, delay_s) or inline times_s and delays_s")
         if len(self.times_s) != len(self.delays_s) or not self.times_s:
@@ -264,8 +265,8 @@ class TraceDelaySpec(Section):
 
 
 DelaySpec = Annotated[
-    Union[NoDelaySpec, ConstantDelaySpec, SinusoidDelaySpec, UniformDelaySpec, NormalDelaySpec,
-          LogNormalDelaySpec, TraceDelaySpec],
+    NoDelaySpec | ConstantDelaySpec | SinusoidDelaySpec | UniformDelaySpec | NormalDelaySpec | LogNormalDelaySpec
+    | TraceDelaySpec,
     Field(discriminator="kind"),
 ]
 
@@ -289,7 +290,7 @@ class GilbertElliottLossSpec(Section):
     loss_bad: Probability = 1.0
 
 
-LossSpec = Annotated[Union[NoLossSpec, BernoulliLossSpec, GilbertElliottLossSpec], Field(discriminator="kind")]
+LossSpec = Annotated[NoLossSpec | BernoulliLossSpec | GilbertElliottLossSpec, Field(discriminator="kind")]
 
 
 class LinkSpec(Section):
@@ -323,7 +324,7 @@ class Partition(Section):
     links: list[Annotated[list[Annotated[int, Field(ge=1)]], Len(2, 2)]] = []
 
     @model_validator(mode="after")
-    def _window(self) -> "Partition":
+    def _window(self) -> Partition:
         if self.end_s <= self.start_s:
             raise ValueError(f"end_s ({self.end_s}) must be after start_s ({self.start_s})")
         if not self.followers and not self.links:
@@ -363,7 +364,7 @@ class Fault(Section):
     until_s: NonNegativeFloat | None = None
 
     @model_validator(mode="after")
-    def _fields(self) -> "Fault":
+    def _fields(self) -> Fault:
         if self.kind != "kill_plant" and self.follower is None:
             raise ValueError(f"a {self.kind} fault names its `follower`")
         if self.kind == "freeze" and (self.until_s is None or self.until_s <= self.at_s):
@@ -414,7 +415,7 @@ class Scenario(Section):
     follower: Annotated[list[Follower], Len(1, 1000)]
 
     @model_validator(mode="after")
-    def _followers_match_graph(self) -> "Scenario":
+    def _followers_match_graph(self) -> Scenario:
         ids = [f.id for f in self.follower]
         dupes = sorted({i for i in ids if ids.count(i) > 1})
         if dupes:

@@ -14,3 +14,20 @@ def pytest_sessionstart(session):
 
     for name in ("paper", "ring10"):
         PlantCore(load_scenario(name)).warm_up()
+
+
+SLOW_TIERS = {"integration", "faults", "multihost"}  # tests that start OS processes over real Zenoh sessions
+SLOW_MODULES = {"test_figures.py"}  # simulates and renders PNGs (a few seconds each)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tiers: everything outside tests/unit, and the figure tests, is ``slow`` (``pytest -m
+    "not slow"`` is the sub-minute tier for development); tests/multihost also ``netns``."""
+    import pytest
+
+    for item in items:
+        parts = set(item.path.parts)
+        if parts & SLOW_TIERS or item.path.name in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
+        if "multihost" in parts:
+            item.add_marker(pytest.mark.netns)

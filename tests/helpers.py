@@ -82,7 +82,7 @@ class LiveRun:
                 pids[f"earlier-{n}"] = pid
         return pids
 
-    def wait_until_stepping(self, min_steps: int = 1, timeout_s: float = 120.0) -> None:
+    def wait_until_stepping(self, timeout_s: float = 120.0) -> None:
         wait_for(lambda: self.process.poll() is not None or len(self.pids()) > 0, timeout_s, "the process table")
         wait_for(lambda: self.process.poll() is not None or (self.run_dir / "results.h5").exists(), timeout_s,
                  "results.h5")
@@ -94,7 +94,7 @@ class LiveRun:
         self.stderr += err or ""
         return self.process.returncode, self.stdout, self.stderr
 
-    def __enter__(self) -> "LiveRun":
+    def __enter__(self) -> LiveRun:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -38,6 +38,11 @@ def test_a_frozen_agent_misses_its_deadlines_while_the_others_and_the_plant_keep
     assert missed.sum() == misses[2]
     assert np.all(thrust[missed] == 0.0)
     assert (out / "figures" / "realtime.png").stat().st_size > 10_000
+    figure = json.loads((out / "figures" / "figures.json").read_text())["realtime.png"]
+    latency, misses_axes = figure["axes"]
+    assert latency["xscale"] == "log" and latency["xlabel"] == "control latency [ms]"
+    assert latency["series"] == ["follower 1", "follower 2", "follower 3", "deadline"]
+    assert f"follower 2: {misses[2]}" in misses_axes["series"]
 
 
 def test_realtime_needs_a_positive_factor():

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
-
 import subprocess
 
 import h5py
@@ -13,10 +11,10 @@ import numpy as np
 import pytest
 
 from plant.results import digest_of
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
 from scenarios.bench import sockets_of
 from scenarios.launcher import free_port
+from scenarios.loader import load_scenario
+from scenarios.reference import simulate
 from tests.helpers import SFF, LiveRun, assert_all_gone, process_table, sff, steps_written, summary_of, wait_for
 
 

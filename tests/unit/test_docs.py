@@ -27,13 +27,44 @@ def leaf_keys(model: type[BaseModel], prefix: str = "") -> list[str]:
     return keys
 
 
+def documented_keys(section: str) -> set[str]:
+    """The full dotted keys a reference table documents. In each row's first cell the first key
+    names the table (``controller.a`` -> ``controller``; ``formation`` is one); a bare name after
+    it, in any cell of the row, is a key of that table (``controller.a``, ``b`` -> ``controller.b``);
+    ``[[follower]] id`` is ``follower.id``."""
+    keys = set()
+    for row in section.splitlines():
+        if not row.startswith("| `") and not row.startswith("| [[") and not row.startswith("| `[["):
+            continue
+        items = re.findall(r"`([^`]+)`", row)
+        if not items:
+            continue
+        first = items[0]
+        table = re.fullmatch(r"\[\[(\w+)\]\] (\w+)", first)
+        if table:
+            keys.add(f"{table.group(1)}.{table.group(2)}")
+            prefix = table.group(1)
+        else:
+            prefix = first.rsplit(".", 1)[0] if "." in first else first
+            keys.add(first)  # a top-level key (`name`) or a whole table (`formation`)
+        for item in items:
+            if re.fullmatch(r"[a-z_][a-z0-9_.]*", item):
+                keys.add(item if "." in item else f"{prefix}.{item}")
+    return keys
+
+
 def test_every_scenario_key_is_in_the_readme_reference():
     text = README.read_text()
     section = text[text.index("## Scenario reference") : text.index("## The run directory")]
-    documented = set(re.findall(r"`([^`]+)`", section))
-    words = {w.strip(" []") for item in documented for w in re.split(r"[ ,.]+", item)}
-    missing = [key for key in leaf_keys(Scenario) if key.split(".")[-1] not in words and key not in documented]
+    documented = documented_keys(section)
+    missing = [key for key in leaf_keys(Scenario) if key not in documented]
     assert not missing, f"scenario keys missing from the README's scenario reference: {missing}"
+
+
+def test_the_reference_check_reads_full_keys_not_last_parts():
+    rows = "| `controller.a`, `b` | 1, 2 | x |\n| `[[follower]] id` | required | `mass_kg` |\n"
+    assert documented_keys(rows) == {"controller.a", "controller.b", "follower.id", "follower.mass_kg"}
+    assert "orbit.b" not in documented_keys(rows)  # a last part alone documents nothing elsewhere
 
 
 def test_readme_starts_with_the_two_commands():

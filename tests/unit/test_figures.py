@@ -66,6 +66,35 @@ def assert_valid_pngs(run_dir, paths, min_bytes=5_000):
         assert len(content) > min_bytes
 
 
+def drawn(run_dir) -> dict:
+    """figures.json: what each figure shows (titles, axes, series)."""
+    import json
+
+    return json.loads((run_dir / "figures" / "figures.json").read_text())
+
+
+def test_the_figures_show_what_they_say(tmp_path):
+    write_results(tmp_path)
+    make_figures(tmp_path)
+    figures = drawn(tmp_path)
+    followers = [f"follower {i}" for i in FOLLOWER_IDS]
+    position = figures["position_error.png"]
+    assert position["title"] == "synthetic: position error e1 = q - q_des"
+    norm_axes = position["axes"][0]
+    assert norm_axes["ylabel"] == "|e1| [m]" and norm_axes["yscale"] == "log" and norm_axes["xlabel"] == "time [s]"
+    assert norm_axes["series"] == [*followers, "tolerance 0.1 m"]  # one curve per follower and the tolerance
+    assert [a["title"] for a in position["axes"][1:4]] == ["e1_x", "e1_y", "e1_z"]
+    assert all(a["lines"] >= len(FOLLOWER_IDS) for a in position["axes"][1:4])  # every follower on every axis
+    assert figures["velocity_error.png"]["axes"][0]["series"] == followers
+    thrust = figures["thrust.png"]
+    assert len(thrust["axes"]) == len(FOLLOWER_IDS)  # one panel per follower
+    assert all(a["series"] == ["u_x", "u_y", "u_z", "limit ±0.5 N (per_axis)"] for a in thrust["axes"])
+    sliding = figures["sliding.png"]
+    assert sliding["axes"][0]["series"] == followers and sliding["axes"][0]["yscale"] == "log"
+    assert [a["ylabel"] for a in sliding["axes"][1:]] == ["NN weights $\\|W\\|_F$", "NN active"]
+    assert figures["formation_3d.png"]["axes"][0]["lines"] >= len(FOLLOWER_IDS)
+
+
 def digest(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

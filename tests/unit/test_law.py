@@ -1,4 +1,4 @@
-"""The control law's structure, checked numerically against EQUATIONS.md."""
+"""The control law's structure, checked numerically against the paper's (13)-(18) and (43)."""
 
 import math
 
@@ -176,10 +176,11 @@ def test_desired_pco_is_a_solution_of_the_linearised_dynamics():
 
 
 def test_a_followers_pd_law_commands_mass_times_feedforward_minus_pd_and_still_sends_s_13():
+    import tomllib
+
     from agents.config import follower_config
     from agents.law import PdController
     from scenarios.loader import dump_scenario, load_scenario
-    import tomllib
 
     data = tomllib.loads(dump_scenario(load_scenario("paper", ['follower.1.law="pd"', "follower.1.mass_kg=2.0",
                                                                 "follower.1.pd.kp_per_s2=0.5", "follower.1.pd.kd_per_s=1.5"])))

@@ -24,8 +24,20 @@ from scipy.stats import truncnorm
 
 from bus import network as net
 from bus.network import (
-    BernoulliLoss, ConstantDelay, DrawStream, GilbertElliottLoss, JitterDelay, LinkModel, LinkReceiver, NoDelay,
-    NoLoss, SinusoidDelay, TraceDelay, Window, delivery_step, read_trace,
+    BernoulliLoss,
+    ConstantDelay,
+    DrawStream,
+    GilbertElliottLoss,
+    JitterDelay,
+    LinkModel,
+    LinkReceiver,
+    NoDelay,
+    NoLoss,
+    SinusoidDelay,
+    TraceDelay,
+    Window,
+    delivery_step,
+    read_trace,
 )
 from scenarios.checks import delay_rate_bound, scenario_warnings
 from scenarios.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
@@ -837,7 +849,7 @@ def test_theorem_3_takes_rho_ij_equal_to_rho_ji():
     fast = {"from": 1, "to": 2, "delay": {"kind": "sinusoid", "c_s": 1.0, "amplitude_s": -0.9, "omega_rad_s": 1.0}}
     s = load_scenario("paper-delay")
     data = s.model_dump(mode="json", exclude_none=True, by_alias=True)
-    data["network"]["link"] = [fast if (l["from"], l["to"]) == (1, 2) else l for l in data["network"]["link"]]
+    data["network"]["link"] = [fast if (link["from"], link["to"]) == (1, 2) else link for link in data["network"]["link"]]
     theorem = [w for w in scenario_warnings(load_scenario_text(tomli_w.dumps(data), "x")) if w.startswith("Theorem 3")]
     assert any(w.startswith("Theorem 3, follower 1:") for w in theorem), theorem
     assert any(w.startswith("Theorem 3, follower 2:") for w in theorem), theorem
@@ -979,7 +991,7 @@ def test_paper_delay_links_follow_the_sinusoids_of_the_receivers_time():
         before = delivered - 1
         assert np.all(before * dt - (c + a * np.sin(w * before * dt)) < send * dt + 1e-9)
         assert send.tolist() == sorted(send.tolist()) and rx.out_of_order == 0 and rx.duplicates_discarded == 0
-        newest = receive_oracle(lambda t: c + a * math.sin(w * t), steps, dt)[-1]
+        newest = receive_oracle(lambda t, c=c, a=a, w=w: c + a * math.sin(w * t), steps, dt)[-1]
         assert rx.value_send_step == newest
 
 
