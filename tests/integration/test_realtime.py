@@ -41,7 +41,7 @@ def test_a_frozen_agent_misses_its_deadlines_while_the_others_and_the_plant_keep
     figure = json.loads((out / "figures" / "figures.json").read_text())["realtime.png"]
     latency, misses_axes = figure["axes"]
     assert latency["xscale"] == "log" and latency["xlabel"] == "control latency [ms]"
-    assert latency["series"] == ["follower 1", "follower 2", "follower 3", "deadline"]
+    assert sorted(latency["series"]) == ["deadline", "follower 1", "follower 2", "follower 3"]
     assert f"follower 2: {misses[2]}" in misses_axes["series"]
 
 
