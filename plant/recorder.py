@@ -35,6 +35,43 @@ DATASETS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "nn_active": ((), "i1", "1"),
 }
 PER_FOLLOWER = {name for name in DATASETS if name != "t"}
+LONG_NAMES = {
+    "t": "simulated time t_k at the start of step k",
+    "q": "relative position q_i of the follower in the leader's frame",
+    "v": "relative velocity q_i'",
+    "q_des": "desired relative position q_id",
+    "v_des": "desired relative velocity q_id'",
+    "u": "applied thrust u_i (after the thrust limit and the degraded policy)",
+    "u_cmd": "commanded thrust u_i of (14)/(43), before the thrust limit",
+    "s": "sliding variable s_i (13)",
+    "f_true": "lumped term F_i = f_i + w_i of (3)-(4)",
+    "f_hat": "network output W_i zeta (11), the estimate of F_i",
+    "weights_norm": "Frobenius norm of the network weights W_i",
+    "nn_active": "network switch mu_i (15)",
+}
+AXES = ("x", "y", "z")  # x along-track, y radial, z orbit normal
+
+
+def _declare_dimensions(f: h5py.File, follower_ids, chunk_rows: int) -> None:
+    """netCDF-4 style dimension scales, so that ``xarray.open_dataset(path, engine="h5netcdf")``
+    labels every dataset with (time, follower, axis) and no code of ours."""
+    time = f.create_dataset("time", shape=(0,), maxshape=(None,), chunks=(chunk_rows,), dtype="f8", track_times=False)
+    time.attrs.update(units="s", long_name="simulated time", standard_name="time", axis="T")
+    time.make_scale("time")
+    follower = f.create_dataset("follower", data=np.asarray(follower_ids, dtype="i8"), track_times=False)
+    follower.attrs.update(long_name="follower id", units="1")
+    follower.make_scale("follower")
+    axis = f.create_dataset("axis", data=np.array(AXES, dtype=object), dtype=h5py.string_dtype(), track_times=False)
+    axis.attrs["long_name"] = "axis of the leader's frame: x along-track, y radial, z orbit normal"
+    axis.make_scale("axis")
+    for name in DATASETS:
+        ds = f[name]
+        ds.attrs["long_name"] = LONG_NAMES[name]
+        ds.dims[0].attach_scale(time)
+        if name in PER_FOLLOWER:
+            ds.dims[1].attach_scale(follower)
+        if DATASETS[name][0] == (3,):
+            ds.dims[ds.ndim - 1].attach_scale(axis)
 EMPTY = -1.0  # step index of a journal record not (completely) written
 
 
@@ -91,10 +128,14 @@ def _append_block(f: h5py.File, records: np.ndarray, n_followers: int) -> None:
     """Append journal records (rows, in step order) to the file's datasets."""
     start = f["t"].shape[0]
     stop = start + len(records)
-    for name, values in split_records(records, n_followers).items():
+    blocks = split_records(records, n_followers)
+    for name, values in blocks.items():
         ds = f[name]
         ds.resize(stop, axis=0)
         ds[start:stop] = values
+    if "time" in f:  # the time coordinate (files of earlier versions have none)
+        f["time"].resize(stop, axis=0)
+        f["time"][start:stop] = blocks["t"]
     f.attrs["steps_written"] = stop
 
 
@@ -120,6 +161,8 @@ class Recorder:
                 dtype=dtype, track_times=False,
             )
             ds.attrs["units"] = unit
+        _declare_dimensions(self.file, attrs.get("follower_ids", range(1, n_followers + 1)),
+                            min(self.flush_steps, 1024))
         self.file.attrs["steps_written"] = 0
         self.file.flush()
         self.journal_path = journal_path(self.path)

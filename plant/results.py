@@ -264,10 +264,22 @@ def write_link_series(path: Path, reports: list[dict], dt_s: float) -> None:
                 "delivered_step": (r["delivered_step"], "1"),
                 "measured_delay_s": ((r["delivered_step"] - r["delivered_send_step"]) * dt_s, "s"),
             }
-            for name, (values, unit) in series.items():
+            for name in [*series, "message", "delivery"]:
                 if name in g:
                     del g[name]
-                g.create_dataset(name, data=values, track_times=False).attrs["units"] = unit
+            # Dimension scales (netCDF-4): xarray.open_dataset(path, engine="h5netcdf",
+            # group="links/1-2") labels the per-message and the per-delivery series.
+            dims = {}
+            for dim, n, long_name in (("message", len(r["received_send_step"]), "message received on the link"),
+                                      ("delivery", len(r["delivered_step"]), "message delivered to the law")):
+                scale = g.create_dataset(dim, data=np.arange(n, dtype="i8"), track_times=False)
+                scale.attrs.update(long_name=long_name, units="1")
+                scale.make_scale(dim)
+                dims[dim] = scale
+            for name, (values, unit) in series.items():
+                ds = g.create_dataset(name, data=values, track_times=False)
+                ds.attrs["units"] = unit
+                ds.dims[0].attach_scale(dims["delivery" if name.startswith(("delivered", "measured")) else "message"])
 
 
 def analyse_faults(events: list[dict], data: dict[str, np.ndarray], follower_ids: list[int],

@@ -113,7 +113,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.loader import ScenarioError
-    from scenarios.sweep import is_sweep_file, read_sweep_file, run_sweep
+    from scenarios.sweeping import is_sweep_file, read_sweep_file, run_sweep
 
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
     try:

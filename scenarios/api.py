@@ -1,0 +1,125 @@
+"""sff from Python: run a scenario, open a run's results, sweep a grid.
+
+    import scenarios as sff
+
+    run = sff.run("paper", ["sim.duration_s=20"])        # the launcher of `sff run`
+    run.summary["converged"], run.summary["digest"]
+    ds = run.dataset                                     # xarray: dims time, follower, axis
+    ds.q.sel(follower=2, axis="x")                       # labeled, with units and long names
+    run.scenario.controller.kappa1                       # the resolved scenario
+    run.plot()                                           # the figures, into run_dir/figures
+
+    earlier = sff.open_run("runs/paper-20261215-0942")   # any run directory, also an interrupted one
+    table = sff.sweep("paper", {"controller.kappa1": [2, 10]}, ["sim.duration_s=10"])  # a DataFrame
+
+Bad input raises ``ScenarioError`` with the message ``sff run`` prints; a run that fails returns
+a ``Run`` whose ``exit_code`` is 1 and whose ``message`` says why.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from scenarios.loader import ScenarioError
+
+
+@dataclass
+class Run:
+    """One run directory: results.h5, summary.json, scenario.toml, figures/."""
+
+    run_dir: Path
+    exit_code: int | None = None  # of run(); None for open_run()
+    message: str = ""
+    _dataset: object = field(default=None, repr=False)
+
+    @property
+    def summary(self) -> dict:
+        """summary.json as a dict (status, digest, per-follower errors and settle times, ...)."""
+        import json
+
+        path = self.run_dir / "summary.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+    @property
+    def scenario(self):
+        """The resolved scenario the run used (scenarios.schema.Scenario)."""
+        from scenarios.loader import load_scenario
+
+        return load_scenario(str(self.run_dir / "scenario.toml"))
+
+    @property
+    def dataset(self):
+        """results.h5 as an xarray Dataset (dims time, follower, axis; units and long names as
+        attributes), opened lazily with h5netcdf. An interrupted run's journal is recovered first."""
+        if self._dataset is None:
+            import xarray
+
+            from plant.recorder import recover
+
+            results = self.run_dir / "results.h5"
+            recover(results)
+            self._dataset = xarray.open_dataset(results, engine="h5netcdf")
+        return self._dataset
+
+    def link(self, sender: int, receiver: int):
+        """What receiver measured on its link from sender, as an xarray Dataset (dims message,
+        delivery)."""
+        import xarray
+
+        return xarray.open_dataset(self.run_dir / "results.h5", engine="h5netcdf", group=f"links/{sender}-{receiver}")
+
+    def plot(self) -> list[Path]:
+        """Draw (again) the run's figures into run_dir/figures; returns their paths."""
+        from scenarios.figures import make_figures
+
+        self.close()  # the figures read the file; a dataset held open here must not lock it
+        return make_figures(self.run_dir)
+
+    def close(self) -> None:
+        if self._dataset is not None:
+            self._dataset.close()
+            self._dataset = None
+
+
+def run(scenario: str | Path = "paper", overrides: list[str] | None = None, out: str | Path | None = None, *,
+        faults: list[str] | None = None, progress: bool = False, figures: bool = True,
+        zenoh_config: str | Path | None = None) -> Run:
+    """Run a scenario (a file or a shipped preset) as ``sff run`` does - one process per
+    follower over Zenoh - and return its run directory. ``overrides`` are ``--set`` texts
+    ("sim.duration_s=20"), ``faults`` ``--fault`` texts ("kill:2@5")."""
+    from scenarios.launcher import run_scenario
+
+    result = run_scenario(scenario, list(overrides or []), None if out is None else Path(out),
+                          show_progress=progress, figures=figures, faults=list(faults or []),
+                          zenoh_config=None if zenoh_config is None else Path(zenoh_config))
+    return Run(Path(result.run_dir), result.exit_code, result.message)
+
+
+def open_run(run_dir: str | Path) -> Run:
+    """A run directory written by ``sff run`` or ``sff plant`` (complete or interrupted)."""
+    path = Path(run_dir)
+    if not (path / "results.h5").is_file():
+        raise FileNotFoundError(f"{path}: no results.h5 here (is this a run directory?)")
+    return Run(path)
+
+
+def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | None = None,
+          out: str | Path | None = None, jobs: int | None = None, progress: bool = False):
+    """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
+    parallel, and return the sweep's table as a pandas DataFrame (one row per point: the point,
+    status, converged, final error, settle time, steps/s, warnings, run_dir). Values are Python
+    values (numbers, strings, lists), written into the scenario as TOML."""
+    import pandas
+
+    from scenarios.sweeping import GridAxis, run_sweep, toml_value
+
+    if not grid:
+        raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")
+    axes = [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
+    target = Path(out) if out is not None else Path("runs") / f"sweep-{Path(str(scenario)).stem}"
+    _, table = run_sweep(str(scenario), axes, list(overrides or []), target, jobs, show_progress=progress)
+    return pandas.read_csv(table)
+
+
+__all__ = ["Run", "ScenarioError", "open_run", "run", "sweep"]
