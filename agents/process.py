@@ -48,7 +48,15 @@ from bus.messages import (
     protocol_of,
 )
 from bus.process import RunFailed, Terminated
-from bus.session import SessionError, declare_publisher, file_endpoints, file_setting, open_session, unmatched
+from bus.session import (
+    AGENT_MAX_MESSAGE_BYTES,
+    SessionError,
+    declare_publisher,
+    file_endpoints,
+    file_setting,
+    open_session,
+    unmatched,
+)
 from bus.session import close as close_session
 
 log = logging.getLogger(__name__)
@@ -248,7 +256,8 @@ class AgentHost:
         self.on_declared = on_declared
         try:
             session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode,
-                                   zenoh_config=self.zenoh_config, connect_timeout_s=self.startup_timeout_s)
+                                   zenoh_config=self.zenoh_config, connect_timeout_s=self.startup_timeout_s,
+                                   max_message_bytes=AGENT_MAX_MESSAGE_BYTES)
         except SessionError as error:
             hint = (f" within {self.startup_timeout_s:g} s (--startup-timeout-s): a client needs the plant's or a "
                     "router's endpoint; is it right and reachable, and - with TLS or passwords - were this "

@@ -303,9 +303,10 @@ class LinkReport:
 
     @staticmethod
     def size_limit(steps: int, links_per_receiver: int) -> int:
-        """The largest report a run of ``steps`` can produce (41 bytes per message and link, plus
-        a margin), at least MAX_REPORT_BYTES: a long run's links are never refused for size."""
-        return max(MAX_REPORT_BYTES, 64 * steps * max(1, links_per_receiver) + 2**20)
+        """The largest report a run of ``steps`` can produce: 41 bytes per message and link, with
+        a margin. A long run's links are never refused for size, and a short run's plant takes in
+        no message much larger than its reports could be."""
+        return 64 * steps * max(1, links_per_receiver) + 2**20
 
     @classmethod
     def decode(cls, payload: bytes, max_bytes: int = MAX_REPORT_BYTES) -> LinkReport:

@@ -22,6 +22,7 @@ import zenoh
 # Shared memory would map a segment (and a watchdog thread) into every process on the host:
 # ~18 MB more RSS each, for payloads of a few dozen bytes. Connect retries start at 100 ms
 # (Zenoh's default 1 s) so that a process started before its peer joins promptly.
+AGENT_MAX_MESSAGE_BYTES = 16 * 2**20  # an agent's largest: the resolved scenario (a trace inside it)
 DEFAULTS = (
     ("scouting/multicast/enabled", "false"),
     ("scouting/gossip/enabled", "false"),
@@ -83,6 +84,7 @@ def session_config(
     mode: str = "peer",
     zenoh_config: Path | str | None = None,
     connect_timeout_s: float | None = None,
+    max_message_bytes: int | None = None,
 ) -> zenoh.Config:
     """The configuration every sff process uses: Zenoh's defaults, then the user's Zenoh config
     file if given (TLS, authentication, access control...), then sff's settings - those of
@@ -93,6 +95,11 @@ def session_config(
     The liveliness lease is announced by the process that declares the token, so each process
     sets its own (measured: a lease set only on the receiving side has no effect); keep-alives go
     out four times per lease.
+
+    A client's open blocks until it reaches its router, for ``connect_timeout_s`` (Zenoh's
+    default for a client is to try once: an agent started before the plant would fail at once).
+    ``max_message_bytes`` is the largest message the session takes in (Zenoh drops larger ones
+    before they reach us; its default is 1 GiB, so one hostile put could cost the process as much).
     """
     pristine = zenoh.Config()
     if zenoh_config is None:
@@ -114,6 +121,8 @@ def session_config(
     defaults = DEFAULTS
     if connect_timeout_s is not None:
         defaults += (("connect/timeout_ms", str(max(1, int(connect_timeout_s * 1000)))),)
+    if max_message_bytes is not None:
+        defaults += (("transport/link/rx/max_message_size", str(int(max_message_bytes))),)
     for key, value in defaults:
         if not user_set(key):
             conf.insert_json5(key, value)
@@ -134,9 +143,10 @@ def open_session(
     mode: str = "peer",
     zenoh_config: Path | str | None = None,
     connect_timeout_s: float | None = None,
+    max_message_bytes: int | None = None,
 ) -> zenoh.Session:
     """Open the process's session; a bad endpoint or config raises SessionError (one line)."""
-    conf = session_config(listen, connect, lease_s, mode, zenoh_config, connect_timeout_s)
+    conf = session_config(listen, connect, lease_s, mode, zenoh_config, connect_timeout_s, max_message_bytes)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as error:

@@ -41,8 +41,8 @@ from bus.messages import (
     protocol_of,
 )
 from bus.process import RunFailed, Terminated
+from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
-from bus.session import declare_publisher, open_session, unmatched
 from plant.core import PlantCore
 from plant.realtime import DeadlineLog
 from plant.recorder import DiskFull, Recorder
@@ -213,7 +213,8 @@ class Plant:
         self.recorder = None
         mode = "router" if self.scenario.bus.topology == "star" else "peer"  # star: the agents are our clients
         session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s, mode=mode,
-                               zenoh_config=self.zenoh_config)
+                               zenoh_config=self.zenoh_config,
+                               max_message_bytes=max(AGENT_MAX_MESSAGE_BYTES, self.report_limit))
         if on_listening is not None:
             on_listening()
         try:

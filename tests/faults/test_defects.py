@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 
 import h5py
@@ -125,6 +126,7 @@ def test_defect_13_a_killed_launcher_leaves_no_traceback_in_any_log(tmp_path):
                                 stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         wait_for(lambda: (out / "results.h5").exists(), 60, "step 0")
+        time.sleep(1.0)  # well into the run (followers lost before step 0 fail the start instead)
         pids = json.loads((out / "processes.json").read_text())["processes"]
         launcher.send_signal(signal.SIGKILL)
         launcher.wait(timeout=10)
@@ -200,7 +202,7 @@ def test_defect_8_a_links_memory_per_step_is_its_packed_records_only_and_long_ru
     grown = sum(stat.size_diff for stat in tracemalloc.take_snapshot().compare_to(before, "filename"))
     tracemalloc.stop()
     assert grown / steps < 64, f"{grown / steps:.0f} bytes per step"  # 41 bytes of packed records, and slack
-    assert LinkReport.size_limit(1_000_000, 2) > 82_000_000 > MAX_REPORT_BYTES
+    assert LinkReport.size_limit(1_000_000, 2) > 82_000_000 > MAX_REPORT_BYTES  # a long run's report fits
 
 
 def test_defect_5_two_sessions_answering_as_the_plant_are_refused_by_the_agent(tmp_path):
@@ -221,3 +223,53 @@ def test_defect_5_two_sessions_answering_as_the_plant_are_refused_by_the_agent(t
             plant.wait(timeout=10)
     assert agent.returncode == 2, agent.stderr
     assert "2 sessions answer as the plant of this run" in agent.stderr and "Traceback" not in agent.stderr
+
+
+SENDER = """
+import sys, time, zenoh
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("scouting/multicast/enabled", "false")
+conf.insert_json5("connect/endpoints", '["%s"]' % sys.argv[1])
+session = zenoh.open(conf)
+payload = bytes(100 * 2**20)
+for _ in range(3):
+    session.put(sys.argv[2], payload)
+print("sent", flush=True)
+time.sleep(30.0)  # stays connected, as the hostile peer did, while the plant is measured
+session.close()
+"""
+
+
+def _rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError(f"no VmRSS for {pid}")
+
+
+def test_defect_14_huge_payloads_on_a_live_key_are_dropped_before_they_cost_the_plant_memory(tmp_path):
+    """Three 100 MB puts on a plant's control key grew its RSS by 100-290 MB, never released;
+    the plant's session now takes in no message larger than its run's reports can be."""
+    endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "plant"
+    plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "big", "--listen", endpoint, "--out", str(out),
+                              "--set", "sim.startup_timeout_s=60"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+    try:
+        wait_for(lambda: (out / "scenario.toml").exists(), 60, "the plant")
+        time.sleep(2.0)  # past its start-up allocations
+        before = _rss_mb(plant.pid)
+        sender = subprocess.Popen([sys.executable, "-c", SENDER, endpoint, "sff/big/control/1"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+        try:
+            assert sender.stdout.readline().strip() == "sent"
+            time.sleep(2.0)
+            grown = _rss_mb(plant.pid) - before
+        finally:
+            os.killpg(sender.pid, signal.SIGKILL)
+            sender.wait(timeout=10)
+        assert plant.poll() is None  # still waiting for its agents, unharmed
+    finally:
+        os.killpg(plant.pid, signal.SIGKILL)
+        plant.wait(timeout=10)
+    assert grown < 40, f"the plant grew by {grown:.0f} MB"

@@ -97,7 +97,7 @@ def test_an_unscheduled_death_degrades_the_run_and_is_reported(tmp_path):
     assert_all_gone(pids)
     assert code == 1 and "agent-3" in stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "completed"
+    assert summary["status"] == "degraded" and "agent-3" in summary["error"]  # completed, with a follower lost
     assert any(e["event"] == "gone" and e["follower"] == 3 for e in summary["events"])
     errors = final_errors(summary)
     assert errors[1] < 0.01 and errors[2] < 0.01
