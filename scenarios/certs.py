@@ -136,10 +136,18 @@ def follower_role(fid: int) -> str:
 def access_control(follower_ids: list[int]) -> dict:
     """Zenoh's access-control policy for the plant's and the router's sessions: deny by default;
     each role publishes only its own keys (a put of follower 1 on ``control/2`` is dropped at the
-    hub's ingress, before any subscriber); every authenticated role may subscribe and query."""
-    read = {"id": "read", "messages": ["declare_subscriber", "query", "liveliness_query",
-                                       "declare_liveliness_subscriber"],
+    hub's ingress, before any subscriber); every authenticated role may subscribe; queries reach
+    only the queryables that expect them: anyone's the scenario and the live list, follower I's
+    its own checkpoint, the plant's the followers' reports (and the launcher's faults)."""
+    read = {"id": "read", "messages": ["declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"],
             "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": ["sff/**"]}
+    ask = {"id": "ask", "messages": ["query"], "flows": ["ingress"], "permission": "allow",
+           "key_exprs": ["sff/*/scenario", "sff/*/live"]}
+    # A query the hub forwards was checked where it came in.
+    forward = {"id": "forward", "messages": ["query"], "flows": ["egress"], "permission": "allow",
+               "key_exprs": ["sff/**"]}
+    plant_asks = {"id": "plant-asks", "messages": ["query"], "flows": ["ingress"], "permission": "allow",
+                  "key_exprs": ["sff/*/report/*", "sff/*/fault/*"]}
     # What leaves the hub towards any authenticated session was checked where it came in.
     deliver = {"id": "deliver", "messages": ["put", "delete", "reply", "liveliness_token", "declare_queryable"],
                "flows": ["egress"], "permission": "allow", "key_exprs": ["sff/**"]}
@@ -147,9 +155,9 @@ def access_control(follower_ids: list[int]) -> dict:
              "flows": ["ingress"], "permission": "allow",
              "key_exprs": ["sff/*/state/*", "sff/*/progress", "sff/*/stop", "sff/*/scenario", "sff/*/live",
                            "sff/*/checkpoint/*", "sff/*/alive/plant"]}
-    relay = {"id": "router-relays", "messages": ["put", "reply", "declare_queryable", "liveliness_token"],
+    relay = {"id": "router-relays", "messages": ["put", "reply", "declare_queryable", "liveliness_token", "query"],
              "flows": ["ingress"], "permission": "allow", "key_exprs": ["sff/**"]}
-    rules, subjects, policies = [read, deliver, plant, relay], [], []
+    rules, subjects, policies = [read, ask, forward, deliver, plant, plant_asks, relay], [], []
     roles = ["plant", "router", "observer", *map(follower_role, follower_ids)]
     # A follower (or the observer) always connects, so the hub has checked both its certificate and its password. The
     # plant and the router also accept connections: on the link the router opens to the plant, the
@@ -163,11 +171,13 @@ def access_control(follower_ids: list[int]) -> dict:
                       "flows": ["ingress"], "permission": "allow",
                       "key_exprs": [f"sff/*/sliding/{fid}", f"sff/*/control/{fid}", f"sff/*/checkpoint/{fid}",
                                     f"sff/*/report/{fid}", f"sff/*/alive/agent/{fid}"]})
-    policies.append({"id": "everyone-reads", "rules": ["read", "deliver"], "subjects": roles})
-    policies.append({"id": "plant", "rules": ["plant-writes"], "subjects": ["plant"]})
+        rules.append({"id": f"{follower_role(fid)}-asks", "messages": ["query"], "flows": ["ingress"],
+                      "permission": "allow", "key_exprs": [f"sff/*/checkpoint/{fid}"]})
+    policies.append({"id": "everyone-reads", "rules": ["read", "ask", "forward", "deliver"], "subjects": roles})
+    policies.append({"id": "plant", "rules": ["plant-writes", "plant-asks"], "subjects": ["plant"]})
     policies.append({"id": "router", "rules": ["router-relays"], "subjects": ["router"]})
     for fid in follower_ids:
-        policies.append({"id": follower_role(fid), "rules": [f"{follower_role(fid)}-writes"],
+        policies.append({"id": follower_role(fid), "rules": [f"{follower_role(fid)}-writes", f"{follower_role(fid)}-asks"],
                          "subjects": [follower_role(fid)]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

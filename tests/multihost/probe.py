@@ -25,6 +25,7 @@ def main() -> None:
     parser.add_argument("--listen-key", action="append", default=[])
     parser.add_argument("--put", action="append", default=[])
     parser.add_argument("--listen-s", type=float, default=1.0)
+    parser.add_argument("--get", action="append", default=[], help="query KEY and count the replies")
     args = parser.parse_args()
 
     conf = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
@@ -54,8 +55,9 @@ def main() -> None:
         time.sleep(0.01)
     for subscriber in subscribers:
         subscriber.undeclare()
+    replies = {key: sum(1 for reply in session.get(key, timeout=2.0) if reply.ok is not None) for key in args.get}
     session.close()
-    print(json.dumps({"opened": True, "received": received, "put": puts}))
+    print(json.dumps({"opened": True, "received": received, "put": puts, "replies": replies}))
 
 
 if __name__ == "__main__":

@@ -311,6 +311,11 @@ def test_a_secured_run_across_namespaces_keeps_its_digest_and_refuses_outsiders(
     own = lab.probe(intruder, "--connect", plant_at, "--config", str(forger), "--put", f"{key}/checkpoint/1",
                     "--listen-s", "0.3")
     assert own["opened"] and own["put"] > 10, own
+    # Queries reach only the queryables that expect them: follower 1 gets its own checkpoint back,
+    # not follower 2's (Zenoh's access control; the plant answers both when asked unchecked).
+    asked = lab.probe(intruder, "--connect", plant_at, "--config", str(forger), "--listen-s", "0.1",
+                      "--get", f"{key}/checkpoint/1", "--get", f"{key}/checkpoint/2")
+    assert asked["replies"] == {f"{key}/checkpoint/1": 1, f"{key}/checkpoint/2": 0}, asked
     # The observer's config (sff watch) reads the run; what it publishes goes nowhere.
     observer = lab.probe(intruder, "--connect", plant_at, "--config", str(certs / "observer.json5"), *listen,
                          "--put", f"{key}/control/3")

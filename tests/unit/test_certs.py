@@ -60,14 +60,16 @@ def test_the_policy_lets_a_follower_publish_only_its_own_keys():
     assert acl["enabled"] and acl["default_permission"] == "deny"
     rules = {rule["id"]: rule for rule in acl["rules"]}
     writes = {p["subjects"][0]: p["rules"] for p in acl["policies"] if p["id"].startswith("follower-")}
-    assert writes == {"follower-1": ["follower-1-writes"], "follower-2": ["follower-2-writes"]}
+    assert writes == {"follower-1": ["follower-1-writes", "follower-1-asks"],
+                      "follower-2": ["follower-2-writes", "follower-2-asks"]}
+    assert rules["follower-1-asks"]["key_exprs"] == ["sff/*/checkpoint/1"]  # its own checkpoint, no other
     assert all(key.endswith(("/1", "/agent/1")) for key in rules["follower-1-writes"]["key_exprs"])
     assert rules["follower-1-writes"]["flows"] == ["ingress"]
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["follower-2"] == {"id": "follower-2", "cert_common_names": ["follower-2"],
                                       "usernames": ["follower-2"]}
     reads_only = [p["rules"] for p in acl["policies"] if "observer" in p["subjects"]]
-    assert reads_only == [["read", "deliver"]]  # the observer may subscribe and query, not publish
+    assert reads_only == [["read", "ask", "forward", "deliver"]]  # the observer may subscribe and ask, not publish
 
 
 @pytest.mark.parametrize("args, says", [
