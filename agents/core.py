@@ -90,7 +90,7 @@ class AgentCore:
         values, weights, a = [], self._weights, self.controller.neighbour_weights
         ids, present, hold = self.neighbour_ids, self.present, self.hold_gone
         for n, (link, buffer) in enumerate(zip(self._receivers, self._buffers)):
-            if self.realtime:  # everything sent up to this step, in order, however late it came
+            if self.realtime and buffer:  # everything sent up to this step, in order, however late it came
                 for sent in sorted(k for k in buffer if k <= step):
                     sequence, time_s, value, latency_s = buffer.pop(sent)
                     link.receive(sequence, sent, time_s, value, latency_s)

@@ -75,7 +75,8 @@ class PlantGone(Exception):
 def _require_finite(fid: int, step: int, what: str, values, state: State) -> None:
     """A law that yields inf or NaN has met a state it cannot handle: the run fails, naming it
     (sending the value would only have it rejected by its receivers as malformed)."""
-    if not all(math.isfinite(v) for v in values):
+    isfinite = math.isfinite
+    if not (isfinite(values[0]) and isfinite(values[1]) and isfinite(values[2])):
         raise RunFailed(f"follower {fid}: the {what} is not finite at step {step} (state q = {state.position_m}, "
                         f"q' = {state.velocity_m_s}): the state is beyond what the law can handle")
 

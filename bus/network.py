@@ -355,6 +355,7 @@ class LinkReceiver:
         self.value = initial_value  # the newest delivered s_j by send time, or the initial value
         self.value_send_step = -1
         self.delivered_seqs = bytearray()  # bit seq set once delivered (1 bit a step, not a set entry)
+        self.delivered_far: set[int] = set()  # sequences beyond the bitmap's reach (a foreign agent's own numbering)
         # Per physical reception (one per message sent on the link), packed (8 bytes a value):
         self.received_send_steps = array("q")
         self.received_imposed_s = array("d")
@@ -388,18 +389,31 @@ class LinkReceiver:
         else:
             self.received_fate.append(0)
 
+    BITMAP_MAX_SEQ = 8 * 2**20 * 8  # a bitmap of at most 8 MiB (67 M steps); beyond it, a set
+
+    def _seen(self, seq: int) -> bool:
+        """Whether seq was delivered before; marks it delivered."""
+        if seq >= self.BITMAP_MAX_SEQ:
+            if seq in self.delivered_far:
+                return True
+            self.delivered_far.add(seq)
+            return False
+        byte, bit = seq >> 3, 1 << (seq & 7)
+        seen = self.delivered_seqs
+        if byte >= len(seen):
+            seen.extend(bytes(byte + 1 - len(seen) + 1024))
+        elif seen[byte] & bit:
+            return True
+        seen[byte] |= bit
+        return False
+
     def advance_to(self, step: int) -> tuple:
         """Deliver everything due by ``step``; returns the value to use at that step."""
         while self.pending and self.pending[0].step <= step:
             d = heapq.heappop(self.pending)
-            byte, bit = d.seq >> 3, 1 << (d.seq & 7)
-            seen = self.delivered_seqs
-            if byte >= len(seen):
-                seen.extend(bytes(byte + 1 - len(seen) + 1024))
-            elif seen[byte] & bit:
+            if self._seen(d.seq):
                 self.duplicates_discarded += 1
                 continue
-            seen[byte] |= bit
             self.delivered_send_steps.append(d.send_step)
             self.delivered_steps.append(step)
             if d.send_step > self.value_send_step:

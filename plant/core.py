@@ -46,7 +46,7 @@ class PlantCore:
         self.dt_s = sc.sim.dt_s
         self.bare = bare
         self.desired = build_desired(sc)
-        self.n_rad_s = float(np.sqrt(sc.orbit.mu_m3_s2 / sc.orbit.radius_m**3))
+        self.n_rad_s = sc.mean_motion_rad_s
         self.stepper = PlantStepper(build_dynamics(sc), self.desired, sc.plant.thrust_limit_n,
                                     sc.plant.thrust_limit_mode)
         self.q, self.v = initial_state(sc)

@@ -244,7 +244,9 @@ class Plant:
         if version != str(PROTOCOL_VERSION):
             refusal = (f"this plant speaks sff protocol {PROTOCOL_VERSION}; the query named protocol {version} "
                        f"(attachment {PROTOCOL_PREFIX}N): the agent is refused")
-            self.rejections.add(MessageRejected("protocol", refusal), str(query.key_expr))
+            dispatcher = getattr(self, "dispatcher", None)
+            with dispatcher.lock if dispatcher is not None else contextlib.nullcontext():
+                self.rejections.add(MessageRejected("protocol", refusal), str(query.key_expr))
             query.reply_err(refusal.encode())
             return
         query.reply(self.keys.scenario, text, attachment=protocol_attachment())
@@ -524,13 +526,15 @@ class Plant:
                 if reply.ok is None:
                     continue
                 known = self.senders.known.get(fid)
-                if known is not None and str(reply.replier_id.zid) != known:
-                    self.rejections.add(MessageRejected("link_report", f"answered by session "
-                                                        f"{str(reply.replier_id.zid)[:8]}.., not follower {fid}'s"),
-                                        str(reply.ok.key_expr))
+                replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
+                if known is not None and replier != known:
+                    self.rejections.add(MessageRejected("link_report", f"answered by session {str(replier)[:8]}.., "
+                                                        f"not follower {fid}'s"), str(reply.ok.key_expr))
                     continue
                 try:
                     report = LinkReport.decode(reply.ok.payload.to_bytes(), self.report_limit)
+                    if report.receiver != fid:
+                        raise MessageRejected("link_report", f"the report of {report.receiver} on follower {fid}'s key")
                     reports.extend(report.links)
                     self.agent_events[str(report.receiver)] = json.loads(report.events)
                 except MessageRejected as error:
@@ -544,8 +548,9 @@ class Plant:
         try:
             reports = self._collect_reports()
             if self.recorder is not None:
-                full = getattr(self, "disk_full", False)
-                self.recorder.close(keep_journal=full)
+                full = self.recorder.close(keep_journal=getattr(self, "disk_full", False))
+                if full and error is None:  # the last block found the disk full
+                    status, error = "failed", "the disk filled at the end of the run: the last block is in the journal"
                 if not full:
                     write_link_series(self.run_dir / "results.h5", reports, self.scenario.sim.dt_s)
             try:

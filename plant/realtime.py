@@ -4,38 +4,45 @@ latency (wall time from the plant's State(k) to the follower's Control(k)), the 
 integrated); and how late the plant itself began its steps.
 
 Memory does not grow with the run: latencies go into a fixed log-spaced histogram (quantiles
-are read off it, to within a bin of 1.2 %), misses into counts per second of simulated time.
+are read off it, to within a bin of 1.86 %), misses into counts per span of simulated time (1 s,
+or longer for runs over MISS_BUCKETS seconds).
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
 
 LATENCY_BINS_S = np.geomspace(1e-6, 100.0, 1001)  # edges; a bin spans 1.86 %
+_EDGES = LATENCY_BINS_S.tolist()
+MISS_BUCKETS = 1000  # misses are counted in at most this many spans of simulated time
 
 
 class DeadlineLog:
     def __init__(self, n_followers: int, dt_s: float, steps: int, factor: float) -> None:
         self.dt_s, self.steps, self.factor = dt_s, steps, factor
-        self.histogram = np.zeros((n_followers, len(LATENCY_BINS_S) + 1), dtype=np.int64)
-        self.max_latency_s = np.zeros(n_followers)
+        self._counts = [[0] * (len(_EDGES) + 1) for _ in range(n_followers)]
+        self._max = [0.0] * n_followers
         self.misses = np.zeros(n_followers, dtype=np.int64)
         self.late = np.zeros(n_followers, dtype=np.int64)
-        seconds = max(1, math.ceil(steps * dt_s))
-        self.misses_per_s = np.zeros((n_followers, seconds), dtype=np.int64)
+        duration_s = steps * dt_s
+        self.bucket_s = max(1.0, float(math.ceil(duration_s / MISS_BUCKETS)))
+        self.misses_per_bucket = np.zeros((n_followers, max(1, math.ceil(duration_s / self.bucket_s))), dtype=np.int64)
         self.max_start_lag_s = 0.0
         self.lagging_steps = 0  # steps the plant began more than half a step late
 
     def control(self, i: int, latency_s: float) -> None:
-        self.histogram[i, np.searchsorted(LATENCY_BINS_S, latency_s)] += 1
-        if latency_s > self.max_latency_s[i]:
-            self.max_latency_s[i] = latency_s
+        """Once per control message, under the plant's lock: plain Python, no numpy."""
+        self._counts[i][bisect.bisect_left(_EDGES, latency_s)] += 1
+        if latency_s > self._max[i]:
+            self._max[i] = latency_s
 
     def miss(self, i: int, step: int) -> None:
         self.misses[i] += 1
-        self.misses_per_s[i, min(int(step * self.dt_s), self.misses_per_s.shape[1] - 1)] += 1
+        buckets = self.misses_per_bucket
+        buckets[i, min(int(step * self.dt_s / self.bucket_s), buckets.shape[1] - 1)] += 1
 
     def started(self, lag_s: float) -> None:
         if lag_s > self.max_start_lag_s:
@@ -43,8 +50,13 @@ class DeadlineLog:
         if lag_s > 0.5 * self.dt_s / self.factor:
             self.lagging_steps += 1
 
+    @property
+    def histogram(self) -> np.ndarray:
+        """[follower, bin] counts (bin 0 below 1 us, the last above 100 s)."""
+        return np.array(self._counts, dtype=np.int64)
+
     def quantile_s(self, i: int, q: float) -> float | None:
-        counts = self.histogram[i]
+        counts = np.asarray(self._counts[i])
         total = counts.sum()
         if total == 0:
             return None
@@ -61,7 +73,7 @@ class DeadlineLog:
                 "late_controls": int(self.late[i]),
                 "latency_median_s": self.quantile_s(i, 0.5),
                 "latency_p99_s": self.quantile_s(i, 0.99),
-                "latency_max_s": float(self.max_latency_s[i]) if self.histogram[i].any() else None,
+                "latency_max_s": self._max[i] if any(self._counts[i]) else None,
             }
         total = int(self.misses.sum())
         return {
@@ -74,12 +86,13 @@ class DeadlineLog:
             "max_start_lag_s": self.max_start_lag_s,
             "lagging_steps": self.lagging_steps,
             "followers": followers,
-            "misses_per_s": self.misses_per_s.tolist(),
+            "miss_bucket_s": self.bucket_s,
+            "misses_per_bucket": self.misses_per_bucket.tolist(),
             "latency_histogram": {"edges_s": [float(e) for e in LATENCY_BINS_S[::10]],
                                   "counts": [self._coarse(i) for i in range(len(ids))]},
         }
 
     def _coarse(self, i: int) -> list[int]:
         """The histogram in bins ten times wider (101 edges -> 100 bins; under- and overflow dropped)."""
-        inner = self.histogram[i, 1:-1]
+        inner = np.asarray(self._counts[i][1:-1])
         return [int(c) for c in inner.reshape(-1, 10).sum(axis=1)]

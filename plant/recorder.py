@@ -207,16 +207,21 @@ class Recorder:
         self.pending = 0
         self.rows[:, 0] = EMPTY
 
-    def close(self, keep_journal: bool = False) -> None:
-        """Write what is pending and remove the journal; with ``keep_journal`` (the disk is full)
-        close the file as it is and leave the pending records in the journal."""
+    def close(self, keep_journal: bool = False) -> bool:
+        """Write what is pending and remove the journal; with ``keep_journal`` (the disk is full),
+        or when the last block finds the disk full, close the file as it is and leave the pending
+        records in the journal. Returns whether the journal was kept."""
         if self.file.id.valid:
             if not keep_journal:
-                self.flush()
+                try:
+                    self.flush()
+                except DiskFull:
+                    keep_journal = True
             self.file.close()
             del self.rows, self.journal
             if not keep_journal:
                 self.journal_path.unlink(missing_ok=True)
+        return keep_journal
 
 
 def recover(results_path: Path) -> int:

@@ -9,7 +9,8 @@ JSON5 config per process:
   user names and passwords against ``users.txt``. Its access-control policy denies by default and
   lets each session publish only its own keys: follower I its ``sliding/I``, ``control/I`` and
   ``checkpoint/I`` (and its liveliness token, its report queryable), the plant its states, its
-  progress, its stop and its queryables. Every authenticated role may subscribe and query.
+  progress, its stop and its queryables. Every authenticated role may subscribe; a query reaches
+  only the queryable that expects it (follower I: its own checkpoint; the plant: the reports).
 - ``agent-I.json5`` connects to the plant (or, with ``--router-endpoint``, to the router) as a
   Zenoh client: the plant's (or router's) session routes its messages to the other followers, so
   an agent needs no listening port and no neighbour's address.

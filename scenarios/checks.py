@@ -109,7 +109,7 @@ def _reach_warnings(scenario: Scenario) -> list[str]:
     if dt > COARSE_DT_S:
         warnings.append(f"sim.dt_s = {dt:g} s is {dt / 0.01:.0f} times the paper's 0.01 s: the law is held for a "
                         f"whole step, and a sliding-mode law held that long chatters or diverges")
-    n_rad_s = (scenario.orbit.mu_m3_s2 / scenario.orbit.radius_m**3) ** 0.5
+    n_rad_s = scenario.mean_motion_rad_s
     a_max = scenario.plant.thrust_limit_n
     for f, desired in zip(scenario.follower, build_desired(scenario)):
         q_d = desired.motion(0.0, n_rad_s)[:3]

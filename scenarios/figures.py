@@ -12,7 +12,7 @@ five PNGs into ``run_dir/figures/``, and two more when the file holds link serie
 * ``network_delays.png`` - imposed T_ij(t) against the measured delay, per link
 * ``transport_latency.png`` - histogram of the wire latency of the messages
 * ``realtime.png``       - real-time mode (summary.json): control latencies against the deadline,
-  deadline misses per second, per follower
+  deadline misses per second (or longer span), per follower
 
 ``compare_runs`` draws |e_i1| of several runs together (the analogue of Fig. 2).
 
@@ -567,7 +567,7 @@ def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> list[p
 
 def plot_realtime(realtime: dict, scenario: str, out_path: pathlib.Path) -> pathlib.Path:
     """Real-time mode: each follower's control latency (State(k) out -> Control(k) in, wall
-    clock) against the deadline, and its deadline misses per second of simulated time."""
+    clock) against the deadline, and its deadline misses per span of simulated time."""
     fig = _new_figure()
     latency_ax, miss_ax = fig.subplots(1, 2)
     edges = np.asarray(realtime["latency_histogram"]["edges_s"]) * 1e3
@@ -576,8 +576,8 @@ def plot_realtime(realtime: dict, scenario: str, out_path: pathlib.Path) -> path
         counts = np.asarray(counts, dtype=float)
         if counts.any():
             latency_ax.stairs(counts, edges, color=_follower_color(n), label=f"follower {fid}")
-        misses = np.asarray(realtime["misses_per_s"][n])
-        miss_ax.stairs(misses, np.arange(len(misses) + 1.0), color=_follower_color(n),
+        misses = np.asarray(realtime["misses_per_bucket"][n])
+        miss_ax.stairs(misses, np.arange(len(misses) + 1.0) * realtime["miss_bucket_s"], color=_follower_color(n),
                        label=f"follower {fid}: {int(misses.sum())}")
     latency_ax.axvline(realtime["deadline_s"] * 1e3, color="k", linestyle="--", label="deadline")
     latency_ax.set_xscale("log")
@@ -588,7 +588,7 @@ def plot_realtime(realtime: dict, scenario: str, out_path: pathlib.Path) -> path
     latency_ax.legend(fontsize=8)
     latency_ax.grid(True, alpha=0.3)
     miss_ax.set_xlabel("simulated time [s]")
-    miss_ax.set_ylabel("deadline misses per second")
+    miss_ax.set_ylabel(f"deadline misses per {realtime['miss_bucket_s']:g} s")
     miss_ax.legend(fontsize=8)
     miss_ax.grid(True, alpha=0.3)
     fig.suptitle(f"{scenario}: real time x{realtime['factor']:g}, {realtime['deadline_misses']} misses "

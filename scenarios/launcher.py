@@ -39,8 +39,8 @@ from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
 from bus.process import AGENT_READY_LINE, PARENT_ENV, READY_LINE
+from bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from bus.session import close as close_session
-from bus.session import open_session
 from plant.recorder import recover
 from plant.results import summarize, write_json_atomic
 from scenarios.checks import scenario_warnings
@@ -143,11 +143,18 @@ def default_run_dir(scenario: Scenario) -> Path:
     return path
 
 
+SCENARIO_MAX_BYTES = AGENT_MAX_MESSAGE_BYTES - 2**20  # the agents fetch it in one message
+
+
 def claim_run_dir(run_dir: Path, scenario_text: str) -> Path:
     """Make ``run_dir`` (and its logs/) for a new run and write the resolved scenario into it.
     A directory that holds an earlier run's results is never reused (nothing of a run is ever
     overwritten); a path that cannot be a directory is bad input, named in one line."""
     run_dir = Path(run_dir)
+    if len(scenario_text.encode()) > SCENARIO_MAX_BYTES:
+        raise ScenarioError(f"the resolved scenario is {len(scenario_text.encode()) / 2**20:.1f} MiB (delay traces are "
+                            f"written into it); the agents take at most {SCENARIO_MAX_BYTES / 2**20:.0f} MiB: shorten "
+                            f"or resample the traces")
     if run_dir.exists() and not run_dir.is_dir():
         raise ScenarioError(f"--out {run_dir}: exists and is not a directory")
     if any((run_dir / name).exists() for name in ("results.h5", "summary.json", "results.h5.journal")):

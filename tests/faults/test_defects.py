@@ -273,3 +273,28 @@ def test_defect_14_huge_payloads_on_a_live_key_are_dropped_before_they_cost_the_
         os.killpg(plant.pid, signal.SIGKILL)
         plant.wait(timeout=10)
     assert grown < 40, f"the plant grew by {grown:.0f} MB"
+
+
+def test_a_far_sequence_number_costs_a_set_entry_not_a_bitmap_of_its_size():
+    """Sequences are the sender's (PROTOCOL.md: strictly increasing); one like a millisecond
+    timestamp must not make the receiver allocate sequence / 8 bytes."""
+    from bus.network import LinkReceiver
+    from scenarios.loader import load_scenario
+    from scenarios.model import build_link_model
+
+    receiver = LinkReceiver(build_link_model(load_scenario("paper", []), 2, 1), 0.01)
+    far = 1_700_000_000_000
+    for seq in (far, far + 1):
+        receiver.receive(seq, 5, 0.05, (1.0, 2.0, 3.0), 1e-4)
+    receiver.receive(far, 5, 0.05, (1.0, 2.0, 3.0), 1e-4)  # a duplicate of the first
+    assert receiver.advance_to(5) == (1.0, 2.0, 3.0)
+    assert len(receiver.delivered_seqs) == 0 and receiver.duplicates_discarded == 1
+
+
+def test_a_resolved_scenario_too_large_for_the_agents_is_bad_input(tmp_path):
+    from scenarios.launcher import SCENARIO_MAX_BYTES, claim_run_dir
+    from scenarios.loader import ScenarioError
+
+    with pytest.raises(ScenarioError, match="the agents take at most"):
+        claim_run_dir(tmp_path / "run", "x" * (SCENARIO_MAX_BYTES + 1))
+    assert not (tmp_path / "run").exists()

@@ -28,7 +28,7 @@ def test_a_frozen_agent_misses_its_deadlines_while_the_others_and_the_plant_keep
     # wait for its s_2 (no barrier), so they keep theirs.
     assert 20 <= misses[2] <= 60, misses
     assert misses[1] < 10 and misses[3] < 10, misses
-    assert sum(realtime["misses_per_s"][1][1:2]) >= 20  # in the second the freeze happened
+    assert realtime["miss_bucket_s"] == 1.0 and realtime["misses_per_bucket"][1][1] >= 20  # in the second of the freeze
     assert realtime["followers"]["1"]["latency_median_s"] < realtime["deadline_s"]
     with h5py.File(out / "results.h5", "r") as f:
         thrust = f["u"][:, 1, :]
@@ -63,5 +63,7 @@ def test_the_deadline_log_reads_quantiles_off_its_histogram():
     assert abs(summary["followers"]["7"]["latency_p99_s"] / np.quantile(latencies, 0.99) - 1) < 0.02
     assert summary["followers"]["7"]["latency_max_s"] == latencies.max()
     assert summary["followers"]["9"]["deadline_misses"] == 3 and summary["followers"]["9"]["latency_median_s"] is None
-    assert summary["misses_per_s"][1][0] == 2 and summary["misses_per_s"][1][9] == 1
+    assert summary["misses_per_bucket"][1][0] == 2 and summary["misses_per_bucket"][1][9] == 1
+    long = DeadlineLog(1, 0.01, 10**8, 1.0)  # 1e6 s: the miss counts stay at MISS_BUCKETS spans
+    assert long.bucket_s == 1000.0 and long.misses_per_bucket.shape == (1, 1000)
     assert summary["deadline_misses"] == 3 and summary["miss_fraction"] == 3 / 2000
