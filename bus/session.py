@@ -59,16 +59,20 @@ def _endpoints(value, mode: str) -> list[str]:
     return [str(v) for v in value or []]
 
 
+def _load_file(zenoh_config: Path | str) -> zenoh.Config:
+    """The user's Zenoh config file; one line naming the problem if it cannot be read."""
+    try:
+        return zenoh.Config.from_file(str(zenoh_config))
+    except (zenoh.ZError, OSError, ValueError) as error:
+        raise SessionError(f"--zenoh-config {zenoh_config}: {zenoh_reason(error)}") from None
+
+
 def file_setting(zenoh_config: Path | str | None, key: str):
     """What a Zenoh config file sets ``key`` to (parsed JSON), or None where the file leaves it
     at Zenoh's default or there is no file."""
     if zenoh_config is None:
         return None
-    try:
-        conf = zenoh.Config.from_file(str(zenoh_config))
-    except (zenoh.ZError, OSError, ValueError) as error:
-        raise SessionError(f"--zenoh-config {zenoh_config}: {zenoh_reason(error)}") from None
-    value = conf.get_json(key)
+    value = _load_file(zenoh_config).get_json(key)
     return None if value == zenoh.Config().get_json(key) else json.loads(value)
 
 
@@ -102,13 +106,7 @@ def session_config(
     before they reach us; its default is 1 GiB, so one hostile put could cost the process as much).
     """
     pristine = zenoh.Config()
-    if zenoh_config is None:
-        conf = zenoh.Config()
-    else:
-        try:
-            conf = zenoh.Config.from_file(str(zenoh_config))
-        except (zenoh.ZError, OSError, ValueError) as error:
-            raise SessionError(f"--zenoh-config {zenoh_config}: {zenoh_reason(error)}") from None
+    conf = zenoh.Config() if zenoh_config is None else _load_file(zenoh_config)
 
     def user_set(key: str) -> bool:
         return zenoh_config is not None and conf.get_json(key) != pristine.get_json(key)

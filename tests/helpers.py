@@ -38,6 +38,17 @@ def process_table(run_dir: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {"processes": {}}
 
 
+def stop_children(children, sig: int = signal.SIGKILL, timeout_s: float = 20.0) -> None:
+    """End the processes a test started (each in a session of its own) by their process group."""
+    for child in children:
+        if child.poll() is None:
+            try:
+                os.killpg(child.pid, sig)
+            except ProcessLookupError:
+                pass
+        child.wait(timeout=timeout_s)
+
+
 def summary_of(run_dir) -> dict:
     return json.loads((Path(run_dir) / "summary.json").read_text())
 

@@ -5,8 +5,6 @@ protocol's reference law "pd" beside two sff agents; and a peer of another versi
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +16,7 @@ import pytest
 from scenarios.launcher import free_port
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
-from tests.helpers import SFF, wait_for
+from tests.helpers import SFF, stop_children, wait_for
 
 AGENT = Path(__file__).resolve().parents[1] / "conformance_agent.py"
 PD_FOLLOWER = ['follower.1.law="pd"', "sim.duration_s=5"]  # follower 2 (the second [[follower]])
@@ -26,13 +24,6 @@ PD_FOLLOWER = ['follower.1.law="pd"', "sim.duration_s=5"]  # follower 2 (the sec
 
 def _start(args: list[str], log: Path) -> subprocess.Popen:
     return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=open(log, "w"), start_new_session=True)
-
-
-def _stop_all(children: list[subprocess.Popen]) -> None:
-    for child in children:
-        if child.poll() is None:
-            os.killpg(child.pid, signal.SIGKILL)
-        child.wait(timeout=10)
 
 
 @pytest.mark.parametrize("law", ["pd", "none"])
@@ -54,7 +45,7 @@ def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, la
         assert foreign.wait(timeout=30) == 0, (tmp_path / "foreign.log").read_text()
         assert [child.wait(timeout=30) for child in children[1:3]] == [0, 0]
     finally:
-        _stop_all(children)
+        stop_children(children)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["steps"] == 500
     assert summary["plant_messages_rejected"] == 0, summary["rejected_by_kind"]  # none of its messages rejected
@@ -78,7 +69,7 @@ def test_an_agent_of_another_protocol_version_is_refused_naming_both(tmp_path):
         foreign = subprocess.run([sys.executable, str(AGENT), "--id", "2", "--run-id", "versions", "--connect",
                                   endpoint, "--protocol", "2"], capture_output=True, text=True, timeout=60)
     finally:
-        _stop_all([plant])
+        stop_children([plant])
     assert foreign.returncode == 2, foreign.stderr
     assert "this plant speaks sff protocol 1; the query named protocol 2" in foreign.stderr
     assert "the query named protocol 2" in (tmp_path / "plant.log").read_text()

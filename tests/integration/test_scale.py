@@ -15,7 +15,7 @@ from scenarios.bench import sockets_of
 from scenarios.launcher import free_port
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
-from tests.helpers import SFF, LiveRun, assert_all_gone, process_table, sff, steps_written, summary_of, wait_for
+from tests.helpers import SFF, LiveRun, assert_all_gone, process_table, sff, steps_written, stop_children, summary_of, wait_for
 
 
 def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
@@ -123,10 +123,7 @@ def test_client_agents_of_a_graph_plant_reach_their_neighbours_through_it(tmp_pa
         assert plant.returncode == 0, plant.stderr
         assert [agent.wait(timeout=30) for agent in agents] == [0, 0, 0]
     finally:
-        for agent in agents:
-            if agent.poll() is None:
-                os.killpg(agent.pid, signal.SIGKILL)
-            agent.wait(timeout=10)
+        stop_children(agents)
     assert summary_of(tmp_path / "plant")["digest"] == digest_of(simulate(load_scenario("paper", ["sim.duration_s=2"])))
 
 

@@ -5,7 +5,6 @@ control) wire the plant, `sff router` and the agents; the run keeps the plain ru
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 
@@ -13,7 +12,7 @@ from plant.results import digest_of
 from scenarios.launcher import free_port
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
-from tests.helpers import SFF, sff, wait_for
+from tests.helpers import SFF, sff, stop_children, wait_for
 
 
 def test_plant_router_and_agents_from_sff_certs_configs_alone_keep_the_digest(tmp_path):
@@ -39,10 +38,7 @@ def test_plant_router_and_agents_from_sff_certs_configs_alone_keep_the_digest(tm
         assert plant.returncode == 0, (tmp_path / "plant.log").read_text()[-2000:]
         assert [agent.wait(timeout=30) for agent in agents] == [0, 0, 0]
     finally:
-        for child in children:
-            if child.poll() is None:
-                os.killpg(child.pid, signal.SIGTERM)
-            child.wait(timeout=20)
+        stop_children(children, signal.SIGTERM)
     summary = json.loads((tmp_path / "plant" / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["plant_messages_rejected"] == 0
     assert summary["digest"] == digest_of(simulate(load_scenario("paper", ["sim.duration_s=2"])))
