@@ -408,7 +408,9 @@ class AgentHost:
                 session.declare_subscriber(keys.state(fid), inbox.messages("state")),
                 session.declare_queryable(keys.report(fid), self._reply_report),
             ]
-            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid))  # one put reaches every neighbour
+            # One put reaches every neighbour; it stays off the bus inside this process unless a
+            # follower hosted here is a neighbour.
+            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid), remote_only=fid not in self.watchers)
             self.control_pubs[fid] = declare_publisher(session, keys.control(fid))
             self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid))
             if core.neighbour_ids:

@@ -152,15 +152,20 @@ def open_session(
                            f"{zenoh_reason(error)}") from None
 
 
-def declare_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+def declare_publisher(session: zenoh.Session, key: str, remote_only: bool = False) -> zenoh.Publisher:
     """A publisher of the lockstep's messages (state, sliding, control, stop, checkpoint).
 
     Zenoh's default congestion control drops a message when the transmission queue is full;
     for a lockstep step a dropped message is a stalled step (and a dropped Stop an agent that
     takes the plant's departure for a failure), so these block instead. Blocking costs nothing
     measurable on an idle link.
+
+    ``remote_only``: the put does not come back to this session's own subscribers (an agent's
+    wildcard ``sliding/*`` would otherwise hear each of its own s_i, a callback per step for nothing).
     """
-    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    destination = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     allowed_destination=destination)
 
 
 def unmatched(publishers: dict) -> dict:

@@ -1,0 +1,43 @@
+"""The lockstep's publishers: an agent's s_i reaches its neighbours' sessions and not its own."""
+
+import socket
+import threading
+
+from bus.session import close, declare_publisher, open_session
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_a_remote_only_put_reaches_another_session_and_not_its_own():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sender, receiver = open_session(listen=[endpoint]), open_session(connect=[endpoint])
+    heard = {"sender": [], "receiver": []}
+    arrived = threading.Event()
+    try:
+        subs = [sender.declare_subscriber("test/s/*", lambda s: heard["sender"].append(str(s.key_expr))),
+                receiver.declare_subscriber("test/s/*", lambda s: (heard["receiver"].append(str(s.key_expr)),
+                                                                    arrived.set()))]
+        remote_only = declare_publisher(sender, "test/s/1", remote_only=True)
+        everywhere = declare_publisher(sender, "test/s/2")
+        for _ in range(100):  # until the receiver's subscription has reached the sender
+            if remote_only.matching_status.matching:
+                break
+            arrived.wait(0.05)
+        remote_only.put(b"1")
+        everywhere.put(b"2")
+        assert arrived.wait(5.0)
+        for _ in range(40):
+            if len(heard["receiver"]) == 2:
+                break
+            arrived.wait(0.05)
+        assert sorted(heard["receiver"]) == ["test/s/1", "test/s/2"]
+        assert heard["sender"] == ["test/s/2"]  # its own remote-only put never came back to it
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        close(sender)
+        close(receiver)
