@@ -33,7 +33,8 @@ import zenoh
 
 from agents.config import ConfigError, follower_config, parse_scenario, run_settings
 from agents.core import AgentCore
-from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
+from bus.auth import QUERY, REPLY, RunKey, attachment_bytes
+from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import (
     PROTOCOL_VERSION,
@@ -45,6 +46,7 @@ from bus.messages import (
     State,
     Stop,
     protocol_attachment,
+    protocol_mac,
     protocol_of,
 )
 from bus.process import RunFailed, Terminated
@@ -93,6 +95,7 @@ class AgentHost:
         bare: bool = False,
         mode: str | None = None,
         zenoh_config: str | None = None,
+        run_key: RunKey | None = None,
     ) -> None:
         # The mode: --mode, else the Zenoh config file's (a secured deployment's agents are
         # clients of the plant), else peer.
@@ -101,6 +104,7 @@ class AgentHost:
             raise SessionError(f"--zenoh-config {zenoh_config} sets mode = {mode!r}; an agent is a peer or a client")
         self.ids = list(follower_ids)
         self.zenoh_config = zenoh_config
+        self.run_key = run_key or RunKey(None)
         ids = self.ids
         self.name = "follower " + ",".join(map(str, ids)) if len(ids) < 4 else f"followers {ids[0]}..{ids[-1]}"
         self.keys = Keys(run_id)
@@ -130,6 +134,9 @@ class AgentHost:
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
         kind = event.kind
+        if not event.authentic:
+            self.rejections.add(MessageRejected(kind, UNSIGNED), event.key)
+            return
         if kind == "sliding":
             self._on_sliding(event)
         elif kind == "state":
@@ -296,13 +303,17 @@ class AgentHost:
 
     def _reply_report(self, query) -> None:
         """The plant asks at the end of the run what a follower measured on its links."""
-        fid = last_int(str(query.key_expr))
+        key = str(query.key_expr)
+        if not self.run_key.check(key, b"", attachment_bytes(query.attachment), QUERY):
+            return  # the link records go to the run's own plant only
+        fid = last_int(key)
         core = self.cores.get(fid)
         if core is not None:
             with self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext():
                 report = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()),
                                     json.dumps(self.events[fid]))
-            query.reply(self.keys.report(fid), report.encode())
+            payload, reply_key = report.encode(), self.keys.report(fid)
+            query.reply(reply_key, payload, attachment=self.run_key.sign(reply_key, payload, REPLY))
 
     def _refuse_live_ids(self, session: zenoh.Session) -> None:
         """A follower runs once per run: if the plant (its ``live`` queryable) already sees the
@@ -314,7 +325,8 @@ class AgentHost:
         while True:
             live: set[int] = set()
             for reply in session.get(self.keys.live, timeout=SCENARIO_QUERY_TIMEOUT_S):
-                if reply.ok is not None and str(reply.replier_id.zid) == self.senders.known.get("plant"):
+                if reply.ok is not None and str(reply.replier_id.zid) == self.senders.known.get("plant") \
+                        and self._signed(reply.ok):
                     try:
                         live = {int(i) for i in json.loads(reply.ok.payload.to_string())} & set(self.ids)
                     except (ValueError, TypeError):
@@ -329,11 +341,14 @@ class AgentHost:
 
     def _restore_checkpoints(self, session: zenoh.Session) -> None:
         """A restarted follower takes its network weights W_i from the plant's last checkpoint."""
-        handlers = {fid: session.get(self.keys.checkpoint(fid), timeout=SCENARIO_QUERY_TIMEOUT_S) for fid in self.ids}
+        handlers = {fid: session.get(self.keys.checkpoint(fid), timeout=SCENARIO_QUERY_TIMEOUT_S,
+                                     attachment=self.run_key.sign(self.keys.checkpoint(fid), b"", QUERY))
+                    for fid in self.ids}
         for fid, handler in handlers.items():
             controller = self.cores[fid].controller
             for reply in handler:
-                if reply.ok is None or str(reply.replier_id.zid) != self.senders.known.get("plant"):
+                if reply.ok is None or str(reply.replier_id.zid) != self.senders.known.get("plant") \
+                        or not self._signed(reply.ok):
                     continue
                 try:
                     checkpoint = Checkpoint.decode(reply.ok.payload.to_bytes())
@@ -346,9 +361,15 @@ class AgentHost:
                     self.events[fid].append({"event": "restored", "checkpoint_step": checkpoint.step,
                                              "wall_time": time.time()})
 
+    def _signed(self, sample: zenoh.Sample) -> bool:
+        """Whether a reply carries the run key's MAC (always, without a key)."""
+        return self.run_key.check(str(sample.key_expr), sample.payload.to_bytes(), attachment_bytes(sample.attachment),
+                                  REPLY)
+
     def _fetch_scenario(self, session: zenoh.Session) -> dict:
         """Ask the plant's queryable for the run's scenario, retrying until the startup timeout."""
         deadline = time.monotonic() + self.startup_timeout_s
+        unsigned: set[str] = set()  # sessions that answered without the run key's MAC
         while time.monotonic() < deadline:
             answers = {}  # replier session -> scenario text; every reply, not Zenoh's consolidated one
             for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S,
@@ -362,7 +383,14 @@ class AgentHost:
                 if version != str(PROTOCOL_VERSION):
                     raise ConfigError(f"the plant speaks sff protocol {version}, this agent sff protocol "
                                       f"{PROTOCOL_VERSION}: use an sff of the plant's version")
-                answers[str(reply.replier_id.zid)] = reply.ok.payload.to_string()
+                text = reply.ok.payload.to_bytes()
+                if not self.run_key.enabled and protocol_mac(reply.ok.attachment) is not None:
+                    raise ConfigError("the plant signs this run's messages with a run key and this agent has none: "
+                                      "give it the plant's --run-key-file")
+                if not self.run_key.check(self.keys.scenario, text, protocol_mac(reply.ok.attachment), REPLY):
+                    unsigned.add(str(reply.replier_id.zid))
+                    continue  # not this run's plant (or a plant without the run key)
+                answers[str(reply.replier_id.zid)] = text.decode()
             if len(answers) > 1:
                 raise ConfigError(f"{len(answers)} sessions answer as the plant of this run ("
                                   f"{', '.join(sorted(z[:8] + '..' for z in answers))}): two plants share the run id, "
@@ -374,6 +402,10 @@ class AgentHost:
         connected = list(session.info.routers_zid()) + list(session.info.peers_zid())
         endpoints = self.connect + [e for e in file_endpoints(self.zenoh_config, "connect", self.mode)
                                     if e not in self.connect]
+        if unsigned:
+            raise ConfigError(f"{len(unsigned)} session(s) answered on {self.keys.scenario} without this run's key "
+                              f"({', '.join(sorted(z[:8] + '..' for z in unsigned))}): give the plant and this agent "
+                              "the same --run-key-file, or neither")
         why = ("is the run id right and its plant running?" if connected else
                "this session reached no other (is the endpoint right and reachable, and - with TLS or "
                "passwords - were its certificate and password accepted? the other side's log says)")
@@ -383,7 +415,7 @@ class AgentHost:
     def _declare(self, session: zenoh.Session) -> None:
         keys = self.keys
         self.session = session
-        self.inbox = inbox = Inbox(session)
+        self.inbox = inbox = Inbox(session, self.run_key)
         self.zid = str(session.info.zid())
         self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         self.plant_grace_s = self.settings.plant_grace_s
@@ -410,9 +442,10 @@ class AgentHost:
             ]
             # One put reaches every neighbour; it stays off the bus inside this process unless a
             # follower hosted here is a neighbour.
-            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid), remote_only=fid not in self.watchers)
-            self.control_pubs[fid] = declare_publisher(session, keys.control(fid))
-            self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid))
+            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid), remote_only=fid not in self.watchers,
+                                                       run_key=self.run_key)
+            self.control_pubs[fid] = declare_publisher(session, keys.control(fid), run_key=self.run_key)
+            self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid), run_key=self.run_key)
             if core.neighbour_ids:
                 publishers[f"sliding:{fid}"] = self.sliding_pubs[fid]
             publishers[f"control:{fid}"] = self.control_pubs[fid]

@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import zenoh
 
+from bus.auth import RunKey, attachment_bytes
 from bus.messages import MessageRejected
 from bus.process import deliver_signals_to, interruption
 
@@ -36,23 +37,27 @@ class Event(NamedTuple):
     timestamp: Any = None  # zenoh.Timestamp of the sample, if it had one
     received_ns: int = 0  # the receiver's HLC time (ns) when the sample arrived (0 if not taken)
     source: str | None = None  # the Zenoh id in the sample's HLC timestamp: the session that sent it
+    authentic: bool = True  # it carries the run key's MAC (or the process holds no key: see bus.auth)
 
 
 class Inbox:
-    def __init__(self, session: zenoh.Session | None = None) -> None:
+    def __init__(self, session: zenoh.Session | None = None, run_key: RunKey | None = None) -> None:
         self._queue: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self._session = session
+        self._run_key = run_key if run_key is not None and run_key.enabled else None
         self.deliver: Callable[[Event], None] = self._queue.put  # a Dispatcher's once it has started
 
     def messages(self, kind: str, stamp_arrival: bool = False) -> Callable[[zenoh.Sample], None]:
         """A subscriber callback that delivers each sample as an Event of this kind."""
-        session = self._session
+        session, run_key = self._session, self._run_key
 
         def on_sample(sample: zenoh.Sample) -> None:
             received = session.new_timestamp().get_time_as_ntp64().as_nanos() if stamp_arrival and session else 0
             stamp = sample.timestamp
             source = str(stamp.get_id()) if stamp is not None else None
-            self.deliver(Event(kind, str(sample.key_expr), sample.payload.to_bytes(), stamp, received, source))
+            key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            authentic = run_key is None or run_key.check(key, payload, attachment_bytes(sample.attachment))
+            self.deliver(Event(kind, key, payload, stamp, received, source, authentic))
 
         return on_sample
 
@@ -191,6 +196,9 @@ class Senders:
 
     def forget(self, sender: object) -> None:
         self.known.pop(sender, None)
+
+
+UNSIGNED = "not signed with the run's key (not from a process of this run)"
 
 
 class Rejections:

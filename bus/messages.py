@@ -36,18 +36,39 @@ PROTOCOL_VERSION = 1
 PROTOCOL_PREFIX = "sff-protocol="
 
 
-def protocol_attachment(version: int = PROTOCOL_VERSION) -> bytes:
-    """The attachment of a scenario query and of its reply: ``sff-protocol=<version>``."""
-    return f"{PROTOCOL_PREFIX}{version}".encode()
+def protocol_attachment(version: int = PROTOCOL_VERSION, mac: bytes | None = None) -> bytes:
+    """The attachment of a scenario query and of its reply: ``sff-protocol=<version>``, and in a
+    keyed run (``bus.auth``) the reply's MAC: ``sff-protocol=<version>;mac=<hex>``."""
+    text = f"{PROTOCOL_PREFIX}{version}" + (f";mac={mac.hex()}" if mac is not None else "")
+    return text.encode()
+
+
+def _attachment_text(attachment) -> str | None:
+    try:
+        return attachment.to_bytes().decode() if attachment is not None else ""
+    except (UnicodeDecodeError, AttributeError):
+        return None
 
 
 def protocol_of(attachment) -> str:
     """The protocol version an attachment names ("none" when there is none or it is not ours)."""
-    try:
-        text = attachment.to_bytes().decode() if attachment is not None else ""
-    except (UnicodeDecodeError, AttributeError):
+    text = _attachment_text(attachment)
+    if text is None:
         return "unreadable"
-    return text[len(PROTOCOL_PREFIX):][:20] if text.startswith(PROTOCOL_PREFIX) else "none"
+    version = text.split(";", 1)[0]
+    return version[len(PROTOCOL_PREFIX):][:20] if version.startswith(PROTOCOL_PREFIX) else "none"
+
+
+def protocol_mac(attachment) -> bytes | None:
+    """The MAC a scenario reply's attachment carries (None if it carries none)."""
+    text = _attachment_text(attachment) or ""
+    _, _, mac = text.partition(";mac=")
+    try:
+        return bytes.fromhex(mac) if mac else None
+    except ValueError:
+        return None
+
+
 _local = threading.local()
 
 

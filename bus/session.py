@@ -18,6 +18,8 @@ from pathlib import Path
 
 import zenoh
 
+from bus.auth import RunKey
+
 # Settings sff chooses, which a user's Zenoh config file may change: (key, JSON5 value).
 # Shared memory would map a segment (and a watchdog thread) into every process on the host:
 # ~18 MB more RSS each, for payloads of a few dozen bytes. Connect retries start at 100 ms
@@ -152,7 +154,27 @@ def open_session(
                            f"{zenoh_reason(error)}") from None
 
 
-def declare_publisher(session: zenoh.Session, key: str, remote_only: bool = False) -> zenoh.Publisher:
+class SignedPublisher:
+    """A publisher whose every put carries the run key's MAC of its key expression and payload."""
+
+    __slots__ = ("_publisher", "_key", "_run_key")
+
+    def __init__(self, publisher: zenoh.Publisher, key: str, run_key: RunKey) -> None:
+        self._publisher, self._key, self._run_key = publisher, key, run_key
+
+    def put(self, payload: bytes, timestamp: zenoh.Timestamp | None = None) -> None:
+        self._publisher.put(payload, timestamp=timestamp, attachment=self._run_key.sign(self._key, payload))
+
+    @property
+    def matching_status(self):
+        return self._publisher.matching_status
+
+    def undeclare(self) -> None:
+        self._publisher.undeclare()
+
+
+def declare_publisher(session: zenoh.Session, key: str, remote_only: bool = False,
+                      run_key: RunKey | None = None) -> zenoh.Publisher | SignedPublisher:
     """A publisher of the lockstep's messages (state, sliding, control, stop, checkpoint).
 
     Zenoh's default congestion control drops a message when the transmission queue is full;
@@ -162,10 +184,12 @@ def declare_publisher(session: zenoh.Session, key: str, remote_only: bool = Fals
 
     ``remote_only``: the put does not come back to this session's own subscribers (an agent's
     wildcard ``sliding/*`` would otherwise hear each of its own s_i, a callback per step for nothing).
+    With a ``run_key`` (``bus.auth``) every put is signed.
     """
     destination = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                     allowed_destination=destination)
+    publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                          allowed_destination=destination)
+    return SignedPublisher(publisher, key, run_key) if run_key is not None and run_key.enabled else publisher
 
 
 def unmatched(publishers: dict) -> dict:

@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders
+from bus.auth import QUERY, REPLY, RunKey, attachment_bytes
+from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import (
     PROTOCOL_PREFIX,
@@ -81,8 +82,10 @@ class Plant:
         bare: bool = False,
         warnings: list[str] | None = None,
         zenoh_config: Path | None = None,
+        run_key: RunKey | None = None,
     ) -> None:
         self.scenario = scenario
+        self.run_key = run_key or RunKey(None)
         self.zenoh_config = zenoh_config
         self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.checks), for the summary
         self.scenario_text = scenario_text
@@ -123,6 +126,9 @@ class Plant:
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
+        if not event.authentic:
+            self.rejections.add(MessageRejected(event.kind, UNSIGNED), event.key)
+            return
         if event.kind == "control":
             self._on_control(event)
         elif event.kind == "checkpoint":
@@ -189,14 +195,19 @@ class Plant:
         dispatcher = getattr(self, "dispatcher", None)
         with dispatcher.lock if dispatcher is not None else contextlib.nullcontext():
             live = sorted(self.alive)
-        query.reply(self.keys.live, json.dumps(live))
+        payload = json.dumps(live).encode()
+        query.reply(self.keys.live, payload, attachment=self.run_key.sign(self.keys.live, payload, REPLY))
 
     def _reply_checkpoint(self, query) -> None:
         """A restarted agent asks for its last checkpoint (nothing is answered before the first)."""
-        fid = last_int(str(query.key_expr))
+        key = str(query.key_expr)
+        if not self.run_key.check(key, b"", attachment_bytes(query.attachment), QUERY):
+            return  # W_i goes to the run's own processes only
+        fid = last_int(key)
         payload = self.checkpoints.get(fid)
         if payload is not None:
-            query.reply(self.keys.checkpoint(fid), payload)
+            reply_key = self.keys.checkpoint(fid)
+            query.reply(reply_key, payload, attachment=self.run_key.sign(reply_key, payload, REPLY))
 
     def _wait(self, done, timeout_s: float, missing, wake_at=None) -> None:
         def timed_out():
@@ -249,12 +260,13 @@ class Plant:
                 self.rejections.add(MessageRejected("protocol", refusal), str(query.key_expr))
             query.reply_err(refusal.encode())
             return
-        query.reply(self.keys.scenario, text, attachment=protocol_attachment())
+        mac = self.run_key.sign(self.keys.scenario, text, REPLY)
+        query.reply(self.keys.scenario, text, attachment=protocol_attachment(mac=mac))
 
     def _declare(self, session: zenoh.Session) -> None:
         keys = self.keys
         self.session = session
-        self.inbox = Inbox(session)
+        self.inbox = Inbox(session, self.run_key)
         self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         text = self.scenario_text.encode()
         self._entities = [
@@ -265,10 +277,11 @@ class Plant:
             session.declare_queryable(keys.checkpoint_all, self._reply_checkpoint),
             session.liveliness().declare_subscriber(keys.alive_agents, self.inbox.liveliness(), history=True),
         ]
-        self.state_pub = {fid: declare_publisher(session, keys.state(fid)) for fid in self.ids}
+        run_key = self.run_key
+        self.state_pub = {fid: declare_publisher(session, keys.state(fid), run_key=run_key) for fid in self.ids}
         self.state_pubs = [self.state_pub[fid] for fid in self.ids]
-        self.progress_pub = session.declare_publisher(keys.progress)
-        self.stop_pub = declare_publisher(session, keys.stop)
+        self.progress_pub = declare_publisher(session, keys.progress, run_key=run_key)
+        self.stop_pub = declare_publisher(session, keys.stop, run_key=run_key)
         self.token = session.liveliness().declare_token(keys.alive_plant)
 
     def _wait_for_agents(self) -> None:
@@ -477,8 +490,11 @@ class Plant:
         """Ask the launcher to carry out fault n now, at this step, and record when it did."""
         fault = self.scenario.faults[n]
         executed = None
-        for reply in self.session.get(self.keys.fault(f"{n}-{phase}"), timeout=FAULT_TIMEOUT_S):
+        key = self.keys.fault(f"{n}-{phase}")
+        for reply in self.session.get(key, timeout=FAULT_TIMEOUT_S, attachment=self.run_key.sign(key, b"", QUERY)):
             if reply.ok is not None:
+                if not self._signed_reply(reply.ok, "fault"):
+                    continue
                 try:
                     executed = float(json.loads(reply.ok.payload.to_string())["executed_wall_time"])
                 except (ValueError, KeyError, TypeError):
@@ -512,18 +528,28 @@ class Plant:
             if event is not None and event.kind == "gone":
                 self.alive.discard(last_int(event.key))
 
+    def _signed_reply(self, sample: zenoh.Sample, kind: str) -> bool:
+        """Whether a reply carries the run key's MAC; one that does not is counted and ignored."""
+        key = str(sample.key_expr)
+        if self.run_key.check(key, sample.payload.to_bytes(), attachment_bytes(sample.attachment), REPLY):
+            return True
+        self.rejections.add(MessageRejected(kind, UNSIGNED), key)
+        return False
+
     def _collect_reports(self) -> list[dict]:
         """Ask every agent what it measured on its links (bounded; a dead agent has no report)."""
         reports: list[dict] = []
         self.agent_events: dict[str, list] = {}
         try:
             handlers = [(fid, self.session.get(self.keys.report(fid), timeout=REPORT_TIMEOUT_S,
-                                               consolidation=zenoh.ConsolidationMode.NONE)) for fid in self.ids]
+                                               consolidation=zenoh.ConsolidationMode.NONE,
+                                               attachment=self.run_key.sign(self.keys.report(fid), b"", QUERY)))
+                        for fid in self.ids]
         except (AttributeError, zenoh.ZError):
             return reports
         for fid, handler in handlers:
             for reply in handler:
-                if reply.ok is None:
+                if reply.ok is None or not self._signed_reply(reply.ok, "link_report"):
                     continue
                 known = self.senders.known.get(fid)
                 replier = str(reply.replier_id.zid) if reply.replier_id is not None else None

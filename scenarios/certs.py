@@ -18,6 +18,8 @@ JSON5 config per process:
   router endpoint with the same TLS, passwords and policy, and connects to the plant.
 - ``observer.json5`` is for ``sff watch`` (a ground station): a client that may subscribe and
   query, and publish nothing.
+- ``run.key``: a run key for ``--run-key-file`` (``bus.auth``), should the plant and the agents
+  also sign their messages (a second layer under the access control).
 
 Keys are written owner-readable only (0600). The configs name the key and certificate files by
 absolute path, so they are used from where ``sff certs`` wrote them (copy the directory whole).
@@ -37,6 +39,8 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+from bus.auth import RunKey
 
 VALID_DAYS = 365
 DEFAULT_PLANT_ENDPOINT = "tls/127.0.0.1:7447"
@@ -232,6 +236,7 @@ def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: st
     fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as f:
         f.writelines(f"{role}:{password}\n" for role, password in passwords.items())
+    RunKey.generate().write(directory / "run.key")  # optional: for --run-key-file (bus.auth)
     acl = access_control(follower_ids)
     files = {role: ca.issue(role, names) for role, names in roles.items()}
     written = []

@@ -149,10 +149,15 @@ def cmd_plant(args: argparse.Namespace) -> int:
     except ScenarioError as error:
         return _bad_input(str(error))
 
+    from bus.auth import RunKey, RunKeyError
     from bus.session import SessionError, file_endpoints
     from plant.process import Plant
     from scenarios.checks import scenario_warnings
 
+    try:
+        run_key = RunKey.from_environment(args.run_key_file)
+    except RunKeyError as error:
+        return _bad_input(f"sff plant: {error}")
     try:
         listen = [args.listen] if args.listen else []
         if not listen and not file_endpoints(args.zenoh_config, "listen", "peer"):
@@ -161,7 +166,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
         print(f"sff plant: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
     plant = Plant(scenario, text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
-                  warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config)
+                  warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config, run_key=run_key)
     try:
         # The session opens inside run(); announce readiness from its first moment.
         return plant.run(on_listening=lambda: print(f"{READY_LINE} {' '.join(listen) or 'as configured'}", flush=True))
@@ -172,6 +177,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.process import AgentHost
+    from bus.auth import RunKey, RunKeyError
     from bus.process import die_with_parent, install_signal_handlers, setup_logging
     from bus.session import SessionError, file_endpoints
 
@@ -184,11 +190,12 @@ def cmd_agent(args: argparse.Namespace) -> int:
         host = AgentHost(
             args.id, args.run_id, connect=args.connect, listen=args.listen, lease_s=args.lease_s,
             startup_timeout_s=args.startup_timeout_s, bare=args.bare, mode=args.mode, zenoh_config=args.zenoh_config,
+            run_key=RunKey.from_environment(args.run_key_file),
         )
         if not args.connect and not file_endpoints(args.zenoh_config, "connect", host.mode):
             return _bad_input("sff agent: give --connect ENDPOINT (the plant's), or a --zenoh-config that lists "
                               "connect endpoints")
-    except SessionError as error:
+    except (SessionError, RunKeyError) as error:
         return _bad_input(f"sff agent: {error}")
     from bus.process import AGENT_READY_LINE
 
@@ -344,6 +351,9 @@ def _positive(text: str) -> float:
 
 ZENOH_CONFIG_HELP = ("a Zenoh JSON5 config file (TLS, authentication, access control, ...), merged under the "
                      "settings sff owns (mode, lease); its endpoints are added to the command line's")
+RUN_KEY_HELP = ("the run key (64 hex digits; `sff certs` writes one as run.key): every message and query of the "
+                "run is signed with it and unsigned ones are refused; the same file for the plant and every agent "
+                "(default: $SFF_RUN_KEY, which sff run sets for its processes; neither: unsigned)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -399,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--bare", action="store_true", help="messaging only, no physics (benchmark)")
     plant.add_argument("--realtime", type=_positive, nargs="?", const=1.0, metavar="FACTOR", help=REALTIME_HELP)
     plant.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
+    plant.add_argument("--run-key-file", type=Path, metavar="FILE", help=RUN_KEY_HELP)
     plant.set_defaults(func=cmd_plant)
 
     agent = sub.add_parser("agent", help="the agent process of one or more followers (for several machines)")
@@ -420,6 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="how long to wait for the plant and the neighbours at start-up (default 60)")
     agent.add_argument("--bare", action="store_true", help="messaging only, no control law (benchmark)")
     agent.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
+    agent.add_argument("--run-key-file", type=Path, metavar="FILE", help=RUN_KEY_HELP)
     agent.set_defaults(func=cmd_agent)
 
     router = sub.add_parser("router", help="a Zenoh router for deployments across machines")

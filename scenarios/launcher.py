@@ -35,6 +35,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from bus.auth import ENV, QUERY, REPLY, RunKey, attachment_bytes
 from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
@@ -175,8 +176,8 @@ def child_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "scenarios.cli", *args]
 
 
-def start_child(role: str, args: list[str], log_path: Path, stdout=None) -> Child:
-    env = {**os.environ, PARENT_ENV: str(os.getpid())}
+def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None) -> Child:
+    env = {**os.environ, PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {})}
     env.update({key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)})
     log = open(log_path, "ab")
     try:
@@ -260,6 +261,9 @@ class Launcher:
         name = re.sub(r"[^A-Za-z0-9_-]", "-", scenario.name)[:40]
         self.run_id = f"{name}-{secrets.token_hex(4)}"
         self.keys = Keys(self.run_id)
+        # Every process of the run signs with this key (bus.auth): SFF_RUN_KEY if set, else a fresh one.
+        self.run_key = RunKey.from_environment() if os.environ.get(ENV) else RunKey.generate()
+        self.faults_asked: dict[str, dict] = {}  # fault name ("<n>-<phase>") -> its request
         self.children: list[Child] = []
         self.plant: Child | None = None
         self.lock = threading.Lock()  # guards self.children against the fault queryable's thread
@@ -285,7 +289,7 @@ class Launcher:
         listen = self.listen or f"tcp/127.0.0.1:{free_port()}"
         plant_args = ["plant", str(self.run_dir / "scenario.toml"), "--run-id", self.run_id, "--listen", listen,
                       "--out", str(self.run_dir)] + (["--bare"] if self.bare else []) + self.zenoh_args
-        self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE)
+        self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE, run_key=self.run_key)
         self.children.append(self.plant)
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
@@ -311,7 +315,8 @@ class Launcher:
             while pending and len(starting) < STARTING_AT_ONCE:
                 h = pending.pop(0)
                 role = self._role(h)
-                child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE)
+                child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE,
+                                    run_key=self.run_key)
                 self.children.append(child)
                 starting[child.process.stdout.fileno()] = child
                 self._write_process_table(self.endpoint)
@@ -358,17 +363,25 @@ class Launcher:
         answer. (Processes are started from the main thread only: a child's parent-death signal
         follows the thread that started it, and Zenoh's threads come and go.)"""
         key = str(query.key_expr)
+        if not self.run_key.check(key, b"", attachment_bytes(query.attachment), QUERY):
+            return  # only the run's plant has a fault carried out
         name = key.rsplit("/", 1)[-1]
         number, _, phase = name.partition("-")
         if not number.isascii() or not number.isdigit() or int(number) >= len(self.scenario.faults):
             return
-        done = threading.Event()
-        request = {"fault": self.scenario.faults[int(number)], "phase": phase, "done": done, "action": ""}
-        self.fault_requests.put(request)
-        self.inbox.post(Event("fault", name))
-        if done.wait(FAULT_ACTION_TIMEOUT_S):
-            query.reply(key, json.dumps({"executed_wall_time": request["executed_wall_time"],
-                                         "action": request["action"]}))
+        with self.lock:  # each fault is carried out once: a repeated (replayed) query gets the same answer
+            request = self.faults_asked.get(name)
+            first = request is None
+            if first:
+                request = self.faults_asked[name] = {"fault": self.scenario.faults[int(number)], "phase": phase,
+                                                     "done": threading.Event(), "action": ""}
+        if first:
+            self.fault_requests.put(request)
+            self.inbox.post(Event("fault", name))
+        if request["done"].wait(FAULT_ACTION_TIMEOUT_S):
+            payload = json.dumps({"executed_wall_time": request["executed_wall_time"],
+                                  "action": request["action"]}).encode()
+            query.reply(key, payload, attachment=self.run_key.sign(key, payload, REPLY))
 
     def _run_fault_requests(self) -> None:
         while not self.fault_requests.empty():
@@ -391,7 +404,7 @@ class Launcher:
             role = self._role(host)
             n = sum(1 for c in self.children if c.role == role)
             log_path = self.run_dir / "logs" / f"{role}.restart-{n}.log"
-            self.children.append(start_child(role, self._agent_args(host), log_path))
+            self.children.append(start_child(role, self._agent_args(host), log_path, run_key=self.run_key))
             self._write_process_table(self.endpoint)
             return f"started a new process for follower {fault.follower}"
         if child is None or not child.alive():
@@ -415,7 +428,7 @@ class Launcher:
         connect = self._start()
         steps = self.scenario.sim.steps
         session = open_session(connect=[connect], lease_s=self.scenario.bus.lease_s, zenoh_config=self.zenoh_config)
-        inbox = self.inbox = Inbox()
+        inbox = self.inbox = Inbox(run_key=self.run_key)
         try:
             sub = session.declare_subscriber(self.keys.progress, inbox.messages("progress"))
             faults = session.declare_queryable(self.keys.fault_all, self._on_fault)
@@ -437,7 +450,7 @@ class Launcher:
             event = inbox.get(time.monotonic() + POLL_S)
             if event is not None and event.kind == "fault":
                 self._run_fault_requests()
-            elif event is not None:
+            elif event is not None and event.authentic:
                 try:
                     p = Progress.decode(event.payload)
                 except MessageRejected:

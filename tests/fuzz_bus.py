@@ -6,8 +6,10 @@ Reads RUN_DIR/processes.json for the run id and the endpoints of the plant and o
 process (with gossip off a session reaches only what it connects to), connects to all of them as
 one more Zenoh peer and publishes COUNT payloads: random bytes, random msgpack, and valid messages of
 every type mutated field by field (NaN, inf, wrong types, unknown ids, stale, current and
-far-future steps, replayed sequence numbers, bit flips), with and without HLC timestamps. Prints
-a JSON line with how many went to each kind of key.
+far-future steps, replayed sequence numbers, bit flips), with and without HLC timestamps. With the run's key in
+SFF_RUN_KEY it signs half of them (an insider's garbage: it reaches the decoders and the sender
+checks), the other half not (an outsider's: refused by the MAC check). Prints a JSON line with how
+many went to each kind of key.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import msgpack
 
+from bus.auth import RunKey
 from bus.keys import Keys
 from bus.messages import Control, Progress, Sliding, State, Stop
 from bus.session import open_session
@@ -74,6 +77,7 @@ def main() -> int:
 
 
 def fuzz(session, keys: Keys, count: int, rng: random.Random) -> int:
+    run_key = RunKey.from_environment()
     current = {"step": 0}
     me = str(session.zid())
 
@@ -112,10 +116,11 @@ def fuzz(session, keys: Keys, count: int, rng: random.Random) -> int:
         # else: a well-formed message, but from this session, which is nobody on the run
         key = key_of[kind]()
         pub = publishers.get(key) or publishers.setdefault(key, session.declare_publisher(key))
+        attachment = run_key.sign(key, payload) if rng.random() < 0.5 else None
         if rng.random() < 0.8:
-            pub.put(payload, timestamp=session.new_timestamp())
+            pub.put(payload, timestamp=session.new_timestamp(), attachment=attachment)
         else:
-            pub.put(payload)
+            pub.put(payload, attachment=attachment)
         sent[kind] = sent.get(kind, 0) + 1
         if n % 200 == 0:
             time.sleep(0.005)  # let the run breathe: the point is hostile input, not a flood

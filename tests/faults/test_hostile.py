@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bus.auth import ENV, RunKey
 from plant.results import digest_of
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
@@ -16,12 +17,15 @@ FUZZER = Path(__file__).resolve().parents[1] / "fuzz_bus.py"
 DURATION = ["--set", "sim.duration_s=40"]
 
 
-def test_ten_thousand_hostile_payloads_change_nothing_and_are_counted(tmp_path):
+def test_ten_thousand_hostile_payloads_change_nothing_and_are_counted(tmp_path, monkeypatch):
+    # The run and the fuzzer share a key: half of the garbage is signed (an insider's, which must
+    # get through the decoders and sender checks unharmed), half is not (an outsider's).
+    monkeypatch.setenv(ENV, RunKey.generate().environment()[ENV])
     out = tmp_path / "fuzzed"
     with LiveRun(out, *DURATION) as run:
         run.wait_until_stepping()
-        # Every sender has been heard once: before that a forged first message can claim a sender's
-        # identity (issue 10, defect 4, still open), which this test is not about.
+        # Every sender has been heard once: before that a key holder's forged first message could
+        # claim a sender's identity (an outsider cannot: tests/faults/test_forgery.py).
         wait_for(lambda: steps_written(out) >= 250, 60, "a first block of results")
         fuzz = subprocess.run([sys.executable, str(FUZZER), str(out), "10000", "7"], capture_output=True, text=True,
                               timeout=180)

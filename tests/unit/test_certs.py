@@ -10,6 +10,7 @@ import pytest
 from cryptography import x509
 from cryptography.x509.oid import NameOID
 
+from bus.auth import RunKey
 from bus.session import session_config
 from scenarios.certs import CertsError, access_control, make_deployment
 from tests.helpers import sff
@@ -38,6 +39,7 @@ def test_a_deployment_has_a_verifiable_certificate_per_role_and_configs_zenoh_ac
     assert router_names.get_values_for_type(x509.DNSName) == ["ground.example"]
     for path in written:
         assert stat.S_IMODE(path.stat().st_mode) == 0o600  # a password inside
+    assert stat.S_IMODE((d / "run.key").stat().st_mode) == 0o600 and RunKey.from_file(d / "run.key").enabled
     # sff's own merge accepts each config for its role (the agents' mode is theirs: client).
     session_config(zenoh_config=d / "plant.json5")
     session_config(mode="router", zenoh_config=d / "router.json5")

@@ -1,15 +1,9 @@
 """The lockstep's publishers: an agent's s_i reaches its neighbours' sessions and not its own."""
 
-import socket
 import threading
 
 from bus.session import close, declare_publisher, open_session
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+from scenarios.launcher import free_port
 
 
 def test_a_remote_only_put_reaches_another_session_and_not_its_own():
