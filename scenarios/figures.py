@@ -43,6 +43,10 @@ AXIS_LABELS_M = ("x along-track [m]", "y radial [m]", "z normal [m]")
 REQUIRED_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")
 OPTIONAL_DATASETS = ("weights_norm", "nn_active")
 NETWORK_DATASETS = ("f_true", "f_hat")  # [K, N, 3]; older results files lack them
+# Figures with a panel per follower or per link draw at most this many panels; a larger swarm
+# gets one panel per axis (or one for every link) with every follower overlaid (a 100-follower
+# ring's 200 link panels took 35 s to draw into a picture 380 inches tall).
+MAX_PANELS = 12
 
 
 # --------------------------------------------------------------------------
@@ -127,7 +131,8 @@ def describe(fig: Figure) -> dict:
         legend = ax.get_legend()
         series = [line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")]
         series += [p.get_label() for p in ax.patches if not p.get_label().startswith("_")]
-        axes.append({"title": ax.get_title(), "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel(),
+        title_text = ax.get_title() or ax.get_title(loc="left") or ax.get_title(loc="right")
+        axes.append({"title": title_text, "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel(),
                      "xscale": ax.get_xscale(), "yscale": ax.get_yscale(), "series": series,
                      "lines": len(ax.get_lines()), "legend": [t.get_text() for t in legend.get_texts()] if legend else []})
     return {"title": title, "axes": axes}
@@ -254,6 +259,8 @@ def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     n_steps = len(time_s)
     style = _line_style(n_steps)
 
+    if len(follower_ids) > MAX_PANELS:
+        return _plot_thrust_overlaid(data, out_path)
     n_rows = max(len(follower_ids), 1)
     height_in = max(FIGSIZE_IN[1], 2.0 * n_rows)
     fig = _new_figure((FIGSIZE_IN[0], height_in))
@@ -281,6 +288,28 @@ def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
                    fontsize="small", ncol=5)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{data['scenario']}: applied thrust")
+    return _save(fig, out_path)
+
+
+def _plot_thrust_overlaid(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    """Thrust of a large swarm: one panel per axis, every follower in it (its colour)."""
+    time_s, thrust_n, follower_ids = data["t"], data["u"], data["follower_ids"]
+    limit_n, mode = data["thrust_limit_n"], data["thrust_limit_mode"]
+    style = _line_style(len(time_s))
+    fig = _new_figure()
+    axes = fig.subplots(3, 1, sharex=True, squeeze=False)[:, 0]
+    for k, (ax, axis_name) in enumerate(zip(axes, AXIS_NAMES)):
+        for i in range(len(follower_ids)):
+            ax.plot(time_s, thrust_n[:, i, k], color=_follower_color(i), linewidth=0.6, **style)
+        if limit_n is not None:
+            ax.axhline(limit_n, color="0.3", linestyle="--", linewidth=1.0, label=f"limit ±{limit_n:g} N ({mode})")
+            ax.axhline(-limit_n, color="0.3", linestyle="--", linewidth=1.0)
+            ax.legend(loc="upper right", fontsize="small")
+        ax.set_ylabel(f"u_{axis_name} [N]")
+        ax.grid(True, alpha=0.4)
+        _note_if_empty(ax, len(time_s))
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{data['scenario']}: applied thrust, all {len(follower_ids)} followers")
     return _save(fig, out_path)
 
 
@@ -447,19 +476,31 @@ def _read_links(results_path: pathlib.Path) -> list[dict]:
 
 def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pathlib.Path) -> pathlib.Path:
     """Per directed link: the imposed delay T_ij(t) of each message (line) against the delay
-    measured at the receiver (delivery step time minus send time, dots), and the losses."""
-    fig = _new_figure((9.0, max(3.0, 1.9 * len(links))))
-    axes = fig.subplots(len(links), 1, sharex=True, squeeze=False)[:, 0]
-    for ax, link in zip(axes, links):
+    measured at the receiver (delivery step time minus send time, dots), and the losses; more
+    than MAX_PANELS links share one panel."""
+    overlaid = len(links) > MAX_PANELS
+    fig = _new_figure((9.0, 4.5 if overlaid else max(3.0, 1.9 * len(links))))
+    axes = fig.subplots(1 if overlaid else len(links), 1, sharex=True, squeeze=False)[:, 0]
+    labelled: set[tuple] = set()
+
+    def label(ax, text: str) -> str:  # each kind of series once per panel in the legend
+        if (id(ax), text) in labelled:
+            return "_" + text
+        labelled.add((id(ax), text))
+        return text
+
+    for n, link in enumerate(links):
+        ax = axes[0 if overlaid else n]
         send_t = link["send_time_s"]
         lost = link["fate"] == 1
-        ax.plot(send_t[~lost], link["imposed_delay_s"][~lost], color="C0", lw=1.2, label="imposed T_ij(t)")
+        ax.plot(send_t[~lost], link["imposed_delay_s"][~lost], color="C0", lw=0.6 if overlaid else 1.2,
+                label=label(ax, "imposed T_ij(t)"))
         measured_t = link["delivered_send_step"] * dt_s
-        ax.plot(measured_t, link["measured_delay_s"], ".", color="C1", ms=2, label="measured at the receiver")
+        ax.plot(measured_t, link["measured_delay_s"], ".", color="C1", ms=2, label=label(ax, "measured at the receiver"))
         if lost.any():
-            ax.plot(send_t[lost], np.zeros(int(lost.sum())), "x", color="C3", ms=3, label="lost")
+            ax.plot(send_t[lost], np.zeros(int(lost.sum())), "x", color="C3", ms=3, label=label(ax, "lost"))
         ax.set_ylabel("delay [s]")
-        ax.set_title(f"link {link['name']}", loc="left", fontsize=9)
+        ax.set_title(f"all {len(links)} links" if overlaid else f"link {link['name']}", loc="left", fontsize=9)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("send time [s]")
     axes[0].legend(loc="upper right", fontsize=8, ncols=3)

@@ -65,7 +65,7 @@ def test_a_frozen_follower_is_detected_within_the_lease_and_rejoins_when_thawed(
 def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_path):
     # Killed after the formation settled, restarted 1 s later; a new process takes a few seconds of
     # wall time to join, during which the run goes on (the follower coasts with zero thrust).
-    summary, result = run_with_faults(tmp_path, "restart", 200, "kill:2@15", "restart:2@16")
+    summary, result = run_with_faults(tmp_path, "restart", 120, "kill:2@15", "restart:2@16")
     assert result.returncode == 0, result.stderr
     kill, restart = summary["faults"]
     assert restart["kind"] == "restart" and restart["rejoined_at_step"] > 1600

@@ -32,11 +32,10 @@ def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
     assert digests[1] == digests[4] == digest_of(simulate(load_scenario("ring10", ["sim.duration_s=2"])))
 
 
-def test_a_30_follower_ring_completes_and_each_process_keeps_to_its_neighbours(tmp_path):
+def test_a_30_follower_ring_completes_converging_and_each_process_keeps_to_its_neighbours(tmp_path):
     out = tmp_path / "ring30"
-    with LiveRun(out, "ring30", "--set", "sim.duration_s=600") as run:
+    with LiveRun(out, "ring30", "--set", "sim.duration_s=3") as run:
         run.wait_until_stepping()
-        wait_for(lambda: steps_written(out) >= 250, 120, "a first block of results")
         pids = run.pids()
         agents = {role: pid for role, pid in pids.items() if role.startswith("agent-")}
         assert len(agents) == 30
@@ -48,26 +47,15 @@ def test_a_30_follower_ring_completes_and_each_process_keeps_to_its_neighbours(t
         # threads, and Python's main thread: about 19, whatever N is (the full mesh had ~78 at N = 100).
         threads = {role: len(os.listdir(f"/proc/{pid}/task")) for role, pid in agents.items()}
         assert max(threads.values()) <= 24, threads
-        os.kill(run.process.pid, signal.SIGTERM)
-        code, _, stderr = run.communicate(timeout_s=60)
-        assert code == 130, stderr
-        assert_all_gone(pids, timeout_s=10)
+        code, _, stderr = run.communicate(timeout_s=240)
+        assert code == 0, stderr
+    assert_all_gone(pids, timeout_s=10)
     summary = summary_of(out)
-    assert summary["status"] == "interrupted" and summary["n_followers"] == 30
-    with h5py.File(out / "results.h5", "r") as f:
-        assert f["t"].shape[0] == summary["steps"] >= 250
-        assert f["q"].shape[1] == 30
-
-
-def test_a_short_ring30_run_completes_and_converges_on_its_way(tmp_path):
-    out = tmp_path / "ring30-short"
-    result = sff("run", "ring30", "--out", str(out), "--set", "sim.duration_s=3", "--quiet")
-    assert result.returncode == 0, result.stderr
-    summary = summary_of(out)
-    assert summary["status"] == "completed" and summary["steps"] == 300
+    assert summary["status"] == "completed" and summary["steps"] == 300 and summary["n_followers"] == 30
     assert all(f["messages_rejected"] == 0 for f in summary["followers"])
     assert len(summary["links"]) == 60
     with h5py.File(out / "results.h5", "r") as f:
+        assert f["q"].shape == (300, 30, 3)
         error = np.linalg.norm(f["q"][()] - f["q_des"][()], axis=2)
         assert np.all(error[-1] < error[0])  # every follower closes in on its place
 

@@ -67,10 +67,14 @@ def test_two_runs_of_one_scenario_give_the_same_digest(tmp_path):
 @pytest.mark.parametrize("preset", preset_names())
 def test_every_shipped_scenario_runs(tmp_path, preset):
     out = tmp_path / preset
-    result = sff("run", preset, "--out", str(out), "--set", "sim.duration_s=1", "--quiet")
+    scenario = load_scenario(preset)
+    # The large rings ten followers to a process (the same digest as one each: test_scale.py), so
+    # that this test stays short; one process per follower at N = 30 is test_scale.py's, at N = 100
+    # sff bench's.
+    grouped = ["--followers-per-process", "10"] if len(scenario.follower) >= 30 else []
+    result = sff("run", preset, "--out", str(out), "--set", "sim.duration_s=1", "--quiet", *grouped)
     assert result.returncode == 0, result.stderr
     summary = summary_of(out)
-    scenario = load_scenario(preset)
     assert summary["status"] == "completed"
     assert summary["steps"] == round(1.0 / scenario.sim.dt_s)
     assert summary["n_followers"] == len(scenario.follower)

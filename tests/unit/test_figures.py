@@ -1,6 +1,7 @@
 """Unit tests for scenarios.figures on small synthetic results.h5 files."""
 
 import hashlib
+import json
 
 import h5py
 import numpy as np
@@ -163,3 +164,28 @@ def test_compare_draws_the_papers_figures_2_to_4_with_one_column_per_run(tmp_pat
                                        "compare_thrust.png", "compare_sliding.png"]
     for path in paths:
         assert path.read_bytes()[:8] == PNG_SIGNATURE and path.stat().st_size > 5_000
+
+
+def test_a_large_swarm_gets_overlaid_panels_not_one_per_follower_or_link(tmp_path):
+    """A 100-follower ring drew 100 thrust panels and 200 link panels (35 s, 380 inches tall);
+    beyond MAX_PANELS the followers and links share panels."""
+    from scenarios.figures import MAX_PANELS, plot_link_delays, plot_thrust
+
+    n, steps = MAX_PANELS + 28, 50
+    time_s = np.arange(steps) * 0.01
+    data = {"t": time_s, "u": np.random.default_rng(1).normal(size=(steps, n, 3)), "follower_ids": list(range(1, n + 1)),
+            "thrust_limit_n": 2.0, "thrust_limit_mode": "per_axis", "scenario": "big"}
+    plot_thrust(data, tmp_path / "thrust.png")
+    links = [{"name": f"{i}->{i % n + 1}", "send_time_s": time_s, "imposed_delay_s": np.full(steps, 0.1),
+              "fate": np.where(np.arange(steps) == i % steps, 1, 0), "delivered_send_step": np.arange(steps),
+              "measured_delay_s": np.full(steps, 0.1)} for i in range(1, 2 * n + 1)]
+    plot_link_delays(links, 0.01, "big", tmp_path / "network_delays.png")
+    figures = json.loads((tmp_path / "figures.json").read_text())
+    thrust = figures["thrust.png"]
+    assert thrust["title"] == f"big: applied thrust, all {n} followers"
+    assert [a["ylabel"] for a in thrust["axes"]] == ["u_x [N]", "u_y [N]", "u_z [N]"]
+    assert all(a["lines"] == n + 2 and a["series"] == ["limit ±2 N (per_axis)"] for a in thrust["axes"])
+    (delays,) = figures["network_delays.png"]["axes"]
+    assert delays["title"] == f"all {2 * n} links" and delays["lines"] == 3 * 2 * n
+    assert delays["series"] == ["imposed T_ij(t)", "measured at the receiver", "lost"]  # each once
+    assert (tmp_path / "network_delays.png").stat().st_size < 2_000_000
