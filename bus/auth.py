@@ -20,11 +20,16 @@ process refuses the unkeyed one's messages, so a run is keyed throughout or not 
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import os
-import secrets
 from pathlib import Path
+
+# hashlib and hmac would load OpenSSL's libcrypto into every agent (3.6 MB of RSS each, 0.4 GB for a
+# 100-follower swarm) for two functions CPython builds in: BLAKE2 and the constant-time compare.
+try:
+    from _blake2 import blake2b
+except ImportError:  # an interpreter without the built-in module
+    from hashlib import blake2b
+from _operator import _compare_digest as compare_digest
 
 ENV = "SFF_RUN_KEY"
 KEY_BYTES = 32
@@ -52,7 +57,7 @@ class RunKey:
 
     @classmethod
     def generate(cls) -> RunKey:
-        return cls(secrets.token_bytes(KEY_BYTES))
+        return cls(os.urandom(KEY_BYTES))
 
     @classmethod
     def parse(cls, text: str, where: str) -> RunKey:
@@ -93,7 +98,7 @@ class RunKey:
             return None
         prefix = self._prefixes.get((domain, key_expr))
         if prefix is None:  # a run has a few keys per follower: each prefix is hashed once
-            prefix = hashlib.blake2b(domain + key_expr.encode() + b"\0", key=self._secret, digest_size=MAC_BYTES)
+            prefix = blake2b(domain + key_expr.encode() + b"\0", key=self._secret, digest_size=MAC_BYTES)
             if len(self._prefixes) < 10_000:  # bounded whatever keys a foreign peer makes up
                 self._prefixes[(domain, key_expr)] = prefix
         mac = prefix.copy()
@@ -106,7 +111,7 @@ class RunKey:
             return True
         if attachment is None or len(attachment) != MAC_BYTES:
             return False
-        return hmac.compare_digest(attachment, self.sign(key_expr, payload, domain))
+        return compare_digest(attachment, self.sign(key_expr, payload, domain))
 
 
 def attachment_bytes(attachment) -> bytes | None:

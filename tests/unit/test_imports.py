@@ -74,9 +74,10 @@ def test_numeric_cores_import_neither_zenoh_nor_msgpack(path):
 
 def test_an_agent_process_loads_no_heavy_library():
     """What `sff agent` loads before it opens its session: no numpy, numba, pydantic, scipy,
-    h5py, matplotlib (a 100-follower swarm is 100 of these processes)."""
+    h5py, matplotlib, nor OpenSSL's libcrypto through hashlib (3.6 MB each; a 100-follower swarm is
+    100 of these processes)."""
     code = ("import sys, scenarios.cli as c; c.build_parser(); import agents.process, agents.config, agents.core; "
-            "print(sorted(m for m in ('numpy', 'numba', 'pydantic', 'scipy', 'h5py', 'matplotlib', 'tqdm') "
+            "print(sorted(m for m in ('numpy', 'numba', 'pydantic', 'scipy', 'h5py', 'matplotlib', 'tqdm', '_hashlib') "
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "[]"
