@@ -33,7 +33,7 @@ import zenoh
 
 from agents.config import ConfigError, follower_config, parse_scenario, run_settings
 from agents.core import AgentCore
-from bus.auth import QUERY, REPLY, RunKey, attachment_bytes
+from bus.auth import REPLY, RunKey
 from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import (
@@ -304,7 +304,7 @@ class AgentHost:
     def _reply_report(self, query) -> None:
         """The plant asks at the end of the run what a follower measured on its links."""
         key = str(query.key_expr)
-        if not self.run_key.check(key, b"", attachment_bytes(query.attachment), QUERY):
+        if not self.run_key.allows(query):
             return  # the link records go to the run's own plant only
         fid = last_int(key)
         core = self.cores.get(fid)
@@ -312,8 +312,7 @@ class AgentHost:
             with self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext():
                 report = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()),
                                     json.dumps(self.events[fid]))
-            payload, reply_key = report.encode(), self.keys.report(fid)
-            query.reply(reply_key, payload, attachment=self.run_key.sign(reply_key, payload, REPLY))
+            self.run_key.reply(query, self.keys.report(fid), report.encode())
 
     def _refuse_live_ids(self, session: zenoh.Session) -> None:
         """A follower runs once per run: if the plant (its ``live`` queryable) already sees the
@@ -326,7 +325,7 @@ class AgentHost:
             live: set[int] = set()
             for reply in session.get(self.keys.live, timeout=SCENARIO_QUERY_TIMEOUT_S):
                 if reply.ok is not None and str(reply.replier_id.zid) == self.senders.known.get("plant") \
-                        and self._signed(reply.ok):
+                        and self.run_key.signed(reply.ok):
                     try:
                         live = {int(i) for i in json.loads(reply.ok.payload.to_string())} & set(self.ids)
                     except (ValueError, TypeError):
@@ -342,13 +341,13 @@ class AgentHost:
     def _restore_checkpoints(self, session: zenoh.Session) -> None:
         """A restarted follower takes its network weights W_i from the plant's last checkpoint."""
         handlers = {fid: session.get(self.keys.checkpoint(fid), timeout=SCENARIO_QUERY_TIMEOUT_S,
-                                     attachment=self.run_key.sign(self.keys.checkpoint(fid), b"", QUERY))
+                                     attachment=self.run_key.query_attachment(self.keys.checkpoint(fid)))
                     for fid in self.ids}
         for fid, handler in handlers.items():
             controller = self.cores[fid].controller
             for reply in handler:
                 if reply.ok is None or str(reply.replier_id.zid) != self.senders.known.get("plant") \
-                        or not self._signed(reply.ok):
+                        or not self.run_key.signed(reply.ok):
                     continue
                 try:
                     checkpoint = Checkpoint.decode(reply.ok.payload.to_bytes())
@@ -360,11 +359,6 @@ class AgentHost:
                     log.info("follower %d: restored W from the checkpoint of step %d", fid, checkpoint.step)
                     self.events[fid].append({"event": "restored", "checkpoint_step": checkpoint.step,
                                              "wall_time": time.time()})
-
-    def _signed(self, sample: zenoh.Sample) -> bool:
-        """Whether a reply carries the run key's MAC (always, without a key)."""
-        return self.run_key.check(str(sample.key_expr), sample.payload.to_bytes(), attachment_bytes(sample.attachment),
-                                  REPLY)
 
     def _fetch_scenario(self, session: zenoh.Session) -> dict:
         """Ask the plant's queryable for the run's scenario, retrying until the startup timeout."""

@@ -113,6 +113,23 @@ class RunKey:
             return False
         return compare_digest(attachment, self.sign(key_expr, payload, domain))
 
+    # What the processes do with queries and replies, in one place.
+    def query_attachment(self, key_expr: str) -> bytes | None:
+        """The attachment of a query on key_expr (its payload is empty)."""
+        return self.sign(key_expr, b"", QUERY)
+
+    def allows(self, query) -> bool:
+        """Whether a zenoh.Query comes from a holder of the key (its queryable answers only those)."""
+        return self.check(str(query.key_expr), b"", attachment_bytes(query.attachment), QUERY)
+
+    def reply(self, query, key_expr: str, payload: bytes) -> None:
+        """Answer a zenoh.Query, signed."""
+        query.reply(key_expr, payload, attachment=self.sign(key_expr, payload, REPLY))
+
+    def signed(self, sample) -> bool:
+        """Whether a reply's zenoh.Sample carries the key's MAC (always True without a key)."""
+        return self.check(str(sample.key_expr), sample.payload.to_bytes(), attachment_bytes(sample.attachment), REPLY)
+
 
 def attachment_bytes(attachment) -> bytes | None:
     """A Zenoh attachment (ZBytes or None) as bytes."""

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bus.auth import QUERY, REPLY, RunKey, attachment_bytes
+from bus.auth import REPLY, RunKey
 from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, Senders
 from bus.keys import Keys, last_int
 from bus.messages import (
@@ -195,19 +195,16 @@ class Plant:
         dispatcher = getattr(self, "dispatcher", None)
         with dispatcher.lock if dispatcher is not None else contextlib.nullcontext():
             live = sorted(self.alive)
-        payload = json.dumps(live).encode()
-        query.reply(self.keys.live, payload, attachment=self.run_key.sign(self.keys.live, payload, REPLY))
+        self.run_key.reply(query, self.keys.live, json.dumps(live).encode())
 
     def _reply_checkpoint(self, query) -> None:
         """A restarted agent asks for its last checkpoint (nothing is answered before the first)."""
-        key = str(query.key_expr)
-        if not self.run_key.check(key, b"", attachment_bytes(query.attachment), QUERY):
+        if not self.run_key.allows(query):
             return  # W_i goes to the run's own processes only
-        fid = last_int(key)
+        fid = last_int(str(query.key_expr))
         payload = self.checkpoints.get(fid)
         if payload is not None:
-            reply_key = self.keys.checkpoint(fid)
-            query.reply(reply_key, payload, attachment=self.run_key.sign(reply_key, payload, REPLY))
+            self.run_key.reply(query, self.keys.checkpoint(fid), payload)
 
     def _wait(self, done, timeout_s: float, missing, wake_at=None) -> None:
         def timed_out():
@@ -491,7 +488,7 @@ class Plant:
         fault = self.scenario.faults[n]
         executed = None
         key = self.keys.fault(f"{n}-{phase}")
-        for reply in self.session.get(key, timeout=FAULT_TIMEOUT_S, attachment=self.run_key.sign(key, b"", QUERY)):
+        for reply in self.session.get(key, timeout=FAULT_TIMEOUT_S, attachment=self.run_key.query_attachment(key)):
             if reply.ok is not None:
                 if not self._signed_reply(reply.ok, "fault"):
                     continue
@@ -530,10 +527,9 @@ class Plant:
 
     def _signed_reply(self, sample: zenoh.Sample, kind: str) -> bool:
         """Whether a reply carries the run key's MAC; one that does not is counted and ignored."""
-        key = str(sample.key_expr)
-        if self.run_key.check(key, sample.payload.to_bytes(), attachment_bytes(sample.attachment), REPLY):
+        if self.run_key.signed(sample):
             return True
-        self.rejections.add(MessageRejected(kind, UNSIGNED), key)
+        self.rejections.add(MessageRejected(kind, UNSIGNED), str(sample.key_expr))
         return False
 
     def _collect_reports(self) -> list[dict]:
@@ -543,7 +539,7 @@ class Plant:
         try:
             handlers = [(fid, self.session.get(self.keys.report(fid), timeout=REPORT_TIMEOUT_S,
                                                consolidation=zenoh.ConsolidationMode.NONE,
-                                               attachment=self.run_key.sign(self.keys.report(fid), b"", QUERY)))
+                                               attachment=self.run_key.query_attachment(self.keys.report(fid))))
                         for fid in self.ids]
         except (AttributeError, zenoh.ZError):
             return reports

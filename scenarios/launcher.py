@@ -35,7 +35,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bus.auth import ENV, QUERY, REPLY, RunKey, attachment_bytes
+from bus.auth import ENV, RunKey
 from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
@@ -363,7 +363,7 @@ class Launcher:
         answer. (Processes are started from the main thread only: a child's parent-death signal
         follows the thread that started it, and Zenoh's threads come and go.)"""
         key = str(query.key_expr)
-        if not self.run_key.check(key, b"", attachment_bytes(query.attachment), QUERY):
+        if not self.run_key.allows(query):
             return  # only the run's plant has a fault carried out
         name = key.rsplit("/", 1)[-1]
         number, _, phase = name.partition("-")
@@ -379,9 +379,8 @@ class Launcher:
             self.fault_requests.put(request)
             self.inbox.post(Event("fault", name))
         if request["done"].wait(FAULT_ACTION_TIMEOUT_S):
-            payload = json.dumps({"executed_wall_time": request["executed_wall_time"],
-                                  "action": request["action"]}).encode()
-            query.reply(key, payload, attachment=self.run_key.sign(key, payload, REPLY))
+            self.run_key.reply(query, key, json.dumps({"executed_wall_time": request["executed_wall_time"],
+                                                       "action": request["action"]}).encode())
 
     def _run_fault_requests(self) -> None:
         while not self.fault_requests.empty():

@@ -15,6 +15,19 @@ import h5py
 SFF = [sys.executable, "-m", "scenarios.cli"]
 
 
+def foreign_peer_script(mode: str, body: str) -> str:
+    """A script for ``python -c`` that opens a plain Zenoh session (no sff code, no scouting) to the
+    endpoint given as its first argument, in ``mode``, and then runs ``body`` with ``session``."""
+    return f"""
+import sys, time, zenoh
+conf = zenoh.Config()
+conf.insert_json5("mode", '"{mode}"')
+conf.insert_json5("scouting/multicast/enabled", "false")
+conf.insert_json5("connect/endpoints", '["%s"]' % sys.argv[1])
+session = zenoh.open(conf)
+{body}"""
+
+
 def sff(*args: str, timeout: float = 240.0, cwd: Path | None = None) -> subprocess.CompletedProcess:
     """Run an sff command to completion; the launcher cleans up its own children."""
     return subprocess.run([*SFF, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd)

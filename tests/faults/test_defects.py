@@ -15,7 +15,7 @@ import pytest
 
 from plant.results import finite_json
 from scenarios.launcher import free_port
-from tests.helpers import SFF, LiveRun, sff, summary_of, wait_for
+from tests.helpers import SFF, LiveRun, foreign_peer_script, sff, summary_of, wait_for
 
 
 def test_defect_1_a_stall_of_the_plant_itself_is_not_a_silent_clean_result(tmp_path):
@@ -225,20 +225,14 @@ def test_defect_5_two_sessions_answering_as_the_plant_are_refused_by_the_agent(t
     assert "2 sessions answer as the plant of this run" in agent.stderr and "Traceback" not in agent.stderr
 
 
-SENDER = """
-import sys, time, zenoh
-conf = zenoh.Config()
-conf.insert_json5("mode", '"client"')
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("connect/endpoints", '["%s"]' % sys.argv[1])
-session = zenoh.open(conf)
+SENDER = foreign_peer_script("client", """
 payload = bytes(100 * 2**20)
 for _ in range(3):
     session.put(sys.argv[2], payload)
 print("sent", flush=True)
 time.sleep(30.0)  # stays connected, as the hostile peer did, while the plant is measured
 session.close()
-"""
+""")
 
 
 def _rss_mb(pid: int) -> float:

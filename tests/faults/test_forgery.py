@@ -13,7 +13,17 @@ from plant.results import digest_of
 from scenarios.launcher import free_port
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
-from tests.helpers import SFF, LiveRun, assert_all_gone, sff, steps_written, stop_children, summary_of, wait_for
+from tests.helpers import (
+    SFF,
+    LiveRun,
+    assert_all_gone,
+    foreign_peer_script,
+    sff,
+    steps_written,
+    stop_children,
+    summary_of,
+    wait_for,
+)
 
 FORGER = Path(__file__).resolve().parents[1] / "forge_bus.py"
 
@@ -80,18 +90,12 @@ def test_a_foreign_fault_query_and_forged_checkpoints_are_not_taken(tmp_path):
     assert all(f["final_position_error_m"] < 0.01 for f in summary["followers"])
 
 
-IMPOSTOR = """
-import sys, time, zenoh
-conf = zenoh.Config()
-conf.insert_json5("mode", '"peer"')
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("connect/endpoints", '["%s"]' % sys.argv[1])
-session = zenoh.open(conf)
+IMPOSTOR = foreign_peer_script("peer", """
 text = open(sys.argv[3]).read()
 queryable = session.declare_queryable(sys.argv[2], lambda q: q.reply(sys.argv[2], text, attachment=b"sff-protocol=1"))
 print("answering", flush=True)
 time.sleep(120)
-"""
+""")
 
 
 def test_standalone_processes_share_a_key_file_and_ignore_a_foreign_scenario(tmp_path):
