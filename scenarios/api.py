@@ -105,11 +105,12 @@ def open_run(run_dir: str | Path) -> Run:
 
 
 def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | None = None,
-          out: str | Path | None = None, jobs: int | None = None, progress: bool = False):
+          out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True):
     """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
     parallel, and return the sweep's table as a pandas DataFrame (one row per point: the point,
     status, converged, final error, settle time, steps/s, warnings, run_dir). Values are Python
-    values (numbers, strings, lists), written into the scenario as TOML."""
+    values (numbers, strings, lists), written into the scenario as TOML. ``figures=False``: the
+    runs draw no figures of their own."""
     import pandas
 
     from scenarios.sweeping import GridAxis, run_sweep, toml_value
@@ -118,7 +119,8 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | No
         raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")
     axes = [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
     target = Path(out) if out is not None else Path("runs") / f"sweep-{Path(str(scenario)).stem}"
-    _, table = run_sweep(str(scenario), axes, list(overrides or []), target, jobs, show_progress=progress)
+    _, table = run_sweep(str(scenario), axes, list(overrides or []), target, jobs, show_progress=progress,
+                         figures=figures)
     return pandas.read_csv(table)
 
 

@@ -48,7 +48,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"processes.followers_per_process={args.followers_per_process}")
     try:
         result = run_scenario(args.scenario, overrides, args.out, args.listen, show_progress=not args.quiet,
-                              faults=args.fault, zenoh_config=args.zenoh_config)
+                              faults=args.fault, zenoh_config=args.zenoh_config, figures=not args.no_figures)
     except ScenarioError as error:
         return _bad_input(str(error))
     s = result.summary
@@ -121,7 +121,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if is_sweep_file(args.scenario):
             scenario, file_grid, file_sets = read_sweep_file(args.scenario)
             grid, sets = file_grid + grid, file_sets + sets
-        code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet)
+        code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet,
+                                figures=not args.no_figures)
     except ScenarioError as error:
         return _bad_input(str(error))
     print(table.read_text(), end="")
@@ -371,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--followers-per-process", type=_positive_int, metavar="K",
                      help="followers hosted by one agent process (default 1; processes.followers_per_process)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--no-figures", action="store_true",
+                     help="do not draw the figures at the end (sff plot DIR draws them later)")
     run.add_argument("--realtime", type=_positive, nargs="?", const=1.0, metavar="FACTOR", help=REALTIME_HELP)
     run.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP + "; for sff run it must not "
                      "list endpoints (the launcher chooses them) and goes to every process")
@@ -393,6 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", help="sweep directory (default runs/sweep-<scenario>)")
     sweep.add_argument("--jobs", type=int, default=None, help="runs at once (default: number of cores)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.add_argument("--no-figures", action="store_true",
+                       help="no figures for each run (the sweep's heat maps are drawn all the same)")
     sweep.set_defaults(func=cmd_sweep)
 
     plant = sub.add_parser("plant", help="the plant process alone (for several machines)")

@@ -133,8 +133,8 @@ def _row(point: dict[str, str], run_dir: Path, code: int) -> dict:
 
 
 def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int | None = None,
-              show_progress: bool = True) -> tuple[int, Path]:
-    """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects."""
+              show_progress: bool = True, figures: bool = True) -> tuple[int, Path]:
+    """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects; figures: each run draws its own."""
     axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
     if not axes:
         raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,...")
@@ -147,6 +147,8 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
     def run(index: int, point: dict) -> dict:
         run_dir = out / f"run-{index:03d}"
         args = [sys.executable, "-m", "scenarios.cli", "run", scenario, "--out", str(run_dir), "--quiet"]
+        if not figures:
+            args.append("--no-figures")
         for k, v in list(point.items()):
             args += ["--set", f"{k}={v}"]
         for s in sets:

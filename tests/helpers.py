@@ -92,7 +92,7 @@ class LiveRun:
     def __init__(self, run_dir: Path, *args: str) -> None:
         self.run_dir = Path(run_dir)
         self.process = subprocess.Popen(
-            [*SFF, "run", *args, "--out", str(self.run_dir), "--quiet"],
+            [*SFF, "run", *args, "--out", str(self.run_dir), "--quiet", "--no-figures"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         )
         self.stdout = self.stderr = ""

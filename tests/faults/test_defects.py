@@ -39,7 +39,7 @@ def test_defect_1_a_stall_of_the_plant_itself_is_not_a_silent_clean_result(tmp_p
 
 def test_defect_3_sff_plant_never_overwrites_an_earlier_run(tmp_path):
     out = tmp_path / "earlier"
-    assert sff("run", "paper", "--out", str(out), "--set", "sim.duration_s=0.2", "--quiet").returncode == 0
+    assert sff("run", "paper", "--out", str(out), "--set", "sim.duration_s=0.2", "--quiet", "--no-figures").returncode == 0
     before = {name: (out / name).read_bytes() for name in ("results.h5", "summary.json")}
     result = sff("plant", "paper", "--run-id", "x", "--out", str(out), "--listen", f"tcp/127.0.0.1:{free_port()}",
                  "--set", "sim.startup_timeout_s=2")
@@ -96,13 +96,14 @@ def test_defect_10_bad_paths_and_absurd_nesting_exit_2_in_one_line(tmp_path, cas
 
 def test_defect_11_a_coarse_step_and_a_diverging_run_are_warned_about(tmp_path):
     out = tmp_path / "coarse"
-    result = sff("run", "paper", "--out", str(out), "--set", "sim.dt_s=10", "--set", "sim.duration_s=100", "--quiet")
+    result = sff("run", "paper", "--out", str(out), "--set", "sim.dt_s=10", "--set", "sim.duration_s=100", "--quiet",
+                 "--no-figures")
     assert result.returncode == 0
     assert "sim.dt_s = 10 s is 1000 times the paper's 0.01 s" in result.stderr
     assert "follower 1 diverged" in result.stderr
     warnings = summary_of(out)["warnings"]
     assert any("diverged" in w for w in warnings) and any("sim.dt_s = 10 s" in w for w in warnings)
-    far = sff("run", "paper", "--out", str(tmp_path / "far"), "--set", "sim.duration_s=1", "--quiet",
+    far = sff("run", "paper", "--out", str(tmp_path / "far"), "--set", "sim.duration_s=1", "--quiet", "--no-figures",
               "--set", "follower.0.initial_state=[1e6,0.0,0.0,0.0,0.0,0.0]")
     assert "follower 1 starts 1e+06 m from its desired motion" in far.stderr, far.stderr
 
@@ -121,7 +122,7 @@ def test_defect_12_an_agent_terminated_from_outside_marks_the_summary_degraded(t
 
 def test_defect_13_a_killed_launcher_leaves_no_traceback_in_any_log(tmp_path):
     out = tmp_path / "orphaned"
-    launcher = subprocess.Popen([*SFF, "run", "paper", "--out", str(out), "--quiet", "--set", "sim.duration_s=60",
+    launcher = subprocess.Popen([*SFF, "run", "paper", "--out", str(out), "--quiet", "--no-figures", "--set", "sim.duration_s=60",
                                  "--set", "sim.real_time_factor=1"], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
     try:

@@ -17,7 +17,7 @@ DT = 0.01
 
 def run_with_faults(tmp_path, name: str, duration_s: float, *faults: str, extra: tuple = ()) -> tuple[dict, object]:
     out = tmp_path / name
-    args = ["run", "--out", str(out), "--quiet", "--set", f"sim.duration_s={duration_s}", *extra]
+    args = ["run", "--out", str(out), "--quiet", "--no-figures", "--set", f"sim.duration_s={duration_s}", *extra]
     for fault in faults:
         args += ["--fault", fault]
     result = sff(*args, timeout=400)
@@ -63,14 +63,15 @@ def test_a_frozen_follower_is_detected_within_the_lease_and_rejoins_when_thawed(
 
 
 def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_path):
-    # Killed after the formation settled, restarted 1 s later; a new process takes a few seconds of
-    # wall time to join, during which the run goes on (the follower coasts with zero thrust).
-    summary, result = run_with_faults(tmp_path, "restart", 120, "kill:2@15", "restart:2@16")
+    # Killed after the formation settled (about 9 s), restarted 1 s later; a new process takes a
+    # moment of wall time to join, during which the run goes on (the follower coasts with zero
+    # thrust). 40 s leave it 20 s of simulated time to reconverge.
+    summary, result = run_with_faults(tmp_path, "restart", 40, "kill:2@15", "restart:2@16")
     assert result.returncode == 0, result.stderr
     kill, restart = summary["faults"]
     assert restart["kind"] == "restart" and restart["rejoined_at_step"] > 1600
     assert restart["rejoined_after_s"] < 30.0
-    assert restart["reconverged_after_sim_s"] is not None and restart["reconverged_after_sim_s"] < 30.0, restart
+    assert restart["reconverged_after_sim_s"] is not None and restart["reconverged_after_sim_s"] < 20.0, restart
     assert all(e < 0.01 for e in final_errors(summary).values())
     log = (tmp_path / "restart" / "logs" / "agent-2.restart-1.log").read_text()
     assert "restored W from the checkpoint" in log

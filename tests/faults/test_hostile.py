@@ -48,7 +48,8 @@ def test_ten_thousand_hostile_payloads_change_nothing_and_are_counted(tmp_path, 
 
 
 def test_two_concurrent_runs_do_not_see_each_other(tmp_path):
-    runs = [subprocess.Popen([*SFF, "run", "--out", str(tmp_path / name), "--quiet", "--set", "sim.duration_s=10"],
+    runs = [subprocess.Popen([*SFF, "run", "--out", str(tmp_path / name), "--quiet", "--no-figures",
+                              "--set", "sim.duration_s=10"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for name in ("a", "b")]
     try:
         for p in runs:

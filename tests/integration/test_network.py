@@ -52,7 +52,7 @@ def mixed_run(tmp_path_factory, request):
     }
     scenario.write_text(tomli_w.dumps(data))
     out = root / "run"
-    result = sff("run", str(scenario), "--out", str(out), "--quiet")
+    result = sff("run", str(scenario), "--out", str(out), "--quiet", "--no-figures")
     assert result.returncode == 0, result.stderr
     return {"scenario": scenario, "out": out, "links": read_links(out / "results.h5"), "reference": request.param,
             "summary": json.loads((out / "summary.json").read_text())}
@@ -137,8 +137,8 @@ def test_duplicates_and_reordering_never_change_the_value_in_use(mixed_run):
 
 
 def test_no_delay_layer_gives_the_plain_digest(tmp_path):
-    plain = sff("run", "--out", str(tmp_path / "plain"), "--set", "sim.duration_s=2", "--quiet")
-    zero = sff("run", "--out", str(tmp_path / "zero"), "--set", "sim.duration_s=2", "--quiet",
+    plain = sff("run", "--out", str(tmp_path / "plain"), "--set", "sim.duration_s=2", "--quiet", "--no-figures")
+    zero = sff("run", "--out", str(tmp_path / "zero"), "--set", "sim.duration_s=2", "--quiet", "--no-figures",
                "--set", 'network.default.delay={kind="constant",value_s=0.0}',
                "--set", 'network.default.loss={kind="bernoulli",p=0.0}')
     assert plain.returncode == 0 and zero.returncode == 0, plain.stderr + zero.stderr
@@ -165,13 +165,14 @@ def test_sweep_writes_a_table_and_heat_maps(tmp_path):
     out = tmp_path / "sweep"
     result = sff("sweep", "paper-delay", "--grid", "network.delay_scale=0,1",
                  "--grid", "controller.law=nftsm-cnn,nftsm-cnn-delay", "--set", "sim.duration_s=1", "--out", str(out),
-                 "--quiet", timeout=600)
+                 "--quiet", "--no-figures", timeout=600)
     assert result.returncode == 0, result.stderr
     rows = list(csv.DictReader((out / "sweep.csv").open()))
     assert len(rows) == 4
     assert {(r["network.delay_scale"], r["controller.law"]) for r in rows} == {
         ("0", "nftsm-cnn"), ("0", "nftsm-cnn-delay"), ("1", "nftsm-cnn"), ("1", "nftsm-cnn-delay")}
     assert all(r["status"] == "completed" for r in rows)
-    assert (out / "sweep_final_position_error_m.png").stat().st_size > 5000
+    assert (out / "sweep_final_position_error_m.png").stat().st_size > 5000  # the sweep's own, all the same
+    assert not list(out.glob("run-*/figures"))  # --no-figures: none of each run's
     bad = sff("sweep", "paper-delay", "--grid", "network.delay_scale=-1", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "delay_scale" in bad.stderr

@@ -23,7 +23,7 @@ def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
     for k in (1, 4):  # 4, 4 and 2 followers per process
         out = tmp_path / f"k{k}"
         result = sff("run", "ring10", "--out", str(out), "--set", "sim.duration_s=2", "--followers-per-process", str(k),
-                     "--quiet")
+                     "--quiet", "--no-figures")
         assert result.returncode == 0, result.stderr
         digests[k] = summary_of(out)["digest"]
         roles = sorted(process_table(out)["processes"])
@@ -123,9 +123,9 @@ def test_one_follower_twice_in_one_agent_is_bad_input():
 def test_a_run_with_a_users_zenoh_config_has_the_plain_runs_digest(tmp_path):
     config = tmp_path / "zenoh.json5"
     config.write_text('{ transport: { link: { tx: { batch_size: 8192 } } }, queries_default_timeout: 5000 }')
-    plain = sff("run", "paper", "--out", str(tmp_path / "plain"), "--set", "sim.duration_s=1", "--quiet")
+    plain = sff("run", "paper", "--out", str(tmp_path / "plain"), "--set", "sim.duration_s=1", "--quiet", "--no-figures")
     configured = sff("run", "paper", "--out", str(tmp_path / "configured"), "--set", "sim.duration_s=1", "--quiet",
-                     "--zenoh-config", str(config))
+                     "--no-figures", "--zenoh-config", str(config))
     assert plain.returncode == 0 and configured.returncode == 0, configured.stderr
     assert summary_of(tmp_path / "configured")["digest"] == summary_of(tmp_path / "plain")["digest"]
 
@@ -156,5 +156,6 @@ def test_session_problems_exit_2_with_one_line(tmp_path, role_args, says):
 def test_sff_run_refuses_a_zenoh_config_it_cannot_use(tmp_path, text, says):
     config = tmp_path / "bad.json5"
     config.write_text(text)
-    result = sff("run", "paper", "--out", str(tmp_path / "r"), "--zenoh-config", str(config), "--quiet")
+    result = sff("run", "paper", "--out", str(tmp_path / "r"), "--zenoh-config", str(config), "--quiet", "--no-figures")
     assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr
+

@@ -55,9 +55,10 @@ def test_paper_run_converges_within_thrust_limit_and_equals_the_in_process_refer
 def test_two_runs_of_one_scenario_give_the_same_digest(tmp_path):
     digests = []
     for name in ("a", "b"):
-        result = sff("run", "--out", str(tmp_path / name), "--set", "sim.duration_s=3", "--quiet")
+        result = sff("run", "--out", str(tmp_path / name), "--set", "sim.duration_s=3", "--quiet", "--no-figures")
         assert result.returncode == 0, result.stderr
         digests.append(summary_of(tmp_path / name)["digest"])
+        assert not (tmp_path / name / "figures").exists()  # --no-figures
     assert digests[0] == digests[1]
     a, b = read_datasets(tmp_path / "a" / "results.h5"), read_datasets(tmp_path / "b" / "results.h5")
     for name in a:
@@ -72,7 +73,7 @@ def test_every_shipped_scenario_runs(tmp_path, preset):
     # that this test stays short; one process per follower at N = 30 is test_scale.py's, at N = 100
     # sff bench's.
     grouped = ["--followers-per-process", "10"] if len(scenario.follower) >= 30 else []
-    result = sff("run", preset, "--out", str(out), "--set", "sim.duration_s=1", "--quiet", *grouped)
+    result = sff("run", preset, "--out", str(out), "--set", "sim.duration_s=1", "--quiet", "--no-figures", *grouped)
     assert result.returncode == 0, result.stderr
     summary = summary_of(out)
     assert summary["status"] == "completed"
@@ -84,7 +85,7 @@ def test_every_shipped_scenario_runs(tmp_path, preset):
 
 def test_open_loop_law_none_applies_zero_thrust(tmp_path):
     out = tmp_path / "open"
-    result = sff("run", "--out", str(out), "--set", "controller.law=none", "--set", "sim.duration_s=2", "--quiet")
+    result = sff("run", "--out", str(out), "--set", "controller.law=none", "--set", "sim.duration_s=2", "--quiet", "--no-figures")
     assert result.returncode == 0, result.stderr
     with h5py.File(out / "results.h5", "r") as f:
         assert np.all(f["u"][()] == 0.0)
@@ -168,7 +169,8 @@ def test_bad_scenario_exits_2_before_any_process_starts(tmp_path):
 
 def test_real_time_factor_paces_the_run(tmp_path):
     out = tmp_path / "paced"
-    result = sff("run", "--out", str(out), "--quiet", "--set", "sim.duration_s=3", "--set", "sim.real_time_factor=2.0")
+    result = sff("run", "--out", str(out), "--quiet", "--no-figures", "--set", "sim.duration_s=3",
+                 "--set", "sim.real_time_factor=2.0")
     assert result.returncode == 0, result.stderr
     summary = summary_of(out)
     assert summary["stepping_time_s"] >= 1.45  # 3 s of sim at 2x wall

@@ -13,7 +13,7 @@ from tests.helpers import SFF, sff, wait_for
 def test_watch_shows_a_live_runs_followers_rate_error_and_misses(tmp_path):
     endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "run"
     run = subprocess.Popen([*SFF, "run", "paper", "--realtime", "--listen", endpoint, "--out", str(out), "--quiet",
-                            "--set", "sim.duration_s=8", "--fault", "kill:3@2"],
+                            "--no-figures", "--set", "sim.duration_s=8", "--fault", "kill:3@2"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         wait_for(lambda: (out / "results.h5").exists(), 60, "the run's first step")
