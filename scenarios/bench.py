@@ -4,10 +4,12 @@
    implementation of the same three-phase step, kept outside the project in
    ``shared/bench/floor.py``), alternated in one session so both see the same machine load.
 2. **Scale**: rings of N = 3, 10, 30, 100 followers, one process per follower, in full mode
-   (physics, law, network emulation, recording) and bare mode (the same processes, keys, message
-   types, sizes and validation; no physics, no law, no recording), alternated; and N = 100 with
-   10 followers per process. For each: time per step, peak RSS of all the run's processes
-   together, threads and sockets per agent process, and the wall time from launch to step 0.
+   (physics, law, network emulation, recording), bare mode (the same processes, keys, message
+   types, sizes and validation; no physics, no law, no recording) and the ring floor
+   (``scenarios.ringfloor``: the step's messages alone on the same ring and transport settings),
+   alternated; and N = 100 with 10 followers per process. For each: time per step, peak RSS of
+   all the run's processes together, threads and sockets per agent process, and the wall time
+   from launch to step 0. The floor's own N30/N10 and N100/N10 say what the machine allows.
 
 3. **Real time**: the paper preset in real-time mode (``sim.realtime``) at rising factors, each
    for about ``REALTIME_WALL_S`` of wall time (at least 1,000 steps): deadline misses, control
@@ -40,6 +42,7 @@ REALTIME_FACTORS = (1, 2, 4, 8, 16, 32, 64)
 REALTIME_WALL_S = 10.0
 SUSTAINED_MISS_FRACTION = 1e-3
 FLOOR_LINE = re.compile(r"floor N=(\d+): (\d+) steps in ([0-9.]+) s")
+RING_MODES = ("full", "bare", "floor")
 
 
 def default_floor() -> Path | None:
@@ -83,6 +86,21 @@ def run_floor(floor: Path, n: int, steps: int) -> float:
     if out.returncode != 0 or not m:
         raise RuntimeError(f"floor.py failed: {out.stdout}{out.stderr}")
     return int(m[2]) / float(m[3])
+
+
+def run_ring_floor(n: int, steps: int) -> dict:
+    """The ring floor (``scenarios.ringfloor``) at N, with the Zenoh runtimes sff's processes get."""
+    from scenarios.launcher import CHILD_ENV
+
+    port = _free_port_block(n + 1)
+    env = {**os.environ, **{key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)}}
+    out = subprocess.run([sys.executable, "-m", "scenarios.ringfloor", str(n), str(steps), str(port)],
+                         capture_output=True, text=True, timeout=900, env=env, cwd=Path(__file__).resolve().parents[1])
+    m = FLOOR_LINE.search(out.stdout)
+    if out.returncode != 0 or not m:
+        raise RuntimeError(f"the ring floor failed at N = {n}: {out.stdout}{out.stderr}")
+    elapsed_s = float(m[3])
+    return {"steps_per_s": int(m[2]) / elapsed_s, "time_per_step_ms": 1e3 * elapsed_s / int(m[2])}
 
 
 def sockets_of(pid: int) -> int:
@@ -208,13 +226,18 @@ def measure_floor(floor: Path, steps: int, repeats: int, workdir: Path, log) -> 
             "ratio": statistics.median(full) / statistics.median(bare)}
 
 
-def measure_ring(n: int, k: int, repeats: int, workdir: Path, log, modes=("full", "bare")) -> dict:
+def measure_ring(n: int, k: int, repeats: int, workdir: Path, log, modes=RING_MODES) -> dict:
     steps = RING_STEPS[n]
     overrides = [f"formation.followers={n}", f"sim.duration_s={steps * 0.01!r}", f"processes.followers_per_process={k}",
                  "sim.startup_timeout_s=300"]
     rows: dict[str, list[dict]] = {m: [] for m in modes}
     for r in range(repeats):
         for mode in modes if r % 2 == 0 else modes[::-1]:
+            if mode == "floor":
+                row = run_ring_floor(n, steps)
+                rows[mode].append(row)
+                log(f"  ring N={n:3d}      floor run {r + 1}/{repeats}: {row['time_per_step_ms']:7.2f} ms/step")
+                continue
             row = one_run("ring30", overrides, workdir, f"ring{n}-k{k}-{mode}-{r}", bare=(mode == "bare"))
             rows[mode].append(row)
             log(f"  ring N={n:3d} K={k:2d} {mode:4s} run {r + 1}/{repeats}: {row['time_per_step_ms']:7.2f} ms/step, "
@@ -266,9 +289,13 @@ def print_tables(report: dict) -> None:
     print(f"\n{'N':>4} {'K':>3} {'mode':5} {'steps/s':>8} {'ms/step':>8} {'step0 s':>8} {'RSS MB':>8} "
           f"{'threads':>8} {'sockets':>8}")
     for ring in report.get("rings", []):
-        for mode in ("full", "bare"):
+        for mode in RING_MODES:
             m = ring.get(mode)
-            if m:
+            if m and mode == "floor":  # messages only: no RSS, threads or step 0 of sff's to show
+                share = m["time_per_step_ms"] / ring["full"]["time_per_step_ms"] if "full" in ring else float("nan")
+                print(f"{ring['n']:4d} {ring['k']:3d} {mode:5} {m['steps_per_s']:8.1f} {m['time_per_step_ms']:8.2f}   "
+                      f"the ring floor; sff full runs at {share:.2f} of its rate")
+            elif m:
                 print(f"{ring['n']:4d} {ring['k']:3d} {mode:5} {m['steps_per_s']:8.1f} {m['time_per_step_ms']:8.2f} "
                       f"{m['launch_to_step0_s']:8.1f} {m['sum_of_process_peaks_mb']:8.0f} "
                       f"{m['max_threads_per_agent']:8.0f} {m['max_sockets_per_agent']:8.0f}")
@@ -281,12 +308,20 @@ def print_tables(report: dict) -> None:
             print(f"{row['factor']:7g} {row['steps']:7d} {row['deadline_ms']:12.3g} {row['deadline_misses']:7d} "
                   f"{100 * row['miss_fraction']:7.3f} {row['latency_median_ms']:10.2f} {row['latency_p99_ms']:7.2f} "
                   f"{row['max_start_lag_ms']:7.1f}")
+    for n, ratios in scale_ratios(report).items():
+        floor = f"; the ring floor's: {ratios['floor']:.2f}" if "floor" in ratios else ""
+        print(f"time per step at N={n} / N=10 (K=1): sff full {ratios['full']:.2f}{floor}")
+
+
+def scale_ratios(report: dict) -> dict[int, dict[str, float]]:
+    """Time per step at N = 30 and 100 over that at N = 10 (K = 1), for sff full and the ring floor."""
     by_n = {r["n"]: r for r in report.get("rings", []) if r["k"] == 1 and "full" in r}
-    if 10 in by_n:
-        base = by_n[10]["full"]["time_per_step_ms"]
-        for n in (30, 100):
-            if n in by_n:
-                print(f"time per step at N={n} / N=10 (full, K=1): {by_n[n]['full']['time_per_step_ms'] / base:.2f}")
+    ratios: dict[int, dict[str, float]] = {}
+    for n in (30, 100):
+        if n in by_n and 10 in by_n:
+            ratios[n] = {mode: by_n[n][mode]["time_per_step_ms"] / by_n[10][mode]["time_per_step_ms"]
+                         for mode in ("full", "floor") if mode in by_n[n] and mode in by_n[10]}
+    return ratios
 
 
 def plot(report: dict, path: Path) -> None:
@@ -297,11 +332,12 @@ def plot(report: dict, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for k, marker in ((1, "o"), (10, "s")):
-        for mode, style in (("full", "-"), ("bare", "--")):
+        for mode, style in (("full", "-"), ("bare", "--"), ("floor", "-.")):
             rows = sorted((r for r in report.get("rings", []) if r["k"] == k and mode in r), key=lambda r: r["n"])
             if rows:
                 ax.loglog([r["n"] for r in rows], [r[mode]["time_per_step_ms"] for r in rows], style, marker=marker,
-                          label=f"{mode}, {k} follower{'s' if k > 1 else ''} per process")
+                          label="the ring floor (messages only)" if mode == "floor" else
+                          f"{mode}, {k} follower{'s' if k > 1 else ''} per process")
     rows = [r for r in report.get("rings", []) if r["k"] == 1 and "full" in r]
     if rows:
         n0 = min(rows, key=lambda r: r["n"])
@@ -340,6 +376,7 @@ def run_bench(steps: int = 3000, repeats: int = 5, ring_repeats: int = 3, sizes:
             report["realtime"] = measure_realtime(realtime_factors, workdir, log)
     out = out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
+    report["scale_ratios"] = scale_ratios(report)
     (out / "bench.json").write_text(json.dumps(report, indent=2))
     plot(report, out / "time_per_step.png")
     print_tables(report)

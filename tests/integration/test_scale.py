@@ -159,3 +159,15 @@ def test_sff_run_refuses_a_zenoh_config_it_cannot_use(tmp_path, text, says):
     result = sff("run", "paper", "--out", str(tmp_path / "r"), "--zenoh-config", str(config), "--quiet", "--no-figures")
     assert result.returncode == 2 and says in result.stderr and "Traceback" not in result.stderr
 
+
+def test_the_ring_floor_steps_a_ring_and_leaves_no_process_behind():
+    """sff bench's yardstick for the scale ratios: the bare step on a ring, one process per follower."""
+    from scenarios.bench import run_ring_floor, scale_ratios
+
+    row = run_ring_floor(5, 200)
+    assert row["steps_per_s"] > 0 and row["time_per_step_ms"] == pytest.approx(1e3 / row["steps_per_s"])
+    leftovers = subprocess.run(["pgrep", "-f", "scenarios.ringfloor follower"], capture_output=True, text=True)
+    assert leftovers.stdout == "", leftovers.stdout
+    report = {"rings": [{"n": n, "k": 1, "full": {"time_per_step_ms": 2.0 * n}, "floor": {"time_per_step_ms": 1.0 * n}}
+                        for n in (10, 30)] + [{"n": 100, "k": 10, "full": {"time_per_step_ms": 1.0}}]}
+    assert scale_ratios(report) == {30: {"full": 3.0, "floor": 3.0}}  # K = 10 rows are not the K = 1 ratio
