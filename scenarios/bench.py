@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import re
 import socket
 import statistics
@@ -35,7 +36,9 @@ import threading
 import time
 from pathlib import Path
 
-from scenarios.launcher import run_scenario
+from scenarios.launcher import ephemeral_port_range, run_scenario
+
+_RANDOM = random.SystemRandom()
 
 RING_STEPS = {3: 3000, 10: 2000, 30: 600, 100: 200}
 REALTIME_FACTORS = (1, 2, 4, 8, 16, 32, 64)
@@ -55,15 +58,15 @@ def default_floor() -> Path | None:
 
 
 def _free_port_block(count: int) -> int:
-    """A base port with ``count`` consecutive free ports after it (floor.py uses port + i)."""
+    """A base port with ``count`` consecutive free ports after it (floor.py and the ring floor
+    listen on port + i), below the kernel's ephemeral range: a port in that range can be taken as
+    the source port of one of the connections the first processes open before a later one binds it
+    (seen at N = 100: "Address already in use"). See ``launcher.free_listen_port``."""
+    low, _ = ephemeral_port_range()
     for _ in range(50):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + count >= 65535:
-            continue
+        base = _RANDOM.randrange(10000, max(10001, low - count - 1))
+        probes = []
         try:
-            probes = []
             for port in range(base, base + count + 1):
                 p = socket.socket()
                 probes.append(p)
@@ -74,7 +77,7 @@ def _free_port_block(count: int) -> int:
         finally:
             for p in probes:
                 p.close()
-    raise RuntimeError("no block of free ports for floor.py")
+    raise RuntimeError(f"no block of {count + 1} free ports below {low}")
 
 
 def run_floor(floor: Path, n: int, steps: int) -> float:

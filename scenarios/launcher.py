@@ -101,7 +101,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ephemeral_range() -> tuple[int, int]:
+def ephemeral_port_range() -> tuple[int, int]:
+    """The kernel's range of source ports for outgoing connections (low, high)."""
     try:
         low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
         return low, high
@@ -119,7 +120,7 @@ def free_listen_port(taken: set[int], rng=_SYSTEM_RANDOM) -> int:
     it, as the source port of one of the hundreds of connections a large swarm opens; ports below
     that range are never handed out that way. ``taken`` holds the ports chosen already (they are
     free until their processes bind them, so a probe alone would hand them out twice)."""
-    low, _ = _ephemeral_range()
+    low, _ = ephemeral_port_range()
     for _ in range(200):
         port = rng.randrange(10000, max(10001, low))
         if port in taken:

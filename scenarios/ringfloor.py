@@ -105,6 +105,12 @@ def follower(i: int, n: int, port: int) -> None:
         session.close()
 
 
+def _check(children: list[subprocess.Popen]) -> None:
+    for i, child in enumerate(children):
+        if child.poll() is not None:
+            raise SystemExit(f"ringfloor: follower {i} exited with {child.returncode}")
+
+
 def plant(n: int, steps: int, port: int) -> float:
     """Start the N followers, run STEPS lockstep steps, return steps/s."""
     session = _session(_endpoint(port), [])
@@ -139,17 +145,22 @@ def plant(n: int, steps: int, port: int) -> float:
         deadline = time.monotonic() + 60.0 + n
         with lock:
             while len(ready) < n:
-                if not lock.wait(1.0) and time.monotonic() > deadline:
-                    raise SystemExit(f"ringfloor: {n - len(ready)} followers not ready")
+                lock.wait(1.0)
+                _check(children)
+                if time.monotonic() > deadline:
+                    raise SystemExit(f"ringfloor: {n - len(ready)} followers not ready within {60 + n} s")
         time.sleep(0.5)  # their subscriptions reach their neighbours
         start = time.perf_counter()
         for k in range(steps):
             for publisher in publishers:
                 publisher.put(msgpack.packb({"k": k, "q": [0.0] * 6, "t": k * 0.01}))
             with lock:
+                waited_from = time.monotonic()
                 while controls.get(k, 0) < n:
-                    if not lock.wait(STALL_S):
-                        raise SystemExit(f"ringfloor: stalled at step {k}")
+                    if not lock.wait(1.0):
+                        _check(children)
+                        if time.monotonic() - waited_from > STALL_S:
+                            raise SystemExit(f"ringfloor: stalled at step {k}")
                 controls.pop(k)
         elapsed = time.perf_counter() - start
         for publisher in publishers:

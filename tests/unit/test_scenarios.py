@@ -687,9 +687,9 @@ def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
 
 
 def test_listen_ports_for_a_large_swarm_are_distinct_and_below_the_ephemeral_range():
-    from scenarios.launcher import _ephemeral_range, free_listen_port
+    from scenarios.launcher import ephemeral_port_range, free_listen_port
 
     taken: set[int] = set()
     ports = [free_listen_port(taken) for _ in range(300)]
     assert len(set(ports)) == 300 and set(ports) == taken
-    assert max(ports) < _ephemeral_range()[0]
+    assert max(ports) < ephemeral_port_range()[0]
