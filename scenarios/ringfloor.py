@@ -78,8 +78,15 @@ def follower(i: int, n: int, port: int) -> None:
     ready = session.declare_publisher("ringfloor/ready")
     print("declared", flush=True)  # the parent starts the next follower
     neighbours = len({left, right} - {i})
+    parent = os.getppid()
+
+    def orphaned() -> bool:  # the plant process is gone (killed by a timeout, say): leave too
+        return os.getppid() != parent
+
     try:
         while len(list(session.info.peers_zid())) < 1 + neighbours:  # the plant and both neighbours connected
+            if orphaned():
+                return
             time.sleep(0.05)
         ready.put(msgpack.packb(i))
         k = 0
@@ -87,6 +94,8 @@ def follower(i: int, n: int, port: int) -> None:
             with lock:
                 while k not in states:
                     if not lock.wait(1.0):
+                        if orphaned():
+                            return
                         ready.put(msgpack.packb(i))
                 if states.pop(k):
                     break
@@ -95,6 +104,8 @@ def follower(i: int, n: int, port: int) -> None:
             with lock:
                 while len(heard.get(k, ())) < neighbours:
                     if not lock.wait(RESEND_S):
+                        if orphaned():
+                            return
                         sliding.put(payload)
                 heard.pop(k, None)
             control.put(msgpack.packb({"k": k, "i": i, "u": [0.0, 0.0, 0.0]}))

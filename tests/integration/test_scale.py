@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 
 import h5py
 import numpy as np
@@ -15,7 +16,18 @@ from scenarios.bench import sockets_of
 from scenarios.launcher import free_port
 from scenarios.loader import load_scenario
 from scenarios.reference import simulate
-from tests.helpers import SFF, LiveRun, assert_all_gone, process_table, sff, steps_written, stop_children, summary_of, wait_for
+from tests.helpers import (
+    SFF,
+    LiveRun,
+    assert_all_gone,
+    pid_alive,
+    process_table,
+    sff,
+    steps_written,
+    stop_children,
+    summary_of,
+    wait_for,
+)
 
 
 def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
@@ -171,3 +183,39 @@ def test_the_ring_floor_steps_a_ring_and_leaves_no_process_behind():
     report = {"rings": [{"n": n, "k": 1, "full": {"time_per_step_ms": 2.0 * n}, "floor": {"time_per_step_ms": 1.0 * n}}
                         for n in (10, 30)] + [{"n": 100, "k": 10, "full": {"time_per_step_ms": 1.0}}]}
     assert scale_ratios(report) == {30: {"full": 3.0, "floor": 3.0}}  # K = 10 rows are not the K = 1 ratio
+
+
+def test_the_ring_floors_followers_leave_when_its_plant_is_killed():
+    """A bench killed halfway (its timeout, Ctrl-C) leaves no floor follower stepping forever."""
+    import sys
+
+    from scenarios.bench import _free_port_block
+
+    plant = subprocess.Popen([sys.executable, "-m", "scenarios.ringfloor", "4", "10000000", str(_free_port_block(5))],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def followers() -> list[int]:
+        found = []
+        for entry in os.listdir("/proc"):
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    if entry.isdigit() and int(f.read().rsplit(")", 1)[1].split()[1]) == plant.pid:
+                        found.append(int(entry))
+            except (OSError, ValueError, IndexError):
+                pass
+        return found
+
+    kids: list[int] = []
+    try:
+        wait_for(lambda: len(followers()) == 4, 60, "the floor's four followers")
+        kids = followers()
+        time.sleep(1.0)  # stepping
+        plant.kill()
+        plant.wait()
+        wait_for(lambda: not any(pid_alive(pid) for pid in kids), 15, "the followers to leave")
+    finally:
+        plant.kill()
+        plant.wait()
+        for pid in kids:
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
