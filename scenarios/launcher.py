@@ -17,6 +17,7 @@ starts.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
@@ -56,6 +57,11 @@ CHILD_ENV = {
                      "rx: (worker_threads: 1), net: (worker_threads: 1))",
     "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
 }
+# processes.pin_cpus = "auto" pins a run with at most this many followers per CPU. Measured on 2
+# cores (alternated pairs, taskset on live runs): +20-28 % steps/s at N = 3, +18 % at N = 10, no
+# difference at N = 30, 15 % slower at N = 100 and at N = 100 with 10 followers per process (many
+# processes, or heavy ones, need the scheduler's balancing more than warm caches).
+PIN_FOLLOWERS_PER_CPU = 8
 PLANT_READY_TIMEOUT_S = 30.0
 STOP_GRACE_S = (5.0, 3.0, 2.0)  # after SIGINT, after SIGTERM, after SIGKILL
 POLL_S = 0.1
@@ -67,6 +73,7 @@ class Child:
     role: str  # "plant" or "agent-<id>"
     process: subprocess.Popen
     log_path: Path
+    cpu: int | None = None  # the CPU it is pinned to (processes.pin_cpus)
     expected_exit: bool = False
 
     def alive(self) -> bool:
@@ -173,11 +180,30 @@ def prepare_run_dir(scenario: Scenario, out: Path | None) -> Path:
     return claim_run_dir(Path(out) if out is not None else default_run_dir(scenario), dump_scenario(scenario))
 
 
+def cpu_assignment(setting: bool | str, followers: int, hosts: int, cpus: list[int]) -> list[int] | None:
+    """The CPU of the plant and of each agent process (the plant first), or None for no pinning.
+
+    With a process per CPU the threads of a process stay on one core and keep its caches warm
+    between the messages of a step, instead of following the scheduler from core to core."""
+    if len(cpus) < 2 or setting is False or (setting == "auto" and followers > PIN_FOLLOWERS_PER_CPU * len(cpus)):
+        return None
+    return [cpus[0]] + [cpus[(h + 1) % len(cpus)] for h in range(hosts)]
+
+
+def pin(process: subprocess.Popen, cpu: int | None) -> None:
+    """Pin a child that has just started (it is still importing, with one thread: the threads it
+    starts later inherit the mask). A child that has already exited is left to the launcher."""
+    if cpu is not None:
+        with contextlib.suppress(ProcessLookupError, PermissionError, OSError):
+            os.sched_setaffinity(process.pid, {cpu})
+
+
 def child_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "scenarios.cli", *args]
 
 
-def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None) -> Child:
+def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None,
+                cpu: int | None = None) -> Child:
     env = {**os.environ, PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {})}
     env.update({key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)})
     log = open(log_path, "ab")
@@ -192,7 +218,8 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
         )
     finally:
         log.close()
-    return Child(role, process, log_path)
+    pin(process, cpu)
+    return Child(role, process, log_path, cpu)
 
 
 def wait_for_ready_line(child: Child, timeout_s: float) -> str:
@@ -276,6 +303,12 @@ class Launcher:
         self.host_of = {fid: h for h, group in enumerate(self.hosts) for fid in group}
         self.host_listen: list[str] = []
         self.stepping = False  # a progress message has come: step 0 has begun
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        self.cpus = cpu_assignment(scenario.processes.pin_cpus, len(ids), len(self.hosts), cpus)
+
+    def _cpu(self, host: int | None) -> int | None:
+        """The CPU of the plant (host None) or of agent process ``host``, if the run pins."""
+        return None if self.cpus is None else self.cpus[0 if host is None else host + 1]
 
     def run(self) -> RunResult:
         try:
@@ -290,7 +323,8 @@ class Launcher:
         listen = self.listen or f"tcp/127.0.0.1:{free_port()}"
         plant_args = ["plant", str(self.run_dir / "scenario.toml"), "--run-id", self.run_id, "--listen", listen,
                       "--out", str(self.run_dir)] + (["--bare"] if self.bare else []) + self.zenoh_args
-        self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE, run_key=self.run_key)
+        self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE, run_key=self.run_key,
+                                 cpu=self._cpu(None))
         self.children.append(self.plant)
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
@@ -317,7 +351,7 @@ class Launcher:
                 h = pending.pop(0)
                 role = self._role(h)
                 child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE,
-                                    run_key=self.run_key)
+                                    run_key=self.run_key, cpu=self._cpu(h))
                 self.children.append(child)
                 starting[child.process.stdout.fileno()] = child
                 self._write_process_table(self.endpoint)
@@ -404,7 +438,8 @@ class Launcher:
             role = self._role(host)
             n = sum(1 for c in self.children if c.role == role)
             log_path = self.run_dir / "logs" / f"{role}.restart-{n}.log"
-            self.children.append(start_child(role, self._agent_args(host), log_path, run_key=self.run_key))
+            self.children.append(start_child(role, self._agent_args(host), log_path, run_key=self.run_key,
+                                             cpu=self._cpu(host)))
             self._write_process_table(self.endpoint)
             return f"started a new process for follower {fault.follower}"
         if child is None or not child.alive():
@@ -421,6 +456,7 @@ class Launcher:
         table = {"launcher": os.getpid(), "run_id": self.run_id, "endpoint": endpoint,
                  "endpoints": {self._role(h): ep for h, ep in enumerate(self.host_listen)},
                  "processes": {c.role: c.process.pid for c in self.children},
+                 "cpus": {c.role: c.cpu for c in self.children if c.cpu is not None},
                  "all": [c.process.pid for c in self.children]}
         write_json_atomic(self.run_dir / "processes.json", table)
 

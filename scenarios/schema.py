@@ -395,6 +395,10 @@ class Bus(Section):
 
 class Processes(Section):
     followers_per_process: Annotated[int, Field(ge=1, le=1000)] = 1  # followers hosted by one agent process
+    # sff run pins each process to one CPU (the plant to the first, agent processes round robin over
+    # the rest): true, false, or "auto" (pinned when there are at most PIN_FOLLOWERS_PER_CPU followers
+    # per CPU and more than one CPU; see scenarios.launcher.cpu_assignment).
+    pin_cpus: bool | Literal["auto"] = "auto"
 
 
 class Scenario(Section):

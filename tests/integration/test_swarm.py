@@ -115,6 +115,18 @@ def test_ctrl_c_stops_everything_and_keeps_the_completed_steps(tmp_path):
         run.wait_until_stepping()
         wait_for(lambda: steps_written(out) >= 250, 60, "a first block of results")
         pids = run.pids()
+        # processes.pin_cpus = "auto": three followers are pinned, the plant to the first CPU, each
+        # thread of a process to its process's CPU
+        cpus = process_table(out)["cpus"]
+        usable = sorted(os.sched_getaffinity(0))
+        if len(usable) > 1:
+            assert cpus == {"plant": usable[0], "agent-1": usable[1], "agent-2": usable[2 % len(usable)],
+                            "agent-3": usable[3 % len(usable)]}, cpus
+            for role, pid in pids.items():
+                assert {os.sched_getaffinity(int(tid)) == {cpus[role]} for tid in os.listdir(f"/proc/{pid}/task")} \
+                    == {True}, role
+        else:
+            assert cpus == {}
         os.kill(run.process.pid, signal.SIGINT)
         code, stdout, _ = run.communicate(timeout_s=30)
         assert code == 130

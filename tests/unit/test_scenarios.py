@@ -686,6 +686,20 @@ def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
     assert isinstance(scenario, Scenario)
 
 
+def test_cpu_pinning_puts_the_plant_first_and_agents_round_robin_and_auto_spares_large_runs():
+    from scenarios.launcher import PIN_FOLLOWERS_PER_CPU, cpu_assignment
+
+    assert cpu_assignment("auto", 3, 3, [0, 1]) == [0, 1, 0, 1]  # plant, agent processes 1..3
+    assert cpu_assignment(True, 10, 4, [2, 5, 7]) == [2, 5, 7, 2, 5]  # the CPUs the launcher may use
+    limit = PIN_FOLLOWERS_PER_CPU * 2
+    assert cpu_assignment("auto", limit, limit, [0, 1]) is not None
+    assert cpu_assignment("auto", limit + 1, limit + 1, [0, 1]) is None  # many processes: the scheduler balances
+    assert cpu_assignment("auto", 100, 10, [0, 1]) is None  # ten heavy hosts: likewise
+    assert cpu_assignment(True, 100, 100, [0, 1]) is not None  # asked for, pinned at any size
+    assert cpu_assignment(False, 3, 3, [0, 1]) is None
+    assert cpu_assignment(True, 3, 3, [0]) is None  # one CPU: nothing to choose
+
+
 def test_listen_ports_for_a_large_swarm_are_distinct_and_below_the_ephemeral_range():
     from scenarios.launcher import ephemeral_port_range, free_listen_port
 
