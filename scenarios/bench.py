@@ -92,18 +92,21 @@ def run_floor(floor: Path, n: int, steps: int) -> float:
 
 
 def run_ring_floor(n: int, steps: int) -> dict:
-    """The ring floor (``scenarios.ringfloor``) at N, with the Zenoh runtimes sff's processes get."""
-    from scenarios.launcher import CHILD_ENV
+    """The ring floor (``scenarios.ringfloor``) at N, with the Zenoh runtimes sff's processes get
+    and, where ``sff run`` would pin a ring of N (processes.pin_cpus = "auto"), the same CPUs."""
+    from scenarios.launcher import CHILD_ENV, cpu_assignment
 
     port = _free_port_block(n + 1)
     env = {**os.environ, **{key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)}}
-    out = subprocess.run([sys.executable, "-m", "scenarios.ringfloor", str(n), str(steps), str(port)],
+    cpus = cpu_assignment("auto", n, n, sorted(os.sched_getaffinity(0)))
+    pinning = [",".join(map(str, cpus))] if cpus else []
+    out = subprocess.run([sys.executable, "-m", "scenarios.ringfloor", str(n), str(steps), str(port), *pinning],
                          capture_output=True, text=True, timeout=900, env=env, cwd=Path(__file__).resolve().parents[1])
     m = FLOOR_LINE.search(out.stdout)
     if out.returncode != 0 or not m:
         raise RuntimeError(f"the ring floor failed at N = {n}: {out.stdout}{out.stderr}")
     elapsed_s = float(m[3])
-    return {"steps_per_s": int(m[2]) / elapsed_s, "time_per_step_ms": 1e3 * elapsed_s / int(m[2])}
+    return {"steps_per_s": int(m[2]) / elapsed_s, "time_per_step_ms": 1e3 * elapsed_s / int(m[2]), "pinned": bool(cpus)}
 
 
 def sockets_of(pid: int) -> int:

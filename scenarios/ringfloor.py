@@ -13,7 +13,10 @@ of this kind, and sff's ratios can be read against the floor's own:
 
 No physics, no law, no validation, no signatures, no recording. Usage (prints one line):
 
-    python -m scenarios.ringfloor N STEPS PORT   # ports PORT (plant) .. PORT + N (followers)
+    python -m scenarios.ringfloor N STEPS PORT [CPUS]   # ports PORT (plant) .. PORT + N (followers)
+
+CPUS (``0,1,0,...``: the plant's, then each follower's) pins the processes as ``sff run`` does
+(``processes.pin_cpus``), so that sff and its floor are compared with the same placement.
 """
 
 from __future__ import annotations
@@ -122,8 +125,10 @@ def _check(children: list[subprocess.Popen]) -> None:
             raise SystemExit(f"ringfloor: follower {i} exited with {child.returncode}")
 
 
-def plant(n: int, steps: int, port: int) -> float:
+def plant(n: int, steps: int, port: int, cpus: list[int] | None = None) -> float:
     """Start the N followers, run STEPS lockstep steps, return steps/s."""
+    if cpus:
+        os.sched_setaffinity(0, {cpus[0]})  # before the session starts its threads
     session = _session(_endpoint(port), [])
     lock = threading.Condition()
     ready: set[int] = set()
@@ -151,6 +156,8 @@ def plant(n: int, steps: int, port: int) -> float:
                 starting.pop(0).stdout.readline()
             child = subprocess.Popen([sys.executable, "-m", "scenarios.ringfloor", "follower", str(i), str(n), str(port)],
                                      stdout=subprocess.PIPE, text=True)
+            if cpus:
+                os.sched_setaffinity(child.pid, {cpus[1 + i]})  # still importing: its threads inherit it
             children.append(child)
             starting.append(child)
         deadline = time.monotonic() + 60.0 + n
@@ -195,4 +202,5 @@ if __name__ == "__main__":
     if sys.argv[1] == "follower":
         follower(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]))
     else:
-        plant(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]))
+        plant(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]),
+              [int(c) for c in sys.argv[4].split(",")] if len(sys.argv) > 4 else None)
