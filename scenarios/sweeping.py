@@ -149,6 +149,11 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         args = [sys.executable, "-m", "scenarios.cli", "run", scenario, "--out", str(run_dir), "--quiet"]
         if not figures:
             args.append("--no-figures")
+        if jobs > 1:
+            # Runs side by side would pin their plants to the same CPU (measured, 2 jobs of the paper
+            # example on 2 cores: 294-353 steps/s pinned against 342-391 not); a --set of the user's,
+            # which comes later, still decides.
+            args += ["--set", "processes.pin_cpus=false"]
         for k, v in list(point.items()):
             args += ["--set", f"{k}={v}"]
         for s in sets:

@@ -174,5 +174,8 @@ def test_sweep_writes_a_table_and_heat_maps(tmp_path):
     assert all(r["status"] == "completed" for r in rows)
     assert (out / "sweep_final_position_error_m.png").stat().st_size > 5000  # the sweep's own, all the same
     assert not list(out.glob("run-*/figures"))  # --no-figures: none of each run's
+    # runs side by side (as many jobs as cores) are not pinned: their plants would share the first CPU
+    tables = [json.loads(path.read_text()) for path in out.glob("run-*/processes.json")]
+    assert len(tables) == 4 and all(t["cpus"] == {} for t in tables), tables
     bad = sff("sweep", "paper-delay", "--grid", "network.delay_scale=-1", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "delay_scale" in bad.stderr
