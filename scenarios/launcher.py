@@ -190,11 +190,21 @@ def cpu_assignment(setting: bool | str, followers: int, hosts: int, cpus: list[i
     return [cpus[0]] + [cpus[(h + 1) % len(cpus)] for h in range(hosts)]
 
 
+def usable_cpus() -> list[int]:
+    """The CPUs this process may run on (its children are pinned among them)."""
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+
+
+def child_environment() -> dict[str, str]:
+    """The environment of a child process: ours, with CHILD_ENV's thread-pool sizes where we set none."""
+    return {**os.environ, **{key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)}}
+
+
 def pin(process: subprocess.Popen, cpu: int | None) -> None:
     """Pin a child that has just started (it is still importing, with one thread: the threads it
     starts later inherit the mask). A child that has already exited is left to the launcher."""
     if cpu is not None:
-        with contextlib.suppress(ProcessLookupError, PermissionError, OSError):
+        with contextlib.suppress(OSError):  # gone already, or not ours to pin
             os.sched_setaffinity(process.pid, {cpu})
 
 
@@ -204,8 +214,7 @@ def child_command(*args: str) -> list[str]:
 
 def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None,
                 cpu: int | None = None) -> Child:
-    env = {**os.environ, PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {})}
-    env.update({key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)})
+    env = {**child_environment(), PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {})}
     log = open(log_path, "ab")
     try:
         process = subprocess.Popen(
@@ -303,8 +312,7 @@ class Launcher:
         self.host_of = {fid: h for h, group in enumerate(self.hosts) for fid in group}
         self.host_listen: list[str] = []
         self.stepping = False  # a progress message has come: step 0 has begun
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        self.cpus = cpu_assignment(scenario.processes.pin_cpus, len(ids), len(self.hosts), cpus)
+        self.cpus = cpu_assignment(scenario.processes.pin_cpus, len(ids), len(self.hosts), usable_cpus())
 
     def _cpu(self, host: int | None) -> int | None:
         """The CPU of the plant (host None) or of agent process ``host``, if the run pins."""
