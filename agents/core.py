@@ -7,8 +7,10 @@ directly. Step k as a core sees it:
 1. ``sliding(k, t_k, x)``: s_i(k) (13) from the follower's state, to be sent to each neighbour;
 2. ``deliver(j, ...)``: a neighbour's s_j as it came off the wire (validated by the process);
 3. ``control(k, expected)``: every message of step k through its link's emulation, the
-   neighbour policy for neighbours that are gone (drop: a_ij = 0; hold: the last s_j), and
-   u_i(k) of (14)/(43);
+   neighbour policy for neighbours that do not take part in the step (drop: a_ij = 0; hold: the
+   last s_j), and u_i(k) of (14)/(43). Who takes part is the plant's word (the step's
+   membership), never this process's own view of its neighbours: so every agent of a step uses
+   the same neighbours;
 4. ``advance(k)``: the weight law (16) over the step, and the next step's preparation.
 """
 
@@ -43,7 +45,6 @@ class AgentCore:
         self.buffers: dict[int, dict[int, tuple]] = {j: {} for j in self.neighbour_ids}
         self._buffers = [self.buffers[j] for j in self.neighbour_ids]
         self.last_sequence: dict[int, int] = {}
-        self.present = {j: True for j in self.neighbour_ids}  # liveliness of each neighbour
         self._weights = list(self.controller.neighbour_weights)
         self.realtime = settings.realtime
         self.sliding_m = ZERO
@@ -72,12 +73,12 @@ class AgentCore:
         return [n for n, index in enumerate(self._neighbour_index) if is_member(membership, index)]
 
     def missing(self, step: int, expected: list[int]) -> list[int]:
-        """The expected, live neighbours whose s_j(step) has not arrived (none in real time: the
-        law acts on what has arrived)."""
+        """The neighbours taking part in the step whose s_j(step) has not arrived (none in real
+        time: the law acts on what has arrived)."""
         if self.realtime:
             return []
-        ids, buffers, present = self.neighbour_ids, self._buffers, self.present
-        return [ids[n] for n in expected if step not in buffers[n] and present[ids[n]]]
+        ids, buffers = self.neighbour_ids, self._buffers
+        return [ids[n] for n in expected if step not in buffers[n]]
 
     # -- the step ---------------------------------------------------------------------------
     def sliding(self, step: int, time_s: float, state) -> tuple[float, float, float]:
@@ -88,7 +89,7 @@ class AgentCore:
     def control(self, step: int, expected: list[int]) -> tuple[float, float, float]:
         """Phase 3: each neighbour's message of this step through its link, then u_i(k)."""
         values, weights, a = [], self._weights, self.controller.neighbour_weights
-        ids, present, hold = self.neighbour_ids, self.present, self.hold_gone
+        hold = self.hold_gone
         for n, (link, buffer) in enumerate(zip(self._receivers, self._buffers)):
             if self.realtime and buffer:  # everything sent up to this step, in order, however late it came
                 for sent in sorted(k for k in buffer if k <= step):
@@ -99,8 +100,7 @@ class AgentCore:
                 sequence, time_s, value, latency_s = received
                 link.receive(sequence, step, time_s, value, latency_s)
             values.append(link.advance_to(step))
-            taking_part = n in expected and present[ids[n]]
-            weights[n] = a[n] if taking_part or hold else 0.0  # degraded: drop a gone neighbour
+            weights[n] = a[n] if hold or n in expected else 0.0  # degraded: drop a neighbour that is out
             if buffer and min(buffer) < step:
                 for stale in [k for k in buffer if k < step]:
                     del buffer[stale]

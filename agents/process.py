@@ -2,19 +2,12 @@
 
 A process hosts K followers (``sff agent --id I [--id J ...]``; one by default). They share one
 Zenoh session but talk to each other and to the plant only through the bus, as followers in
-separate processes do. Step k as the process sees it:
-
-1. wait for the state (k, t_k, q_i, v_i, the step's membership) of each of its followers;
-2. compute each s_i(k) (13) and publish it to each graph neighbour (sender, k, t_k, sequence
-   number = k, Zenoh HLC timestamp);
-3. wait for s_j(k) from every neighbour taking part in step k and still alive, and publish each
-   u_i(k) (the core takes every message through its link's emulation and adds the consensus term);
-4. integrate each weight law (16) over the step, prepare the next step, now and then send W_i to
-   the plant as a checkpoint.
-The process fetches the scenario (and, after a restart, each checkpoint) from the plant, so the
-same command works on another machine. A state newer than the one awaited (after a freeze)
-makes it resynchronise. It exits when the plant says the run is over, and with an error when
-the plant has been gone for degraded.plant_grace_s.
+separate processes do. The step protocol - phases, what is sent again, whether the plant is
+still there - is ``agents.stepping``, which this process feeds with what arrives and whose puts
+it carries out. The process fetches the scenario and the run instance's nonce from the plant
+(and, after a restart, each checkpoint), so the same command works on another machine; it
+answers the plant's pings and its request for the link reports at the end. It exits when the
+plant says the run is over, and with an error when the plant is gone.
 
 Imports stay light (no numpy unless a link model draws random numbers, no numba, no pydantic):
 a 100-follower swarm is 100 of these processes.
@@ -26,29 +19,31 @@ import contextlib
 import gc
 import json
 import logging
-import math
 import time
 
 import zenoh
 
 from agents.config import ConfigError, follower_config, parse_scenario, run_settings
 from agents.core import AgentCore
-from bus.auth import REPLY, RunKey
-from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, Senders
-from bus.keys import Keys, last_int
+from agents.stepping import PLANT, PlantGone, Stepping
+from bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
+from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
+from bus.keys import Keys
 from bus.messages import (
     PROTOCOL_VERSION,
     Checkpoint,
-    Control,
     LinkReport,
     MessageRejected,
+    Ping,
+    Pong,
     Sliding,
     State,
     Stop,
+    hex_field,
     protocol_attachment,
-    protocol_mac,
-    protocol_of,
+    protocol_fields,
 )
+from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import RunFailed, Terminated
 from bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
@@ -64,23 +59,10 @@ from bus.session import close as close_session
 log = logging.getLogger(__name__)
 
 SCENARIO_QUERY_TIMEOUT_S = 1.0
+REFUSAL_GRACE_S = 3.0  # an unsigned refusal of our protocol version is believed if no signed answer comes meanwhile
 MATCHING_POLL_S = 0.05
-REJOIN_WAIT_S = 0.5  # after a restart, how long the first step waits for its neighbours' messages
-WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
-STATES, NEIGHBOURS = "states", "neighbours"  # the two waits of a step (see AgentHost._progress)
-
-
-class PlantGone(Exception):
-    pass
-
-
-def _require_finite(fid: int, step: int, what: str, values, state: State) -> None:
-    """A law that yields inf or NaN has met a state it cannot handle: the run fails, naming it
-    (sending the value would only have it rejected by its receivers as malformed)."""
-    isfinite = math.isfinite
-    if not (isfinite(values[0]) and isfinite(values[1]) and isfinite(values[2])):
-        raise RunFailed(f"follower {fid}: the {what} is not finite at step {step} (state q = {state.position_m}, "
-                        f"q' = {state.velocity_m_s}): the state is beyond what the law can handle")
+WATCH_POLL_S = 0.05  # how often the main thread looks at the plant while the callbacks step
+PLANT_PING_TIMEOUT_S = 0.5
 
 
 class AgentHost:
@@ -90,7 +72,7 @@ class AgentHost:
         run_id: str,
         connect: list[str],
         listen: list[str] | None = None,
-        lease_s: float = 0.5,
+        lease_s: float = 10.0,
         startup_timeout_s: float = 60.0,
         bare: bool = False,
         mode: str | None = None,
@@ -104,7 +86,7 @@ class AgentHost:
             raise SessionError(f"--zenoh-config {zenoh_config} sets mode = {mode!r}; an agent is a peer or a client")
         self.ids = list(follower_ids)
         self.zenoh_config = zenoh_config
-        self.run_key = run_key or RunKey(None)
+        self.run_key = run_key or RunKey(None)  # bound to the run instance once the plant has named it
         ids = self.ids
         self.name = "follower " + ",".join(map(str, ids)) if len(ids) < 4 else f"followers {ids[0]}..{ids[-1]}"
         self.keys = Keys(run_id)
@@ -117,145 +99,59 @@ class AgentHost:
         self.rejections = Rejections()
         self.senders = Senders()
         self.cores: dict[int, AgentCore] = {}
-        self.step: int | None = None  # the step whose states are awaited (None: any, at start)
-        self.states: dict[int, State] = {}
-        self.resync = False  # a newer state arrived while a step was in progress (after a freeze)
-        self.live = False  # the liveliness tokens are declared: the process takes part from its next state
-        self.plant_gone_at: float | None = None
-        self.plant_grace_s = 2.0
-        self.events: dict[int, list[dict]] = {fid: [] for fid in self.ids}  # what each saw of its neighbours
-        self.stopped: Stop | None = None
-        self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
         self.dispatcher: Dispatcher | None = None  # set once the process steps
-        self.seen: set[int] = set()  # followers whose liveliness token this process has seen
-        self.rejoin_step: int | None = None  # the step a resynchronisation jumped to
-        self.last_sliding: dict[int, bytes] = {}  # each hosted follower's latest Sliding message, as sent
+        self.stepping: Stepping | None = None
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
-        kind = event.kind
-        if not event.authentic:
-            self.rejections.add(MessageRejected(kind, UNSIGNED), event.key)
+        unusable = reason_unusable(event)
+        if unusable is not None:
+            self.rejections.add(unusable, event.key)
             return
-        if kind == "sliding":
-            self._on_sliding(event)
-        elif kind == "state":
-            self._on_state(event)
-        elif kind == "stop":
-            try:
-                stop = Stop.decode(event.payload)
-                self.senders.check("plant", event.source, "stop")
-            except MessageRejected as error:
-                self.rejections.add(error, event.key)
-                return
-            self.stopped = stop
-            if self.dispatcher is not None:
-                self.dispatcher.wake()
-        elif kind in ("alive", "gone"):
-            self._on_liveliness(kind, event.key)
-
-    def _on_liveliness(self, kind: str, key: str) -> None:
-        if key == self.keys.alive_plant:
-            self.plant_gone_at = time.monotonic() if kind == "gone" else None
-            return
-        j = last_int(key)
-        present = kind == "alive"
-        if present:
-            self.seen.add(j)
-            self._resend_sliding(j)
-        for core in self.watchers.get(j, ()):
-            if present != core.present[j]:
-                self.events[core.id].append({"neighbour": j, "event": "back" if present else "gone",
-                                             "step": self.step, "wall_time": time.time()})
-            core.present[j] = present
-        if present:
-            self.senders.forget(j)  # a restarted neighbour is a new Zenoh session
-
-    def _resend_sliding(self, j: int) -> None:
-        """Neighbour j's token has (re)appeared: its subscriptions have reached us just now, so the
-        s_i we put before it did may never have reached it. Put the latest again (same sequence
-        number; a receiver that has it already ignores it)."""
-        for core in self.watchers.get(j, ()):
-            payload = self.last_sliding.get(core.id)
-            if payload is not None:
-                self.sliding_pubs[core.id].put(payload, timestamp=self.session.new_timestamp())
-
-    def _on_state(self, event: Event) -> None:
-        if not self.live:
-            return  # the plant publishes every step to every follower; a (re)starting process joins later
+        kind, keys, stepping = event.kind, self.keys, self.stepping
         try:
-            msg = State.decode(event.payload)
-            fid = last_int(event.key)
-            if fid not in self.cores:
-                raise MessageRejected("state", f"for follower {fid}, not hosted here")
-            self.senders.check("plant", event.source, "state")
-            if self.step is not None and (msg.step < self.step or (msg.step == self.step and fid in self.states)):
-                raise MessageRejected("state", f"step {msg.step} is not the awaited step {self.step}")
+            if kind == "sliding":
+                msg = Sliding.decode(event.payload)
+                latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9 \
+                    if event.timestamp is not None else 0.0
+                stepping.on_sliding(keys.follower_in(event.key, "sliding"), msg, event.source,
+                                    event.timestamp is not None, latency_s)
+            elif kind == "state":
+                stepping.on_state(keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
+                                  event.source)
+            elif kind == "stop":
+                stepping.on_stop(Stop.decode(event.payload), event.source)
+            elif kind in ("alive", "gone"):
+                if event.key == keys.alive_plant:
+                    stepping.on_token(None, kind == "alive")
+                else:
+                    j = keys.follower_in(event.key, "alive/agent")
+                    if j is None:
+                        raise MessageRejected("liveliness", f"a token on {event.key} names no follower exactly")
+                    stepping.on_token(j, kind == "alive")
+            elif kind == ANSWER:
+                stepping.on_plant_answer(event.source if event.authentic else None)
+            elif kind == UNANSWERED:
+                stepping.on_plant_unanswered(event.payload == REACHABLE)
         except MessageRejected as error:
             self.rejections.add(error, event.key)
-            return
-        if self.step is not None and msg.step > self.step:
-            log.warning("%s: resynchronised from step %d to step %d", self.name, self.step, msg.step)
-            self.resync = True
-            self.rejoin_step = msg.step  # back from a freeze: the neighbours may not know our subscriptions yet
-            self.states.clear()
-        self.states[fid] = msg
-        self.step = msg.step
 
-    def _on_sliding(self, event: Event) -> None:
-        try:
-            msg = Sliding.decode(event.payload)
-            watchers = self.watchers.get(msg.sender)
-            if watchers is None and msg.sender in self.cores and event.source == self.zid:
-                return  # our own put, heard by the wildcard subscription
-            if last_int(event.key) != msg.sender or not watchers:
-                raise MessageRejected("sliding", f"sender {msg.sender} on {event.key} is no neighbour's")
-            if event.timestamp is None:
-                raise MessageRejected("sliding", "no Zenoh timestamp")
-            if all(core.last_sequence.get(msg.sender) == msg.sequence for core in watchers):
-                self.senders.check(msg.sender, event.source, "sliding")
-                return  # the sender put its latest again for a neighbour that had just (re)appeared
-            for core in watchers:
-                reason = core.rejects(msg.sender, msg.step, msg.sequence, self.step)
-                if reason is not None:
-                    raise MessageRejected("sliding", reason)
-            self.senders.check(msg.sender, event.source, "sliding")
-        except MessageRejected as error:
-            self.rejections.add(error, event.key)
-            return
-        self.senders.learn(msg.sender, event.source)
-        latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9
-        for core in watchers:
-            core.deliver(msg.sender, msg.step, msg.sequence, msg.time_s, msg.sliding_m, latency_s)
+    # -- what this process puts (the stepping's port) ------------------------------------------
+    def put_sliding(self, fid: int, payload: bytes) -> None:
+        self.sliding_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
-    def _plant_over(self) -> bool:
-        """True (and stopped) if the plant left after the last step; raises PlantGone once the
-        plant has been gone for its grace period."""
-        if self.plant_gone_at is None:
-            return False
-        if self.step == self.settings.steps:
-            log.info("%s: the plant left after the last step; the run is over", self.name)
-            self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
-            return True
-        if time.monotonic() >= self.plant_gone_at + self.plant_grace_s:
-            raise PlantGone(f"{self.name}: the plant left the run (liveliness token vanished) at step {self.step}")
-        return False
+    def put_control(self, fid: int, payload: bytes) -> None:
+        self.control_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
-    def _wait(self, done, timeout_s: float, missing, poll_s: float | None = None) -> None:
-        """The start-up wait: handle events until done(), or until the run stops; bounded by
-        timeout_s (then RunFailed) and by the plant's grace period once its token has vanished."""
+    def put_checkpoint(self, fid: int, payload: bytes) -> None:
+        self.checkpoint_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
-        def finished() -> bool:
-            return self.stopped is not None or self.resync or self._plant_over() or done()
+    def ping_plant(self) -> None:
+        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S)
 
-        def timed_out():
-            raise RunFailed(missing())
-
-        def grace_end() -> float:
-            wake = float("inf") if poll_s is None else time.monotonic() + poll_s
-            return wake if self.plant_gone_at is None else min(wake, self.plant_gone_at + self.plant_grace_s)
-
-        self.inbox.serve(self._handle, finished, timeout_s, timed_out, wake_at=grace_end)
+    def wake(self) -> None:
+        if self.dispatcher is not None:
+            self.dispatcher.wake()
 
     # -- the run --------------------------------------------------------------------------
     def run(self, on_declared=None) -> int:
@@ -296,58 +192,77 @@ class AgentHost:
             log.error("%s, run %s: %s", self.name, self.keys.run_id, error)
             return 2
         except (KeyboardInterrupt, Terminated):
-            log.warning("%s interrupted at step %s", self.name, self.step)
+            log.warning("%s interrupted at step %s", self.name, self.stepping.step if self.stepping else None)
             return 130
         finally:
             close_session(session)
 
+    def _locked(self):
+        return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
+
     def _reply_report(self, query) -> None:
-        """The plant asks at the end of the run what a follower measured on its links."""
+        """The plant pings a follower (a Ping in the query's payload: it answers a Pong) or asks, at
+        the end of the run, what it measured on its links. Only the run's own plant is answered."""
+        challenge = self.run_key.allows(query)
+        if challenge is None:
+            return
         key = str(query.key_expr)
-        if not self.run_key.allows(query):
-            return  # the link records go to the run's own plant only
-        fid = last_int(key)
+        fid = self.keys.follower_in(key, "report")
         core = self.cores.get(fid)
-        if core is not None:
-            with self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext():
-                report = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()),
-                                    json.dumps(self.events[fid]))
-            self.run_key.reply(query, self.keys.report(fid), report.encode())
+        stepping = self.stepping
+        if core is None or stepping is None:
+            return
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        with self._locked():
+            if payload:
+                try:
+                    step = Ping.decode(payload).step
+                except MessageRejected as error:
+                    self.rejections.add(error, key)
+                    return
+                answer = Pong(fid, stepping.on_ping(fid, step)).encode()
+            else:
+                answer = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()),
+                                    json.dumps(stepping.events[fid])).encode()
+        self.run_key.reply(query, self.keys.report(fid), answer, challenge)
 
     def _refuse_live_ids(self, session: zenoh.Session) -> None:
-        """A follower runs once per run: if the plant (its ``live`` queryable) already sees the
-        liveliness token of one of ours, refuse (ConfigError) before declaring anything, leaving
-        the run undisturbed. (Peers do not route liveliness queries for each other, so the plant
-        is asked.) A token of a process that was just killed lingers for up to a lease, so it is
-        rechecked until three leases have passed."""
-        deadline = time.monotonic() + 3 * self.lease_s
+        """A follower runs once per run: if the plant (its ``live`` queryable) already counts one of
+        ours as live - answered from a session of its own - refuse (ConfigError) before declaring
+        anything, leaving the run undisturbed. (A stranger's token does not count: the plant counts
+        only followers that answered it.) A follower whose process was just killed stays live for
+        up to degraded.reconnect_s, so it is rechecked for a few seconds."""
+        deadline = time.monotonic() + 3.0
         while True:
             live: set[int] = set()
-            for reply in session.get(self.keys.live, timeout=SCENARIO_QUERY_TIMEOUT_S):
-                if reply.ok is not None and str(reply.replier_id.zid) == self.senders.known.get("plant") \
-                        and self.run_key.signed(reply.ok):
+            challenge, attachment = self.run_key.query_attachment(self.keys.live)
+            for reply in session.get(self.keys.live, timeout=SCENARIO_QUERY_TIMEOUT_S, attachment=attachment):
+                if reply.ok is not None and str(reply.replier_id.zid) == self.senders.known.get(PLANT) \
+                        and self.run_key.signed(reply.ok, challenge):
                     try:
                         live = {int(i) for i in json.loads(reply.ok.payload.to_string())} & set(self.ids)
                     except (ValueError, TypeError):
                         pass
             if not live or time.monotonic() >= deadline:
                 break
-            time.sleep(self.lease_s / 2)
+            time.sleep(0.25)
         if live:
             taken = ", ".join(str(fid) for fid in sorted(live))
-            raise ConfigError(f"follower {taken} is already live in run {self.keys.run_id} (the plant sees its "
-                              f"liveliness token); this process leaves the run alone")
+            raise ConfigError(f"follower {taken} is already live in run {self.keys.run_id} (the plant counts it as "
+                              f"live); this process leaves the run alone")
 
     def _restore_checkpoints(self, session: zenoh.Session) -> None:
         """A restarted follower takes its network weights W_i from the plant's last checkpoint."""
-        handlers = {fid: session.get(self.keys.checkpoint(fid), timeout=SCENARIO_QUERY_TIMEOUT_S,
-                                     attachment=self.run_key.query_attachment(self.keys.checkpoint(fid)))
-                    for fid in self.ids}
-        for fid, handler in handlers.items():
+        handlers = {}
+        for fid in self.ids:
+            key = self.keys.checkpoint(fid)
+            challenge, attachment = self.run_key.query_attachment(key)
+            handlers[fid] = (challenge, session.get(key, timeout=SCENARIO_QUERY_TIMEOUT_S, attachment=attachment))
+        for fid, (challenge, handler) in handlers.items():
             controller = self.cores[fid].controller
             for reply in handler:
-                if reply.ok is None or str(reply.replier_id.zid) != self.senders.known.get("plant") \
-                        or not self.run_key.signed(reply.ok):
+                if reply.ok is None or str(reply.replier_id.zid) != self.senders.known.get(PLANT) \
+                        or not self.run_key.signed(reply.ok, challenge):
                     continue
                 try:
                     checkpoint = Checkpoint.decode(reply.ok.payload.to_bytes())
@@ -357,42 +272,63 @@ class AgentHost:
                 if checkpoint.sender == fid and len(checkpoint.weights) == 3 * controller.basis.size:
                     controller.set_weights(checkpoint.weights)
                     log.info("follower %d: restored W from the checkpoint of step %d", fid, checkpoint.step)
-                    self.events[fid].append({"event": "restored", "checkpoint_step": checkpoint.step,
-                                             "wall_time": time.time()})
+                    self.restored = getattr(self, "restored", {})
+                    self.restored[fid] = checkpoint.step
 
     def _fetch_scenario(self, session: zenoh.Session) -> dict:
-        """Ask the plant's queryable for the run's scenario, retrying until the startup timeout."""
+        """Ask the plant's queryable for the run's scenario, retrying until the startup timeout.
+        Each query carries a fresh challenge; a reply counts only if it is signed for it (in a keyed
+        run) - checked before anything else of the reply is read. The reply names the run instance
+        (its nonce), to which every later MAC of the run is bound."""
         deadline = time.monotonic() + self.startup_timeout_s
-        unsigned: set[str] = set()  # sessions that answered without the run key's MAC
+        unsigned: set[str] = set()  # sessions that answered without a valid MAC
+        refusal, refused_at, versions = None, None, set()
+        keyed = self.run_key.enabled
         while time.monotonic() < deadline:
-            answers = {}  # replier session -> scenario text; every reply, not Zenoh's consolidated one
-            for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S,
-                                     attachment=protocol_attachment(), consolidation=zenoh.ConsolidationMode.NONE):
+            answers = {}  # replier session -> (nonce, scenario text); every reply, not Zenoh's consolidated one
+            challenge = new_nonce()
+            attachment = protocol_attachment(challenge=challenge)
+            for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S, attachment=attachment,
+                                     consolidation=zenoh.ConsolidationMode.NONE):
                 if reply.ok is None:
-                    refusal = reply.err.payload.to_string() if reply.err is not None else ""
-                    if refusal.startswith("this plant speaks sff protocol"):
-                        raise ConfigError(f"{refusal} (this agent speaks sff protocol {PROTOCOL_VERSION})")
+                    text = reply.err.payload.to_string() if reply.err is not None else ""
+                    if text.startswith("this plant speaks sff protocol") and refusal is None:
+                        refusal, refused_at = text, time.monotonic()  # unsigned: believed only if nothing better comes
                     continue
-                version = protocol_of(reply.ok.attachment)
-                if version != str(PROTOCOL_VERSION):
-                    raise ConfigError(f"the plant speaks sff protocol {version}, this agent sff protocol "
-                                      f"{PROTOCOL_VERSION}: use an sff of the plant's version")
+                replier = str(reply.replier_id.zid)
+                fields = protocol_fields(reply.ok.attachment)
+                nonce = hex_field(fields, "nonce", NONCE_BYTES)
                 text = reply.ok.payload.to_bytes()
-                if not self.run_key.enabled and protocol_mac(reply.ok.attachment) is not None:
+                mac = hex_field(fields, "mac", 16)
+                if keyed:
+                    if nonce is None or not self.run_key.bound(nonce).check(self.keys.scenario, text, mac, REPLY,
+                                                                            challenge):
+                        unsigned.add(replier)
+                        continue  # not this run's plant (or a plant without the run key): nothing else of it is read
+                elif mac is not None:
                     raise ConfigError("the plant signs this run's messages with a run key and this agent has none: "
                                       "give it the plant's --run-key-file")
-                if not self.run_key.check(self.keys.scenario, text, protocol_mac(reply.ok.attachment), REPLY):
-                    unsigned.add(str(reply.replier_id.zid))
-                    continue  # not this run's plant (or a plant without the run key)
-                answers[str(reply.replier_id.zid)] = text.decode()
+                if fields["version"] != str(PROTOCOL_VERSION):
+                    if keyed:  # signed by this run's plant: it speaks another version
+                        raise ConfigError(f"the plant speaks sff protocol {fields['version']}, this agent sff protocol "
+                                          f"{PROTOCOL_VERSION}: use an sff of the plant's version")
+                    versions.add(fields["version"])
+                    continue
+                if nonce is None:
+                    unsigned.add(replier)
+                    continue
+                answers[replier] = (nonce, text.decode(errors="replace"))
             if len(answers) > 1:
                 raise ConfigError(f"{len(answers)} sessions answer as the plant of this run ("
                                   f"{', '.join(sorted(z[:8] + '..' for z in answers))}): two plants share the run id, "
                                   f"or one is an impostor; this agent joins neither")
             if answers:
-                (zid, text), = answers.items()
-                self.senders.learn("plant", zid)
+                (zid, (nonce, text)), = answers.items()
+                self.senders.learn(PLANT, zid)
+                self.run_key = self.run_key.bound(nonce)
                 return parse_scenario(text)
+            if refusal is not None and time.monotonic() - refused_at >= REFUSAL_GRACE_S:
+                raise ConfigError(f"{refusal} (this agent speaks sff protocol {PROTOCOL_VERSION})")
         connected = list(session.info.routers_zid()) + list(session.info.peers_zid())
         endpoints = self.connect + [e for e in file_endpoints(self.zenoh_config, "connect", self.mode)
                                     if e not in self.connect]
@@ -400,6 +336,9 @@ class AgentHost:
             raise ConfigError(f"{len(unsigned)} session(s) answered on {self.keys.scenario} without this run's key "
                               f"({', '.join(sorted(z[:8] + '..' for z in unsigned))}): give the plant and this agent "
                               "the same --run-key-file, or neither")
+        if versions:
+            raise ConfigError(f"the plant speaks sff protocol {', '.join(sorted(versions))}, this agent sff protocol "
+                              f"{PROTOCOL_VERSION}: use an sff of the plant's version")
         why = ("is the run id right and its plant running?" if connected else
                "this session reached no other (is the endpoint right and reachable, and - with TLS or "
                "passwords - were its certificate and password accepted? the other side's log says)")
@@ -410,23 +349,24 @@ class AgentHost:
         keys = self.keys
         self.session = session
         self.inbox = inbox = Inbox(session, self.run_key)
-        self.zid = str(session.info.zid())
-        self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
-        self.plant_grace_s = self.settings.plant_grace_s
+        zid = str(session.info.zid())
+        self.stepping = stepping = Stepping(self.cores, self.settings, self, self.name, self.senders, self.rejections,
+                                            own_session=zid, lease_s=self.lease_s)
+        for fid, step in getattr(self, "restored", {}).items():
+            stepping.events[fid].append({"event": "restored", "checkpoint_step": step, "wall_time": time.time()})
+        inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         # zenoh-python runs each callback on a thread of its own: as few callbacks as will do.
         self._entities = [
             session.declare_subscriber(keys.stop, inbox.messages("stop")),
             session.liveliness().declare_subscriber(keys.alive_all, inbox.liveliness(), history=True),  # plant + agents
         ]
         on_sliding = inbox.messages("sliding", stamp_arrival=True)
-        for j in sorted({j for core in self.cores.values() for j in core.neighbour_ids}):
-            self.watchers[j] = [core for core in self.cores.values() if j in core.present]
         if self.settings.topology == "graph":
             # Only the graph neighbours are connected (peers do not route for each other), so one
             # subscription hears exactly them, and our own puts: one callback thread, not one per neighbour.
             self._entities.append(session.declare_subscriber(keys.sliding_all, on_sliding))
         else:  # behind a router, a wildcard would bring every follower's s_i
-            self._entities += [session.declare_subscriber(keys.sliding(j), on_sliding) for j in self.watchers]
+            self._entities += [session.declare_subscriber(keys.sliding(j), on_sliding) for j in stepping.watchers]
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
         for fid, core in self.cores.items():
@@ -436,8 +376,8 @@ class AgentHost:
             ]
             # One put reaches every neighbour; it stays off the bus inside this process unless a
             # follower hosted here is a neighbour.
-            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid), remote_only=fid not in self.watchers,
-                                                       run_key=self.run_key)
+            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid),
+                                                       remote_only=fid not in stepping.watchers, run_key=self.run_key)
             self.control_pubs[fid] = declare_publisher(session, keys.control(fid), run_key=self.run_key)
             self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid), run_key=self.run_key)
             if core.neighbour_ids:
@@ -446,131 +386,31 @@ class AgentHost:
         if self.on_declared is not None:
             self.on_declared()
         # Live only once every publisher reaches its subscriber: then step 0 loses nothing. (Polled:
-        # a matching listener would hold a thread per publisher.)
-        self._wait(
-            lambda: not unmatched(publishers),
-            self.startup_timeout_s,
-            lambda: f"{self.name}: startup: no subscriber for {sorted(publishers)[:10]} "
-            f"within {self.startup_timeout_s:g} s; are the neighbours and the plant running and connected?",
-            poll_s=MATCHING_POLL_S,
-        )
+        # a matching listener would hold a thread per publisher.) Meanwhile the plant must stay there.
+        deadline = time.monotonic() + self.startup_timeout_s
+
+        def declared() -> bool:
+            if stepping.stopped is not None or stepping.tick():
+                return True
+            return not unmatched(publishers)
+
+        def timed_out():
+            raise RunFailed(f"{self.name}: startup: no subscriber for {sorted(publishers)[:10]} within "
+                            f"{self.startup_timeout_s:g} s; are the neighbours and the plant running and connected?")
+
+        inbox.serve(self._handle, declared, deadline - time.monotonic(), timed_out,
+                    lambda: time.monotonic() + MATCHING_POLL_S)
         self.tokens = [session.liveliness().declare_token(keys.alive_agent(fid)) for fid in self.ids]
-        self.live = True
+        stepping.live = True
 
     def _loop(self) -> None:
         """Step after step until the plant's Stop. Each event is handled on the Zenoh thread that
-        delivered it, and the step goes on from there (``_progress``); this thread watches the
-        deadlines (``_check``)."""
-        self.phase, self.phase_since, self.first = STATES, time.monotonic(), True
-        self.expected: dict[int, list[int]] = {}
+        delivered it, and the step goes on from there (``Stepping.progress``); this thread is the
+        stepping's watcher (``Stepping.tick``)."""
+        stepping = self.stepping
+        stepping.clock.excuse()
+        stepping.phase_since = stepping.clock.now()
         gc.collect()
         gc.freeze()  # what start-up built is never collected: the collector looks at the step's objects only
-        self.dispatcher = Dispatcher(self.inbox, self._handle, self._progress)
-        self.dispatcher.watch(self._check, WATCH_POLL_S)
-
-    def _progress(self) -> None:
-        """After every event: as far through the step as the messages in hand allow.
-
-        Phase STATES: the state of every hosted follower for the awaited step (step 0 comes
-        once every follower of the run is live). Phase NEIGHBOURS: s_j(k) from every expected,
-        live neighbour. A newer state in either (after a freeze) starts over from it."""
-        while self.stopped is None:
-            if self.phase is STATES:
-                if self.resync:
-                    self.resync, self.phase_since = False, time.monotonic()
-                if len(self.states) < len(self.ids) or self._unseen_neighbours():
-                    return
-                self.expected = self._send_sliding(self.step)
-                self.phase, self.phase_since = NEIGHBOURS, time.monotonic()
-            elif self.resync:
-                self.phase = STATES
-            elif any(core.missing(self.step, self.expected[core.id]) for core in self.cores.values()):
-                return
-            else:
-                self._complete_step()
-
-    def _unseen_neighbours(self) -> list[int]:
-        """Before the first put of the run, the neighbours whose liveliness token has not reached
-        us. A sliding put has several subscribers, and Zenoh's matching status only says that one
-        of them is known; a neighbour's token comes after its subscriptions on the same link, so
-        once we have seen it, our s_i(0) reaches it."""
-        if self.step != 0:
-            return []
-        return sorted({j for core in self.cores.values() for j in core.neighbour_ids} - self.seen)
-
-    def _complete_step(self) -> None:
-        k = self.step
-        self._send_controls(k, self.expected)
-        self._advance(k)
-        self.states.clear()
-        self.step, self.first = k + 1, False
-        self.phase, self.phase_since = STATES, time.monotonic()
-
-    def _check(self) -> bool:
-        """The watcher's look (under the lock): True once the run is over; raises when the plant
-        has been gone for its grace period or a phase has waited past its timeout. After a
-        (re)start the neighbours may not know our subscribers yet: then the first step does not
-        stall on them, nor does the first step after a resynchronisation (after a freeze the
-        links come back with the neighbours' puts racing our re-declared subscriptions)."""
-        if self.stopped is not None or self._plant_over():
-            return True
-        now = time.monotonic()
-        waited_s = now - self.phase_since
-        if self.phase is STATES:
-            wait_s = self.startup_timeout_s if self.step is None else self.settings.step_timeout_s
-            unseen = self._unseen_neighbours() if len(self.states) == len(self.ids) else []
-            if waited_s >= wait_s and unseen:
-                raise RunFailed(f"{self.name}: step 0: the liveliness of neighbour(s) {unseen} has not reached this "
-                                f"process within {wait_s:g} s (are they connected to it?)")
-            if waited_s >= wait_s:
-                raise RunFailed(f"{self.name}: no state from the plant for step {self.step} within {wait_s:g} s "
-                                f"(missing for {sorted(set(self.ids) - set(self.states))})")
-            return False
-        k, timeout = self.step, self.settings.step_timeout_s
-        rejoining = (self.first and k > 0) or k == self.rejoin_step
-        if rejoining and waited_s >= REJOIN_WAIT_S:
-            self._complete_step()
-            self._progress()
-        elif waited_s >= timeout:
-            missing = sorted({j for core in self.cores.values() for j in core.missing(k, self.expected[core.id])})
-            raise RunFailed(f"{self.name}: step {k}: no sliding variable from neighbour(s) {missing} within {timeout:g} s")
-        return False
-
-    def _send_sliding(self, k: int) -> dict[int, list[int]]:
-        """Phase 2: each s_i(k) (13), one put reaching every neighbour; returns, per follower, the
-        neighbours taking part in the step (from the state's membership)."""
-        expected = {}
-        session = self.session
-        for core in self.cores.values():
-            state = self.states[core.id]
-            sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
-            _require_finite(core.id, k, "sliding variable s_i", sliding, state)
-            if core.neighbour_ids:  # the sequence number is the step
-                payload = self.last_sliding[core.id] = Sliding(core.id, k, state.time_s, k, sliding).encode()
-                self.sliding_pubs[core.id].put(payload, timestamp=session.new_timestamp())
-                core.messages_sent += 1
-            expected[core.id] = core.expected(state.present)
-        return expected
-
-    def _send_controls(self, k: int, expected: dict[int, list[int]]) -> None:
-        """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""
-        session = self.session
-        for core in self.cores.values():
-            thrust = core.control(k, expected[core.id])
-            _require_finite(core.id, k, "thrust u_i", thrust, self.states[core.id])
-            controller = core.controller
-            core.messages_sent += 1
-            self.control_pubs[core.id].put(
-                Control(core.id, k, thrust, core.sliding_m, controller.network_output_m_s2, controller.weights_norm,
-                        controller.nn_active,
-                        core.messages_sent, self.rejections.total).encode(),
-                timestamp=session.new_timestamp(),
-            )
-
-    def _advance(self, k: int) -> None:
-        """Phase 5: the weight law (16) and the next step's preparation; W_i to the plant when due."""
-        for core in self.cores.values():
-            weights = core.advance(k)
-            if weights is not None:
-                self.checkpoint_pubs[core.id].put(Checkpoint(core.id, k + 1, weights).encode(),
-                                                  timestamp=self.session.new_timestamp())
+        self.dispatcher = Dispatcher(self.inbox, self._handle, stepping.progress)
+        self.dispatcher.watch(stepping.tick, WATCH_POLL_S)

@@ -6,16 +6,22 @@ processes of one run: a 32-byte secret that ``sff run`` draws afresh for each ru
 its children in the environment (``SFF_RUN_KEY``, hex; never on a command line, never on disk),
 and that ``sff plant`` / ``sff agent`` on other machines read from ``--run-key-file``.
 
-A keyed process signs every put and every query and reply with a keyed BLAKE2b MAC (16 bytes) of
-the key expression and the payload, carried in the sample's attachment, and takes in only what
-carries a valid one: an unsigned or wrongly signed message is rejected (counted under its kind,
-as every rejected message is) before it is decoded; a query without one gets no answer; a reply
-without one is ignored. Replays of a signed message are the validation's business (a step or
-sequence number already seen is rejected). Read-only observers (``sff watch``) need no key: the
-plant answers the ``scenario`` and ``live`` queries of anyone, signed, and publishes progress.
+A keyed process signs every put and every query and reply with a keyed BLAKE2b MAC (16 bytes),
+carried in the sample's attachment, and takes in only what carries a valid one: an unsigned or
+wrongly signed message is rejected (counted under its kind, as every rejected message is) before
+it is decoded; a query without one gets no answer; a reply without one is ignored.
 
-Without a key (``sff plant`` or ``sff agent`` given none) nothing is signed or checked; a keyed
-process refuses the unkeyed one's messages, so a run is keyed throughout or not at all.
+Every MAC binds the run *instance*: a 16-byte nonce the plant draws when it starts and hands to
+each agent in its signed answer to the agent's scenario query. A message, Stop, checkpoint or
+reply recorded from another run with the same run id and key file fails the MAC. A query carries
+a fresh 16-byte challenge of the querier's and the MAC of its reply covers it, so a recorded
+reply cannot answer a later query. Replays of a message within one instance are the validation's
+business (a step or sequence number already seen is rejected).
+
+Read-only observers (``sff watch``) need no key: the plant answers the ``scenario`` and ``live``
+queries of anyone, signed, and publishes progress. Without a key (``sff plant`` or ``sff agent``
+given none) nothing is signed or checked; a keyed process refuses the unkeyed one's messages, so
+a run is keyed throughout or not at all.
 """
 
 from __future__ import annotations
@@ -32,8 +38,11 @@ except ImportError:  # an interpreter without the built-in module
 from _operator import _compare_digest as compare_digest
 
 ENV = "SFF_RUN_KEY"
+NONCE_ENV = "SFF_RUN_NONCE"  # the launcher's choice of the plant's instance nonce (hex), for its own checks
 KEY_BYTES = 32
 MAC_BYTES = 16
+NONCE_BYTES = CHALLENGE_BYTES = 16
+NO_NONCE = bytes(NONCE_BYTES)
 # Domains: a message's MAC cannot pass for a query's or a reply's, nor the other way round.
 MESSAGE, QUERY, REPLY = b"m", b"q", b"r"
 
@@ -42,18 +51,46 @@ class RunKeyError(ValueError):
     """A run key that cannot be used (the message names where it came from)."""
 
 
-class RunKey:
-    """Signs and checks with the run's secret; a RunKey(None) signs nothing and accepts all."""
+def new_nonce() -> bytes:
+    """A run instance's nonce, or a query's challenge."""
+    return os.urandom(NONCE_BYTES)
 
-    def __init__(self, secret: bytes | None) -> None:
+
+def nonce_from_environment() -> bytes | None:
+    """The run instance's nonce that ``sff run`` chose for its plant (SFF_RUN_NONCE, hex), so that
+    the launcher can check what the plant signs; None when not set (the plant draws its own)."""
+    text = os.environ.get(NONCE_ENV)
+    if not text:
+        return None
+    try:
+        nonce = bytes.fromhex(text)
+    except ValueError:
+        nonce = b""
+    if len(nonce) != NONCE_BYTES:
+        raise RunKeyError(f"{NONCE_ENV}: not a run instance nonce ({NONCE_BYTES * 2} hex digits expected)")
+    return nonce
+
+
+class RunKey:
+    """Signs and checks with the run's secret, bound to one run instance (``nonce``); a
+    RunKey(None) signs nothing and accepts all."""
+
+    def __init__(self, secret: bytes | None, nonce: bytes = NO_NONCE) -> None:
         if secret is not None and len(secret) < 16:
             raise RunKeyError(f"a run key needs at least 16 bytes, found {len(secret)}")
+        if len(nonce) != NONCE_BYTES:
+            raise RunKeyError(f"a run instance nonce has {NONCE_BYTES} bytes, found {len(nonce)}")
         self._secret = secret
+        self.nonce = nonce
         self._prefixes: dict[tuple[bytes, str], object] = {}  # (domain, key) -> the MAC's state after its prefix
 
     @property
     def enabled(self) -> bool:
         return self._secret is not None
+
+    def bound(self, nonce: bytes) -> RunKey:
+        """The same secret bound to the run instance ``nonce`` (what the plant's scenario reply names)."""
+        return RunKey(self._secret, nonce)
 
     @classmethod
     def generate(cls) -> RunKey:
@@ -92,43 +129,62 @@ class RunKey:
         with os.fdopen(fd, "w", encoding="ascii") as handle:
             handle.write(self._secret.hex() + "\n")
 
-    def sign(self, key_expr: str, payload: bytes, domain: bytes = MESSAGE) -> bytes | None:
-        """The attachment of a put, query or reply on key_expr (None without a key)."""
+    def sign(self, key_expr: str, payload: bytes, domain: bytes = MESSAGE, challenge: bytes = b"") -> bytes | None:
+        """The MAC of a put (``MESSAGE``), query (``QUERY``, its payload and the querier's challenge)
+        or reply (``REPLY``, its payload and the challenge of the query it answers) on key_expr,
+        bound to this instance's nonce (None without a key)."""
         if self._secret is None:
             return None
         prefix = self._prefixes.get((domain, key_expr))
         if prefix is None:  # a run has a few keys per follower: each prefix is hashed once
-            prefix = blake2b(domain + key_expr.encode() + b"\0", key=self._secret, digest_size=MAC_BYTES)
+            prefix = blake2b(domain + self.nonce + key_expr.encode() + b"\0", key=self._secret, digest_size=MAC_BYTES)
             if len(self._prefixes) < 10_000:  # bounded whatever keys a foreign peer makes up
                 self._prefixes[(domain, key_expr)] = prefix
         mac = prefix.copy()
+        if domain != MESSAGE:
+            mac.update(challenge.ljust(CHALLENGE_BYTES, b"\0")[:CHALLENGE_BYTES])
         mac.update(payload)
         return mac.digest()
 
-    def check(self, key_expr: str, payload: bytes, attachment: bytes | None, domain: bytes = MESSAGE) -> bool:
-        """Whether a sample, query or reply carries this key's MAC (always True without a key)."""
+    def check(self, key_expr: str, payload: bytes, mac: bytes | None, domain: bytes = MESSAGE,
+              challenge: bytes = b"") -> bool:
+        """Whether ``mac`` is this key's MAC of a sample, query or reply (always True without a key)."""
         if self._secret is None:
             return True
-        if attachment is None or len(attachment) != MAC_BYTES:
+        if mac is None or len(mac) != MAC_BYTES:
             return False
-        return compare_digest(attachment, self.sign(key_expr, payload, domain))
+        return compare_digest(mac, self.sign(key_expr, payload, domain, challenge))
 
     # What the processes do with queries and replies, in one place.
-    def query_attachment(self, key_expr: str) -> bytes | None:
-        """The attachment of a query on key_expr (its payload is empty)."""
-        return self.sign(key_expr, b"", QUERY)
+    def query_attachment(self, key_expr: str, payload: bytes = b"") -> tuple[bytes, bytes | None]:
+        """A fresh challenge and the attachment of a query on key_expr (challenge + MAC; None
+        without a key). The reply to it must carry the MAC of that challenge."""
+        challenge = new_nonce()
+        if self._secret is None:
+            return challenge, None
+        return challenge, challenge + self.sign(key_expr, payload, QUERY, challenge)
 
-    def allows(self, query) -> bool:
-        """Whether a zenoh.Query comes from a holder of the key (its queryable answers only those)."""
-        return self.check(str(query.key_expr), b"", attachment_bytes(query.attachment), QUERY)
+    def allows(self, query) -> bytes | None:
+        """The challenge of a zenoh.Query from a holder of the key (its queryable answers only
+        those), or None. Without a key every query is allowed (its challenge, if any, is kept)."""
+        attachment = attachment_bytes(query.attachment) or b""
+        challenge, mac = attachment[:CHALLENGE_BYTES], attachment[CHALLENGE_BYTES:]
+        if self._secret is None:
+            return challenge
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        if len(challenge) != CHALLENGE_BYTES or not self.check(str(query.key_expr), payload, mac, QUERY, challenge):
+            return None
+        return challenge
 
-    def reply(self, query, key_expr: str, payload: bytes) -> None:
-        """Answer a zenoh.Query, signed."""
-        query.reply(key_expr, payload, attachment=self.sign(key_expr, payload, REPLY))
+    def reply(self, query, key_expr: str, payload: bytes, challenge: bytes) -> None:
+        """Answer a zenoh.Query, signed for its challenge."""
+        query.reply(key_expr, payload, attachment=self.sign(key_expr, payload, REPLY, challenge))
 
-    def signed(self, sample) -> bool:
-        """Whether a reply's zenoh.Sample carries the key's MAC (always True without a key)."""
-        return self.check(str(sample.key_expr), sample.payload.to_bytes(), attachment_bytes(sample.attachment), REPLY)
+    def signed(self, sample, challenge: bytes) -> bool:
+        """Whether a reply's zenoh.Sample carries the key's MAC for ``challenge`` (always True
+        without a key)."""
+        return self.check(str(sample.key_expr), sample.payload.to_bytes(), attachment_bytes(sample.attachment), REPLY,
+                          challenge)
 
 
 def attachment_bytes(attachment) -> bytes | None:

@@ -22,12 +22,14 @@ from typing import Any, NamedTuple
 import zenoh
 
 from bus.auth import RunKey, attachment_bytes
-from bus.messages import MessageRejected
+from bus.messages import MAX_PAYLOAD_BYTES, MessageRejected
 from bus.process import deliver_signals_to, interruption
+from bus.rejections import UNSIGNED, Rejections, Senders  # noqa: F401 (what the processes take from here)
 
 log = logging.getLogger(__name__)
 
 SIGNAL = "signal"  # the kind of the event a SIGINT or SIGTERM becomes (see take_signals)
+QUEUE_LIMIT = 10_000  # events waiting for the main thread at most (each at most MAX_PAYLOAD_BYTES): more are dropped
 
 
 class Event(NamedTuple):
@@ -38,24 +40,34 @@ class Event(NamedTuple):
     received_ns: int = 0  # the receiver's HLC time (ns) when the sample arrived (0 if not taken)
     source: str | None = None  # the Zenoh id in the sample's HLC timestamp: the session that sent it
     authentic: bool = True  # it carries the run key's MAC (or the process holds no key: see bus.auth)
+    oversized: int = 0  # the payload's size, when it was over its kind's limit (then it is not kept)
 
 
 class Inbox:
     def __init__(self, session: zenoh.Session | None = None, run_key: RunKey | None = None) -> None:
         self._queue: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self._session = session
-        self._run_key = run_key if run_key is not None and run_key.enabled else None
-        self.deliver: Callable[[Event], None] = self._queue.put  # a Dispatcher's once it has started
+        self.run_key = run_key if run_key is not None and run_key.enabled else None
+        self.dropped = 0  # events dropped because the queue was full (a flood before the process stepped)
+        self.deliver: Callable[[Event], None] = self.post  # a Dispatcher's once it has started
 
-    def messages(self, kind: str, stamp_arrival: bool = False) -> Callable[[zenoh.Sample], None]:
-        """A subscriber callback that delivers each sample as an Event of this kind."""
-        session, run_key = self._session, self._run_key
+    def messages(self, kind: str, stamp_arrival: bool = False,
+                 max_bytes: int = MAX_PAYLOAD_BYTES) -> Callable[[zenoh.Sample], None]:
+        """A subscriber callback that delivers each sample as an Event of this kind. A payload over
+        ``max_bytes`` is not even copied out of Zenoh: a flood of large puts costs no memory (a
+        callback slower than the flood would let Zenoh's queue of 256 samples fill with them)."""
+        session = self._session
 
         def on_sample(sample: zenoh.Sample) -> None:
+            size = len(sample.payload)
+            if size > max_bytes:
+                self.deliver(Event(kind, str(sample.key_expr), authentic=False, oversized=size))
+                return
             received = session.new_timestamp().get_time_as_ntp64().as_nanos() if stamp_arrival and session else 0
             stamp = sample.timestamp
             source = str(stamp.get_id()) if stamp is not None else None
             key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            run_key = self.run_key  # read at each sample: an agent binds its key to the run instance after start-up
             authentic = run_key is None or run_key.check(key, payload, attachment_bytes(sample.attachment))
             self.deliver(Event(kind, key, payload, stamp, received, source, authentic))
 
@@ -70,11 +82,15 @@ class Inbox:
         return on_token
 
     def post(self, event: Event) -> None:
+        """Queue an event for the main thread; beyond QUEUE_LIMIT it is dropped (and counted)."""
+        if self._queue.qsize() >= QUEUE_LIMIT:
+            self.dropped += 1
+            return
         self._queue.put(event)
 
     def take_signals(self) -> None:
         """From now on SIGINT and SIGTERM arrive here as events, and ``serve`` raises them."""
-        deliver_signals_to(lambda signum: self._queue.put(Event(SIGNAL, str(signum))))
+        deliver_signals_to(lambda signum: self._queue.put(Event(SIGNAL, str(signum))))  # never dropped
 
     def serve(self, handle: Callable[[Event], None], done: Callable[[], bool], timeout_s: float,
               on_timeout: Callable[[], Any], wake_at: Callable[[], float] | None = None) -> Any:
@@ -176,43 +192,10 @@ class Dispatcher:
                 self.inbox.deliver = self.inbox.post
 
 
-class Senders:
-    """Which Zenoh session speaks for each sender: learnt from the first valid message (or told),
-    forgotten when the sender's liveliness token comes back (a restarted process is a new session).
-    A message whose HLC timestamp names another session is not from that sender."""
-
-    def __init__(self) -> None:
-        self.known: dict[object, str] = {}
-
-    def check(self, sender: object, source: str | None, kind: str) -> None:
-        if source is None:
-            raise MessageRejected(kind, "no Zenoh timestamp, so no sender identity")
-        expected = self.known.get(sender)
-        if expected is not None and source != expected:
-            raise MessageRejected(kind, f"claims to be from {sender} but was sent by session {source[:8]}..")
-
-    def learn(self, sender: object, source: str) -> None:
-        self.known.setdefault(sender, source)
-
-    def forget(self, sender: object) -> None:
-        self.known.pop(sender, None)
-
-
-UNSIGNED = "not signed with the run's key (not from a process of this run)"
-
-
-class Rejections:
-    """Counts rejected messages by kind and logs the first of each kind."""
-
-    def __init__(self) -> None:
-        self.by_kind: dict[str, int] = {}
-
-    def add(self, error: MessageRejected, key: str) -> None:
-        first = error.kind not in self.by_kind
-        self.by_kind[error.kind] = self.by_kind.get(error.kind, 0) + 1
-        if first:
-            log.warning("rejected a %s message on %s: %s (further rejections are only counted)", error.kind, key, error.reason)
-
-    @property
-    def total(self) -> int:
-        return sum(self.by_kind.values())
+def reason_unusable(event: Event) -> MessageRejected | None:
+    """Why an event's message cannot be read at all (too large, or not signed with the run's key), or None."""
+    if event.oversized:
+        return MessageRejected(event.kind, f"a payload of {event.oversized} bytes, over the size limit of its kind")
+    if not event.authentic:
+        return MessageRejected(event.kind, UNSIGNED)
+    return None

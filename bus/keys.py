@@ -92,12 +92,24 @@ class Keys:
     def alive_all(self) -> str:
         return f"{self.prefix}/alive/**"
 
+    def follower_in(self, key: str, kind: str) -> int | None:
+        """The follower id that ``key`` names as a key of ``kind`` ("state", "sliding", "control",
+        "checkpoint", "report", "alive/agent") of this run, or None if it names none exactly."""
+        return follower_of(key, f"{self.prefix}/{kind}/")
 
-def _is_small_int(text: str) -> bool:
-    return text.isascii() and text.isdigit() and len(text) < 6
+
+MAX_FOLLOWER_ID = 9999
 
 
-def last_int(key: str) -> int | None:
-    """The trailing integer of a key (the follower id of state/control/alive keys)."""
-    tail = key.rsplit("/", 1)[-1]
-    return int(tail) if _is_small_int(tail) else None
+def canonical_id(text: str) -> int | None:
+    """A follower id written exactly as sff writes it (1-9999 in decimal, no sign, no leading zero),
+    else None: ``02``, ``+2``, ``２`` and ``*`` name no follower."""
+    if not (text.isascii() and text.isdigit() and 0 < len(text) <= 4 and text[0] != "0"):
+        return None
+    return int(text)
+
+
+def follower_of(key: str, prefix: str) -> int | None:
+    """The follower a key names, if it is exactly ``prefix`` followed by a canonical id (a wildcard,
+    another run's prefix or a non-canonical id name none)."""
+    return canonical_id(key[len(prefix):]) if key.startswith(prefix) else None

@@ -17,6 +17,8 @@ the attachment of its scenario query and the plant in its reply; either refuses 
     6    LinkReport sff/<run>/report/<i>         agent i -> plant (a reply, at the end)
     7    Checkpoint sff/<run>/checkpoint/<i>     agent i -> plant (W_i, periodically); the plant
                                                  answers a restarted agent's query on the same key
+    8    Ping      sff/<run>/report/<i>          plant -> agent i (a query's payload: are you there?)
+    9    Pong      sff/<run>/report/<i>          agent i -> plant (the reply to a Ping)
 """
 
 from __future__ import annotations
@@ -32,41 +34,39 @@ from typing import ClassVar
 import msgpack
 
 MAX_PAYLOAD_BYTES = 4096
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 PROTOCOL_PREFIX = "sff-protocol="
 
 
-def protocol_attachment(version: int = PROTOCOL_VERSION, mac: bytes | None = None) -> bytes:
-    """The attachment of a scenario query and of its reply: ``sff-protocol=<version>``, and in a
-    keyed run (``bus.auth``) the reply's MAC: ``sff-protocol=<version>;mac=<hex>``."""
-    text = f"{PROTOCOL_PREFIX}{version}" + (f";mac={mac.hex()}" if mac is not None else "")
+def protocol_attachment(version: int = PROTOCOL_VERSION, **fields: bytes | None) -> bytes:
+    """The attachment of a scenario query and of its reply: ``sff-protocol=<version>`` and, as
+    ``;name=<hex>``, the fields given: the query's ``challenge``, the reply's ``nonce`` (the run
+    instance) and, in a keyed run (``bus.auth``), its ``mac``."""
+    text = f"{PROTOCOL_PREFIX}{version}" + "".join(f";{name}={value.hex()}" for name, value in fields.items()
+                                                   if value is not None)
     return text.encode()
 
 
-def _attachment_text(attachment) -> str | None:
+def protocol_fields(attachment) -> dict[str, str]:
+    """What a scenario query's or reply's attachment says: ``version`` (``"none"`` when it names
+    none, ``"unreadable"`` when it is not text) and each ``name=value`` after it (as text)."""
     try:
-        return attachment.to_bytes().decode() if attachment is not None else ""
+        text = attachment.to_bytes().decode() if attachment is not None else ""
     except (UnicodeDecodeError, AttributeError):
-        return None
+        return {"version": "unreadable"}
+    head, *rest = text[:1000].split(";")
+    fields = dict(part.partition("=")[::2] for part in rest if "=" in part)
+    fields["version"] = head[len(PROTOCOL_PREFIX):][:20] if head.startswith(PROTOCOL_PREFIX) else "none"
+    return fields
 
 
-def protocol_of(attachment) -> str:
-    """The protocol version an attachment names ("none" when there is none or it is not ours)."""
-    text = _attachment_text(attachment)
-    if text is None:
-        return "unreadable"
-    version = text.split(";", 1)[0]
-    return version[len(PROTOCOL_PREFIX):][:20] if version.startswith(PROTOCOL_PREFIX) else "none"
-
-
-def protocol_mac(attachment) -> bytes | None:
-    """The MAC a scenario reply's attachment carries (None if it carries none)."""
-    text = _attachment_text(attachment) or ""
-    _, _, mac = text.partition(";mac=")
+def hex_field(fields: dict[str, str], name: str, length: int) -> bytes | None:
+    """A field of ``protocol_fields`` as ``length`` bytes, or None if absent or malformed."""
     try:
-        return bytes.fromhex(mac) if mac else None
+        value = bytes.fromhex(fields.get(name, ""))
     except ValueError:
         return None
+    return value if len(value) == length else None
 
 
 _local = threading.local()
@@ -275,6 +275,44 @@ class Stop:
         if type(m[2]) is not str or len(m[2]) > 200:
             raise MessageRejected(cls.KIND, f"status must be a short string, found {m[2]!r:.40}")
         return cls(_int(m[1], "step", cls.KIND), m[2])
+
+
+@dataclass(frozen=True, slots=True)
+class Ping:
+    """The plant asks a follower whether it is there (the payload of a query on its ``report``
+    key). ``step`` is the step whose controls the plant awaits (0 before step 0): a follower whose
+    latest Sliding or Control is for that step puts it again, in case it was lost on the way."""
+
+    KIND: ClassVar[str] = "ping"
+    TAG: ClassVar[int] = 8
+    step: int
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.step])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Ping:
+        m = _unpack(payload, cls.KIND, cls.TAG, 2)
+        return cls(_int(m[1], "step", cls.KIND))
+
+
+@dataclass(frozen=True, slots=True)
+class Pong:
+    """A follower's answer to a Ping: it is there, and the step of the newest State it holds
+    (-1 before its first), so that the plant can put a State that was lost on the way again."""
+
+    KIND: ClassVar[str] = "pong"
+    TAG: ClassVar[int] = 9
+    sender: int
+    state_step: int
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.sender, self.state_step])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Pong:
+        m = _unpack(payload, cls.KIND, cls.TAG, 3)
+        return cls(_int(m[1], "sender", cls.KIND, 1, 9999), _int(m[2], "state_step", cls.KIND, -1))
 
 
 MAX_REPORT_BYTES = 64 * 2**20

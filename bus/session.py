@@ -49,7 +49,7 @@ def _owned(lease_s: float, mode: str) -> tuple[tuple[str, str, str], ...]:
     return (
         ("mode", json.dumps(mode), "the role and bus.topology decide it"),
         ("transport/link/tx/lease", str(max(50, int(round(lease_s * 1000)))),
-         "the liveliness lease is bus.lease_s (--lease-s)"),
+         "the transport lease is bus.lease_s (--lease-s)"),
         ("transport/link/tx/keep_alive", "4", "keep-alives go out four times per lease"),
     )
 
@@ -86,7 +86,7 @@ def file_endpoints(zenoh_config: Path | str | None, key: str, mode: str) -> list
 def session_config(
     listen: list[str] | None = None,
     connect: list[str] | None = None,
-    lease_s: float = 0.5,
+    lease_s: float = 10.0,
     mode: str = "peer",
     zenoh_config: Path | str | None = None,
     connect_timeout_s: float | None = None,
@@ -139,7 +139,7 @@ def session_config(
 def open_session(
     listen: list[str] | None = None,
     connect: list[str] | None = None,
-    lease_s: float = 0.5,
+    lease_s: float = 10.0,
     mode: str = "peer",
     zenoh_config: Path | str | None = None,
     connect_timeout_s: float | None = None,

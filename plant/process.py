@@ -1,15 +1,16 @@
-"""The plant process: the lockstep clock of a run.
+"""The plant process: the lockstep clock of a run, on the bus.
 
 Step k (t_k = k dt) as the plant sees it:
 0. have the launcher carry out the faults scheduled for this step;
-1. publish every follower's state (k, t_k, q_i, v_i, and who takes part in the step);
-2. wait, bounded by sim.step_timeout_s, for the control of every follower taking part;
-3. apply the degraded policy to the followers that are gone, apply the thrust limit, record
-   step k, integrate (1) to t_{k+1} with the thrust held (one compiled call, plant.stepper).
-Before step 0 it waits until every agent is live and subscribed. A follower whose liveliness
-token vanishes leaves the membership (or ends the run, with degraded.on_loss = "fail") and comes
-back when its token does; a control that does not come in time ends the run with an error that
-names the follower and the step.
+1. publish the state of every follower taking part (k, t_k, q_i, v_i, and who takes part);
+2. wait for the control of every follower taking part;
+3. apply the degraded policy to the followers whose control did not come, apply the thrust
+   limit, record step k, integrate (1) to t_{k+1} with the thrust held (one compiled call,
+   plant.stepper).
+Who takes part, who is gone and why, when a step begins and what is sent again is the policy of
+``plant.lockstep``, which this process only feeds: liveliness hints, controls, the answers to
+its pings (``bus.ping``) and the watcher's looks. Before step 0 it waits until every follower
+has answered from a session of its own and every state publisher has matched.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bus.auth import REPLY, RunKey
-from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, Senders
-from bus.keys import Keys, last_int
+from bus.auth import REPLY, RunKey, new_nonce
+from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable
+from bus.keys import Keys
 from bus.messages import (
     PROTOCOL_PREFIX,
     PROTOCOL_VERSION,
@@ -35,17 +36,21 @@ from bus.messages import (
     Control,
     LinkReport,
     MessageRejected,
+    Ping,
+    Pong,
     Progress,
     State,
     Stop,
+    hex_field,
     protocol_attachment,
-    protocol_of,
+    protocol_fields,
 )
+from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import RunFailed, Terminated
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
 from plant.core import PlantCore
-from plant.realtime import DeadlineLog
+from plant.lockstep import ACCEPTED, Limits, Lockstep, ScheduledFault
 from plant.recorder import DiskFull, Recorder
 from plant.results import (
     analyse_faults,
@@ -67,10 +72,29 @@ FAULT_TIMEOUT_S = 10.0
 DEPARTURE_TIMEOUT_S = 3.0
 MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
+CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functions per axis
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
+def scheduled_faults(scenario: Scenario) -> list[ScheduledFault]:
+    dt = scenario.sim.dt_s
+    return [ScheduledFault(n, f.kind, f.follower, round(f.at_s / dt),
+                           round(f.until_s / dt) if f.kind == "freeze" else None)
+            for n, f in enumerate(scenario.faults)]
+
+
+def lockstep_limits(scenario: Scenario) -> Limits:
+    sim, degraded = scenario.sim, scenario.degraded
+    return Limits(dt_s=sim.dt_s, steps=sim.steps, step_timeout_s=sim.step_timeout_s,
+                  freeze_limit_s=degraded.freeze_limit_s, reconnect_s=degraded.reconnect_s,
+                  on_loss=degraded.on_loss, real_time_factor=sim.real_time_factor, realtime=sim.realtime,
+                  thrust_policy=degraded.thrust)
+
+
 class Plant:
+    """The plant process's adapter: Zenoh in and out, the policy (``Lockstep``) and the numeric
+    core (``PlantCore``) in between. It is the policy's ``Port``."""
+
     def __init__(
         self,
         scenario: Scenario,
@@ -83,9 +107,12 @@ class Plant:
         warnings: list[str] | None = None,
         zenoh_config: Path | None = None,
         run_key: RunKey | None = None,
+        nonce: bytes | None = None,
     ) -> None:
         self.scenario = scenario
-        self.run_key = run_key or RunKey(None)
+        # Every MAC of the run binds this instance (bus.auth): a fresh nonce, or the launcher's.
+        self.nonce = nonce or new_nonce()
+        self.run_key = (run_key or RunKey(None)).bound(self.nonce)
         self.zenoh_config = zenoh_config
         self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.checks), for the summary
         self.scenario_text = scenario_text
@@ -96,121 +123,191 @@ class Plant:
         self.bare = bare
         self.ids = scenario.follower_ids
         self.index = {fid: i for i, fid in enumerate(self.ids)}
-        n = len(self.ids)
-        self.alive: set[int] = set()
-        self.step = -1  # the step whose controls are awaited
         self.core = PlantCore(scenario, bare=bare)
-        self.received = np.zeros(n, dtype=bool)
+        self.lockstep = Lockstep(self.ids, lockstep_limits(scenario), self, scheduled_faults(scenario))
         self.counters: dict[int, dict[str, int]] = {}
         self.rejections = Rejections()
-        self.senders = Senders()
-        self.steps_done = 0
         self.stepping_time_s = 0.0
-        self.present: set[int] = set(self.ids)  # the followers taking part in the current step
-        self.gone_at: dict[int, float] = {}  # monotonic time at which a follower's token vanished
-        self.rejoining: set[int] = set()  # back, taking part again from the next step
-        self.events: list[dict] = []  # faults executed, detections, rejoins
-        self.checkpoints: dict[int, bytes] = {}
-        sim = scenario.sim
-        self.report_limit = LinkReport.size_limit(sim.steps, max(len(scenario.neighbours(fid)) for fid in self.ids))
-        self.stalls: list[tuple[int, float, float]] = []  # (step, wall from, wall to) the plant process did not run
-        self._last_look: float | None = None
-        self.realtime = DeadlineLog(n, sim.dt_s, sim.steps, sim.real_time_factor) if sim.realtime else None
+        self.checkpoints: dict[int, tuple[int, bytes]] = {}  # follower -> (step, payload) of its newest checkpoint
+        self.report_limit = LinkReport.size_limit(scenario.sim.steps,
+                                                  max(len(scenario.neighbours(fid)) for fid in self.ids))
+        self.recorder: Recorder | None = None
+        self.dispatcher: Dispatcher | None = None
+        self._published_step = -1
+        self._next_progress = 0.0
+        self._ping_timeout_s = self.lockstep.limits.ping_period_s
 
-    def _event(self, **fields) -> None:
-        fields.setdefault("step", max(self.step, 0))
-        fields.setdefault("sim_time_s", max(self.step, 0) * self.scenario.sim.dt_s)
-        fields.setdefault("wall_time", time.time())
-        self.events.append(fields)
-        log.info("event: %s", fields)
+    @property
+    def steps_done(self) -> int:
+        return self.lockstep.steps_done
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
-        if not event.authentic:
-            self.rejections.add(MessageRejected(event.kind, UNSIGNED), event.key)
+        unusable = reason_unusable(event)
+        if unusable is not None:
+            self.rejections.add(unusable, event.key)
             return
-        if event.kind == "control":
+        kind = event.kind
+        if kind == "control":
             self._on_control(event)
-        elif event.kind == "checkpoint":
+        elif kind in (ANSWER, UNANSWERED):
+            self._on_answer(event)
+        elif kind == "checkpoint":
             self._on_checkpoint(event)
-        elif event.kind == "alive":
-            fid = last_int(event.key)
-            if fid in self.index and fid not in self.alive:
-                self.alive.add(fid)
-                self.senders.forget(fid)  # a (re)started agent is a new Zenoh session
-                if self.step >= 0 and fid not in self.present:
-                    self.rejoining.add(fid)
-                    self._event(event="back", follower=fid)
-        elif event.kind == "gone":
-            fid = last_int(event.key)
-            if fid in self.alive:
-                self.alive.discard(fid)
-                if self.step < 0 or self.scenario.degraded.on_loss == "fail":
-                    raise RunFailed(
-                        f"follower {fid} left the run (its liveliness token vanished) at step {max(self.step, 0)}"
-                    )
-                self.present.discard(fid)
-                self.rejoining.discard(fid)
-                self.gone_at[fid] = time.monotonic()
-                self._event(event="gone", follower=fid, policy=self.scenario.degraded.thrust)
+        elif kind in ("alive", "gone"):
+            fid = self.keys.follower_in(event.key, "alive/agent")
+            if fid not in self.index:
+                self.rejections.add(MessageRejected("liveliness", f"a token on {event.key} names no follower of "
+                                                    "this run exactly"), event.key)
+                return
+            self.lockstep.on_token(fid, kind == "alive")
 
     def _on_control(self, event: Event) -> None:
+        lockstep = self.lockstep
         try:
             msg = Control.decode(event.payload)
-            if last_int(event.key) != msg.sender or msg.sender not in self.index:
+            if self.keys.follower_in(event.key, "control") != msg.sender or msg.sender not in self.index:
                 raise MessageRejected("control", f"sender {msg.sender} does not match key {event.key}")
-            if self.realtime is not None and (msg.step < self.step or (msg.step == self.step and self.awaiting is None)):
-                self.senders.check(msg.sender, event.source, "control")
-                self.realtime.late[self.index[msg.sender]] += 1  # its step was integrated without it: a miss
-                return
-            if msg.step != self.step:
-                raise MessageRejected("control", f"step {msg.step} is not the current step {self.step}")
-            i = self.index[msg.sender]
-            if self.received[i]:
-                raise MessageRejected("control", f"second control from follower {msg.sender} for step {msg.step}")
-            self.senders.check(msg.sender, event.source, "control")
+            verdict = lockstep.check_control(msg.sender, msg.step, event.source, event.payload)
         except MessageRejected as error:
             self.rejections.add(error, event.key)
             return
-        self.senders.learn(msg.sender, event.source)
-        if self.realtime is not None:
-            self.realtime.control(i, time.monotonic() - self.step_since)
-        self.core.set_control(i, msg.thrust_n, msg.sliding_m, msg.network_output_m_s2, msg.weights_norm, msg.nn_active)
-        self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
-        self.received[i] = True
+        if verdict is ACCEPTED:
+            i = self.index[msg.sender]
+            self.core.set_control(i, msg.thrust_n, msg.sliding_m, msg.network_output_m_s2, msg.weights_norm,
+                                  msg.nn_active)
+            self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
+            lockstep.control_received(i)
+
+    def _on_answer(self, event: Event) -> None:
+        """A ping's answer (a Pong signed for its challenge), or its absence."""
+        fid = self.keys.follower_in(event.key, "report")
+        if fid not in self.index:
+            return
+        if event.kind == UNANSWERED:
+            self.lockstep.on_unanswered(fid, reachable=event.payload == REACHABLE)
+            return
+        try:
+            pong = Pong.decode(event.payload)
+            if pong.sender != fid:
+                raise MessageRejected("pong", f"the answer of {pong.sender} on follower {fid}'s key")
+            refusal = self.lockstep.on_pong(fid, event.source, pong.state_step)
+            if refusal is not None:
+                raise MessageRejected("pong", refusal)
+        except MessageRejected as error:
+            self.rejections.add(error, event.key)
 
     def _on_checkpoint(self, event: Event) -> None:
+        """W_i from an agent: kept if it is newer than the one held (checkpoints only move forward:
+        a replayed old one cannot be handed to a restarted follower)."""
         try:
             msg = Checkpoint.decode(event.payload)
-            if last_int(event.key) != msg.sender or msg.sender not in self.index:
+            if self.keys.follower_in(event.key, "checkpoint") != msg.sender or msg.sender not in self.index:
                 raise MessageRejected("checkpoint", f"sender {msg.sender} does not match key {event.key}")
-            self.senders.check(msg.sender, event.source, "checkpoint")
+            member = self.lockstep.members[msg.sender]
+            if event.source is None or event.source != member.session:
+                raise MessageRejected("checkpoint", f"not from the session of follower {msg.sender}")
+            held = self.checkpoints.get(msg.sender)
+            if held is not None and msg.step <= held[0]:
+                raise MessageRejected("checkpoint", f"step {msg.step} is not after the checkpoint held (step {held[0]})")
         except MessageRejected as error:
             self.rejections.add(error, event.key)
             return
-        self.checkpoints[msg.sender] = event.payload
+        self.checkpoints[msg.sender] = (msg.step, event.payload)
+        self.lockstep.on_heard(msg.sender, event.source)
+
+    def _locked(self):
+        return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
 
     def _reply_live(self, query) -> None:
-        """Which followers are live (an agent checks that its id is not taken before it joins)."""
-        dispatcher = getattr(self, "dispatcher", None)
-        with dispatcher.lock if dispatcher is not None else contextlib.nullcontext():
-            live = sorted(self.alive)
-        self.run_key.reply(query, self.keys.live, json.dumps(live).encode())
+        """Which followers are live (confirmed by their own sessions): an agent checks that its id
+        is not taken before it joins, and asks it to learn whether the plant is still there."""
+        challenge = self.run_key.allows(query)
+        with self._locked():
+            live = [m.id for m in self.lockstep.by_index if m.status == "live"]
+        payload = json.dumps(live).encode()
+        if challenge is not None:
+            self.run_key.reply(query, self.keys.live, payload, challenge)
+        else:  # an observer without the key (sff watch): answered all the same, unbound
+            self.run_key.reply(query, self.keys.live, payload, b"")
 
     def _reply_checkpoint(self, query) -> None:
         """A restarted agent asks for its last checkpoint (nothing is answered before the first)."""
-        if not self.run_key.allows(query):
+        challenge = self.run_key.allows(query)
+        if challenge is None:
             return  # W_i goes to the run's own processes only
-        fid = last_int(str(query.key_expr))
-        payload = self.checkpoints.get(fid)
-        if payload is not None:
-            self.run_key.reply(query, self.keys.checkpoint(fid), payload)
+        fid = self.keys.follower_in(str(query.key_expr), "checkpoint")
+        with self._locked():
+            held = self.checkpoints.get(fid)
+        if held is not None:
+            self.run_key.reply(query, self.keys.checkpoint(fid), held[1], challenge)
 
-    def _wait(self, done, timeout_s: float, missing, wake_at=None) -> None:
-        def timed_out():
-            raise RunFailed(missing())
+    def _reply_scenario(self, query: zenoh.Query, text: bytes) -> None:
+        """The resolved scenario and the run instance's nonce, signed for the query's challenge, to
+        an agent that speaks this plant's protocol version; to any other an error naming both
+        versions (docs/PROTOCOL.md, "Versions")."""
+        fields = protocol_fields(query.attachment)
+        version = fields["version"]
+        if version != str(PROTOCOL_VERSION):
+            refusal = (f"this plant speaks sff protocol {PROTOCOL_VERSION}; the query named protocol {version} "
+                       f"(attachment {PROTOCOL_PREFIX}N): the agent is refused")
+            with self._locked():
+                self.rejections.add(MessageRejected("protocol", refusal), str(query.key_expr))
+            query.reply_err(refusal.encode())
+            return
+        challenge = hex_field(fields, "challenge", 16) or b""
+        mac = self.run_key.sign(self.keys.scenario, text, REPLY, challenge)
+        query.reply(self.keys.scenario, text, attachment=protocol_attachment(nonce=self.nonce, mac=mac))
 
-        self.inbox.serve(self._handle, done, timeout_s, timed_out, wake_at)
+    # -- the policy's port ----------------------------------------------------------------
+    def publish_states(self, step: int, membership: bytes, indices) -> None:
+        t = step * self.scenario.sim.dt_s
+        session, core, pubs = self.session, self.core, self.state_pubs
+        for i in indices:
+            q, v = core.state(i)
+            pubs[i].put(State(step, t, q, v, membership).encode(), timestamp=session.new_timestamp())
+        if step == self._published_step:
+            return  # the same step again (a new membership, or a state lost on the way)
+        self._published_step = step
+        if self.recorder is not None:
+            self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
+        now = time.perf_counter()
+        if now >= self._next_progress:
+            self.progress_pub.put(self._progress_message(step, t).encode())
+            self._next_progress = now + PROGRESS_INTERVAL_S
+
+    def integrate(self, step: int, received: np.ndarray) -> None:
+        self.core.step(step, received, None if self.recorder is None else self.recorder.next_record())
+        if self.recorder is not None:
+            self.recorder.commit()
+        self.stepping_time_s = time.perf_counter() - self.wall_start
+
+    def ping(self, follower_ids, step: int) -> None:
+        payload = Ping(step).encode()
+        for fid in follower_ids:
+            ping(self.session, self.inbox, self.run_key, self.keys.report(fid), payload, self._ping_timeout_s)
+
+    def execute_fault(self, number: int, phase: str) -> float | None:
+        """Ask the launcher to carry out fault ``number`` now, at this step; when it did (wall time)."""
+        fault = self.scenario.faults[number]
+        executed = None
+        key = self.keys.fault(f"{number}-{phase}")
+        challenge, attachment = self.run_key.query_attachment(key)
+        for reply in self.session.get(key, timeout=FAULT_TIMEOUT_S, attachment=attachment):
+            if reply.ok is not None:
+                if not self._signed_reply(reply.ok, "fault", challenge):
+                    continue
+                try:
+                    executed = float(json.loads(reply.ok.payload.to_string())["executed_wall_time"])
+                except (ValueError, KeyError, TypeError):
+                    pass
+        if executed is None:
+            log.warning("fault %d (%s %s) was not executed: no launcher answered", number, fault.kind, phase)
+        return executed
+
+    def wake(self) -> None:
+        if self.dispatcher is not None:
+            self.dispatcher.wake()
 
     # -- the run --------------------------------------------------------------------------
     def run(self, on_listening=None) -> int:
@@ -218,7 +315,6 @@ class Plant:
         session listens (the launcher waits for that before it starts the agents)."""
         started = self.started = time.monotonic()
         status, error = "failed", None
-        self.recorder = None
         mode = "router" if self.scenario.bus.topology == "star" else "peer"  # star: the agents are our clients
         session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s, mode=mode,
                                zenoh_config=self.zenoh_config,
@@ -230,9 +326,9 @@ class Plant:
             self._wait_for_agents()
             self._step_loop()
             status = "completed"
-            stall_error = self._stall_error()
-            if stall_error:  # the simulator itself stopped: the lockstep result is not the clean one
-                status, error = "degraded", stall_error
+            reason = self.lockstep.degraded_reason()
+            if reason:  # a follower's thrust was substituted and no scheduled fault explains it
+                status, error = "degraded", reason
                 log.error("%s", error)
         except (RunFailed, DiskFull) as failure:
             error = str(failure)
@@ -245,61 +341,54 @@ class Plant:
             self._finish(session, status, error, time.monotonic() - started)
         return {"completed": EXIT_COMPLETED, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
 
-    def _reply_scenario(self, query: zenoh.Query, text: bytes) -> None:
-        """The resolved scenario, to an agent that speaks this plant's protocol version; to any
-        other an error naming both versions (docs/PROTOCOL.md, "Versions")."""
-        version = protocol_of(query.attachment)
-        if version != str(PROTOCOL_VERSION):
-            refusal = (f"this plant speaks sff protocol {PROTOCOL_VERSION}; the query named protocol {version} "
-                       f"(attachment {PROTOCOL_PREFIX}N): the agent is refused")
-            dispatcher = getattr(self, "dispatcher", None)
-            with dispatcher.lock if dispatcher is not None else contextlib.nullcontext():
-                self.rejections.add(MessageRejected("protocol", refusal), str(query.key_expr))
-            query.reply_err(refusal.encode())
-            return
-        mac = self.run_key.sign(self.keys.scenario, text, REPLY)
-        query.reply(self.keys.scenario, text, attachment=protocol_attachment(mac=mac))
-
     def _declare(self, session: zenoh.Session) -> None:
         keys = self.keys
         self.session = session
-        self.inbox = Inbox(session, self.run_key)
-        self.inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
+        self.inbox = inbox = Inbox(session, self.run_key)
+        inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         text = self.scenario_text.encode()
         self._entities = [
             session.declare_queryable(keys.scenario, lambda query: self._reply_scenario(query, text)),
             session.declare_queryable(keys.live, self._reply_live),
-            session.declare_subscriber(keys.control_all, self.inbox.messages("control")),
-            session.declare_subscriber(keys.checkpoint_all, self.inbox.messages("checkpoint")),
+            session.declare_subscriber(keys.control_all, inbox.messages("control")),
+            session.declare_subscriber(keys.checkpoint_all, inbox.messages("checkpoint", max_bytes=CHECKPOINT_MAX_BYTES)),
             session.declare_queryable(keys.checkpoint_all, self._reply_checkpoint),
-            session.liveliness().declare_subscriber(keys.alive_agents, self.inbox.liveliness(), history=True),
+            session.liveliness().declare_subscriber(keys.alive_agents, inbox.liveliness(), history=True),
         ]
         run_key = self.run_key
-        self.state_pub = {fid: declare_publisher(session, keys.state(fid), run_key=run_key) for fid in self.ids}
-        self.state_pubs = [self.state_pub[fid] for fid in self.ids]
+        self.state_pubs = [declare_publisher(session, keys.state(fid), run_key=run_key) for fid in self.ids]
         self.progress_pub = declare_publisher(session, keys.progress, run_key=run_key)
         self.stop_pub = declare_publisher(session, keys.stop, run_key=run_key)
         self.token = session.liveliness().declare_token(keys.alive_plant)
 
     def _wait_for_agents(self) -> None:
+        """Until every follower has answered from a session of its own and every state publisher
+        has matched (polled: a matching listener would hold a thread per follower)."""
         self.core.warm_up()
-        waiting = dict(self.state_pub)  # polled: a matching listener would hold a thread per follower
+        waiting = dict(enumerate(self.state_pubs))
         timeout = self.scenario.sim.startup_timeout_s
-        self._wait(
-            lambda: len(self.alive) == len(self.ids) and not unmatched(waiting),
-            timeout,
-            lambda: f"startup: follower(s) {sorted(set(self.ids) - self.alive) or sorted(waiting)} "
-            f"not live within {timeout:g} s (sim.startup_timeout_s); is every agent started with --run-id "
-            f"{self.keys.run_id} and connected to this plant?",
-            wake_at=lambda: time.monotonic() + MATCHING_POLL_S,
-        )
+        lockstep = self.lockstep
+
+        def ready() -> bool:
+            lockstep.startup_tick()
+            return lockstep.ready() and not unmatched(waiting)
+
+        def missing() -> str:
+            absent = lockstep.not_ready() or [self.ids[i] for i in sorted(waiting)]
+            return (f"startup: follower(s) {absent} not live within {timeout:g} s (sim.startup_timeout_s); is every "
+                    f"agent started with --run-id {self.keys.run_id} (and the run's key) and connected to this plant?")
+
+        def timed_out():
+            raise RunFailed(missing())
+
+        self.inbox.serve(self._handle, ready, timeout, timed_out, lambda: time.monotonic() + MATCHING_POLL_S)
         log.info("all %d followers live; starting", len(self.ids))
 
     def _step_loop(self) -> None:
-        """Step after step. The control that completes a step is handled on the Zenoh thread
-        that delivered it, which integrates the step and publishes the next states right there
-        (``_progress``); this thread watches the deadlines and grace periods, paces the run and
-        has the launcher carry out the faults (``_check``)."""
+        """Step after step. The control that completes a step is handled on the Zenoh thread that
+        delivered it, which integrates the step and publishes the next states right there (the
+        policy calls back ``integrate`` and ``publish_states``); this thread is the policy's
+        watcher (``Lockstep.tick``): pacing, faults, who is gone, pings, deadlines."""
         sc = self.scenario
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
@@ -307,199 +396,20 @@ class Plant:
         self.step0_wall_time = time.time()
         self.startup_time_s = time.monotonic() - self.started
         self._next_progress = self.wall_start
-        self.schedule = self._fault_schedule()
-        self.paced_from = time.monotonic()
-        self.awaiting: list[tuple[int, int]] | None = None  # (index, id) of the controls awaited for self.step
-        self.finished = False
         gc.collect()
         gc.freeze()  # what start-up built is never collected: the collector looks at the step's objects only
-        self.dispatcher = Dispatcher(self.inbox, self._handle, self._progress)
-        self.dispatcher.watch(self._check, WATCH_POLL_S, self._next_wake)
+        self.dispatcher = Dispatcher(self.inbox, self._handle, _nothing)
+        self.lockstep.start()
+        self.dispatcher.watch(self.lockstep.tick, WATCH_POLL_S, self.lockstep.next_wake)
         steps = sc.sim.steps
         self.progress_pub.put(self._progress_message(steps, steps * sc.sim.dt_s).encode())
 
-    def _begin_step(self, k: int) -> None:
-        if k == 0:
-            self.paced_from = time.monotonic()  # pacing counts from step 0, start-up excluded
-        self.step = k
-        self.awaiting = self._publish_states(k)
-        self.step_since = time.monotonic()
-        if self.realtime is not None:
-            self.realtime.started(self.step_since - self._paced_start(k))
-
-    def _deadline(self) -> float:
-        """Real-time mode: the controls of the current step are due one step period (dt_s /
-        real_time_factor of wall time) after its states went out. Measured from the states, not
-        from the schedule, so that a late start of the plant's own (an HDF5 block write, a
-        stall) is counted as the plant's lag, not as the followers' misses."""
-        return self.step_since + self.scenario.sim.dt_s / self.scenario.sim.real_time_factor
-
-    def _paced_start(self, k: int) -> float:
-        """When step k may begin: simulated time held to sim.real_time_factor x wall time (0: at once)."""
-        pace = self.scenario.sim.real_time_factor
-        return self.paced_from + k * self.scenario.sim.dt_s / pace if pace > 0.0 else 0.0
-
-    def _progress(self, deadline: bool = False) -> None:
-        """After every event: once every awaited control is in (or its follower's grace period
-        is over), phase 3, and the next step's states unless it is paced or has faults. In
-        real-time mode ``deadline`` integrates the step with the controls that have come."""
-        awaiting, received = self.awaiting, self.received
-        if awaiting is None or not (deadline or all(received[i] or self._given_up(fid) for i, fid in awaiting)):
-            return
-        k = self.step
-        self.core.step(k, received, None if self.recorder is None else self.recorder.next_record())
-        if self.recorder is not None:
-            self.recorder.commit()
-        self.steps_done = k + 1
-        self.stepping_time_s = time.perf_counter() - self.wall_start
-        self.awaiting = None
-        if k + 1 >= self.scenario.sim.steps:
-            self.finished = True
-        elif k + 1 not in self.schedule and self.scenario.sim.real_time_factor == 0.0:
-            self._begin_step(k + 1)
-            return
-        self.dispatcher.wake()  # the end, a paced step or faults: the main thread's business
-
-    def _check(self) -> bool:
-        """The watcher's look (under the lock): True once the last step is done; begins a step
-        that waited for its pacing time or its faults (phase 0); ends grace periods; raises when
-        a control is later than sim.step_timeout_s."""
-        if self.finished:
-            return True
-        self._look_for_a_stall()
-        k = self.steps_done
-        if self.awaiting is None:
-            if time.monotonic() < self._paced_start(k):
-                return False
-            self.step = k  # the faults belong to the step they precede
-            for n, phase in self.schedule.get(k, []):
-                self._execute_fault(n, phase)
-                self._last_look = time.monotonic()  # the launcher's time, not a stall of ours
-            self._begin_step(k)
-        self._progress()
-        if self.realtime is not None:
-            if self.awaiting is not None and time.monotonic() >= self._deadline():
-                for i, fid in self.awaiting:  # no control before the next step was due: a deadline miss
-                    if not self.received[i] and fid in self.present:
-                        self.realtime.miss(i, self.step)
-                self._progress(deadline=True)  # degraded.thrust for the missing
-            return self.finished
-        timeout = self.scenario.sim.step_timeout_s
-        if self.awaiting is not None and time.monotonic() - self.step_since >= timeout:
-            late = [fid for i, fid in self.awaiting if not self.received[i] and not self._given_up(fid)]
-            raise RunFailed(f"step {self.step}: no control from follower(s) {late} within {timeout:g} s "
-                            f"(sim.step_timeout_s)")
-        return self.finished
-
-    def _look_for_a_stall(self) -> None:
-        """The watcher looks every WATCH_POLL_S; a gap longer than the liveliness lease means this
-        process did not run (SIGSTOP, a host that froze it, swapping): the others have seen its
-        token vanish and it theirs, so what followed is not a clean lockstep result."""
-        now = time.monotonic()
-        if self._last_look is not None and now - self._last_look > self.scenario.bus.lease_s:
-            stall_s = now - self._last_look
-            wall = time.time()
-            self.stalls.append((self.step, wall - stall_s, wall))
-            self._event(event="plant_stalled", stall_s=stall_s)
-            log.warning("the plant process did not run for %.2f s at step %d (lease %g s)", stall_s, self.step,
-                        self.scenario.bus.lease_s)
-        self._last_look = now
-
-    def _stall_error(self) -> str | None:
-        """None, unless a stall of the plant's own made followers drop out (their tokens vanished
-        during it or within two leases after it): then the message that makes the run degraded.
-        A stall nobody noticed (the main thread descheduled on a loaded machine) changes nothing."""
-        margin = 2.0 * self.scenario.bus.lease_s
-        harmful = []
-        for step, start, end in self.stalls:
-            lost = sorted({e["follower"] for e in self.events
-                           if e["event"] == "gone" and start <= e["wall_time"] <= end + margin})
-            if lost:
-                harmful.append((step, end - start, lost))
-        if not harmful:
-            return None
-        step, stall_s, lost = max(harmful, key=lambda h: h[1])
-        return (f"the plant process itself stalled for {stall_s:.2f} s at step {step} (longer than the liveliness "
-                f"lease, {self.scenario.bus.lease_s:g} s), and follower(s) {lost} dropped out meanwhile: not the "
-                f"clean lockstep result")
-
-    def _next_wake(self) -> float:
-        """The next time (monotonic) the watcher has something to do: a paced step or a grace expiry."""
-        if self.awaiting is None:
-            return self._paced_start(self.steps_done)
-        if self.realtime is not None:
-            return min(self._next_grace_expiry(), self._deadline())
-        return self._next_grace_expiry()
-
-    def _publish_states(self, k: int) -> list[tuple[int, int]]:
-        """Phase 1: the membership of step k and every follower's state; returns the (index, id)
-        of the followers whose control is awaited."""
-        t = k * self.scenario.sim.dt_s
-        self.present |= self.rejoining
-        self.rejoining.clear()
-        expected = [(i, fid) for i, fid in enumerate(self.ids) if fid in self.present]
-        membership = b""
-        if len(expected) != len(self.ids):
-            bits = bytearray((len(self.ids) + 7) // 8)
-            for i, _ in expected:
-                bits[i >> 3] |= 1 << (i & 7)
-            membership = bytes(bits)
-        self.received[:] = False
-        session, core = self.session, self.core
-        for i, pub in enumerate(self.state_pubs):
-            q, v = core.state(i)
-            pub.put(State(k, t, q, v, membership).encode(), timestamp=session.new_timestamp())
-        if self.recorder is not None:
-            self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
-        now = time.perf_counter()
-        if now >= self._next_progress:
-            self.progress_pub.put(self._progress_message(k, t).encode())
-            self._next_progress = now + PROGRESS_INTERVAL_S
-        return expected
-
     def _progress_message(self, k: int, t: float) -> Progress:
         """For the launcher's progress bar and ``sff watch``."""
-        misses = int(self.realtime.misses.sum()) if self.realtime is not None else 0
+        realtime = self.lockstep.realtime
+        misses = int(realtime.misses.sum()) if realtime is not None else 0
         return Progress(k, self.scenario.sim.steps, t, self.stepping_time_s, self.rejections.total, misses,
                         self.core.worst_position_error_m(t))
-
-    def _given_up(self, fid: int) -> bool:
-        """A gone follower's control is no longer awaited once the grace period has passed."""
-        gone = self.gone_at.get(fid)
-        return fid not in self.present and gone is not None and time.monotonic() - gone >= self.scenario.degraded.grace_s
-
-    def _next_grace_expiry(self) -> float:
-        grace = self.scenario.degraded.grace_s
-        now = time.monotonic()
-        pending = [t + grace for fid, t in self.gone_at.items() if fid not in self.present and t + grace > now]
-        return min(pending) if pending else float("inf")
-
-    def _fault_schedule(self) -> dict[int, list[tuple[int, str]]]:
-        dt = self.scenario.sim.dt_s
-        schedule: dict[int, list[tuple[int, str]]] = {}
-        for n, fault in enumerate(self.scenario.faults):
-            schedule.setdefault(round(fault.at_s / dt), []).append((n, "start"))
-            if fault.kind == "freeze":
-                schedule.setdefault(round(fault.until_s / dt), []).append((n, "end"))
-        return schedule
-
-    def _execute_fault(self, n: int, phase: str) -> None:
-        """Ask the launcher to carry out fault n now, at this step, and record when it did."""
-        fault = self.scenario.faults[n]
-        executed = None
-        key = self.keys.fault(f"{n}-{phase}")
-        for reply in self.session.get(key, timeout=FAULT_TIMEOUT_S, attachment=self.run_key.query_attachment(key)):
-            if reply.ok is not None:
-                if not self._signed_reply(reply.ok, "fault"):
-                    continue
-                try:
-                    executed = float(json.loads(reply.ok.payload.to_string())["executed_wall_time"])
-                except (ValueError, KeyError, TypeError):
-                    pass
-        self._event(event="fault", index=n, kind=fault.kind, phase=phase, follower=fault.follower,
-                    executed_wall_time=executed)
-        if executed is None:
-            log.warning("fault %d (%s %s) was not executed: no launcher answered", n, fault.kind, phase)
 
     def _attrs(self) -> dict:
         sc = self.scenario
@@ -519,15 +429,19 @@ class Plant:
         could drop the Stop on its way to some of a hundred agents, which would then take the
         plant's vanished token for a failure."""
         inbox = getattr(self, "inbox", None)
+        members = self.lockstep.members
         deadline = time.monotonic() + timeout_s
-        while inbox is not None and self.alive and time.monotonic() < deadline:
+        while inbox is not None and any(m.token for m in members.values()) and time.monotonic() < deadline:
             event = inbox.get(deadline)
             if event is not None and event.kind == "gone":
-                self.alive.discard(last_int(event.key))
+                fid = self.keys.follower_in(event.key, "alive/agent")
+                if fid in members:
+                    members[fid].token = False
 
-    def _signed_reply(self, sample: zenoh.Sample, kind: str) -> bool:
-        """Whether a reply carries the run key's MAC; one that does not is counted and ignored."""
-        if self.run_key.signed(sample):
+    def _signed_reply(self, sample: zenoh.Sample, kind: str, challenge: bytes) -> bool:
+        """Whether a reply carries the run key's MAC for our query's challenge; one that does not is
+        counted and ignored."""
+        if self.run_key.signed(sample, challenge):
             return True
         self.rejections.add(MessageRejected(kind, UNSIGNED), str(sample.key_expr))
         return False
@@ -537,17 +451,19 @@ class Plant:
         reports: list[dict] = []
         self.agent_events: dict[str, list] = {}
         try:
-            handlers = [(fid, self.session.get(self.keys.report(fid), timeout=REPORT_TIMEOUT_S,
-                                               consolidation=zenoh.ConsolidationMode.NONE,
-                                               attachment=self.run_key.query_attachment(self.keys.report(fid))))
-                        for fid in self.ids]
+            handlers = []
+            for fid in self.ids:
+                key = self.keys.report(fid)
+                challenge, attachment = self.run_key.query_attachment(key)
+                handlers.append((fid, challenge, self.session.get(key, timeout=REPORT_TIMEOUT_S, attachment=attachment,
+                                                                  consolidation=zenoh.ConsolidationMode.NONE)))
         except (AttributeError, zenoh.ZError):
             return reports
-        for fid, handler in handlers:
+        for fid, challenge, handler in handlers:
             for reply in handler:
-                if reply.ok is None or not self._signed_reply(reply.ok, "link_report"):
+                if reply.ok is None or not self._signed_reply(reply.ok, "link_report", challenge):
                     continue
-                known = self.senders.known.get(fid)
+                known = self.lockstep.members[fid].session
                 replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
                 if known is not None and replier != known:
                     self.rejections.add(MessageRejected("link_report", f"answered by session {str(replier)[:8]}.., "
@@ -580,13 +496,17 @@ class Plant:
             except (AttributeError, zenoh.ZError):
                 pass
             sc = self.scenario
+            lockstep = self.lockstep
             extra = {"error": error, "warnings": self.warnings, "plant_messages_rejected": self.rejections.total,
                      "links": [link_summary(r, sc.sim.dt_s) for r in reports],
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done,
                      "startup_time_s": getattr(self, "startup_time_s", None),
-                     "step0_wall_time": getattr(self, "step0_wall_time", None)}
-            if self.realtime is not None:
-                extra["realtime"] = self.realtime.summary(self.ids, self.steps_done)
+                     "step0_wall_time": getattr(self, "step0_wall_time", None),
+                     "absence": lockstep.absence(), "plant_stalls": lockstep.stall_summary(),
+                     "slow_steps": lockstep.slow_steps, "run_instance": self.nonce.hex(),
+                     "inbox_dropped": self.inbox.dropped if hasattr(self, "inbox") else 0}
+            if lockstep.realtime is not None:
+                extra["realtime"] = lockstep.realtime.summary(self.ids, self.steps_done)
             summary = summarize(
                 None if self.bare else self.run_dir / "results.h5",
                 scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,
@@ -600,10 +520,14 @@ class Plant:
             found = network_warnings(data, self.ids, sc.controller.kappa1) + divergence_warnings(data, self.ids)
             summary["warnings"] = self.warnings + found
             summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
-            summary["events"] = self.events
-            summary["faults"] = analyse_faults(self.events, data, self.ids, sc.sim.tolerance_m)
+            summary["events"] = lockstep.events
+            summary["faults"] = analyse_faults(lockstep.events, data, self.ids, sc.sim.tolerance_m)
             summary["neighbour_events"] = getattr(self, "agent_events", {})
             write_json_atomic(self.run_dir / "summary.json", summary)
             self._await_departures(DEPARTURE_TIMEOUT_S)
         finally:
             close_session(session)
+
+
+def _nothing() -> None:
+    """The plant's step goes on inside the policy's handlers: nothing to do after an event."""

@@ -150,13 +150,14 @@ def cmd_plant(args: argparse.Namespace) -> int:
     except ScenarioError as error:
         return _bad_input(str(error))
 
-    from bus.auth import RunKey, RunKeyError
+    from bus.auth import RunKey, RunKeyError, nonce_from_environment
     from bus.session import SessionError, file_endpoints
     from plant.process import Plant
     from scenarios.checks import scenario_warnings
 
     try:
         run_key = RunKey.from_environment(args.run_key_file)
+        nonce = nonce_from_environment()  # sff run's choice of the run instance, else the plant draws one
     except RunKeyError as error:
         return _bad_input(f"sff plant: {error}")
     try:
@@ -167,7 +168,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
         print(f"sff plant: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
     plant = Plant(scenario, text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
-                  warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config, run_key=run_key)
+                  warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config, run_key=run_key,
+                  nonce=nonce)
     try:
         # The session opens inside run(); announce readiness from its first moment.
         return plant.run(on_listening=lambda: print(f"{READY_LINE} {' '.join(listen) or 'as configured'}", flush=True))
@@ -430,8 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="peer (the default in a graph topology) or client of the plant or a router, which then "
                             "routes for it (required for bus.topology = star); default: the --zenoh-config "
                             "file's mode, else peer")
-    agent.add_argument("--lease-s", type=_positive, default=0.5,
-                       help="Zenoh liveliness lease in s (default 0.5; the run's bus.lease_s)")
+    agent.add_argument("--lease-s", type=_positive, default=10.0,
+                       help="Zenoh transport lease in s: a link silent this long is closed (default 10; the run's "
+                            "bus.lease_s)")
     agent.add_argument("--startup-timeout-s", type=_positive, default=60.0,
                        help="how long to wait for the plant and the neighbours at start-up (default 60)")
     agent.add_argument("--bare", action="store_true", help="messaging only, no control law (benchmark)")

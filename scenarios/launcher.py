@@ -36,7 +36,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bus.auth import ENV, RunKey
+from bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
 from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
@@ -213,8 +213,9 @@ def child_command(*args: str) -> list[str]:
 
 
 def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None,
-                cpu: int | None = None) -> Child:
-    env = {**child_environment(), PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {})}
+                cpu: int | None = None, extra_env: dict[str, str] | None = None) -> Child:
+    env = {**child_environment(), PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {}),
+           **(extra_env or {})}
     log = open(log_path, "ab")
     try:
         process = subprocess.Popen(
@@ -298,8 +299,10 @@ class Launcher:
         name = re.sub(r"[^A-Za-z0-9_-]", "-", scenario.name)[:40]
         self.run_id = f"{name}-{secrets.token_hex(4)}"
         self.keys = Keys(self.run_id)
-        # Every process of the run signs with this key (bus.auth): SFF_RUN_KEY if set, else a fresh one.
-        self.run_key = RunKey.from_environment() if os.environ.get(ENV) else RunKey.generate()
+        # Every process of the run signs with this key (bus.auth): SFF_RUN_KEY if set, else a fresh one,
+        # bound to the run instance's nonce, which the launcher draws and hands the plant.
+        self.nonce = new_nonce()
+        self.run_key = (RunKey.from_environment() if os.environ.get(ENV) else RunKey.generate()).bound(self.nonce)
         self.faults_asked: dict[str, dict] = {}  # fault name ("<n>-<phase>") -> its request
         self.children: list[Child] = []
         self.plant: Child | None = None
@@ -332,7 +335,7 @@ class Launcher:
         plant_args = ["plant", str(self.run_dir / "scenario.toml"), "--run-id", self.run_id, "--listen", listen,
                       "--out", str(self.run_dir)] + (["--bare"] if self.bare else []) + self.zenoh_args
         self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE, run_key=self.run_key,
-                                 cpu=self._cpu(None))
+                                 cpu=self._cpu(None), extra_env={NONCE_ENV: self.nonce.hex()})
         self.children.append(self.plant)
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
@@ -406,7 +409,8 @@ class Launcher:
         answer. (Processes are started from the main thread only: a child's parent-death signal
         follows the thread that started it, and Zenoh's threads come and go.)"""
         key = str(query.key_expr)
-        if not self.run_key.allows(query):
+        challenge = self.run_key.allows(query)
+        if challenge is None:
             return  # only the run's plant has a fault carried out
         name = key.rsplit("/", 1)[-1]
         number, _, phase = name.partition("-")
@@ -423,7 +427,7 @@ class Launcher:
             self.inbox.post(Event("fault", name))
         if request["done"].wait(FAULT_ACTION_TIMEOUT_S):
             self.run_key.reply(query, key, json.dumps({"executed_wall_time": request["executed_wall_time"],
-                                                       "action": request["action"]}).encode())
+                                                       "action": request["action"]}).encode(), challenge)
 
     def _run_fault_requests(self) -> None:
         while not self.fault_requests.empty():
@@ -532,10 +536,11 @@ class Launcher:
             for child in self.children[1:]:
                 if child.process.returncode != 0 and not child.expected_exit:
                     failure = f"{child.role} process ended ({describe_exit(child.process.returncode)}); see {child.log_path}"
-        if summary.get("status") == "completed" and failure is not None:
+        if summary.get("status") in ("completed", "degraded") and failure is not None:
             # The plant finished, but a process of ours died on the way (not a scheduled fault):
-            # the result is a degraded one, and the summary says so (exit 1).
-            summary.update(status="degraded", error=failure)
+            # the result is a degraded one, and the summary says so (exit 1), with what the plant saw.
+            plant_said = summary.get("error")
+            summary.update(status="degraded", error=failure + (f"\nplant: {plant_said}" if plant_said else ""))
             write_json_atomic(summary_path, summary)
         if summary.get("status") == "interrupted" and failure is not None and not self.stepping:
             # stopped by the launcher because a process died during start-up: that is a failure

@@ -375,10 +375,16 @@ class Fault(Section):
 
 
 class Degraded(Section):
-    """What the run does while a follower is gone (its liveliness token vanished)."""
+    """When a follower is gone, and what the run does while it is (plant.lockstep)."""
 
-    on_loss: Literal["continue", "fail"] = "continue"  # a follower gone without a scheduled fault: go on, or end the run
-    grace_s: NonNegativeFloat = 0.0  # the plant waits this long (wall) for a gone follower's control
+    # Wall time. A follower awaited in a step that answers nothing for freeze_limit_s is gone (frozen);
+    # one whose token vanished, or whose queryable is nowhere, is gone once reconnect_s pass without an
+    # answer from it (a link that Zenoh re-opens answers within milliseconds; a killed process never).
+    freeze_limit_s: Annotated[float, Field(gt=0.0, le=3600.0, allow_inf_nan=False)] = 10.0
+    reconnect_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 0.5
+    # A follower whose thrust is substituted without a scheduled fault to explain it: the run goes on and
+    # ends degraded (exit 1), or ends at once.
+    on_loss: Literal["continue", "fail"] = "continue"
     thrust: Literal["zero", "hold"] = "zero"  # the plant applies zero thrust, or holds the last command
     hold_max_s: NonNegativeFloat = 1.0  # ... for at most this long (sim), then zero
     neighbours: Literal["drop", "hold"] = "drop"  # neighbours drop it from (14), or hold its last s_j
@@ -387,7 +393,10 @@ class Degraded(Section):
 
 
 class Bus(Section):
-    lease_s: Annotated[float, Field(ge=0.05, le=60.0, allow_inf_nan=False)] = 0.5  # Zenoh liveliness lease
+    # Zenoh's transport lease: a link silent this long is closed (its process's tokens with it). Not the
+    # freeze detector (degraded.freeze_limit_s): long, so that a process briefly frozen keeps its links
+    # and what was sent to it meanwhile.
+    lease_s: Annotated[float, Field(ge=0.05, le=600.0, allow_inf_nan=False)] = 10.0
     # "graph": peers wired along the formation's graph (each agent process connects to the plant and
     # to its neighbours' processes); "star": the plant is a Zenoh router, the agents its clients.
     topology: Literal["graph", "star"] = "graph"

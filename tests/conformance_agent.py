@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import queue
 import sys
 import time
@@ -21,8 +22,8 @@ import msgpack
 import numpy as np
 import zenoh
 
-PROTOCOL = 1  # PROTOCOL.md, "Versions"
-TAG_STATE, TAG_SLIDING, TAG_CONTROL, TAG_STOP, TAG_REPORT = 1, 2, 3, 5, 6
+PROTOCOL = 2  # PROTOCOL.md, "Versions"
+TAG_STATE, TAG_SLIDING, TAG_CONTROL, TAG_STOP, TAG_REPORT, TAG_PING, TAG_PONG = 1, 2, 3, 5, 6, 8, 9
 
 
 def sig(x: np.ndarray, exponent: float) -> np.ndarray:
@@ -87,7 +88,7 @@ def main() -> int:
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
     conf.insert_json5("connect/timeout_ms", str(int(args.timeout_s * 1000)))
-    conf.insert_json5("transport/link/tx/lease", "500")
+    conf.insert_json5("transport/link/tx/lease", "10000")
     conf.insert_json5("transport/link/tx/keep_alive", "4")
     session = zenoh.open(conf)
     try:
@@ -97,15 +98,18 @@ def main() -> int:
 
 
 def run(session: zenoh.Session, args, fid: int, prefix: str) -> int:
-    # 1. The scenario, from the plant's queryable, naming our protocol version.
+    # 1. The scenario, from the plant's queryable, naming our protocol version and a fresh challenge
+    # (an unsigned run: no MAC to check; the reply names the run instance's nonce).
     scenario, deadline = None, time.monotonic() + args.timeout_s
     while scenario is None and time.monotonic() < deadline:
-        for reply in session.get(f"{prefix}/scenario", timeout=1.0, attachment=f"sff-protocol={args.protocol}"):
+        query = f"sff-protocol={args.protocol};challenge={os.urandom(16).hex()}"
+        for reply in session.get(f"{prefix}/scenario", timeout=1.0, attachment=query):
             if reply.ok is None:
                 print(f"refused: {reply.err.payload.to_string()}", file=sys.stderr)
                 return 2
             theirs = reply.ok.attachment.to_string() if reply.ok.attachment is not None else "none"
-            if theirs != f"sff-protocol={args.protocol}":
+            version, *fields = theirs.split(";")
+            if version != f"sff-protocol={args.protocol}" or not any(f.startswith("nonce=") for f in fields):
                 print(f"refused: the plant speaks {theirs}, this agent sff-protocol={args.protocol}", file=sys.stderr)
                 return 2
             scenario = tomllib.loads(reply.ok.payload.to_string())
@@ -114,39 +118,56 @@ def run(session: zenoh.Session, args, fid: int, prefix: str) -> int:
         return 1
     follower = Follower(scenario, fid)
 
-    # 2. Subscriptions, publishers, the report queryable; then the liveliness token.
+    # 2. Subscriptions, publishers, the report queryable (Pings and the report); then the token.
     inbox: queue.Queue = queue.Queue()
     state_sub = session.declare_subscriber(f"{prefix}/state/{fid}", lambda s: inbox.put(("state", s.payload.to_bytes())))
     stop_sub = session.declare_subscriber(f"{prefix}/stop", lambda s: inbox.put(("stop", s.payload.to_bytes())))
-    report = msgpack.packb([TAG_REPORT, fid, [], "[]"])
-    queryable = session.declare_queryable(f"{prefix}/report/{fid}", lambda q: q.reply(f"{prefix}/report/{fid}", report))
     sliding_pub = session.declare_publisher(f"{prefix}/sliding/{fid}", congestion_control=zenoh.CongestionControl.BLOCK)
     control_pub = session.declare_publisher(f"{prefix}/control/{fid}", congestion_control=zenoh.CongestionControl.BLOCK)
+    latest = {"state_step": -1, "sliding": None, "control": None}  # what we hold and last put, by step
+
+    def on_query(query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        key = f"{prefix}/report/{fid}"
+        if not payload:  # the plant's request for our link report, at the end: we report nothing
+            query.reply(key, msgpack.packb([TAG_REPORT, fid, [], "[]"]))
+            return
+        ping = msgpack.unpackb(payload)
+        if ping[0] != TAG_PING:
+            return
+        for what, publisher in (("sliding", sliding_pub), ("control", control_pub)):  # what may have been lost
+            if latest[what] is not None and latest[what][0] == ping[1]:
+                publisher.put(latest[what][1], timestamp=session.new_timestamp())
+        query.reply(key, msgpack.packb([TAG_PONG, fid, latest["state_step"]]))
+
+    queryable = session.declare_queryable(f"{prefix}/report/{fid}", on_query)
     token = session.liveliness().declare_token(f"{prefix}/alive/agent/{fid}")
 
     # 3. The step cycle: a State for step k -> Sliding(k) to the neighbours, Control(k) to the plant.
+    # (This law uses no neighbour's s_j, so a State again with a new membership changes nothing.)
     sent, last_step = 0, -1
-    timeout_s = scenario["sim"]["startup_timeout_s"]
     try:
         while True:
             try:
-                kind, payload = inbox.get(timeout=timeout_s)
+                kind, payload = inbox.get(timeout=args.timeout_s)
             except queue.Empty:
-                print(f"no state for step {last_step + 1} within {timeout_s} s", file=sys.stderr)
+                print(f"no state for step {last_step + 1} within {args.timeout_s} s", file=sys.stderr)
                 return 1
             message = msgpack.unpackb(payload)
             if kind == "stop":
                 return 0 if message[0] == TAG_STOP else 1
             if message[0] != TAG_STATE or message[1] <= last_step:
-                continue
-            timeout_s = scenario["sim"]["step_timeout_s"]
+                continue  # a repeat of a State we hold
             _, k, t, x, y, z, vx, vy, vz, _present = message
+            latest["state_step"] = k
             thrust, s = follower.step(t, np.array([x, y, z]), np.array([vx, vy, vz]))
-            sliding_pub.put(msgpack.packb([TAG_SLIDING, fid, k, t, sent, *floats(s)]),
-                            timestamp=session.new_timestamp())
+            sliding = msgpack.packb([TAG_SLIDING, fid, k, t, sent, *floats(s)])
+            latest["sliding"] = (k, sliding)
+            sliding_pub.put(sliding, timestamp=session.new_timestamp())
             sent += 1
-            control_pub.put(msgpack.packb([TAG_CONTROL, fid, k, *floats(thrust), *floats(s), 0.0, 0.0, 0.0, 0.0,
-                                           False, sent, 0]), timestamp=session.new_timestamp())
+            control = msgpack.packb([TAG_CONTROL, fid, k, *floats(thrust), *floats(s), 0.0, 0.0, 0.0, 0.0, False, sent, 0])
+            latest["control"] = (k, control)
+            control_pub.put(control, timestamp=session.new_timestamp())
             last_step = k
     finally:
         for entity in (token, queryable, state_sub, stop_sub, sliding_pub, control_pub):

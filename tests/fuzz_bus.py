@@ -23,9 +23,9 @@ from pathlib import Path
 
 import msgpack
 
-from bus.auth import RunKey
+from bus.auth import NONCE_BYTES, RunKey, new_nonce
 from bus.keys import Keys
-from bus.messages import Control, Progress, Sliding, State, Stop
+from bus.messages import Control, Progress, Sliding, State, Stop, hex_field, protocol_attachment, protocol_fields
 from bus.session import open_session
 
 ODD_VALUES = [float("nan"), float("inf"), -float("inf"), "x", None, True, 2**70, -1, [], {}, b"\x00", 1e308, 0]
@@ -76,8 +76,20 @@ def main() -> int:
         session.close()  # a session with a callback subscriber keeps the process alive otherwise
 
 
-def fuzz(session, keys: Keys, count: int, rng: random.Random) -> int:
+def instance_key(session, keys: Keys) -> RunKey:
+    """The run's key (SFF_RUN_KEY) bound to the run instance the plant names in its scenario reply:
+    an insider's, whose MACs pass."""
     run_key = RunKey.from_environment()
+    for reply in session.get(keys.scenario, attachment=protocol_attachment(challenge=new_nonce()), timeout=5.0):
+        if reply.ok is not None:
+            nonce = hex_field(protocol_fields(reply.ok.attachment), "nonce", NONCE_BYTES)
+            if nonce is not None:
+                return run_key.bound(nonce)
+    return run_key
+
+
+def fuzz(session, keys: Keys, count: int, rng: random.Random) -> int:
+    run_key = instance_key(session, keys)
     current = {"step": 0}
     me = str(session.zid())
 

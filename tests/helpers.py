@@ -62,8 +62,30 @@ def stop_children(children, sig: int = signal.SIGKILL, timeout_s: float = 20.0) 
         child.wait(timeout=timeout_s)
 
 
+def pause(pid: int, seconds: float) -> None:
+    """Stop a process (SIGSTOP) for ``seconds``, then let it go on (SIGCONT)."""
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(seconds)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
 def summary_of(run_dir) -> dict:
     return json.loads((Path(run_dir) / "summary.json").read_text())
+
+
+def assert_realtime_outcome(code: int, summary: dict) -> None:
+    """A real-time run ends completed (exit 0) unless a follower missed a deadline that no scheduled
+    fault explains: then degraded (exit 1), naming it. On a busy test machine a miss of a healthy
+    follower may happen; what must never happen is a substitution without the exit code saying so."""
+    unexplained = {fid: a for fid, a in summary["absence"].items() if a["unexplained_steps"]}
+    if not unexplained:
+        assert code == 0 and summary["status"] == "completed", (code, summary.get("error"))
+        return
+    assert code == 1 and summary["status"] == "degraded", (code, summary["status"])
+    for fid, absence in unexplained.items():
+        assert f"follower {fid}:" in summary["error"] and set(absence["substituted_steps"]) <= {"late", "left"}
 
 
 def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):

@@ -13,28 +13,33 @@ import time
 import h5py
 import pytest
 
-from plant.results import finite_json
+from plant.results import digest_of, finite_json
 from scenarios.launcher import free_port
-from tests.helpers import SFF, LiveRun, foreign_peer_script, sff, summary_of, wait_for
+from scenarios.loader import load_scenario
+from scenarios.reference import simulate
+from tests.helpers import SFF, LiveRun, foreign_peer_script, pause, sff, summary_of, wait_for
 
 
-def test_defect_1_a_stall_of_the_plant_itself_is_not_a_silent_clean_result(tmp_path):
-    """SIGSTOP of the plant for 1.5 s: every follower dropped out meanwhile; the run must not
-    claim a clean completion (it did: exit 0, "completed", another digest)."""
+def test_defect_1_a_stall_of_the_plant_itself_is_waited_out_and_recorded(tmp_path):
+    """SIGSTOP of the plant for 1.5 s. Issue 10: every follower dropped out meanwhile and the run
+    claimed a clean completion with another digest. Issue 16: nobody drops out (the links outlive
+    the stall, the agents wait for the plant), the digest is the clean run's, the stall an event."""
     out = tmp_path / "stalled"
-    with LiveRun(out, "--set", "sim.duration_s=14", "--set", "sim.real_time_factor=2") as run:
+    with LiveRun(out, "--set", "sim.duration_s=8", "--set", "sim.real_time_factor=2") as run:
         run.wait_until_stepping()
-        time.sleep(2.0)
-        plant = run.pids()["plant"]
-        os.kill(plant, signal.SIGSTOP)
-        time.sleep(1.5)
-        os.kill(plant, signal.SIGCONT)
+        time.sleep(1.0)
+        pause(run.pids()["plant"], 1.5)
         code, _, stderr = run.communicate(timeout_s=120)
     summary = summary_of(out)
-    assert code == 1, stderr
-    assert summary["status"] == "degraded"
-    assert "the plant process itself stalled for" in summary["error"] and "dropped out" in summary["error"]
-    assert "plant_stalled" in [e["event"] for e in summary["events"]]
+    assert code == 0, stderr
+    assert summary["status"] == "completed" and summary["digest"] == clean_digest("sim.duration_s=8")
+    (stall,) = [e for e in summary["events"] if e["event"] == "plant_stalled"]
+    assert 1.4 < stall["stall_s"] < 3.0 and summary["plant_stalls"]["max_s"] >= stall["stall_s"]
+    assert not [e for e in summary["events"] if e["event"] == "gone"] and summary["absence"] == {}
+
+
+def clean_digest(*overrides: str) -> str:
+    return digest_of(simulate(load_scenario("paper", list(overrides))))
 
 
 def test_defect_3_sff_plant_never_overwrites_an_earlier_run(tmp_path):
@@ -58,7 +63,7 @@ def test_defect_6_an_absurd_initial_state_is_bad_input_and_a_blown_up_value_stil
 
 
 def test_defect_6_a_law_that_yields_a_non_finite_value_fails_naming_it():
-    from agents.process import _require_finite
+    from agents.stepping import require_finite as _require_finite
     from bus.messages import State
     from bus.process import RunFailed
 

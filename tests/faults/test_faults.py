@@ -11,7 +11,7 @@ import numpy as np
 
 from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
 
-LEASE_S = 0.5
+RECONNECT_S = 0.5  # degraded.reconnect_s
 DT = 0.01
 
 
@@ -33,11 +33,14 @@ def final_errors(summary) -> dict[int, float]:
 def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_path):
     summary, result = run_with_faults(tmp_path, "kill", 20, "kill:2@3")
     assert result.returncode == 0, result.stderr
-    assert summary["status"] == "completed"
+    assert summary["status"] == "completed"  # the absence is the scheduled fault's
     (fault,) = summary["faults"]
     assert fault["kind"] == "kill" and fault["follower"] == 2 and fault["step"] == 300
     assert fault["detected_at_step"] == 300
-    assert 0.0 <= fault["detected_after_s"] < 0.25, fault  # ~5-20 ms on an idle host
+    # Its token vanishes at once; the plant waits degraded.reconnect_s (0.5 s) for an answer that a
+    # link Zenoh re-opens would give, and a killed process never does: seen within 1 s.
+    assert 0.45 <= fault["detected_after_s"] < 1.0, fault
+    assert summary["absence"]["2"]["unexplained_steps"] == 0 and summary["absence"]["2"]["substituted_steps"]["left"]
     assert fault["policy"] == "zero"
     for neighbour in ("1", "3"):
         assert any(e["neighbour"] == 2 and e["event"] == "gone" for e in summary["neighbour_events"][neighbour])
@@ -50,13 +53,16 @@ def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_p
     assert np.all(np.isnan(s[301:, 1])) and not np.any(np.isnan(s[:300, 1]))
 
 
-def test_a_frozen_follower_is_detected_within_the_lease_and_rejoins_when_thawed(tmp_path):
+def test_a_frozen_follower_is_detected_when_silent_and_rejoins_when_thawed(tmp_path):
+    # A follower its own scheduled freeze stopped is gone once silent for degraded.reconnect_s (0.5 s);
+    # an unscheduled one only after degraded.freeze_limit_s (10 s: slowness is waited for).
     summary, result = run_with_faults(tmp_path, "freeze", 30, "freeze:3@3-6")
     assert result.returncode == 0, result.stderr
     start, end = summary["faults"]
     assert start["phase"] == "start" and end["phase"] == "end"
-    assert start["detected_after_s"] < LEASE_S + DT + 0.3, start
-    assert start["detected_after_s"] > 0.2  # a frozen process is only seen when its lease runs out
+    assert RECONNECT_S - 0.05 < start["detected_after_s"] < RECONNECT_S + DT + 0.3, start  # silent that long
+    gone = next(e for e in summary["events"] if e["event"] == "gone")
+    assert gone["cause"] == "silent" and summary["absence"]["3"]["unexplained_steps"] == 0
     assert end["rejoined_at_step"] >= 600
     assert end["reconverged_after_sim_s"] is not None
     assert all(e < 0.01 for e in final_errors(summary).values())

@@ -67,9 +67,9 @@ def test_an_agent_of_another_protocol_version_is_refused_naming_both(tmp_path):
     try:
         wait_for(lambda: (out / "scenario.toml").exists(), 60, "the plant")
         foreign = subprocess.run([sys.executable, str(AGENT), "--id", "2", "--run-id", "versions", "--connect",
-                                  endpoint, "--protocol", "2"], capture_output=True, text=True, timeout=60)
+                                  endpoint, "--protocol", "3"], capture_output=True, text=True, timeout=60)
     finally:
         stop_children([plant])
     assert foreign.returncode == 2, foreign.stderr
-    assert "this plant speaks sff protocol 1; the query named protocol 2" in foreign.stderr
-    assert "the query named protocol 2" in (tmp_path / "plant.log").read_text()
+    assert "this plant speaks sff protocol 2; the query named protocol 3" in foreign.stderr
+    assert "the query named protocol 3" in (tmp_path / "plant.log").read_text()

@@ -9,18 +9,20 @@ import h5py
 import numpy as np
 
 from plant.realtime import DeadlineLog
-from tests.helpers import sff
+from tests.helpers import assert_realtime_outcome, sff
 
 
 def test_a_frozen_agent_misses_its_deadlines_while_the_others_and_the_plant_keep_the_pace(tmp_path):
     out = tmp_path / "run"
     result = sff("run", "paper", "--realtime", "--set", "sim.duration_s=3", "--fault", "freeze:2@1.0-1.3",
                  "--out", str(out), "--quiet", timeout=120)
-    assert result.returncode == 0, result.stderr
     assert "real time x1 (not bit-reproducible)" in result.stdout
     summary = json.loads((out / "summary.json").read_text())
+    assert_realtime_outcome(result.returncode, summary)
+    absent = summary["absence"]["2"]
+    assert absent["substituted_steps"]["late"] - absent["unexplained_steps"] >= 20  # the freeze's misses: its fault's
     realtime = summary["realtime"]
-    assert summary["status"] == "completed" and summary["steps"] == 300
+    assert summary["steps"] == 300
     assert realtime["factor"] == 1.0 and realtime["reproducible"] is False
     assert 2.95 <= summary["stepping_time_s"] <= 4.0  # 3 s simulated at the wall clock's pace
     misses = {int(fid): f["deadline_misses"] for fid, f in realtime["followers"].items()}

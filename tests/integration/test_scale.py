@@ -163,7 +163,7 @@ def test_session_problems_exit_2_with_one_line(tmp_path, role_args, says):
 
 @pytest.mark.parametrize("text, says", [
     ('{ listen: { endpoints: ["tcp/127.0.0.1:17901"] } }', "sff run chooses every process's endpoints"),
-    ('{ transport: { link: { tx: { lease: 9000 } } } }', "sets transport/link/tx/lease = 9000, but sff sets it to 500"),
+    ('{ transport: { link: { tx: { lease: 9000 } } } }', "sets transport/link/tx/lease = 9000, but sff sets it to 10000"),
 ])
 def test_sff_run_refuses_a_zenoh_config_it_cannot_use(tmp_path, text, says):
     config = tmp_path / "bad.json5"

@@ -7,7 +7,7 @@ import signal
 import subprocess
 
 from scenarios.launcher import free_port
-from tests.helpers import SFF, sff, wait_for
+from tests.helpers import SFF, assert_realtime_outcome, sff, summary_of, wait_for
 
 
 def test_watch_shows_a_live_runs_followers_rate_error_and_misses(tmp_path):
@@ -21,7 +21,7 @@ def test_watch_shows_a_live_runs_followers_rate_error_and_misses(tmp_path):
         wait_for(lambda: (out / "logs").exists() and "event" in (out / "logs" / "plant.log").read_text()
                  and "'kind': 'kill'" in (out / "logs" / "plant.log").read_text(), 30, "the kill of follower 3")
         later = sff("watch", "--connect", endpoint, "--once", "--interval-s", "1.5", timeout=60)
-        assert run.wait(timeout=60) == 0
+        assert_realtime_outcome(run.wait(timeout=60), summary_of(out))
     finally:
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)

@@ -177,32 +177,49 @@ def test_the_paper_example_across_namespaces_has_the_single_host_digest(lab, tmp
     assert result["digest"] == reference_digest
 
 
-def test_a_link_down_for_3_s_is_detected_degraded_and_rejoined(lab, tmp_path):
+def link_down_for_3_s(lab, tmp_path, run_id: str, *sets: str) -> tuple[int, dict]:
+    """A run across the namespaces during which follower 2's host loses the network for 3 s."""
     out = tmp_path / "plant"
-    plant = lab.start(0, *plant_args(lab, "netns-link", out, "sim.duration_s=20", "sim.real_time_factor=1",
-                                     "degraded.plant_grace_s=20"), log=tmp_path / "plant.log")
-    agents = [lab.start(fid, *agent_args(lab, fid, "netns-link"), log=tmp_path / f"agent-{fid}.log") for fid in (1, 2, 3)]
+    plant = lab.start(0, *plant_args(lab, run_id, out, "sim.duration_s=10", "sim.real_time_factor=1",
+                                     "degraded.plant_grace_s=20", *sets), log=tmp_path / "plant.log")
+    agents = [lab.start(fid, *agent_args(lab, fid, run_id), log=tmp_path / f"agent-{fid}.log") for fid in (1, 2, 3)]
     deadline = time.monotonic() + 60
     while not (out / "results.h5").exists() and time.monotonic() < deadline:
         time.sleep(0.2)
-    time.sleep(4.0)
-    lab.link(2, up=False)  # follower 2's host loses the network
+    time.sleep(3.0)
+    lab.link(2, up=False)  # follower 2's host loses the network: nothing is reset, packets are dropped
     time.sleep(3.0)
     lab.link(2, up=True)
-    assert wait_exit(plant, 120) == 0, (tmp_path / "plant.log").read_text()[-2000:]
+    code = wait_exit(plant, 120)
     for agent in agents:
         wait_exit(agent, 30)
-    result = summary(out)
-    assert result["status"] == "completed"
+    return code, summary(out)
+
+
+def test_a_link_down_for_3_s_is_waited_out_with_the_clean_result(lab, tmp_path):
+    """Issue 16: the 0.5 s lease dropped follower 2 and the run ended "completed", exit 0, with
+    another result. Now the links outlive the outage (bus.lease_s 10 s), the plant waits for the
+    silent follower (degraded.freeze_limit_s 10 s), TCP delivers what was sent meanwhile."""
+    code, result = link_down_for_3_s(lab, tmp_path, "netns-link-wait")
+    assert code == 0 and result["status"] == "completed", result.get("error")
+    assert result["digest"] == digest_of(simulate(load_scenario("paper", ["sim.duration_s=10"])))
+    assert not [e for e in result["events"] if e["event"] == "gone"] and result["absence"] == {}
+    waits = [e for e in result["events"] if e["event"] == "slow_step"]
+    assert waits and max(e["waited_s"] for e in waits) > 2.0 and 2 in waits[0]["waited_for"]  # the pause, recorded
+
+
+def test_a_link_down_for_3_s_beyond_a_short_freeze_limit_is_detected_degraded_and_rejoined(lab, tmp_path):
+    code, result = link_down_for_3_s(lab, tmp_path, "netns-link-short", "degraded.freeze_limit_s=1")
+    assert code == 1 and result["status"] == "degraded", result.get("error")
+    assert "follower 2:" in result["error"] and "silent" in result["error"]
     events = [(e["event"], e.get("follower")) for e in result["events"]]
     assert ("gone", 2) in events and ("back", 2) in events, events  # detected, degraded, rejoined, recorded
     gone = next(e for e in result["events"] if e["event"] == "gone")
     back = next(e for e in result["events"] if e["event"] == "back")
-    assert 1.0 <= back["wall_time"] - gone["wall_time"] <= 8.0
+    assert gone["cause"] == "silent" and 1.0 <= back["wall_time"] - gone["wall_time"] <= 8.0
     for fid in (1, 3):  # the others never left
         assert ("gone", fid) not in events
-    final = {f["id"]: f["final_position_error_m"] for f in result["followers"]}
-    assert all(error < 0.01 for error in final.values()), final
+    assert set(result["absence"]) == {"2"} and result["absence"]["2"]["substituted_steps"]["silent"] > 0
 
 
 def test_wrong_run_id_unknown_follower_and_a_second_copy_of_a_live_follower_exit_2(lab, tmp_path, reference_digest):

@@ -2,8 +2,8 @@
 
 import pytest
 
-from bus.auth import ENV, MAC_BYTES, QUERY, REPLY, RunKey, RunKeyError
-from bus.messages import protocol_attachment, protocol_mac, protocol_of
+from bus.auth import ENV, MAC_BYTES, NONCE_BYTES, QUERY, REPLY, RunKey, RunKeyError, new_nonce
+from bus.messages import hex_field, protocol_attachment, protocol_fields
 
 
 class Attachment:  # what Zenoh hands over: something with to_bytes()
@@ -55,9 +55,56 @@ def test_a_bad_key_names_where_it_came_from(tmp_path, text, says):
         RunKey.from_file(tmp_path / "missing.key")
 
 
-def test_the_scenario_replys_attachment_carries_the_version_and_the_mac():
-    mac = RunKey.generate().sign("sff/r/scenario", b"text")
-    attachment = Attachment(protocol_attachment(mac=mac))
-    assert protocol_of(attachment) == "1" and protocol_mac(attachment) == mac
-    assert protocol_of(Attachment(protocol_attachment())) == "1" and protocol_mac(Attachment(b"sff-protocol=1")) is None
-    assert protocol_mac(Attachment(b"sff-protocol=1;mac=zz")) is None
+def test_a_mac_binds_the_run_instance_so_another_runs_messages_fail():
+    """Issue 16: a signed Stop recorded from an earlier run with the same id and key file stopped a later run."""
+    key = RunKey.generate()
+    earlier, later = key.bound(new_nonce()), key.bound(new_nonce())
+    stop = earlier.sign("sff/demo/stop", b"stop")
+    assert earlier.check("sff/demo/stop", b"stop", stop)
+    assert not later.check("sff/demo/stop", b"stop", stop)
+    assert later.bound(earlier.nonce).check("sff/demo/stop", b"stop", stop)
+    with pytest.raises(RunKeyError, match="nonce has 16 bytes"):
+        key.bound(b"short")
+
+
+class Query:  # what a queryable is handed: a key, a payload and an attachment
+    def __init__(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        self.key_expr, self.payload = key, Attachment(payload)
+        self.attachment = None if attachment is None else Attachment(attachment)
+
+
+class Sample:
+    def __init__(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        self.key_expr, self.payload = key, Attachment(payload)
+        self.attachment = None if attachment is None else Attachment(attachment)
+
+
+def test_a_reply_binds_the_querys_challenge_so_a_recorded_reply_answers_no_later_query():
+    key = RunKey.generate().bound(new_nonce())
+    challenge, attachment = key.query_attachment("sff/r/report/2", b"ping")
+    assert len(challenge) == 16 and len(attachment) == 32
+    assert key.allows(Query("sff/r/report/2", b"ping", attachment)) == challenge
+    assert key.allows(Query("sff/r/report/2", b"pong", attachment)) is None  # the MAC covers the payload too
+    assert key.allows(Query("sff/r/report/2", b"ping", None)) is None
+    assert RunKey(None).allows(Query("k", b"", attachment)) == challenge  # no key: every query is answered
+    replies = []
+
+    class Replier(Query):
+        def reply(self, key_expr, payload, attachment=None):
+            replies.append(Sample(key_expr, payload, attachment))
+
+    key.reply(Replier("sff/r/report/2", b"", None), "sff/r/report/2", b"pong", challenge)
+    (answer,) = replies
+    assert key.signed(answer, challenge)
+    assert not key.signed(answer, new_nonce())  # the same answer to a later query
+
+
+def test_the_scenario_replys_attachment_carries_the_version_the_nonce_and_the_mac():
+    nonce, mac = new_nonce(), RunKey.generate().sign("sff/r/scenario", b"text")
+    fields = protocol_fields(Attachment(protocol_attachment(nonce=nonce, mac=mac)))
+    assert fields["version"] == "2" and hex_field(fields, "nonce", NONCE_BYTES) == nonce
+    assert hex_field(fields, "mac", MAC_BYTES) == mac
+    assert protocol_fields(Attachment(b"sff-protocol=1"))["version"] == "1"
+    assert protocol_fields(None)["version"] == "none" and protocol_fields(Attachment(b"\xff"))["version"] == "unreadable"
+    assert hex_field(protocol_fields(Attachment(b"sff-protocol=2;mac=zz")), "mac", MAC_BYTES) is None
+    assert hex_field(protocol_fields(Attachment(b"sff-protocol=2;mac=abcd")), "mac", MAC_BYTES) is None

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.keys import Keys, check_run_id, last_int
+from bus.keys import Keys, canonical_id, check_run_id, follower_of
 from bus.messages import MAX_PAYLOAD_BYTES, MAX_STEP, Control, MessageRejected, Progress, Sliding, State, Stop
 
 TYPES = [State, Sliding, Control, Progress, Stop]
@@ -400,38 +400,44 @@ def test_run_id_check_matches_the_documented_alphabet(text):
 @FUZZ
 def test_keys_parse_back(run_id, i, j):
     keys = Keys(run_id)
-    assert last_int(keys.state(i)) == i
-    assert last_int(keys.control(i)) == i
-    assert last_int(keys.alive_agent(i)) == i
-    assert last_int(keys.sliding(j)) == j
+    assert keys.follower_in(keys.state(i), "state") == i
+    assert keys.follower_in(keys.control(i), "control") == i
+    assert keys.follower_in(keys.alive_agent(i), "alive/agent") == i
+    assert keys.follower_in(keys.sliding(j), "sliding") == j
+    assert keys.follower_in(keys.report(j), "report") == j
 
 
 @pytest.mark.parametrize(
     "key",
     [
         "", "sff/r/state/", "sff/r/state/x", "sff/r/state/-1", "sff/r/state/+1", "sff/r/state/1.5",
-        "sff/r/state/ 1", "sff/r/state/1 ", "sff/r/state/*", "sff/r/state/123456", "sff/r/progress",
-        "sff/r/alive/plant", "sff/r/state/1/",
+        "sff/r/state/ 1", "sff/r/state/1 ", "sff/r/state/*", "sff/r/state/12345", "sff/r/progress",
+        "sff/r/alive/plant", "sff/r/state/1/", "sff/r/state/02", "sff/r/state/0", "sff/*/state/2",
+        "sff/r/state/**", "sff/other/state/2", "sff/r/control/2", "xsff/r/state/2",
     ],
     ids=repr,
 )
-def test_last_int_of_malformed_keys_is_none(key):
-    assert last_int(key) is None
+def test_a_key_that_is_not_exactly_a_followers_names_none(key):
+    """Issue 16: a token on sff/*/alive/agent/02 counted as follower 2's; only the exact form counts."""
+    assert Keys("r").follower_in(key, "state") is None
 
 
-def test_last_int_of_valid_keys():
-    assert last_int("sff/r/state/1") == 1
-    assert last_int("sff/r/control/99999") == 99999
-    assert last_int("7") == 7
+def test_exact_keys_name_their_follower():
+    keys = Keys("r")
+    assert keys.follower_in("sff/r/state/1", "state") == 1
+    assert keys.follower_in("sff/r/state/9999", "state") == 9999
+    assert keys.follower_in("sff/r/alive/agent/20", "alive/agent") == 20
+    assert follower_of("7", "") == 7 and canonical_id("10") == 10 and canonical_id("010") is None
 
 
-@pytest.mark.parametrize("key", ["sff/r/state/²", "sff/r/state/٣", "sff/r/sliding/²"])
+@pytest.mark.parametrize("key", ["sff/r/state/²", "sff/r/state/٣", "sff/r/state/２"])
 def test_non_ascii_digit_keys_are_none_not_an_exception(key):
-    assert last_int(key) is None
+    assert Keys("r").follower_in(key, "state") is None
 
 
 @given(st.text(max_size=30))
 @FUZZ
 def test_key_parsers_never_raise_on_arbitrary_text(key):
-    n = last_int(key)
-    assert n is None or (type(n) is int and 0 <= n < 100000)
+    n = Keys("r").follower_in(key, "state")
+    assert n is None or (type(n) is int and 1 <= n <= 9999)
+    assert n is None or key == f"sff/r/state/{n}"

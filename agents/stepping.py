@@ -1,0 +1,371 @@
+"""An agent process's side of the step protocol, with no transport: the phases of a step, what is
+sent again and when, and whether the plant is still there.
+
+The agent process (``agents.process``) decodes what arrives and hands it here - states, the
+neighbours' sliding variables, liveliness hints, the plant's pings and Stop - with the watcher's
+looks (``tick``); this module computes with the followers' cores (``agents.core``) and has the
+process put what they produce through a ``Port``. Unit tests drive it with event sequences
+(tests/unit/test_stepping.py). Step k as the process sees it:
+
+1. STATES: the state (k, t_k, q_i, v_i, the step's membership) of each hosted follower; before
+   step 0 also every neighbour's liveliness token (its subscriptions came before it on the same
+   link, so s_i(0) reaches it);
+2. each s_i(k) (13), put once for all neighbours (the sequence number is the step);
+3. NEIGHBOURS: s_j(k) from every neighbour that takes part in step k - the plant's word, from the
+   state's membership, which the plant sends again mid-step when a follower leaves the step;
+4. each u_i(k), the weight law (16) over the step, now and then W_i as a checkpoint.
+
+Nothing here gives up on a slow plant or neighbour: the plant decides who takes part and when a
+run fails (and says so in its Stop). The process leaves only when the plant is gone: its token
+vanished or its queryable is nowhere for degraded.plant_grace_s, or it answered nothing for the
+lease plus that grace. When a link comes back (a peer's token reappears) or the plant pings for a
+step, what this process sent for that step is put again; receivers ignore an identical repeat.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+from agents.config import RunSettings
+from agents.core import AgentCore
+from bus.clock import StallClock
+from bus.messages import Checkpoint, Control, MessageRejected, Sliding, State, Stop
+from bus.process import RunFailed
+from bus.rejections import Rejections, Senders
+
+log = logging.getLogger(__name__)
+
+STATES, NEIGHBOURS = "states", "neighbours"  # the two waits of a step
+REJOIN_WAIT_S = 0.5  # after a restart or a resynchronisation, how long the first step waits for its neighbours
+PLANT_QUIET_S = 1.0  # no word from the plant for this long: ask whether it is there
+PLANT_PING_PERIOD_S = 1.0  # ... this often (a quarter of plant_grace_s when its departure is in doubt)
+UNSEEN_NOTICE_S = 5.0  # before step 0, say once which neighbours' tokens have not come after this long
+PLANT = "plant"
+
+
+class PlantGone(Exception):
+    pass
+
+
+class Port(Protocol):
+    """What the stepping has the agent process do."""
+
+    def put_sliding(self, fid: int, payload: bytes) -> None: ...
+    def put_control(self, fid: int, payload: bytes) -> None: ...
+    def put_checkpoint(self, fid: int, payload: bytes) -> None: ...
+    def ping_plant(self) -> None: ...
+    def wake(self) -> None: ...
+
+
+def require_finite(fid: int, step: int, what: str, values, state: State) -> None:
+    """A law that yields inf or NaN has met a state it cannot handle: the run fails, naming it
+    (sending the value would only have it rejected by its receivers as malformed)."""
+    isfinite = math.isfinite
+    if not (isfinite(values[0]) and isfinite(values[1]) and isfinite(values[2])):
+        raise RunFailed(f"follower {fid}: the {what} is not finite at step {step} (state q = {state.position_m}, "
+                        f"q' = {state.velocity_m_s}): the state is beyond what the law can handle")
+
+
+class Stepping:
+    """The step protocol of one agent process (its followers' cores). Every method is called under
+    the process's one lock."""
+
+    def __init__(self, cores: dict[int, AgentCore], settings: RunSettings, port: Port, name: str,
+                 senders: Senders, rejections: Rejections, own_session: str | None = None,
+                 lease_s: float = 10.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.cores = cores
+        self.ids = list(cores)
+        self.settings = settings
+        self.port = port
+        self.name = name
+        self.senders = senders  # the plant's session is known (from its scenario answer) before this starts
+        self.rejections = rejections
+        self.own_session = own_session
+        self.clock = StallClock(clock)
+        self.wall = time.time
+        self.plant_silence_s = lease_s + settings.plant_grace_s  # a frozen plant's links are closed by then
+        self.step: int | None = None  # the step whose states are awaited (None: any, at start)
+        self.states: dict[int, State] = {}
+        self.state_payloads: dict[int, bytes] = {}  # as received, to know an identical repeat
+        self.previous_payloads: dict[int, bytes] = {}  # the states of the step before
+        self.phase, self.phase_since = STATES, self.clock.now()
+        self.first = True  # the first step this process takes part in
+        self.resync = False  # a newer state arrived while a step was in progress (back from being out)
+        self.rejoin_step: int | None = None  # the step a resynchronisation jumped to
+        self.expected: dict[int, list[int]] = {}
+        self.live = False  # the tokens are declared: the process takes part from its next state
+        self.stopped: Stop | None = None
+        self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
+        for j in sorted({j for core in cores.values() for j in core.neighbour_ids}):
+            self.watchers[j] = [core for core in cores.values() if j in core.neighbour_ids]
+        self._neighbours = set(self.watchers)
+        order = {fid: n for n, fid in enumerate(settings.follower_ids)}
+        self._neighbour_bits = [(j, order[j]) for j in sorted(self._neighbours)]  # (id, scenario index)
+        self.seen: set[int] = set()  # neighbours whose liveliness token this process has seen
+        self.events: dict[int, list[dict]] = {fid: [] for fid in self.ids}  # what each saw of its neighbours
+        self.last_sliding: dict[int, tuple[int, bytes]] = {}  # each hosted follower's latest, as put
+        self.last_control: dict[int, tuple[int, bytes]] = {}
+        self.plant_token = True  # as last heard (a hint)
+        self.plant_doubt_since: float | None = None  # its token vanished or its queryable was nowhere
+        self.plant_heard_at = self.clock.now()
+        self._next_plant_ping = 0.0
+        self._unseen_noticed = False
+
+    # -- what arrives -----------------------------------------------------------------------------
+    def on_state(self, fid: int, msg: State, payload: bytes, source: str | None) -> None:
+        if not self.live:
+            return  # the plant publishes every step; a (re)starting process joins from its next state
+        if fid not in self.cores:
+            raise MessageRejected("state", f"for follower {fid}, not hosted here")
+        self.senders.check(PLANT, source, "state")
+        self._heard_plant()
+        step = self.step
+        if step is not None:
+            if msg.step < step:
+                if msg.step == step - 1 and payload == self.previous_payloads.get(fid):
+                    return  # the plant put the last step's state again (a ping crossed our control)
+                raise MessageRejected("state", f"step {msg.step} is not the awaited step {step}")
+            if msg.step == step and fid in self.states:
+                self._state_again(fid, msg, payload)
+                return
+            if msg.step > step:
+                log.warning("%s: resynchronised from step %d to step %d", self.name, step, msg.step)
+                self.resync = True
+                self.rejoin_step = msg.step  # back from being out: the neighbours may not know our subscriptions yet
+                self.states.clear()
+                self.state_payloads.clear()
+        if msg.present:
+            self._forget_absent(msg.present)
+        self.states[fid] = msg
+        self.state_payloads[fid] = payload
+        self.step = msg.step
+
+    def _state_again(self, fid: int, msg: State, payload: bytes) -> None:
+        """State(k) for a step in hand: an identical repeat (the plant healing a link) is ignored;
+        one that differs only in its membership tells that a follower left the step."""
+        if payload == self.state_payloads[fid]:
+            return
+        held = self.states[fid]
+        if (held.time_s, held.position_m, held.velocity_m_s) != (msg.time_s, msg.position_m, msg.velocity_m_s):
+            raise MessageRejected("state", f"a second, different state for step {msg.step}")
+        self.states[fid] = msg
+        self.state_payloads[fid] = payload
+        self._forget_absent(msg.present)
+        if self.phase is NEIGHBOURS and fid in self.expected:
+            self.expected[fid] = self.cores[fid].expected(msg.present)
+
+    def _forget_absent(self, membership: bytes) -> None:
+        """A neighbour out of a step may come back as a new process (a new Zenoh session)."""
+        for j, n in self._neighbour_bits:
+            if not membership[n >> 3] >> (n & 7) & 1:
+                self.senders.forget(j)
+
+    def on_sliding(self, key_sender: int | None, msg: Sliding, source: str | None, has_timestamp: bool,
+                   latency_s: float) -> None:
+        watchers = self.watchers.get(msg.sender)
+        if watchers is None and msg.sender in self.cores and source == self.own_session:
+            return  # our own put, heard by the wildcard subscription
+        if key_sender != msg.sender or not watchers:
+            raise MessageRejected("sliding", f"sender {msg.sender} on sliding/{key_sender} is no neighbour's")
+        if not has_timestamp:
+            raise MessageRejected("sliding", "no Zenoh timestamp")
+        if all(core.last_sequence.get(msg.sender) == msg.sequence for core in watchers):
+            self.senders.check(msg.sender, source, "sliding")
+            return  # the sender put its latest again (a link came back, or the plant asked)
+        for core in watchers:
+            reason = core.rejects(msg.sender, msg.step, msg.sequence, self.step)
+            if reason is not None:
+                raise MessageRejected("sliding", reason)
+        self.senders.check(msg.sender, source, "sliding")
+        self.senders.learn(msg.sender, source)
+        for core in watchers:
+            core.deliver(msg.sender, msg.step, msg.sequence, msg.time_s, msg.sliding_m, latency_s)
+
+    def on_stop(self, stop: Stop, source: str | None) -> None:
+        self.senders.check(PLANT, source, "stop")
+        self.stopped = stop
+        self.port.wake()
+
+    def on_token(self, j: int | None, alive: bool) -> None:
+        """A liveliness token (exact key) appeared or vanished: j a neighbour's id, None the plant's.
+        A hint only: it says a link (re)opened or closed, not who takes part."""
+        if j is None:
+            self.plant_token = alive
+            if not alive:
+                if self.plant_doubt_since is None:
+                    self.plant_doubt_since = self.clock.now()
+                self.port.ping_plant()
+            else:  # the link to the plant is back: what we put on it may be lost
+                for fid in self.ids:
+                    self._put_again(fid, None)
+            return
+        if alive:
+            self.seen.add(j)
+            self._resend_sliding(j)
+        for core in self.watchers.get(j, ()):
+            events = self.events[core.id]
+            if not events or events[-1].get("neighbour") != j or events[-1]["event"] != ("back" if alive else "gone"):
+                events.append({"neighbour": j, "event": "back" if alive else "gone", "step": self.step,
+                               "wall_time": self.wall()})
+
+    def _resend_sliding(self, j: int) -> None:
+        """Neighbour j's token has (re)appeared: its subscriptions have reached us just now, so the
+        s_i we put before it did may never have reached it. Put the latest again (same sequence
+        number; a receiver that has it already ignores it)."""
+        for core in self.watchers.get(j, ()):
+            sent = self.last_sliding.get(core.id)
+            if sent is not None:
+                self.port.put_sliding(core.id, sent[1])
+
+    def _put_again(self, fid: int, step: int | None) -> None:
+        """Follower fid's latest sliding variable and control again (if for ``step``; None: whatever step)."""
+        for sent, put in ((self.last_sliding.get(fid), self.port.put_sliding),
+                          (self.last_control.get(fid), self.port.put_control)):
+            if sent is not None and (step is None or sent[0] == step):
+                put(fid, sent[1])
+
+    def on_ping(self, fid: int, step: int) -> int:
+        """The plant asks whether follower fid is there, at its step ``step``: what fid sent for that
+        step goes again (it may have been lost). Returns the step of the newest state fid holds."""
+        self._heard_plant()
+        self._put_again(fid, step)
+        if fid in self.states:
+            return self.states[fid].step
+        return self.step - 1 if self.step is not None else -1
+
+    def on_plant_answer(self, source: str | None) -> None:
+        """A signed answer to our ping of the plant; from the plant's session, it is there."""
+        if source is not None and source == self.senders.known.get(PLANT):
+            self._heard_plant()
+
+    def on_plant_unanswered(self, reachable: bool) -> None:
+        if not reachable and self.plant_doubt_since is None:
+            self.plant_doubt_since = self.clock.now()
+
+    def _heard_plant(self) -> None:
+        self.plant_heard_at = self.clock.now()
+        self.plant_doubt_since = None
+
+    # -- the step ---------------------------------------------------------------------------------
+    def progress(self) -> None:
+        """After every event: as far through the step as the messages in hand allow. A newer
+        state in either phase (back after being out of some steps) starts over from it."""
+        while self.stopped is None:
+            if self.phase is STATES:
+                if self.resync:
+                    self.resync, self.phase_since = False, self.clock.now()
+                if len(self.states) < len(self.ids) or self._unseen_neighbours():
+                    return
+                self.expected = self._send_sliding(self.step)
+                self.phase, self.phase_since = NEIGHBOURS, self.clock.now()
+            elif self.resync:
+                self.phase = STATES
+            elif any(core.missing(self.step, self.expected[core.id]) for core in self.cores.values()):
+                return
+            else:
+                self._complete_step()
+
+    def _unseen_neighbours(self) -> list[int]:
+        """Before the first put of the run, the neighbours whose liveliness token has not reached
+        us. A sliding put has several subscribers, and Zenoh's matching status only says that one
+        of them is known; a neighbour's token comes after its subscriptions on the same link, so
+        once we have seen it, our s_i(0) reaches it (and if a stranger's token fooled us, the
+        plant's pings of an overdue step 0 have it put again)."""
+        if self.step != 0:
+            return []
+        return sorted(self._neighbours - self.seen)
+
+    def _complete_step(self) -> None:
+        k = self.step
+        self._send_controls(k)
+        self._advance(k)
+        self.previous_payloads = self.state_payloads
+        self.states, self.state_payloads = {}, {}
+        self.step, self.first = k + 1, False
+        self.phase, self.phase_since = STATES, self.clock.now()
+
+    def _send_sliding(self, k: int) -> dict[int, list[int]]:
+        """Phase 2: each s_i(k) (13), one put reaching every neighbour; returns, per follower, the
+        neighbours taking part in the step (from the state's membership)."""
+        expected = {}
+        for core in self.cores.values():
+            state = self.states[core.id]
+            sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
+            require_finite(core.id, k, "sliding variable s_i", sliding, state)
+            if core.neighbour_ids:  # the sequence number is the step
+                payload = Sliding(core.id, k, state.time_s, k, sliding).encode()
+                self.last_sliding[core.id] = (k, payload)
+                self.port.put_sliding(core.id, payload)
+                core.messages_sent += 1
+            expected[core.id] = core.expected(state.present)
+        return expected
+
+    def _send_controls(self, k: int) -> None:
+        """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""
+        expected = self.expected
+        for core in self.cores.values():
+            thrust = core.control(k, expected[core.id])
+            require_finite(core.id, k, "thrust u_i", thrust, self.states[core.id])
+            controller = core.controller
+            core.messages_sent += 1
+            payload = Control(core.id, k, thrust, core.sliding_m, controller.network_output_m_s2,
+                              controller.weights_norm, controller.nn_active, core.messages_sent,
+                              self.rejections.total).encode()
+            self.last_control[core.id] = (k, payload)
+            self.port.put_control(core.id, payload)
+
+    def _advance(self, k: int) -> None:
+        """Phase 5: the weight law (16) and the next step's preparation; W_i to the plant when due."""
+        for core in self.cores.values():
+            weights = core.advance(k)
+            if weights is not None:
+                self.port.put_checkpoint(core.id, Checkpoint(core.id, k + 1, weights).encode())
+
+    # -- the watcher ------------------------------------------------------------------------------
+    def tick(self) -> bool:
+        """The watcher's look: True once the run is over; raises PlantGone when the plant has been
+        gone for its grace period. After a (re)start or a resynchronisation the neighbours may not
+        know our subscriptions yet, so that step does not wait for them longer than REJOIN_WAIT_S."""
+        self.clock.look()
+        if self.stopped is not None or self._plant_over():
+            return True
+        t = self.clock.now()
+        if self.phase is NEIGHBOURS:
+            k = self.step
+            rejoining = (self.first and k > 0) or k == self.rejoin_step
+            if rejoining and t - self.phase_since >= REJOIN_WAIT_S:
+                self._complete_step()
+                self.progress()
+        elif len(self.states) == len(self.ids) and not self._unseen_noticed and \
+                t - self.phase_since >= UNSEEN_NOTICE_S and self._unseen_neighbours():
+            self._unseen_noticed = True
+            log.warning("%s: step 0: the liveliness of neighbour(s) %s has not reached this process after %g s "
+                        "(are they connected to it?); waiting", self.name, self._unseen_neighbours(), UNSEEN_NOTICE_S)
+        return self.stopped is not None
+
+    def _plant_over(self) -> bool:
+        """True (and stopped) if the plant left after the last step; raises PlantGone once it has
+        been gone for its grace period, or silent for its lease and that grace. While it is in
+        doubt or quiet, it is asked whether it is there."""
+        t = self.clock.now()
+        doubt = self.plant_doubt_since
+        if doubt is not None and self.step == self.settings.steps:
+            log.info("%s: the plant left after the last step; the run is over", self.name)
+            self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
+            return True
+        grace = self.settings.plant_grace_s
+        if doubt is not None and t - doubt >= grace:
+            raise PlantGone(f"{self.name}: the plant left the run (its token vanished or its session is unreachable) "
+                            f"at step {self.step}")
+        if t - self.plant_heard_at >= self.plant_silence_s:
+            raise PlantGone(f"{self.name}: the plant has answered nothing for {t - self.plant_heard_at:.1f} s "
+                            f"(bus.lease_s + degraded.plant_grace_s) at step {self.step}")
+        quiet = t - self.plant_heard_at >= PLANT_QUIET_S
+        if (doubt is not None or quiet) and t >= self._next_plant_ping:
+            self._next_plant_ping = t + (min(PLANT_PING_PERIOD_S, grace / 4) if doubt is not None else PLANT_PING_PERIOD_S)
+            self.port.ping_plant()
+        return False

@@ -1,0 +1,46 @@
+"""Asking another process whether it is there: a query carrying a fresh challenge, whose answer
+must be signed for that challenge (``bus.auth``), so that no recorded answer can stand in for it.
+
+The answers arrive as inbox events: ``answer`` (an answer signed for the challenge, its payload
+and its replier's session in ``source``) for each, and ``unanswered`` once the query is over
+without a valid one - with payload ``b"reachable"`` when some session took the query but did not
+answer it (it is silent: frozen, or a stranger's queryable), ``b""`` when nobody had a queryable
+on the key (a process that is gone, or a link that is down). The callbacks run on Zenoh's own
+thread (no Python thread per query) and only post events; the process handles them under its lock.
+"""
+
+from __future__ import annotations
+
+import zenoh
+
+from bus.auth import RunKey
+from bus.inbox import Event, Inbox
+
+ANSWER, UNANSWERED = "answer", "unanswered"
+REACHABLE = b"reachable"
+
+
+def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payload: bytes, timeout_s: float) -> None:
+    """Ask the queryable(s) on ``key``; never blocks."""
+    challenge, attachment = run_key.query_attachment(key, payload)
+    state = {"answered": False, "reachable": False}
+
+    def on_reply(reply: zenoh.Reply) -> None:
+        state["reachable"] = True
+        sample = reply.ok
+        if sample is None:
+            return  # a timeout (or an error) of a session that took the query
+        replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
+        signed = run_key.signed(sample, challenge)
+        state["answered"] |= signed
+        inbox.post(Event(ANSWER, key, sample.payload.to_bytes(), source=replier, authentic=signed))
+
+    def on_done() -> None:
+        if not state["answered"]:
+            inbox.post(Event(UNANSWERED, key, REACHABLE if state["reachable"] else b""))
+
+    try:
+        session.get(key, zenoh.handlers.Callback(on_reply, on_done, indirect=False), payload=payload,
+                    attachment=attachment, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
+    except zenoh.ZError:
+        pass  # the session is closing
