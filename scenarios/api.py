@@ -105,22 +105,24 @@ def open_run(run_dir: str | Path) -> Run:
 
 
 def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | None = None,
-          out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True):
+          out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True,
+          resume: bool = False):
     """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
     parallel, and return the sweep's table as a pandas DataFrame (one row per point: the point,
-    status, converged, final error, settle time, steps/s, warnings, run_dir). Values are Python
-    values (numbers, strings, lists), written into the scenario as TOML. ``figures=False``: the
-    runs draw no figures of their own."""
+    status, converged, final error, settle time, steps/s, warnings, run_dir, reused). Values are
+    Python values (numbers, strings, lists), written into the scenario as TOML. ``figures=False``:
+    the runs draw no figures of their own. ``out`` must be new or empty unless ``resume=True``,
+    which keeps the points whose finished runs there match and runs the others again."""
     import pandas
 
-    from scenarios.sweeping import GridAxis, run_sweep, toml_value
+    from scenarios.sweeping import GridAxis, default_sweep_dir, run_sweep, toml_value
 
     if not grid:
         raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")
     axes = [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
-    target = Path(out) if out is not None else Path("runs") / f"sweep-{Path(str(scenario)).stem}"
+    target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
     _, table = run_sweep(str(scenario), axes, list(overrides or []), target, jobs, show_progress=progress,
-                         figures=figures)
+                         figures=figures, resume=resume)
     return pandas.read_csv(table)
 
 

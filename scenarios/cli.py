@@ -113,16 +113,16 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.loader import ScenarioError
-    from scenarios.sweeping import is_sweep_file, read_sweep_file, run_sweep
+    from scenarios.sweeping import default_sweep_dir, is_sweep_file, read_sweep_file, run_sweep
 
-    out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
+    out = Path(args.out) if args.out else default_sweep_dir(args.scenario, args.resume)
     try:
         scenario, grid, sets = args.scenario, list(args.grid), list(args.set)
         if is_sweep_file(args.scenario):
             scenario, file_grid, file_sets = read_sweep_file(args.scenario)
             grid, sets = file_grid + grid, file_sets + sets
         code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet,
-                                figures=not args.no_figures)
+                                figures=not args.no_figures, resume=args.resume)
     except ScenarioError as error:
         return _bad_input(str(error))
     print(table.read_text(), end="")
@@ -395,7 +395,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("scenario", help="a scenario (then give --grid) or a sweep definition (e.g. delay-margin)")
     sweep.add_argument("--grid", action="append", default=[], metavar="KEY=v1,v2,...", help="one axis (repeatable)")
     sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed override for every run")
-    sweep.add_argument("--out", help="sweep directory (default runs/sweep-<scenario>)")
+    sweep.add_argument("--out", help="sweep directory, new or empty (default runs/sweep-<scenario>, or -2, -3, ... "
+                                     "if that holds one)")
+    sweep.add_argument("--resume", action="store_true",
+                       help="complete the sweep in --out (default runs/sweep-<scenario>): points whose run there is "
+                            "of the same resolved scenario and finished are kept, the others run again")
     sweep.add_argument("--jobs", type=int, default=None, help="runs at once (default: number of cores)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--no-figures", action="store_true",

@@ -8,6 +8,12 @@ to ``--jobs`` (default: the number of cores). The sweep writes ``sweep.csv`` (on
 the grid values, status, convergence, the worst final |e_i1| and settle time) and heat maps of
 the worst final error and settle time over the first two grid keys (one panel per value of
 any further keys).
+
+A row is only ever a run of its point: a ``--out`` that holds anything is refused before any run
+starts, unless ``--resume`` says to complete it - then a point whose run directory holds a
+finished run of exactly the point's resolved scenario is kept (``reused`` in the table), and
+every other point runs again (an earlier run directory that does not match is moved aside, never
+overwritten).
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from scenarios.loader import ScenarioError, load_scenario, parse_override
+from scenarios.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
 
 @dataclass(frozen=True)
@@ -113,10 +119,59 @@ def is_sweep_file(ref: str) -> bool:
     return (resources.files("scenarios.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
 
 
-def _row(point: dict[str, str], run_dir: Path, code: int) -> dict:
+def _summary(run_dir: Path) -> dict:
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return summary if isinstance(summary, dict) else {}
+
+
+def _comparable(text: str) -> dict | None:
+    """A resolved scenario as data, without what changes how a run is placed but not its result."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError):
+        return None
+    data.get("processes", {}).pop("pin_cpus", None)
+    return data
+
+
+def _finished_run_of(run_dir: Path, scenario_text: str) -> bool:
+    """Whether run_dir holds a run of exactly this resolved scenario that came to an end
+    (completed, degraded or failed; not interrupted, not still without a summary)."""
+    try:
+        held = (run_dir / "scenario.toml").read_text()
+    except OSError:
+        return False
+    status = _summary(run_dir).get("status")
+    return status in ("completed", "degraded", "failed") and _comparable(held) == _comparable(scenario_text)
+
+
+def _set_aside(run_dir: Path) -> None:
+    n = 1
+    while (aside := run_dir.with_name(f"{run_dir.name}.replaced-{n}")).exists():
+        n += 1
+    run_dir.rename(aside)
+
+
+def default_sweep_dir(scenario: str, resume: bool = False) -> Path:
+    """runs/sweep-<scenario> (with --resume that one; otherwise the first of -2, -3, ... that is free)."""
+    base = Path("runs") / f"sweep-{Path(scenario).stem}"
+    if resume:
+        return base
+    path, n = base, 1
+    while path.exists() and any(path.iterdir()):
+        n += 1
+        path = Path(f"{base}-{n}")
+    return path
+
+
+def _row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False) -> dict:
     row = dict(point)
-    summary_path = run_dir / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    summary = _summary(run_dir)
     followers = summary.get("followers", [])
     errors = [f.get("final_position_error_m") for f in followers]
     settles = [f.get("settle_time_s") for f in followers]
@@ -128,36 +183,52 @@ def _row(point: dict[str, str], run_dir: Path, code: int) -> dict:
         steps_per_s=round(summary.get("steps_per_s", 0.0), 1),
         warnings=len(summary.get("warnings") or []),
         run_dir=str(run_dir),
+        reused=reused,
     )
     return row
 
 
 def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int | None = None,
-              show_progress: bool = True, figures: bool = True) -> tuple[int, Path]:
-    """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects; figures: each run draws its own."""
+              show_progress: bool = True, figures: bool = True, resume: bool = False) -> tuple[int, Path]:
+    """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects; figures: each run draws its own;
+    resume: complete the sweep in ``out`` (see the module's docstring) instead of refusing it."""
     axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
     if not axes:
         raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,...")
     points = [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*[a.values for a in axes])]
-    for point in points:  # every point must be a valid scenario before anything starts
-        load_scenario(scenario, sets + [f"{k}={v}" for k, v in point.items()])
-    out.mkdir(parents=True, exist_ok=True)
     jobs = jobs or os.cpu_count() or 1
+    # Runs side by side would pin their plants to the same CPU (measured, 2 jobs of the paper
+    # example on 2 cores: 294-353 steps/s pinned against 342-391 not); a --set of the user's,
+    # which comes later, still decides.
+    placement = ["processes.pin_cpus=false"] if jobs > 1 else []
+    overrides = [placement + [f"{k}={v}" for k, v in point.items()] + list(sets) for point in points]
+    # Every point must be a valid scenario before anything starts; its resolved text is what a
+    # resumed sweep compares with the run it finds.
+    resolved = [dump_scenario(load_scenario(scenario, o)) for o in overrides]
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"--out {out}: exists and is not a directory")
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise ScenarioError(f"--out {out}: already holds a sweep (or other files); give --resume to complete it "
+                            f"(points whose runs match are kept, the others run again), or another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    reuse = set()
+    if resume:
+        for index, text in enumerate(resolved):
+            run_dir = out / f"run-{index:03d}"
+            if _finished_run_of(run_dir, text):
+                reuse.add(index)
+            elif run_dir.exists():
+                _set_aside(run_dir)
 
     def run(index: int, point: dict) -> dict:
         run_dir = out / f"run-{index:03d}"
+        if index in reuse:
+            return _row(point, run_dir, 0, reused=True)
         args = [sys.executable, "-m", "scenarios.cli", "run", scenario, "--out", str(run_dir), "--quiet"]
         if not figures:
             args.append("--no-figures")
-        if jobs > 1:
-            # Runs side by side would pin their plants to the same CPU (measured, 2 jobs of the paper
-            # example on 2 cores: 294-353 steps/s pinned against 342-391 not); a --set of the user's,
-            # which comes later, still decides.
-            args += ["--set", "processes.pin_cpus=false"]
-        for k, v in list(point.items()):
-            args += ["--set", f"{k}={v}"]
-        for s in sets:
-            args += ["--set", s]
+        for override in overrides[index]:
+            args += ["--set", override]
         result = subprocess.run(args, capture_output=True, text=True)
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (run_dir / "logs" / "launcher.log").write_text(result.stdout + result.stderr)
