@@ -94,14 +94,19 @@ def run_floor(floor: Path, n: int, steps: int) -> float:
 def run_ring_floor(n: int, steps: int) -> dict:
     """The ring floor (``scenarios.ringfloor``) at N, with the Zenoh runtimes sff's processes get
     and, where ``sff run`` would pin a ring of N (processes.pin_cpus = "auto"), the same CPUs."""
-    from scenarios.launcher import child_environment, cpu_assignment, usable_cpus
+    from scenarios.launcher import RunsHere, child_environment, placement
 
     port = _free_port_block(n + 1)
-    cpus = cpu_assignment("auto", n, n, usable_cpus())
-    pinning = [",".join(map(str, cpus))] if cpus else []
-    out = subprocess.run([sys.executable, "-m", "scenarios.ringfloor", str(n), str(steps), str(port), *pinning],
-                         capture_output=True, text=True, timeout=900, env=child_environment(),
-                         cwd=Path(__file__).resolve().parents[1])
+    runs = RunsHere()
+    runs.enter()
+    try:
+        cpus = placement("auto", n, n, runs)
+        pinning = [",".join(map(str, cpus))] if cpus else []
+        out = subprocess.run([sys.executable, "-m", "scenarios.ringfloor", str(n), str(steps), str(port), *pinning],
+                             capture_output=True, text=True, timeout=900, env=child_environment(),
+                             cwd=Path(__file__).resolve().parents[1])
+    finally:
+        runs.leave()
     m = FLOOR_LINE.search(out.stdout)
     if out.returncode != 0 or not m:
         raise RuntimeError(f"the ring floor failed at N = {n}: {out.stdout}{out.stderr}")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import fcntl
 import json
 import os
 import queue
@@ -29,6 +30,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -190,6 +192,83 @@ def cpu_assignment(setting: bool | str, followers: int, hosts: int, cpus: list[i
     return [cpus[0]] + [cpus[(h + 1) % len(cpus)] for h in range(hosts)]
 
 
+def runs_directory() -> Path:
+    return Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()) / "sff-runs"
+
+
+class RunsHere:
+    """The sff runs on this machine: each launcher holds a lock (flock) on a file of its own under
+    ``runs_directory()`` while its run lasts; the kernel drops it with the process, so a killed
+    launcher never counts. processes.pin_cpus = "auto" pins only while a run is the only one:
+    measured on 2 cores, two paper runs side by side made 812 steps/s together with both pinned
+    to the same CPUs, 812 with one pinned and one not, 905 with neither pinned (medians of 3)."""
+
+    def __init__(self, directory: Path | None = None) -> None:
+        self.directory = directory or runs_directory()
+        self._fd: int | None = None
+        self._path: Path | None = None
+
+    def enter(self) -> None:
+        """Count this run (before looking at the others: two runs that start together see each other)."""
+        try:
+            self.directory.mkdir(mode=0o1777, parents=True, exist_ok=True)
+            path = self.directory / f"run-{os.getpid()}-{secrets.token_hex(4)}"
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:
+            return
+        self._fd, self._path = fd, path
+
+    def others(self) -> int:
+        """How many other runs hold their file (a file nobody holds is a dead run's: removed)."""
+        count = 0
+        try:
+            paths = [p for p in self.directory.iterdir() if p != self._path and p.name.startswith("run-")]
+        except OSError:
+            return 0
+        for path in paths:
+            try:
+                fd = os.open(path, os.O_RDWR)
+            except OSError:
+                continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                count += 1  # held: that run is on
+            else:
+                with contextlib.suppress(OSError):
+                    path.unlink()
+            finally:
+                os.close(fd)
+        return count
+
+    def leave(self) -> None:
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                self._path.unlink()
+            os.close(self._fd)
+            self._fd = None
+
+
+def placement(setting: bool | str, followers: int, hosts: int, runs: RunsHere) -> list[int] | None:
+    """The run's CPUs (``cpu_assignment``): "auto" pins only when no other sff run is on this
+    machine (``RunsHere``); ``true`` pins whatever runs beside it."""
+    if setting == "auto" and runs.others():
+        return None
+    return cpu_assignment(setting, followers, hosts, usable_cpus())
+
+
+def unpin(pid: int, cpus: list[int]) -> None:
+    """Let every thread of a process run on ``cpus`` again."""
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return
+    for tid in tasks:
+        with contextlib.suppress(OSError, ValueError):
+            os.sched_setaffinity(int(tid), cpus)
+
+
 def usable_cpus() -> list[int]:
     """The CPUs this process may run on (its children are pinned among them)."""
     return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -315,7 +394,10 @@ class Launcher:
         self.host_of = {fid: h for h, group in enumerate(self.hosts) for fid in group}
         self.host_listen: list[str] = []
         self.stepping = False  # a progress message has come: step 0 has begun
-        self.cpus = cpu_assignment(scenario.processes.pin_cpus, len(ids), len(self.hosts), usable_cpus())
+        self.runs_here = RunsHere()
+        self.runs_here.enter()
+        self.cpus = placement(scenario.processes.pin_cpus, len(ids), len(self.hosts), self.runs_here)
+        self._next_placement_look = 0.0
 
     def _cpu(self, host: int | None) -> int | None:
         """The CPU of the plant (host None) or of agent process ``host``, if the run pins."""
@@ -328,6 +410,7 @@ class Launcher:
             return self._interrupted()
         finally:
             stop_all(self.children)
+            self.runs_here.leave()
 
     def _start(self) -> str:
         logs = self.run_dir / "logs"
@@ -507,6 +590,7 @@ class Launcher:
                 bar.update(max(0, p.step - bar.n))
                 rtf = p.time_s / max(1e-9, p.stepping_time_s)  # stepping only, start-up excluded
                 bar.set_postfix_str(f"t={p.time_s:.1f}/{total_sim_s:g} s, RTF {rtf:.1f}x", refresh=False)
+            self._unpin_beside_another_run()
             with self.lock:
                 agents = [c for c in self.children if c is not self.plant and not c.expected_exit]
             for child in agents:
@@ -516,6 +600,24 @@ class Launcher:
                     if bar.n == 0 and not self.stepping:
                         return failure  # before step 0 the run cannot start without it: stop now
         return failure
+
+    def _unpin_beside_another_run(self) -> None:
+        """processes.pin_cpus = "auto": once another sff run is on this machine, this one's processes
+        run on every CPU again (looked at once a second)."""
+        now = time.monotonic()
+        if self.cpus is None or self.scenario.processes.pin_cpus != "auto" or now < self._next_placement_look:
+            return
+        self._next_placement_look = now + 1.0
+        if not self.runs_here.others():
+            return
+        cpus = usable_cpus()
+        with self.lock:
+            self.cpus = None
+            for child in self.children:
+                child.cpu = None
+                if child.alive():
+                    unpin(child.process.pid, cpus)
+            self._write_process_table(self.endpoint)
 
     def _conclude(self, failure: str | None) -> RunResult:
         # Agents exit on the plant's Stop; give them the grace period, then stop the rest.

@@ -700,6 +700,38 @@ def test_cpu_pinning_puts_the_plant_first_and_agents_round_robin_and_auto_spares
     assert cpu_assignment(True, 3, 3, [0]) is None  # one CPU: nothing to choose
 
 
+def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_not_count(tmp_path, monkeypatch):
+    """Issue 16: processes.pin_cpus = "auto" pinned two runs side by side to the same CPUs."""
+    import signal
+    import subprocess
+    import sys
+
+    from scenarios.launcher import RunsHere, placement
+
+    monkeypatch.setattr("scenarios.launcher.usable_cpus", lambda: [0, 1])
+    first, second = RunsHere(tmp_path), RunsHere(tmp_path)
+    first.enter()
+    assert placement("auto", 3, 3, first) == [0, 1, 0, 1]  # alone: pinned
+    second.enter()
+    assert first.others() == 1 and second.others() == 1
+    assert placement("auto", 3, 3, second) is None  # beside another run: not pinned
+    assert placement(True, 3, 3, second) == [0, 1, 0, 1]  # asked for: pinned all the same
+    second.leave()
+    assert first.others() == 0
+    first.leave()
+    # A launcher killed during its run: the kernel drops its lock, and its file is cleared away.
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
+                               "from scenarios.launcher import RunsHere; r = RunsHere(Path(sys.argv[1])); r.enter(); "
+                               "print('in', flush=True); time.sleep(60)", str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "in"
+        assert RunsHere(tmp_path).others() == 1
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=10)
+    assert RunsHere(tmp_path).others() == 0 and not list(tmp_path.iterdir())
+
+
 def test_listen_ports_for_a_large_swarm_are_distinct_and_below_the_ephemeral_range():
     from scenarios.launcher import ephemeral_port_range, free_listen_port
 
