@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -285,6 +286,19 @@ def cmd_certs(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from scenarios.bench import run_bench
 
+    if args.trust:
+        from scenarios.trust import run_trust
+
+        if args.flood_s < 0:
+            return _bad_input(f"--flood-s: expected seconds >= 0, found {args.flood_s:g}")
+        out = args.out or Path("runs") / f"trust-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        report = run_trust(trials=args.trials, flood_s=args.flood_s, out=Path(out))
+        if args.json:
+            print(json.dumps(report, indent=2))
+        silent = [case for case in ("loaded", "stopped") for rows in report[case].values()
+                  for row in rows if row["verdict"] == "silent"]
+        return EXIT_FAILED if silent else EXIT_OK
     if args.floor is not None and not args.floor.is_file():
         return _bad_input(f"--floor {args.floor}: no such file")
     sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None
@@ -492,6 +506,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="real-time factors to try, rising, for the sustained factor (default 1,2,4,8,16,32,64; "
                             "empty: skip)")
     bench.add_argument("--json", action="store_true", help="also print the report as JSON")
+    bench.add_argument("--trust", action="store_true",
+                       help="instead of speed: whether this machine gives the clean lockstep result under stress "
+                            "(load, a second run, a stopped agent, a loaded start-up, a flood of forged puts)")
+    bench.add_argument("--trials", type=_positive_int, default=10, help="--trust: trials of each case (default 10)")
+    bench.add_argument("--flood-s", type=float, default=300.0,
+                       help="--trust: seconds of the flood case, each with and without the flood (default 300; 0 skips)")
     bench.set_defaults(func=cmd_bench)
     return parser
 

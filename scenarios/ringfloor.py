@@ -31,7 +31,7 @@ import time
 import msgpack
 import zenoh
 
-LEASE_MS = 500  # bus.lease_s of the shipped scenarios
+LEASE_MS = 10_000  # bus.lease_s of the shipped scenarios
 STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # as the launcher: start-up is CPU-bound
 RESEND_S = 0.5  # a follower waiting for its neighbours puts its s_i again (one lost to a start-up race)
 STALL_S = 30.0
