@@ -112,6 +112,7 @@ class Stepping:
         self.plant_token = True  # as last heard (a hint)
         self.plant_doubt_since: float | None = None  # its token vanished or its queryable was nowhere
         self.plant_heard_at = self.clock.now()
+        self.plant_spoke = False  # a state came since the watcher's last look
         self._next_plant_ping = 0.0
         self._unseen_noticed = False
 
@@ -122,7 +123,7 @@ class Stepping:
         if fid not in self.cores:
             raise MessageRejected("state", f"for follower {fid}, not hosted here")
         self.senders.check(PLANT, source, "state")
-        self._heard_plant()
+        self.plant_spoke = True  # noted by the watcher (no clock read per message)
         step = self.step
         if step is not None:
             if msg.step < step:
@@ -352,6 +353,9 @@ class Stepping:
         been gone for its grace period, or silent for its lease and that grace. While it is in
         doubt or quiet, it is asked whether it is there."""
         t = self.clock.now()
+        if self.plant_spoke:
+            self.plant_spoke = False
+            self._heard_plant()
         doubt = self.plant_doubt_since
         if doubt is not None and self.step == self.settings.steps:
             log.info("%s: the plant left after the last step; the run is over", self.name)

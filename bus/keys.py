@@ -20,6 +20,9 @@ class Keys:
 
     def __post_init__(self) -> None:
         check_run_id(self.run_id)
+        # follower_in runs for every message a process takes in: its prefixes are made once
+        object.__setattr__(self, "_kinds", {kind: f"sff/{self.run_id}/{kind}/" for kind in
+                                            ("state", "sliding", "control", "checkpoint", "report", "alive/agent")})
 
     @property
     def prefix(self) -> str:
@@ -95,7 +98,8 @@ class Keys:
     def follower_in(self, key: str, kind: str) -> int | None:
         """The follower id that ``key`` names as a key of ``kind`` ("state", "sliding", "control",
         "checkpoint", "report", "alive/agent") of this run, or None if it names none exactly."""
-        return follower_of(key, f"{self.prefix}/{kind}/")
+        prefix = self._kinds.get(kind) or f"{self.prefix}/{kind}/"
+        return canonical_id(key[len(prefix):]) if key.startswith(prefix) else None
 
 
 MAX_FOLLOWER_ID = 9999

@@ -265,7 +265,9 @@ class Lockstep:
                 self.realtime.late[member.index] += 1  # its step was integrated without it: a miss
             return STALE
         member.last_control, member.last_control_step = payload, step
-        self._heard(member)
+        member.doubt_since = None  # its session speaks: it is there
+        if self.realtime is not None:  # (in lockstep a follower is only silent while awaited: since its step began)
+            member.heard_at = self._t()
         return ACCEPTED
 
     def control_received(self, index: int) -> None:
