@@ -61,6 +61,15 @@ class Port(Protocol):
     def wake(self) -> None: ...
 
 
+def narrower(membership: bytes, held: bytes, n: int) -> bool:
+    """Whether ``membership`` names no follower that ``held`` does not (b"": every follower)."""
+    if not held:
+        return True
+    if not membership:
+        return False
+    return all(not (new & ~old) for new, old in zip(membership, held)) and len(membership) <= len(held)
+
+
 def require_finite(fid: int, step: int, what: str, values, state: State) -> None:
     """A law that yields inf or NaN has met a state it cannot handle: the run fails, naming it
     (sending the value would only have it rejected by its receivers as malformed)."""
@@ -123,7 +132,6 @@ class Stepping:
         if fid not in self.cores:
             raise MessageRejected("state", f"for follower {fid}, not hosted here")
         self.senders.check(PLANT, source, "state")
-        self.plant_spoke = True  # noted by the watcher (no clock read per message)
         step = self.step
         if step is not None:
             if msg.step < step:
@@ -144,6 +152,7 @@ class Stepping:
         self.states[fid] = msg
         self.state_payloads[fid] = payload
         self.step = msg.step
+        self.plant_spoke = True  # a new state: the plant is there (the watcher notes it; a repeat, anyone's, is not)
 
     def _state_again(self, fid: int, msg: State, payload: bytes) -> None:
         """State(k) for a step in hand: an identical repeat (the plant healing a link) is ignored;
@@ -153,7 +162,11 @@ class Stepping:
         held = self.states[fid]
         if (held.time_s, held.position_m, held.velocity_m_s) != (msg.time_s, msg.position_m, msg.velocity_m_s):
             raise MessageRejected("state", f"a second, different state for step {msg.step}")
+        if not narrower(msg.present, held.present, len(self.settings.follower_ids)):
+            raise MessageRejected("state", f"a state for step {msg.step} whose membership is not within the one held "
+                                  "(within a step followers only leave)")
         self.states[fid] = msg
+        self.plant_spoke = True
         self.state_payloads[fid] = payload
         self._forget_absent(msg.present)
         if self.phase is NEIGHBOURS and fid in self.expected:
@@ -231,8 +244,9 @@ class Stepping:
 
     def on_ping(self, fid: int, step: int) -> int:
         """The plant asks whether follower fid is there, at its step ``step``: what fid sent for that
-        step goes again (it may have been lost). Returns the step of the newest state fid holds."""
-        self._heard_plant()
+        step goes again (it may have been lost). Returns the step of the newest state fid holds. (Not
+        a sign of the plant's life: a Ping's MAC binds the plant's challenge, not ours, so a recorded
+        Ping can be replayed.)"""
         self._put_again(fid, step)
         if fid in self.states:
             return self.states[fid].step

@@ -164,11 +164,14 @@ class RunKey:
             return challenge, None
         return challenge, challenge + self.sign(key_expr, payload, QUERY, challenge)
 
-    def allows(self, query) -> bytes | None:
+    def allows(self, query, max_bytes: int = 4096) -> bytes | None:
         """The challenge of a zenoh.Query from a holder of the key (its queryable answers only
-        those), or None. Without a key every query is allowed (its challenge, if any, is kept)."""
+        those), or None; a query whose payload is over ``max_bytes`` is refused before it is
+        copied. Without a key every query is allowed (its challenge, if any, is kept)."""
         attachment = attachment_bytes(query.attachment) or b""
         challenge, mac = attachment[:CHALLENGE_BYTES], attachment[CHALLENGE_BYTES:]
+        if query.payload is not None and len(query.payload) > max_bytes:
+            return None
         if self._secret is None:
             return challenge
         payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -179,6 +182,10 @@ class RunKey:
     def reply(self, query, key_expr: str, payload: bytes, challenge: bytes) -> None:
         """Answer a zenoh.Query, signed for its challenge."""
         query.reply(key_expr, payload, attachment=self.sign(key_expr, payload, REPLY, challenge))
+
+    def check_reply(self, key_expr: str, payload: bytes, attachment, challenge: bytes) -> bool:
+        """Whether a reply's payload (already copied out) carries the key's MAC for ``challenge``."""
+        return self.check(key_expr, payload, attachment_bytes(attachment), REPLY, challenge)
 
     def signed(self, sample, challenge: bytes) -> bool:
         """Whether a reply's zenoh.Sample carries the key's MAC for ``challenge`` (always True

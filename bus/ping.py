@@ -15,6 +15,7 @@ import zenoh
 
 from bus.auth import RunKey
 from bus.inbox import Event, Inbox
+from bus.messages import MAX_PAYLOAD_BYTES
 
 ANSWER, UNANSWERED = "answer", "unanswered"
 REACHABLE = b"reachable"
@@ -31,9 +32,14 @@ def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payloa
         if sample is None:
             return  # a timeout (or an error) of a session that took the query
         replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
-        signed = run_key.signed(sample, challenge)
+        size = len(sample.payload)
+        if size > MAX_PAYLOAD_BYTES:  # an answer is a few bytes: a large one is not copied out of Zenoh
+            inbox.post(Event(ANSWER, key, source=replier, authentic=False, oversized=size))
+            return
+        payload = sample.payload.to_bytes()
+        signed = run_key.check_reply(key, payload, sample.attachment, challenge)
         state["answered"] |= signed
-        inbox.post(Event(ANSWER, key, sample.payload.to_bytes(), source=replier, authentic=signed))
+        inbox.post(Event(ANSWER, key, payload if signed else b"", source=replier, authentic=signed))
 
     def on_done() -> None:
         if not state["answered"]:

@@ -127,7 +127,7 @@ class Member:
     heard_at: float = 0.0  # the last time a control or an answer came from its session (policy clock)
     doubt_since: float | None = None  # its token vanished or a ping found nobody, and no answer since
     gone_cause: str = ""
-    gone_at_step: int | None = None
+    missed_from_step: int = 0  # the first step it is out of, once gone (it rejoins only after missing one)
     excused: bool = False  # a scheduled fault of its own explains its absence
     frozen_by_schedule: bool = False  # ... a freeze, which has stopped it now
     fault_ended: bool = False  # ... and that fault is over: its next control ends the excuse
@@ -331,13 +331,18 @@ class Lockstep:
             member.heard_at = self._t()
 
     def tick(self) -> bool:
-        """The watcher's look: True once the last step is done. Begins a step that waited for its
-        pacing or its faults, declares followers gone, pings, and raises RunFailed when a step
-        waits longer than the limits allow."""
+        """The watcher's look: True once the last step is done. Declares followers gone (also while
+        a step waits for its pacing or faults), asks gone ones whether they are back, begins a step
+        that waited, pings the followers of an overdue step, and raises RunFailed when a step waits
+        longer than the limits allow."""
         self._look_for_a_stall()
         if self.finished:
             return True
         t = self._t()
+        self._declare_gone(t)
+        if self.finished:
+            return True
+        self._ping_the_gone(t)
         if not self.awaiting:
             k = self.steps_done
             if t < self._paced_start(k):
@@ -349,22 +354,18 @@ class Lockstep:
             self._begin_step()
             if self.missing <= 0 and self.realtime is None:
                 self._finish_step()  # nobody takes part: the step integrates at once
-            if self.finished:
-                return True
+            if self.finished or not self.awaiting:
+                return self.finished
             t = self._t()
-        self._declare_gone(t)
-        if self.finished:
-            return True
-        if self.awaiting:
-            self._ping_round(t)
-            if self.realtime is not None:
-                if t >= self._deadline():
-                    for i in np.flatnonzero(~self.received):
-                        if self.ids[i] in self.present:
-                            self.realtime.miss(int(i), self.step)
-                    self._finish_step()
-            else:
-                self._check_step_timeout(t)
+        self._ping_round(t)
+        if self.realtime is not None:
+            if t >= self._deadline():
+                for i in np.flatnonzero(~self.received):
+                    if self.ids[i] in self.present:
+                        self.realtime.miss(int(i), self.step)
+                self._finish_step()
+        else:
+            self._check_step_timeout(t)
         return self.finished
 
     def next_wake(self) -> float:
@@ -404,9 +405,10 @@ class Lockstep:
         k, t = self.step, self._t()
         if k == 0:
             self.paced_from = t  # pacing counts from step 0, start-up excluded
-        if self.rejoining:
-            self.present |= self.rejoining
-            self.rejoining.clear()
+        ready = {fid for fid in self.rejoining if self.members[fid].missed_from_step < k}
+        if ready:
+            self.present |= ready
+            self.rejoining -= ready
             self._membership_changed()
         self.received[:] = False
         self.missing = len(self._present_indices)
@@ -504,7 +506,10 @@ class Lockstep:
 
     def _gone(self, member: Member, cause: str, t: float) -> None:
         member.status, member.gone_cause, member.doubt_since = GONE, cause, None
-        member.gone_at_step = self.step
+        # Out of the step in progress, or of the next one if between steps: it always misses a step,
+        # which is counted, and in which its neighbours see it absent (a process that comes back may
+        # be a new one, with a new session and a controller started afresh).
+        member.missed_from_step = self.step if self.awaiting else self.steps_done
         member.next_ping = t + GONE_PING_PERIOD_S
         self.rejoining.discard(member.id)
         self._event("gone", follower=member.id, cause=cause, policy=self.limits.thrust_policy)
@@ -540,8 +545,7 @@ class Lockstep:
 
     def _ping_round(self, t: float) -> None:
         """An overdue step asks every follower taking part (an answer shows it is there, and makes
-        it put again what it sent for the step); doubtful followers are asked at every round, gone
-        ones whose token lives now and then (a thawed one answers and is back)."""
+        it put again what it sent for the step); doubtful followers are asked at every round."""
         if t < self._next_ping_round:
             return
         if self._overdue is None:
@@ -551,7 +555,15 @@ class Lockstep:
         for member in self.by_index:
             if member.status == LIVE and (member.doubt_since is not None or member.id in self.present):
                 asking.append(member)
-            elif member.status == GONE and member.token and t >= member.next_ping:
+        if asking:
+            self._ping(asking)
+
+    def _ping_the_gone(self, t: float) -> None:
+        """A gone follower whose token lives is asked once a second whether it is back (a thawed or
+        restarted process answers; one answer that came late is not the only chance)."""
+        asking = []
+        for member in self.by_index:
+            if member.status == GONE and member.token and t >= member.next_ping:
                 member.next_ping = t + GONE_PING_PERIOD_S
                 asking.append(member)
         if asking:

@@ -73,6 +73,7 @@ DEPARTURE_TIMEOUT_S = 3.0
 MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
 CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functions per axis
+PING_TIMEOUT_S = 1.0  # how long a Ping waits for its Pong (a new Ping goes out every ping period meanwhile)
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -135,7 +136,7 @@ class Plant:
         self.dispatcher: Dispatcher | None = None
         self._published_step = -1
         self._next_progress = 0.0
-        self._ping_timeout_s = self.lockstep.limits.ping_period_s
+        self._ping_timeout_s = PING_TIMEOUT_S
 
     @property
     def steps_done(self) -> int:

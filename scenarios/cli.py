@@ -296,9 +296,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         report = run_trust(trials=args.trials, flood_s=args.flood_s, out=Path(out))
         if args.json:
             print(json.dumps(report, indent=2))
-        silent = [case for case in ("loaded", "stopped") for rows in report[case].values()
-                  for row in rows if row["verdict"] == "silent"]
-        return EXIT_FAILED if silent else EXIT_OK
+        from scenarios.trust import silent_trials
+
+        return EXIT_FAILED if silent_trials(report) else EXIT_OK
     if args.floor is not None and not args.floor.is_file():
         return _bad_input(f"--floor {args.floor}: no such file")
     sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None

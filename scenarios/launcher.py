@@ -77,6 +77,7 @@ class Child:
     log_path: Path
     cpu: int | None = None  # the CPU it is pinned to (processes.pin_cpus)
     expected_exit: bool = False
+    restart_of: int | None = None  # the follower a restart fault started it for
 
     def alive(self) -> bool:
         return self.process.poll() is None
@@ -533,8 +534,9 @@ class Launcher:
             role = self._role(host)
             n = sum(1 for c in self.children if c.role == role)
             log_path = self.run_dir / "logs" / f"{role}.restart-{n}.log"
-            self.children.append(start_child(role, self._agent_args(host), log_path, run_key=self.run_key,
-                                             cpu=self._cpu(host)))
+            child = start_child(role, self._agent_args(host), log_path, run_key=self.run_key, cpu=self._cpu(host))
+            child.restart_of = fault.follower
+            self.children.append(child)
             self._write_process_table(self.endpoint)
             return f"started a new process for follower {fault.follower}"
         if child is None or not child.alive():
@@ -634,6 +636,7 @@ class Launcher:
             failure = failure or f"the plant process ended ({describe_exit(code)}); see {self.plant.log_path}"
             self._write_summary_for_dead_plant(failure)
         summary = json.loads(summary_path.read_text())
+        self._excuse_late_restarts(summary)
         if summary.get("status") == "completed" and failure is None:
             for child in self.children[1:]:
                 if child.process.returncode != 0 and not child.expected_exit:
@@ -656,6 +659,16 @@ class Launcher:
                 message = f"{failure}\nplant: {summary['error']}"
             return RunResult(1, self.run_dir, summary, message)
         return RunResult(0, self.run_dir, summary, "")
+
+    def _excuse_late_restarts(self, summary: dict) -> None:
+        """A process started by a restart fault that the end of the run cut off before its follower
+        was back (no ``rejoined_at_step`` in the summary) leaves with an error of its own (the plant
+        went away while it started): that is not a failure of the run."""
+        rejoined = {f.get("follower") for f in summary.get("faults", []) if f.get("kind") == "restart"
+                    and f.get("rejoined_at_step") is not None}
+        for child in self.children:
+            if child.restart_of is not None and child.restart_of not in rejoined and not child.alive():
+                child.expected_exit = True
 
     def _write_summary_for_dead_plant(self, error: str) -> None:
         results = self.run_dir / "results.h5"

@@ -230,6 +230,16 @@ def run_trust(trials: int = 10, flood_s: float = 300.0, out: Path | None = None,
     return report
 
 
+def silent_trials(report: dict) -> list[str]:
+    """Every trial (the side-by-side runs and the flood's included) that exited 0 with another digest."""
+    found = [f"{case} {scenario} {n}{side}" for case in ("loaded", "stopped")
+             for scenario, rows in report.get(case, {}).items() for n, row in enumerate(rows)
+             for side, verdict in (("", row["verdict"]), (" (beside)", row.get("beside"))) if verdict == "silent"]
+    flood = report.get("flood", {})
+    found += [f"flood {name}" for name in ("clean", "forged") if flood.get(name, {}).get("verdict") == "silent"]
+    return found
+
+
 def tally(rows: list[dict]) -> str:
     counts = {v: sum(r["verdict"] == v for r in rows) for v in ("clean", "loud", "silent")}
     rates = [r["steps_per_s"] for r in rows if r.get("steps_per_s")]

@@ -7,6 +7,7 @@ one), or floods a key with large forged puts. Used by tests/faults/test_trust.py
     python tests/stranger.py record FILE SECONDS KEY_EXPR[,KEY_EXPR...] ENDPOINT...
     python tests/stranger.py replay FILE SECONDS ENDPOINT...
     python tests/stranger.py flood KEY MIB RATE_PER_S SECONDS ENDPOINT...
+    python tests/stranger.py answer KEY SECONDS ENDPOINT...
 
 Each prints one JSON line of what it did. It connects to the endpoints given (sff's sessions do
 no scouting and no gossip: a peer reaches only what it connects to).
@@ -116,6 +117,28 @@ def flood(session: zenoh.Session, key: str, mib: float, rate: float, seconds: fl
     return {"flooded": sent, "bytes": sent * len(payload)}
 
 
+def answer(session: zenoh.Session, key: str, seconds: float) -> dict:
+    """A queryable on a plant's key (the scenario) that answers first: by turns a refusal of the
+    agent's protocol version (an error reply, which cannot be signed) and a reply with no
+    attachment and no scenario."""
+    answered = {"refusals": 0, "garbage": 0}
+
+    def on_query(query: zenoh.Query) -> None:
+        if (answered["refusals"] + answered["garbage"]) % 2 == 0:
+            answered["refusals"] += 1
+            query.reply_err(b"this plant speaks sff protocol 9; the query named protocol 2 (attachment "
+                            b"sff-protocol=N): the agent is refused")
+        else:
+            answered["garbage"] += 1
+            query.reply(key, b"not a scenario")
+
+    queryable = session.declare_queryable(key, on_query)
+    print("answering", flush=True)
+    time.sleep(seconds)
+    queryable.undeclare()
+    return answered
+
+
 def main() -> int:
     command, *args = sys.argv[1:]
     if command == "tokens":
@@ -130,6 +153,9 @@ def main() -> int:
     elif command == "replay":
         path, seconds, *endpoints = args
         work = lambda s: replay(s, path, float(seconds))
+    elif command == "answer":
+        key, seconds, *endpoints = args
+        work = lambda s: answer(s, key, float(seconds))
     elif command == "flood":
         key, mib, rate, seconds, *endpoints = args
         work = lambda s: flood(s, key, float(mib), float(rate), float(seconds))

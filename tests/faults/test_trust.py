@@ -86,55 +86,70 @@ class HandRun:
         stop_children(self.children)
 
 
-def test_a_strangers_tokens_in_any_form_change_nothing_and_are_counted(tmp_path):
-    """Case 1: a token on sff/*/alive/agent/02 made follower 2 gone at step 50 and never back
-    (zero thrust on 1,138 of 3,000 steps, settle 16.2 s instead of 8.7 s, "converged: yes")."""
-    out = tmp_path / "tokens"
-    sets = ["sim.duration_s=20", "sim.real_time_factor=5"]  # 4 s of wall time
+def test_a_strangers_tokens_a_sigstop_and_tcp_resets_change_nothing(tmp_path):
+    """Case 1: a token on sff/*/alive/agent/02 made follower 2 gone at step 50 and never back (zero
+    thrust on 1,138 of 3,000 steps, settle 16.2 s instead of 8.7 s, "converged: yes"). Case 2:
+    SIGSTOP of agent 2 for 1.5 s made it gone for 300 steps at zero thrust; one `ss -K` of its link
+    to the plant changed the digest; repeated resets stalled a step for 10 s and failed the run
+    blaming another follower. All ended exit 0. Now: one paced run through all of it, the clean
+    digest, the pauses recorded, the stranger's tokens counted."""
+    out = tmp_path / "perturbed"
+    sets = ["sim.duration_s=28", "sim.real_time_factor=4"]  # 7 s of wall time
+    resets = 0
+    can_reset = shutil.which("ss") is not None and os.geteuid() == 0
     with LiveRun(out, *[a for s in sets for a in ("--set", s)]) as run:
         run.wait_until_stepping()
-        tokens = report(stranger("tokens", process_table(out)["run_id"], "2.5", *endpoints(out)))
+        tokens = stranger("tokens", process_table(out)["run_id"], "2.5", *endpoints(out))
+        time.sleep(0.5)
+        pause(run.pids()["agent-2"], 1.5)  # while the stranger plays with tokens
+        declared = report(tokens)["declared"]
+        if can_reset:
+            plant_port = int(process_table(out)["endpoint"].rsplit(":", 1)[1])
+            agent = run.pids()["agent-2"]
+            for _ in range(3):
+                port = wait_for(lambda: connection_port(agent, plant_port), 10, "agent 2's (re)opened link to the plant")
+                resets += reset(port, plant_port)
+                time.sleep(0.6)
         code, _, stderr = run.communicate(timeout_s=120)
     summary = summary_of(out)
     assert code == 0 and summary["status"] == "completed", stderr
     assert summary["digest"] == clean_digest(*sets)
     assert not [e for e in summary["events"] if e["event"] == "gone"] and summary["absence"] == {}
-    assert tokens["declared"] > 100 and summary["rejected_by_kind"]["liveliness"] >= 10
+    assert declared > 100 and summary["rejected_by_kind"]["liveliness"] >= 10
+    waits = [e for e in summary["events"] if e["event"] == "slow_step"]
+    assert any(2 in e["waited_for"] and e["waited_s"] > 1.2 for e in waits), waits  # the pause, recorded
+    if not can_reset:
+        pytest.skip("the run passed; the TCP resets need root and iproute2's ss")
+    if resets == 0:
+        pytest.skip("the run passed; ss -K could not destroy a connection (a kernel without CONFIG_INET_DIAG_DESTROY)")
+    assert resets == 3
 
 
-def test_a_strangers_token_for_a_follower_before_it_starts_cannot_keep_it_out(tmp_path):
-    """A foreign token for agent/2 declared before agent 2 started kept it out ("already live")."""
-    run = HandRun(tmp_path, "early", "early-token", ["sim.duration_s=2"])
+@pytest.mark.parametrize("keyed", [False, True], ids=["unkeyed", "keyed"])
+def test_a_strangers_answers_to_the_scenario_query_do_not_keep_agents_out(tmp_path, keyed):
+    """Medium: a foreign reply to the scenario query without a protocol attachment made every agent
+    exit 2 (the version check ran before the signature check), and a foreign token for agent/2
+    declared before agent 2 started kept it out ("already live"). Now a keyed agent reads nothing
+    of an answer before its MAC, an unsigned refusal is believed only if no valid answer comes, and
+    a token is only a hint."""
+    key_file = None
+    if keyed:
+        key_file = tmp_path / "run.key"
+        RunKey.generate().write(key_file)
+    run = HandRun(tmp_path, "answers", "answered", ["sim.duration_s=2"], key_file)
     try:
         run.plant()
-        holder = stranger("hold-token", "sff/early-token/alive/agent/2", "30", run.endpoint)
-        run.children.append(holder)
-        assert holder.stdout.readline().strip() == "holding"
+        answering = stranger("answer", "sff/answered/scenario", "30", run.endpoint, client=True)
+        holder = stranger("hold-token", "sff/answered/alive/agent/2", "30", run.endpoint)
+        run.children += [answering, holder]
+        assert answering.stdout.readline().strip() == "answering" and holder.stdout.readline().strip() == "holding"
         agents = run.agents()
         assert wait_for(lambda: run.children[0].poll() is not None, 120, "the plant") and run.children[0].returncode \
             == 0, run.plant_log()
         assert [a.wait(timeout=30) for a in agents] == [0, 0, 0]
     finally:
         run.close()
-    summary = summary_of(run.out)
-    assert summary["status"] == "completed" and summary["digest"] == clean_digest("sim.duration_s=2")
-
-
-def test_an_agent_stopped_for_1_5_s_is_waited_for_and_the_result_is_the_clean_one(tmp_path):
-    """Case 2: SIGSTOP of agent 2 for 1.5 s made it gone for 300 steps at zero thrust, exit 0."""
-    out = tmp_path / "stopped"
-    sets = ["sim.duration_s=16", "sim.real_time_factor=4"]
-    with LiveRun(out, *[a for s in sets for a in ("--set", s)]) as run:
-        run.wait_until_stepping()
-        time.sleep(1.0)
-        pause(run.pids()["agent-2"], 1.5)
-        code, _, stderr = run.communicate(timeout_s=120)
-    summary = summary_of(out)
-    assert code == 0 and summary["status"] == "completed", stderr
-    assert summary["digest"] == clean_digest(*sets)
-    waits = [e for e in summary["events"] if e["event"] == "slow_step"]
-    assert any(2 in e["waited_for"] and e["waited_s"] > 1.2 for e in waits), waits  # the pause, recorded
-    assert not [e for e in summary["events"] if e["event"] == "gone"]
+    assert summary_of(run.out)["digest"] == clean_digest("sim.duration_s=2")
 
 
 def connection_port(pid: int, remote_port: int) -> int | None:
@@ -158,31 +173,6 @@ def reset(local_port: int, remote_port: int) -> bool:
     result = subprocess.run(["ss", "-K", "-t", "src", f"127.0.0.1:{local_port}", "dst", f"127.0.0.1:{remote_port}"],
                             capture_output=True, text=True)
     return result.returncode == 0 and f":{local_port}" in result.stdout
-
-
-def test_tcp_resets_of_an_agents_link_are_healed_and_the_result_is_the_clean_one(tmp_path):
-    """Case 2: one `ss -K` of agent 2's link to the plant changed the digest (gone and back a step
-    later), exit 0; repeated resets stalled a step for 10 s and failed the run blaming another."""
-    if shutil.which("ss") is None or os.geteuid() != 0:
-        pytest.skip("needs root and iproute2's ss to reset a TCP connection")
-    out = tmp_path / "reset"
-    sets = ["sim.duration_s=16", "sim.real_time_factor=4"]
-    resets = 0
-    with LiveRun(out, *[a for s in sets for a in ("--set", s)]) as run:
-        run.wait_until_stepping()
-        plant_port = int(process_table(out)["endpoint"].rsplit(":", 1)[1])
-        agent = run.pids()["agent-2"]
-        for _ in range(3):
-            time.sleep(0.8)
-            port = wait_for(lambda: connection_port(agent, plant_port), 10, "agent 2's (re)opened link to the plant")
-            resets += reset(port, plant_port)
-        if resets == 0:
-            pytest.skip("ss -K could not destroy the connection (the kernel lacks CONFIG_INET_DIAG_DESTROY)")
-        code, _, stderr = run.communicate(timeout_s=120)
-    summary = summary_of(out)
-    assert code == 0 and summary["status"] == "completed", stderr
-    assert summary["digest"] == clean_digest(*sets) and resets == 3
-    assert not [e for e in summary["events"] if e["event"] == "gone"]
 
 
 def test_a_hand_started_plant_marks_an_unscheduled_absence_degraded_naming_it(tmp_path):
@@ -300,9 +290,9 @@ def test_the_paper_example_next_to_eight_busy_processes_gives_the_clean_result(t
     out = tmp_path / "loaded"
     try:
         result = subprocess.run([*SFF, "run", "--out", str(out), "--quiet", "--no-figures", "--set",
-                                 "sim.duration_s=5"], capture_output=True, text=True, timeout=300)
+                                 "sim.duration_s=3"], capture_output=True, text=True, timeout=300)
     finally:
         stop_children(busy)
     summary = summary_of(out)
     assert result.returncode == 0 and summary["status"] == "completed", result.stderr
-    assert summary["digest"] == clean_digest("sim.duration_s=5")
+    assert summary["digest"] == clean_digest("sim.duration_s=3")

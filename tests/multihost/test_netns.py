@@ -180,13 +180,13 @@ def test_the_paper_example_across_namespaces_has_the_single_host_digest(lab, tmp
 def link_down_for_3_s(lab, tmp_path, run_id: str, *sets: str) -> tuple[int, dict]:
     """A run across the namespaces during which follower 2's host loses the network for 3 s."""
     out = tmp_path / "plant"
-    plant = lab.start(0, *plant_args(lab, run_id, out, "sim.duration_s=10", "sim.real_time_factor=1",
+    plant = lab.start(0, *plant_args(lab, run_id, out, "sim.duration_s=10", "sim.real_time_factor=2",
                                      "degraded.plant_grace_s=20", *sets), log=tmp_path / "plant.log")
     agents = [lab.start(fid, *agent_args(lab, fid, run_id), log=tmp_path / f"agent-{fid}.log") for fid in (1, 2, 3)]
     deadline = time.monotonic() + 60
     while not (out / "results.h5").exists() and time.monotonic() < deadline:
         time.sleep(0.2)
-    time.sleep(3.0)
+    time.sleep(1.0)
     lab.link(2, up=False)  # follower 2's host loses the network: nothing is reset, packets are dropped
     time.sleep(3.0)
     lab.link(2, up=True)

@@ -6,12 +6,15 @@ from bus.auth import ENV, MAC_BYTES, NONCE_BYTES, QUERY, REPLY, RunKey, RunKeyEr
 from bus.messages import hex_field, protocol_attachment, protocol_fields
 
 
-class Attachment:  # what Zenoh hands over: something with to_bytes()
+class Attachment:  # what Zenoh hands over: something with to_bytes() and a length
     def __init__(self, data: bytes) -> None:
         self.data = data
 
     def to_bytes(self) -> bytes:
         return self.data
+
+    def __len__(self) -> int:
+        return len(self.data)
 
 
 def test_a_mac_binds_the_key_the_payload_the_domain_and_the_secret():

@@ -356,3 +356,48 @@ def test_start_up_waits_for_a_follower_whose_token_blinked():
     lockstep.on_token(2, True)
     lockstep.on_pong(2, S[2], -1)
     assert lockstep.ready()
+
+
+def test_a_follower_gone_between_steps_misses_the_next_one_so_its_replacement_is_never_silent():
+    """Review of issue 16: a follower whose control was in, then died and was replaced by a new
+    process before the next step began, came back with no step substituted: "completed", exit 0,
+    with a controller started afresh. Now it always misses a step, counted, in which its
+    neighbours see it absent (and so take its new session)."""
+    paced = Limits(dt_s=0.01, steps=100, reconnect_s=0.5, real_time_factor=0.01)  # a step a second
+    clock, port = Clock(), Port()
+    lockstep = Lockstep(IDS, paced, port, clock=clock, wall=clock)
+    clock.lockstep = lockstep
+    for fid in IDS:
+        lockstep.on_token(fid, True)
+        lockstep.on_pong(fid, S[fid], -1)
+    lockstep.start()
+    lockstep.tick()
+    step(lockstep, 0)  # step 1 waits for its pacing
+    lockstep.on_token(2, False)  # follower 2 dies between the steps ...
+    clock.advance(0.6)
+    assert lockstep.members[2].status == "gone" and not lockstep.awaiting
+    lockstep.on_token(2, True)
+    assert lockstep.on_pong(2, "a new process", -1) is None  # ... and is replaced at once
+    clock.advance(0.5)
+    assert port.states[-1] == (1, b"\x05", [0, 2])  # but it is out of the step that had not begun
+    step(lockstep, 1, [1, 3])
+    clock.advance(1.05)
+    assert port.states[-1] == (2, b"", [0, 1, 2])  # and back from the step after
+    assert "follower 2: 1 step(s) between 1 and 1 (left 1)" in lockstep.degraded_reason()
+
+
+def test_a_gone_follower_is_asked_whether_it_is_back_every_second_whatever_the_steps_do():
+    lockstep, port, clock = started(reconnect_s=0.5)
+    lockstep.on_token(2, False)
+    step(lockstep, 0, [1, 3])
+    clock.advance(0.6)
+    assert lockstep.members[2].status == "gone"
+    lockstep.on_token(2, True)  # its process came back; its first answer is lost
+    pinged = len([ids for ids, _ in port.pings if 2 in ids])
+    for k in range(1, 40):  # steps go fast, none is overdue
+        step(lockstep, k, [1, 3])
+        clock.advance(0.05)
+        lockstep.tick()
+    assert len([ids for ids, _ in port.pings if 2 in ids]) >= pinged + 1
+    lockstep.on_pong(2, S[2], 0)
+    assert lockstep.members[2].status == "live"

@@ -732,6 +732,36 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
     assert RunsHere(tmp_path).others() == 0 and not list(tmp_path.iterdir())
 
 
+def test_the_trust_bench_counts_a_silent_trial_wherever_it_is():
+    from scenarios.trust import silent_trials
+
+    clean = {"verdict": "clean", "beside": "clean"}
+    report = {"loaded": {"paper": [clean, {"verdict": "clean", "beside": "silent"}]}, "stopped": {"ring10": [clean]},
+              "flood": {"clean": {"verdict": "clean"}, "forged": {"verdict": "silent"}}}
+    assert silent_trials(report) == ["loaded paper 1 (beside)", "flood forged"]
+    assert silent_trials({"loaded": {"paper": [clean]}, "stopped": {}}) == []
+
+
+def test_a_restarted_process_cut_off_by_the_end_of_the_run_is_not_a_failure():
+    import subprocess
+    import sys
+    from types import SimpleNamespace
+
+    from scenarios.launcher import Child, Launcher
+
+    def ended(code: int) -> subprocess.Popen:
+        process = subprocess.Popen([sys.executable, "-c", f"raise SystemExit({code})"])
+        process.wait()
+        return process
+
+    joined = Child("agent-2", ended(1), Path("x.log"), restart_of=2)
+    late = Child("agent-3", ended(1), Path("y.log"), restart_of=3)
+    owner = SimpleNamespace(children=[joined, late])
+    Launcher._excuse_late_restarts(owner, {"faults": [{"kind": "restart", "follower": 2, "rejoined_at_step": 1700},
+                                                      {"kind": "restart", "follower": 3}]})
+    assert (joined.expected_exit, late.expected_exit) == (False, True)
+
+
 def test_listen_ports_for_a_large_swarm_are_distinct_and_below_the_ephemeral_range():
     from scenarios.launcher import ephemeral_port_range, free_listen_port
 

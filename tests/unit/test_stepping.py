@@ -210,3 +210,30 @@ def test_the_plants_departure_after_the_last_step_ends_the_run_as_completed(agen
     stepping.step = stepping.settings.steps
     stepping.on_token(None, False)
     assert stepping.tick() is True and stepping.stopped == Stop(stepping.settings.steps, "completed")
+
+
+def test_a_replayed_ping_or_state_does_not_keep_a_dead_plant_alive(agent):
+    """Review of issue 16: a recorded signed Ping replayed to report/I reset the agent's plant timers."""
+    stepping, port, clock = agent
+    tokens(stepping)
+    give_state(stepping, 0)
+    give_sliding(stepping, 2, 0)
+    give_sliding(stepping, 3, 0)
+    msg, payload = state(0)
+    with pytest.raises(PlantGone, match="answered nothing"):
+        for _ in range(130):  # 13 s: past the lease (10 s) and the grace (2 s)
+            stepping.on_ping(1, 0)  # a stranger's replay of a recorded Ping
+            stepping.on_state(1, msg, payload, PLANT)  # and of the last State (a repeat: ignored)
+            clock.advance(0.1)
+
+
+def test_a_state_again_may_narrow_the_steps_membership_but_never_widen_it(agent):
+    stepping, port, _ = agent
+    tokens(stepping)
+    give_state(stepping, 0, present=bytes([0b011]))  # follower 3 is out of step 0
+    give_sliding(stepping, 2, 0)
+    assert len(port.controls) == 1  # nobody else to wait for
+    give_state(stepping, 1, present=bytes([0b011]))
+    wider, payload = state(1)  # a replay of a State(1) with everyone in it
+    with pytest.raises(MessageRejected, match="not within the one held"):
+        stepping.on_state(1, wider, payload, PLANT)
