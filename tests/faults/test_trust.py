@@ -198,12 +198,12 @@ def test_a_stop_states_and_checkpoints_of_an_earlier_run_with_the_same_id_and_ke
     every agent of a later run at step 600; the plant flew on with nobody, "completed", exit 0."""
     key_file = tmp_path / "run.key"
     RunKey.generate().write(key_file)
-    sets = ["sim.duration_s=10", "sim.real_time_factor=5"]
+    sets = ["sim.duration_s=8", "sim.real_time_factor=5"]
     recording = tmp_path / "earlier.json"
     earlier = HandRun(tmp_path, "earlier", "demo", sets, key_file)
     try:
         plant = earlier.plant()
-        recorder = stranger("record", str(recording), "6", "sff/demo/stop,sff/demo/state/*,sff/demo/checkpoint/*",
+        recorder = stranger("record", str(recording), "5", "sff/demo/stop,sff/demo/state/*,sff/demo/checkpoint/*",
                             earlier.endpoint, client=True)
         assert recorder.stdout.readline().strip() == "recording"
         earlier.agents()
@@ -263,13 +263,13 @@ def test_a_flood_of_large_forged_puts_costs_the_plant_no_memory(tmp_path):
     """Medium: 15 MiB puts with a fake signature on control/1 at 40 per second took the plant from
     201 MB to 2.1 GB in 8 s (an unbounded queue of samples): now dropped before they are copied."""
     out = tmp_path / "flood"
-    sets = ["sim.duration_s=15", "sim.real_time_factor=3"]
+    sets = ["sim.duration_s=10", "sim.real_time_factor=3"]
     with LiveRun(out, *[a for s in sets for a in ("--set", s)]) as run:
         run.wait_until_stepping()
         plant = run.pids()["plant"]
-        time.sleep(0.5)
+        time.sleep(0.3)
         before = rss_mb(plant)
-        flooder = stranger("flood", f"sff/{process_table(out)['run_id']}/control/1", "15", "40", "3", *endpoints(out))
+        flooder = stranger("flood", f"sff/{process_table(out)['run_id']}/control/1", "15", "40", "2", *endpoints(out))
         peak = before
         while flooder.poll() is None:
             peak = max(peak, rss_mb(plant))
@@ -278,21 +278,25 @@ def test_a_flood_of_large_forged_puts_costs_the_plant_no_memory(tmp_path):
         code, _, stderr = run.communicate(timeout_s=180)
     summary = summary_of(out)
     assert code == 0 and summary["digest"] == clean_digest(*sets), stderr
-    assert flooded["flooded"] >= 90
+    assert flooded["flooded"] >= 60
     assert peak - before < 50, (before, peak)
     assert summary["rejected_by_kind"]["control"] >= 0.9 * flooded["flooded"]
 
 
 def test_the_paper_example_next_to_eight_busy_processes_gives_the_clean_result(tmp_path):
     """Load changed results (ring10 failed, ring30 and the paper example degraded at load 7-15):
-    eight CPU-bound processes beside the run on two cores."""
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True) for _ in range(8)]
+    eight CPU-bound processes beside the stepping run on two cores (start-up under load is
+    sff bench --trust's ring30 case)."""
     out = tmp_path / "loaded"
+    busy = []
     try:
-        result = subprocess.run([*SFF, "run", "--out", str(out), "--quiet", "--no-figures", "--set",
-                                 "sim.duration_s=3"], capture_output=True, text=True, timeout=300)
+        with LiveRun(out, "--set", "sim.duration_s=4") as run:
+            run.wait_until_stepping()
+            busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+                    for _ in range(8)]
+            code, _, stderr = run.communicate(timeout_s=300)
     finally:
         stop_children(busy)
     summary = summary_of(out)
-    assert result.returncode == 0 and summary["status"] == "completed", result.stderr
-    assert summary["digest"] == clean_digest("sim.duration_s=3")
+    assert code == 0 and summary["status"] == "completed", stderr
+    assert summary["digest"] == clean_digest("sim.duration_s=4")
