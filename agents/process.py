@@ -147,7 +147,7 @@ class AgentHost:
         self.checkpoint_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
     def ping_plant(self) -> None:
-        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S)
+        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S, self.wake)
 
     def wake(self) -> None:
         if self.dispatcher is not None:

@@ -21,8 +21,10 @@ ANSWER, UNANSWERED = "answer", "unanswered"
 REACHABLE = b"reachable"
 
 
-def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payload: bytes, timeout_s: float) -> None:
-    """Ask the queryable(s) on ``key``; never blocks."""
+def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payload: bytes, timeout_s: float,
+         wake=None) -> None:
+    """Ask the queryable(s) on ``key``; never blocks. ``wake()``, if given, has the process's watcher
+    take the answer at once (instead of at its next look)."""
     challenge, attachment = run_key.query_attachment(key, payload)
     state = {"answered": False, "reachable": False}
 
@@ -40,6 +42,8 @@ def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payloa
         signed = run_key.check_reply(key, payload, sample.attachment, challenge)
         state["answered"] |= signed
         inbox.post(Event(ANSWER, key, payload if signed else b"", source=replier, authentic=signed))
+        if wake is not None:
+            wake()
 
     def on_done() -> None:
         if not state["answered"]:

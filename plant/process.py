@@ -286,7 +286,7 @@ class Plant:
     def ping(self, follower_ids, step: int) -> None:
         payload = Ping(step).encode()
         for fid in follower_ids:
-            ping(self.session, self.inbox, self.run_key, self.keys.report(fid), payload, self._ping_timeout_s)
+            ping(self.session, self.inbox, self.run_key, self.keys.report(fid), payload, self._ping_timeout_s, self.wake)
 
     def execute_fault(self, number: int, phase: str) -> float | None:
         """Ask the launcher to carry out fault ``number`` now, at this step; when it did (wall time)."""
