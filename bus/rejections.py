@@ -12,8 +12,9 @@ log = logging.getLogger(__name__)
 
 class Senders:
     """Which Zenoh session speaks for each sender: learnt from the first valid message (or told),
-    forgotten when the sender's liveliness token comes back (a restarted process is a new session).
-    A message whose HLC timestamp names another session is not from that sender."""
+    forgotten when the plant's membership shows the sender out of a step (it may come back as a
+    restarted process, a new session). A message whose HLC timestamp names another session is not
+    from that sender."""
 
     def __init__(self) -> None:
         self.known: dict[object, str] = {}

@@ -98,9 +98,10 @@ def session_config(
     that sets one of them to another value is an error naming it). Endpoints are the union of
     the file's and the command line's.
 
-    The liveliness lease is announced by the process that declares the token, so each process
-    sets its own (measured: a lease set only on the receiving side has no effect); keep-alives go
-    out four times per lease.
+    The transport lease is announced by each process for its own links, so each sets its own
+    (measured: a lease set only on the receiving side has no effect); keep-alives go out four
+    times per lease. It only keeps links open: who takes part is the plant's policy
+    (``plant.lockstep``), which has its own, shorter limits.
 
     A client's open blocks until it reaches its router, for ``connect_timeout_s`` (Zenoh's
     default for a client is to try once: an agent started before the plant would fail at once).

@@ -433,7 +433,7 @@ class Launcher:
     def _start_agents(self, logs: Path) -> None:
         """Start the agent processes a few at a time: start-up (imports, the scenario, the
         session) is CPU-bound, and a hundred at once on two cores starve each other's Zenoh
-        threads until their leases expire. The next starts when one has printed its
+        threads. The next starts when one has printed its
         AGENT_READY_LINE (or ended)."""
         pending = list(range(len(self.hosts)))
         starting: dict[int, Child] = {}
