@@ -142,14 +142,15 @@ def cmd_plant(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
     except ScenarioError as error:
         return _bad_input(str(error))
-    from scenarios.launcher import claim_run_dir
+    from scenarios.launcher import CLAIMED_ENV, claim_run_dir
 
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.run_id}"
     text = dump_scenario(scenario)
-    try:
-        claim_run_dir(out, text)
-    except ScenarioError as error:
-        return _bad_input(str(error))
+    if os.environ.get(CLAIMED_ENV) != str(out.resolve()):  # sff run claimed it for this plant already
+        try:
+            claim_run_dir(out, text)
+        except ScenarioError as error:
+            return _bad_input(str(error))
 
     from bus.auth import RunKey, RunKeyError, nonce_from_environment
     from bus.session import SessionError, file_endpoints

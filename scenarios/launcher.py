@@ -158,10 +158,17 @@ def default_run_dir(scenario: Scenario) -> Path:
 SCENARIO_MAX_BYTES = AGENT_MAX_MESSAGE_BYTES - 2**20  # the agents fetch it in one message
 
 
+CLAIM_FILE = ".sff-run"  # created exclusively by the run that takes a directory: the claim itself
+CLAIMED_ENV = "SFF_CLAIMED_RUN_DIR"  # the launcher tells its plant that the directory is claimed for it
+
+
 def claim_run_dir(run_dir: Path, scenario_text: str) -> Path:
     """Make ``run_dir`` (and its logs/) for a new run and write the resolved scenario into it.
-    A directory that holds an earlier run's results is never reused (nothing of a run is ever
-    overwritten); a path that cannot be a directory is bad input, named in one line."""
+
+    The claim is atomic: the run that creates ``CLAIM_FILE`` in the directory (exclusively, as
+    the kernel creates a file once) has it; of two runs started into one directory at once the
+    other is refused, naming it. A directory that holds an earlier run is never reused (nothing of
+    a run is ever overwritten); a path that cannot be a directory is bad input, named in one line."""
     run_dir = Path(run_dir)
     if len(scenario_text.encode()) > SCENARIO_MAX_BYTES:
         raise ScenarioError(f"the resolved scenario is {len(scenario_text.encode()) / 2**20:.1f} MiB (delay traces are "
@@ -169,10 +176,18 @@ def claim_run_dir(run_dir: Path, scenario_text: str) -> Path:
                             f"or resample the traces")
     if run_dir.exists() and not run_dir.is_dir():
         raise ScenarioError(f"--out {run_dir}: exists and is not a directory")
+    taken = f"--out {run_dir}: already holds a run (or another run is starting there); choose another directory"
     if any((run_dir / name).exists() for name in ("results.h5", "summary.json", "results.h5.journal")):
-        raise ScenarioError(f"--out {run_dir}: already holds a run; choose another directory")
+        raise ScenarioError(taken)
     try:
-        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(run_dir / CLAIM_FILE, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            raise ScenarioError(taken) from None
+        with os.fdopen(fd, "w") as claim:
+            claim.write(f"{os.getpid()}\n")
+        (run_dir / "logs").mkdir(exist_ok=True)
         (run_dir / "scenario.toml").write_text(scenario_text)
     except OSError as error:
         raise ScenarioError(f"--out {run_dir}: cannot write the run there ({error.strerror or error})") from None
@@ -419,7 +434,8 @@ class Launcher:
         plant_args = ["plant", str(self.run_dir / "scenario.toml"), "--run-id", self.run_id, "--listen", listen,
                       "--out", str(self.run_dir)] + (["--bare"] if self.bare else []) + self.zenoh_args
         self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE, run_key=self.run_key,
-                                 cpu=self._cpu(None), extra_env={NONCE_ENV: self.nonce.hex()})
+                                 cpu=self._cpu(None), extra_env={NONCE_ENV: self.nonce.hex(),
+                                                                 CLAIMED_ENV: str(self.run_dir.resolve())})
         self.children.append(self.plant)
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
