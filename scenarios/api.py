@@ -121,8 +121,10 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | No
         raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")
     axes = [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
     target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
-    _, table = run_sweep(str(scenario), axes, list(overrides or []), target, jobs, show_progress=progress,
-                         figures=figures, resume=resume)
+    code, table = run_sweep(str(scenario), axes, list(overrides or []), target, jobs, show_progress=progress,
+                            figures=figures, resume=resume)
+    if code == 130:  # Ctrl-C: every run stopped, the table of what ran is written; say so as Python does
+        raise KeyboardInterrupt(f"sweep interrupted; {table} holds the points that ran")
     return pandas.read_csv(table)
 
 

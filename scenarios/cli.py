@@ -126,8 +126,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                                 figures=not args.no_figures, resume=args.resume)
     except ScenarioError as error:
         return _bad_input(str(error))
+    except KeyboardInterrupt:  # before the runs started (validating the points)
+        return 130
     print(table.read_text(), end="")
     print(f"table: {table}; heat maps: {out}/sweep_*.png")
+    if code > 128:
+        import signal
+
+        print(f"sff: sweep stopped by {signal.Signals(code - 128).name}: every run stopped; the table holds the points "
+              f"that ran (interrupted: stopped mid-run; not run: never started); `sff sweep ... --out {out} --resume` "
+              f"completes it", file=sys.stderr)
     return code
 
 

@@ -18,13 +18,17 @@ overwritten).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import json
 import os
+import signal
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor, as_completed
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -220,35 +224,104 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
             elif run_dir.exists():
                 _set_aside(run_dir)
 
-    def run(index: int, point: dict) -> dict:
-        run_dir = out / f"run-{index:03d}"
-        if index in reuse:
-            return _row(point, run_dir, 0, reused=True)
-        args = [sys.executable, "-m", "scenarios.cli", "run", scenario, "--out", str(run_dir), "--quiet"]
-        if not figures:
-            args.append("--no-figures")
-        for override in overrides[index]:
-            args += ["--set", override]
-        result = subprocess.run(args, capture_output=True, text=True)
-        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-        (run_dir / "logs" / "launcher.log").write_text(result.stdout + result.stderr)
-        return _row(point, run_dir, result.returncode)
-
+    runner = PointRunner(scenario, out, overrides, figures)
     rows: list[dict] = [{}] * len(points)
-    with ThreadPoolExecutor(max_workers=jobs) as pool, tqdm(total=len(points), unit="run", desc="sweep",
-                                                             disable=not show_progress, file=sys.stderr) as bar:
-        futures = {pool.submit(run, i, p): i for i, p in enumerate(points)}
-        for future in as_completed(futures):
-            rows[futures[future]] = future.result()
-            bar.update(1)
+    with runner.stopping_on_signals(), ThreadPoolExecutor(max_workers=jobs) as pool, \
+            tqdm(total=len(points), unit="run", desc="sweep", disable=not show_progress, file=sys.stderr) as bar:
+        futures = {pool.submit(runner.run, i, p, i in reuse): i for i, p in enumerate(points)}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for future in done:
+                rows[futures[future]] = future.result()
+                bar.update(1)
+            runner.enforce_stop()
     table = out / "sweep.csv"
     with table.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
     heat_maps(rows, [a.key for a in axes], out)
+    if runner.stopped_by is not None:
+        return 128 + runner.stopped_by, table
     failed = sum(1 for r in rows if r["status"] != "completed")
     return (1 if failed else 0), table
+
+
+STOP_WAIT_S = 10.0  # after SIGINT or SIGTERM, how long the runs may take to stop (then SIGKILL)
+
+
+class PointRunner:
+    """Runs the sweep's points, each an ``sff run`` in a process group of its own (so that a
+    terminal's Ctrl-C reaches only the sweep), and stops them all on SIGINT or SIGTERM: each run
+    gets SIGINT (it stops its processes and keeps its completed steps: status interrupted), points
+    not started are not started ("not run" in the table), and what still runs after STOP_WAIT_S
+    is killed (its processes die with their launcher)."""
+
+    def __init__(self, scenario: str, out: Path, overrides: list[list[str]], figures: bool) -> None:
+        self.scenario, self.out, self.overrides, self.figures = scenario, out, overrides, figures
+        self.running: dict[int, subprocess.Popen] = {}
+        self.lock = threading.Lock()
+        self.stopped_by: int | None = None  # the signal that stops the sweep
+        self.stop_deadline = 0.0
+
+    def run(self, index: int, point: dict, reused: bool) -> dict:
+        run_dir = self.out / f"run-{index:03d}"
+        if reused:
+            return _row(point, run_dir, 0, reused=True)
+        args = [sys.executable, "-m", "scenarios.cli", "run", self.scenario, "--out", str(run_dir), "--quiet"]
+        if not self.figures:
+            args.append("--no-figures")
+        for override in self.overrides[index]:
+            args += ["--set", override]
+        with self.lock:
+            if self.stopped_by is not None:
+                return _row(point, run_dir, 0) | {"status": "not run"}
+            process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                       start_new_session=True)
+            self.running[index] = process
+        output, _ = process.communicate()
+        with self.lock:
+            del self.running[index]
+        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        (run_dir / "logs" / "launcher.log").write_text(output)
+        return _row(point, run_dir, process.returncode)
+
+    def stop(self, signum: int, frame=None) -> None:
+        """SIGINT or SIGTERM: every run stops as on Ctrl-C; nothing more starts."""
+        with self.lock:
+            if self.stopped_by is None:
+                self.stopped_by = signum
+                self.stop_deadline = time.monotonic() + STOP_WAIT_S
+            for process in self.running.values():
+                _signal_group(process, signal.SIGINT)
+
+    def enforce_stop(self) -> None:
+        """Once the runs have had STOP_WAIT_S to stop, kill those that did not."""
+        if self.stopped_by is None or time.monotonic() < self.stop_deadline:
+            return
+        with self.lock:
+            for process in self.running.values():
+                _signal_group(process, signal.SIGKILL)
+
+    @contextlib.contextmanager
+    def stopping_on_signals(self):
+        """SIGINT and SIGTERM stop the sweep while it runs (in the main thread only: elsewhere, as
+        from a Python caller's thread, they keep their handlers)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = {sig: signal.signal(sig, self.stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+
+def _signal_group(process: subprocess.Popen, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(process.pid, sig)
 
 
 def heat_maps(rows: list[dict], keys: list[str], out: Path) -> list[Path]:

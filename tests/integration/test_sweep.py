@@ -4,9 +4,16 @@ before anything runs; --resume keeps exactly the points whose finished runs matc
 from __future__ import annotations
 
 import csv
+import json
+import os
+import signal
+import subprocess
+import time
 import tomllib
 
-from tests.helpers import sff
+import pytest
+
+from tests.helpers import SFF, assert_all_gone, sff, wait_for
 
 SHORT = ["--set", "sim.duration_s=0.3", "--no-figures", "--quiet", "--jobs", "2"]
 
@@ -39,3 +46,37 @@ def test_a_sweep_into_an_existing_out_is_refused_and_resume_reruns_exactly_what_
     assert kept["final_position_error_m"] == before[kept["run_dir"]]["final_position_error_m"]
     assert rerun["final_position_error_m"] != before[rerun["run_dir"]]["final_position_error_m"]
     assert mass_of(out / "run-001.replaced-1") == 2.0  # the earlier run of that point, moved aside, not lost
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "Ctrl-C"])
+def test_a_stopped_sweep_stops_every_run_and_writes_the_table_of_what_ran(tmp_path, sig, code):
+    """Issue 17: SIGTERM killed `sff sweep` at once (rc 143) and orphaned its runs, which ran to the
+    end; Ctrl-C printed a KeyboardInterrupt traceback and wrote no sweep.csv."""
+    out = tmp_path / "sweep"
+    sweep = subprocess.Popen([*SFF, "sweep", "paper", "--grid", "controller.kappa1=2,10,20", "--set", "sim.duration_s=600",
+                              "--set", "sim.real_time_factor=1", "--jobs", "2", "--no-figures", "--quiet", "--out",
+                              str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    pids = {}
+    try:
+        def two_stepping():
+            tables = [out / f"run-{i:03d}" / "processes.json" for i in range(2)]
+            return all(t.exists() and (t.parent / "results.h5").exists() for t in tables)
+
+        wait_for(two_stepping, 120, "two runs stepping")
+        for i in range(2):
+            table = json.loads((out / f"run-{i:03d}" / "processes.json").read_text())
+            pids.update({f"{i}-{role}": pid for role, pid in table["processes"].items()})
+            pids[f"{i}-launcher"] = table["launcher"]
+        start = time.monotonic()
+        os.killpg(sweep.pid, sig)  # as a terminal's Ctrl-C reaches the foreground group
+        _, stderr = sweep.communicate(timeout=60)
+        assert time.monotonic() - start < 10.0 + 5.0
+    finally:
+        if sweep.poll() is None:
+            os.killpg(sweep.pid, signal.SIGKILL)
+            sweep.wait(timeout=10)
+    assert sweep.returncode == code, stderr
+    assert "Traceback" not in stderr and "sweep stopped by" in stderr
+    assert_all_gone(pids, timeout_s=10)
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [r["status"] for r in rows] == ["interrupted", "interrupted", "not run"], rows
