@@ -105,6 +105,11 @@ class RunKey:
 
     @classmethod
     def from_file(cls, path: Path | str) -> RunKey:
+        from bus.files import not_a_regular_file
+
+        why = not_a_regular_file(path)
+        if why is not None:
+            raise RunKeyError(f"--run-key-file {path}: {why}")
         try:
             text = Path(path).read_text(encoding="ascii")
         except (OSError, UnicodeDecodeError) as error:

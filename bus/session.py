@@ -19,6 +19,7 @@ from pathlib import Path
 import zenoh
 
 from bus.auth import RunKey
+from bus.files import not_a_regular_file
 
 # Settings sff chooses, which a user's Zenoh config file may change: (key, JSON5 value).
 # Shared memory would map a segment (and a watchdog thread) into every process on the host:
@@ -63,6 +64,9 @@ def _endpoints(value, mode: str) -> list[str]:
 
 def _load_file(zenoh_config: Path | str) -> zenoh.Config:
     """The user's Zenoh config file; one line naming the problem if it cannot be read."""
+    why = not_a_regular_file(zenoh_config)
+    if why is not None:
+        raise SessionError(f"--zenoh-config {zenoh_config}: {why}")
     try:
         return zenoh.Config.from_file(str(zenoh_config))
     except (zenoh.ZError, OSError, ValueError) as error:

@@ -8,7 +8,7 @@ The API is imported on first use, so that the processes (which import this packa
 command line) load nothing they do not need.
 """
 
-_API = ("Run", "ScenarioError", "open_run", "run", "sweep")
+_API = ("Run", "RunDataError", "ScenarioError", "SffError", "open_run", "run", "sweep")
 
 
 def __getattr__(name: str):

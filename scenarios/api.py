@@ -12,8 +12,10 @@
     earlier = sff.open_run("runs/paper-20261215-0942")   # any run directory, also an interrupted one
     table = sff.sweep("paper", {"controller.kappa1": [2, 10]}, ["sim.duration_s=10"])  # a DataFrame
 
-Bad input raises ``ScenarioError`` with the message ``sff run`` prints; a run that fails returns
-a ``Run`` whose ``exit_code`` is 1 and whose ``message`` says why.
+Bad input raises ``ScenarioError`` with the message ``sff run`` prints; a run directory whose
+files cannot be read (truncated, hand-edited, without the link asked for) raises
+``RunDataError``; both are ``SffError``, one type to catch. A run that fails returns a ``Run``
+whose ``exit_code`` is 1 and whose ``message`` says why.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from scenarios.loader import ScenarioError
+from scenarios.loader import RunDataError, ScenarioError, SffError
 
 
 @dataclass
@@ -36,10 +38,9 @@ class Run:
     @property
     def summary(self) -> dict:
         """summary.json as a dict (status, digest, per-follower errors and settle times, ...)."""
-        import json
+        from scenarios.rundir import read_summary
 
-        path = self.run_dir / "summary.json"
-        return json.loads(path.read_text()) if path.exists() else {}
+        return read_summary(self.run_dir)
 
     @property
     def scenario(self):
@@ -56,8 +57,9 @@ class Run:
             import xarray
 
             from plant.recorder import recover
+            from scenarios.rundir import results_file
 
-            results = self.run_dir / "results.h5"
+            results = results_file(self.run_dir)
             recover(results)
             self._dataset = xarray.open_dataset(results, engine="h5netcdf")
         return self._dataset
@@ -67,7 +69,10 @@ class Run:
         delivery)."""
         import xarray
 
-        return xarray.open_dataset(self.run_dir / "results.h5", engine="h5netcdf", group=f"links/{sender}-{receiver}")
+        from scenarios.rundir import link_group
+
+        group = link_group(self.run_dir, sender, receiver)
+        return xarray.open_dataset(self.run_dir / "results.h5", engine="h5netcdf", group=group)
 
     def plot(self) -> list[Path]:
         """Draw (again) the run's figures into run_dir/figures; returns their paths."""
@@ -98,9 +103,10 @@ def run(scenario: str | Path = "paper", overrides: list[str] | None = None, out:
 
 def open_run(run_dir: str | Path) -> Run:
     """A run directory written by ``sff run`` or ``sff plant`` (complete or interrupted)."""
+    from scenarios.rundir import results_file
+
     path = Path(run_dir)
-    if not (path / "results.h5").is_file():
-        raise FileNotFoundError(f"{path}: no results.h5 here (is this a run directory?)")
+    results_file(path)
     return Run(path)
 
 
@@ -128,4 +134,4 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | No
     return pandas.read_csv(table)
 
 
-__all__ = ["Run", "ScenarioError", "open_run", "run", "sweep"]
+__all__ = ["Run", "RunDataError", "ScenarioError", "SffError", "open_run", "run", "sweep"]

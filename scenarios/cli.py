@@ -85,11 +85,17 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     from plant.recorder import recover
     from scenarios.figures import make_figures
+    from scenarios.loader import RunDataError
+    from scenarios.rundir import results_file
 
     run_dir = Path(args.run_dir)
-    results = run_dir / "results.h5"
-    if not results.is_file():
+    if not (run_dir / "results.h5").exists():
         return _bad_input(f"{run_dir}: no results.h5 here (is this a run directory?)")
+    try:
+        results = results_file(run_dir)
+    except RunDataError as error:
+        print(f"sff: error: {error}", file=sys.stderr)
+        return EXIT_FAILED
     recovered = recover(results)
     if recovered:
         print(f"recovered {recovered} steps from the journal of an interrupted plant")
@@ -100,11 +106,18 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from scenarios.figures import compare_runs
+    from scenarios.loader import RunDataError
+    from scenarios.rundir import results_file
 
     dirs = [Path(d) for d in args.run_dirs]
     for d in dirs:
-        if not (d / "results.h5").is_file():
+        if not (d / "results.h5").exists():
             return _bad_input(f"{d}: no results.h5 here (is this a run directory?)")
+        try:
+            results_file(d)
+        except RunDataError as error:
+            print(f"sff: error: {error}", file=sys.stderr)
+            return EXIT_FAILED
     out = Path(args.out) if args.out else dirs[-1] / "figures" / "compare.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     for path in compare_runs(dirs, out):
@@ -150,8 +163,17 @@ def cmd_plant(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
     except ScenarioError as error:
         return _bad_input(str(error))
+    from bus.auth import RunKey, RunKeyError, nonce_from_environment
+    from bus.session import SessionError, file_endpoints
+    from plant.process import Plant
+    from scenarios.checks import scenario_warnings
     from scenarios.launcher import CLAIMED_ENV, claim_run_dir
 
+    try:
+        run_key = RunKey.from_environment(args.run_key_file)
+        nonce = nonce_from_environment()  # sff run's choice of the run instance, else the plant draws one
+    except RunKeyError as error:
+        return _bad_input(f"sff plant: {error}")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.run_id}"
     text = dump_scenario(scenario)
     if os.environ.get(CLAIMED_ENV) != str(out.resolve()):  # sff run claimed it for this plant already
@@ -159,17 +181,6 @@ def cmd_plant(args: argparse.Namespace) -> int:
             claim_run_dir(out, text)
         except ScenarioError as error:
             return _bad_input(str(error))
-
-    from bus.auth import RunKey, RunKeyError, nonce_from_environment
-    from bus.session import SessionError, file_endpoints
-    from plant.process import Plant
-    from scenarios.checks import scenario_warnings
-
-    try:
-        run_key = RunKey.from_environment(args.run_key_file)
-        nonce = nonce_from_environment()  # sff run's choice of the run instance, else the plant draws one
-    except RunKeyError as error:
-        return _bad_input(f"sff plant: {error}")
     try:
         listen = [args.listen] if args.listen else []
         if not listen and not file_endpoints(args.zenoh_config, "listen", "peer"):

@@ -28,6 +28,9 @@ from pydantic import Field, model_validator
 from scenarios.schema import EARTH_MU_M3_S2, NonNegativeFloat, PositiveFloat, Section
 
 Range = Annotated[list[NonNegativeFloat], Field(min_length=2, max_length=2)]
+# A follower subscribes to each neighbour's s_j and (graph topology) holds a link to it: a swarm of
+# processes takes at most this many directed links in all (complete up to N = 100, degree 20 at N = 1,000).
+MAX_LINKS = 10_000
 
 
 class Formation(Section):
@@ -57,6 +60,11 @@ class Formation(Section):
             raise ValueError(f"degree belongs to random_sparse formations, not {self.kind}")
         if self.kind == "ring" and self.followers < 3:
             raise ValueError(f"a ring needs at least 3 followers; found {self.followers}")
+        degree = {"ring": 2, "complete": self.followers - 1}.get(self.kind, self.degree)
+        if self.followers * degree > MAX_LINKS:
+            raise ValueError(f"{self.followers} followers of degree {degree} make {self.followers * degree:,} links; a "
+                             f"swarm of processes takes at most {MAX_LINKS:,} (each follower subscribes to and links "
+                             f"with every neighbour): fewer followers, or a lower degree")
         return self
 
 
@@ -73,17 +81,22 @@ def adjacency(formation: Formation) -> np.ndarray:
     elif n == 2:
         a[0, 1] = a[1, 0] = 1.0
     if formation.kind == "random_sparse":
+        # In a random order each follower takes the chords it still needs, at once, among the
+        # followers not yet linked to it that still have room: one vectorised pass per follower.
         rng = np.random.Generator(np.random.PCG64([formation.seed, 7]))
+        wanted = formation.degree
         degree = a.sum(axis=1)
-        for i in rng.permutation(n):
-            while degree[i] < formation.degree:
-                free = [j for j in range(n) if j != i and a[i, j] == 0.0 and degree[j] < formation.degree]
-                if not free:
-                    break
-                j = free[rng.integers(len(free))]
-                a[i, j] = a[j, i] = 1.0
-                degree[i] += 1
-                degree[j] += 1
+        for _ in range(4):  # a later pass gives the followers left short another chance
+            for i in rng.permutation(np.flatnonzero(degree < wanted)):
+                need = int(wanted - degree[i])
+                free = np.flatnonzero((a[i] == 0.0) & (degree < wanted))
+                free = free[free != i]
+                if need <= 0 or len(free) == 0:
+                    continue
+                chosen = rng.choice(free, size=min(need, len(free)), replace=False)
+                a[i, chosen] = a[chosen, i] = 1.0
+                degree[i] += len(chosen)
+                degree[chosen] += 1
     return a * formation.a_ij
 
 

@@ -343,7 +343,20 @@ def wait_for_ready_line(child: Child, timeout_s: float) -> str:
         for line in buffer.decode(errors="replace").splitlines():
             if line.startswith(READY_LINE):
                 return line.split(maxsplit=1)[1].strip()
-    raise RuntimeError(f"the plant did not start listening within {timeout_s:g} s:\n{child.log_tail()}")
+    child.process.poll()
+    raise PlantDidNotStart(child, timeout_s)
+
+
+class PlantDidNotStart(Exception):
+    """The plant exited (or hung) before it listened; the message is the reason its log gives."""
+
+    def __init__(self, child: Child, timeout_s: float) -> None:
+        code = child.process.returncode
+        said = [line.strip() for line in child.log_tail(20).splitlines() if line.strip()]
+        reason = next((line for line in reversed(said) if "error" in line.lower()), said[-1] if said else "")
+        what = f"exited ({describe_exit(code)})" if code is not None else f"did not listen within {timeout_s:g} s"
+        super().__init__(f"the plant {what} before the run started: {reason}".rstrip(": "))
+        self.bad_input = code == 2
 
 
 def stop_all(children: list[Child]) -> None:
@@ -422,6 +435,10 @@ class Launcher:
     def run(self) -> RunResult:
         try:
             return self._run()
+        except PlantDidNotStart as failure:
+            if failure.bad_input:  # the plant refused what it was given (an endpoint, a config): bad input
+                raise ScenarioError(str(failure)) from None
+            return RunResult(1, self.run_dir, {}, str(failure))
         except KeyboardInterrupt:
             return self._interrupted()
         finally:
@@ -726,6 +743,27 @@ def compile_numeric_core(scenario: Scenario) -> None:
         PlantCore(scenario).warm_up()
 
 
+def check_listen(endpoint: str) -> None:
+    """``sff run --listen``: an endpoint Zenoh can parse, and for TCP a port free to listen on -
+    refused before anything starts (ScenarioError), not after a plant that could not listen."""
+    from bus.session import SessionError, session_config
+
+    try:
+        session_config(listen=[endpoint])
+    except SessionError as error:
+        raise ScenarioError(f"--listen {endpoint}: {error}") from None
+    match = re.fullmatch(r"tcp/(\[?[0-9A-Za-z.:-]+?\]?):(\d+)", endpoint)
+    if match is None or match[2] == "0":
+        return
+    host, port = match[1].strip("[]"), int(match[2])
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as error:
+            raise ScenarioError(f"--listen {endpoint}: cannot listen there ({error.strerror or error})") from None
+
+
 def check_run_zenoh_config(path: Path, lease_s: float) -> None:
     """A Zenoh config for every process of ``sff run``: it must load, and list no endpoints (the
     launcher chooses each process's). Raises ScenarioError."""
@@ -756,6 +794,8 @@ def run_scenario(
     scenario = load_scenario(ref, overrides, faults)
     if zenoh_config is not None:
         check_run_zenoh_config(zenoh_config, scenario.bus.lease_s)
+    if listen is not None:
+        check_listen(listen)
     for warning in scenario_warnings(scenario):
         print(f"sff: warning: {warning}", file=sys.stderr)
     run_dir = prepare_run_dir(scenario, out)

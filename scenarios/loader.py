@@ -18,8 +18,17 @@ from pydantic import ValidationError
 from scenarios.schema import Scenario
 
 
-class ScenarioError(Exception):
-    """A scenario (file, preset name or --set override) that cannot be used."""
+class SffError(Exception):
+    """What sff refuses or cannot read, as one type for Python callers; the message is one line."""
+
+
+class ScenarioError(SffError):
+    """A scenario (file, preset name or --set override) that cannot be used: bad input (exit 2)."""
+
+
+class RunDataError(SffError):
+    """A run directory whose files cannot be read as they should (truncated, not JSON, missing
+    what was asked for): exit 1, the message names the file and what is wrong with it."""
 
 
 def preset_names() -> list[str]:
@@ -147,6 +156,7 @@ def expand_formation(data: dict, origin: str) -> None:
     graph = data.get("graph")
     if "follower" in data or (isinstance(graph, dict) and "adjacency" in graph):
         raise ScenarioError(f"{origin}: formation: give either [formation] or [[follower]] with graph.adjacency, not both")
+    _check_orbit(data.get("orbit", {}), origin)  # the formation's desired motion needs a valid orbit
     try:
         formation = Formation.model_validate(table)
     except ValidationError as error:
@@ -156,7 +166,24 @@ def expand_formation(data: dict, origin: str) -> None:
     expand(data, formation)
 
 
+def _check_orbit(orbit, origin: str) -> None:
+    """The [orbit] table alone, with the scenario's own messages (before a formation is expanded on it)."""
+    from scenarios.schema import Orbit
+
+    try:
+        Orbit.model_validate(orbit)
+    except ValidationError as error:
+        text = format_validation_error(origin, error)
+        raise ScenarioError(text.replace(f"{origin}: ", f"{origin}: orbit.").replace("orbit.(top level)", "orbit")) \
+            from None
+
+
 def read_toml(path: Path) -> dict:
+    from bus.files import not_a_regular_file
+
+    why = not_a_regular_file(path)
+    if why is not None:
+        raise ScenarioError(f"{path}: {why}")
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as error:
@@ -190,6 +217,11 @@ def inline_traces(data: dict, base_dir: Path, origin: str) -> None:
             raise ScenarioError(f"{origin}: {where}.file: expected a path, found {delay['file']!r}")
         path = Path(delay["file"])
         path = path if path.is_absolute() else base_dir / path
+        from bus.files import not_a_regular_file
+
+        why = not_a_regular_file(path)
+        if why is not None:
+            raise ScenarioError(f"{origin}: {where}.file: {path}: {why}")
         try:
             times, delays = read_trace(path)
         except ValueError as error:

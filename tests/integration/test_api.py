@@ -45,7 +45,7 @@ def test_open_run_reads_an_earlier_run_and_its_links(tmp_path):
     assert link.sizes["message"] == 100 and float(link.imposed_delay_s.max()) > 0.5  # the (51) delays
     assert again.dataset.sizes["time"] == 100
     again.close()
-    with pytest.raises(FileNotFoundError, match="no results.h5 here"):
+    with pytest.raises(sff.RunDataError, match="results.h5: no such file"):
         sff.open_run(tmp_path)
 
 

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import os
+import socket
 import subprocess
 
 import pytest
 
-from scenarios.launcher import CLAIM_FILE, claim_run_dir
+from scenarios.launcher import CLAIM_FILE, claim_run_dir, free_port
 from scenarios.loader import ScenarioError
-from tests.helpers import SFF, summary_of
+from tests.helpers import SFF, sff, summary_of
+
+
+def one_line(result: subprocess.CompletedProcess) -> str:
+    """The error a command printed: exactly one line besides the scenario's warnings, no traceback."""
+    lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("sff: warning")]
+    assert "Traceback" not in result.stderr and len(lines) == 1, result.stderr
+    return lines[0]
 
 
 def test_a_run_directory_is_claimed_once(tmp_path):
@@ -31,3 +40,42 @@ def test_two_runs_into_one_out_at_once_one_gets_it_and_the_other_exits_2_naming_
     errors = [line for line in refused.splitlines() if line.strip() and not line.startswith("sff: warning")]
     assert "Traceback" not in refused and len(errors) == 1, refused
     assert summary_of(out)["status"] == "completed" and len(list((out / "logs").glob("plant*.log"))) == 1
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "--zenoh-config", "{fifo}"],
+    ["plant", "paper", "--run-id", "x", "--run-key-file", "{fifo}"],
+    ["agent", "--id", "1", "--run-id", "x", "--connect", "tcp/127.0.0.1:9", "--zenoh-config", "{fifo}"],
+    ["agent", "--id", "1", "--run-id", "x", "--connect", "tcp/127.0.0.1:9", "--run-key-file", "{fifo}"],
+], ids=["run-zenoh-config", "plant-key", "agent-zenoh-config", "agent-key"])
+def test_a_fifo_where_a_file_is_expected_is_refused_not_read(tmp_path, command):
+    """--zenoh-config or --run-key-file naming a FIFO hung (the first ignored SIGTERM)."""
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    args = [a.format(fifo=fifo) for a in command] + (["--out", str(tmp_path / "out")] if command[0] != "agent" else [])
+    result = sff(*args, timeout=30)
+    assert result.returncode == 2 and "not a regular file" in one_line(result)
+
+
+def test_an_unusable_listen_endpoint_is_refused_before_anything_starts(tmp_path):
+    """`sff run --listen bogus` and a port in use ended in a RuntimeError traceback, exit 1."""
+    bogus = sff("run", "--listen", "bogus", "--out", str(tmp_path / "a"), "--quiet")
+    assert bogus.returncode == 2 and one_line(bogus).startswith("sff: error: --listen bogus: bad endpoint")
+    port = free_port()
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", port))
+        taken.listen()
+        busy = sff("run", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "b"), "--quiet")
+    assert busy.returncode == 2 and "cannot listen there (Address already in use)" in one_line(busy)
+    assert not (tmp_path / "b" / "results.h5").exists()
+
+
+def test_plot_and_compare_of_a_truncated_run_say_so_in_one_line(tmp_path):
+    good = tmp_path / "good"
+    assert sff("run", "--out", str(good), "--set", "sim.duration_s=0.5", "--quiet", "--no-figures").returncode == 0
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    data = (good / "results.h5").read_bytes()
+    (cut / "results.h5").write_bytes(data[: len(data) // 2])
+    for result in (sff("plot", str(cut)), sff("compare", str(good), str(cut))):
+        assert result.returncode == 1 and f"{cut}/results.h5: cannot be read as HDF5 (truncated at byte" in one_line(result)

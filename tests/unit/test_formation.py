@@ -95,3 +95,26 @@ def re_escape(text: str) -> str:
     import re
 
     return re.escape(text)
+
+
+@pytest.mark.parametrize("radius, says", [(0.0, "greater than 0"), (-5.0, "greater than 0"), ("big", "a valid number")])
+def test_a_formation_on_a_bad_orbit_is_one_line_naming_the_orbit_key(radius, says):
+    """Issue 17: ZeroDivisionError / ValueError tracebacks from the expansion, before validation."""
+    with pytest.raises(ScenarioError, match=rf"bad.toml: orbit.radius_m: .*{says}"):
+        load_scenario_text(scenario_with({"kind": "ring", "followers": 5}, orbit={"radius_m": radius}), "bad.toml")
+
+
+@pytest.mark.parametrize("formation", [{"kind": "random_sparse", "followers": 1000, "degree": 999},
+                                       {"kind": "complete", "followers": 1000},
+                                       {"kind": "random_sparse", "followers": 1000, "degree": 11}])
+def test_a_formation_too_dense_for_a_swarm_of_processes_is_refused_naming_the_limit(formation):
+    """random_sparse 1,000 / 999 spent 158 s in the loader silently; complete 1,000 was not refused."""
+    with pytest.raises(ScenarioError, match=r"formation: 1000 followers of degree \d+ make [\d,]+ links; a swarm of "
+                                            r"processes takes at most 10,000"):
+        load_scenario_text(scenario_with(formation), "dense.toml")
+
+
+def test_a_large_sparse_formation_draws_each_follower_its_degree():
+    s = load_scenario_text(scenario_with({"kind": "random_sparse", "followers": 1000, "degree": 10}), "x")
+    degree = (np.array(s.graph.adjacency) > 0).sum(axis=1)
+    assert degree.max() == 10 and (degree == 10).mean() > 0.99 and degree.min() >= 8

@@ -1,0 +1,67 @@
+"""Reading a run directory that may be damaged - cut short by a full disk or a kill, edited by
+hand - with one line naming the file and what is wrong (``RunDataError``) instead of a traceback
+from h5py or json. Used by ``sff plot``, ``sff compare`` and the Python API's ``Run``."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from scenarios.loader import RunDataError
+
+
+def results_file(run_dir: Path) -> Path:
+    """run_dir/results.h5, checked to open as HDF5 (the journal of an interrupted plant aside)."""
+    import h5py
+
+    from bus.files import not_a_regular_file
+
+    path = Path(run_dir) / "results.h5"
+    why = "no such file" if not path.exists() else not_a_regular_file(path)
+    if why is not None:
+        raise RunDataError(f"{path}: {why} (is {run_dir} a run directory?)")
+    try:
+        with h5py.File(path, "r") as f:
+            if "t" not in f:
+                raise RunDataError(f"{path}: an HDF5 file without the run's datasets (t, q, v, ...): not sff's results")
+    except OSError as error:
+        if "unable to lock file" in str(error) or "file locking" in str(error):
+            raise RunDataError(f"{path}: open for writing by a plant that is still running (read it when the run has "
+                               f"ended)") from None
+        journal = path.with_name(path.name + ".journal")
+        kept = (f"; its journal ({journal.name}) holds {journal.stat().st_size:,} bytes of the last block, which "
+                f"cannot be appended to a damaged file" if journal.is_file() else "")
+        cut = re.search(r"truncated file: eof = (\d+).*stored_eof = (\d+)", str(error))
+        what = (f"truncated at byte {int(cut[1]):,} of {int(cut[2]):,}" if cut else
+                f"{path.stat().st_size:,} bytes, damaged: {str(error).split(' (')[0]}")
+        raise RunDataError(f"{path}: cannot be read as HDF5 ({what}){kept}") from None
+    return path
+
+
+def read_summary(run_dir: Path) -> dict:
+    """run_dir/summary.json as a dict ({} when the run wrote none yet)."""
+    path = Path(run_dir) / "summary.json"
+    if not path.exists():
+        return {}
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise RunDataError(f"{path}: not a run's summary ({type(error).__name__}: {str(error)[:80]})") from None
+    if not isinstance(summary, dict):
+        raise RunDataError(f"{path}: not a run's summary (a JSON {type(summary).__name__}, not an object)")
+    return summary
+
+
+def link_group(run_dir: Path, sender: int, receiver: int) -> str:
+    """The HDF5 group of the link sender -> receiver, checked to be there."""
+    import h5py
+
+    path = results_file(run_dir)
+    with h5py.File(path, "r") as f:
+        links = sorted(f["links"]) if "links" in f else []
+    name = f"{sender}-{receiver}"
+    if name not in links:
+        have = ", ".join(links) if links else "none (no follower of this run has a neighbour, or it did not finish)"
+        raise RunDataError(f"{path}: no link {sender} -> {receiver} recorded; links: {have}")
+    return f"links/{name}"

@@ -1,0 +1,68 @@
+"""Issue 17: a damaged run directory gives one line naming the file and what is wrong
+(RunDataError, an SffError), from the Python API as from `sff plot` and `sff compare`."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+import scenarios as sff
+from plant.recorder import Recorder
+from scenarios.rundir import link_group, read_summary, results_file
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    """A run directory with 600 recorded steps of 3 followers and no links."""
+    recorder = Recorder(tmp_path / "results.h5", 3, {"follower_ids": np.array([1, 2, 3]), "dt_s": 0.01}, 250)
+    for k in range(600):
+        record = recorder.next_record()
+        record[:] = 0.0
+        record[0], record[1] = k, k * 0.01
+        recorder.commit()
+    recorder.close()
+    (tmp_path / "summary.json").write_text(json.dumps({"status": "completed"}))
+    return tmp_path
+
+
+def test_a_truncated_results_file_names_where_it_was_cut(run_dir):
+    size = os.path.getsize(run_dir / "results.h5")
+    os.truncate(run_dir / "results.h5", size // 3)
+    with pytest.raises(sff.RunDataError, match=rf"results.h5: cannot be read as HDF5 \(truncated at byte "
+                                               rf"{size // 3:,} of [\d,]+\)"):
+        sff.open_run(run_dir)
+    with pytest.raises(sff.SffError):  # one type to catch, for every case
+        results_file(run_dir)
+
+
+def test_a_garbage_summary_and_a_missing_link_are_named(run_dir):
+    assert read_summary(run_dir) == {"status": "completed"}
+    (run_dir / "summary.json").write_text("{not json")
+    with pytest.raises(sff.RunDataError, match="summary.json: not a run's summary"):
+        assert sff.Run(run_dir).summary is None  # raises before
+    (run_dir / "summary.json").write_text("[1, 2]")
+    with pytest.raises(sff.RunDataError, match="a JSON list, not an object"):
+        read_summary(run_dir)
+    with pytest.raises(sff.RunDataError, match="no link 1 -> 2 recorded; links: none"):
+        link_group(run_dir, 1, 2)
+    with h5py.File(run_dir / "results.h5", "a") as f:
+        f.create_group("links/1-3")
+    with pytest.raises(sff.RunDataError, match="links: 1-3"):
+        sff.open_run(run_dir).link(1, 2)
+
+
+def test_a_file_that_is_not_a_run_is_named(tmp_path):
+    (tmp_path / "results.h5").write_bytes(b"garbage")
+    with pytest.raises(sff.RunDataError, match=r"cannot be read as HDF5 \(7 bytes, damaged"):
+        results_file(tmp_path)
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["x"] = 1
+    os.replace(tmp_path / "other.h5", tmp_path / "results.h5")
+    with pytest.raises(sff.RunDataError, match="not sff's results"):
+        results_file(tmp_path)
+    with pytest.raises(sff.RunDataError, match="no such file"):
+        results_file(tmp_path / "nowhere")
