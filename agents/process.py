@@ -283,6 +283,7 @@ class AgentHost:
         deadline = time.monotonic() + self.startup_timeout_s
         unsigned: set[str] = set()  # sessions that answered without a valid MAC
         refusal, refused_at, versions = None, None, set()
+        mismatch_at = None  # when a reply signed with another key came (a stranger's, or the plant's with another key)
         keyed = self.run_key.enabled
         while time.monotonic() < deadline:
             answers = {}  # replier session -> (nonce, scenario text); every reply, not Zenoh's consolidated one
@@ -304,6 +305,8 @@ class AgentHost:
                     if nonce is None or not self.run_key.bound(nonce).check(self.keys.scenario, text, mac, REPLY,
                                                                             challenge):
                         unsigned.add(replier)
+                        if mac is not None and mismatch_at is None:
+                            mismatch_at = time.monotonic()
                         continue  # not this run's plant (or a plant without the run key): nothing else of it is read
                 elif mac is not None:
                     raise ConfigError("the plant signs this run's messages with a run key and this agent has none: "
@@ -329,6 +332,9 @@ class AgentHost:
                 return parse_scenario(text)
             if refusal is not None and time.monotonic() - refused_at >= REFUSAL_GRACE_S:
                 raise ConfigError(f"{refusal} (this agent speaks sff protocol {PROTOCOL_VERSION})")
+            if mismatch_at is not None and time.monotonic() - mismatch_at >= REFUSAL_GRACE_S:
+                raise ConfigError(f"the plant answering on {self.keys.scenario} signs with another run key than this "
+                                  "agent's (--run-key-file, or SFF_RUN_KEY): give the plant and every agent the same key")
         connected = list(session.info.routers_zid()) + list(session.info.peers_zid())
         endpoints = self.connect + [e for e in file_endpoints(self.zenoh_config, "connect", self.mode)
                                     if e not in self.connect]
@@ -349,9 +355,8 @@ class AgentHost:
         keys = self.keys
         self.session = session
         self.inbox = inbox = Inbox(session, self.run_key)
-        zid = str(session.info.zid())
         self.stepping = stepping = Stepping(self.cores, self.settings, self, self.name, self.senders, self.rejections,
-                                            own_session=zid, lease_s=self.lease_s)
+                                            lease_s=self.lease_s)
         for fid, step in getattr(self, "restored", {}).items():
             stepping.events[fid].append({"event": "restored", "checkpoint_step": step, "wall_time": time.time()})
         inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call

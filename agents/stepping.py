@@ -84,8 +84,8 @@ class Stepping:
     the process's one lock."""
 
     def __init__(self, cores: dict[int, AgentCore], settings: RunSettings, port: Port, name: str,
-                 senders: Senders, rejections: Rejections, own_session: str | None = None,
-                 lease_s: float = 10.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 senders: Senders, rejections: Rejections, lease_s: float = 10.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.cores = cores
         self.ids = list(cores)
         self.settings = settings
@@ -93,7 +93,6 @@ class Stepping:
         self.name = name
         self.senders = senders  # the plant's session is known (from its scenario answer) before this starts
         self.rejections = rejections
-        self.own_session = own_session
         self.clock = StallClock(clock)
         self.wall = time.time
         self.plant_silence_s = lease_s + settings.plant_grace_s  # a frozen plant's links are closed by then
@@ -112,6 +111,7 @@ class Stepping:
         for j in sorted({j for core in cores.values() for j in core.neighbour_ids}):
             self.watchers[j] = [core for core in cores.values() if j in core.neighbour_ids]
         self._neighbours = set(self.watchers)
+        self._followers = set(settings.follower_ids)  # the wildcard subscription hears every s_j on our links
         order = {fid: n for n, fid in enumerate(settings.follower_ids)}
         self._neighbour_bits = [(j, order[j]) for j in sorted(self._neighbours)]  # (id, scenario index)
         self.seen: set[int] = set()  # neighbours whose liveliness token this process has seen
@@ -181,10 +181,12 @@ class Stepping:
     def on_sliding(self, key_sender: int | None, msg: Sliding, source: str | None, has_timestamp: bool,
                    latency_s: float) -> None:
         watchers = self.watchers.get(msg.sender)
-        if watchers is None and msg.sender in self.cores and source == self.own_session:
-            return  # our own put, heard by the wildcard subscription
-        if key_sender != msg.sender or not watchers:
-            raise MessageRejected("sliding", f"sender {msg.sender} on sliding/{key_sender} is no neighbour's")
+        if key_sender != msg.sender:
+            raise MessageRejected("sliding", f"sender {msg.sender} on sliding/{key_sender}")
+        if watchers is None:
+            if msg.sender in self._followers:
+                return  # a follower of the run this process has no use for: its neighbour processes host it
+            raise MessageRejected("sliding", f"sender {msg.sender} is no follower of this run")
         if not has_timestamp:
             raise MessageRejected("sliding", "no Zenoh timestamp")
         if all(core.last_sequence.get(msg.sender) == msg.sequence for core in watchers):

@@ -26,6 +26,7 @@ a run is keyed throughout or not at all.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -36,6 +37,8 @@ try:
 except ImportError:  # an interpreter without the built-in module
     from hashlib import blake2b
 from _operator import _compare_digest as compare_digest
+
+log = logging.getLogger(__name__)
 
 ENV = "SFF_RUN_KEY"
 NONCE_ENV = "SFF_RUN_NONCE"  # the launcher's choice of the plant's instance nonce (hex), for its own checks
@@ -112,9 +115,25 @@ class RunKey:
             raise RunKeyError(f"--run-key-file {path}: {why}")
         try:
             text = Path(path).read_text(encoding="ascii")
+            mode = Path(path).stat().st_mode
         except (OSError, UnicodeDecodeError) as error:
             raise RunKeyError(f"--run-key-file {path}: {getattr(error, 'strerror', None) or error}") from None
-        return cls.parse(text, f"--run-key-file {path}")
+        key = cls.parse(text, f"--run-key-file {path}")
+        for warning in key.weaknesses(f"--run-key-file {path}", mode):
+            log.warning("%s", warning)
+        return key
+
+    def weaknesses(self, where: str, mode: int | None = None) -> list[str]:
+        """What makes this key (and its file, of permission bits ``mode``) easy to guess or to read."""
+        found = []
+        if self._secret is not None and len(set(self._secret)) < 8:
+            found.append(f"{where}: the key has only {len(set(self._secret))} distinct byte values in {len(self._secret)} "
+                         f"(all zeros, a pattern): anyone can guess it; make a random one with `python -c \"import "
+                         f"secrets; print(secrets.token_hex(32))\"`")
+        if mode is not None and mode & 0o077:
+            found.append(f"{where}: readable by others (mode {mode & 0o777:o}): `chmod 600` it - whoever reads it can sign "
+                         f"as any process of the run")
+        return found
 
     @classmethod
     def from_environment(cls, path: Path | str | None = None) -> RunKey:

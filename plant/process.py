@@ -486,8 +486,11 @@ class Plant:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:
             reports = self._collect_reports()
+            in_journal = 0
             if self.recorder is not None:
+                pending = self.recorder.pending
                 full = self.recorder.close(keep_journal=getattr(self, "disk_full", False))
+                in_journal = pending if full else 0
                 if full and error is None:  # the last block found the disk full
                     status, error = "failed", "the disk filled at the end of the run: the last block is in the journal"
                 if not full:
@@ -503,6 +506,7 @@ class Plant:
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done,
                      "startup_time_s": getattr(self, "startup_time_s", None),
                      "step0_wall_time": getattr(self, "step0_wall_time", None),
+                     "steps_completed": self.steps_done, "steps_in_journal": in_journal,
                      "absence": lockstep.absence(), "plant_stalls": lockstep.stall_summary(),
                      "slow_steps": lockstep.slow_steps, "run_instance": self.nonce.hex(),
                      "inbox_dropped": self.inbox.dropped if hasattr(self, "inbox") else 0}

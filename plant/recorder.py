@@ -200,7 +200,8 @@ class Recorder:
         if free < needed:
             raise DiskFull(f"the disk of {self.path.parent} has {free / 2**20:.1f} MiB free, less than the "
                            f"{needed / 2**20:.1f} MiB the next block of results needs: results.h5 holds the "
-                           f"{self.steps_written} steps written so far, the journal the {self.pending} after them")
+                           f"{self.steps_written} steps written so far, the journal the {self.pending} after them "
+                           f"(`sff plot` appends them once there is room)")
         _append_block(self.file, np.asarray(self.journal[: self.pending]), self.n_followers)
         self.file.flush()
         self.steps_written += self.pending

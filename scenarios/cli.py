@@ -55,8 +55,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     s = result.summary
     print(f"run directory: {result.run_dir}")
     if s:
+        in_journal = s.get("steps_in_journal") or 0
+        where = f" (+{in_journal} in the journal: `sff plot` appends them)" if in_journal else ""
         print(
-            f"{s.get('status')}: {s.get('steps')} steps, {s.get('sim_time_s', 0):.2f} s simulated in "
+            f"{s.get('status')}: {s.get('steps')} steps{where}, {s.get('sim_time_s', 0):.2f} s simulated in "
             f"{s.get('stepping_time_s', 0):.2f} s ({s.get('steps_per_s', 0):.0f} steps/s); "
             f"converged: {'yes' if s.get('converged') else 'no'}"
         )
@@ -537,7 +539,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # argparse would name them under the top-level usage: show the subcommand's own
+        subcommands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        subcommands.choices[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     return args.func(args)
 
 

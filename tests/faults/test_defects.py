@@ -180,6 +180,9 @@ def test_defect_2_a_full_disk_stops_the_run_with_every_written_row_valid_and_a_s
         assert f.attrs["steps_written"] == len(t) == summary["steps"] > 0  # no row claimed that is not there
         assert np.allclose(t, np.arange(len(t)) * 0.01)  # and no row of zeros among them
         assert np.all(np.isfinite(f["q"][()])) and not np.all(f["q"][-1] == 0.0)
+    # ... and the rows the journal keeps are said (issue 17: "498 steps" while sff plot recovered 747)
+    assert summary["steps_completed"] == summary["steps"] + summary["steps_in_journal"]
+    assert summary["steps_in_journal"] > 0 and "in the journal: `sff plot` appends them" in result.stdout
     for log in (out / "logs").glob("*.log"):
         assert "Traceback" not in log.read_text()
 

@@ -79,3 +79,29 @@ def test_plot_and_compare_of_a_truncated_run_say_so_in_one_line(tmp_path):
     (cut / "results.h5").write_bytes(data[: len(data) // 2])
     for result in (sff("plot", str(cut)), sff("compare", str(good), str(cut))):
         assert result.returncode == 1 and f"{cut}/results.h5: cannot be read as HDF5 (truncated at byte" in one_line(result)
+
+
+def test_a_mistyped_flag_shows_the_subcommands_usage(tmp_path):
+    result = sff("run", "--bogus", "--out", str(tmp_path / "x"))
+    assert result.returncode == 2 and result.stderr.startswith("usage: sff run ") and "unrecognized arguments: --bogus" \
+        in result.stderr
+
+
+def test_an_agent_with_another_key_than_the_plant_is_told_in_seconds_not_at_the_start_up_timeout(tmp_path):
+    """It was told only after the whole start-up timeout (60 s by default)."""
+    from bus.auth import RunKey
+    from tests.helpers import stop_children
+
+    keys = [tmp_path / "plant.key", tmp_path / "agent.key"]
+    for key in keys:
+        RunKey.generate().write(key)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "keys", "--listen", endpoint, "--out",
+                              str(tmp_path / "plant"), "--run-key-file", str(keys[0]), "--set", "sim.startup_timeout_s=30"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        agent = sff("agent", "--id", "1", "--run-id", "keys", "--connect", endpoint, "--mode", "client",
+                    "--run-key-file", str(keys[1]), timeout=25)
+    finally:
+        stop_children([plant])
+    assert agent.returncode == 2 and "signs with another run key than this agent's" in agent.stderr, agent.stderr

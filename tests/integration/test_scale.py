@@ -38,6 +38,9 @@ def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
                      "--quiet", "--no-figures")
         assert result.returncode == 0, result.stderr
         digests[k] = summary_of(out)["digest"]
+        # Issue 17: s_j of followers hosted beside a neighbour, heard on the shared link, were rejections
+        assert [f["messages_rejected"] for f in summary_of(out)["followers"]] == [0] * 10
+        assert "rejected" not in " ".join(p.read_text() for p in (out / "logs").glob("agent*.log"))
         roles = sorted(process_table(out)["processes"])
         assert len(roles) == 1 + (10 if k == 1 else 3), roles
     assert "agents-1-4" in process_table(tmp_path / "k4")["processes"]

@@ -111,3 +111,23 @@ def test_the_scenario_replys_attachment_carries_the_version_the_nonce_and_the_ma
     assert protocol_fields(None)["version"] == "none" and protocol_fields(Attachment(b"\xff"))["version"] == "unreadable"
     assert hex_field(protocol_fields(Attachment(b"sff-protocol=2;mac=zz")), "mac", MAC_BYTES) is None
     assert hex_field(protocol_fields(Attachment(b"sff-protocol=2;mac=abcd")), "mac", MAC_BYTES) is None
+
+
+def test_a_weak_or_world_readable_key_file_is_warned_about(tmp_path, caplog):
+    """Issue 17: an all-zero key in a world-readable file was accepted silently."""
+    import logging
+    import os
+
+    weak = tmp_path / "zero.key"
+    weak.write_text("00" * 32 + "\n")
+    os.chmod(weak, 0o644)
+    with caplog.at_level(logging.WARNING, logger="bus.auth"):
+        RunKey.from_file(weak)
+    said = " ".join(r.getMessage() for r in caplog.records)
+    assert "only 1 distinct byte values" in said and "readable by others (mode 644)" in said
+    caplog.clear()
+    good = tmp_path / "run.key"
+    RunKey.generate().write(good)  # 0600, random
+    with caplog.at_level(logging.WARNING, logger="bus.auth"):
+        RunKey.from_file(good)
+    assert not caplog.records

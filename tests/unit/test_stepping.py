@@ -64,7 +64,7 @@ def agent():
     senders = Senders()
     senders.learn("plant", PLANT)
     clock, port = Clock(), Port()
-    stepping = Stepping(cores, settings, port, "follower 1", senders, Rejections(), own_session="me", clock=clock)
+    stepping = Stepping(cores, settings, port, "follower 1", senders, Rejections(), clock=clock)
     clock.stepping = stepping
     stepping.live = True
     return stepping, port, clock
@@ -237,3 +237,16 @@ def test_a_state_again_may_narrow_the_steps_membership_but_never_widen_it(agent)
     wider, payload = state(1)  # a replay of a State(1) with everyone in it
     with pytest.raises(MessageRejected, match="not within the one held"):
         stepping.on_state(1, wider, payload, PLANT)
+
+
+def test_an_s_j_this_process_has_no_use_for_is_ignored_and_only_a_strangers_id_is_a_rejection(agent):
+    """Issue 17: ten followers per process counted 9,000 rejections each in a clean ring30 run - the
+    s_j of followers that share a link with the process but are nobody's neighbour here."""
+    stepping, port, _ = agent
+    stepping._followers.add(7)  # a follower of the run that is not follower 1's neighbour
+    stepping.on_sliding(7, Sliding(7, 0, 0.0, 0, (0.1, 0.0, 0.0)), "agent-7", True, 0.0)
+    assert stepping.rejections.total == 0
+    with pytest.raises(MessageRejected, match="sender 8 is no follower of this run"):
+        stepping.on_sliding(8, Sliding(8, 0, 0.0, 0, (0.1, 0.0, 0.0)), "stranger", True, 0.0)
+    with pytest.raises(MessageRejected, match="sender 2 on sliding/3"):
+        stepping.on_sliding(3, Sliding(2, 0, 0.0, 0, (0.1, 0.0, 0.0)), "agent-3", True, 0.0)
