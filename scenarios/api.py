@@ -2,7 +2,8 @@
 
     import scenarios as sff
 
-    run = sff.run("paper", ["sim.duration_s=20"])        # the launcher of `sff run`
+    run = sff.run("paper", {"sim.duration_s": 20})       # the launcher of `sff run`
+    run.status, run.exit_code, run.message                # "completed", 0, ""
     run.summary["converged"], run.summary["digest"]
     ds = run.dataset                                     # xarray: dims time, follower, axis
     ds.q.sel(follower=2, axis="x")                       # labeled, with units and long names
@@ -10,7 +11,11 @@
     run.plot()                                           # the figures, into run_dir/figures
 
     earlier = sff.open_run("runs/paper-20261215-0942")   # any run directory, also an interrupted one
-    table = sff.sweep("paper", {"controller.kappa1": [2, 10]}, ["sim.duration_s=10"])  # a DataFrame
+    table = sff.sweep("paper", {"controller.kappa1": [2, 10]}, {"sim.duration_s": 10})  # a DataFrame
+
+Overrides are a mapping of dotted keys to Python values ({"follower.0.mass_kg": 2.0,
+"controller.law": "none"}), as the grid of a sweep is; the texts of ``--set`` ("sim.duration_s=20")
+are taken too.
 
 Bad input raises ``ScenarioError`` with the message ``sff run`` prints; a run directory whose
 files cannot be read (truncated, hand-edited, without the link asked for) raises
@@ -20,10 +25,28 @@ whose ``exit_code`` is 1 and whose ``message`` says why.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from scenarios.loader import RunDataError, ScenarioError, SffError
+
+Overrides = Mapping[str, Any] | Iterable[str] | None
+
+
+def override_texts(overrides: Overrides) -> list[str]:
+    """Overrides as ``--set`` texts: a mapping of dotted keys to Python values, or the texts already."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, Mapping):
+        from scenarios.sweeping import toml_value
+
+        return [f"{key}={toml_value(value)}" for key, value in overrides.items()]
+    if isinstance(overrides, str):
+        raise ScenarioError(f"overrides: expected a mapping {{'sim.duration_s': 20}} or a list of KEY=VALUE texts, "
+                            f"found the string {overrides!r}")
+    return list(overrides)
 
 
 @dataclass
@@ -32,8 +55,14 @@ class Run:
 
     run_dir: Path
     exit_code: int | None = None  # of run(); None for open_run()
-    message: str = ""
+    message: str = ""  # why it did not complete cleanly ("" when it did)
     _dataset: object = field(default=None, repr=False)
+
+    @property
+    def status(self) -> str | None:
+        """summary.json's status: "completed" (the clean result), "degraded", "failed", "interrupted"
+        (None while a plant has written no summary)."""
+        return self.summary.get("status")
 
     @property
     def summary(self) -> dict:
@@ -87,15 +116,15 @@ class Run:
             self._dataset = None
 
 
-def run(scenario: str | Path = "paper", overrides: list[str] | None = None, out: str | Path | None = None, *,
+def run(scenario: str | Path = "paper", overrides: Overrides = None, out: str | Path | None = None, *,
         faults: list[str] | None = None, progress: bool = False, figures: bool = True,
         zenoh_config: str | Path | None = None) -> Run:
     """Run a scenario (a file or a shipped preset) as ``sff run`` does - one process per
-    follower over Zenoh - and return its run directory. ``overrides`` are ``--set`` texts
-    ("sim.duration_s=20"), ``faults`` ``--fault`` texts ("kill:2@5")."""
+    follower over Zenoh - and return its run directory. ``overrides``: {"sim.duration_s": 20, ...}
+    (or ``--set`` texts); ``faults``: ``--fault`` texts ("kill:2@5")."""
     from scenarios.launcher import run_scenario
 
-    result = run_scenario(scenario, list(overrides or []), None if out is None else Path(out),
+    result = run_scenario(scenario, override_texts(overrides), None if out is None else Path(out),
                           show_progress=progress, figures=figures, faults=list(faults or []),
                           zenoh_config=None if zenoh_config is None else Path(zenoh_config))
     return Run(Path(result.run_dir), result.exit_code, result.message)
@@ -110,7 +139,7 @@ def open_run(run_dir: str | Path) -> Run:
     return Run(path)
 
 
-def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | None = None,
+def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = None,
           out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True,
           resume: bool = False):
     """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
@@ -127,7 +156,7 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: list[str] | No
         raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")
     axes = [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
     target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
-    code, table = run_sweep(str(scenario), axes, list(overrides or []), target, jobs, show_progress=progress,
+    code, table = run_sweep(str(scenario), axes, override_texts(overrides), target, jobs, show_progress=progress,
                             figures=figures, resume=resume)
     if code == 130:  # Ctrl-C: every run stopped, the table of what ran is written; say so as Python does
         raise KeyboardInterrupt(f"sweep interrupted; {table} holds the points that ran")

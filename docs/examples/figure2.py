@@ -27,9 +27,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs") / "figure2")
     args = parser.parse_args()
 
-    run = sff.run("paper", [f"sim.duration_s={args.duration_s!r}"], out=args.out, figures=False)
+    run = sff.run("paper", {"sim.duration_s": args.duration_s}, out=args.out, figures=False)
     if run.exit_code != 0:
-        raise SystemExit(f"the run failed: {run.message}")
+        raise SystemExit(f"the run ended {run.status} (exit {run.exit_code}): {run.message}")
     ds = run.dataset
     error = ds.q - ds.q_des  # (time, follower, axis), in m
     norm = np.sqrt((error**2).sum("axis"))

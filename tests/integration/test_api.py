@@ -17,9 +17,10 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "figure2.p
 
 
 def test_run_returns_a_run_whose_dataset_is_labeled_and_holds_the_digested_data(tmp_path):
-    run = sff.run("paper", ["sim.duration_s=2"], out=tmp_path / "run", figures=False)
-    assert run.exit_code == 0, run.message
-    assert run.summary["status"] == "completed" and run.scenario.sim.duration_s == 2.0
+    # Overrides as Python values (issue 17: a dict failed with "--set 'sim.duration_s': expected KEY=VALUE")
+    run = sff.run("paper", {"sim.duration_s": 2, "follower.0.mass_kg": 1.0}, out=tmp_path / "run", figures=False)
+    assert (run.status, run.exit_code, run.message) == ("completed", 0, "")
+    assert run.scenario.sim.duration_s == 2.0
     ds = run.dataset
     assert dict(ds.sizes) == {"time": 200, "follower": 3, "axis": 3}
     assert ds.follower.values.tolist() == [1, 2, 3] and ds.axis.values.tolist() == ["x", "y", "z"]
@@ -50,14 +51,18 @@ def test_open_run_reads_an_earlier_run_and_its_links(tmp_path):
 
 
 def test_sweep_returns_a_dataframe_with_a_row_per_point(tmp_path):
-    table = sff.sweep("paper", {"controller.kappa1": [2.0, 10.0]}, ["sim.duration_s=0.5"], out=tmp_path / "sweep")
+    table = sff.sweep("paper", {"controller.kappa1": [2.0, 10.0]}, {"sim.duration_s": 0.5}, out=tmp_path / "sweep")
     assert len(table) == 2 and list(table["controller.kappa1"]) == [2.0, 10.0]
     assert set(table["status"]) == {"completed"} and (table["steps_per_s"] > 0).all()
 
 
 def test_bad_input_raises_scenario_error_naming_it(tmp_path):
     with pytest.raises(sff.ScenarioError, match="sim.dt_s"):
-        sff.run("paper", ["sim.dt_s=-1"], out=tmp_path / "bad")
+        sff.run("paper", {"sim.dt_s": -1.0}, out=tmp_path / "bad")
+    with pytest.raises(sff.ScenarioError, match="sim.dt_s"):  # the --set texts are the second form
+        sff.run("paper", ["sim.dt_s=-1"], out=tmp_path / "bad2")
+    with pytest.raises(sff.ScenarioError, match="expected a mapping"):
+        sff.run("paper", "sim.dt_s=-1", out=tmp_path / "bad3")
     with pytest.raises(sff.ScenarioError, match="at least one grid axis"):
         sff.sweep("paper", {})
 
