@@ -80,8 +80,10 @@ class AgentHost:
         run_key: RunKey | None = None,
     ) -> None:
         # The mode: --mode, else the Zenoh config file's (a secured deployment's agents are
-        # clients of the plant), else peer.
-        mode = mode or file_setting(zenoh_config, "mode") or "peer"
+        # clients of the plant), else peer if it listens for its neighbours, else client: an agent
+        # given only the plant's address is the plant's client, and the plant routes for it.
+        listens = bool(listen) or bool(file_endpoints(zenoh_config, "listen", "peer"))
+        mode = mode or file_setting(zenoh_config, "mode") or ("peer" if listens else "client")
         if mode not in ("peer", "client"):
             raise SessionError(f"--zenoh-config {zenoh_config} sets mode = {mode!r}; an agent is a peer or a client")
         self.ids = list(follower_ids)
@@ -91,7 +93,7 @@ class AgentHost:
         self.name = "follower " + ",".join(map(str, ids)) if len(ids) < 4 else f"followers {ids[0]}..{ids[-1]}"
         self.keys = Keys(run_id)
         self.connect = connect
-        self.listen = listen if listen is not None else ([] if mode == "client" else ["tcp/127.0.0.1:0"])
+        self.listen = listen if listen is not None else []
         self.lease_s = lease_s
         self.startup_timeout_s = startup_timeout_s
         self.bare = bare
@@ -400,8 +402,11 @@ class AgentHost:
             return not unmatched(publishers)
 
         def timed_out():
+            hint = (" (a peer reaches only what it connects to: give --connect for the neighbours that listen, or "
+                    "drop --listen to be the plant's client and let it route)" if self.mode == "peer" else "")
             raise RunFailed(f"{self.name}: startup: no subscriber for {sorted(publishers)[:10]} within "
-                            f"{self.startup_timeout_s:g} s; are the neighbours and the plant running and connected?")
+                            f"{self.startup_timeout_s:g} s; are the neighbours and the plant running and connected?"
+                            f"{hint}")
 
         inbox.serve(self._handle, declared, deadline - time.monotonic(), timed_out,
                     lambda: time.monotonic() + MATCHING_POLL_S)

@@ -469,9 +469,10 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--listen", action="append", default=None,
                        help="endpoint neighbours connect to (default tcp/127.0.0.1:0; none in client mode)")
     agent.add_argument("--mode", choices=("peer", "client"), default=None,
-                       help="peer (the default in a graph topology) or client of the plant or a router, which then "
-                            "routes for it (required for bus.topology = star); default: the --zenoh-config "
-                            "file's mode, else peer")
+                       help="peer (links of its own to the neighbours it --connects to or that connect to its "
+                            "--listen) or client of the plant or a router, which then routes for it (required for "
+                            "bus.topology = star); default: the --zenoh-config file's mode, else peer when it has "
+                            "--listen, else client: the plant's address is enough")
     agent.add_argument("--lease-s", type=_positive, default=10.0,
                        help="Zenoh transport lease in s: a link silent this long is closed (default 10; the run's "
                             "bus.lease_s)")

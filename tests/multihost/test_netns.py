@@ -177,6 +177,22 @@ def test_the_paper_example_across_namespaces_has_the_single_host_digest(lab, tmp
     assert result["digest"] == reference_digest
 
 
+def test_the_readmes_shortest_commands_the_plants_address_alone(lab, tmp_path, reference_digest):
+    """Issue 17: an agent given only the plant's endpoint (the natural multi-host command, default
+    mode) waited 60 s and failed ("no subscriber for ['sliding:1']"). These are the README's
+    commands of "Several machines", word for word but for the host address."""
+    out = tmp_path / "plant"
+    plant = lab.start(0, "plant", "paper", "--run-id", "demo", "--listen", f"tcp/0.0.0.0:{PORT}", "--out", str(out),
+                      "--set", "sim.duration_s=5", log=tmp_path / "plant.log")
+    agents = [lab.start(fid, "agent", "--id", str(fid), "--run-id", "demo", "--connect", f"tcp/{lab.address(0)}:{PORT}",
+                        log=tmp_path / f"agent-{fid}.log") for fid in (1, 2, 3)]
+    assert wait_exit(plant, 120) == 0, (tmp_path / "plant.log").read_text()[-2000:]
+    assert [wait_exit(agent, 30) for agent in agents] == [0, 0, 0]
+    result = summary(out)
+    assert result["status"] == "completed" and result["digest"] == reference_digest
+    assert result["plant_messages_rejected"] == 0
+
+
 def link_down_for_3_s(lab, tmp_path, run_id: str, *sets: str) -> tuple[int, dict]:
     """A run across the namespaces during which follower 2's host loses the network for 3 s."""
     out = tmp_path / "plant"
