@@ -224,7 +224,8 @@ def test_defect_5_two_sessions_answering_as_the_plant_are_refused_by_the_agent(t
               for n, endpoint in enumerate((first, second))]
     try:
         wait_for(lambda: all((tmp_path / f"plant-{n}" / "scenario.toml").exists() for n in (0, 1)), 60, "the plants")
-        agent = sff("agent", "--id", "1", "--run-id", "twin", "--connect", first, "--connect", second,
+        # a peer that reaches both (a client connects to one router only)
+        agent = sff("agent", "--id", "1", "--run-id", "twin", "--connect", first, "--connect", second, "--mode", "peer",
                     "--startup-timeout-s", "20", timeout=60)
     finally:
         for plant in plants:
