@@ -39,6 +39,7 @@ from bus.messages import (
     Sliding,
     State,
     Stop,
+    decode_report_query,
     hex_field,
     protocol_attachment,
     protocol_fields,
@@ -216,14 +217,18 @@ class AgentHost:
             return
         payload = query.payload.to_bytes() if query.payload is not None else b""
         with self._locked():
-            if payload:
-                try:
-                    step = Ping.decode(payload).step
-                except MessageRejected as error:
-                    self.rejections.add(error, key)
-                    return
-                answer = Pong(fid, stepping.on_ping(fid, step)).encode()
-            else:
+            try:
+                request = decode_report_query(payload)
+            except MessageRejected as error:
+                self.rejections.add(error, key)
+                return
+            if isinstance(request, Ping):
+                answer = Pong(fid, stepping.on_ping(fid, request.step)).encode()
+            else:  # the plant wants what it does not hold of our links' records (all of it at the end)
+                if request is not None:
+                    for sender, received, delivered in request.held:
+                        if sender in core.links:
+                            core.links[sender].acknowledge(received, delivered)
                 answer = LinkReport(fid, tuple(link.packed_report() for link in core.links.values()),
                                     json.dumps(stepping.events[fid])).encode()
         self.run_key.reply(query, self.keys.report(fid), answer, challenge)

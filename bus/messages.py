@@ -19,6 +19,8 @@ the attachment of its scenario query and the plant in its reply; either refuses 
                                                  answers a restarted agent's query on the same key
     8    Ping      sff/<run>/report/<i>          plant -> agent i (a query's payload: are you there?)
     9    Pong      sff/<run>/report/<i>          agent i -> plant (the reply to a Ping)
+    10   ReportRequest sff/<run>/report/<i>      plant -> agent i (a query's payload, every
+                                                 plant.link_report_steps: what it holds, send the rest)
 """
 
 from __future__ import annotations
@@ -315,6 +317,50 @@ class Pong:
         return cls(_int(m[1], "sender", cls.KIND, 1, 9999), _int(m[2], "state_step", cls.KIND, -1))
 
 
+REPORT_REQUEST_MAX_BYTES = 2**19  # 10,000 links of three integers
+
+
+@dataclass(frozen=True)
+class ReportRequest:
+    """The plant asks follower i, while the run goes on, for what it measured on its links since
+    what the plant holds: ``held`` has one ``(sender, received, delivered)`` per link the plant
+    has records of, the number of receptions and deliveries of link sender -> i it has written
+    (of this process of follower i: a restarted one counts from 0 again). The agent forgets those
+    and answers a LinkReport of the rest. (An agent that ignores the request keeps everything
+    for the query at the end, which has no payload.)"""
+
+    KIND: ClassVar[str] = "report_request"
+    TAG: ClassVar[int] = 10
+    step: int
+    held: tuple[tuple[int, int, int], ...] = ()
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, self.step, [list(h) for h in self.held]])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> ReportRequest:
+        m = _unpack(payload, cls.KIND, cls.TAG, 3, REPORT_REQUEST_MAX_BYTES)
+        if type(m[2]) is not list or len(m[2]) > 10_000:
+            raise MessageRejected(cls.KIND, "held must be a list of [sender, received, delivered]")
+        held = []
+        for entry in m[2]:
+            if type(entry) is not list or len(entry) != 3:
+                raise MessageRejected(cls.KIND, "held must be a list of [sender, received, delivered]")
+            held.append((_int(entry[0], "sender", cls.KIND, 1, 9999), _int(entry[1], "received", cls.KIND),
+                         _int(entry[2], "delivered", cls.KIND)))
+        return cls(_int(m[1], "step", cls.KIND), tuple(held))
+
+
+def decode_report_query(payload: bytes) -> Ping | ReportRequest | None:
+    """The payload of the plant's query on ``report/i``: a Ping, a ReportRequest, or nothing (the
+    request for the whole report at the end of the run: None)."""
+    if not payload:
+        return None
+    if len(payload) >= 2 and payload[0] == 0x93 and payload[1] == ReportRequest.TAG:  # [10, ...] of 3 items
+        return ReportRequest.decode(payload)
+    return Ping.decode(payload)
+
+
 MAX_REPORT_BYTES = 64 * 2**20
 _REPORT_ARRAYS = {
     "received_send_step": "<i8", "imposed_delay_s": "<f8", "transport_latency_s": "<f8", "fate": "i1",
@@ -337,12 +383,15 @@ def _packed(values, dtype: str) -> bytes:
 
 @dataclass(frozen=True, eq=False)
 class LinkReport:
-    """What one receiver measured on each of its incoming links, sent once, when the plant asks
-    at the end of the run (key sff/<run>/report/<i>, a queryable of agent i).
+    """What one receiver measured on each of its incoming links and the plant does not hold yet,
+    the answer to a ReportRequest while the run goes on and to the plant's query at the end (key
+    sff/<run>/report/<i>, a queryable of agent i).
 
     Per message received: its send step, imposed delay (s, sim time), transport latency (s, wall
     clock, receiver HLC minus sender HLC) and fate (0 delivered, 1 lost, 2 delivered and
-    duplicated); per delivery: the send step and the delivery step.
+    duplicated); per delivery: the send step and the delivery step. ``received_from`` and
+    ``delivered_from`` (0 if absent) are the indices, in the link's whole series, of the first
+    reception and delivery the report holds.
     """
 
     KIND: ClassVar[str] = "link_report"
@@ -355,6 +404,7 @@ class LinkReport:
         links = []
         for link in self.links:
             entry = {k: link[k] for k in ("sender", "receiver", "duplicates_discarded", "out_of_order")}
+            entry.update({k: link.get(k, 0) for k in ("received_from", "delivered_from")})
             for name, dtype in _REPORT_ARRAYS.items():
                 entry[name] = _packed(link[name], dtype)
             links.append(entry)
@@ -385,6 +435,8 @@ class LinkReport:
                 "receiver": _int(entry.get("receiver"), "receiver", kind, 1, 9999),
                 "duplicates_discarded": _int(entry.get("duplicates_discarded"), "duplicates_discarded", kind),
                 "out_of_order": _int(entry.get("out_of_order"), "out_of_order", kind),
+                "received_from": _int(entry.get("received_from", 0), "received_from", kind),
+                "delivered_from": _int(entry.get("delivered_from", 0), "delivered_from", kind),
             }
             for name, dtype in _REPORT_ARRAYS.items():
                 raw = entry.get(name)

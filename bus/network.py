@@ -366,6 +366,10 @@ class LinkReceiver:
         self.delivered_steps = array("q")
         self.duplicates_discarded = 0
         self.out_of_order = 0
+        # The records above start at these indices of the link's whole series: what the plant has
+        # written to results.h5 is dropped (``acknowledge``), so the agent's memory stays flat.
+        self.received_from = 0
+        self.delivered_from = 0
 
     def receive(self, seq: int, send_step: int, time_s: float, value: tuple, transport_latency_s: float) -> None:
         m = self.model
@@ -428,17 +432,39 @@ class LinkReceiver:
 
         return {k: (np.asarray(v) if isinstance(v, array) else v) for k, v in self.packed_report().items()}
 
+    def acknowledge(self, received: int, delivered: int) -> None:
+        """The plant holds the first ``received`` receptions and ``delivered`` deliveries of the
+        link's series: forget them (counts beyond what is held, or before what was forgotten, are
+        ignored)."""
+        drop = min(max(0, received - self.received_from), len(self.received_fate))
+        if drop:
+            for series in (self.received_send_steps, self.received_imposed_s, self.received_transport_s,
+                           self.received_fate):
+                del series[:drop]
+            self.received_from += drop
+        drop = min(max(0, delivered - self.delivered_from), len(self.delivered_steps))
+        if drop:
+            del self.delivered_send_steps[:drop], self.delivered_steps[:drop]
+            self.delivered_from += drop
+
     def packed_report(self) -> dict:
-        """What the link measured, as packed ``array.array`` (what an agent sends; no numpy needed)."""
+        """What the link measured and the plant does not hold yet, as packed ``array.array`` (what an
+        agent sends; no numpy needed), with the index of its first reception and delivery. Taken
+        whole while the link may be receiving on another thread: each series is cut at the length
+        of the one appended last."""
+        received = len(self.received_fate)  # appended after the other three (receive)
+        delivered = len(self.delivered_steps)  # appended after delivered_send_steps (advance_to)
         return {
             "sender": self.model.sender,
             "receiver": self.model.receiver,
-            "received_send_step": self.received_send_steps,
-            "imposed_delay_s": self.received_imposed_s,
-            "transport_latency_s": self.received_transport_s,
-            "fate": self.received_fate,
-            "delivered_send_step": self.delivered_send_steps,
-            "delivered_step": self.delivered_steps,
+            "received_from": self.received_from,
+            "delivered_from": self.delivered_from,
+            "received_send_step": self.received_send_steps[:received],
+            "imposed_delay_s": self.received_imposed_s[:received],
+            "transport_latency_s": self.received_transport_s[:received],
+            "fate": self.received_fate[:received],
+            "delivered_send_step": self.delivered_send_steps[:delivered],
+            "delivered_step": self.delivered_steps[:delivered],
             "duplicates_discarded": self.duplicates_discarded,
             "out_of_order": self.out_of_order,
         }

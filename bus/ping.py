@@ -22,9 +22,11 @@ REACHABLE = b"reachable"
 
 
 def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payload: bytes, timeout_s: float,
-         wake=None) -> None:
+         wake=None, kinds: tuple[str, str | None] = (ANSWER, UNANSWERED), max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
     """Ask the queryable(s) on ``key``; never blocks. ``wake()``, if given, has the process's watcher
-    take the answer at once (instead of at its next look)."""
+    take the answer at once (instead of at its next look). ``kinds`` names the events of an answer
+    and of its absence (None: no event), ``max_bytes`` the largest answer taken (a Pong by default)."""
+    answer_kind, unanswered_kind = kinds
     challenge, attachment = run_key.query_attachment(key, payload)
     state = {"answered": False, "reachable": False}
 
@@ -35,19 +37,19 @@ def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payloa
             return  # a timeout (or an error) of a session that took the query
         replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
         size = len(sample.payload)
-        if size > MAX_PAYLOAD_BYTES:  # an answer is a few bytes: a large one is not copied out of Zenoh
-            inbox.post(Event(ANSWER, key, source=replier, authentic=False, oversized=size))
+        if size > max_bytes:  # a large answer is not copied out of Zenoh
+            inbox.post(Event(answer_kind, key, source=replier, authentic=False, oversized=size))
             return
         payload = sample.payload.to_bytes()
         signed = run_key.check_reply(key, payload, sample.attachment, challenge)
         state["answered"] |= signed
-        inbox.post(Event(ANSWER, key, payload if signed else b"", source=replier, authentic=signed))
+        inbox.post(Event(answer_kind, key, payload if signed else b"", source=replier, authentic=signed))
         if wake is not None:
             wake()
 
     def on_done() -> None:
-        if not state["answered"]:
-            inbox.post(Event(UNANSWERED, key, REACHABLE if state["reachable"] else b""))
+        if not state["answered"] and unanswered_kind is not None:
+            inbox.post(Event(unanswered_kind, key, REACHABLE if state["reachable"] else b""))
 
     try:
         session.get(key, zenoh.handlers.Callback(on_reply, on_done, indirect=False), payload=payload,

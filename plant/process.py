@@ -39,6 +39,7 @@ from bus.messages import (
     Ping,
     Pong,
     Progress,
+    ReportRequest,
     State,
     Stop,
     hex_field,
@@ -50,17 +51,16 @@ from bus.process import RunFailed, Terminated
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
 from plant.core import PlantCore
+from plant.links import LinkSeries
 from plant.lockstep import ACCEPTED, Limits, Lockstep, ScheduledFault
 from plant.recorder import DiskFull, Recorder
 from plant.results import (
     analyse_faults,
     divergence_warnings,
-    link_summary,
     network_warnings,
     read_datasets,
     summarize,
     write_json_atomic,
-    write_link_series,
 )
 from scenarios.schema import Scenario
 
@@ -73,6 +73,8 @@ DEPARTURE_TIMEOUT_S = 3.0
 MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
 CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functions per axis
+LINK_REPORT = "link_report"  # the event of an answer to a ReportRequest
+LINK_CHUNK_ROWS = 8192  # HDF5 chunk of a link's series (a short run's: its length)
 PING_TIMEOUT_S = 1.0  # how long a Ping waits for its Pong (a new Ping goes out every ping period meanwhile)
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
@@ -133,10 +135,13 @@ class Plant:
         self.report_limit = LinkReport.size_limit(scenario.sim.steps,
                                                   max(len(scenario.neighbours(fid)) for fid in self.ids))
         self.recorder: Recorder | None = None
+        self.link_series: LinkSeries | None = None
+        self.agent_events: dict[str, list] = {}  # each follower's view of its neighbours (from its link reports)
         self.dispatcher: Dispatcher | None = None
         self._published_step = -1
         self._next_progress = 0.0
         self._ping_timeout_s = PING_TIMEOUT_S
+        self.link_report_steps = scenario.plant.link_report_steps
 
     @property
     def steps_done(self) -> int:
@@ -153,6 +158,8 @@ class Plant:
             self._on_control(event)
         elif kind in (ANSWER, UNANSWERED):
             self._on_answer(event)
+        elif kind == LINK_REPORT:
+            self._on_link_report(event)
         elif kind == "checkpoint":
             self._on_checkpoint(event)
         elif kind in ("alive", "gone"):
@@ -217,6 +224,40 @@ class Plant:
         self.checkpoints[msg.sender] = (msg.step, event.payload)
         self.lockstep.on_heard(msg.sender, event.source)
 
+    def _request_link_reports(self, step: int) -> None:
+        """Ask every live follower for its links' records beyond what results.h5 holds (the answers
+        come as LINK_REPORT events): the agents keep no more than a few periods of them."""
+        series = self.link_series
+        if series is None:
+            return
+        for m in self.lockstep.by_index:
+            if m.status == "live":
+                payload = ReportRequest(step, series.held(m.id, m.session)).encode()
+                ping(self.session, self.inbox, self.run_key, self.keys.report(m.id), payload, REPORT_TIMEOUT_S,
+                     self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
+
+    def _on_link_report(self, event: Event) -> None:
+        fid = self.keys.follower_in(event.key, "report")
+        if fid in self.index:
+            try:
+                self._take_link_report(fid, event.source, event.payload)
+            except MessageRejected as error:
+                self.rejections.add(error, event.key)
+
+    def _take_link_report(self, fid: int, source: str | None, payload: bytes) -> None:
+        """Append a follower's link report (signed for our query) to results.h5 - only its own
+        process's (a stranger's session is refused) - and keep its view of its neighbours."""
+        known = self.lockstep.members[fid].session
+        if source is None or source != known:
+            raise MessageRejected("link_report", f"answered by session {str(source)[:8]}.., not follower {fid}'s")
+        report = LinkReport.decode(payload, self.report_limit)
+        if report.receiver != fid:
+            raise MessageRejected("link_report", f"the report of {report.receiver} on follower {fid}'s key")
+        if self.link_series is not None:
+            self.link_series.take(report, source)
+            self.link_series.flush()
+        self.agent_events[str(fid)] = json.loads(report.events)
+
     def _locked(self):
         return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
 
@@ -272,6 +313,8 @@ class Plant:
         self._published_step = step
         if self.recorder is not None:
             self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
+        if self.link_report_steps and step and step % self.link_report_steps == 0:
+            self._request_link_reports(step)
         now = time.perf_counter()
         if now >= self._next_progress:
             self.progress_pub.put(self._progress_message(step, t).encode())
@@ -391,8 +434,13 @@ class Plant:
         policy calls back ``integrate`` and ``publish_states``); this thread is the policy's
         watcher (``Lockstep.tick``): pacing, faults, who is gone, pings, deadlines."""
         sc = self.scenario
+        # chunks of about one report's records: an append rewrites at most the partial chunk it starts in
+        chunk_rows = min(max(sc.sim.steps, 1), sc.plant.link_report_steps or LINK_CHUNK_ROWS, LINK_CHUNK_ROWS)
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
+            self.link_series = LinkSeries(self.recorder.file, sc.sim.dt_s, chunk_rows)
+        else:
+            self.link_series = LinkSeries.in_memory(sc.sim.dt_s, chunk_rows)
         self.wall_start = time.perf_counter()
         self.step0_wall_time = time.time()
         self.startup_time_s = time.monotonic() - self.started
@@ -447,10 +495,9 @@ class Plant:
         self.rejections.add(MessageRejected(kind, UNSIGNED), str(sample.key_expr))
         return False
 
-    def _collect_reports(self) -> list[dict]:
-        """Ask every agent what it measured on its links (bounded; a dead agent has no report)."""
-        reports: list[dict] = []
-        self.agent_events: dict[str, list] = {}
+    def _collect_reports(self) -> None:
+        """At the end, ask every follower for the rest of its links' records (bounded; a dead agent
+        has none: results.h5 keeps what it answered before)."""
         try:
             handlers = []
             for fid in self.ids:
@@ -459,33 +506,30 @@ class Plant:
                 handlers.append((fid, challenge, self.session.get(key, timeout=REPORT_TIMEOUT_S, attachment=attachment,
                                                                   consolidation=zenoh.ConsolidationMode.NONE)))
         except (AttributeError, zenoh.ZError):
-            return reports
+            return
         for fid, challenge, handler in handlers:
             for reply in handler:
                 if reply.ok is None or not self._signed_reply(reply.ok, "link_report", challenge):
                     continue
-                known = self.lockstep.members[fid].session
                 replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
-                if known is not None and replier != known:
-                    self.rejections.add(MessageRejected("link_report", f"answered by session {str(replier)[:8]}.., "
-                                                        f"not follower {fid}'s"), str(reply.ok.key_expr))
-                    continue
                 try:
-                    report = LinkReport.decode(reply.ok.payload.to_bytes(), self.report_limit)
-                    if report.receiver != fid:
-                        raise MessageRejected("link_report", f"the report of {report.receiver} on follower {fid}'s key")
-                    reports.extend(report.links)
-                    self.agent_events[str(report.receiver)] = json.loads(report.events)
+                    self._take_link_report(fid, replier, reply.ok.payload.to_bytes())
                 except MessageRejected as error:
                     self.rejections.add(error, str(reply.ok.key_expr))
-        return sorted(reports, key=lambda r: (int(r["sender"]), int(r["receiver"])))
 
     def _finish(self, session: zenoh.Session, status: str, error: str | None, wall_time_s: float) -> None:
         # Write what the run has, whatever else arrives now; the launcher's SIGKILL is the bound.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:
-            reports = self._collect_reports()
+            if not getattr(self, "disk_full", False):
+                try:
+                    self._collect_reports()
+                except DiskFull as failure:
+                    self.disk_full = True
+                    if error is None:
+                        status, error = "failed", str(failure)
+            links = self.link_series.summaries() if self.link_series is not None else []
             in_journal = 0
             if self.recorder is not None:
                 pending = self.recorder.pending
@@ -493,8 +537,6 @@ class Plant:
                 in_journal = pending if full else 0
                 if full and error is None:  # the last block found the disk full
                     status, error = "failed", "the disk filled at the end of the run: the last block is in the journal"
-                if not full:
-                    write_link_series(self.run_dir / "results.h5", reports, self.scenario.sim.dt_s)
             try:
                 self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
             except (AttributeError, zenoh.ZError):
@@ -502,7 +544,7 @@ class Plant:
             sc = self.scenario
             lockstep = self.lockstep
             extra = {"error": error, "warnings": self.warnings, "plant_messages_rejected": self.rejections.total,
-                     "links": [link_summary(r, sc.sim.dt_s) for r in reports],
+                     "links": links,
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done,
                      "startup_time_s": getattr(self, "startup_time_s", None),
                      "step0_wall_time": getattr(self, "step0_wall_time", None),
@@ -527,7 +569,7 @@ class Plant:
             summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
             summary["events"] = lockstep.events
             summary["faults"] = analyse_faults(lockstep.events, data, self.ids, sc.sim.tolerance_m)
-            summary["neighbour_events"] = getattr(self, "agent_events", {})
+            summary["neighbour_events"] = self.agent_events
             write_json_atomic(self.run_dir / "summary.json", summary)
             self._await_departures(DEPARTURE_TIMEOUT_S)
         finally:

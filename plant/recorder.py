@@ -146,12 +146,31 @@ class DiskFull(Exception):
     """The run's disk has no room for the next block: the run stops with every written row valid."""
 
 
+METADATA_CACHE_BYTES = 256 * 1024
+
+
+def bound_caches(f: h5py.File) -> None:
+    """Hold HDF5's caches of an appended file at a fixed size, so that a long run's memory is flat.
+
+    The file is opened without a chunk cache (``rdcc_nbytes=0``: every block is written whole, in
+    chunks of its own size, so there is nothing to cache; measured with HDF5 2.0, the default 1 MiB
+    per dataset grew by 27 MB per 100,000 steps of appends and did not stop). The metadata cache
+    (the chunk B-trees of the growing datasets) starts at 2 MiB and grows with the file; the plant's
+    RSS grew with it, 2 MB per 100,000 steps for 800,000 steps. Fixed at 256 KiB, it is full after
+    about 85,000 steps and holds what each block write touches."""
+    config = f.id.get_mdc_config()
+    config.set_initial_size = True
+    config.initial_size = config.min_size = config.max_size = METADATA_CACHE_BYTES
+    f.id.set_mdc_config(config)
+
+
 class Recorder:
     def __init__(self, path: Path, n_followers: int, attrs: dict, flush_steps: int = 250) -> None:
         self.path = Path(path)
         self.n_followers = n_followers
         self.flush_steps = int(flush_steps)
-        self.file = h5py.File(self.path, "w", track_order=True)
+        self.file = h5py.File(self.path, "w", track_order=True, rdcc_nbytes=0)
+        bound_caches(self.file)
         for key, value in attrs.items():
             self.file.attrs[key] = value
         for name, (_, dtype, unit) in DATASETS.items():

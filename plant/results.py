@@ -221,67 +221,6 @@ def summarize(
     return summary
 
 
-def _stats(values: np.ndarray, quantiles: tuple[str, ...] = ("min", "median", "p99", "max")) -> dict:
-    if len(values) == 0:
-        return {q: None for q in quantiles}
-    table = {"min": np.min, "median": np.median, "p99": lambda v: np.percentile(v, 99), "max": np.max}
-    return {q: float(table[q](values)) for q in quantiles}
-
-
-def link_summary(report: dict, dt_s: float) -> dict:
-    """The summary.json entry of one directed link, from its receiver's report."""
-    fate = report["fate"]
-    measured = (report["delivered_step"] - report["delivered_send_step"]) * dt_s
-    return {
-        "from": int(report["sender"]),
-        "to": int(report["receiver"]),
-        "sent": int(len(fate)),
-        "delivered": int(len(report["delivered_step"])),
-        "lost": int(np.sum(fate == 1)),
-        "duplicated": int(np.sum(fate == 2)),
-        "duplicates_discarded": int(report["duplicates_discarded"]),
-        "out_of_order": int(report["out_of_order"]),
-        "imposed_delay_s": _stats(report["imposed_delay_s"][fate != 1]),
-        "measured_delay_s": _stats(measured),
-        "transport_latency_s": _stats(report["transport_latency_s"], ("median", "p99")),
-    }
-
-
-def write_link_series(path: Path, reports: list[dict], dt_s: float) -> None:
-    """results.h5 /links/<from>-<to>/...: what each receiver measured, per message."""
-    with h5py.File(path, "a") as f:
-        group = f.require_group("links")
-        for r in reports:
-            g = group.require_group(f"{int(r['sender'])}-{int(r['receiver'])}")
-            g.attrs["from"], g.attrs["to"] = int(r["sender"]), int(r["receiver"])
-            series = {
-                "send_step": (r["received_send_step"], "1"),
-                "send_time_s": (r["received_send_step"] * dt_s, "s"),
-                "imposed_delay_s": (r["imposed_delay_s"], "s"),
-                "transport_latency_s": (r["transport_latency_s"], "s"),
-                "fate": (r["fate"], "0 delivered, 1 lost, 2 delivered and duplicated"),
-                "delivered_send_step": (r["delivered_send_step"], "1"),
-                "delivered_step": (r["delivered_step"], "1"),
-                "measured_delay_s": ((r["delivered_step"] - r["delivered_send_step"]) * dt_s, "s"),
-            }
-            for name in [*series, "message", "delivery"]:
-                if name in g:
-                    del g[name]
-            # Dimension scales (netCDF-4): xarray.open_dataset(path, engine="h5netcdf",
-            # group="links/1-2") labels the per-message and the per-delivery series.
-            dims = {}
-            for dim, n, long_name in (("message", len(r["received_send_step"]), "message received on the link"),
-                                      ("delivery", len(r["delivered_step"]), "message delivered to the law")):
-                scale = g.create_dataset(dim, data=np.arange(n, dtype="i8"), track_times=False)
-                scale.attrs.update(long_name=long_name, units="1")
-                scale.make_scale(dim)
-                dims[dim] = scale
-            for name, (values, unit) in series.items():
-                ds = g.create_dataset(name, data=values, track_times=False)
-                ds.attrs["units"] = unit
-                ds.dims[0].attach_scale(dims["delivery" if name.startswith(("delivered", "measured")) else "message"])
-
-
 def analyse_faults(events: list[dict], data: dict[str, np.ndarray], follower_ids: list[int],
                    tolerance_m: float) -> list[dict]:
     """One entry per executed fault: what was detected when, and (for a restart or a thaw) when

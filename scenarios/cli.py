@@ -321,6 +321,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from scenarios.trust import silent_trials
 
         return EXIT_FAILED if silent_trials(report) else EXIT_OK
+    if args.soak:
+        from scenarios.soak import print_report, run_soak
+
+        if args.soak_s <= 0 or args.soak_factor <= 0 or args.soak_sample_s <= 0:
+            return _bad_input("--soak-s, --soak-factor and --soak-sample-s must be > 0")
+        out = args.out or Path("runs") / f"soak-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        report = run_soak(args.soak_scenario, args.soak_s, args.soak_factor, args.soak_sample_s, out=Path(out))
+        print_report(report)
+        print(f"report: {out}")
+        return EXIT_OK if report["flat"] else EXIT_FAILED
     if args.floor is not None and not args.floor.is_file():
         return _bad_input(f"--floor {args.floor}: no such file")
     sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None
@@ -535,6 +545,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--trials", type=_positive_int, default=10, help="--trust: trials of each case (default 10)")
     bench.add_argument("--flood-s", type=float, default=300.0,
                        help="--trust: seconds of the flood case, each with and without the flood (default 300; 0 skips)")
+    bench.add_argument("--soak", action="store_true",
+                       help="instead of speed: one long paced run, the RSS of each of its processes sampled, and "
+                            "their growth per 100,000 steps (target: at most 1 MB)")
+    bench.add_argument("--soak-s", type=float, default=3600.0, help="--soak: wall seconds of the run (default 3600)")
+    bench.add_argument("--soak-factor", type=float, default=1.0,
+                       help="--soak: real-time factor (default 1: an hour of flight in an hour)")
+    bench.add_argument("--soak-sample-s", type=float, default=60.0, help="--soak: seconds between samples (default 60)")
+    bench.add_argument("--soak-scenario", default="paper", help="--soak: the scenario (default paper)")
     bench.set_defaults(func=cmd_bench)
     return parser
 

@@ -74,6 +74,9 @@ class Plant(Section):
     thrust_limit_mode: Literal["per_axis", "norm"] = "per_axis"
     # results.h5 gets a block (and a flush) every this many steps; the journal holds the rest
     record_flush_steps: Annotated[int, Field(ge=1, le=100_000)] = 250
+    # every this many steps the plant asks the agents for their links' records and appends them to
+    # results.h5 (the agents then forget them: flat memory); 0 = only once, at the end
+    link_report_steps: Annotated[int, Field(ge=0, le=10_000_000)] = 2000
 
 
 class Disturbance(Section):

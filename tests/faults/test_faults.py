@@ -31,7 +31,7 @@ def final_errors(summary) -> dict[int, float]:
 
 
 def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_path):
-    summary, result = run_with_faults(tmp_path, "kill", 20, "kill:2@3")
+    summary, result = run_with_faults(tmp_path, "kill", 20, "kill:2@3", extra=("--set", "plant.link_report_steps=100"))
     assert result.returncode == 0, result.stderr
     assert summary["status"] == "completed"  # the absence is the scheduled fault's
     (fault,) = summary["faults"]
@@ -51,6 +51,15 @@ def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_p
         s = f["s"][()]
     assert np.all(u[301:, 1] == 0.0)  # the policy: zero thrust for the gone follower
     assert np.all(np.isnan(s[301:, 1])) and not np.any(np.isnan(s[:300, 1]))
+    # What follower 2 measured on its links went to results.h5 as the run went (every 100 steps):
+    # its records up to its last answer outlive it (before, a dead agent's links were not recorded).
+    links = {(link["from"], link["to"]): link for link in summary["links"]}
+    with h5py.File(tmp_path / "kill" / "results.h5", "r") as f:
+        for sender in (1, 3):
+            sent = f[f"links/{sender}-2/send_step"][()]
+            assert 200 <= len(sent) <= 301 and np.array_equal(sent, np.arange(len(sent)))
+            assert links[(sender, 2)]["sent"] == len(sent)
+        assert np.array_equal(f["links/1-3/send_step"][()], np.arange(2000))  # a live one's: the whole run
 
 
 def test_a_frozen_follower_is_detected_when_silent_and_rejoins_when_thawed(tmp_path):
@@ -72,10 +81,19 @@ def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_p
     # Killed after the formation settled (about 9 s), restarted 1 s later; a new process takes a
     # moment of wall time to join, during which the run goes on (the follower coasts with zero
     # thrust). 40 s leave it 20 s of simulated time to reconverge.
-    summary, result = run_with_faults(tmp_path, "restart", 40, "kill:2@15", "restart:2@16")
+    summary, result = run_with_faults(tmp_path, "restart", 40, "kill:2@15", "restart:2@16",
+                                      extra=("--set", "plant.link_report_steps=500"))
     assert result.returncode == 0, result.stderr
     kill, restart = summary["faults"]
     assert restart["kind"] == "restart" and restart["rejoined_at_step"] > 1600
+    # Its links' series is the whole run's: the killed process's records up to its last answer (step
+    # 1000 or 1500), then the restarted one's, from about when it rejoined to the end.
+    with h5py.File(tmp_path / "restart" / "results.h5", "r") as f:
+        sent = f["links/1-2/send_step"][()]
+    (cut,) = np.flatnonzero(np.diff(sent) != 1)
+    assert sent[0] == 0 and np.array_equal(sent[: cut + 1], np.arange(cut + 1)) and 999 <= sent[cut] <= 1500
+    assert 1500 < sent[cut + 1] and abs(sent[cut + 1] - restart["rejoined_at_step"]) <= 100 and sent[-1] == 3999
+    assert next(link for link in summary["links"] if (link["from"], link["to"]) == (1, 2))["sent"] == len(sent)
     assert restart["rejoined_after_s"] < 30.0
     assert restart["reconverged_after_sim_s"] is not None and restart["reconverged_after_sim_s"] < 20.0, restart
     assert all(e < 0.01 for e in final_errors(summary).values())

@@ -1,0 +1,159 @@
+"""Link records leave the agent as the run goes (issue 17, flat memory): an agent's LinkReceiver
+forgets what the plant acknowledges, the plant's LinkSeries appends each report's new records to
+results.h5, and the series in the file is the whole run's - the same as one report at the end
+would have held - through lost, overlapping and out-of-order answers and a restarted follower."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from bus import network as net
+from bus.messages import LinkReport, MessageRejected, ReportRequest, decode_report_query
+from bus.network import BernoulliLoss, DrawStream, JitterDelay, LinkModel, LinkReceiver
+from plant.links import LinkSeries
+
+DT = 0.01
+
+
+def model(seed: int = 3, sender: int = 1, receiver: int = 2) -> LinkModel:
+    """A link with random delays, loss and duplicates: every series differs from a plain count."""
+    return LinkModel(sender, receiver,
+                     delay=JitterDelay("uniform", 0.0, 0.08, DrawStream(seed, sender, receiver, net.DELAY)),
+                     loss=BernoulliLoss(0.1, DrawStream(seed, sender, receiver, net.LOSS)),
+                     duplicate_p=0.1, reference="send",
+                     duplicate_draws=DrawStream(seed, sender, receiver, net.DUPLICATE),
+                     reorder_draws=DrawStream(seed, sender, receiver, net.REORDER),
+                     duplicate_delay_draws=DrawStream(seed, sender, receiver, net.DUPLICATE_DELAY))
+
+
+def step(rx: LinkReceiver, k: int) -> None:
+    rx.receive(k, k, k * DT, (float(k), 0.0, 0.0), 1e-4 * (k % 7))
+    rx.advance_to(k)
+
+
+def wire(rx: LinkReceiver, receiver: int = 2) -> LinkReport:
+    """What the agent answers, through the codec (as the plant reads it)."""
+    return LinkReport.decode(LinkReport(receiver, (rx.packed_report(),)).encode())
+
+
+def acknowledge(rx: LinkReceiver, series: LinkSeries, session: str, receiver: int = 2) -> None:
+    """The agent's side of a ReportRequest (agents.process): forget what the plant holds."""
+    request = decode_report_query(ReportRequest(0, series.held(receiver, session)).encode())
+    for _sender, received, delivered in request.held:
+        rx.acknowledge(received, delivered)
+
+
+def file_series(series: LinkSeries, name: str = "1-2") -> dict[str, np.ndarray]:
+    g = series.file["links"][name]
+    return {key: g[key][:] for key in g}
+
+
+def test_the_series_in_the_file_is_the_whole_runs_and_the_agent_keeps_one_period():
+    full, chunked = LinkReceiver(model(), DT), LinkReceiver(model(), DT)
+    series = LinkSeries.in_memory(DT, 512)
+    held_max = 0
+    for k in range(5000):
+        step(full, k)
+        step(chunked, k)
+        if k % 300 == 299:  # the plant's ReportRequest: ack what it holds, take the rest
+            acknowledge(chunked, series, "agent-a")
+            held_max = max(held_max, len(chunked.received_fate))
+            series.take(wire(chunked), "agent-a")
+    acknowledge(chunked, series, "agent-a")
+    series.take(wire(chunked), "agent-a")  # the query at the end (its reply overlaps nothing new)
+    assert held_max <= 2 * 300  # at most the period since the last acknowledgement, and the one before
+    whole = full.report()
+    got = file_series(series)
+    assert np.array_equal(got["send_step"], whole["received_send_step"])
+    assert np.array_equal(got["fate"], whole["fate"]) and 0 < np.sum(whole["fate"] == 1) < 1000
+    assert np.array_equal(got["imposed_delay_s"], whole["imposed_delay_s"])
+    assert np.array_equal(got["transport_latency_s"], whole["transport_latency_s"])
+    assert np.array_equal(got["delivered_step"], whole["delivered_step"])
+    assert np.array_equal(got["delivered_send_step"], whole["delivered_send_step"])
+    assert np.allclose(got["measured_delay_s"], (whole["delivered_step"] - whole["delivered_send_step"]) * DT)
+    assert np.array_equal(got["message"], np.arange(5000)) and len(got["delivery"]) == len(whole["delivered_step"])
+    (summary,) = series.summaries()
+    assert summary["sent"] == 5000 and summary["lost"] == int(np.sum(whole["fate"] == 1))
+    assert summary["duplicated"] == int(np.sum(whole["fate"] == 2)) > 0
+    assert summary["duplicates_discarded"] == whole["duplicates_discarded"] > 0
+    assert summary["imposed_delay_s"]["max"] == pytest.approx(float(np.max(whole["imposed_delay_s"][whole["fate"] != 1])))
+    assert summary["measured_delay_s"]["median"] == pytest.approx(
+        float(np.median((whole["delivered_step"] - whole["delivered_send_step"]) * DT)))
+
+
+def test_answers_that_overlap_or_come_out_of_order_append_nothing_twice():
+    rx = LinkReceiver(model(), DT)
+    series = LinkSeries.in_memory(DT, 64)
+    for k in range(100):
+        step(rx, k)
+    early = wire(rx)
+    for k in range(100, 200):
+        step(rx, k)
+    late = wire(rx)
+    assert series.take(late, "a") > 0
+    assert series.take(early, "a") == 0  # the slower answer to an earlier request: all held already
+    assert series.take(late, "a") == 0  # the same answer twice
+    assert np.array_equal(file_series(series)["send_step"], np.arange(200))
+
+
+def test_a_report_beyond_what_the_plant_holds_is_refused_and_nothing_is_written():
+    rx = LinkReceiver(model(), DT)
+    series = LinkSeries.in_memory(DT, 64)
+    for k in range(100):
+        step(rx, k)
+    rx.acknowledge(50, 40)  # an agent that forgot records the plant never had
+    with pytest.raises(MessageRejected, match="records from 50/40, the plant holds 0/0"):
+        series.take(wire(rx), "a")
+    assert "links" not in series.file or series.file["links"]["1-2"]["send_step"].shape == (0,)
+
+
+def test_a_restarted_follower_s_records_follow_those_of_the_process_before():
+    series = LinkSeries.in_memory(DT, 64)
+    first = LinkReceiver(model(), DT)
+    for k in range(300):
+        step(first, k)
+        if k == 199:
+            series.take(wire(first), "first")
+            first_duplicates = first.duplicates_discarded  # its count at its last answer
+    # killed at step 300: its records after the answer at step 199 are lost with it
+    second = LinkReceiver(model(), DT)
+    assert series.held(2, "second") == ()  # a new process: nothing of its own is held
+    for k in range(500, 800):
+        step(second, k)
+        if k == 649:
+            series.take(wire(second), "second")
+            acknowledge(second, series, "second")
+            assert series.held(2, "second")[0][1] == len(range(500, 650))
+    series.take(wire(second), "second")
+    send = file_series(series)["send_step"]
+    assert np.array_equal(send, np.r_[np.arange(200), np.arange(500, 800)])
+    (summary,) = series.summaries()
+    expected = first_duplicates + second.duplicates_discarded
+    assert summary["sent"] == 500 and summary["duplicates_discarded"] == expected
+
+
+def test_the_series_is_written_to_results_h5_with_its_dimensions(tmp_path):
+    path = tmp_path / "results.h5"
+    rx = LinkReceiver(model(), DT)
+    with h5py.File(path, "w") as f:
+        series = LinkSeries(f, DT, 64)
+        for k in range(150):
+            step(rx, k)
+        series.take(wire(rx), "a")
+    with h5py.File(path) as f:
+        g = f["links/1-2"]
+        assert (g.attrs["from"], g.attrs["to"]) == (1, 2)
+        assert g["fate"].dims[0][0].name == "/links/1-2/message"
+        assert g["delivered_step"].dims[0][0].name == "/links/1-2/delivery"
+        assert g["send_time_s"].attrs["units"] == "s" and g["send_time_s"][-1] == pytest.approx(149 * DT)
+
+
+def test_report_requests_round_trip_and_bad_ones_are_refused():
+    request = ReportRequest(4000, ((1, 3998, 3990), (3, 4000, 3999)))
+    assert decode_report_query(request.encode()) == request
+    assert decode_report_query(b"") is None
+    for bad in (ReportRequest(1, ((0, 1, 1),)).encode(), b"\x93\x0a\x01\xc0", b"\x93\x0a\x01\x91\x92\x01\x02"):
+        with pytest.raises(MessageRejected, match="report_request"):
+            decode_report_query(bad)
