@@ -1,7 +1,7 @@
 """One follower's side of the lockstep step, with no transport: what an agent computes.
 
 The agent process (``agents.process``) moves messages in and out of one or more cores; the
-in-process reference (``scenarios.reference``) wires the same cores to the plant's core
+in-process reference (``scenarios.launch.reference``) wires the same cores to the plant's core
 directly. Step k as a core sees it:
 
 1. ``sliding(k, t_k, x)``: s_i(k) (13) from the follower's state, to be sent to each neighbour;

@@ -5,7 +5,7 @@ with gossip on, every peer learns every other peer's locator from the plant and 
 so a swarm of N processes holds N (N - 1) / 2 connections and each process grows with N (at
 N = 100 that was 16 GB and 7,858 threads; no step 0 after five minutes). With gossip off a
 session talks to exactly the endpoints it is given: the launcher wires each agent process to the
-plant and to the processes of its graph neighbours (``scenarios.launcher``). In client mode
+plant and to the processes of its graph neighbours (``scenarios.launch.launcher``). In client mode
 (``bus.topology = "star"``) an agent connects to the plant's router only, which routes for it.
 """
 

@@ -1,7 +1,7 @@
 """The plant's side of the lockstep step, with no transport: what the plant computes.
 
 The plant process (``plant.process``) moves messages in and out of the core; the in-process
-reference (``scenarios.reference``) wires it to the agents' cores directly. Step k as the core
+reference (``scenarios.launch.reference``) wires it to the agents' cores directly. Step k as the core
 sees it: ``states()`` gives every follower's state at t_k; ``set_control(i, ...)`` takes a
 follower's control message; ``step(k, received, record)`` applies the degraded policy to the
 followers whose control did not come (zero thrust, or the last command for at most
@@ -16,7 +16,7 @@ import numpy as np
 from plant.desired import Desired
 from plant.dynamics import Orbit, RelativeDynamics
 from plant.stepper import PlantStepper
-from scenarios.schema import Scenario
+from scenarios.spec.schema import Scenario
 
 
 def build_dynamics(scenario: Scenario) -> RelativeDynamics:

@@ -62,7 +62,7 @@ from plant.results import (
     summarize,
     write_json_atomic,
 )
-from scenarios.schema import Scenario
+from scenarios.spec.schema import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ class Plant:
         self.nonce = nonce or new_nonce()
         self.run_key = (run_key or RunKey(None)).bound(self.nonce)
         self.zenoh_config = zenoh_config
-        self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.checks), for the summary
+        self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.spec.checks), for the summary
         self.scenario_text = scenario_text
         self.run_dir = Path(run_dir)
         self.keys = Keys(run_id)

@@ -1,7 +1,14 @@
-"""Scenarios, the launcher and the command line - and sff's Python API (``scenarios.api``):
+"""Everything around the three roles (bus/, plant/, agents/): what a run is, how it is run, what it
+left - and sff's command line (``scenarios.cli``) and Python API (``scenarios.api``):
+
+    spec/     the scenario: schema, loader, formations, the paper's checks, presets, sweep definitions
+    launch/   a run's processes (launcher), sweeps, the in-process reference
+    report/   figures; reading a (possibly damaged) run directory
+    ops/      certificates and configs for a deployment; watching a live run
+    bench/    benchmarks: speed, trust under stress, memory over a long run
 
     import scenarios as sff
-    run = sff.run("paper", ["sim.duration_s=20"]); run.dataset; run.summary
+    run = sff.run("paper", overrides={"sim.duration_s": 20}); run.dataset; run.summary
     sff.open_run("runs/..."); sff.sweep("paper", {"controller.kappa1": [2, 10]})
 
 The API is imported on first use, so that the processes (which import this package for the

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from scenarios.loader import RunDataError, ScenarioError, SffError
+from scenarios.spec.loader import RunDataError, ScenarioError, SffError
 
 Overrides = Mapping[str, Any] | Iterable[str] | None
 
@@ -40,7 +40,7 @@ def override_texts(overrides: Overrides) -> list[str]:
     if overrides is None:
         return []
     if isinstance(overrides, Mapping):
-        from scenarios.sweeping import toml_value
+        from scenarios.launch.sweep import toml_value
 
         return [f"{key}={toml_value(value)}" for key, value in overrides.items()]
     if isinstance(overrides, str):
@@ -67,14 +67,14 @@ class Run:
     @property
     def summary(self) -> dict:
         """summary.json as a dict (status, digest, per-follower errors and settle times, ...)."""
-        from scenarios.rundir import read_summary
+        from scenarios.report.rundir import read_summary
 
         return read_summary(self.run_dir)
 
     @property
     def scenario(self):
-        """The resolved scenario the run used (scenarios.schema.Scenario)."""
-        from scenarios.loader import load_scenario
+        """The resolved scenario the run used (scenarios.spec.schema.Scenario)."""
+        from scenarios.spec.loader import load_scenario
 
         return load_scenario(str(self.run_dir / "scenario.toml"))
 
@@ -86,7 +86,7 @@ class Run:
             import xarray
 
             from plant.recorder import recover
-            from scenarios.rundir import results_file
+            from scenarios.report.rundir import results_file
 
             results = results_file(self.run_dir)
             recover(results)
@@ -98,14 +98,14 @@ class Run:
         delivery)."""
         import xarray
 
-        from scenarios.rundir import link_group
+        from scenarios.report.rundir import link_group
 
         group = link_group(self.run_dir, sender, receiver)
         return xarray.open_dataset(self.run_dir / "results.h5", engine="h5netcdf", group=group)
 
     def plot(self) -> list[Path]:
         """Draw (again) the run's figures into run_dir/figures; returns their paths."""
-        from scenarios.figures import make_figures
+        from scenarios.report.figures import make_figures
 
         self.close()  # the figures read the file; a dataset held open here must not lock it
         return make_figures(self.run_dir)
@@ -122,7 +122,7 @@ def run(scenario: str | Path = "paper", overrides: Overrides = None, out: str | 
     """Run a scenario (a file or a shipped preset) as ``sff run`` does - one process per
     follower over Zenoh - and return its run directory. ``overrides``: {"sim.duration_s": 20, ...}
     (or ``--set`` texts); ``faults``: ``--fault`` texts ("kill:2@5")."""
-    from scenarios.launcher import run_scenario
+    from scenarios.launch.launcher import run_scenario
 
     result = run_scenario(scenario, override_texts(overrides), None if out is None else Path(out),
                           show_progress=progress, figures=figures, faults=list(faults or []),
@@ -132,7 +132,7 @@ def run(scenario: str | Path = "paper", overrides: Overrides = None, out: str | 
 
 def open_run(run_dir: str | Path) -> Run:
     """A run directory written by ``sff run`` or ``sff plant`` (complete or interrupted)."""
-    from scenarios.rundir import results_file
+    from scenarios.report.rundir import results_file
 
     path = Path(run_dir)
     results_file(path)
@@ -150,7 +150,7 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     which keeps the points whose finished runs there match and runs the others again."""
     import pandas
 
-    from scenarios.sweeping import GridAxis, default_sweep_dir, run_sweep, toml_value
+    from scenarios.launch.sweep import GridAxis, default_sweep_dir, run_sweep, toml_value
 
     if not grid:
         raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")

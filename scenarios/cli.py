@@ -39,8 +39,8 @@ def _terminate_like_ctrl_c(signum, frame) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
-    from scenarios.launcher import run_scenario
-    from scenarios.loader import ScenarioError
+    from scenarios.launch.launcher import run_scenario
+    from scenarios.spec.loader import ScenarioError
 
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
 
@@ -86,9 +86,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from plant.recorder import recover
-    from scenarios.figures import make_figures
-    from scenarios.loader import RunDataError
-    from scenarios.rundir import results_file
+    from scenarios.report.figures import make_figures
+    from scenarios.report.rundir import results_file
+    from scenarios.spec.loader import RunDataError
 
     run_dir = Path(args.run_dir)
     if not (run_dir / "results.h5").exists():
@@ -107,9 +107,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from scenarios.figures import compare_runs
-    from scenarios.loader import RunDataError
-    from scenarios.rundir import results_file
+    from scenarios.report.figures import compare_runs
+    from scenarios.report.rundir import results_file
+    from scenarios.spec.loader import RunDataError
 
     dirs = [Path(d) for d in args.run_dirs]
     for d in dirs:
@@ -128,8 +128,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from scenarios.loader import ScenarioError
-    from scenarios.sweeping import default_sweep_dir, is_sweep_file, read_sweep_file, run_sweep
+    from scenarios.launch.sweep import default_sweep_dir, is_sweep_file, read_sweep_file, run_sweep
+    from scenarios.spec.loader import ScenarioError
 
     out = Path(args.out) if args.out else default_sweep_dir(args.scenario, args.resume)
     try:
@@ -156,7 +156,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_plant(args: argparse.Namespace) -> int:
     from bus.process import READY_LINE, die_with_parent, install_signal_handlers, setup_logging
-    from scenarios.loader import ScenarioError, dump_scenario, load_scenario
+    from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
 
     setup_logging("plant")
     install_signal_handlers()
@@ -168,8 +168,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
     from bus.auth import RunKey, RunKeyError, nonce_from_environment
     from bus.session import SessionError, file_endpoints
     from plant.process import Plant
-    from scenarios.checks import scenario_warnings
-    from scenarios.launcher import CLAIMED_ENV, claim_run_dir
+    from scenarios.launch.launcher import CLAIMED_ENV, claim_run_dir
+    from scenarios.spec.checks import scenario_warnings
 
     try:
         run_key = RunKey.from_environment(args.run_key_file)
@@ -265,7 +265,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
     from bus.process import Terminated, install_signal_handlers
     from bus.session import SessionError, file_endpoints, open_session
     from bus.session import close as close_session
-    from scenarios.watch import watch
+    from scenarios.ops.watch import watch
 
     install_signal_handlers()
     try:
@@ -286,8 +286,8 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_certs(args: argparse.Namespace) -> int:
-    from scenarios.certs import CertsError, make_deployment
-    from scenarios.loader import ScenarioError, load_scenario
+    from scenarios.ops.certs import CertsError, make_deployment
+    from scenarios.spec.loader import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario, [])
@@ -306,10 +306,10 @@ def cmd_certs(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from scenarios.bench import run_bench
+    from scenarios.bench.speed import run_bench
 
     if args.trust:
-        from scenarios.trust import run_trust
+        from scenarios.bench.trust import run_trust
 
         if args.flood_s < 0:
             return _bad_input(f"--flood-s: expected seconds >= 0, found {args.flood_s:g}")
@@ -318,11 +318,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         report = run_trust(trials=args.trials, flood_s=args.flood_s, out=Path(out))
         if args.json:
             print(json.dumps(report, indent=2))
-        from scenarios.trust import silent_trials
+        from scenarios.bench.trust import silent_trials
 
         return EXIT_FAILED if silent_trials(report) else EXIT_OK
     if args.soak:
-        from scenarios.soak import print_report, run_soak
+        from scenarios.bench.soak import print_report, run_soak
 
         if args.soak_s <= 0 or args.soak_factor <= 0 or args.soak_sample_s <= 0:
             return _bad_input("--soak-s, --soak-factor and --soak-sample-s must be > 0")

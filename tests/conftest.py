@@ -10,7 +10,7 @@ def pytest_sessionstart(session):
     that need them: the plants then load them from numba's on-disk cache instead of compiling
     several at once (which on a fresh clone takes longer than a test should wait)."""
     from plant.core import PlantCore
-    from scenarios.loader import load_scenario
+    from scenarios.spec.loader import load_scenario
 
     for name in ("paper", "ring10"):
         PlantCore(load_scenario(name)).warm_up()

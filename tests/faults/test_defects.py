@@ -14,9 +14,9 @@ import h5py
 import pytest
 
 from plant.results import digest_of, finite_json
-from scenarios.launcher import free_port
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.launcher import free_port
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, LiveRun, foreign_peer_script, pause, sff, summary_of, wait_for
 
 
@@ -194,8 +194,8 @@ def test_defect_8_a_links_memory_per_step_is_its_packed_records_only_and_long_ru
 
     from bus.messages import MAX_REPORT_BYTES, LinkReport
     from bus.network import LinkReceiver
-    from scenarios.loader import load_scenario
-    from scenarios.model import build_link_model
+    from scenarios.spec.loader import load_scenario
+    from scenarios.spec.model import build_link_model
 
     scenario = load_scenario("paper-delay", [])
     receiver = LinkReceiver(build_link_model(scenario, 2, 1), 0.01)
@@ -283,8 +283,8 @@ def test_a_far_sequence_number_costs_a_set_entry_not_a_bitmap_of_its_size():
     """Sequences are the sender's (PROTOCOL.md: strictly increasing); one like a millisecond
     timestamp must not make the receiver allocate sequence / 8 bytes."""
     from bus.network import LinkReceiver
-    from scenarios.loader import load_scenario
-    from scenarios.model import build_link_model
+    from scenarios.spec.loader import load_scenario
+    from scenarios.spec.model import build_link_model
 
     receiver = LinkReceiver(build_link_model(load_scenario("paper", []), 2, 1), 0.01)
     far = 1_700_000_000_000
@@ -296,8 +296,8 @@ def test_a_far_sequence_number_costs_a_set_entry_not_a_bitmap_of_its_size():
 
 
 def test_a_resolved_scenario_too_large_for_the_agents_is_bad_input(tmp_path):
-    from scenarios.launcher import SCENARIO_MAX_BYTES, claim_run_dir
-    from scenarios.loader import ScenarioError
+    from scenarios.launch.launcher import SCENARIO_MAX_BYTES, claim_run_dir
+    from scenarios.spec.loader import ScenarioError
 
     with pytest.raises(ScenarioError, match="the agents take at most"):
         claim_run_dir(tmp_path / "run", "x" * (SCENARIO_MAX_BYTES + 1))

@@ -10,9 +10,9 @@ from pathlib import Path
 
 from bus.auth import RunKey
 from plant.results import digest_of
-from scenarios.launcher import free_port
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.launcher import free_port
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import (
     SFF,
     LiveRun,
@@ -104,7 +104,7 @@ def test_standalone_processes_share_a_key_file_and_ignore_a_foreign_scenario(tmp
     assert key_file.stat().st_mode & 0o777 == 0o600
     endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "plant"
     other = tmp_path / "other.toml"
-    other.write_text((Path(__file__).resolve().parents[2] / "scenarios" / "presets" / "paper.toml").read_text()
+    other.write_text((Path(__file__).resolve().parents[2] / "scenarios" / "spec" / "presets" / "paper.toml").read_text()
                      .replace("duration_s = 60.0", "duration_s = 1.0"))
     plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "keyed", "--listen", endpoint, "--out", str(out),
                               "--run-key-file", str(key_file), "--set", "sim.duration_s=3"],

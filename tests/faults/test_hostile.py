@@ -9,8 +9,8 @@ from pathlib import Path
 
 from bus.auth import ENV, RunKey
 from plant.results import digest_of
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, LiveRun, assert_all_gone, steps_written, wait_for
 
 FUZZER = Path(__file__).resolve().parents[1] / "fuzz_bus.py"

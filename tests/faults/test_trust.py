@@ -19,9 +19,9 @@ import pytest
 
 from bus.auth import RunKey
 from plant.results import digest_of
-from scenarios.launcher import free_port
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.launcher import free_port
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, LiveRun, pause, process_table, stop_children, summary_of, wait_for
 
 STRANGER = Path(__file__).resolve().parents[1] / "stranger.py"

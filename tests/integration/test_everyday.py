@@ -8,8 +8,8 @@ import subprocess
 
 import pytest
 
-from scenarios.launcher import CLAIM_FILE, claim_run_dir, free_port
-from scenarios.loader import ScenarioError
+from scenarios.launch.launcher import CLAIM_FILE, claim_run_dir, free_port
+from scenarios.spec.loader import ScenarioError
 from tests.helpers import SFF, sff, summary_of
 
 

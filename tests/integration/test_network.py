@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from plant.results import digest_of, read_datasets
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import sff
 
 DT = 0.01

@@ -13,9 +13,9 @@ import h5py
 import numpy as np
 import pytest
 
-from scenarios.launcher import free_port
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.launcher import free_port
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, stop_children, wait_for
 
 AGENT = Path(__file__).resolve().parents[1] / "conformance_agent.py"

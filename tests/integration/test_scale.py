@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from plant.results import digest_of
-from scenarios.bench import sockets_of
-from scenarios.launcher import free_port
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.bench.speed import sockets_of
+from scenarios.launch.launcher import free_port
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import (
     SFF,
     LiveRun,
@@ -177,11 +177,11 @@ def test_sff_run_refuses_a_zenoh_config_it_cannot_use(tmp_path, text, says):
 
 def test_the_ring_floor_steps_a_ring_and_leaves_no_process_behind():
     """sff bench's yardstick for the scale ratios: the bare step on a ring, one process per follower."""
-    from scenarios.bench import run_ring_floor, scale_ratios
+    from scenarios.bench.speed import run_ring_floor, scale_ratios
 
     row = run_ring_floor(5, 200)
     assert row["steps_per_s"] > 0 and row["time_per_step_ms"] == pytest.approx(1e3 / row["steps_per_s"])
-    leftovers = subprocess.run(["pgrep", "-f", "scenarios.ringfloor follower"], capture_output=True, text=True)
+    leftovers = subprocess.run(["pgrep", "-f", "scenarios.bench.ringfloor follower"], capture_output=True, text=True)
     assert leftovers.stdout == "", leftovers.stdout
     report = {"rings": [{"n": n, "k": 1, "full": {"time_per_step_ms": 2.0 * n}, "floor": {"time_per_step_ms": 1.0 * n}}
                         for n in (10, 30)] + [{"n": 100, "k": 10, "full": {"time_per_step_ms": 1.0}}]}
@@ -192,9 +192,9 @@ def test_the_ring_floors_followers_leave_when_its_plant_is_killed():
     """A bench killed halfway (its timeout, Ctrl-C) leaves no floor follower stepping forever."""
     import sys
 
-    from scenarios.bench import _free_port_block
+    from scenarios.bench.speed import _free_port_block
 
-    plant = subprocess.Popen([sys.executable, "-m", "scenarios.ringfloor", "4", "10000000", str(_free_port_block(5))],
+    plant = subprocess.Popen([sys.executable, "-m", "scenarios.bench.ringfloor", "4", "10000000", str(_free_port_block(5))],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def followers() -> list[int]:

@@ -9,9 +9,9 @@ import signal
 import subprocess
 
 from plant.results import digest_of
-from scenarios.launcher import free_port
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.launcher import free_port
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, sff, stop_children, wait_for
 
 

@@ -6,7 +6,7 @@ import os
 import signal
 import subprocess
 
-from scenarios.launcher import free_port
+from scenarios.launch.launcher import free_port
 from tests.helpers import SFF, assert_realtime_outcome, sff, summary_of, wait_for
 
 

@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 from plant.results import digest_of
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, pid_alive
 
 PROBE = Path(__file__).with_name("probe.py")

@@ -12,7 +12,7 @@ from cryptography.x509.oid import NameOID
 
 from bus.auth import RunKey
 from bus.session import session_config
-from scenarios.certs import CertsError, access_control, make_deployment
+from scenarios.ops.certs import CertsError, access_control, make_deployment
 from tests.helpers import sff
 
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from plant.results import network_metrics
-from scenarios.loader import load_scenario
-from scenarios.reference import simulate
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
-from scenarios.schema import Scenario
+from scenarios.spec.schema import Scenario
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 

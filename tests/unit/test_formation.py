@@ -9,7 +9,7 @@ import pytest
 import tomli_w
 
 from plant.desired import Desired
-from scenarios.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
+from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
 
 
 def scenario_with(formation: dict, **extra) -> str:

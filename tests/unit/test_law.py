@@ -180,7 +180,7 @@ def test_a_followers_pd_law_commands_mass_times_feedforward_minus_pd_and_still_s
 
     from agents.config import follower_config
     from agents.law import PdController
-    from scenarios.loader import dump_scenario, load_scenario
+    from scenarios.spec.loader import dump_scenario, load_scenario
 
     data = tomllib.loads(dump_scenario(load_scenario("paper", ['follower.1.law="pd"', "follower.1.mass_kg=2.0",
                                                                 "follower.1.pd.kp_per_s2=0.5", "follower.1.pd.kd_per_s=1.5"])))
@@ -200,7 +200,7 @@ def test_a_followers_pd_law_commands_mass_times_feedforward_minus_pd_and_still_s
 
 
 def test_a_pd_table_without_law_pd_is_refused():
-    from scenarios.loader import ScenarioError, load_scenario
+    from scenarios.spec.loader import ScenarioError, load_scenario
 
     with pytest.raises(ScenarioError, match='has a \\[pd\\] table but law = None'):
         load_scenario("paper", ["follower.1.pd.kp_per_s2=0.5"])

@@ -39,14 +39,14 @@ from bus.network import (
     delivery_step,
     read_trace,
 )
-from scenarios.checks import delay_rate_bound, scenario_warnings
-from scenarios.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
-from scenarios.model import build_link_model, directed_links
-from scenarios.reference import simulate
-from scenarios.schema import LinkOverride, LinkSpec, Network
+from scenarios.launch.reference import simulate
+from scenarios.spec.checks import delay_rate_bound, scenario_warnings
+from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
+from scenarios.spec.model import build_link_model, directed_links
+from scenarios.spec.schema import LinkOverride, LinkSpec, Network
 
 REPO = Path(__file__).resolve().parents[2]
-PAPER = tomllib.loads((REPO / "scenarios" / "presets" / "paper.toml").read_text(encoding="utf-8"))
+PAPER = tomllib.loads((REPO / "scenarios" / "spec" / "presets" / "paper.toml").read_text(encoding="utf-8"))
 N = 20000  # messages for the statistical checks
 DT = 0.01
 ZERO = (0.0, 0.0, 0.0)

@@ -12,7 +12,7 @@ import pytest
 
 import scenarios as sff
 from plant.recorder import Recorder
-from scenarios.rundir import link_group, read_summary, results_file
+from scenarios.report.rundir import link_group, read_summary, results_file
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Scenario loading, --set overrides and validation errors (scenarios.loader, scenarios.schema, the CLI).
+"""Scenario loading, --set overrides and validation errors (scenarios.spec.loader, scenarios.spec.schema, the CLI).
 
 Every bad input must raise ``ScenarioError`` (the CLI: exit code 2, ``sff: error: ...``, no
 traceback) with a message naming the file, the key and what was found.
@@ -19,12 +19,12 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scenarios import loader
-from scenarios.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text, preset_names, validate
-from scenarios.schema import Scenario
+from scenarios.spec import loader
+from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text, preset_names, validate
+from scenarios.spec.schema import Scenario
 
 REPO = Path(__file__).resolve().parents[2]
-PAPER_PATH = REPO / "scenarios" / "presets" / "paper.toml"
+PAPER_PATH = REPO / "scenarios" / "spec" / "presets" / "paper.toml"
 PAPER_TEXT = PAPER_PATH.read_text(encoding="utf-8")
 PAPER = tomllib.loads(PAPER_TEXT)
 VENV_BIN = Path(sys.executable).parent
@@ -687,7 +687,7 @@ def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
 
 
 def test_cpu_pinning_puts_the_plant_first_and_agents_round_robin_and_auto_spares_large_runs():
-    from scenarios.launcher import PIN_FOLLOWERS_PER_CPU, cpu_assignment
+    from scenarios.launch.launcher import PIN_FOLLOWERS_PER_CPU, cpu_assignment
 
     assert cpu_assignment("auto", 3, 3, [0, 1]) == [0, 1, 0, 1]  # plant, agent processes 1..3
     assert cpu_assignment(True, 10, 4, [2, 5, 7]) == [2, 5, 7, 2, 5]  # the CPUs the launcher may use
@@ -706,9 +706,9 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
     import subprocess
     import sys
 
-    from scenarios.launcher import RunsHere, placement
+    from scenarios.launch.launcher import RunsHere, placement
 
-    monkeypatch.setattr("scenarios.launcher.usable_cpus", lambda: [0, 1])
+    monkeypatch.setattr("scenarios.launch.launcher.usable_cpus", lambda: [0, 1])
     first, second = RunsHere(tmp_path), RunsHere(tmp_path)
     first.enter()
     assert placement("auto", 3, 3, first) == [0, 1, 0, 1]  # alone: pinned
@@ -721,7 +721,7 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
     first.leave()
     # A launcher killed during its run: the kernel drops its lock, and its file is cleared away.
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
-                               "from scenarios.launcher import RunsHere; r = RunsHere(Path(sys.argv[1])); r.enter(); "
+                               "from scenarios.launch.launcher import RunsHere; r = RunsHere(Path(sys.argv[1])); r.enter(); "
                                "print('in', flush=True); time.sleep(60)", str(tmp_path)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "in"
@@ -733,7 +733,7 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
 
 
 def test_the_trust_bench_counts_a_silent_trial_wherever_it_is():
-    from scenarios.trust import silent_trials
+    from scenarios.bench.trust import silent_trials
 
     clean = {"verdict": "clean", "beside": "clean"}
     report = {"loaded": {"paper": [clean, {"verdict": "clean", "beside": "silent"}]}, "stopped": {"ring10": [clean]},
@@ -747,7 +747,7 @@ def test_a_restarted_process_cut_off_by_the_end_of_the_run_is_not_a_failure():
     import sys
     from types import SimpleNamespace
 
-    from scenarios.launcher import Child, Launcher
+    from scenarios.launch.launcher import Child, Launcher
 
     def ended(code: int) -> subprocess.Popen:
         process = subprocess.Popen([sys.executable, "-c", f"raise SystemExit({code})"])
@@ -763,7 +763,7 @@ def test_a_restarted_process_cut_off_by_the_end_of_the_run_is_not_a_failure():
 
 
 def test_listen_ports_for_a_large_swarm_are_distinct_and_below_the_ephemeral_range():
-    from scenarios.launcher import ephemeral_port_range, free_listen_port
+    from scenarios.launch.launcher import ephemeral_port_range, free_listen_port
 
     taken: set[int] = set()
     ports = [free_listen_port(taken) for _ in range(300)]

@@ -10,8 +10,8 @@ from agents.core import AgentCore
 from agents.stepping import NEIGHBOURS, STATES, PlantGone, Stepping
 from bus.messages import Control, MessageRejected, Sliding, State, Stop
 from bus.rejections import Rejections, Senders
-from scenarios.loader import load_scenario
-from scenarios.model import resolved_data
+from scenarios.spec.loader import load_scenario
+from scenarios.spec.model import resolved_data
 
 PLANT = "plant-session"
 

@@ -19,8 +19,8 @@ the run measured (kappa1 >= eps_iM).
 
 from __future__ import annotations
 
-from scenarios.model import build_link_model, directed_links
-from scenarios.schema import Scenario
+from scenarios.spec.model import build_link_model, directed_links
+from scenarios.spec.schema import Scenario
 
 
 def delay_rate_bound(scenario: Scenario, sender: int, receiver: int) -> float:

@@ -1,7 +1,7 @@
 """The scenario schema: every key a scenario TOML may hold, its type, unit, range and default.
 
 Validation is strict: unknown keys, wrong types and out-of-range values are errors. The
-loader (``scenarios.loader``) turns pydantic's errors into messages that name the file, the
+loader (``scenarios.spec.loader``) turns pydantic's errors into messages that name the file, the
 key, what was expected and what was found.
 """
 
@@ -409,7 +409,7 @@ class Processes(Section):
     followers_per_process: Annotated[int, Field(ge=1, le=1000)] = 1  # followers hosted by one agent process
     # sff run pins each process to one CPU (the plant to the first, agent processes round robin over
     # the rest): true, false, or "auto" (pinned when there are at most PIN_FOLLOWERS_PER_CPU followers
-    # per CPU and more than one CPU; see scenarios.launcher.cpu_assignment).
+    # per CPU and more than one CPU; see scenarios.launch.launcher.cpu_assignment).
     pin_cpus: bool | Literal["auto"] = "auto"
 
 

@@ -47,9 +47,9 @@ from bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from bus.session import close as close_session
 from plant.recorder import recover
 from plant.results import summarize, write_json_atomic
-from scenarios.checks import scenario_warnings
-from scenarios.loader import ScenarioError, dump_scenario, load_scenario
-from scenarios.schema import Scenario
+from scenarios.spec.checks import scenario_warnings
+from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
+from scenarios.spec.schema import Scenario
 
 STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # agent processes in start-up at a time (start-up is CPU-bound)
 # Thread pools for processes that each do one small thing: one worker per Zenoh runtime, one
@@ -806,7 +806,7 @@ def run_scenario(
     if figures and result.exit_code == 130:  # stop promptly when asked to; the figures can wait
         result.message += f"\nfigures not drawn: sff plot {run_dir} draws them"
     elif figures and not bare and (run_dir / "results.h5").exists():
-        from scenarios.figures import make_figures
+        from scenarios.report.figures import make_figures
 
         try:
             make_figures(run_dir)

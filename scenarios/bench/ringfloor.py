@@ -13,7 +13,7 @@ of this kind, and sff's ratios can be read against the floor's own:
 
 No physics, no law, no validation, no signatures, no recording. Usage (prints one line):
 
-    python -m scenarios.ringfloor N STEPS PORT [CPUS]   # ports PORT (plant) .. PORT + N (followers)
+    python -m scenarios.bench.ringfloor N STEPS PORT [CPUS]   # ports PORT (plant) .. PORT + N (followers)
 
 CPUS (``0,1,0,...``: the plant's, then each follower's) pins the processes as ``sff run`` does
 (``processes.pin_cpus``), so that sff and its floor are compared with the same placement.
@@ -154,7 +154,7 @@ def plant(n: int, steps: int, port: int, cpus: list[int] | None = None) -> float
         for i in range(n):
             if len(starting) >= STARTING_AT_ONCE:
                 starting.pop(0).stdout.readline()
-            child = subprocess.Popen([sys.executable, "-m", "scenarios.ringfloor", "follower", str(i), str(n), str(port)],
+            child = subprocess.Popen([sys.executable, "-m", "scenarios.bench.ringfloor", "follower", str(i), str(n), str(port)],
                                      stdout=subprocess.PIPE, text=True)
             if cpus:
                 os.sched_setaffinity(child.pid, {cpus[1 + i]})  # still importing: its threads inherit it

@@ -8,7 +8,7 @@ import json
 import re
 from pathlib import Path
 
-from scenarios.loader import RunDataError
+from scenarios.spec.loader import RunDataError
 
 
 def results_file(run_dir: Path) -> Path:

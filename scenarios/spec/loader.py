@@ -15,7 +15,7 @@ from typing import Any
 import tomli_w
 from pydantic import ValidationError
 
-from scenarios.schema import Scenario
+from scenarios.spec.schema import Scenario
 
 
 class SffError(Exception):
@@ -33,7 +33,7 @@ class RunDataError(SffError):
 
 def preset_names() -> list[str]:
     """Names of the scenarios shipped inside the package."""
-    return sorted(p.name[:-5] for p in resources.files("scenarios.presets").iterdir() if p.name.endswith(".toml"))
+    return sorted(p.name[:-5] for p in resources.files("scenarios.spec.presets").iterdir() if p.name.endswith(".toml"))
 
 
 def resolve_path(ref: str | Path) -> Path:
@@ -43,7 +43,7 @@ def resolve_path(ref: str | Path) -> Path:
         return path
     name = str(ref).removesuffix(".toml")
     if name in preset_names():
-        return Path(str(resources.files("scenarios.presets") / f"{name}.toml"))
+        return Path(str(resources.files("scenarios.spec.presets") / f"{name}.toml"))
     if path.exists():
         raise ScenarioError(f"{path}: not a file")
     raise ScenarioError(f"{ref}: no such scenario file, and not a shipped preset ({', '.join(preset_names())})")
@@ -145,10 +145,10 @@ def validate(data: dict, origin: str) -> Scenario:
 
 
 def expand_formation(data: dict, origin: str) -> None:
-    """A [formation] table becomes [[follower]] blocks and graph.adjacency (scenarios.formation)."""
+    """A [formation] table becomes [[follower]] blocks and graph.adjacency (scenarios.spec.formation)."""
     if not isinstance(data, dict) or "formation" not in data:
         return
-    from scenarios.formation import Formation, expand
+    from scenarios.spec.formation import Formation, expand
 
     table = data["formation"]
     if not isinstance(table, dict):
@@ -168,7 +168,7 @@ def expand_formation(data: dict, origin: str) -> None:
 
 def _check_orbit(orbit, origin: str) -> None:
     """The [orbit] table alone, with the scenario's own messages (before a formation is expanded on it)."""
-    from scenarios.schema import Orbit
+    from scenarios.spec.schema import Orbit
 
     try:
         Orbit.model_validate(orbit)

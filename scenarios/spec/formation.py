@@ -25,7 +25,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from scenarios.schema import EARTH_MU_M3_S2, NonNegativeFloat, PositiveFloat, Section
+from scenarios.spec.schema import EARTH_MU_M3_S2, NonNegativeFloat, PositiveFloat, Section
 
 Range = Annotated[list[NonNegativeFloat], Field(min_length=2, max_length=2)]
 # A follower subscribes to each neighbour's s_j and (graph topology) holds a link to it: a swarm of

@@ -2,7 +2,7 @@
 
 A lockstep run's digest must not depend on how the machine schedules its processes. Each trial
 below runs a whole swarm under one stress and compares the run's digest with the in-process
-reference (``scenarios.reference.simulate``) of the same scenario; a trial is *clean* when the
+reference (``scenarios.launch.reference.simulate``) of the same scenario; a trial is *clean* when the
 run exits 0 with that digest, *loud* when it exits non-zero saying why, and *silent* - the one
 outcome sff must never give - when it exits 0 with another digest.
 
@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SFF = [sys.executable, "-m", "scenarios.cli"]
 BUSY = [sys.executable, "-c", "while True: pass"]
 
@@ -70,8 +70,8 @@ def launch(scenario: str, sets: list[str], out: Path) -> subprocess.Popen:
 
 def reference_digest(scenario: str, sets: list[str]) -> str:
     from plant.results import digest_of
-    from scenarios.loader import load_scenario
-    from scenarios.reference import simulate
+    from scenarios.launch.reference import simulate
+    from scenarios.spec.loader import load_scenario
 
     return digest_of(simulate(load_scenario(scenario, sets)))
 

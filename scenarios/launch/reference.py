@@ -13,8 +13,8 @@ from agents.config import follower_config, run_settings
 from agents.core import AgentCore
 from plant.core import PlantCore
 from plant.recorder import record_width, split_records
-from scenarios.model import resolved_data
-from scenarios.schema import Scenario
+from scenarios.spec.model import resolved_data
+from scenarios.spec.schema import Scenario
 
 
 def simulate(scenario: Scenario, steps: int | None = None, links_out: list | None = None) -> dict[str, np.ndarray]:

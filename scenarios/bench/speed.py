@@ -6,7 +6,7 @@
 2. **Scale**: rings of N = 3, 10, 30, 100 followers, one process per follower, in full mode
    (physics, law, network emulation, recording), bare mode (the same processes, keys, message
    types, sizes and validation; no physics, no law, no recording) and the ring floor
-   (``scenarios.ringfloor``: the step's messages alone on the same ring and transport settings),
+   (``scenarios.bench.ringfloor``: the step's messages alone on the same ring and transport settings),
    alternated; and N = 100 with 10 followers per process. For each: time per step, peak RSS of
    all the run's processes together, threads and sockets per agent process, and the wall time
    from launch to step 0. The floor's own N30/N10 and N100/N10 say what the machine allows.
@@ -36,7 +36,7 @@ import threading
 import time
 from pathlib import Path
 
-from scenarios.launcher import ephemeral_port_range, run_scenario
+from scenarios.launch.launcher import ephemeral_port_range, run_scenario
 
 _RANDOM = random.SystemRandom()
 
@@ -50,7 +50,7 @@ RING_MODES = ("full", "bare", "floor")
 
 def default_floor() -> Path | None:
     """shared/bench/floor.py beside the checkout (or beside the working directory)."""
-    for base in (Path(__file__).resolve().parents[1], Path.cwd()):
+    for base in (Path(__file__).resolve().parents[2], Path.cwd()):
         candidate = base.parent / "shared" / "bench" / "floor.py"
         if candidate.is_file():
             return candidate
@@ -92,9 +92,9 @@ def run_floor(floor: Path, n: int, steps: int) -> float:
 
 
 def run_ring_floor(n: int, steps: int) -> dict:
-    """The ring floor (``scenarios.ringfloor``) at N, with the Zenoh runtimes sff's processes get
+    """The ring floor (``scenarios.bench.ringfloor``) at N, with the Zenoh runtimes sff's processes get
     and, where ``sff run`` would pin a ring of N (processes.pin_cpus = "auto"), the same CPUs."""
-    from scenarios.launcher import RunsHere, child_environment, placement
+    from scenarios.launch.launcher import RunsHere, child_environment, placement
 
     port = _free_port_block(n + 1)
     runs = RunsHere()
@@ -102,9 +102,9 @@ def run_ring_floor(n: int, steps: int) -> dict:
     try:
         cpus = placement("auto", n, n, runs)
         pinning = [",".join(map(str, cpus))] if cpus else []
-        out = subprocess.run([sys.executable, "-m", "scenarios.ringfloor", str(n), str(steps), str(port), *pinning],
+        out = subprocess.run([sys.executable, "-m", "scenarios.bench.ringfloor", str(n), str(steps), str(port), *pinning],
                              capture_output=True, text=True, timeout=900, env=child_environment(),
-                             cwd=Path(__file__).resolve().parents[1])
+                             cwd=Path(__file__).resolve().parents[2])
     finally:
         runs.leave()
     m = FLOOR_LINE.search(out.stdout)

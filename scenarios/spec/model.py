@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from agents.config import parse_scenario
 from bus import network as net
-from scenarios.loader import dump_scenario
-from scenarios.schema import Scenario
+from scenarios.spec.loader import dump_scenario
+from scenarios.spec.schema import Scenario
 
 
 def resolved_data(scenario: Scenario) -> dict:

@@ -1,7 +1,7 @@
 """``sff sweep``: run a scenario over a grid of overrides and map where the formation converges.
 
     sff sweep paper-delay --grid network.delay_scale=0,1,2,4 --grid network.default.loss={kind="bernoulli",p=0.5}
-    sff sweep delay-margin          (a shipped sweep definition: scenarios/sweeps/delay-margin.toml)
+    sff sweep delay-margin          (a shipped sweep definition: scenarios/spec/sweeps/delay-margin.toml)
 
 Every grid point is a full swarm (its own launcher, plant, agents and ports), run in parallel up
 to ``--jobs`` (default: the number of cores). The sweep writes ``sweep.csv`` (one row per point:
@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from scenarios.loader import ScenarioError, dump_scenario, load_scenario, parse_override
+from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
 
     path = Path(ref)
     if not path.is_file():
-        path = Path(str(resources.files("scenarios.sweeps") / f"{str(ref).removesuffix('.toml')}.toml"))
+        path = Path(str(resources.files("scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml"))
     try:
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as error:
@@ -120,7 +120,7 @@ def is_sweep_file(ref: str) -> bool:
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
             return False
         return "scenario" in data and isinstance(data.get("grid"), dict)
-    return (resources.files("scenarios.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
+    return (resources.files("scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
 
 
 def _summary(run_dir: Path) -> dict:
