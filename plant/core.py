@@ -15,49 +15,39 @@ import numpy as np
 
 from plant.desired import Desired
 from plant.dynamics import Orbit, RelativeDynamics
+from plant.settings import PlantSettings
 from plant.stepper import PlantStepper
-from scenarios.spec.schema import Scenario
 
 
-def build_dynamics(scenario: Scenario) -> RelativeDynamics:
-    amplitude = scenario.disturbance.amplitude_m_s2 if scenario.disturbance.kind == "paper" else 0.0
+def build_dynamics(settings: PlantSettings) -> RelativeDynamics:
     return RelativeDynamics(
-        Orbit(radius_m=scenario.orbit.radius_m, mu_m3_s2=scenario.orbit.mu_m3_s2),
-        mass_kg=np.array([f.mass_kg for f in scenario.follower]),
-        disturbance_amplitude_m_s2=amplitude,
-        leader_thrust_n=np.array(scenario.leader.thrust_n),
-        leader_mass_kg=scenario.leader.mass_kg,
+        Orbit(radius_m=settings.radius_m, mu_m3_s2=settings.mu_m3_s2),
+        mass_kg=np.array([f.mass_kg for f in settings.followers]),
+        disturbance_amplitude_m_s2=settings.disturbance_amplitude_m_s2,
+        leader_thrust_n=np.array(settings.leader_thrust_n),
+        leader_mass_kg=settings.leader_mass_kg,
     )
 
 
-def build_desired(scenario: Scenario) -> list[Desired]:
-    return [Desired.from_spec(f.desired.model_dump()) for f in scenario.follower]
-
-
-def initial_state(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    x0 = np.array([f.initial_state for f in scenario.follower], dtype=float)
-    return x0[:, :3].copy(), x0[:, 3:].copy()
-
-
 class PlantCore:
-    def __init__(self, scenario: Scenario, bare: bool = False) -> None:
-        sc = scenario
-        n = len(sc.follower)
-        self.dt_s = sc.sim.dt_s
+    def __init__(self, settings: PlantSettings, bare: bool = False) -> None:
+        n = len(settings.followers)
+        self.dt_s = settings.dt_s
         self.bare = bare
-        self.desired = build_desired(sc)
-        self.n_rad_s = sc.mean_motion_rad_s
-        self.stepper = PlantStepper(build_dynamics(sc), self.desired, sc.plant.thrust_limit_n,
-                                    sc.plant.thrust_limit_mode)
-        self.q, self.v = initial_state(sc)
+        self.desired = [Desired.from_spec(f.desired) for f in settings.followers]
+        dynamics = build_dynamics(settings)
+        self.n_rad_s = dynamics.orbit.mean_motion_rad_s
+        self.stepper = PlantStepper(dynamics, self.desired, settings.thrust_limit_n, settings.thrust_limit_mode)
+        x0 = np.array([f.initial_state for f in settings.followers], dtype=float).reshape(n, 6)
+        self.q, self.v = x0[:, :3].copy(), x0[:, 3:].copy()
         self.command = np.zeros((n, 3))
         self.sliding = np.zeros((n, 3))
         self.network_output = np.zeros((n, 3))  # W_i zeta, as each agent reported it
         self.weights_norm = np.zeros(n)
         self.nn_active = np.zeros(n, dtype=np.int8)
         self.last_command_step = np.zeros(n, dtype=np.int64)
-        self.zero_when_gone = sc.degraded.thrust == "zero"
-        self.hold_steps = round(sc.degraded.hold_max_s / self.dt_s)
+        self.zero_when_gone = settings.degraded_thrust == "zero"
+        self.hold_steps = round(settings.hold_max_s / self.dt_s)
 
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) the compiled step before the run starts."""

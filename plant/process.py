@@ -62,7 +62,7 @@ from plant.results import (
     summarize,
     write_json_atomic,
 )
-from scenarios.spec.schema import Scenario
+from plant.settings import PlantSettings
 
 log = logging.getLogger(__name__)
 
@@ -79,19 +79,18 @@ PING_TIMEOUT_S = 1.0  # how long a Ping waits for its Pong (a new Ping goes out 
 EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
-def scheduled_faults(scenario: Scenario) -> list[ScheduledFault]:
-    dt = scenario.sim.dt_s
+def scheduled_faults(settings: PlantSettings) -> list[ScheduledFault]:
+    dt = settings.dt_s
     return [ScheduledFault(n, f.kind, f.follower, round(f.at_s / dt),
                            round(f.until_s / dt) if f.kind == "freeze" else None)
-            for n, f in enumerate(scenario.faults)]
+            for n, f in enumerate(settings.faults)]
 
 
-def lockstep_limits(scenario: Scenario) -> Limits:
-    sim, degraded = scenario.sim, scenario.degraded
-    return Limits(dt_s=sim.dt_s, steps=sim.steps, step_timeout_s=sim.step_timeout_s,
-                  freeze_limit_s=degraded.freeze_limit_s, reconnect_s=degraded.reconnect_s,
-                  on_loss=degraded.on_loss, real_time_factor=sim.real_time_factor, realtime=sim.realtime,
-                  thrust_policy=degraded.thrust)
+def lockstep_limits(settings: PlantSettings) -> Limits:
+    s = settings
+    return Limits(dt_s=s.dt_s, steps=s.steps, step_timeout_s=s.step_timeout_s, freeze_limit_s=s.freeze_limit_s,
+                  reconnect_s=s.reconnect_s, on_loss=s.on_loss, real_time_factor=s.real_time_factor,
+                  realtime=s.realtime, thrust_policy=s.degraded_thrust)
 
 
 class Plant:
@@ -100,7 +99,7 @@ class Plant:
 
     def __init__(
         self,
-        scenario: Scenario,
+        settings: PlantSettings,
         scenario_text: str,
         run_dir: Path,
         run_id: str,
@@ -112,7 +111,7 @@ class Plant:
         run_key: RunKey | None = None,
         nonce: bytes | None = None,
     ) -> None:
-        self.scenario = scenario
+        self.settings = settings
         # Every MAC of the run binds this instance (bus.auth): a fresh nonce, or the launcher's.
         self.nonce = nonce or new_nonce()
         self.run_key = (run_key or RunKey(None)).bound(self.nonce)
@@ -124,16 +123,15 @@ class Plant:
         self.listen = listen
         self.connect = connect or []
         self.bare = bare
-        self.ids = scenario.follower_ids
+        self.ids = settings.follower_ids
         self.index = {fid: i for i, fid in enumerate(self.ids)}
-        self.core = PlantCore(scenario, bare=bare)
-        self.lockstep = Lockstep(self.ids, lockstep_limits(scenario), self, scheduled_faults(scenario))
+        self.core = PlantCore(settings, bare=bare)
+        self.lockstep = Lockstep(self.ids, lockstep_limits(settings), self, scheduled_faults(settings))
         self.counters: dict[int, dict[str, int]] = {}
         self.rejections = Rejections()
         self.stepping_time_s = 0.0
         self.checkpoints: dict[int, tuple[int, bytes]] = {}  # follower -> (step, payload) of its newest checkpoint
-        self.report_limit = LinkReport.size_limit(scenario.sim.steps,
-                                                  max(len(scenario.neighbours(fid)) for fid in self.ids))
+        self.report_limit = LinkReport.size_limit(settings.steps, max(f.in_links for f in settings.followers))
         self.recorder: Recorder | None = None
         self.link_series: LinkSeries | None = None
         self.agent_events: dict[str, list] = {}  # each follower's view of its neighbours (from its link reports)
@@ -141,7 +139,7 @@ class Plant:
         self._published_step = -1
         self._next_progress = 0.0
         self._ping_timeout_s = PING_TIMEOUT_S
-        self.link_report_steps = scenario.plant.link_report_steps
+        self.link_report_steps = settings.link_report_steps
 
     @property
     def steps_done(self) -> int:
@@ -303,7 +301,7 @@ class Plant:
 
     # -- the policy's port ----------------------------------------------------------------
     def publish_states(self, step: int, membership: bytes, indices) -> None:
-        t = step * self.scenario.sim.dt_s
+        t = step * self.settings.dt_s
         session, core, pubs = self.session, self.core, self.state_pubs
         for i in indices:
             q, v = core.state(i)
@@ -333,7 +331,7 @@ class Plant:
 
     def execute_fault(self, number: int, phase: str) -> float | None:
         """Ask the launcher to carry out fault ``number`` now, at this step; when it did (wall time)."""
-        fault = self.scenario.faults[number]
+        fault = self.settings.faults[number]
         executed = None
         key = self.keys.fault(f"{number}-{phase}")
         challenge, attachment = self.run_key.query_attachment(key)
@@ -359,8 +357,8 @@ class Plant:
         session listens (the launcher waits for that before it starts the agents)."""
         started = self.started = time.monotonic()
         status, error = "failed", None
-        mode = "router" if self.scenario.bus.topology == "star" else "peer"  # star: the agents are our clients
-        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.scenario.bus.lease_s, mode=mode,
+        mode = "router" if self.settings.topology == "star" else "peer"  # star: the agents are our clients
+        session = open_session(listen=self.listen, connect=self.connect, lease_s=self.settings.lease_s, mode=mode,
                                zenoh_config=self.zenoh_config,
                                max_message_bytes=max(AGENT_MAX_MESSAGE_BYTES, self.report_limit))
         if on_listening is not None:
@@ -410,7 +408,7 @@ class Plant:
         has matched (polled: a matching listener would hold a thread per follower)."""
         self.core.warm_up()
         waiting = dict(enumerate(self.state_pubs))
-        timeout = self.scenario.sim.startup_timeout_s
+        timeout = self.settings.startup_timeout_s
         lockstep = self.lockstep
 
         def ready() -> bool:
@@ -433,14 +431,14 @@ class Plant:
         delivered it, which integrates the step and publishes the next states right there (the
         policy calls back ``integrate`` and ``publish_states``); this thread is the policy's
         watcher (``Lockstep.tick``): pacing, faults, who is gone, pings, deadlines."""
-        sc = self.scenario
+        s = self.settings
         # chunks of about one report's records: an append rewrites at most the partial chunk it starts in
-        chunk_rows = min(max(sc.sim.steps, 1), sc.plant.link_report_steps or LINK_CHUNK_ROWS, LINK_CHUNK_ROWS)
+        chunk_rows = min(max(s.steps, 1), s.link_report_steps or LINK_CHUNK_ROWS, LINK_CHUNK_ROWS)
         if not self.bare:
-            self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), sc.plant.record_flush_steps)
-            self.link_series = LinkSeries(self.recorder.file, sc.sim.dt_s, chunk_rows)
+            self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), s.record_flush_steps)
+            self.link_series = LinkSeries(self.recorder.file, s.dt_s, chunk_rows)
         else:
-            self.link_series = LinkSeries.in_memory(sc.sim.dt_s, chunk_rows)
+            self.link_series = LinkSeries.in_memory(s.dt_s, chunk_rows)
         self.wall_start = time.perf_counter()
         self.step0_wall_time = time.time()
         self.startup_time_s = time.monotonic() - self.started
@@ -450,26 +448,25 @@ class Plant:
         self.dispatcher = Dispatcher(self.inbox, self._handle, _nothing)
         self.lockstep.start()
         self.dispatcher.watch(self.lockstep.tick, WATCH_POLL_S, self.lockstep.next_wake)
-        steps = sc.sim.steps
-        self.progress_pub.put(self._progress_message(steps, steps * sc.sim.dt_s).encode())
+        self.progress_pub.put(self._progress_message(s.steps, s.steps * s.dt_s).encode())
 
     def _progress_message(self, k: int, t: float) -> Progress:
         """For the launcher's progress bar and ``sff watch``."""
         realtime = self.lockstep.realtime
         misses = int(realtime.misses.sum()) if realtime is not None else 0
-        return Progress(k, self.scenario.sim.steps, t, self.stepping_time_s, self.rejections.total, misses,
+        return Progress(k, self.settings.steps, t, self.stepping_time_s, self.rejections.total, misses,
                         self.core.worst_position_error_m(t))
 
     def _attrs(self) -> dict:
-        sc = self.scenario
+        s = self.settings
         return {
-            "scenario": sc.name,
+            "scenario": s.name,
             "follower_ids": np.array(self.ids),
-            "dt_s": sc.sim.dt_s,
-            "thrust_limit_n": sc.plant.thrust_limit_n,
-            "thrust_limit_mode": sc.plant.thrust_limit_mode,
-            "tolerance_m": sc.sim.tolerance_m,
-            "law": sc.controller.law,
+            "dt_s": s.dt_s,
+            "thrust_limit_n": s.thrust_limit_n,
+            "thrust_limit_mode": s.thrust_limit_mode,
+            "tolerance_m": s.tolerance_m,
+            "law": s.law,
             "frame": "leader LVLH-like: y radial, z orbit normal, x completes the right-handed set",
         }
 
@@ -541,7 +538,7 @@ class Plant:
                 self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
             except (AttributeError, zenoh.ZError):
                 pass
-            sc = self.scenario
+            sc = self.settings
             lockstep = self.lockstep
             extra = {"error": error, "warnings": self.warnings, "plant_messages_rejected": self.rejections.total,
                      "links": links,
@@ -556,19 +553,18 @@ class Plant:
                 extra["realtime"] = lockstep.realtime.summary(self.ids, self.steps_done)
             summary = summarize(
                 None if self.bare else self.run_dir / "results.h5",
-                scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,
+                scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.dt_s, tolerance_m=sc.tolerance_m,
                 status=status, wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
                 agent_counters=self.counters, extra=extra,
-                surface=None if sc.controller.law == "none" else
-                {name: getattr(sc.controller, name) for name in ("a", "b", "g", "h", "p", "q")},
+                surface=sc.surface,
             )
             results = self.run_dir / "results.h5"
             data = read_datasets(results) if self.recorder is not None and results.exists() else {}
-            found = network_warnings(data, self.ids, sc.controller.kappa1) + divergence_warnings(data, self.ids)
+            found = network_warnings(data, self.ids, sc.kappa1) + divergence_warnings(data, self.ids)
             summary["warnings"] = self.warnings + found
             summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
             summary["events"] = lockstep.events
-            summary["faults"] = analyse_faults(lockstep.events, data, self.ids, sc.sim.tolerance_m)
+            summary["faults"] = analyse_faults(lockstep.events, data, self.ids, sc.tolerance_m)
             summary["neighbour_events"] = self.agent_events
             write_json_atomic(self.run_dir / "summary.json", summary)
             self._await_departures(DEPARTURE_TIMEOUT_S)

@@ -170,6 +170,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     from plant.process import Plant
     from scenarios.launch.launcher import CLAIMED_ENV, claim_run_dir
     from scenarios.spec.checks import scenario_warnings
+    from scenarios.spec.model import plant_settings
 
     try:
         run_key = RunKey.from_environment(args.run_key_file)
@@ -190,7 +191,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     except SessionError as error:
         print(f"sff plant: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    plant = Plant(scenario, text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
+    plant = Plant(plant_settings(scenario), text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
                   warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config, run_key=run_key,
                   nonce=nonce)
     try:

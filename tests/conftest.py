@@ -11,9 +11,10 @@ def pytest_sessionstart(session):
     several at once (which on a fresh clone takes longer than a test should wait)."""
     from plant.core import PlantCore
     from scenarios.spec.loader import load_scenario
+    from scenarios.spec.model import plant_settings
 
     for name in ("paper", "ring10"):
-        PlantCore(load_scenario(name)).warm_up()
+        PlantCore(plant_settings(load_scenario(name))).warm_up()
 
 
 SLOW_TIERS = {"integration", "faults", "multihost"}  # tests that start OS processes over real Zenoh sessions

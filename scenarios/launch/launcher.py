@@ -736,11 +736,12 @@ def compile_numeric_core(scenario: Scenario) -> None:
     (a fresh install): otherwise the progress bar would sit at 0 for half a minute."""
     from plant.core import PlantCore
     from plant.stepper import numeric_core_is_cached
+    from scenarios.spec.model import plant_settings
 
     if not numeric_core_is_cached():
         print("sff: compiling the numeric core once, about 30 s (numba keeps it for every later run)...",
               file=sys.stderr, flush=True)
-        PlantCore(scenario).warm_up()
+        PlantCore(plant_settings(scenario)).warm_up()
 
 
 def check_listen(endpoint: str) -> None:

@@ -13,7 +13,7 @@ from agents.config import follower_config, run_settings
 from agents.core import AgentCore
 from plant.core import PlantCore
 from plant.recorder import record_width, split_records
-from scenarios.spec.model import resolved_data
+from scenarios.spec.model import plant_settings, resolved_data
 from scenarios.spec.schema import Scenario
 
 
@@ -26,7 +26,7 @@ def simulate(scenario: Scenario, steps: int | None = None, links_out: list | Non
     settings = run_settings(data)
     agents = [AgentCore(follower_config(data, fid), settings) for fid in scenario.follower_ids]
     by_id = {agent.id: agent for agent in agents}
-    plant = PlantCore(scenario)
+    plant = PlantCore(plant_settings(scenario))
     n = len(agents)
     received = np.ones(n, dtype=bool)
     records = np.zeros((steps, record_width(n)))

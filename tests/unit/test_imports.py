@@ -3,7 +3,8 @@
     bus/                transport and network emulation; imports nothing of plant/, agents/, scenarios/
     plant/desired.py    a leaf: imports nothing of the project (the agents and the plant share it)
     agents/             may import bus/ and plant.desired, never the rest of plant/ or scenarios/
-    plant/              may import bus/ and scenarios.spec.schema, never agents/ or the rest of scenarios/
+    plant/              may import bus/ only (its settings are plain data: plant.settings), never agents/
+                        or scenarios/
     numeric cores       (everything but the *process.py adapters) import neither zenoh nor msgpack
 """
 
@@ -59,8 +60,8 @@ def test_agents_import_only_the_bus_and_the_desired_motion(path):
 
 
 @pytest.mark.parametrize("path", files("plant"), ids=lambda p: p.name)
-def test_plant_imports_no_agent_and_only_the_schema(path):
-    bad = {n for n in ours(imports_of(path)) if not (n.startswith(("plant", "bus")) or n == "scenarios.spec.schema")}
+def test_plant_imports_only_the_bus(path):
+    bad = {n for n in ours(imports_of(path)) if not n.startswith(("plant", "bus"))}
     assert not bad, f"{path.name} imports {bad}"
 
 
