@@ -8,14 +8,13 @@ nor the scenario schema, and one definition (the schema) says what a valid scena
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass
 
 from agents.chebyshev import ChebyshevBasis
 from agents.law import LawGains, NftsmCnnController, PdController
 from bus.network import LinkModel, build_link_model
-from plant.desired import Desired
+from plant.desired import DesiredMotion, mean_motion_rad_s
 
 
 class ConfigError(Exception):
@@ -96,8 +95,8 @@ def follower_config(data: dict, follower_id: int) -> FollowerConfig:
         neighbours = tuple((ids[j], float(a)) for j, a in enumerate(row) if a > 0.0)
         c = data["controller"]
         orbit = data["orbit"]
-        n_rad_s = math.sqrt(float(orbit["mu_m3_s2"]) / float(orbit["radius_m"]) ** 3)
-        desired = Desired.from_spec(follower["desired"])
+        n_rad_s = mean_motion_rad_s(float(orbit["mu_m3_s2"]), float(orbit["radius_m"]))
+        desired = DesiredMotion.from_spec(follower["desired"])
         gains = LawGains(
             a=c["a"], b=c["b"], g=c["g"], h=c["h"], p=c["p"], q=c["q"], nu=float(c["nu"]),
             k1=tuple(c["k1"]), k2=tuple(c["k2"]), kappa1=c["kappa1"], kappa2=c["kappa2"], iota=c["iota"],

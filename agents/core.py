@@ -82,12 +82,12 @@ class AgentCore:
 
     # -- the step ---------------------------------------------------------------------------
     def sliding(self, step: int, time_s: float, state) -> tuple[float, float, float]:
-        """Phase 2: s_i(k) (13) from the state [q_i, q_i'] at t_k (zero in bare mode)."""
+        """Step 1: s_i(k) (13) from the state [q_i, q_i'] at t_k (zero in bare mode)."""
         self.sliding_m = ZERO if self.bare else self.controller.sliding(time_s, state)
         return self.sliding_m
 
     def control(self, step: int, expected: list[int]) -> tuple[float, float, float]:
-        """Phase 3: each neighbour's message of this step through its link, then u_i(k)."""
+        """Step 3: each neighbour's message of this step through its link, then u_i(k)."""
         values, weights, a = [], self._weights, self.controller.neighbour_weights
         hold = self.hold_gone
         for n, (link, buffer) in enumerate(zip(self._receivers, self._buffers)):
@@ -107,7 +107,7 @@ class AgentCore:
         return self.controller.finish(values, weights) if self.closed_loop else ZERO
 
     def advance(self, step: int) -> tuple[float, ...] | None:
-        """Phase 4: (16) over the step and the next step's preparation; returns W_i when a
+        """Step 4: (16) over the step and the next step's preparation; returns W_i when a
         checkpoint is due after this step."""
         if self.bare:
             return None

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from agents.chebyshev import ChebyshevBasis
 from agents.surface import sig
-from plant.desired import Desired
+from plant.desired import DesiredMotion
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ class NftsmCnnController:
         gains: LawGains,
         mass_kg: float,
         basis: ChebyshevBasis,
-        desired: Desired,
+        desired: DesiredMotion,
         n_rad_s: float,
         neighbour_weights,
         delay_aware: bool = False,

@@ -45,7 +45,7 @@ from bus.messages import (
     protocol_fields,
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from bus.process import RunFailed, Terminated
+from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated
 from bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
     SessionError,
@@ -171,7 +171,7 @@ class AgentHost:
                     "session's certificate and password accepted? the other side's log says") \
                 if self.mode == "client" else ""
             log.error("%s: %s%s", self.name, error, hint)
-            return 2
+            return EXIT_BAD_INPUT
         try:
             data = self._fetch_scenario(session)
             settings = run_settings(data)
@@ -187,16 +187,16 @@ class AgentHost:
             self._restore_checkpoints(session)
             self._declare(session)
             self._loop()
-            return 0
+            return EXIT_OK
         except (RunFailed, PlantGone) as failure:
             log.error("%s", failure)
-            return 1
+            return EXIT_FAILED
         except ConfigError as error:
             log.error("%s, run %s: %s", self.name, self.keys.run_id, error)
-            return 2
+            return EXIT_BAD_INPUT
         except (KeyboardInterrupt, Terminated):
             log.warning("%s interrupted at step %s", self.name, self.stepping.step if self.stepping else None)
-            return 130
+            return EXIT_INTERRUPTED
         finally:
             close_session(session)
 

@@ -336,7 +336,7 @@ class Stepping:
             self.port.put_control(core.id, payload)
 
     def _advance(self, k: int) -> None:
-        """Phase 5: the weight law (16) and the next step's preparation; W_i to the plant when due."""
+        """Phase 4, once the controls are out: the weight law (16) and the next step's preparation; W_i to the plant when due."""
         for core in self.cores.values():
             weights = core.advance(k)
             if weights is not None:

@@ -160,7 +160,8 @@ class State:
 
 @dataclass(frozen=True, slots=True)
 class Sliding:
-    """Follower j's sliding variable s_j (13) at step k, sent to one neighbour.
+    """Follower j's sliding variable s_j (13) at step k: put once per step on ``sliding/j``, where
+    every neighbour whose law uses s_j subscribes (one put reaches them all).
 
     The send time on the wire is the Zenoh HLC timestamp of the sample (not in the payload).
     ``sequence`` increases strictly with each new message of the sender (sff agents send the

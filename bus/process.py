@@ -15,6 +15,18 @@ READY_LINE = "SFF-PLANT-LISTENING"  # the plant's first line on stdout, with its
 AGENT_READY_LINE = "SFF-AGENT-DECLARED"  # an agent process has imported, parsed and declared: its start-up work is done
 
 
+# The exit codes of every sff process and command (the README's "Exit codes"):
+EXIT_OK = 0  # the run completed (or the command did its work)
+EXIT_FAILED = 1  # the run failed or was degraded: it is not the clean result
+EXIT_BAD_INPUT = 2  # a scenario, an argument or a file is wrong: nothing ran
+EXIT_INTERRUPTED = 128 + signal.SIGINT  # 130: Ctrl-C (or SIGTERM: a process winds down as on Ctrl-C)
+
+
+def exit_code_of_signal(signum: int) -> int:
+    """What a shell reports for a command that a signal stopped (a sweep: 130 for SIGINT, 143 for SIGTERM)."""
+    return 128 + int(signum)
+
+
 class Terminated(Exception):
     """SIGTERM arrived; the process winds down as on Ctrl-C."""
 

@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant.desired import Desired
-from plant.dynamics import Orbit, RelativeDynamics
+from plant.desired import DesiredMotion
+from plant.dynamics import CircularOrbit, RelativeDynamics
 from plant.settings import PlantSettings
 from plant.stepper import PlantStepper
 
 
 def build_dynamics(settings: PlantSettings) -> RelativeDynamics:
     return RelativeDynamics(
-        Orbit(radius_m=settings.radius_m, mu_m3_s2=settings.mu_m3_s2),
+        CircularOrbit(radius_m=settings.radius_m, mu_m3_s2=settings.mu_m3_s2),
         mass_kg=np.array([f.mass_kg for f in settings.followers]),
         disturbance_amplitude_m_s2=settings.disturbance_amplitude_m_s2,
         leader_thrust_n=np.array(settings.leader_thrust_n),
@@ -34,7 +34,7 @@ class PlantCore:
         n = len(settings.followers)
         self.dt_s = settings.dt_s
         self.bare = bare
-        self.desired = [Desired.from_spec(f.desired) for f in settings.followers]
+        self.desired = [DesiredMotion.from_spec(f.desired) for f in settings.followers]
         dynamics = build_dynamics(settings)
         self.n_rad_s = dynamics.orbit.mean_motion_rad_s
         self.stepper = PlantStepper(dynamics, self.desired, settings.thrust_limit_n, settings.thrust_limit_mode)

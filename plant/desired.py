@@ -23,6 +23,12 @@ import math
 from dataclasses import dataclass
 
 
+def mean_motion_rad_s(mu_m3_s2: float, radius_m: float) -> float:
+    """n = sqrt(mu / r^3), the mean motion of the leader's circular orbit of radius r (the one
+    definition: the plant's dynamics, the agents' desired motions and the scenario's checks use it)."""
+    return math.sqrt(mu_m3_s2 / radius_m**3)
+
+
 def desired_motion(time_s, n, kind_is_pco, rho_m, phase_rad, offset_m):
     """(q_d, q_d', q_d'') of one follower at time_s, as 9 floats."""
     if kind_is_pco:
@@ -38,7 +44,7 @@ def desired_motion(time_s, n, kind_is_pco, rho_m, phase_rad, offset_m):
 
 
 @dataclass(frozen=True)
-class Desired:
+class DesiredMotion:
     """One follower's desired motion, from the scenario's ``desired`` table."""
 
     kind_is_pco: bool
@@ -47,7 +53,7 @@ class Desired:
     offset_m: float = 0.0
 
     @classmethod
-    def from_spec(cls, spec: dict) -> Desired:
+    def from_spec(cls, spec: dict) -> DesiredMotion:
         """From a ``desired`` table: kind, rho_m, phase_deg, offset_m."""
         return cls(spec["kind"] == "pco", float(spec.get("rho_m", 0.0)), math.radians(float(spec.get("phase_deg", 0.0))),
                    float(spec.get("offset_m", 0.0)))

@@ -16,12 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from plant.desired import mean_motion_rad_s
+
 PER_AXIS, BY_NORM = 0, 1
 THRUST_LIMIT_MODES = {"per_axis": PER_AXIS, "norm": BY_NORM}
 
 
 @dataclass(frozen=True)
-class Orbit:
+class CircularOrbit:
     """The leader's circular reference orbit."""
 
     radius_m: float
@@ -29,11 +31,11 @@ class Orbit:
 
     @property
     def mean_motion_rad_s(self) -> float:
-        return math.sqrt(self.mu_m3_s2 / self.radius_m**3)
+        return mean_motion_rad_s(self.mu_m3_s2, self.radius_m)
 
 
 @njit(cache=True)
-def _acceleration(time_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, out):
+def acceleration_kernel(time_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, out):
     """(1) for every follower: gravity and frame terms (n' = 0), thrust/m_f, the disturbance
     w = A (sin nt, cos 2nt, sin 3nt), and minus the leader's thrust acceleration u_l/m_l."""
     n2 = n * n
@@ -53,23 +55,23 @@ def _acceleration(time_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, 
 
 
 @njit(cache=True)
-def _rk4(time_s, dt_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc):
+def rk4_kernel(time_s, dt_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc):
     """Classic fourth-order Runge-Kutta over one step, thrust held (zero-order hold)."""
     half = 0.5 * dt_s
     a1 = np.empty_like(q)
     a2 = np.empty_like(q)
     a3 = np.empty_like(q)
     a4 = np.empty_like(q)
-    _acceleration(time_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a1)
+    acceleration_kernel(time_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a1)
     q2 = q + half * v
     v2 = v + half * a1
-    _acceleration(time_s + half, q2, v2, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a2)
+    acceleration_kernel(time_s + half, q2, v2, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a2)
     q3 = q + half * v2
     v3 = v + half * a2
-    _acceleration(time_s + half, q3, v3, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a3)
+    acceleration_kernel(time_s + half, q3, v3, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a3)
     q4 = q + dt_s * v3
     v4 = v + dt_s * a3
-    _acceleration(time_s + dt_s, q4, v4, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a4)
+    acceleration_kernel(time_s + dt_s, q4, v4, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, leader_acc, a4)
     sixth = dt_s / 6.0
     q_next = q + sixth * (v + 2.0 * v2 + 2.0 * v3 + v4)
     v_next = v + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
@@ -77,7 +79,7 @@ def _rk4(time_s, dt_s, q, v, thrust_n, inv_mass, n, r, mu, disturbance_m_s2, lea
 
 
 @njit(cache=True)
-def _saturate(thrust_n, limit_n, mode):
+def saturate_kernel(thrust_n, limit_n, mode):
     out = np.empty_like(thrust_n)
     for i in range(thrust_n.shape[0]):
         if mode == PER_AXIS:
@@ -91,25 +93,18 @@ def _saturate(thrust_n, limit_n, mode):
     return out
 
 
-@njit(cache=True)
-def _advance(time_s, dt_s, q, v, command_n, limit_n, mode, inv_mass, n, r, mu, disturbance_m_s2, leader_acc):
-    thrust = _saturate(command_n, limit_n, mode)
-    q_next, v_next = _rk4(time_s, dt_s, q, v, thrust, inv_mass, n, r, mu, disturbance_m_s2, leader_acc)
-    return q_next, v_next, thrust
-
-
 def saturate_thrust(thrust_n: np.ndarray, limit_n: float, mode: str) -> np.ndarray:
     """Apply |u| <= u_max: per axis (thruster-like clip, the default) or by the vector's norm."""
     if mode not in THRUST_LIMIT_MODES:
         raise ValueError(f"thrust limit mode must be 'per_axis' or 'norm', not {mode!r}")
-    return _saturate(np.asarray(thrust_n, dtype=np.float64), float(limit_n), THRUST_LIMIT_MODES[mode])
+    return saturate_kernel(np.asarray(thrust_n, dtype=np.float64), float(limit_n), THRUST_LIMIT_MODES[mode])
 
 
-def gravity_and_frame_acceleration(q: np.ndarray, v: np.ndarray, orbit: Orbit) -> np.ndarray:
+def gravity_and_frame_acceleration(q: np.ndarray, v: np.ndarray, orbit: CircularOrbit) -> np.ndarray:
     """Right-hand side of (1) without disturbance and thrust, for a circular leader orbit."""
     out = np.empty_like(q, dtype=np.float64)
     zeros = np.zeros_like(out)
-    _acceleration(0.0, q, v, zeros, np.ones(len(q)), orbit.mean_motion_rad_s, orbit.radius_m,
+    acceleration_kernel(0.0, q, v, zeros, np.ones(len(q)), orbit.mean_motion_rad_s, orbit.radius_m,
                   orbit.mu_m3_s2, 0.0, np.zeros(3), out)
     return out
 
@@ -119,7 +114,7 @@ class RelativeDynamics:
 
     def __init__(
         self,
-        orbit: Orbit,
+        orbit: CircularOrbit,
         mass_kg: np.ndarray,
         disturbance_amplitude_m_s2: float = 0.0,
         leader_thrust_n: np.ndarray | None = None,
@@ -135,23 +130,13 @@ class RelativeDynamics:
 
     def acceleration(self, time_s: float, q: np.ndarray, v: np.ndarray, thrust_n: np.ndarray) -> np.ndarray:
         out = np.empty_like(q, dtype=np.float64)
-        _acceleration(time_s, q, v, thrust_n, self.inv_mass, self.n_rad_s, self.orbit.radius_m,
+        acceleration_kernel(time_s, q, v, thrust_n, self.inv_mass, self.n_rad_s, self.orbit.radius_m,
                       self.orbit.mu_m3_s2, self.disturbance_amplitude_m_s2, self.leader_acceleration_m_s2, out)
         return out
-
-    def advance(
-        self, time_s: float, dt_s: float, q: np.ndarray, v: np.ndarray, command_n: np.ndarray,
-        limit_n: float, mode: str,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The plant's step: apply the thrust limit to the commands, then one RK4 step.
-        Returns (q, v) at time_s + dt_s and the thrust that acted."""
-        return _advance(time_s, dt_s, q, v, command_n, float(limit_n), THRUST_LIMIT_MODES[mode], self.inv_mass,
-                        self.n_rad_s, self.orbit.radius_m, self.orbit.mu_m3_s2, self.disturbance_amplitude_m_s2,
-                        self.leader_acceleration_m_s2)
 
     def step(
         self, time_s: float, dt_s: float, q: np.ndarray, v: np.ndarray, thrust_n: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """One RK4 step of length dt_s from (q, v) at time_s with the thrust held constant."""
-        return _rk4(time_s, dt_s, q, v, thrust_n, self.inv_mass, self.n_rad_s, self.orbit.radius_m,
+        return rk4_kernel(time_s, dt_s, q, v, thrust_n, self.inv_mass, self.n_rad_s, self.orbit.radius_m,
                     self.orbit.mu_m3_s2, self.disturbance_amplitude_m_s2, self.leader_acceleration_m_s2)

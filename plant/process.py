@@ -47,7 +47,7 @@ from bus.messages import (
     protocol_fields,
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from bus.process import RunFailed, Terminated
+from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
 from plant.core import PlantCore
@@ -76,7 +76,6 @@ CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functi
 LINK_REPORT = "link_report"  # the event of an answer to a ReportRequest
 LINK_CHUNK_ROWS = 8192  # HDF5 chunk of a link's series (a short run's: its length)
 PING_TIMEOUT_S = 1.0  # how long a Ping waits for its Pong (a new Ping goes out every ping period meanwhile)
-EXIT_COMPLETED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
 def scheduled_faults(settings: PlantSettings) -> list[ScheduledFault]:
@@ -93,7 +92,7 @@ def lockstep_limits(settings: PlantSettings) -> Limits:
                   realtime=s.realtime, thrust_policy=s.degraded_thrust)
 
 
-class Plant:
+class PlantProcess:
     """The plant process's adapter: Zenoh in and out, the policy (``Lockstep``) and the numeric
     core (``PlantCore``) in between. It is the policy's ``Port``."""
 
@@ -381,7 +380,7 @@ class Plant:
             log.warning("interrupted at step %d", self.steps_done)
         finally:
             self._finish(session, status, error, time.monotonic() - started)
-        return {"completed": EXIT_COMPLETED, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
+        return {"completed": EXIT_OK, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
 
     def _declare(self, session: zenoh.Session) -> None:
         keys = self.keys

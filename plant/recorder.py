@@ -92,7 +92,7 @@ def _put(record, column, values):
 
 
 @njit(cache=True)
-def _write_record(record, step, t, q, v, q_des, v_des, u, u_cmd, s, f_true, f_hat, weights_norm, nn_active):
+def write_record(record, step, t, q, v, q_des, v_des, u, u_cmd, s, f_true, f_hat, weights_norm, nn_active):
     record[1] = t
     c = _put(record, 2, q)
     c = _put(record, c, v)

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from plant.desired import Desired, desired_motion
-from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, _acceleration, _rk4, _saturate
-from plant.recorder import _write_record, record_width
+from plant.desired import DesiredMotion, desired_motion
+from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, acceleration_kernel, rk4_kernel, saturate_kernel
+from plant.recorder import record_width, write_record
 
 # The parameter vector of the compiled step: one definition, the offsets derived from it.
 PARAMETERS = (("limit", 1), ("mode", 1), ("mean_motion", 1), ("radius", 1), ("mu", 1), ("disturbance", 1),
@@ -46,18 +46,18 @@ def _plant_step(step, t, dt, q, v, command, sliding, network_output, weights_nor
                 desired):
     n, r, mu, w = p[MEAN_MOTION], p[RADIUS], p[MU], p[DISTURBANCE]
     leader_acc = p[LEADER_ACC : LEADER_ACC + 3]
-    thrust = _saturate(command, p[LIMIT], int(p[MODE]))  # |u_i| <= u_max
+    thrust = saturate_kernel(command, p[LIMIT], int(p[MODE]))  # |u_i| <= u_max
     q_d, v_d, a_d = _desired_states(t, n, desired)
     f_true = np.empty_like(q)  # F_i = f_i + w_i of (3)-(4): e_i2' without u_i / m_f
-    _acceleration(t, q, v, np.zeros_like(q), inv_mass, n, r, mu, w, leader_acc, f_true)
+    acceleration_kernel(t, q, v, np.zeros_like(q), inv_mass, n, r, mu, w, leader_acc, f_true)
     f_true -= a_d
-    _write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, f_true, network_output, weights_norm,
+    write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, f_true, network_output, weights_norm,
                   nn_active)
-    return _rk4(t, dt, q, v, thrust, inv_mass, n, r, mu, w, p[LEADER_ACC : LEADER_ACC + 3])  # (1), ZOH thrust
+    return rk4_kernel(t, dt, q, v, thrust, inv_mass, n, r, mu, w, p[LEADER_ACC : LEADER_ACC + 3])  # (1), ZOH thrust
 
 
 class PlantStepper:
-    def __init__(self, dynamics: RelativeDynamics, desired: list[Desired], limit_n: float, mode: str) -> None:
+    def __init__(self, dynamics: RelativeDynamics, desired: list[DesiredMotion], limit_n: float, mode: str) -> None:
         self.dynamics = dynamics
         self.inv_mass = dynamics.inv_mass
         p = np.zeros(PARAMETER_SIZE)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bus.process import EXIT_INTERRUPTED
 from scenarios.spec.loader import RunDataError, ScenarioError, SffError
 
 Overrides = Mapping[str, Any] | Iterable[str] | None
@@ -158,7 +159,7 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
     code, table = run_sweep(str(scenario), axes, override_texts(overrides), target, jobs, show_progress=progress,
                             figures=figures, resume=resume)
-    if code == 130:  # Ctrl-C: every run stopped, the table of what ran is written; say so as Python does
+    if code == EXIT_INTERRUPTED:  # Ctrl-C: every run stopped, the table of what ran is written; say so as Python does
         raise KeyboardInterrupt(f"sweep interrupted; {table} holds the points that ran")
     return pandas.read_csv(table)
 

@@ -11,7 +11,8 @@
     sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100] [--floor PATH]
 
-Exit codes: 0 success, 1 a run that failed, 2 bad input (scenario, arguments), 130 interrupted.
+Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
+arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ import sys
 import time
 from pathlib import Path
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+
 DEFAULT_PLANT_LISTEN = "tcp/0.0.0.0:7447"
 
 
@@ -142,7 +144,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except ScenarioError as error:
         return _bad_input(str(error))
     except KeyboardInterrupt:  # before the runs started (validating the points)
-        return 130
+        return EXIT_INTERRUPTED
     print(table.read_text(), end="")
     print(f"table: {table}; heat maps: {out}/sweep_*.png")
     if code > 128:
@@ -167,7 +169,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
         return _bad_input(str(error))
     from bus.auth import RunKey, RunKeyError, nonce_from_environment
     from bus.session import SessionError, file_endpoints
-    from plant.process import Plant
+    from plant.process import PlantProcess
     from scenarios.launch.launcher import CLAIMED_ENV, claim_run_dir
     from scenarios.spec.checks import scenario_warnings
     from scenarios.spec.model import plant_settings
@@ -191,7 +193,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     except SessionError as error:
         print(f"sff plant: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    plant = Plant(plant_settings(scenario), text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
+    plant = PlantProcess(plant_settings(scenario), text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
                   warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config, run_key=run_key,
                   nonce=nonce)
     try:

@@ -42,7 +42,7 @@ from bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
 from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
-from bus.process import AGENT_READY_LINE, PARENT_ENV, READY_LINE
+from bus.process import AGENT_READY_LINE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PARENT_ENV, READY_LINE
 from bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from bus.session import close as close_session
 from plant.recorder import recover
@@ -438,7 +438,7 @@ class Launcher:
         except PlantDidNotStart as failure:
             if failure.bad_input:  # the plant refused what it was given (an endpoint, a config): bad input
                 raise ScenarioError(str(failure)) from None
-            return RunResult(1, self.run_dir, {}, str(failure))
+            return RunResult(EXIT_FAILED, self.run_dir, {}, str(failure))
         except KeyboardInterrupt:
             return self._interrupted()
         finally:
@@ -665,7 +665,7 @@ class Launcher:
         stop_all(self.children)
         code = self.plant.process.returncode
         summary_path = self.run_dir / "summary.json"
-        if code not in (0, 1, 130) or not summary_path.exists():
+        if code not in (EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED) or not summary_path.exists():
             failure = failure or f"the plant process ended ({describe_exit(code)}); see {self.plant.log_path}"
             self._write_summary_for_dead_plant(failure)
         summary = json.loads(summary_path.read_text())
@@ -685,13 +685,13 @@ class Launcher:
             summary.update(status="failed", error=failure)
             write_json_atomic(summary_path, summary)
         if summary.get("status") == "interrupted" and failure is None:
-            return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
+            return RunResult(EXIT_INTERRUPTED, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
         if summary.get("status") != "completed" or failure:
             message = failure or summary.get("error") or "the run failed"
             if summary.get("error") and failure and summary["error"] not in failure:
                 message = f"{failure}\nplant: {summary['error']}"
-            return RunResult(1, self.run_dir, summary, message)
-        return RunResult(0, self.run_dir, summary, "")
+            return RunResult(EXIT_FAILED, self.run_dir, summary, message)
+        return RunResult(EXIT_OK, self.run_dir, summary, "")
 
     def _excuse_late_restarts(self, summary: dict) -> None:
         """A process started by a restart fault that the end of the run cut off before its follower
@@ -728,7 +728,7 @@ class Launcher:
         if self.plant is not None and not summary_path.exists():
             self._write_summary_for_dead_plant("interrupted before the plant wrote its summary")
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-        return RunResult(130, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
+        return RunResult(EXIT_INTERRUPTED, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
 
 
 def compile_numeric_core(scenario: Scenario) -> None:
@@ -804,7 +804,7 @@ def run_scenario(
         compile_numeric_core(scenario)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress,
                       zenoh_config=zenoh_config).run()
-    if figures and result.exit_code == 130:  # stop promptly when asked to; the figures can wait
+    if figures and result.exit_code == EXIT_INTERRUPTED:  # stop promptly when asked to; the figures can wait
         result.message += f"\nfigures not drawn: sff plot {run_dir} draws them"
     elif figures and not bare and (run_dir / "results.h5").exists():
         from scenarios.report.figures import make_figures

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from bus.process import exit_code_of_signal
 from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
 
@@ -243,7 +244,7 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         writer.writerows(rows)
     heat_maps(rows, [a.key for a in axes], out)
     if runner.stopped_by is not None:
-        return 128 + runner.stopped_by, table
+        return exit_code_of_signal(runner.stopped_by), table
     failed = sum(1 for r in rows if r["status"] != "completed")
     return (1 if failed else 0), table
 

@@ -20,6 +20,7 @@ import zenoh
 
 from bus.keys import RUN_ID_PATTERN
 from bus.messages import MessageRejected, Progress, protocol_attachment
+from bus.process import EXIT_FAILED, EXIT_OK
 
 RATE_WINDOW_S = 3.0
 
@@ -165,7 +166,7 @@ def watch(session: zenoh.Session, endpoint: str, run_id: str | None, once: bool,
             text = view.render(endpoint)
             if once:
                 print(text, file=out, flush=True)
-                return 0 if view.runs else 1
+                return EXIT_OK if view.runs else EXIT_FAILED
             print("\033[H\033[2J" + text, file=out, flush=True)
     finally:
         view.close()

@@ -102,7 +102,7 @@ def _reach_warnings(scenario: Scenario) -> list[str]:
     """What the discrete loop and the thrust limit allow: a step far coarser than the paper's (the
     law is a zero-order hold of one step), and followers too far from their desired motion to
     reach it within the run at full thrust."""
-    from plant.desired import Desired
+    from plant.desired import DesiredMotion
 
     warnings = []
     dt = scenario.sim.dt_s
@@ -111,7 +111,7 @@ def _reach_warnings(scenario: Scenario) -> list[str]:
                         f"whole step, and a sliding-mode law held that long chatters or diverges")
     n_rad_s = scenario.mean_motion_rad_s
     a_max = scenario.plant.thrust_limit_n
-    for f, desired in ((f, Desired.from_spec(f.desired.model_dump())) for f in scenario.follower):
+    for f, desired in ((f, DesiredMotion.from_spec(f.desired.model_dump())) for f in scenario.follower):
         q_d = desired.motion(0.0, n_rad_s)[:3]
         distance_m = sum((a - b) ** 2 for a, b in zip(f.initial_state[:3], q_d)) ** 0.5
         reach_s = 2.0 * (distance_m * f.mass_kg / a_max) ** 0.5  # accelerate half way, brake half way

@@ -19,7 +19,6 @@ The draws use numpy's PCG64 seeded by ``seed``, so a formation is the same on ev
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal
 
 import numpy as np
@@ -103,17 +102,17 @@ def adjacency(formation: Formation) -> np.ndarray:
 def followers(formation: Formation, orbit: dict) -> list[dict]:
     """[[follower]] tables: ids 1..N on projected circular orbits, phases spread evenly, initial
     states at the desired state plus bounded random offsets."""
-    from plant.desired import Desired
+    from plant.desired import DesiredMotion, mean_motion_rad_s
 
     mu = float(orbit.get("mu_m3_s2", EARTH_MU_M3_S2)) if isinstance(orbit, dict) else EARTH_MU_M3_S2
     radius = float(orbit.get("radius_m", 6728e3)) if isinstance(orbit, dict) else 6728e3
-    n_rad_s = math.sqrt(mu / radius**3)
+    n_rad_s = mean_motion_rad_s(mu, radius)
     rng = np.random.Generator(np.random.PCG64([formation.seed, 11]))
     out = []
     for i in range(formation.followers):
         phase = formation.phase_offset_deg + 360.0 * i / formation.followers
         desired = {"kind": "pco", "rho_m": formation.rho_m, "phase_deg": round(phase, 9)}
-        x0 = Desired.from_spec(desired).motion(0.0, n_rad_s)[:6]
+        x0 = DesiredMotion.from_spec(desired).motion(0.0, n_rad_s)[:6]
         offsets = [rng.uniform(*formation.position_offset_m) for _ in range(3)]
         offsets += [rng.uniform(*formation.velocity_offset_m_s) for _ in range(3)]
         signs = rng.choice([-1.0, 1.0], size=6)

@@ -14,6 +14,8 @@ import numpy as np
 from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from plant.desired import mean_motion_rad_s
+
 EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
 MAX_STEPS = 1e9
 
@@ -485,4 +487,4 @@ class Scenario(Section):
 
     @property
     def mean_motion_rad_s(self) -> float:
-        return math.sqrt(self.orbit.mu_m3_s2 / self.orbit.radius_m**3)
+        return mean_motion_rad_s(self.orbit.mu_m3_s2, self.orbit.radius_m)

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from plant.dynamics import Orbit, RelativeDynamics, gravity_and_frame_acceleration, saturate_thrust
+from plant.dynamics import CircularOrbit, RelativeDynamics, gravity_and_frame_acceleration, saturate_thrust
 
-ORBIT = Orbit(radius_m=6728e3, mu_m3_s2=3.986004418e14)
+ORBIT = CircularOrbit(radius_m=6728e3, mu_m3_s2=3.986004418e14)
 
 
 def two_body(t, y, mu):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import tomli_w
 
-from plant.desired import Desired
+from plant.desired import DesiredMotion
 from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
 
 
@@ -26,7 +26,7 @@ def test_ring30_expands_into_30_followers_on_a_ring():
     assert phases == pytest.approx([12.0 * i for i in range(30)])
     n = s.mean_motion_rad_s
     for f in s.follower:
-        x0 = Desired.from_spec(f.desired.model_dump()).motion(0.0, n)[:6]
+        x0 = DesiredMotion.from_spec(f.desired.model_dump()).motion(0.0, n)[:6]
         offsets = np.abs(np.array(f.initial_state) - x0)
         assert np.all(offsets[:3] >= 8.0 - 1e-9) and np.all(offsets[:3] <= 12.0 + 1e-9)
         assert np.all(offsets[3:] >= 0.02 - 1e-12) and np.all(offsets[3:] <= 0.05 + 1e-12)

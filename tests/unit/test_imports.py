@@ -82,3 +82,27 @@ def test_an_agent_process_loads_no_heavy_library():
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "[]"
+
+
+EVERY_MODULE = [p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))]
+
+
+@pytest.mark.parametrize("path", EVERY_MODULE, ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_module_imports_another_modules_private_names(path):
+    """A name with a leading underscore is its module's own (plant/stepper.py took four kernels that way)."""
+    private = {f"{node.module}.{alias.name}" for node in ast.walk(ast.parse(path.read_text()))
+               if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 and ours({node.module})
+               for alias in node.names if alias.name.startswith("_")}
+    assert not private, f"{path.relative_to(ROOT)} imports {private}"
+
+
+def test_the_exit_codes_are_defined_once():
+    """Every process and command takes its exit codes from bus.process (there were two definitions)."""
+    defining = set()
+    for path in EVERY_MODULE:
+        for node in ast.parse(path.read_text()).body:
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+            names = {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+            if any(name.startswith("EXIT_") for name in names):
+                defining.add(str(path.relative_to(ROOT)))
+    assert defining == {"bus/process.py"}

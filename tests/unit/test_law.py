@@ -8,7 +8,7 @@ import pytest
 from agents.chebyshev import ChebyshevBasis, basis_size
 from agents.law import LawGains, NftsmCnnController
 from agents.surface import sig, sliding_variable, sliding_variable_rate
-from plant.desired import Desired
+from plant.desired import DesiredMotion
 
 N_RAD_S = 0.0011440365869807487
 RNG = np.random.default_rng(20171114)
@@ -23,7 +23,7 @@ def gains(**changes) -> LawGains:
 
 
 def controller(g: LawGains, neighbours=(1.1, 1.1), delay_aware=False, mass_kg=1.3) -> NftsmCnnController:
-    desired = Desired.from_spec({"kind": "pco", "rho_m": 100.0, "phase_deg": 30.0})
+    desired = DesiredMotion.from_spec({"kind": "pco", "rho_m": 100.0, "phase_deg": 30.0})
     basis = ChebyshevBasis(2, 100.0, 100.0 * N_RAD_S, 100.0 * N_RAD_S**2)
     return NftsmCnnController(g, mass_kg, basis, desired, N_RAD_S, neighbours, delay_aware)
 
@@ -155,8 +155,8 @@ def test_chebyshev_basis_10_11():
 
 
 def test_desired_pco_is_a_solution_of_the_linearised_dynamics():
-    desired = [Desired.from_spec({"kind": "pco", "rho_m": 150.0, "phase_deg": 75.0}),
-               Desired.from_spec({"kind": "along_track", "offset_m": -40.0})]
+    desired = [DesiredMotion.from_spec({"kind": "pco", "rho_m": 150.0, "phase_deg": 75.0}),
+               DesiredMotion.from_spec({"kind": "along_track", "offset_m": -40.0})]
     n = N_RAD_S
 
     def evaluate(t):
