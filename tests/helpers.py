@@ -111,11 +111,12 @@ def steps_written(run_dir: Path) -> int:
 class LiveRun:
     """`sff run` started in the background; on exit every process it started is gone."""
 
-    def __init__(self, run_dir: Path, *args: str) -> None:
+    def __init__(self, run_dir: Path, *args: str, env: dict[str, str] | None = None) -> None:
         self.run_dir = Path(run_dir)
         self.process = subprocess.Popen(
             [*SFF, "run", *args, "--out", str(self.run_dir), "--quiet", "--no-figures"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+            env=None if env is None else {**os.environ, **env},
         )
         self.stdout = self.stderr = ""
 

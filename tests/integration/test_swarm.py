@@ -111,7 +111,10 @@ def test_a_killed_agent_fails_the_run_fast_with_a_clear_error_and_no_orphans(tmp
 
 def test_ctrl_c_stops_everything_and_keeps_the_completed_steps(tmp_path):
     out = tmp_path / "interrupted"
-    with LiveRun(out, "--set", "sim.duration_s=600") as run:
+    # alone on the machine by construction (its own register of runs: another sff run beside the
+    # tests would unpin it), so that "auto" pins
+    (tmp_path / "runtime").mkdir()
+    with LiveRun(out, "--set", "sim.duration_s=600", env={"XDG_RUNTIME_DIR": str(tmp_path / "runtime")}) as run:
         run.wait_until_stepping()
         wait_for(lambda: steps_written(out) >= 250, 60, "a first block of results")
         pids = run.pids()
