@@ -10,6 +10,7 @@
     sff watch --connect ENDPOINT [--run-id ID] [--once]
     sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100] [--floor PATH]
+    sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
 
 Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
 arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).

@@ -51,7 +51,8 @@ def test_open_run_reads_an_earlier_run_and_its_links(tmp_path):
 
 
 def test_sweep_returns_a_dataframe_with_a_row_per_point(tmp_path):
-    table = sff.sweep("paper", {"controller.kappa1": [2.0, 10.0]}, {"sim.duration_s": 0.5}, out=tmp_path / "sweep")
+    table = sff.sweep("paper", {"controller.kappa1": [2.0, 10.0]}, {"sim.duration_s": 0.5}, out=tmp_path / "sweep",
+                      figures=False)  # the heat maps: test_network.py::test_sweep_writes_a_table_and_heat_maps
     assert len(table) == 2 and list(table["controller.kappa1"]) == [2.0, 10.0]
     assert set(table["status"]) == {"completed"} and (table["steps_per_s"] > 0).all()
 
