@@ -4,8 +4,9 @@ An agent keeps its links' records (``bus.network.LinkReceiver``) only until the 
 them. Every ``plant.link_report_steps`` steps the plant asks each live follower for the rest (a
 ``ReportRequest`` naming how many receptions and deliveries of each link it holds), appends the
 answer's new records here and flushes the file; at the end it asks once more, without a payload, for
-what remains. So neither process grows with the length of the run, and a follower that dies leaves
-its links' records up to its last answer.
+what remains. So neither process grows with the length of the run (a bare run, which writes no
+results.h5, keeps them in an HDF5 file in memory), and a follower that dies leaves its links'
+records up to its last answer.
 
 A restarted follower is another process: its records count from 0 again. The plant tells the
 processes apart by the session that answered (only the follower's own is taken) and appends the new
@@ -64,16 +65,20 @@ class LinkSeries:
     """The links' records of a run in an open HDF5 file (results.h5, or one in memory for a run
     without results), appended report by report."""
 
-    def __init__(self, file: h5py.File, dt_s: float, chunk_rows: int) -> None:
+    def __init__(self, file: h5py.File, dt_s: float, chunk_rows: int,
+                 links: set[tuple[int, int]] | None = None) -> None:
         self.file = file
         self.dt_s = dt_s
         self.chunk_rows = max(16, int(chunk_rows))
+        self.allowed = links  # the run's (sender, receiver) pairs; None: any
         self.links: dict[tuple[int, int], _Link] = {}
 
     @classmethod
-    def in_memory(cls, dt_s: float, chunk_rows: int) -> LinkSeries:
-        """For a run that writes no results.h5 (bare): the same series, in an HDF5 file in memory."""
-        return cls(h5py.File(f"links-{id(object())}.h5", "w", driver="core", backing_store=False), dt_s, chunk_rows)
+    def in_memory(cls, dt_s: float, chunk_rows: int, links: set[tuple[int, int]] | None = None) -> LinkSeries:
+        """For a run that writes no results.h5 (bare, a benchmark mode): the same series, in an HDF5
+        file in memory - the plant then holds the whole run's records, as the agents would."""
+        return cls(h5py.File(f"links-{id(object())}.h5", "w", driver="core", backing_store=False), dt_s, chunk_rows,
+                   links)
 
     def held(self, receiver: int, session: str | None) -> tuple[tuple[int, int, int], ...]:
         """What the file holds of the links into ``receiver`` from its process ``session``, as a
@@ -87,9 +92,14 @@ class LinkSeries:
         file has; returns the number of records appended. A report that starts beyond the file's
         records (a hole) or disagrees with itself is refused (MessageRejected), and nothing of it
         is written."""
-        plan = []
+        plan, seen = [], set()
         for entry in report.links:
-            link = self.links.get((entry["sender"], entry["receiver"]))
+            pair = (entry["sender"], entry["receiver"])
+            if pair in seen or (self.allowed is not None and pair not in self.allowed):
+                raise MessageRejected("link_report", f"link {pair[0]}-{pair[1]}: " +
+                                      ("listed twice" if pair in seen else "not a link of this run"))
+            seen.add(pair)
+            link = self.links.get(pair)
             same = link is not None and link.session == session
             held_r = link.received - link.received_base if same else 0
             held_d = link.delivered - link.delivered_base if same else 0
@@ -107,7 +117,8 @@ class LinkSeries:
                     link.counts = (0, 0)
                 link.session, link.received_base, link.delivered_base = session, link.received, link.delivered
             appended += self._append(link, entry, skip_r, skip_d)
-            link.counts = (entry["duplicates_discarded"], entry["out_of_order"])
+            # running totals of the process: they only rise (a slower answer to an earlier request has less)
+            link.counts = (max(link.counts[0], entry["duplicates_discarded"]), max(link.counts[1], entry["out_of_order"]))
             dup, late = (a + b for a, b in zip(link.counts_before, link.counts))
             link.group.attrs["duplicates_discarded"], link.group.attrs["out_of_order"] = dup, late
         return appended

@@ -130,7 +130,7 @@ class PlantProcess:
         self.rejections = Rejections()
         self.stepping_time_s = 0.0
         self.checkpoints: dict[int, tuple[int, bytes]] = {}  # follower -> (step, payload) of its newest checkpoint
-        self.report_limit = LinkReport.size_limit(settings.steps, max(f.in_links for f in settings.followers))
+        self.report_limit = LinkReport.size_limit(settings.steps, max(len(f.neighbours) for f in settings.followers))
         self.recorder: Recorder | None = None
         self.link_series: LinkSeries | None = None
         self.agent_events: dict[str, list] = {}  # each follower's view of its neighbours (from its link reports)
@@ -245,14 +245,19 @@ class PlantProcess:
         """Append a follower's link report (signed for our query) to results.h5 - only its own
         process's (a stranger's session is refused) - and keep its view of its neighbours."""
         known = self.lockstep.members[fid].session
-        if source is None or source != known:
+        if known is None:
+            return  # a follower that never joined (a failed start-up) has nothing to report
+        if source != known:
             raise MessageRejected("link_report", f"answered by session {str(source)[:8]}.., not follower {fid}'s")
         report = LinkReport.decode(payload, self.report_limit)
         if report.receiver != fid:
             raise MessageRejected("link_report", f"the report of {report.receiver} on follower {fid}'s key")
         if self.link_series is not None:
-            self.link_series.take(report, source)
-            self.link_series.flush()
+            try:
+                self.link_series.take(report, source)
+                self.link_series.flush()
+            except OSError as error:  # HDF5 could not write (the disk): the run stops as on a full disk
+                raise DiskFull(f"results.h5: the links' records could not be written ({error})") from None
         self.agent_events[str(fid)] = json.loads(report.events)
 
     def _locked(self):
@@ -433,11 +438,12 @@ class PlantProcess:
         s = self.settings
         # chunks of about one report's records: an append rewrites at most the partial chunk it starts in
         chunk_rows = min(max(s.steps, 1), s.link_report_steps or LINK_CHUNK_ROWS, LINK_CHUNK_ROWS)
+        links = {(j, f.id) for f in s.followers for j in f.neighbours}
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), s.record_flush_steps)
-            self.link_series = LinkSeries(self.recorder.file, s.dt_s, chunk_rows)
+            self.link_series = LinkSeries(self.recorder.file, s.dt_s, chunk_rows, links)
         else:
-            self.link_series = LinkSeries.in_memory(s.dt_s, chunk_rows)
+            self.link_series = LinkSeries.in_memory(s.dt_s, chunk_rows, links)
         self.wall_start = time.perf_counter()
         self.step0_wall_time = time.time()
         self.startup_time_s = time.monotonic() - self.started
@@ -523,8 +529,7 @@ class PlantProcess:
                     self._collect_reports()
                 except DiskFull as failure:
                     self.disk_full = True
-                    if error is None:
-                        status, error = "failed", str(failure)
+                    status, error = "failed", str(failure) if error is None else f"{error}; then {failure}"
             links = self.link_series.summaries() if self.link_series is not None else []
             in_journal = 0
             if self.recorder is not None:

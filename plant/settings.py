@@ -16,7 +16,7 @@ class FollowerSettings:
     mass_kg: float
     initial_state: tuple[float, ...]  # (q, q') at t = 0: m, m/s in the leader's frame
     desired: dict  # the desired motion's spec (plant.desired.DesiredMotion.from_spec)
-    in_links: int  # how many neighbours' s_j it hears (its link report's size grows with them)
+    neighbours: tuple[int, ...]  # whose s_j it hears: the links it reports on
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ def plant_settings(scenario: Scenario) -> PlantSettings:
     return PlantSettings(
         name=sc.name,
         followers=tuple(FollowerSettings(f.id, f.mass_kg, tuple(f.initial_state), f.desired.model_dump(),
-                                         len(sc.neighbours(f.id))) for f in sc.follower),
+                                         tuple(j for j, _ in sc.neighbours(f.id))) for f in sc.follower),
         dt_s=sc.sim.dt_s, steps=sc.sim.steps, tolerance_m=sc.sim.tolerance_m,
         startup_timeout_s=sc.sim.startup_timeout_s, step_timeout_s=sc.sim.step_timeout_s,
         real_time_factor=sc.sim.real_time_factor, realtime=sc.sim.realtime,

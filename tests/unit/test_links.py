@@ -157,3 +157,26 @@ def test_report_requests_round_trip_and_bad_ones_are_refused():
     for bad in (ReportRequest(1, ((0, 1, 1),)).encode(), b"\x93\x0a\x01\xc0", b"\x93\x0a\x01\x91\x92\x01\x02"):
         with pytest.raises(MessageRejected, match="report_request"):
             decode_report_query(bad)
+
+
+def test_a_link_listed_twice_or_not_of_the_run_is_refused_and_counts_only_rise():
+    series = LinkSeries.in_memory(DT, 64, links={(1, 2), (3, 2)})
+    rx = LinkReceiver(model(), DT)
+    for k in range(100):
+        step(rx, k)
+    twice = LinkReport.decode(LinkReport(2, (rx.packed_report(), rx.packed_report())).encode())
+    with pytest.raises(MessageRejected, match="1-2: listed twice"):
+        series.take(twice, "a")
+    stranger = LinkReceiver(model(sender=4), DT)
+    step(stranger, 0)
+    with pytest.raises(MessageRejected, match="4-2: not a link of this run"):
+        series.take(wire(stranger), "a")
+    assert "links" not in series.file  # nothing of either was written
+    early = wire(rx)
+    for k in range(100, 400):
+        step(rx, k)
+    late = wire(rx)
+    series.take(late, "a")
+    series.take(early, "a")  # the slower answer to an earlier request: its running totals are lower
+    (summary,) = series.summaries()
+    assert summary["duplicates_discarded"] == rx.duplicates_discarded > early.links[0]["duplicates_discarded"]
