@@ -21,7 +21,6 @@ group="links/1-2")`` labels them; the attributes ``from``, ``to``, ``duplicates_
 
 from __future__ import annotations
 
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,7 +28,7 @@ import h5py
 import numpy as np
 
 from bus.messages import LinkReport, MessageRejected
-from plant.recorder import RESERVE_BYTES, DiskFull
+from plant.recorder import require_room
 
 # name: (the report's array it comes from, dtype, unit); the per-delivery ones start with "delivered"/"measured".
 SERIES: dict[str, tuple[str, str, str]] = {
@@ -172,15 +171,8 @@ class LinkSeries:
         return n["message"] + n["delivery"]
 
     def _room_for(self, nbytes: int) -> None:
-        """HDF5 reports a failed write only when the object is freed: look at the disk first (as the
-        recorder does)."""
-        if self.file.driver == "core":
-            return
-        directory = Path(self.file.filename).parent
-        free = shutil.disk_usage(directory).free
-        if free < 3 * nbytes + RESERVE_BYTES:
-            raise DiskFull(f"the disk of {directory} has {free / 2**20:.1f} MiB free, too little for the links' "
-                           f"records")
+        if self.file.driver != "core":  # a file in memory needs no disk
+            require_room(Path(self.file.filename).parent, nbytes, "the links' records need")
 
     def summaries(self) -> list[dict]:
         """The summary.json entry of every link, from its series in the file (read back one link at a

@@ -146,6 +146,18 @@ class DiskFull(Exception):
     """The run's disk has no room for the next block: the run stops with every written row valid."""
 
 
+def require_room(directory: Path, nbytes: int, what: str) -> None:
+    """Raise DiskFull unless ``directory``'s disk has room for ``nbytes`` of HDF5 writes (three times
+    that, for the chunks they may open, and the reserve). HDF5 reports a failed write only when the
+    object is freed (h5py logs and ignores it), so a full disk would leave zeros behind a count that
+    claims them: look first."""
+    needed = 3 * nbytes + RESERVE_BYTES
+    free = shutil.disk_usage(directory).free
+    if free < needed:
+        raise DiskFull(f"the disk of {directory} has {free / 2**20:.1f} MiB free, less than the "
+                       f"{needed / 2**20:.1f} MiB {what}")
+
+
 METADATA_CACHE_BYTES = 256 * 1024
 
 
@@ -212,15 +224,9 @@ class Recorder:
     def flush(self) -> None:
         if self.pending == 0:
             return
-        # HDF5 reports a failed write only when the object is freed (h5py logs and ignores it), so
-        # a full disk would leave rows of zeros behind a steps_written that claims them: look first.
-        needed = 3 * self.rows.nbytes + RESERVE_BYTES  # the block, and the chunks it may open
-        free = shutil.disk_usage(self.path.parent).free
-        if free < needed:
-            raise DiskFull(f"the disk of {self.path.parent} has {free / 2**20:.1f} MiB free, less than the "
-                           f"{needed / 2**20:.1f} MiB the next block of results needs: results.h5 holds the "
-                           f"{self.steps_written} steps written so far, the journal the {self.pending} after them "
-                           f"(`sff plot` appends them once there is room)")
+        require_room(self.path.parent, self.rows.nbytes,
+                     f"the next block of results needs: results.h5 holds the {self.steps_written} steps written "
+                     f"so far, the journal the {self.pending} after them (`sff plot` appends them once there is room)")
         _append_block(self.file, np.asarray(self.journal[: self.pending]), self.n_followers)
         self.file.flush()
         self.steps_written += self.pending

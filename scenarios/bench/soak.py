@@ -16,37 +16,32 @@ from __future__ import annotations
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from scenarios.bench.speed import process_status
+
 SFF = [sys.executable, "-m", "scenarios.cli"]
 TARGET_MB_PER_100K_STEPS = 1.0
 
 
-def _rss_kb(pid: int) -> int | None:
+def _rss_mb(pid: int) -> float | None:
     try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
+        return process_status(pid)["VmRSS"] / 1024
+    except (OSError, KeyError):
         return None
-    return None
 
 
 def _slope(xs: list[float], ys: list[float]) -> float | None:
     """Least-squares slope of ys against xs (None for fewer than two distinct xs)."""
-    n = len(xs)
-    if n < 2:
+    try:
+        return statistics.linear_regression(xs, ys).slope
+    except statistics.StatisticsError:
         return None
-    mx, my = sum(xs) / n, sum(ys) / n
-    sxx = sum((x - mx) ** 2 for x in xs)
-    if sxx == 0:
-        return None
-    return sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx
 
 
 def growth(samples: list[dict], steps_per_s: float, warmup_s: float) -> dict[str, dict]:
@@ -89,7 +84,7 @@ def run_soak(scenario: str = "paper", duration_s: float = 3600.0, real_time_fact
                 if table and started is None:
                     started = time.monotonic()
                 if started is not None:
-                    rss = {role: kb / 1024 for role, pid in table.items() if (kb := _rss_kb(pid)) is not None}
+                    rss = {role: mb for role, pid in table.items() if (mb := _rss_mb(pid)) is not None}
                     if rss:
                         samples.append({"elapsed_s": round(time.monotonic() - started, 1), "rss_mb": rss})
                         log(f"soak {samples[-1]['elapsed_s']:8.0f} s  " +

@@ -125,6 +125,17 @@ def sockets_of(pid: int) -> int:
     return count
 
 
+def process_status(pid: int) -> dict[str, int]:
+    """VmRSS and VmHWM (kB) and Threads of a process, from /proc (OSError once it is gone)."""
+    fields = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            if key in ("VmRSS", "VmHWM", "Threads"):
+                fields[key] = int(value.split()[0])
+    return fields
+
+
 class ProcessSampler:
     """Samples the run's processes (processes.json) from /proc while it runs: the peak of the
     summed RSS, each process's own peak (VmHWM), its threads and its sockets."""
@@ -149,16 +160,6 @@ class ProcessSampler:
         self._thread.join()
 
     @staticmethod
-    def _status(pid: int) -> dict[str, int]:
-        fields = {}
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                key, _, value = line.partition(":")
-                if key in ("VmRSS", "VmHWM", "Threads"):
-                    fields[key] = int(value.split()[0])
-        return fields
-
-    @staticmethod
     def _pss_kb(pid: int) -> int:
         """Proportional set size: shared pages (the libraries every process maps) counted once."""
         with open(f"/proc/{pid}/smaps_rollup") as f:
@@ -176,7 +177,7 @@ class ProcessSampler:
             total = pss = 0
             for role, pid in table.get("processes", {}).items():
                 try:
-                    status = self._status(pid)
+                    status = process_status(pid)
                     sockets = sockets_of(pid)
                     pss += self._pss_kb(pid) * 1024
                 except (OSError, ValueError):

@@ -91,6 +91,14 @@ def tokens(stepping: Stepping) -> None:
         stepping.on_token(j, True)
 
 
+def through_step_0(stepping: Stepping) -> None:
+    """Neighbours 2 and 3 seen, the state of step 0 and both neighbours' s_j of step 0 in hand."""
+    tokens(stepping)
+    give_state(stepping, 0)
+    give_sliding(stepping, 2, 0)
+    give_sliding(stepping, 3, 0)
+
+
 def test_the_first_sliding_put_waits_until_every_neighbour_has_been_seen_live(agent):
     stepping, port, _ = agent
     give_state(stepping, 0)
@@ -161,10 +169,7 @@ def test_an_identical_state_is_ignored_and_a_different_one_for_the_same_step_is_
 
 def test_a_ping_puts_again_what_was_sent_for_the_plants_step(agent):
     stepping, port, _ = agent
-    tokens(stepping)
-    give_state(stepping, 0)
-    give_sliding(stepping, 2, 0)
-    give_sliding(stepping, 3, 0)
+    through_step_0(stepping)
     assert stepping.on_ping(1, 0) == 0  # it holds the states up to step 0
     assert port.sliding[-1] == port.sliding[0] and port.controls[-1] == port.controls[0]
     assert Control.decode(port.controls[-1]).step == 0
@@ -173,10 +178,7 @@ def test_a_ping_puts_again_what_was_sent_for_the_plants_step(agent):
 
 def test_a_slow_plant_is_waited_for_and_a_vanished_one_ends_the_process_after_its_grace(agent):
     stepping, port, clock = agent
-    tokens(stepping)
-    give_state(stepping, 0)
-    give_sliding(stepping, 2, 0)
-    give_sliding(stepping, 3, 0)
+    through_step_0(stepping)
     for _ in range(8):  # 9.6 s without State(1): the plant waits for a frozen follower; it answers our pings
         clock.advance(1.2)
         stepping.on_plant_answer(PLANT)
@@ -215,10 +217,7 @@ def test_the_plants_departure_after_the_last_step_ends_the_run_as_completed(agen
 def test_a_replayed_ping_or_state_does_not_keep_a_dead_plant_alive(agent):
     """Review of issue 16: a recorded signed Ping replayed to report/I reset the agent's plant timers."""
     stepping, port, clock = agent
-    tokens(stepping)
-    give_state(stepping, 0)
-    give_sliding(stepping, 2, 0)
-    give_sliding(stepping, 3, 0)
+    through_step_0(stepping)
     msg, payload = state(0)
     with pytest.raises(PlantGone, match="answered nothing"):
         for _ in range(130):  # 13 s: past the lease (10 s) and the grace (2 s)
