@@ -65,7 +65,7 @@ def parse_scenario(text: str) -> dict:
 def run_settings(data: dict) -> RunSettings:
     try:
         sim, degraded = data["sim"], data["degraded"]
-        dt = float(sim["dt_s"])
+        dt = float(sim.get("control_period_s", sim["dt_s"]))  # the agents' step
         return RunSettings(
             dt_s=dt,
             steps=round(float(sim["duration_s"]) / dt),

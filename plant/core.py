@@ -5,24 +5,29 @@ reference (``scenarios.launch.reference``) wires it to the agents' cores directl
 sees it: ``states()`` gives every follower's state at t_k; ``set_control(i, ...)`` takes a
 follower's control message; ``step(k, received, record)`` applies the degraded policy to the
 followers whose control did not come (zero thrust, or the last command for at most
-degraded.hold_max_s), applies the thrust limit, writes step k's record and integrates (1) to
-t_{k+1} with the thrust held (one compiled call, ``plant.stepper``).
+degraded.hold_max_s), applies the thrust limit (or the actuator model, ``plant.actuators``),
+writes step k's record and integrates to t_{k+1} with the thrust held (one compiled call,
+``plant.stepper``: the relative (1), or the inertial plant under the scenario's forces). What the
+agents receive is the state, or what their navigation measures of it (``plant.navigation``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from plant.actuators import Actuators
 from plant.desired import DesiredMotion
-from plant.dynamics import CircularOrbit, RelativeDynamics
+from plant.dynamics import THRUST_LIMIT_MODES, CircularOrbit, RelativeDynamics, saturate_kernel
+from plant.navigation import Navigation
+from plant.recorder import base_record_width
 from plant.settings import PlantSettings
-from plant.stepper import PlantStepper
+from plant.stepper import InertialStepper, PlantStepper
 
 
 def build_dynamics(settings: PlantSettings) -> RelativeDynamics:
     return RelativeDynamics(
         CircularOrbit(radius_m=settings.radius_m, mu_m3_s2=settings.mu_m3_s2),
-        mass_kg=np.array([f.mass_kg for f in settings.followers]),
+        mass_kg=np.array([f.true_mass_kg for f in settings.followers]),
         disturbance_amplitude_m_s2=settings.disturbance_amplitude_m_s2,
         leader_thrust_n=np.array(settings.leader_thrust_n),
         leader_mass_kg=settings.leader_mass_kg,
@@ -37,9 +42,24 @@ class PlantCore:
         self.desired = [DesiredMotion.from_spec(f.desired) for f in settings.followers]
         dynamics = build_dynamics(settings)
         self.n_rad_s = dynamics.orbit.mean_motion_rad_s
-        self.stepper = PlantStepper(dynamics, self.desired, settings.thrust_limit_n, settings.thrust_limit_mode)
+        self.limit_n, self.limit_mode = settings.thrust_limit_n, THRUST_LIMIT_MODES[settings.thrust_limit_mode]
+        if settings.inertial:
+            self.stepper = InertialStepper(settings, self.desired, self.n_rad_s)
+        else:
+            self.stepper = PlantStepper(dynamics, self.desired, settings.substeps)
         x0 = np.array([f.initial_state for f in settings.followers], dtype=float).reshape(n, 6)
-        self.q, self.v = x0[:, :3].copy(), x0[:, 3:].copy()
+        self.q, self.v = self.stepper.initial_state(x0[:, :3].copy(), x0[:, 3:].copy())
+        ideal = all(f.actuator.ideal for f in settings.followers)
+        self.actuators = None if ideal else Actuators(settings.followers, settings.seed, settings.dt_s,
+                                                      settings.thrust_limit_n, settings.thrust_limit_mode,
+                                                      self.limit_mode)
+        self.navigation = None if all(f.navigation.ideal for f in settings.followers) else \
+            Navigation(settings.followers, settings.seed)
+        self.measured = self._measure()
+        # what results.h5 holds beyond the base record, in the record's order (plant.recorder.EXTRA_DATASETS)
+        self.extras = self.stepper.extras + (("q_nav", "v_nav") if self.navigation else ()) + \
+            (("mass_kg",) if self.actuators is not None and self.actuators.depletes else ())
+        self.base_width = base_record_width(n)
         self.command = np.zeros((n, 3))
         self.sliding = np.zeros((n, 3))
         self.network_output = np.zeros((n, 3))  # W_i zeta, as each agent reported it
@@ -51,12 +71,27 @@ class PlantCore:
 
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) the compiled step before the run starts."""
-        if not self.bare:
-            self.stepper.warm_up(len(self.q))
+        if self.bare:
+            return
+        n = len(self.q)
+        zeros = np.zeros((n, 3))
+        record = np.zeros(self.base_width)
+        saturate_kernel(zeros, self.limit_n, self.limit_mode)
+        stepper = self.stepper
+        saved = [getattr(stepper, k) for k in ("rl", "vl", "dr", "dv") if hasattr(stepper, k)]
+        stepper.step(0, 0.0, 1e-3, self.q, self.v, zeros, zeros, zeros, zeros, np.zeros(n), np.zeros(n, dtype=np.int8),
+                     record)
+        for k, value in zip(("rl", "vl", "dr", "dv"), saved):
+            setattr(stepper, k, value)
+
+    def _measure(self) -> tuple[np.ndarray, np.ndarray] | None:
+        return None if self.navigation is None else self.navigation.measure(self.q, self.v)
 
     def state(self, i: int) -> tuple[tuple, tuple]:
-        """Follower i's (q_i, q_i') at the current step, as plain floats."""
-        return tuple(self.q[i].tolist()), tuple(self.v[i].tolist())
+        """Follower i's (q_i, q_i') at the current step as its agent receives it (the truth, or what its
+        navigation measured), as plain floats."""
+        q, v = (self.q, self.v) if self.measured is None else self.measured
+        return tuple(q[i].tolist()), tuple(v[i].tolist())
 
     def worst_position_error_m(self, time_s: float) -> float:
         """max_i |e_i1| at time_s for the current states (for the progress message; a few a second)."""
@@ -72,6 +107,14 @@ class PlantCore:
         self.weights_norm[i] = weights_norm
         self.nn_active[i] = nn_active
 
+    def _extra_values(self) -> np.ndarray:
+        values = [self.stepper.extra_values()]
+        if self.measured is not None:
+            values += [self.measured[0].ravel(), self.measured[1].ravel()]
+        if "mass_kg" in self.extras:
+            values.append(self.actuators.mass_kg)
+        return np.concatenate(values)
+
     def step(self, k: int, received: np.ndarray, record: np.ndarray | None) -> None:
         """Step k with the controls of the followers marked ``received``; the others are gone."""
         self.last_command_step[received] = k
@@ -86,5 +129,13 @@ class PlantCore:
                 self.nn_active[i] = 0
         if self.bare:
             return
-        self.q, self.v = self.stepper.step(k, k * self.dt_s, self.dt_s, self.q, self.v, self.command, self.sliding,
-                                           self.network_output, self.weights_norm, self.nn_active, record)
+        if self.extras:
+            record[self.base_width :] = self._extra_values()  # before the base record, whose step index comes last
+        if self.actuators is None:
+            thrust = saturate_kernel(self.command, self.limit_n, self.limit_mode)  # |u_i| <= u_max
+        else:
+            self.stepper.set_masses(self.actuators.mass_kg)  # the step's mass (recorded), before its burn
+            thrust = self.actuators.apply(k, self.command)
+        self.q, self.v = self.stepper.step(k, k * self.dt_s, self.dt_s, self.q, self.v, thrust, self.command,
+                                           self.sliding, self.network_output, self.weights_norm, self.nn_active, record)
+        self.measured = self._measure()

@@ -440,7 +440,8 @@ class PlantProcess:
         chunk_rows = min(max(s.steps, 1), s.link_report_steps or LINK_CHUNK_ROWS, LINK_CHUNK_ROWS)
         links = {(j, f.id) for f in s.followers for j in f.neighbours}
         if not self.bare:
-            self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), s.record_flush_steps)
+            self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), s.record_flush_steps,
+                                     self.core.extras)
             self.link_series = LinkSeries(self.recorder.file, s.dt_s, chunk_rows, links)
         else:
             self.link_series = LinkSeries.in_memory(s.dt_s, chunk_rows, links)

@@ -34,7 +34,16 @@ DATASETS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "weights_norm": ((), "f8", "1"),
     "nn_active": ((), "i1", "1"),
 }
-PER_FOLLOWER = {name for name in DATASETS if name != "t"}
+# Recorded only in the runs that have them (the record's tail, in this order; results.h5's attribute
+# ``extra_datasets`` names those it holds): name -> (shape of one row, per follower?, unit, long name).
+EXTRA_DATASETS: dict[str, tuple[tuple[int, ...], bool, str, str]] = {
+    "leader_r_eci_m": ((3,), False, "m", "the leader's position in the Earth-centred inertial frame"),
+    "leader_v_eci_m_s": ((3,), False, "m/s", "the leader's velocity in the Earth-centred inertial frame"),
+    "q_nav": ((3,), True, "m", "relative position as the follower's navigation measured it (its agent's input)"),
+    "v_nav": ((3,), True, "m/s", "relative velocity as the follower's navigation measured it"),
+    "mass_kg": ((), True, "kg", "the follower's true mass at the start of the step"),
+}
+PER_FOLLOWER = {name for name in DATASETS if name != "t"} | {n for n, e in EXTRA_DATASETS.items() if e[1]}
 LONG_NAMES = {
     "t": "simulated time t_k at the start of step k",
     "q": "relative position q_i of the follower in the leader's frame",
@@ -52,7 +61,7 @@ LONG_NAMES = {
 AXES = ("x", "y", "z")  # x along-track, y radial, z orbit normal
 
 
-def _declare_dimensions(f: h5py.File, follower_ids, chunk_rows: int) -> None:
+def _declare_dimensions(f: h5py.File, follower_ids, chunk_rows: int, extras: tuple[str, ...] = ()) -> None:
     """netCDF-4 style dimension scales, so that ``xarray.open_dataset(path, engine="h5netcdf")``
     labels every dataset with (time, follower, axis) and no code of ours."""
     time = f.create_dataset("time", shape=(0,), maxshape=(None,), chunks=(chunk_rows,), dtype="f8", track_times=False)
@@ -64,23 +73,33 @@ def _declare_dimensions(f: h5py.File, follower_ids, chunk_rows: int) -> None:
     axis = f.create_dataset("axis", data=np.array(AXES, dtype=object), dtype=h5py.string_dtype(), track_times=False)
     axis.attrs["long_name"] = "axis of the leader's frame: x along-track, y radial, z orbit normal"
     axis.make_scale("axis")
-    for name in DATASETS:
+    for name in (*DATASETS, *extras):
         ds = f[name]
-        ds.attrs["long_name"] = LONG_NAMES[name]
+        ds.attrs["long_name"] = LONG_NAMES[name] if name in LONG_NAMES else EXTRA_DATASETS[name][3]
         ds.dims[0].attach_scale(time)
         if name in PER_FOLLOWER:
             ds.dims[1].attach_scale(follower)
-        if DATASETS[name][0] == (3,):
+        if name in PER_FOLLOWER and row_shape(name, 1)[1:] == (3,):  # the leader's frame (ECI vectors: none)
             ds.dims[ds.ndim - 1].attach_scale(axis)
 EMPTY = -1.0  # step index of a journal record not (completely) written
 
 
 def row_shape(name: str, n_followers: int) -> tuple[int, ...]:
-    return ((n_followers,) if name in PER_FOLLOWER else ()) + DATASETS[name][0]
+    shape = DATASETS[name][0] if name in DATASETS else EXTRA_DATASETS[name][0]
+    return ((n_followers,) if name in PER_FOLLOWER else ()) + shape
 
 
-def record_width(n_followers: int) -> int:
+def base_record_width(n_followers: int) -> int:
     return 1 + sum(int(np.prod(row_shape(name, n_followers))) for name in DATASETS)
+
+
+def record_width(n_followers: int, extras: tuple[str, ...] = ()) -> int:
+    return base_record_width(n_followers) + sum(int(np.prod(row_shape(name, n_followers))) for name in extras)
+
+
+def _layout(extras: tuple[str, ...]) -> list[tuple[str, str]]:
+    """(name, dtype) of every dataset of the record, in its order."""
+    return [(name, dtype) for name, (_, dtype, _) in DATASETS.items()] + [(name, "f8") for name in extras]
 
 
 @njit(cache=True)
@@ -113,10 +132,10 @@ def journal_path(results_path: Path) -> Path:
     return Path(f"{results_path}.journal")
 
 
-def split_records(records: np.ndarray, n_followers: int) -> dict[str, np.ndarray]:
+def split_records(records: np.ndarray, n_followers: int, extras: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """The datasets held by a block of records (rows in step order), typed as in results.h5."""
     out, column = {}, 1
-    for name, (_, dtype, _) in DATASETS.items():
+    for name, dtype in _layout(extras):
         shape = row_shape(name, n_followers)
         width = int(np.prod(shape))
         out[name] = records[:, column : column + width].reshape(len(records), *shape).astype(dtype)
@@ -124,11 +143,11 @@ def split_records(records: np.ndarray, n_followers: int) -> dict[str, np.ndarray
     return out
 
 
-def _append_block(f: h5py.File, records: np.ndarray, n_followers: int) -> None:
+def _append_block(f: h5py.File, records: np.ndarray, n_followers: int, extras: tuple[str, ...]) -> None:
     """Append journal records (rows, in step order) to the file's datasets."""
     start = f["t"].shape[0]
     stop = start + len(records)
-    blocks = split_records(records, n_followers)
+    blocks = split_records(records, n_followers, extras)
     for name, values in blocks.items():
         ds = f[name]
         ds.resize(stop, axis=0)
@@ -177,9 +196,11 @@ def bound_caches(f: h5py.File) -> None:
 
 
 class Recorder:
-    def __init__(self, path: Path, n_followers: int, attrs: dict, flush_steps: int = 250) -> None:
+    def __init__(self, path: Path, n_followers: int, attrs: dict, flush_steps: int = 250,
+                 extras: tuple[str, ...] = ()) -> None:
         self.path = Path(path)
         self.n_followers = n_followers
+        self.extras = tuple(extras)
         self.flush_steps = int(flush_steps)
         self.file = h5py.File(self.path, "w", track_order=True, rdcc_nbytes=0)
         bound_caches(self.file)
@@ -192,13 +213,21 @@ class Recorder:
                 dtype=dtype, track_times=False,
             )
             ds.attrs["units"] = unit
+        for name in self.extras:
+            shape = row_shape(name, n_followers)
+            ds = self.file.create_dataset(
+                name, shape=(0, *shape), maxshape=(None, *shape), chunks=(min(self.flush_steps, 1024), *shape),
+                dtype="f8", track_times=False,
+            )
+            ds.attrs["units"] = EXTRA_DATASETS[name][2]
+        self.file.attrs["extra_datasets"] = ",".join(self.extras)
         _declare_dimensions(self.file, attrs.get("follower_ids", range(1, n_followers + 1)),
-                            min(self.flush_steps, 1024))
+                            min(self.flush_steps, 1024), self.extras)
         self.file.attrs["steps_written"] = 0
         self.file.flush()
         self.journal_path = journal_path(self.path)
         self.journal = np.memmap(
-            self.journal_path, dtype="f8", mode="w+", shape=(self.flush_steps, record_width(n_followers))
+            self.journal_path, dtype="f8", mode="w+", shape=(self.flush_steps, record_width(n_followers, self.extras))
         )
         self.journal[:, 0] = EMPTY
         self.rows = self.journal.view(np.ndarray)  # the same memory, without memmap's per-index overhead
@@ -227,7 +256,7 @@ class Recorder:
         require_room(self.path.parent, self.rows.nbytes,
                      f"the next block of results needs: results.h5 holds the {self.steps_written} steps written "
                      f"so far, the journal the {self.pending} after them (`sff plot` appends them once there is room)")
-        _append_block(self.file, np.asarray(self.journal[: self.pending]), self.n_followers)
+        _append_block(self.file, np.asarray(self.journal[: self.pending]), self.n_followers, self.extras)
         self.file.flush()
         self.steps_written += self.pending
         self.pending = 0
@@ -261,7 +290,8 @@ def recover(results_path: Path) -> int:
         return 0
     with h5py.File(results_path, "a") as f:
         n_followers = f["q"].shape[1]
-        width = record_width(n_followers)
+        extras = tuple(e for e in str(f.attrs.get("extra_datasets", "")).split(",") if e)
+        width = record_width(n_followers, extras)
         raw = np.fromfile(path, dtype="f8")
         records = raw[: len(raw) - len(raw) % width].reshape(-1, width)
         have = f["t"].shape[0]
@@ -270,6 +300,6 @@ def recover(results_path: Path) -> int:
         in_order = records[:, 0] == np.arange(have, have + len(records))
         records = records[: len(records) if in_order.all() else int(np.argmin(in_order))]
         if len(records):
-            _append_block(f, records, n_followers)
+            _append_block(f, records, n_followers, extras)
     path.unlink()
     return len(records)

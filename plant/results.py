@@ -13,7 +13,9 @@ import numpy as np
 
 # The recorded time series the digest covers, in this order. Everything in them is a
 # deterministic function of the scenario and seed; wall-clock measurements are not included.
-DIGEST_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "u_cmd", "s", "f_true", "f_hat", "weights_norm", "nn_active")
+# The datasets of plant.recorder.EXTRA_DATASETS count where a run has them (a run without them keeps its digest).
+DIGEST_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "u_cmd", "s", "f_true", "f_hat", "weights_norm", "nn_active",
+                   "leader_r_eci_m", "leader_v_eci_m_s", "q_nav", "v_nav", "mass_kg")
 
 
 def read_datasets(path: Path, names: tuple[str, ...] = DIGEST_DATASETS) -> dict[str, np.ndarray]:

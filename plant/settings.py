@@ -11,12 +11,77 @@ from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
+class ActuatorSettings:
+    """How the thrusters turn a command into thrust (plant.actuators; the scenario's [actuator])."""
+
+    scale_error: float = 0.0
+    misalignment_deg: float = 0.0
+    misalignment_axis: tuple[float, float, float] | None = None  # None: drawn from the seed
+    noise_n: float = 0.0
+    min_impulse_n_s: float = 0.0
+    quantum_n: float = 0.0
+    delay_steps: int = 0
+    isp_s: float | None = None
+
+    @property
+    def ideal(self) -> bool:
+        return self == ActuatorSettings(misalignment_axis=self.misalignment_axis)
+
+
+@dataclass(frozen=True)
+class NavigationSettings:
+    """What the agent receives of the state: truth + bias + Gaussian noise, per axis ([navigation])."""
+
+    position_noise_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity_noise_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_bias_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity_bias_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def ideal(self) -> bool:
+        return self == NavigationSettings()
+
+
+@dataclass(frozen=True)
+class BodySettings:
+    """What drag and radiation pressure see of a spacecraft."""
+
+    mass_kg: float  # the true mass at t = 0
+    drag_area_m2: float = 0.0  # C_d A
+    srp_area_m2: float = 0.0  # C_r A
+
+
+@dataclass(frozen=True)
 class FollowerSettings:
     id: int
-    mass_kg: float
+    mass_kg: float  # the nominal mass, the law's
     initial_state: tuple[float, ...]  # (q, q') at t = 0: m, m/s in the leader's frame
     desired: dict  # the desired motion's spec (plant.desired.DesiredMotion.from_spec)
     neighbours: tuple[int, ...]  # whose s_j it hears: the links it reports on
+    body: BodySettings | None = None  # None: mass_kg, no surfaces
+    actuator: ActuatorSettings = ActuatorSettings()
+    navigation: NavigationSettings = NavigationSettings()
+
+    @property
+    def true_mass_kg(self) -> float:
+        return self.mass_kg if self.body is None else self.body.mass_kg
+
+
+@dataclass(frozen=True)
+class ForceSettings:
+    """[plant.forces] and the leader's orbit for the inertial plant (plant.inertial, plant.forces)."""
+
+    zonal_degree: int = 0  # 0: no zonal terms; 2..6: J2..J_degree
+    drag: bool = False
+    rotating_atmosphere: bool = True
+    density_scale: float = 1.0
+    srp: bool = False
+    shadow: bool = True
+    third_body: bool = False
+    epoch_utc: str = "2026-03-20T12:00:00"
+    # the leader's orbit at t = 0: a (m), e, i, RAAN, argument of perigee, true anomaly (deg)
+    elements: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    leader_body: BodySettings = BodySettings(1.0)
 
 
 @dataclass(frozen=True)
@@ -32,7 +97,8 @@ class PlantSettings:
     name: str
     followers: tuple[FollowerSettings, ...]
     # time
-    dt_s: float
+    dt_s: float  # one (control) step: the agents' period, what the lockstep and the record count
+    substeps: int  # integration steps (RK4) per control step, the thrust held over them
     steps: int
     tolerance_m: float
     startup_timeout_s: float
@@ -47,6 +113,9 @@ class PlantSettings:
     disturbance_amplitude_m_s2: float
     thrust_limit_n: float
     thrust_limit_mode: str
+    inertial: bool  # integrate in ECI under ``forces`` (plant.inertial), not the relative (1)
+    forces: ForceSettings
+    seed: int  # the actuators' and navigation's random streams
     # recording
     record_flush_steps: int
     link_report_steps: int

@@ -1,8 +1,10 @@
-"""One compiled step of the plant: thrust limit, record the step, integrate (1) to the next.
+"""One compiled step of the plant: record the step, integrate to the next.
 
-The plant calls this once per step with the controls of all followers. Doing the thrust limit,
-the desired motion for the record, the journal record and the RK4 step in one call into
-compiled code keeps the plant's own work far below the cost of its messages.
+The plant calls this once per (control) step with the thrust of all followers. Doing the desired
+motion for the record, the journal record and the integration substeps (RK4, the thrust held)
+in one call into compiled code keeps the plant's own work far below the cost of its messages.
+``PlantStepper`` integrates the relative dynamics (1); ``InertialStepper`` the leader and the
+followers in ECI under the scenario's forces (``plant.inertial``), the same record.
 """
 
 from __future__ import annotations
@@ -13,15 +15,23 @@ import numpy as np
 from numba import njit
 
 from plant.desired import DesiredMotion, desired_motion
-from plant.dynamics import THRUST_LIMIT_MODES, RelativeDynamics, acceleration_kernel, rk4_kernel, saturate_kernel
-from plant.recorder import record_width, write_record
+from plant.dynamics import RelativeDynamics, acceleration_kernel, rk4_kernel
+from plant.forces import environment, julian_date_tt
+from plant.inertial import (
+    elements_to_state,
+    frame_residual_kernel,
+    from_frame_kernel,
+    inertial_substeps_kernel,
+    to_frame_kernel,
+)
+from plant.recorder import write_record
+from plant.settings import PlantSettings
 
 # The parameter vector of the compiled step: one definition, the offsets derived from it.
-PARAMETERS = (("limit", 1), ("mode", 1), ("mean_motion", 1), ("radius", 1), ("mu", 1), ("disturbance", 1),
-              ("leader_acc", 3))
+PARAMETERS = (("mean_motion", 1), ("radius", 1), ("mu", 1), ("disturbance", 1), ("leader_acc", 3))
 OFFSETS = {name: sum(size for _, size in PARAMETERS[:n]) for n, (name, _) in enumerate(PARAMETERS)}
 PARAMETER_SIZE = sum(size for _, size in PARAMETERS)
-LIMIT, MODE, MEAN_MOTION, RADIUS, MU, DISTURBANCE, LEADER_ACC = (OFFSETS[name] for name, _ in PARAMETERS)
+MEAN_MOTION, RADIUS, MU, DISTURBANCE, LEADER_ACC = (OFFSETS[name] for name, _ in PARAMETERS)
 
 _desired_motion = njit(cache=True)(desired_motion)  # the agents' own formula, compiled
 
@@ -42,46 +52,119 @@ def _desired_states(t, n, desired):
 
 
 @njit(cache=True)
-def _plant_step(step, t, dt, q, v, command, sliding, network_output, weights_norm, nn_active, record, p, inv_mass,
-                desired):
+def _plant_step(step, t, dt, substeps, q, v, thrust, command, sliding, network_output, weights_norm, nn_active, record,
+                p, inv_mass, desired):
     n, r, mu, w = p[MEAN_MOTION], p[RADIUS], p[MU], p[DISTURBANCE]
     leader_acc = p[LEADER_ACC : LEADER_ACC + 3]
-    thrust = saturate_kernel(command, p[LIMIT], int(p[MODE]))  # |u_i| <= u_max
     q_d, v_d, a_d = _desired_states(t, n, desired)
     f_true = np.empty_like(q)  # F_i = f_i + w_i of (3)-(4): e_i2' without u_i / m_f
     acceleration_kernel(t, q, v, np.zeros_like(q), inv_mass, n, r, mu, w, leader_acc, f_true)
     f_true -= a_d
     write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, f_true, network_output, weights_norm,
                   nn_active)
-    return rk4_kernel(t, dt, q, v, thrust, inv_mass, n, r, mu, w, p[LEADER_ACC : LEADER_ACC + 3])  # (1), ZOH thrust
+    h = dt / substeps
+    for k in range(substeps):
+        q, v = rk4_kernel(t + k * h, h, q, v, thrust, inv_mass, n, r, mu, w, leader_acc)  # (1), ZOH thrust
+    return q, v
+
+
+@njit(cache=True)
+def _inertial_plant_step(step, t, dt, substeps, q, v, thrust, command, sliding, network_output, weights_norm,
+                         nn_active, record, rl, vl, dr, dv, env, leader_body, bodies, leader_thrust, inv_mass,
+                         disturbance, n, desired):
+    q_d, v_d, a_d = _desired_states(t, n, desired)
+    f_true = frame_residual_kernel(t, rl, vl, dr, dv, env, leader_body, bodies, leader_thrust, disturbance, n) - a_d
+    write_record(record, step, t, q, v, q_d, v_d, thrust, command, sliding, f_true, network_output, weights_norm,
+                  nn_active)
+    rl, vl, dr, dv = inertial_substeps_kernel(t, dt / substeps, substeps, rl, vl, dr, dv, env, leader_body, bodies,
+                                              leader_thrust, thrust, inv_mass, disturbance, n)
+    q, v, _, _ = to_frame_kernel(t + dt, rl, vl, dr, dv, env, leader_body, leader_thrust)
+    return q, v, rl, vl, dr, dv
+
+
+def desired_rows(desired: list[DesiredMotion]) -> np.ndarray:
+    return np.array([[float(d.kind_is_pco), d.rho_m, d.phase_rad, d.offset_m] for d in desired]).reshape(-1, 4).T.copy()
 
 
 class PlantStepper:
-    def __init__(self, dynamics: RelativeDynamics, desired: list[DesiredMotion], limit_n: float, mode: str) -> None:
+    """The relative dynamics (1) about the leader's circular orbit."""
+
+    extras: tuple[str, ...] = ()
+
+    def __init__(self, dynamics: RelativeDynamics, desired: list[DesiredMotion], substeps: int = 1) -> None:
         self.dynamics = dynamics
         self.inv_mass = dynamics.inv_mass
+        self.substeps = substeps
         p = np.zeros(PARAMETER_SIZE)
-        p[[LIMIT, MODE, MEAN_MOTION, RADIUS, MU, DISTURBANCE]] = [
-            limit_n, THRUST_LIMIT_MODES[mode], dynamics.n_rad_s, dynamics.orbit.radius_m, dynamics.orbit.mu_m3_s2,
-            dynamics.disturbance_amplitude_m_s2]
+        p[[MEAN_MOTION, RADIUS, MU, DISTURBANCE]] = [
+            dynamics.n_rad_s, dynamics.orbit.radius_m, dynamics.orbit.mu_m3_s2, dynamics.disturbance_amplitude_m_s2]
         p[LEADER_ACC : LEADER_ACC + 3] = dynamics.leader_acceleration_m_s2
         self.parameters = p
-        self.desired = np.array([[float(d.kind_is_pco), d.rho_m, d.phase_rad, d.offset_m] for d in desired]).T.copy()
+        self.desired = desired_rows(desired)
 
-    def warm_up(self, n_followers: int) -> None:
-        """Compile (or load from numba's cache) the step before the run starts."""
-        zeros = np.zeros((n_followers, 3))
-        self.step(0, 0.0, 1e-3, zeros, zeros, zeros, zeros, zeros, np.zeros(n_followers), np.zeros(n_followers, dtype=np.int8),
-                  np.zeros(record_width(n_followers)))
+    def initial_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return q, v
 
-    def step(self, k: int, t: float, dt: float, q: np.ndarray, v: np.ndarray, command: np.ndarray,
+    def extra_values(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def set_masses(self, mass_kg: np.ndarray) -> None:
+        self.inv_mass = 1.0 / mass_kg
+
+    def step(self, k: int, t: float, dt: float, q: np.ndarray, v: np.ndarray, thrust: np.ndarray, command: np.ndarray,
              sliding: np.ndarray, network_output: np.ndarray, weights_norm: np.ndarray, nn_active: np.ndarray,
              record: np.ndarray):
         """Write step k's record (state, desired state, thrust, agents' values) into ``record``
         and return the state at step k + 1."""
-        return _plant_step(float(k), t, dt, q, v, command, sliding, network_output, weights_norm, nn_active, record,
-                           self.parameters,
-                           self.inv_mass, self.desired)
+        return _plant_step(float(k), t, dt, self.substeps, q, v, thrust, command, sliding, network_output, weights_norm,
+                           nn_active, record, self.parameters, self.inv_mass, self.desired)
+
+
+class InertialStepper:
+    """The leader and the followers in ECI under the forces of ``settings.forces`` (plant.inertial)."""
+
+    extras = ("leader_r_eci_m", "leader_v_eci_m_s")
+
+    def __init__(self, settings: PlantSettings, desired: list[DesiredMotion], n_rad_s: float) -> None:
+        f = settings.forces
+        self.substeps = settings.substeps
+        self.env = environment(settings.mu_m3_s2, f.zonal_degree, f.drag, f.rotating_atmosphere, f.srp, f.shadow,
+                               f.third_body, f.third_body, julian_date_tt(f.epoch_utc), f.density_scale)
+        lb = f.leader_body
+        self.leader_body = np.array([settings.leader_mass_kg, lb.drag_area_m2, lb.srp_area_m2])
+        self.bodies = np.array([[x.true_mass_kg, x.body.drag_area_m2 if x.body else 0.0,
+                                 x.body.srp_area_m2 if x.body else 0.0] for x in settings.followers]).reshape(-1, 3)
+        self.inv_mass = 1.0 / self.bodies[:, 0]
+        self.leader_thrust = np.array(settings.leader_thrust_n, dtype=float)
+        self.disturbance = settings.disturbance_amplitude_m_s2
+        self.n_rad_s = n_rad_s
+        self.desired = desired_rows(desired)
+        self.rl, self.vl = elements_to_state(settings.mu_m3_s2, *f.elements)
+        self.dr = self.dv = np.zeros((len(settings.followers), 3))
+
+    def initial_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Place the followers, given in the leader's frame at t = 0, in ECI."""
+        self.dr, self.dv = from_frame_kernel(0.0, self.rl, self.vl, q, v, self.env, self.leader_body,
+                                             self.leader_thrust)
+        q, v, _, _ = to_frame_kernel(0.0, self.rl, self.vl, self.dr, self.dv, self.env, self.leader_body,
+                                     self.leader_thrust)
+        return q, v
+
+    def extra_values(self) -> np.ndarray:
+        return np.concatenate([self.rl, self.vl])
+
+    def set_masses(self, mass_kg: np.ndarray) -> None:
+        self.bodies[:, 0] = mass_kg
+        self.inv_mass = 1.0 / mass_kg
+
+    def step(self, k: int, t: float, dt: float, q: np.ndarray, v: np.ndarray, thrust: np.ndarray, command: np.ndarray,
+             sliding: np.ndarray, network_output: np.ndarray, weights_norm: np.ndarray, nn_active: np.ndarray,
+             record: np.ndarray):
+        q, v, self.rl, self.vl, self.dr, self.dv = _inertial_plant_step(
+            float(k), t, dt, self.substeps, q, v, thrust, command, sliding, network_output, weights_norm, nn_active,
+            record, self.rl, self.vl, self.dr, self.dv, self.env, self.leader_body, self.bodies, self.leader_thrust,
+            self.inv_mass, self.disturbance, self.n_rad_s, self.desired)
+        return q, v
 
 
 def numeric_core_is_cached() -> bool:

@@ -709,7 +709,7 @@ class Launcher:
         sc = self.scenario
         summary = summarize(
             results if results.exists() else None,
-            scenario_name=sc.name, follower_ids=sc.follower_ids, dt_s=sc.sim.dt_s, tolerance_m=sc.sim.tolerance_m,
+            scenario_name=sc.name, follower_ids=sc.follower_ids, dt_s=sc.sim.step_s, tolerance_m=sc.sim.tolerance_m,
             status="failed", wall_time_s=0.0, stepping_time_s=0.0, agent_counters={},
             extra={"error": error, "steps_recovered_from_journal": recovered},
         )

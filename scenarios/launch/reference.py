@@ -21,7 +21,7 @@ def simulate(scenario: Scenario, steps: int | None = None, links_out: list | Non
     """Run the scenario's lockstep loop in-process; returns the datasets of results.h5 (and,
     into links_out, the links' receivers)."""
     steps = scenario.sim.steps if steps is None else steps
-    dt = scenario.sim.dt_s
+    dt = scenario.sim.step_s
     data = resolved_data(scenario)
     settings = run_settings(data)
     agents = [AgentCore(follower_config(data, fid), settings) for fid in scenario.follower_ids]
@@ -29,7 +29,7 @@ def simulate(scenario: Scenario, steps: int | None = None, links_out: list | Non
     plant = PlantCore(plant_settings(scenario))
     n = len(agents)
     received = np.ones(n, dtype=bool)
-    records = np.zeros((steps, record_width(n)))
+    records = np.zeros((steps, record_width(n, plant.extras)))
     for k in range(steps):
         t = k * dt
         for i, agent in enumerate(agents):
@@ -46,4 +46,4 @@ def simulate(scenario: Scenario, steps: int | None = None, links_out: list | Non
             agent.advance(k)
     if links_out is not None:
         links_out.extend(link for agent in agents for link in agent.links.values())
-    return split_records(records, n)
+    return split_records(records, n, plant.extras)

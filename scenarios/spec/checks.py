@@ -105,9 +105,10 @@ def _reach_warnings(scenario: Scenario) -> list[str]:
     from plant.desired import DesiredMotion
 
     warnings = []
-    dt = scenario.sim.dt_s
+    dt = scenario.sim.step_s
+    name = "sim.dt_s" if scenario.sim.control_period_s is None else "sim.control_period_s"
     if dt > COARSE_DT_S:
-        warnings.append(f"sim.dt_s = {dt:g} s is {dt / 0.01:.0f} times the paper's 0.01 s: the law is held for a "
+        warnings.append(f"{name} = {dt:g} s is {dt / 0.01:.0f} times the paper's 0.01 s: the law is held for a "
                         f"whole step, and a sliding-mode law held that long chatters or diverges")
     n_rad_s = scenario.mean_motion_rad_s
     a_max = scenario.plant.thrust_limit_n

@@ -10,7 +10,15 @@ from __future__ import annotations
 
 from agents.config import parse_scenario
 from bus import network as net
-from plant.settings import FaultSettings, FollowerSettings, PlantSettings
+from plant.settings import (
+    ActuatorSettings,
+    BodySettings,
+    FaultSettings,
+    FollowerSettings,
+    ForceSettings,
+    NavigationSettings,
+    PlantSettings,
+)
 from scenarios.spec.loader import dump_scenario
 from scenarios.spec.schema import Scenario
 
@@ -34,21 +42,48 @@ def directed_links(scenario: Scenario) -> list[tuple[int, int]]:
     return sorted((j, i) for i in scenario.follower_ids for j, _ in scenario.neighbours(i))
 
 
+def body_settings(scenario: Scenario, spacecraft, mass_kg: float) -> BodySettings:
+    body = scenario.body_of(spacecraft)
+    return BodySettings(mass_kg, body.drag_coefficient * body.drag_area_m2, body.reflectivity * body.srp_area_m2)
+
+
+def follower_settings(scenario: Scenario, f) -> FollowerSettings:
+    actuator = scenario.actuator_of(f).model_dump()
+    if actuator["misalignment_axis"] is not None:
+        actuator["misalignment_axis"] = tuple(actuator["misalignment_axis"])
+    navigation = {k: tuple(v) for k, v in scenario.navigation_of(f).model_dump().items()}
+    return FollowerSettings(f.id, f.mass_kg, tuple(f.initial_state), f.desired.model_dump(),
+                            tuple(j for j, _ in scenario.neighbours(f.id)),
+                            body_settings(scenario, f, f.true_mass_kg or f.mass_kg), ActuatorSettings(**actuator),
+                            NavigationSettings(**navigation))
+
+
+def force_settings(scenario: Scenario) -> ForceSettings:
+    forces, orbit = scenario.plant.forces, scenario.orbit
+    return ForceSettings(
+        zonal_degree=forces.zonal_degree if forces.j2 else 0, drag=forces.drag,
+        rotating_atmosphere=forces.rotating_atmosphere, density_scale=forces.density_scale, srp=forces.srp,
+        shadow=forces.shadow, third_body=forces.third_body, epoch_utc=forces.epoch_utc,
+        elements=(orbit.radius_m, orbit.eccentricity, orbit.inclination_deg, orbit.raan_deg, orbit.arg_perigee_deg,
+                  orbit.true_anomaly_deg),
+        leader_body=body_settings(scenario, scenario.leader, scenario.leader.mass_kg))
+
+
 def plant_settings(scenario: Scenario) -> PlantSettings:
     """What the plant process (and its core, in the reference) is built from."""
     sc = scenario
     controller = sc.controller
     return PlantSettings(
         name=sc.name,
-        followers=tuple(FollowerSettings(f.id, f.mass_kg, tuple(f.initial_state), f.desired.model_dump(),
-                                         tuple(j for j, _ in sc.neighbours(f.id))) for f in sc.follower),
-        dt_s=sc.sim.dt_s, steps=sc.sim.steps, tolerance_m=sc.sim.tolerance_m,
+        followers=tuple(follower_settings(sc, f) for f in sc.follower),
+        dt_s=sc.sim.step_s, substeps=sc.sim.substeps, steps=sc.sim.steps, tolerance_m=sc.sim.tolerance_m,
         startup_timeout_s=sc.sim.startup_timeout_s, step_timeout_s=sc.sim.step_timeout_s,
         real_time_factor=sc.sim.real_time_factor, realtime=sc.sim.realtime,
         radius_m=sc.orbit.radius_m, mu_m3_s2=sc.orbit.mu_m3_s2,
         leader_mass_kg=sc.leader.mass_kg, leader_thrust_n=tuple(sc.leader.thrust_n),
         disturbance_amplitude_m_s2=sc.disturbance.amplitude_m_s2 if sc.disturbance.kind == "paper" else 0.0,
         thrust_limit_n=sc.plant.thrust_limit_n, thrust_limit_mode=sc.plant.thrust_limit_mode,
+        inertial=sc.inertial, forces=force_settings(sc), seed=sc.sim.seed,
         record_flush_steps=sc.plant.record_flush_steps, link_report_steps=sc.plant.link_report_steps,
         degraded_thrust=sc.degraded.thrust, hold_max_s=sc.degraded.hold_max_s,
         freeze_limit_s=sc.degraded.freeze_limit_s, reconnect_s=sc.degraded.reconnect_s, on_loss=sc.degraded.on_loss,

@@ -32,7 +32,11 @@ class Section(BaseModel):
 
 class Sim(Section):
     duration_s: PositiveFloat = 60.0
-    dt_s: PositiveFloat = 0.01
+    dt_s: PositiveFloat = 0.01  # the plant's integration step (RK4)
+    # The agents' step: they control once per period and the plant holds the thrust over its
+    # period / dt_s integration steps (zero-order hold). Steps, delays, faults and the record count
+    # control steps. Absent: dt_s (the paper's loop, one integration step per control).
+    control_period_s: PositiveFloat | None = None
     seed: Annotated[int, Field(ge=0)] = 1
     tolerance_m: PositiveFloat = 0.01  # |e_i1| bound for "converged" and settle time
     step_timeout_s: PositiveFloat = 10.0  # longest wait for any message within a step
@@ -46,29 +50,104 @@ class Sim(Section):
     def _steps(self) -> Sim:
         if self.realtime and self.real_time_factor <= 0.0:
             raise ValueError("realtime = true needs real_time_factor > 0 (the wall-clock pace, e.g. 1.0)")
-        steps = self.duration_s / self.dt_s
+        if self.control_period_s is not None:
+            substeps = self.control_period_s / self.dt_s
+            if round(substeps) < 1 or abs(substeps - round(substeps)) > 1e-6 * substeps:
+                raise ValueError(f"control_period_s ({self.control_period_s}) must be a whole multiple of dt_s "
+                                 f"({self.dt_s}); found {substeps:.6g} integration steps per control period")
+        step_name = "dt_s" if self.control_period_s is None else "control_period_s"
+        steps = self.duration_s / self.step_s
         if not math.isfinite(steps) or steps > MAX_STEPS:
-            raise ValueError(f"duration_s / dt_s must be at most {MAX_STEPS:.0e} steps; found {steps:.3g}")
+            raise ValueError(f"duration_s / {step_name} must be at most {MAX_STEPS:.0e} steps; found {steps:.3g}")
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ValueError(
-                f"duration_s ({self.duration_s}) must be a whole number of steps of dt_s ({self.dt_s}); "
+                f"duration_s ({self.duration_s}) must be a whole number of steps of {step_name} ({self.step_s}); "
                 f"found {steps:.6g} steps"
             )
         return self
 
     @property
+    def step_s(self) -> float:
+        """The length of one (control) step: what the lockstep, the record and the agents count."""
+        return self.dt_s if self.control_period_s is None else self.control_period_s
+
+    @property
+    def substeps(self) -> int:
+        """Integration steps per control step."""
+        return int(round(self.step_s / self.dt_s))
+
+    @property
     def steps(self) -> int:
-        return int(round(self.duration_s / self.dt_s))
+        return int(round(self.duration_s / self.step_s))
 
 
 class Orbit(Section):
-    radius_m: PositiveFloat = 6728e3
+    """The leader's orbit at t = 0. The relative dynamics (1) need it circular; the inertial plant
+    (plant.dynamics = "inertial", or any force of [plant.forces]) takes it from these elements."""
+
+    radius_m: PositiveFloat = 6728e3  # the semi-major axis a (the radius of a circular orbit)
     mu_m3_s2: PositiveFloat = EARTH_MU_M3_S2
+    eccentricity: Annotated[float, Field(ge=0.0, lt=0.9, allow_inf_nan=False)] = 0.0
+    inclination_deg: Annotated[float, Field(ge=0.0, le=180.0, allow_inf_nan=False)] = 0.0
+    raan_deg: FiniteFloat = 0.0
+    arg_perigee_deg: FiniteFloat = 0.0
+    true_anomaly_deg: FiniteFloat = 0.0
+
+
+class Body(Section):
+    """A spacecraft's surfaces for drag and solar radiation pressure ([spacecraft], the defaults of every
+    spacecraft; [leader] and [[follower]] may give their own)."""
+
+    drag_area_m2: NonNegativeFloat = 0.01  # cross-section A of a 1 kg cubesat-like body
+    drag_coefficient: NonNegativeFloat = 2.2  # C_d
+    srp_area_m2: NonNegativeFloat = 0.01
+    reflectivity: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] = 1.3  # C_r: 1 absorbs, 2 mirrors
+
+
+BODY_KEYS = tuple(Body.model_fields)
 
 
 class Leader(Section):
     mass_kg: PositiveFloat = 1.0
     thrust_n: Annotated[list[FiniteFloat], Len(3, 3)] = [0.0, 0.0, 0.0]  # u_l of (1), held constant
+    drag_area_m2: NonNegativeFloat | None = None  # absent: [spacecraft]'s
+    drag_coefficient: NonNegativeFloat | None = None
+    srp_area_m2: NonNegativeFloat | None = None
+    reflectivity: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] | None = None
+
+
+class Forces(Section):
+    """[plant.forces]: what acts on every spacecraft besides the Earth's central gravity (plant.forces)."""
+
+    j2: bool = False  # the Earth's oblateness
+    zonal_degree: Annotated[int, Field(ge=2, le=6)] | None = None  # with j2: J2 .. J_degree (default 2)
+    drag: bool = False
+    atmosphere: Literal["exponential"] = "exponential"  # Vallado's piecewise exponential model
+    rotating_atmosphere: bool = True  # the air co-rotates with the Earth
+    density_scale: PositiveFloat = 1.0  # multiplies the model's density (solar activity)
+    srp: bool = False  # solar radiation pressure on a cannonball
+    shadow: bool = True  # ... switched off in the Earth's cylindrical shadow
+    third_body: bool = False  # the Sun's and the Moon's gravity
+    epoch_utc: str = "2026-03-20T12:00:00"  # t = 0 (UTC, ISO 8601): where the Sun and the Moon are
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Forces:
+        if self.zonal_degree is not None and not self.j2:
+            raise ValueError(f"zonal_degree = {self.zonal_degree} needs j2 = true (the zonal terms J2..J_degree)")
+        if self.j2 and self.zonal_degree is None:
+            self.zonal_degree = 2
+        from datetime import datetime
+
+        try:
+            datetime.fromisoformat(self.epoch_utc.replace("Z", "+00:00"))
+        except ValueError:
+            raise ValueError(f"epoch_utc must be an ISO 8601 instant such as \"2026-03-20T12:00:00\"; found "
+                             f"{self.epoch_utc!r}") from None
+        return self
+
+    @property
+    def any(self) -> bool:
+        return self.j2 or self.drag or self.srp or self.third_body
 
 
 class Plant(Section):
@@ -79,6 +158,10 @@ class Plant(Section):
     # every this many steps the plant asks the agents for their links' records and appends them to
     # results.h5 (the agents then forget them: flat memory); 0 = only once, at the end
     link_report_steps: Annotated[int, Field(ge=0, le=10_000_000)] = 2000
+    # "relative": the paper's (1) about a circular two-body orbit; "inertial": leader and followers in ECI
+    # under [plant.forces] (plant.inertial); "auto": inertial when a force is on or the orbit is eccentric
+    dynamics: Literal["auto", "relative", "inertial"] = "auto"
+    forces: Forces = Forces()
 
 
 class Disturbance(Section):
@@ -166,6 +249,70 @@ class PdGains(Section):
     kd_per_s: NonNegativeFloat = 0.7
 
 
+class Actuator(Section):
+    """How a follower's thrusters turn the command into thrust, in the order applied (plant.actuators):
+    the command of delay_steps steps ago, the thrust limit, quantised per axis to quantum_n, an axis
+    below the minimum impulse bit (|u_k| T < min_impulse_n_s, T the control period) not fired, the
+    magnitude scaled by 1 + scale_error, rotated by misalignment_deg about misalignment_axis, and
+    Gaussian noise of noise_n (per firing axis) added. [actuator] holds every follower's; a
+    follower's own [follower.actuator] keys replace them."""
+
+    scale_error: Annotated[float, Field(gt=-1.0, le=1.0, allow_inf_nan=False)] = 0.0
+    misalignment_deg: Annotated[float, Field(ge=0.0, le=90.0, allow_inf_nan=False)] = 0.0
+    misalignment_axis: Vector3 | None = None  # absent: a direction drawn from the run's seed, per follower
+    noise_n: NonNegativeFloat = 0.0
+    min_impulse_n_s: NonNegativeFloat = 0.0
+    quantum_n: NonNegativeFloat = 0.0
+    delay_steps: Annotated[int, Field(ge=0, le=10_000)] = 0
+    isp_s: PositiveFloat | None = None  # specific impulse: the true mass falls by |u| / (Isp g0); absent: constant
+
+    @model_validator(mode="after")
+    def _axis(self) -> Actuator:
+        if self.misalignment_axis is not None and not math.hypot(*self.misalignment_axis) > 0.0:
+            raise ValueError("misalignment_axis must be a non-zero vector")
+        return self
+
+    @property
+    def ideal(self) -> bool:
+        return self.model_dump(exclude={"misalignment_axis"}) == Actuator().model_dump(exclude={"misalignment_axis"})
+
+
+class ActuatorOverride(Section):
+    scale_error: Annotated[float, Field(gt=-1.0, le=1.0, allow_inf_nan=False)] | None = None
+    misalignment_deg: Annotated[float, Field(ge=0.0, le=90.0, allow_inf_nan=False)] | None = None
+    misalignment_axis: Vector3 | None = None
+    noise_n: NonNegativeFloat | None = None
+    min_impulse_n_s: NonNegativeFloat | None = None
+    quantum_n: NonNegativeFloat | None = None
+    delay_steps: Annotated[int, Field(ge=0, le=10_000)] | None = None
+    isp_s: PositiveFloat | None = None
+
+
+NonNegativeVector3 = Annotated[list[NonNegativeFloat], Len(3, 3)]
+
+
+class Navigation(Section):
+    """What a follower's agent receives of its state: the truth plus a fixed bias and seeded Gaussian noise,
+    per axis of the leader's frame (plant.navigation). [navigation] holds every follower's; a follower's
+    own [follower.navigation] keys replace them."""
+
+    position_noise_m: NonNegativeVector3 = [0.0, 0.0, 0.0]  # standard deviations
+    velocity_noise_m_s: NonNegativeVector3 = [0.0, 0.0, 0.0]
+    position_bias_m: Vector3 = [0.0, 0.0, 0.0]
+    velocity_bias_m_s: Vector3 = [0.0, 0.0, 0.0]
+
+    @property
+    def ideal(self) -> bool:
+        return self == Navigation()
+
+
+class NavigationOverride(Section):
+    position_noise_m: NonNegativeVector3 | None = None
+    velocity_noise_m_s: NonNegativeVector3 | None = None
+    position_bias_m: Vector3 | None = None
+    velocity_bias_m_s: Vector3 | None = None
+
+
 class Follower(Section):
     id: Annotated[int, Field(ge=1, le=9999)]
     mass_kg: PositiveFloat = 1.0
@@ -175,6 +322,15 @@ class Follower(Section):
     # agent's): "none" commands zero thrust, "pd" the law of PdGains; every law sends s_i (13).
     law: Literal["nftsm-cnn", "nftsm-cnn-delay", "none", "pd"] | None = None
     pd: PdGains | None = None  # the gains of law "pd" (defaults filled in when law = "pd")
+    # The plant's: the true mass at t = 0 (absent: mass_kg; the law always uses mass_kg), the surfaces
+    # (absent: [spacecraft]'s), and this follower's own actuator and navigation errors.
+    true_mass_kg: PositiveFloat | None = None
+    drag_area_m2: NonNegativeFloat | None = None
+    drag_coefficient: NonNegativeFloat | None = None
+    srp_area_m2: NonNegativeFloat | None = None
+    reflectivity: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] | None = None
+    actuator: ActuatorOverride | None = None
+    navigation: NavigationOverride | None = None
 
     @model_validator(mode="after")
     def _pd_gains(self) -> Follower:
@@ -422,6 +578,9 @@ class Scenario(Section):
     orbit: Orbit = Orbit()
     leader: Leader = Leader()
     plant: Plant = Plant()
+    spacecraft: Body = Body()
+    actuator: Actuator = Actuator()
+    navigation: Navigation = Navigation()
     disturbance: Disturbance = Disturbance()
     controller: Controller = Controller()
     bus: Bus = Bus()
@@ -464,12 +623,55 @@ class Scenario(Section):
             if not speed_m_s < orbital_speed_m_s:
                 raise ValueError(f"follower.{k}.initial_state: a relative speed of {speed_m_s:.3g} m/s is not less "
                                  f"than the orbital speed ({orbital_speed_m_s:.3g} m/s)")
+        self._check_dynamics()
+        for k, f in enumerate(self.follower):
+            try:
+                self.actuator_of(f)
+                self.navigation_of(f)
+            except ValueError as error:
+                raise ValueError(f"follower.{k}: {error}") from None
         if n != len(self.follower):
             raise ValueError(
                 f"graph.adjacency is {n}x{n} but there are {len(self.follower)} [[follower]] entries; "
                 f"expected a {len(self.follower)}x{len(self.follower)} matrix"
             )
         return self
+
+    def _check_dynamics(self) -> None:
+        orbit, forces = self.orbit, self.plant.forces
+        if self.plant.dynamics == "relative":
+            if orbit.eccentricity > 0.0:
+                raise ValueError(f"plant.dynamics = \"relative\" is the paper's (1) about a circular orbit; "
+                                 f"orbit.eccentricity = {orbit.eccentricity} needs \"inertial\" (or \"auto\")")
+            if forces.any:
+                raise ValueError("plant.dynamics = \"relative\" has no perturbations; [plant.forces] needs "
+                                 "\"inertial\" (or \"auto\")")
+        from plant.forces import EARTH_RADIUS_M
+
+        perigee_m = orbit.radius_m * (1.0 - orbit.eccentricity)
+        if (forces.j2 or forces.drag) and perigee_m <= EARTH_RADIUS_M:
+            raise ValueError(f"orbit: the perigee radius a (1 - e) = {perigee_m:.6g} m is inside the Earth "
+                             f"({EARTH_RADIUS_M:.6g} m), where the zonal and drag models do not hold")
+
+    @property
+    def inertial(self) -> bool:
+        """Whether the plant integrates in ECI (plant.inertial) rather than the relative (1)."""
+        dynamics = self.plant.dynamics
+        return dynamics == "inertial" or (dynamics == "auto" and (self.plant.forces.any or
+                                                                  self.orbit.eccentricity > 0.0))
+
+    def body_of(self, spacecraft: Leader | Follower) -> Body:
+        """The surfaces of the leader or a follower: its own keys, else [spacecraft]'s."""
+        own = {k: getattr(spacecraft, k) for k in BODY_KEYS if getattr(spacecraft, k) is not None}
+        return Body.model_validate({**self.spacecraft.model_dump(), **own})
+
+    def actuator_of(self, follower: Follower) -> Actuator:
+        own = follower.actuator.model_dump(exclude_none=True) if follower.actuator is not None else {}
+        return Actuator.model_validate({**self.actuator.model_dump(), **own})
+
+    def navigation_of(self, follower: Follower) -> Navigation:
+        own = follower.navigation.model_dump(exclude_none=True) if follower.navigation is not None else {}
+        return Navigation.model_validate({**self.navigation.model_dump(), **own})
 
     # Convenience views used by the processes.
     @property
