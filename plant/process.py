@@ -469,6 +469,9 @@ class PlantProcess:
             "scenario": s.name,
             "follower_ids": np.array(self.ids),
             "dt_s": s.dt_s,
+            "integration_dt_s": s.dt_s / s.substeps,
+            "true_mass_kg": np.array([f.true_mass_kg for f in s.followers]),
+            "dynamics": "inertial" if s.inertial else "relative",
             "thrust_limit_n": s.thrust_limit_n,
             "thrust_limit_mode": s.thrust_limit_mode,
             "tolerance_m": s.tolerance_m,
@@ -561,7 +564,7 @@ class PlantProcess:
                 scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.dt_s, tolerance_m=sc.tolerance_m,
                 status=status, wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
                 agent_counters=self.counters, extra=extra,
-                surface=sc.surface,
+                surface=sc.surface, masses_kg=[f.true_mass_kg for f in sc.followers],
             )
             results = self.run_dir / "results.h5"
             data = read_datasets(results) if self.recorder is not None and results.exists() else {}

@@ -64,6 +64,23 @@ def network_metrics(f_true: np.ndarray, f_hat: np.ndarray, nn_active: np.ndarray
     }
 
 
+def effort_metrics(u: np.ndarray, dt_s: float, mass_kg) -> dict:
+    """One follower's effort from its applied thrust u ([K, 3], N, held over each step of dt_s) and its
+    true mass (a [K] series, or one value): delta-v = sum_k |u_k| / m_k dt (m/s), the total impulse,
+    the propellant burnt (the fall of a recorded mass, else unknown), the RMS of |u| and the duty
+    cycle (the fraction of steps with any thrust). Steps in which nothing was applied (NaN) count as zero."""
+    norm = np.nan_to_num(np.linalg.norm(u, axis=1))
+    mass = np.broadcast_to(np.asarray(mass_kg, dtype=float), norm.shape)
+    series = np.ndim(mass_kg) > 0
+    return {
+        "delta_v_m_s": float(np.sum(norm / mass) * dt_s) if len(norm) else 0.0,
+        "impulse_n_s": float(np.sum(norm) * dt_s),
+        "propellant_kg": float(mass[0] - mass[-1]) if series and len(mass) else None,
+        "thrust_rms_n": float(np.sqrt(np.mean(norm**2))) if len(norm) else 0.0,
+        "duty_cycle": float(np.mean(norm > 0.0)) if len(norm) else 0.0,
+    }
+
+
 def divergence_warnings(data: dict[str, np.ndarray], follower_ids: list[int]) -> list[str]:
     """After the run: a follower whose position error ended larger than it began diverged."""
     if not all(name in data for name in ("q", "q_des")) or len(data["q"]) < 2:
@@ -128,9 +145,11 @@ def finite_time_estimate(time_s: np.ndarray, e1: np.ndarray, s: np.ndarray, tole
 
 
 def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], tolerance_m: float,
-                     surface: dict | None = None) -> list[dict]:
-    """Per follower: final errors, settle time, thrust, the network's record and (given the
-    surface's a, b, g, h, p, q) the finite-time estimate beside the settle time."""
+                     surface: dict | None = None, dt_s: float | None = None,
+                     masses_kg: list[float] | None = None) -> list[dict]:
+    """Per follower: final errors, settle time, thrust, the effort (given the step dt_s and the true
+    masses, or a recorded ``mass_kg``), the network's record and (given the surface's a, b, g, h, p, q)
+    the finite-time estimate beside the settle time."""
     t = data["t"]
     out = []
     for i, fid in enumerate(follower_ids):
@@ -142,6 +161,9 @@ def follower_metrics(data: dict[str, np.ndarray], follower_ids: list[int], toler
             entry["settle_time_s"] = settle_time_s(t, error, tolerance_m)
             entry["max_thrust_n"] = float(np.max(np.abs(data["u"][:, i])))
             entry["max_thrust_norm_n"] = float(np.max(np.linalg.norm(data["u"][:, i], axis=1)))
+            if dt_s is not None and ("mass_kg" in data or masses_kg is not None):
+                mass = data["mass_kg"][:, i] if "mass_kg" in data else masses_kg[i]
+                entry["effort"] = effort_metrics(data["u"][:, i], dt_s, mass)
             if "u_cmd" in data:  # what the law asked for, before the plant's thrust limit
                 entry["max_command_n"] = float(np.nanmax(np.abs(data["u_cmd"][:, i])))
             if "f_true" in data and "f_hat" in data:
@@ -190,11 +212,13 @@ def summarize(
     agent_counters: dict[int, dict[str, int]],
     extra: dict | None = None,
     surface: dict | None = None,
+    masses_kg: list[float] | None = None,
 ) -> dict:
     """The content of summary.json, computed from results.h5 (None for a run that records nothing)."""
     data = read_datasets(results_path) if results_path is not None and Path(results_path).exists() else {}
     steps = int(len(data["t"])) if "t" in data else int((extra or {}).get("steps", 0))
-    followers = follower_metrics(data, follower_ids, tolerance_m, surface) if data else [{"id": i} for i in follower_ids]
+    followers = follower_metrics(data, follower_ids, tolerance_m, surface, dt_s, masses_kg) if data else \
+        [{"id": i} for i in follower_ids]
     for entry in followers:
         counters = agent_counters.get(entry["id"], {})
         entry["messages_sent"] = counters.get("messages_sent", 0)

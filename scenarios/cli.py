@@ -68,9 +68,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         for f in s.get("followers", []):
             e = f.get("final_position_error_m")
             settle = f.get("settle_time_s")
+            delta_v = (f.get("effort") or {}).get("delta_v_m_s")
             print(
                 f"  follower {f['id']}: final |e1| = {e:.3e} m, settled at "
                 f"{'-' if settle is None else f'{settle:.2f} s'}, max |u| = {f.get('max_thrust_n', 0):.3f} N"
+                + ("" if delta_v is None else f", delta-v {delta_v:.4g} m/s")
                 if e is not None else f"  follower {f['id']}: no steps recorded"
             )
         for warning in s.get("run_warnings", []):

@@ -711,6 +711,7 @@ class Launcher:
             results if results.exists() else None,
             scenario_name=sc.name, follower_ids=sc.follower_ids, dt_s=sc.sim.step_s, tolerance_m=sc.sim.tolerance_m,
             status="failed", wall_time_s=0.0, stepping_time_s=0.0, agent_counters={},
+            masses_kg=[f.true_mass_kg or f.mass_kg for f in sc.follower],
             extra={"error": error, "steps_recovered_from_journal": recovered},
         )
         write_json_atomic(self.run_dir / "summary.json", summary)

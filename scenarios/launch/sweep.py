@@ -180,11 +180,14 @@ def _row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False) 
     followers = summary.get("followers", [])
     errors = [f.get("final_position_error_m") for f in followers]
     settles = [f.get("settle_time_s") for f in followers]
+    delta_v = [(f.get("effort") or {}).get("delta_v_m_s") for f in followers]
     row.update(
         status=summary.get("status", f"failed (exit {code})"),
         converged=bool(summary.get("converged", False)),
         final_position_error_m=max(errors) if errors and None not in errors else "",
         settle_time_s=max(settles) if settles and None not in settles else "",
+        delta_v_m_s=max(delta_v) if delta_v and None not in delta_v else "",  # the worst follower's
+        delta_v_total_m_s=sum(delta_v) if delta_v and None not in delta_v else "",
         steps_per_s=round(summary.get("steps_per_s", 0.0), 1),
         warnings=len(summary.get("warnings") or []),
         run_dir=str(run_dir),
@@ -337,14 +340,15 @@ def heat_maps(rows: list[dict], keys: list[str], out: Path) -> list[Path]:
     panels = list(dict.fromkeys(tuple(r[k] for k in rest) for r in rows))
     paths = []
     for metric, label, log in (("final_position_error_m", "worst final |e_i1| [m] (log10)", True),
-                               ("settle_time_s", "worst settle time [s] (blank: never settled)", False)):
+                               ("settle_time_s", "worst settle time [s] (blank: never settled)", False),
+                               ("delta_v_m_s", "worst follower's delta-v [m/s]", False)):
         fig = Figure(figsize=(4.5 * len(panels) + 1.5, 4.2), dpi=120, layout="constrained")
         FigureCanvasAgg(fig)
         axes = fig.subplots(1, len(panels), squeeze=False)[0]
         for ax, panel in zip(axes, panels):
             grid = np.full((len(y_values), len(x_values)), np.nan)
             for r in rows:
-                if tuple(r[k] for k in rest) != panel or r[metric] == "":
+                if tuple(r[k] for k in rest) != panel or r.get(metric, "") == "":
                     continue
                 value = float(r[metric])
                 grid[y_values.index(r[y_key]) if y_key else 0, x_values.index(r[x_key])] = (

@@ -8,6 +8,7 @@ five PNGs into ``run_dir/figures/``, and two more when the file holds link serie
 * ``thrust.png``         - applied thrust per follower with the thrust limit
 * ``formation_3d.png``   - follower trajectories in the leader's frame
 * ``sliding.png``        - |s| per follower, NN weight norm and NN activity
+* ``effort.png``         - the delta-v each follower has spent (integral of |u| / m dt) over time
 * ``network.png``        - |F_i|, the network's estimate |W_i zeta|, the error |F_i - W_i zeta|, mu_i
 * ``network_delays.png`` - imposed T_ij(t) against the measured delay, per link
 * ``transport_latency.png`` - histogram of the wire latency of the messages
@@ -41,7 +42,7 @@ DPI = 120
 AXIS_NAMES = ("x", "y", "z")
 AXIS_LABELS_M = ("x along-track [m]", "y radial [m]", "z normal [m]")
 REQUIRED_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")
-OPTIONAL_DATASETS = ("weights_norm", "nn_active")
+OPTIONAL_DATASETS = ("weights_norm", "nn_active", "mass_kg")
 NETWORK_DATASETS = ("f_true", "f_hat")  # [K, N, 3]; older results files lack them
 # Figures with a panel per follower or per link draw at most this many panels; a larger swarm
 # gets one panel per axis (or one for every link) with every follower overlaid (a 100-follower
@@ -107,6 +108,8 @@ def _read_results(results_path: pathlib.Path) -> dict:
         thrust_limit_mode=_attr_str(attrs.get("thrust_limit_mode"), "per_axis"),
         tolerance_m=_attr_float(attrs.get("tolerance_m")),
         law=_attr_str(attrs.get("law"), "?"),
+        dt_s=_attr_float(attrs.get("dt_s")),
+        true_mass_kg=np.asarray(attrs["true_mass_kg"], dtype=float) if "true_mass_kg" in attrs else None,
     )
     return data
 
@@ -420,6 +423,35 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     return _save(fig, out_path)
 
 
+def _has_effort(data: dict) -> bool:
+    return bool(data.get("dt_s")) and ("mass_kg" in data or data.get("true_mass_kg") is not None)
+
+
+def _delta_v_spent(data: dict) -> np.ndarray:
+    """[K, N]: each follower's delta-v spent up to each step, sum_k |u_k| / m_k dt."""
+    mass = data.get("mass_kg")
+    if mass is None:
+        mass = np.broadcast_to(data["true_mass_kg"], (data["n_steps"], len(data["follower_ids"])))
+    return np.cumsum(np.nan_to_num(np.linalg.norm(data["u"], axis=2)) / mass, axis=0) * data["dt_s"]
+
+
+def plot_effort(data: dict, out_path: pathlib.Path) -> pathlib.Path:
+    """The delta-v each follower has spent, sum_k |u_k| / m_k dt, against time."""
+    fig = _new_figure()
+    ax = fig.subplots()
+    t, n = data["t"], data["n_steps"]
+    spent = _delta_v_spent(data)
+    for i, fid in enumerate(data["follower_ids"]):
+        ax.plot(t, spent[:, i], color=_follower_color(i), label=f"follower {fid}: {spent[-1, i]:.4g} m/s"
+                if n else f"follower {fid}", **_line_style(n))
+    _note_if_empty(ax, n)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("delta-v spent [m/s]")
+    ax.set_title(f"{data['scenario']}: effort (integral of |u_i| / m_i dt)")
+    ax.legend(fontsize=8)
+    return _save(fig, out_path)
+
+
 def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     """What the Chebyshev network did, per follower: the true lumped term |F_i| = |f_i + w_i|,
     its estimate |W_i zeta|, the approximation error |F_i - W_i zeta| (log scale), and mu_i (15)."""
@@ -599,7 +631,24 @@ def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> list[p
     short = [(f"{data['scenario']}, {data['law']}", data) for _, data in runs]
     for quantity in PAPER_FIGURES:
         paths.append(plot_paper_style(short, quantity, out_path.with_name(f"{out_path.stem}_{quantity}.png")))
+    if all(_has_effort(data) for _, data in runs):
+        paths.append(plot_effort_comparison(runs, out_path.with_name(f"{out_path.stem}_effort.png")))
     return paths
+
+
+def plot_effort_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pathlib.Path:
+    """The formation's delta-v (the sum over its followers) against time, one line per run."""
+    fig = _new_figure()
+    ax = fig.subplots()
+    for n, (label, data) in enumerate(runs):
+        total = _delta_v_spent(data).sum(axis=1)
+        ax.plot(data["t"], total, color=_follower_color(n),
+                label=f"{label}: {total[-1]:.4g} m/s" if len(total) else label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("delta-v spent by the formation [m/s]")
+    ax.set_title("effort")
+    ax.legend(fontsize=7)
+    return _save(fig, out_path)
 
 
 # --------------------------------------------------------------------------
@@ -652,6 +701,8 @@ def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
     ]
     if all(name in data for name in NETWORK_DATASETS):
         paths.append(plot_network(data, figures_dir / "network.png"))
+    if _has_effort(data):
+        paths.append(plot_effort(data, figures_dir / "effort.png"))
     links = _read_links(run_dir / "results.h5")
     if links:
         with h5py.File(run_dir / "results.h5", "r") as f:

@@ -101,3 +101,21 @@ def test_a_followers_own_table_replaces_the_run_wide_keys():
         load_scenario("paper", ["follower.0.actuator.scale_error=-1.5"])
     with pytest.raises(ScenarioError, match="misalignment_axis"):
         load_scenario("paper", ["actuator.misalignment_deg=1", "actuator.misalignment_axis=[0,0,0]"])
+
+
+def test_the_effort_of_a_run_is_its_thrust_over_its_mass():
+    from plant.results import follower_metrics
+
+    scenario, data = run("actuator.isp_s=220", "follower.1.true_mass_kg=2.0", duration_s=5.0)
+    metrics = follower_metrics(data, scenario.follower_ids, 0.01, dt_s=0.01, masses_kg=[1.0, 2.0, 1.0])
+    norm = np.linalg.norm(data["u"], axis=2)
+    for i, entry in enumerate(metrics):
+        effort = entry["effort"]
+        assert effort["delta_v_m_s"] == pytest.approx(np.sum(norm[:, i] / data["mass_kg"][:, i]) * 0.01)
+        assert effort["impulse_n_s"] == pytest.approx(norm[:, i].sum() * 0.01)
+        assert effort["propellant_kg"] == pytest.approx(data["mass_kg"][0, i] - data["mass_kg"][-1, i])
+        assert effort["thrust_rms_n"] == pytest.approx(np.sqrt(np.mean(norm[:, i] ** 2)))
+        assert 0.0 < effort["duty_cycle"] <= 1.0
+    assert data["mass_kg"][0].tolist() == [1.0, 2.0, 1.0]  # the true mass, not the law's
+    # the same thrust on twice the mass is half the delta-v: the heavier follower spent less per newton
+    assert metrics[1]["effort"]["delta_v_m_s"] < metrics[1]["effort"]["impulse_n_s"] / 1.9

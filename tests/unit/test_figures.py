@@ -189,3 +189,17 @@ def test_a_large_swarm_gets_overlaid_panels_not_one_per_follower_or_link(tmp_pat
     assert delays["title"] == f"all {2 * n} links" and delays["lines"] == 3 * 2 * n
     assert delays["series"] == ["imposed T_ij(t)", "measured at the receiver", "lost"]  # each once
     assert (tmp_path / "network_delays.png").stat().st_size < 2_000_000
+
+
+def test_the_effort_figure_shows_each_followers_delta_v(tmp_path):
+    path = write_results(tmp_path)
+    with h5py.File(path, "a") as h5:
+        h5.attrs["dt_s"] = 10.0
+        h5.attrs["true_mass_kg"] = np.array([1.0, 2.0, 4.0])
+        u = h5["u"][()]
+    paths = make_figures(tmp_path)
+    assert "effort.png" in [p.name for p in paths]
+    effort = drawn(tmp_path)["effort.png"]
+    spent = np.linalg.norm(u, axis=2).sum(axis=0) * 10.0 / np.array([1.0, 2.0, 4.0])
+    assert effort["axes"][0]["series"] == [f"follower {i}: {dv:.4g} m/s" for i, dv in zip(FOLLOWER_IDS, spent)]
+    assert effort["axes"][0]["ylabel"] == "delta-v spent [m/s]"
