@@ -12,7 +12,7 @@ import tomllib
 from dataclasses import dataclass
 
 from agents.chebyshev import ChebyshevBasis
-from agents.law import LawGains, NftsmCnnController, PdController
+from agents.law import Law, LawContext, LawError, LawGains, law_class
 from bus.network import LinkModel, build_link_model
 from plant.desired import DesiredMotion, mean_motion_rad_s
 
@@ -43,16 +43,16 @@ class FollowerConfig:
     id: int
     index: int  # position in the scenario's [[follower]] list
     neighbours: tuple[tuple[int, float], ...]  # (j, a_ij) for every graph neighbour j, in scenario order
-    controller_args: dict
+    context: LawContext  # what the law is configured from
     links: dict[int, LinkModel]  # incoming link j -> id, per neighbour
     law: str = "nftsm-cnn"  # this follower's: [[follower]] law, else controller.law
-    pd_gains: tuple[float, float] = (0.0, 0.0)  # (kp_per_s2, kd_per_s) of law "pd"
 
-    def controller(self) -> NftsmCnnController:
-        if self.law == "pd":
-            kp, kd = self.pd_gains
-            return PdController(**self.controller_args, kp_per_s2=kp, kd_per_s=kd)
-        return NftsmCnnController(**self.controller_args)
+    def controller(self) -> Law:
+        """The follower's law (agents.law): a shipped one, or the user's class, imported here."""
+        try:
+            return law_class(self.law).configure(self.context)
+        except LawError as error:
+            raise ConfigError(f"follower {self.id}: {error}") from None
 
 
 def parse_scenario(text: str) -> dict:
@@ -113,15 +113,13 @@ def follower_config(data: dict, follower_id: int) -> FollowerConfig:
             cheb.get("acceleration_scale_m_s2") or (acc or floor),
         )
         law = str(follower.get("law") or c["law"])
-        pd = follower.get("pd", {})
-        pd_gains = (float(pd.get("kp_per_s2", 0.0)), float(pd.get("kd_per_s", 0.0)))
-        controller_args = dict(gains=gains, mass_kg=float(follower["mass_kg"]), basis=basis, desired=desired,
-                               n_rad_s=n_rad_s, neighbour_weights=[a for _, a in neighbours],
-                               delay_aware=law == "nftsm-cnn-delay")
+        options = {**c.get("options", {}), **follower.get("options", {}), **follower.get("pd", {})}
+        context = LawContext(follower_id, float(follower["mass_kg"]), desired, n_rad_s, run_settings(data).dt_s,
+                             tuple(j for j, _ in neighbours), tuple(a for _, a in neighbours), gains, basis, options)
         seed = int(data["sim"]["seed"])
         links = {j: build_link_model(data.get("network", {}), seed, j, follower_id) for j, _ in neighbours}
     except ConfigError:
         raise
     except (KeyError, IndexError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario does not describe follower {follower_id}: {type(error).__name__} {error}") from None
-    return FollowerConfig(follower_id, index, neighbours, controller_args, links, law, pd_gains)
+    return FollowerConfig(follower_id, index, neighbours, context, links, law)

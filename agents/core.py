@@ -45,7 +45,8 @@ class AgentCore:
         self.buffers: dict[int, dict[int, tuple]] = {j: {} for j in self.neighbour_ids}
         self._buffers = [self.buffers[j] for j in self.neighbour_ids]
         self.last_sequence: dict[int, int] = {}
-        self._weights = list(self.controller.neighbour_weights)
+        self._a = tuple(a for _, a in config.neighbours)  # a_ij, in neighbour order
+        self._weights = list(self._a)
         self.realtime = settings.realtime
         self.sliding_m = ZERO
         self.messages_sent = 0
@@ -88,7 +89,7 @@ class AgentCore:
 
     def control(self, step: int, expected: list[int]) -> tuple[float, float, float]:
         """Step 3: each neighbour's message of this step through its link, then u_i(k)."""
-        values, weights, a = [], self._weights, self.controller.neighbour_weights
+        values, weights, a = [], self._weights, self._a
         hold = self.hold_gone
         for n, (link, buffer) in enumerate(zip(self._receivers, self._buffers)):
             if self.realtime and buffer:  # everything sent up to this step, in order, however late it came
@@ -114,5 +115,5 @@ class AgentCore:
         dt = self.settings.dt_s
         self.controller.advance(dt, (step + 1) * dt, adapt=self.closed_loop)
         if step % self.settings.checkpoint_every_steps == 0:
-            return self.controller.flat_weights()
+            return tuple(self.controller.checkpoint()) or None  # a law with nothing to keep sends nothing
         return None

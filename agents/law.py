@@ -1,6 +1,27 @@
-"""The distributed NFTSM-CNN control laws (14) and (43) for one follower (plain Python).
+"""A follower's control law: the interface every law implements, the shipped laws, their registry.
 
-One step of a follower, in the order the agent runs it:
+The interface (``Law``): the agent builds a law once with ``configure(context)`` (a ``LawContext``:
+the follower, its nominal mass, its desired motion, its neighbours and their a_ij, the control
+period, the run's surface and gains (13)-(18), the Chebyshev basis and the law's own ``options``
+table), then calls, every step k:
+
+* ``sliding(t_k, x)`` -> s_i, the sliding variable (13) it sends to its neighbours (every law sends
+  one: the neighbours' consensus terms use it);
+* ``finish(s_nb, a_nb)`` -> u_i (N, before the plant's limit), from the neighbours' s_j as their
+  links delivered them and their weights a_ij (0 for a neighbour out of the step);
+* ``advance(dt, t_k+1, adapt)`` after the step (a learning law updates itself there);
+* ``checkpoint()`` -> the floats to send the plant (``degraded.checkpoint_every_s``), and
+  ``restore(values)`` -> bool, what a restarted follower gets back.
+
+It reports ``network_output_m_s2``, ``weights_norm`` and ``nn_active`` each step (zero for a law
+without a network). ``controller.law`` (or ``[[follower]] law``) names a shipped law of ``LAWS``
+or a user's class, "package.module:Class", imported in the agent's process (``law_class``); a
+user's class needs no base class, only these methods (docs/examples/lqr_law.py is one in a file).
+
+The shipped laws: ``nftsm-cnn`` (14) and ``nftsm-cnn-delay`` (43) with the weight law (16), ``nftsm``
+(14) without the network (mu_i = 0 throughout: the robust term psibar_i (18) alone covers F_i),
+``pd``, and ``none`` (the nftsm-cnn sliding variable, zero thrust). One step of the NFTSM-CNN laws,
+in the order the agent runs it:
 
 1. ``prepare(t_k)``       - the desired motion at t_k, the basis zeta (9)-(11), the network
    output W_i zeta and the switch mu_i (15); none of them depends on the measured state, so
@@ -18,8 +39,10 @@ nothing but the standard library to run it, and a process of many small agents s
 
 from __future__ import annotations
 
+import importlib
 import math
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, field
 
 from agents.chebyshev import ChebyshevBasis
 from agents.surface import sig
@@ -57,8 +80,59 @@ class LawGains:
         return self.p / self.q
 
 
-class NftsmCnnController:
+@dataclass(frozen=True)
+class LawContext:
+    """What a law is configured from (``Law.configure``)."""
+
+    follower_id: int
+    mass_kg: float  # the nominal mass m_f (the plant's true mass may differ, and fall)
+    desired: DesiredMotion
+    n_rad_s: float  # the leader's mean motion
+    dt_s: float  # the control period
+    neighbour_ids: tuple[int, ...]
+    neighbour_weights: tuple[float, ...]  # a_ij, in the order of neighbour_ids
+    gains: LawGains  # the run's surface (13) and the paper's gains (controller.*)
+    basis: ChebyshevBasis
+    options: dict = field(default_factory=dict)  # [controller.options], then the follower's own options
+
+
+class Law:
+    """The interface of a follower's law (see the module's docstring). A base class for convenience:
+    a user's law may implement the same methods without it."""
+
+    network_output_m_s2 = (0.0, 0.0, 0.0)
+    weights_norm = 0.0
+    nn_active = False
+
+    @classmethod
+    def configure(cls, context: LawContext) -> Law:
+        raise NotImplementedError
+
+    def sliding(self, time_s: float, state) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+    def finish(self, neighbour_sliding, neighbour_weights) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+    def advance(self, dt_s: float, next_time_s: float, adapt: bool = True) -> None:
+        pass
+
+    def checkpoint(self) -> tuple[float, ...]:
+        return ()
+
+    def restore(self, values) -> bool:
+        return not len(values)
+
+
+class NftsmCnnController(Law):
     """Law (14) (``delay_aware=False``) or (43) (``delay_aware=True``) with adaptive law (16)."""
+
+    DELAY_AWARE = False
+
+    @classmethod
+    def configure(cls, context: LawContext) -> NftsmCnnController:
+        return cls(context.gains, context.mass_kg, context.basis, context.desired, context.n_rad_s,
+                   context.neighbour_weights, delay_aware=cls.DELAY_AWARE)
 
     def __init__(
         self,
@@ -167,12 +241,47 @@ class NftsmCnnController:
     def flat_weights(self) -> tuple[float, ...]:
         return tuple(w for row in self.weights for w in row)
 
+    def checkpoint(self) -> tuple[float, ...]:
+        return self.flat_weights()
+
+    def restore(self, values) -> bool:
+        if len(values) != 3 * self.basis.size:
+            return False
+        self.set_weights(values)
+        return True
+
+
+class NftsmCnnDelayController(NftsmCnnController):
+    """Law (43): (14) with the extra damping rho_i s_i, for delayed links."""
+
+    DELAY_AWARE = True
+
+
+class NftsmController(NftsmCnnController):
+    """Law "nftsm": (14) without the Chebyshev network - W_i stays zero and mu_i = 0 throughout, so the
+    robust term psibar_i (18), with kappa2, covers the lumped F_i alone. The ablation of the paper's
+    contribution (``sff sweep cnn-ablation``)."""
+
+    def prepare(self, time_s: float) -> None:
+        super().prepare(time_s)
+        self.nn_active = False
+
+    def advance(self, dt_s: float, next_time_s: float, adapt: bool = True) -> None:
+        self.prepare(next_time_s)
+
 
 class PdController(NftsmCnnController):
     """A follower's law "pd": u_i = m_i (q_id'' - k_p e_i1 - k_d e_i2), no consensus term, no
     network (W_i stays zero, mu_i = 0). It still computes and sends s_i (13) with the run's
     surface, so that its neighbours' laws see it as they would any follower. The law a foreign
-    agent of docs/PROTOCOL.md may implement in a few lines."""
+    agent of docs/PROTOCOL.md may implement in a few lines. Its gains: the follower's [pd] table
+    (in ``options`` as kp_per_s2, kd_per_s)."""
+
+    @classmethod
+    def configure(cls, context: LawContext) -> PdController:
+        return cls(context.gains, context.mass_kg, context.basis, context.desired, context.n_rad_s,
+                   context.neighbour_weights, kp_per_s2=float(context.options.get("kp_per_s2", 0.25)),
+                   kd_per_s=float(context.options.get("kd_per_s", 0.7)))
 
     def __init__(self, *args, kp_per_s2: float, kd_per_s: float, **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -203,3 +312,41 @@ class PdController(NftsmCnnController):
 
     def advance(self, dt_s: float, next_time_s: float, adapt: bool = True) -> None:
         self.prepare(next_time_s)
+
+
+# The shipped laws, by the name a scenario gives (controller.law, [[follower]] law). "none" flies
+# no thrust (the agent's core zeroes u_i) but sends the nftsm-cnn sliding variable.
+LAWS: dict[str, type] = {
+    "nftsm-cnn": NftsmCnnController,
+    "nftsm-cnn-delay": NftsmCnnDelayController,
+    "nftsm": NftsmController,
+    "pd": PdController,
+    "none": NftsmCnnController,
+}
+USER_LAW = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")  # package.module:Class
+REQUIRED_METHODS = ("configure", "sliding", "finish", "advance", "checkpoint", "restore")
+
+
+class LawError(Exception):
+    """A law name that names no shipped law and no importable class with the law's methods."""
+
+
+def law_class(name: str) -> type:
+    """The class of a shipped law, or of a user's "package.module:Class" (imported here)."""
+    if name in LAWS:
+        return LAWS[name]
+    if not USER_LAW.match(name):
+        raise LawError(f"law {name!r} is neither a shipped law ({', '.join(LAWS)}) nor \"package.module:Class\"")
+    module_name, class_name = name.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as error:  # the user's module: any error in it is theirs to see
+        raise LawError(f"law {name!r}: cannot import {module_name} ({type(error).__name__}: {error}); is it on "
+                       f"the agent's PYTHONPATH?") from None
+    cls = getattr(module, class_name, None)
+    if not isinstance(cls, type):
+        raise LawError(f"law {name!r}: {module_name} has no class {class_name}")
+    missing = [m for m in REQUIRED_METHODS if not callable(getattr(cls, m, None))]
+    if missing:
+        raise LawError(f"law {name!r}: {class_name} lacks {', '.join(missing)} (agents/law.py: the law interface)")
+    return cls

@@ -276,8 +276,7 @@ class AgentHost:
                 except MessageRejected as error:
                     self.rejections.add(error, self.keys.checkpoint(fid))
                     continue
-                if checkpoint.sender == fid and len(checkpoint.weights) == 3 * controller.basis.size:
-                    controller.set_weights(checkpoint.weights)
+                if checkpoint.sender == fid and controller.restore(checkpoint.weights):
                     log.info("follower %d: restored W from the checkpoint of step %d", fid, checkpoint.step)
                     self.restored = getattr(self, "restored", {})
                     self.restored[fid] = checkpoint.step

@@ -102,32 +102,80 @@ def _derivatives(t, rl, vl, dr, dv, env, leader_body, bodies, leader_thrust_lvlh
 
 
 @njit(cache=True)
-def inertial_rk4_kernel(t, h, rl, vl, dr, dv, env, leader_body, bodies, leader_thrust_lvlh, thrust_lvlh, inv_mass,
-                        disturbance_m_s2, n_rad_s):
-    """One RK4 step of length h of the leader and the offsets, the thrust held in the leader's frame."""
-    n = dr.shape[0]
-    al1, al2, al3, al4 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    d1, d2, d3, d4 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-    half = 0.5 * h
-    args = (env, leader_body, bodies, leader_thrust_lvlh, thrust_lvlh, inv_mass, disturbance_m_s2, n_rad_s)
-    _derivatives(t, rl, vl, dr, dv, *args, al1, d1)
-    rl2, vl2, dr2, dv2 = rl + half * vl, vl + half * al1, dr + half * dv, dv + half * d1
-    _derivatives(t + half, rl2, vl2, dr2, dv2, *args, al2, d2)
-    rl3, vl3, dr3, dv3 = rl + half * vl2, vl + half * al2, dr + half * dv2, dv + half * d2
-    _derivatives(t + half, rl3, vl3, dr3, dv3, *args, al3, d3)
-    rl4, vl4, dr4, dv4 = rl + h * vl3, vl + h * al3, dr + h * dv3, dv + h * d3
-    _derivatives(t + h, rl4, vl4, dr4, dv4, *args, al4, d4)
-    sixth = h / 6.0
-    return (rl + sixth * (vl + 2.0 * vl2 + 2.0 * vl3 + vl4), vl + sixth * (al1 + 2.0 * al2 + 2.0 * al3 + al4),
-            dr + sixth * (dv + 2.0 * dv2 + 2.0 * dv3 + dv4), dv + sixth * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
+def _frame_axes(r, v, c):
+    """C (rows: the leader's frame's x, y, z in ECI) into c, without allocating."""
+    rn = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    hx, hy, hz = r[1] * v[2] - r[2] * v[1], r[2] * v[0] - r[0] * v[2], r[0] * v[1] - r[1] * v[0]
+    hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+    c[1, 0], c[1, 1], c[1, 2] = r[0] / rn, r[1] / rn, r[2] / rn
+    c[2, 0], c[2, 1], c[2, 2] = hx / hn, hy / hn, hz / hn
+    c[0, 0] = c[1, 1] * c[2, 2] - c[1, 2] * c[2, 1]
+    c[0, 1] = c[1, 2] * c[2, 0] - c[1, 0] * c[2, 2]
+    c[0, 2] = c[1, 0] * c[2, 1] - c[1, 1] * c[2, 0]
+
+
+@njit(cache=True)
+def _packed_rhs(t, y, out, c, ri, vi, bi, env, leader_body, bodies, leader_thrust_lvlh, thrust_lvlh, inv_mass,
+                disturbance_m_s2, n_rad_s):
+    """The derivative of the packed state y ([1 + N, 6]: the leader's r, v, then each follower's dr, dv)
+    into out: what ``_derivatives`` computes, with no allocation and no array views (the integrator's
+    inner loop; ri, vi, bi are work arrays of 3)."""
+    for k in range(3):
+        ri[k] = y[0, k]
+        vi[k] = y[0, 3 + k]
+    _frame_axes(ri, vi, c)
+    mu = env[MU]
+    m_l = leader_body[BODY_MASS]
+    cx, cy, cz = central_acceleration(ri, mu)
+    px, py, pz = perturbing_acceleration(t, ri, vi, env, leader_body)
+    lt = leader_thrust_lvlh
+    al0 = cx + px + (c[0, 0] * lt[0] + c[1, 0] * lt[1] + c[2, 0] * lt[2]) / m_l
+    al1 = cy + py + (c[0, 1] * lt[0] + c[1, 1] * lt[1] + c[2, 1] * lt[2]) / m_l
+    al2 = cz + pz + (c[0, 2] * lt[0] + c[1, 2] * lt[1] + c[2, 2] * lt[2]) / m_l
+    for k in range(3):
+        out[0, k] = vi[k]
+    out[0, 3], out[0, 4], out[0, 5] = al0, al1, al2
+    w0 = disturbance_m_s2 * math.sin(n_rad_s * t)
+    w1 = disturbance_m_s2 * math.cos(2.0 * n_rad_s * t)
+    w2 = disturbance_m_s2 * math.sin(3.0 * n_rad_s * t)
+    r0, r1, r2, v0, v1, v2 = y[0, 0], y[0, 1], y[0, 2], y[0, 3], y[0, 4], y[0, 5]
+    for i in range(y.shape[0] - 1):
+        j = i + 1
+        ri[0], ri[1], ri[2] = r0 + y[j, 0], r1 + y[j, 1], r2 + y[j, 2]
+        vi[0], vi[1], vi[2] = v0 + y[j, 3], v1 + y[j, 4], v2 + y[j, 5]
+        bi[0], bi[1], bi[2] = bodies[i, 0], bodies[i, 1], bodies[i, 2]
+        out[j, 0], out[j, 1], out[j, 2] = y[j, 3], y[j, 4], y[j, 5]
+        s0 = thrust_lvlh[i, 0] * inv_mass[i] + w0
+        s1 = thrust_lvlh[i, 1] * inv_mass[i] + w1
+        s2 = thrust_lvlh[i, 2] * inv_mass[i] + w2
+        cx, cy, cz = central_acceleration(ri, mu)
+        px, py, pz = perturbing_acceleration(t, ri, vi, env, bi)
+        out[j, 3] = cx + px + s0 * c[0, 0] + s1 * c[1, 0] + s2 * c[2, 0] - al0
+        out[j, 4] = cy + py + s0 * c[0, 1] + s1 * c[1, 1] + s2 * c[2, 1] - al1
+        out[j, 5] = cz + pz + s0 * c[0, 2] + s1 * c[1, 2] + s2 * c[2, 2] - al2
+
+
+@njit(cache=True)
+def _axpy(out, y, a, k):
+    """out = y + a k, element by element."""
+    for i in range(y.shape[0]):
+        for j in range(6):
+            out[i, j] = y[i, j] + a * k[i, j]
+
+
+@njit(cache=True)
+def _to_eci(c, x):
+    """C^T x: a vector of the leader's frame in ECI."""
+    return np.array([c[0, 0] * x[0] + c[1, 0] * x[1] + c[2, 0] * x[2], c[0, 1] * x[0] + c[1, 1] * x[1] + c[2, 1] * x[2],
+                     c[0, 2] * x[0] + c[1, 2] * x[1] + c[2, 2] * x[2]])
 
 
 @njit(cache=True)
 def leader_normal_acceleration(t, rl, vl, env, leader_body, leader_thrust_lvlh):
     """a_h: the leader's acceleration along its orbit normal (the frame's roll rate r a_h / h)."""
-    c, _ = frame_kernel(rl, vl, 0.0)
-    thrust_eci = c.T @ leader_thrust_lvlh
-    al = leader_acceleration_kernel(t, rl, vl, env, leader_body, thrust_eci)
+    c = np.empty((3, 3))
+    _frame_axes(rl, vl, c)
+    al = leader_acceleration_kernel(t, rl, vl, env, leader_body, _to_eci(c, leader_thrust_lvlh))
     return al[0] * c[2, 0] + al[1] * c[2, 1] + al[2] * c[2, 2]
 
 
@@ -135,12 +183,19 @@ def leader_normal_acceleration(t, rl, vl, env, leader_body, leader_thrust_lvlh):
 def to_frame_kernel(t, rl, vl, dr, dv, env, leader_body, leader_thrust_lvlh):
     """(q, q') of every follower in the leader's frame, and C, omega there."""
     c, omega = frame_kernel(rl, vl, leader_normal_acceleration(t, rl, vl, env, leader_body, leader_thrust_lvlh))
-    q = dr @ c.T
-    w_eci = c.T @ omega
-    rel = np.empty_like(dv)
-    for i in range(dr.shape[0]):
-        rel[i] = dv[i] - _cross(w_eci, dr[i])
-    return q, rel @ c.T, c, omega
+    w = _to_eci(c, omega)
+    n = dr.shape[0]
+    q = np.empty((n, 3))
+    qd = np.empty((n, 3))
+    for i in range(n):
+        # the relative velocity seen in the rotating frame: dv - omega x dr
+        rel0 = dv[i, 0] - (w[1] * dr[i, 2] - w[2] * dr[i, 1])
+        rel1 = dv[i, 1] - (w[2] * dr[i, 0] - w[0] * dr[i, 2])
+        rel2 = dv[i, 2] - (w[0] * dr[i, 1] - w[1] * dr[i, 0])
+        for k in range(3):
+            q[i, k] = c[k, 0] * dr[i, 0] + c[k, 1] * dr[i, 1] + c[k, 2] * dr[i, 2]
+            qd[i, k] = c[k, 0] * rel0 + c[k, 1] * rel1 + c[k, 2] * rel2
+    return q, qd, c, omega
 
 
 @njit(cache=True)
@@ -158,11 +213,32 @@ def from_frame_kernel(t, rl, vl, q, qd, env, leader_body, leader_thrust_lvlh):
 @njit(cache=True)
 def inertial_substeps_kernel(t, h, substeps, rl, vl, dr, dv, env, leader_body, bodies, leader_thrust_lvlh,
                              thrust_lvlh, inv_mass, disturbance_m_s2, n_rad_s):
-    """``substeps`` RK4 steps of length h from t, the thrust held (zero-order hold)."""
+    """``substeps`` classic RK4 steps of length h from t, the thrust held (zero-order hold), on the
+    packed state, with the work arrays allocated once."""
+    m = dr.shape[0] + 1
+    y = np.empty((m, 6))
+    y[0, :3], y[0, 3:] = rl, vl
+    y[1:, :3], y[1:, 3:] = dr, dv
+    k1, k2, k3, k4, tmp = np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6)), np.empty((m, 6))
+    c, ri, vi, bi = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
+    half, sixth = 0.5 * h, h / 6.0
     for s in range(substeps):
-        rl, vl, dr, dv = inertial_rk4_kernel(t + s * h, h, rl, vl, dr, dv, env, leader_body, bodies,
-                                             leader_thrust_lvlh, thrust_lvlh, inv_mass, disturbance_m_s2, n_rad_s)
-    return rl, vl, dr, dv
+        ts = t + s * h
+        _packed_rhs(ts, y, k1, c, ri, vi, bi, env, leader_body, bodies, leader_thrust_lvlh, thrust_lvlh, inv_mass,
+                    disturbance_m_s2, n_rad_s)
+        _axpy(tmp, y, half, k1)
+        _packed_rhs(ts + half, tmp, k2, c, ri, vi, bi, env, leader_body, bodies, leader_thrust_lvlh, thrust_lvlh,
+                    inv_mass, disturbance_m_s2, n_rad_s)
+        _axpy(tmp, y, half, k2)
+        _packed_rhs(ts + half, tmp, k3, c, ri, vi, bi, env, leader_body, bodies, leader_thrust_lvlh, thrust_lvlh,
+                    inv_mass, disturbance_m_s2, n_rad_s)
+        _axpy(tmp, y, h, k3)
+        _packed_rhs(ts + h, tmp, k4, c, ri, vi, bi, env, leader_body, bodies, leader_thrust_lvlh, thrust_lvlh,
+                    inv_mass, disturbance_m_s2, n_rad_s)
+        for i in range(m):
+            for j in range(6):
+                y[i, j] += sixth * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j] + k4[i, j])
+    return y[0, :3].copy(), y[0, 3:].copy(), y[1:, :3].copy(), y[1:, 3:].copy()
 
 
 @njit(cache=True)

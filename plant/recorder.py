@@ -73,6 +73,14 @@ def _declare_dimensions(f: h5py.File, follower_ids, chunk_rows: int, extras: tup
     axis = f.create_dataset("axis", data=np.array(AXES, dtype=object), dtype=h5py.string_dtype(), track_times=False)
     axis.attrs["long_name"] = "axis of the leader's frame: x along-track, y radial, z orbit normal"
     axis.make_scale("axis")
+    eci = [name for name in extras if name not in PER_FOLLOWER and row_shape(name, 1) == (3,)]
+    if eci:
+        eci_axis = f.create_dataset("eci_axis", data=np.array(AXES, dtype=object), dtype=h5py.string_dtype(),
+                                    track_times=False)
+        eci_axis.attrs["long_name"] = "axis of the Earth-centred inertial frame (J2000 equator and equinox)"
+        eci_axis.make_scale("eci_axis")
+        for name in eci:
+            f[name].dims[1].attach_scale(eci_axis)
     for name in (*DATASETS, *extras):
         ds = f[name]
         ds.attrs["long_name"] = LONG_NAMES[name] if name in LONG_NAMES else EXTRA_DATASETS[name][3]

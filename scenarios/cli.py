@@ -11,6 +11,7 @@
     sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
+    sff bench --perturbed [--orbits X] [--repeats R]
 
 Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
 arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
@@ -337,6 +338,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print_report(report)
         print(f"report: {out}")
         return EXIT_OK if report["flat"] else EXIT_FAILED
+    if args.perturbed:
+        from scenarios.bench.perturbed import run_perturbed
+
+        if not args.orbits > 0:
+            return _bad_input(f"--orbits: expected a number > 0, found {args.orbits:g}")
+        out = args.out or Path("runs") / f"perturbed-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        report = run_perturbed(args.orbits, args.repeats if args.repeats != 5 else 3, out=Path(out))
+        print(f"report: {out}")
+        if args.json:
+            print(json.dumps(report, indent=2))
+        return EXIT_OK
     if args.floor is not None and not args.floor.is_file():
         return _bad_input(f"--floor {args.floor}: no such file")
     sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None
@@ -559,6 +571,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="--soak: real-time factor (default 1: an hour of flight in an hour)")
     bench.add_argument("--soak-sample-s", type=float, default=60.0, help="--soak: seconds between samples (default 60)")
     bench.add_argument("--soak-scenario", default="paper", help="--soak: the scenario (default paper)")
+    bench.add_argument("--perturbed", action="store_true",
+                       help="one orbit at control_period_s = 0.1 with J2 and drag against the two-body plant")
+    bench.add_argument("--orbits", type=float, default=1.0, help="--perturbed: orbits of each run (default 1)")
     bench.set_defaults(func=cmd_bench)
     return parser
 

@@ -745,6 +745,18 @@ def compile_numeric_core(scenario: Scenario) -> None:
         PlantCore(plant_settings(scenario)).warm_up()
 
 
+def check_laws(scenario: Scenario) -> None:
+    """Every law the scenario names imports here, with the law's methods (a user's "module:Class" that
+    does not is refused before anything starts; the agents import it again in their processes)."""
+    from agents.law import LawError, law_class
+
+    for name in dict.fromkeys([scenario.controller.law, *(f.law for f in scenario.follower if f.law)]):
+        try:
+            law_class(name)
+        except LawError as error:
+            raise ScenarioError(f"{scenario.name}: controller.law: {error}") from None
+
+
 def check_listen(endpoint: str) -> None:
     """``sff run --listen``: an endpoint Zenoh can parse, and for TCP a port free to listen on -
     refused before anything starts (ScenarioError), not after a plant that could not listen."""
@@ -794,6 +806,7 @@ def run_scenario(
 ) -> RunResult:
     """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input."""
     scenario = load_scenario(ref, overrides, faults)
+    check_laws(scenario)
     if zenoh_config is not None:
         check_run_zenoh_config(zenoh_config, scenario.bus.lease_s)
     if listen is not None:

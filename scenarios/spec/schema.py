@@ -8,12 +8,13 @@ key, what was expected and what was found.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from annotated_types import Len
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
+from agents.law import LAWS, USER_LAW
 from plant.desired import mean_motion_rad_s
 
 EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
@@ -177,8 +178,20 @@ class Chebyshev(Section):
     acceleration_scale_m_s2: PositiveFloat | None = None
 
 
+def _law_name(name: str) -> str:
+    """A shipped law (agents.law.LAWS) or a user's class "package.module:Class" (imported by the agents)."""
+    if name not in LAWS and not USER_LAW.match(name):
+        raise ValueError(f"expected a shipped law ({', '.join(repr(n) for n in LAWS)}) or a user's class "
+                         f"\"package.module:Class\"")
+    return name
+
+
+LawName = Annotated[str, AfterValidator(_law_name)]
+
+
 class Controller(Section):
-    law: Literal["nftsm-cnn", "nftsm-cnn-delay", "none"] = "nftsm-cnn"
+    law: LawName = "nftsm-cnn"
+    options: dict[str, Any] = {}  # the law's own parameters (a user's law reads them from LawContext.options)
     a: PositiveFloat = 0.002
     b: PositiveFloat = 0.2
     g: PositiveFloat = 1.2
@@ -320,7 +333,8 @@ class Follower(Section):
     desired: Desired
     # This follower's law, where it differs from controller.law (a mixed formation, or a foreign
     # agent's): "none" commands zero thrust, "pd" the law of PdGains; every law sends s_i (13).
-    law: Literal["nftsm-cnn", "nftsm-cnn-delay", "none", "pd"] | None = None
+    law: LawName | None = None
+    options: dict[str, Any] = {}  # this follower's law parameters, over controller.options
     pd: PdGains | None = None  # the gains of law "pd" (defaults filled in when law = "pd")
     # The plant's: the true mass at t = 0 (absent: mass_kg; the law always uses mass_kg), the surfaces
     # (absent: [spacecraft]'s), and this follower's own actuator and navigation errors.

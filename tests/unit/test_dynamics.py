@@ -93,3 +93,21 @@ def test_thrust_and_disturbance_enter_as_accelerations():
     acc = dynamics.acceleration(t, q, v, np.array([[1.0, 0.0, -2.0]]))
     expected = np.array([0.5, 0.0, -1.0]) + 1e-6 * np.array([np.sin(n * t), np.cos(2 * n * t), np.sin(3 * n * t)])
     np.testing.assert_allclose(acc[0], expected, rtol=0, atol=1e-14)
+
+
+def test_a_changed_source_drops_the_plants_numba_cache(tmp_path):
+    """numba would keep a caller's cached code compiled against an older callee in another file."""
+    from plant import drop_stale_numba_cache
+
+    (tmp_path / "kernels.py").write_text("x = 1\n")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    (cache / "kernels.step-1.py311.nbi").write_text("index")
+    (cache / "kernels.step-1.py311.1.nbc").write_text("code")
+    assert drop_stale_numba_cache(tmp_path)  # no stamp yet: built from unknown sources
+    assert not list(cache.glob("*.nb?"))
+    (cache / "kernels.step-1.py311.nbi").write_text("index")
+    assert not drop_stale_numba_cache(tmp_path)  # the same sources: the cache stays
+    assert (cache / "kernels.step-1.py311.nbi").exists()
+    (tmp_path / "forces.py").write_text("y = 2\n")  # another file of the package changed
+    assert drop_stale_numba_cache(tmp_path) and not (cache / "kernels.step-1.py311.nbi").exists()

@@ -204,3 +204,45 @@ def test_a_pd_table_without_law_pd_is_refused():
 
     with pytest.raises(ScenarioError, match='has a \\[pd\\] table but law = None'):
         load_scenario("paper", ["follower.1.pd.kp_per_s2=0.5"])
+
+
+def test_the_nftsm_law_is_nftsm_cnn_with_the_network_switched_off_for_good():
+    from agents.law import NftsmController
+
+    g = gains(switch_threshold=-1.0)  # |W zeta| <= -1 never holds: mu_i = 0 from the start, W_i frozen at 0
+    desired = DesiredMotion.from_spec({"kind": "pco", "rho_m": 100.0, "phase_deg": 30.0})
+    basis = ChebyshevBasis(2, 100.0, 100.0 * N_RAD_S, 100.0 * N_RAD_S**2)
+    reference = NftsmCnnController(g, 1.3, basis, desired, N_RAD_S, (1.1, 1.1))
+    plain = NftsmController(gains(), 1.3, basis, desired, N_RAD_S, (1.1, 1.1))
+    for k in range(50):
+        t = 0.01 * k
+        state = tuple(RNG.normal(size=6) * (20.0, 20.0, 20.0, 0.1, 0.1, 0.1))
+        neighbours = [tuple(RNG.normal(size=3)), tuple(RNG.normal(size=3))]
+        assert plain.sliding(t, state) == reference.sliding(t, state)
+        assert plain.finish(neighbours) == reference.finish(neighbours)
+        assert not plain.nn_active
+        plain.advance(0.01, t + 0.01)
+        reference.advance(0.01, t + 0.01)
+    assert plain.flat_weights() == (0.0,) * 3 * basis.size
+    cnn = NftsmCnnController(gains(), 1.3, basis, desired, N_RAD_S, (1.1, 1.1))
+    cnn.sliding(0.0, (10.0, 0, 0, 0, 0, 0))
+    cnn.advance(0.01, 0.01)
+    assert any(cnn.flat_weights())  # the network's law learns where the plain one does not
+
+
+def test_the_schemas_laws_are_the_registrys_and_a_users_class_must_have_the_laws_methods(tmp_path, monkeypatch):
+    from agents.law import LAWS, LawError, law_class
+    from scenarios.spec.loader import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError) as error:
+        load_scenario("paper", ['controller.law="nftsm-cnn-dealy"'])
+    assert all(repr(name) in str(error.value) for name in LAWS) and "package.module:Class" in str(error.value)
+    assert load_scenario("paper", ['controller.law="nftsm"']).controller.law == "nftsm"
+    (tmp_path / "half_law.py").write_text("class Half:\n    def sliding(self, t, x):\n        return (0, 0, 0)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(LawError, match="Half lacks configure, finish, advance, checkpoint, restore"):
+        law_class("half_law:Half")
+    with pytest.raises(LawError, match="has no class Whole"):
+        law_class("half_law:Whole")
+    with pytest.raises(LawError, match="cannot import no_such_module .*PYTHONPATH"):
+        law_class("no_such_module:Law")
