@@ -16,7 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from plant import check_numba_cache
 from plant.desired import mean_motion_rad_s
+
+check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 
 PER_AXIS, BY_NORM = 0, 1
 THRUST_LIMIT_MODES = {"per_axis": PER_AXIS, "norm": BY_NORM}

@@ -21,6 +21,10 @@ from datetime import UTC, datetime
 import numpy as np
 from numba import njit
 
+from plant import check_numba_cache
+
+check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
+
 # -- constants -----------------------------------------------------------------------------------
 EARTH_RADIUS_M = 6378136.3  # EGM96 equatorial radius (Vallado table D-1)
 # Unnormalised zonal coefficients J2..J6 of EGM96 (J_n = -C_n0 sqrt(2n + 1) of the normalised C_n0)

@@ -23,7 +23,10 @@ import math
 import numpy as np
 from numba import njit
 
+from plant import check_numba_cache
 from plant.forces import BODY_MASS, MU, central_acceleration, perturbing_acceleration
+
+check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 
 
 def elements_to_state(mu_m3_s2: float, a_m: float, e: float, i_deg: float, raan_deg: float, argp_deg: float,

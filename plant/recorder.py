@@ -19,6 +19,10 @@ import h5py
 import numpy as np
 from numba import njit
 
+from plant import check_numba_cache
+
+check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
+
 # name: (shape of one row per follower, or () for the time, dtype, unit). Order = record layout.
 DATASETS: dict[str, tuple[tuple[int, ...], str, str]] = {
     "t": ((), "f8", "s"),

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from plant import check_numba_cache
 from plant.desired import DesiredMotion, desired_motion
 from plant.dynamics import RelativeDynamics, acceleration_kernel, rk4_kernel
 from plant.forces import environment, julian_date_tt
@@ -26,6 +27,8 @@ from plant.inertial import (
 )
 from plant.recorder import write_record
 from plant.settings import PlantSettings
+
+check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 
 # The parameter vector of the compiled step: one definition, the offsets derived from it.
 PARAMETERS = (("mean_motion", 1), ("radius", 1), ("mu", 1), ("disturbance", 1), ("leader_acc", 3))
@@ -167,10 +170,11 @@ class InertialStepper:
         return q, v
 
 
-def numeric_core_is_cached() -> bool:
-    """Whether numba's on-disk cache holds the compiled step (else the first run compiles it,
-    which takes tens of seconds on a small machine)."""
+def numeric_core_is_cached(inertial: bool = False) -> bool:
+    """Whether numba's on-disk cache holds the compiled step, relative or inertial (else the first run
+    compiles it, which takes tens of seconds on a small machine)."""
+    step = _inertial_plant_step if inertial else _plant_step
     try:
-        return Path(_plant_step._cache._cache_file._index_path).exists()
+        return Path(step._cache._cache_file._index_path).exists()
     except AttributeError:  # numba's cache layout is not public; if it moves, assume a compile
         return False

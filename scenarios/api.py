@@ -142,20 +142,23 @@ def open_run(run_dir: str | Path) -> Run:
 
 def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = None,
           out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True,
-          resume: bool = False):
+          resume: bool = False, levels: dict[str, dict[str, Overrides]] | None = None):
     """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
     parallel, and return the sweep's table as a pandas DataFrame (one row per point: the point,
     status, converged, final error, settle time, steps/s, warnings, run_dir, reused). Values are
     Python values (numbers, strings, lists), written into the scenario as TOML. ``figures=False``:
     the runs draw no figures of their own. ``out`` must be new or empty unless ``resume=True``,
-    which keeps the points whose finished runs there match and runs the others again."""
+    which keeps the points whose finished runs there match and runs the others again. ``levels``:
+    named sets of overrides as further axes, e.g. {"errors": {"none": [], "j2": {"plant.forces.j2": True}}}."""
     import pandas
 
     from scenarios.launch.sweep import GridAxis, default_sweep_dir, run_sweep, toml_value
 
-    if not grid:
+    if not grid and not levels:
         raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")
-    axes = [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
+    axes = [GridAxis(name, tuple(named), {k: tuple(override_texts(v)) for k, v in named.items()})
+            for name, named in (levels or {}).items()]
+    axes += [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
     target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
     code, table = run_sweep(str(scenario), axes, override_texts(overrides), target, jobs, show_progress=progress,
                             figures=figures, resume=resume)

@@ -344,7 +344,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if not args.orbits > 0:
             return _bad_input(f"--orbits: expected a number > 0, found {args.orbits:g}")
         out = args.out or Path("runs") / f"perturbed-{time.strftime('%Y%m%d-%H%M%S')}.json"
-        report = run_perturbed(args.orbits, args.repeats if args.repeats != 5 else 3, out=Path(out))
+        report = run_perturbed(args.orbits, args.repeats or 3, out=Path(out))
         print(f"report: {out}")
         if args.json:
             print(json.dumps(report, indent=2))
@@ -360,7 +360,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bad_input(f"--realtime-factors: every factor must be > 0, found {args.realtime_factors!r}")
     if sizes and not set(sizes) <= {3, 10, 30, 100}:
         return _bad_input(f"--sizes: expected some of 3,10,30,100, found {args.sizes}")
-    report = run_bench(steps=args.steps, repeats=args.repeats, ring_repeats=args.ring_repeats, sizes=sizes,
+    report = run_bench(steps=args.steps, repeats=args.repeats or 5, ring_repeats=args.ring_repeats, sizes=sizes,
                        floor=args.floor, out=args.out, per_process=args.per_process, realtime_factors=factors)
     if args.json:
         print(json.dumps(report, indent=2))
@@ -545,7 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="the benchmark suite: the messaging floor, and rings of 3 to 100 followers")
     bench.add_argument("--steps", type=_positive_int, default=3000, help="steps of each paper/floor run (default 3000)")
-    bench.add_argument("--repeats", type=_positive_int, default=5, help="alternated paper/floor pairs (default 5)")
+    bench.add_argument("--repeats", type=_positive_int, default=None,
+                       help="alternated paper/floor pairs (default 5); with --perturbed, alternated pairs (default 3)")
     bench.add_argument("--ring-repeats", type=_positive_int, default=3, help="repeats of each ring size (default 3)")
     bench.add_argument("--sizes", help="ring sizes to measure, a subset of 3,10,30,100 (default all)")
     bench.add_argument("--per-process", type=_positive_int, default=10,

@@ -739,7 +739,7 @@ def compile_numeric_core(scenario: Scenario) -> None:
     from plant.stepper import numeric_core_is_cached
     from scenarios.spec.model import plant_settings
 
-    if not numeric_core_is_cached():
+    if not numeric_core_is_cached(scenario.inertial):
         print("sff: compiling the numeric core once, about 30 s (numba keeps it for every later run)...",
               file=sys.stderr, flush=True)
         PlantCore(plant_settings(scenario)).warm_up()

@@ -42,7 +42,12 @@ from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, p
 @dataclass(frozen=True)
 class GridAxis:
     key: str
-    values: tuple[str, ...]  # the raw texts, each a TOML value
+    values: tuple[str, ...]  # the raw texts, each a TOML value (or, for a level axis, the levels' names)
+    # A level axis (a sweep definition's [levels.KEY]): each value names a list of KEY=VALUE overrides
+    levels: dict[str, tuple[str, ...]] | None = None
+
+    def overrides(self, value: str) -> list[str]:
+        return list(self.levels[value]) if self.levels is not None else [f"{self.key}={value}"]
 
 
 def parse_grid(text: str) -> GridAxis:
@@ -83,8 +88,10 @@ def toml_value(value) -> str:
 
 
 def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
-    """A sweep definition: scenario, set (list of KEY=VALUE), [grid] KEY = [values]. Returns the
-    scenario and the --grid and --set texts. ``ref`` is a path or a shipped sweep's name."""
+    """A sweep definition: scenario, set (list of KEY=VALUE), [grid] KEY = [values] and [levels.NAME]
+    tables (each key a level's name, its value the list of KEY=VALUE overrides it stands for: an
+    axis NAME whose values are the levels, in their order). Returns the scenario, the axes and the
+    --set texts. ``ref`` is a path or a shipped sweep's name."""
     import tomllib
     from importlib import resources
 
@@ -95,11 +102,25 @@ def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as error:
         raise ScenarioError(f"{path}: cannot read the sweep ({error})") from None
-    unknown = set(data) - {"scenario", "set", "grid"}
-    if unknown or not isinstance(data.get("scenario"), str) or not isinstance(data.get("grid"), dict):
-        raise ScenarioError(f"{path}: a sweep has `scenario`, optional `set` and a [grid] table; found {sorted(data)}")
+    unknown = set(data) - {"scenario", "set", "grid", "levels"}
+    if unknown or not isinstance(data.get("scenario"), str) or not isinstance(data.get("grid", {}), dict) \
+            or not (data.get("grid") or data.get("levels")):
+        raise ScenarioError(f"{path}: a sweep has `scenario`, optional `set`, a [grid] table and/or [levels.NAME] "
+                            f"tables; found {sorted(data)}")
     grid = []
-    for key, values in data["grid"].items():
+    for name, levels in data.get("levels", {}).items():
+        if not isinstance(levels, dict) or not levels or not all(
+                isinstance(v, list) and all(isinstance(x, str) for x in v) for v in levels.values()):
+            raise ScenarioError(f"{path}: levels.{name}: expected level = [\"KEY=VALUE\", ...] entries, found "
+                                f"{levels!r}")
+        for level, overrides in levels.items():
+            for text in overrides:
+                try:
+                    parse_override(text)
+                except ScenarioError as error:
+                    raise ScenarioError(f"{path}: levels.{name}.{level}: {error}") from None
+        grid.append(GridAxis(name, tuple(levels), {k: tuple(v) for k, v in levels.items()}))
+    for key, values in data.get("grid", {}).items():
         if not isinstance(values, list) or not values:
             raise ScenarioError(f"{path}: grid.{key}: expected a non-empty list of values, found {values!r}")
         grid.append(GridAxis(key, tuple(toml_value(v) for v in values)))
@@ -110,7 +131,7 @@ def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
 
 
 def is_sweep_file(ref: str) -> bool:
-    """A file with a top-level ``scenario`` and a [grid] table, or a shipped sweep's name."""
+    """A file with a top-level ``scenario`` and a [grid] (or [levels]) table, or a shipped sweep's name."""
     import tomllib
     from importlib import resources
 
@@ -120,7 +141,7 @@ def is_sweep_file(ref: str) -> bool:
             data = tomllib.loads(path.read_text())
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
             return False
-        return "scenario" in data and isinstance(data.get("grid"), dict)
+        return "scenario" in data and (isinstance(data.get("grid"), dict) or isinstance(data.get("levels"), dict))
     return (resources.files("scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
 
 
@@ -209,7 +230,9 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
     # example on 2 cores: 294-353 steps/s pinned against 342-391 not); a --set of the user's,
     # which comes later, still decides.
     placement = ["processes.pin_cpus=false"] if jobs > 1 else []
-    overrides = [placement + [f"{k}={v}" for k, v in point.items()] + list(sets) for point in points]
+    by_key = {a.key: a for a in axes}
+    overrides = [placement + [o for k, v in point.items() for o in by_key[k].overrides(v)] + list(sets)
+                 for point in points]
     # Every point must be a valid scenario before anything starts; its resolved text is what a
     # resumed sweep compares with the run it finds.
     resolved = [dump_scenario(load_scenario(scenario, o)) for o in overrides]
@@ -246,10 +269,62 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         writer.writeheader()
         writer.writerows(rows)
     heat_maps(rows, [a.key for a in axes], out)
+    if SEED_KEY in by_key and len(by_key[SEED_KEY].values) > 1:
+        statistics_over_seeds(rows, [a.key for a in axes if a.key != SEED_KEY], out)
     if runner.stopped_by is not None:
         return exit_code_of_signal(runner.stopped_by), table
     failed = sum(1 for r in rows if r["status"] != "completed")
     return (1 if failed else 0), table
+
+
+SEED_KEY = "sim.seed"
+STATISTICS = (("settle_time_s", "worst settle time [s]"), ("final_position_error_m", "worst final |e_i1| [m]"),
+              ("delta_v_m_s", "worst follower's delta-v [m/s]"))
+
+
+def statistics_over_seeds(rows: list[dict], keys: list[str], out: Path) -> Path:
+    """With a sim.seed axis: per point of the other axes, the mean, standard deviation, minimum and
+    maximum over the seeds of each metric (a run that never settled counts in ``never_settled``,
+    not in the settle time's statistics), as sweep_stats.csv and a bar chart sweep_stats.png."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    table = []
+    for point, members in groups.items():
+        entry = dict(zip(keys, point), seeds=len(members),
+                     completed=sum(1 for r in members if r.get("status") == "completed"),
+                     never_settled=sum(1 for r in members if r.get("settle_time_s", "") == ""))
+        for metric, _ in STATISTICS:
+            values = np.array([float(r[metric]) for r in members if r.get(metric, "") != ""])
+            for name, fn in (("mean", np.mean), ("sd", np.std), ("min", np.min), ("max", np.max)):
+                entry[f"{metric}_{name}"] = float(fn(values)) if len(values) else ""
+        table.append(entry)
+    path = out / "sweep_stats.csv"
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    _plot_statistics(table, keys, out / "sweep_stats.png")
+    return path
+
+
+def _plot_statistics(table: list[dict], keys: list[str], path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(13, 4.2), dpi=120, layout="constrained")
+    FigureCanvasAgg(fig)
+    labels = [", ".join(str(e[k]) for k in keys) for e in table]
+    for ax, (metric, label) in zip(fig.subplots(1, len(STATISTICS)), STATISTICS):
+        mean = np.array([e[f"{metric}_mean"] if e[f"{metric}_mean"] != "" else np.nan for e in table], dtype=float)
+        sd = np.array([e[f"{metric}_sd"] if e[f"{metric}_sd"] != "" else 0.0 for e in table], dtype=float)
+        ax.bar(range(len(table)), mean, yerr=sd, capsize=3, color="tab:blue")
+        ax.set_xticks(range(len(table)), labels, rotation=60, ha="right", fontsize=6)
+        ax.set_title(label + " (mean, sd over seeds)", fontsize=9)
+        if metric == "final_position_error_m" and np.nanmin(mean) > 0:
+            ax.set_yscale("log")
+    fig.suptitle(" x ".join(keys))
+    fig.savefig(path)
 
 
 STOP_WAIT_S = 10.0  # after SIGINT or SIGTERM, how long the runs may take to stop (then SIGKILL)

@@ -90,3 +90,22 @@ def test_the_sliding_phase_time_is_the_integral_of_the_surface_dynamics():
     assert sliding_phase_time_s(0.001, 0.01, surface) == 0.0  # already within
     with_a = sliding_phase_time_s(12.0, 0.001, {**surface, "a": 0.002})
     assert 0.0 < with_a < exact  # the a sig^{g/h} term only speeds the surface up (fast TSM)
+
+
+def test_in_cnn_helps_the_network_learns_the_unannounced_burn_that_the_plain_law_cannot_reject():
+    """The README's answer to "does the network help?": with a weak robust term and a persistent
+    unmodelled F_i, nftsm-cnn learns F_i (W_i zeta -> the leader's -u_l / m_l) and nftsm does not."""
+    import numpy as np
+
+    from scenarios.launch.reference import simulate
+    from scenarios.spec.loader import load_scenario
+
+    errors, learnt = {}, {}
+    for law in ("nftsm", "nftsm-cnn"):
+        data = simulate(load_scenario("cnn-helps", ["sim.duration_s=60", f'controller.law="{law}"']))
+        errors[law] = np.linalg.norm(data["q"][-1] - data["q_des"][-1], axis=1).max()
+        learnt[law] = np.linalg.norm(data["f_hat"][-1], axis=1)
+        assert (data["nn_active"] == 1).all() == (law == "nftsm-cnn")
+    assert errors["nftsm"] > 0.1  # the weak robust term leaves s_i ~ F / K_i1
+    assert errors["nftsm-cnn"] < 1e-3 * errors["nftsm"]
+    assert learnt["nftsm-cnn"] == pytest.approx([0.05] * 3, rel=0.05) and not learnt["nftsm"].any()  # 0.0500 by 120 s
