@@ -58,7 +58,9 @@ class PlantCore:
         self.measured = self._measure()
         # what results.h5 holds beyond the base record, in the record's order (plant.recorder.EXTRA_DATASETS)
         self.extras = self.stepper.extras + (("q_nav", "v_nav") if self.navigation else ()) + \
-            (("mass_kg",) if self.actuators is not None and self.actuators.depletes else ())
+            (("mass_kg",) if self.actuators is not None and self.actuators.depletes else ()) + ("delta_v_m_s",)
+        self.true_mass_kg = np.array([f.true_mass_kg for f in settings.followers], dtype=float)
+        self.delta_v_m_s = np.zeros(n)  # spent before the current step: sum of |u| / m dt
         self.base_width = base_record_width(n)
         self.command = np.zeros((n, 3))
         self.sliding = np.zeros((n, 3))
@@ -113,6 +115,7 @@ class PlantCore:
             values += [self.measured[0].ravel(), self.measured[1].ravel()]
         if "mass_kg" in self.extras:
             values.append(self.actuators.mass_kg)
+        values.append(self.delta_v_m_s)
         return np.concatenate(values)
 
     def step(self, k: int, received: np.ndarray, record: np.ndarray | None) -> None:
@@ -133,9 +136,12 @@ class PlantCore:
             record[self.base_width :] = self._extra_values()  # before the base record, whose step index comes last
         if self.actuators is None:
             thrust = saturate_kernel(self.command, self.limit_n, self.limit_mode)  # |u_i| <= u_max
+            mass = self.true_mass_kg
         else:
-            self.stepper.set_masses(self.actuators.mass_kg)  # the step's mass (recorded), before its burn
+            mass = self.actuators.mass_kg  # the step's mass (recorded), before its burn
+            self.stepper.set_masses(mass)
             thrust = self.actuators.apply(k, self.command)
+        self.delta_v_m_s += np.sqrt(np.einsum("ij,ij->i", thrust, thrust)) / mass * self.dt_s
         self.q, self.v = self.stepper.step(k, k * self.dt_s, self.dt_s, self.q, self.v, thrust, self.command,
                                            self.sliding, self.network_output, self.weights_norm, self.nn_active, record)
         self.measured = self._measure()

@@ -46,6 +46,7 @@ EXTRA_DATASETS: dict[str, tuple[tuple[int, ...], bool, str, str]] = {
     "q_nav": ((3,), True, "m", "relative position as the follower's navigation measured it (its agent's input)"),
     "v_nav": ((3,), True, "m/s", "relative velocity as the follower's navigation measured it"),
     "mass_kg": ((), True, "kg", "the follower's true mass at the start of the step"),
+    "delta_v_m_s": ((), True, "m/s", "delta-v spent before the step: the sum of |u| / m dt over the steps before"),
 }
 PER_FOLLOWER = {name for name in DATASETS if name != "t"} | {n for n, e in EXTRA_DATASETS.items() if e[1]}
 LONG_NAMES = {

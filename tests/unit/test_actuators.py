@@ -117,5 +117,9 @@ def test_the_effort_of_a_run_is_its_thrust_over_its_mass():
         assert effort["thrust_rms_n"] == pytest.approx(np.sqrt(np.mean(norm[:, i] ** 2)))
         assert 0.0 < effort["duty_cycle"] <= 1.0
     assert data["mass_kg"][0].tolist() == [1.0, 2.0, 1.0]  # the true mass, not the law's
+    # results.h5's running delta-v (spent before each step) ends at the summary's, less the last step's
+    last = norm[-1] / data["mass_kg"][-1] * 0.01
+    assert data["delta_v_m_s"][-1] + last == pytest.approx([m["effort"]["delta_v_m_s"] for m in metrics], rel=1e-12)
+    assert data["delta_v_m_s"][0].tolist() == [0.0, 0.0, 0.0] and np.all(np.diff(data["delta_v_m_s"], axis=0) >= 0)
     # the same thrust on twice the mass is half the delta-v: the heavier follower spent less per newton
     assert metrics[1]["effort"]["delta_v_m_s"] < metrics[1]["effort"]["impulse_n_s"] / 1.9
