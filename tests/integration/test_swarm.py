@@ -40,7 +40,7 @@ def test_paper_run_converges_within_thrust_limit_and_equals_the_in_process_refer
         assert f["q"].attrs["units"] == "m"
     # The distributed run is exactly the in-process computation with the same numeric core.
     reference = simulate(load_scenario("paper"))
-    recorded = read_datasets(out / "results.h5")
+    recorded = read_datasets(out / "results.h5", tuple(reference))  # every series, the derived delta-v too
     for name in reference:
         np.testing.assert_array_equal(recorded[name], reference[name], err_msg=name)
     assert summary["digest"] == digest_of(reference)
