@@ -142,26 +142,36 @@ def open_run(run_dir: str | Path) -> Run:
 
 def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = None,
           out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True,
-          resume: bool = False, levels: dict[str, dict[str, Overrides]] | None = None):
+          resume: bool = False, levels: dict[str, dict[str, Overrides]] | None = None,
+          samples: int | None = None, seed: int = 1, random: dict[str, str] | None = None):
     """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
     parallel, and return the sweep's table as a pandas DataFrame (one row per point: the point,
     status, converged, final error, settle time, steps/s, warnings, run_dir, reused). Values are
     Python values (numbers, strings, lists), written into the scenario as TOML. ``figures=False``:
     the runs draw no figures of their own. ``out`` must be new or empty unless ``resume=True``,
     which keeps the points whose finished runs there match and runs the others again. ``levels``:
-    named sets of overrides as further axes, e.g. {"errors": {"none": [], "j2": {"plant.forces.j2": True}}}."""
+    named sets of overrides as further axes, e.g. {"errors": {"none": [], "j2": {"plant.forces.j2": True}}}.
+    A Monte Carlo: ``samples`` runs of every grid point with the ``random`` keys drawn from their
+    distributions ({"network.default.delay.value_s": "uniform:0,1.5"}; scenarios.launch.montecarlo)
+    by ``seed``; the table then has a column per drawn key, and sweep_stats.csv the statistics."""
     import pandas
 
+    from scenarios.launch.montecarlo import MonteCarlo, parse_random
     from scenarios.launch.sweep import GridAxis, default_sweep_dir, run_sweep, toml_value
 
-    if not grid and not levels:
+    monte_carlo = None
+    if samples is not None or random:
+        if samples is None or not random:
+            raise ScenarioError("sweep: a Monte Carlo needs samples=N and random={key: 'DIST:ARGS'}")
+        monte_carlo = MonteCarlo(int(samples), int(seed), tuple(parse_random(f"{k}={v}") for k, v in random.items()))
+    if not grid and not levels and monte_carlo is None:
         raise ScenarioError("sweep: give at least one grid axis, e.g. {'controller.kappa1': [2, 10]}")
     axes = [GridAxis(name, tuple(named), {k: tuple(override_texts(v)) for k, v in named.items()})
             for name, named in (levels or {}).items()]
     axes += [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
     target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
     code, table = run_sweep(str(scenario), axes, override_texts(overrides), target, jobs, show_progress=progress,
-                            figures=figures, resume=resume)
+                            figures=figures, resume=resume, monte_carlo=monte_carlo)
     if code == EXIT_INTERRUPTED:  # Ctrl-C: every run stopped, the table of what ran is written; say so as Python does
         raise KeyboardInterrupt(f"sweep interrupted; {table} holds the points that ran")
     return pandas.read_csv(table)

@@ -4,6 +4,7 @@
     sff plot DIR
     sff compare RUN_A RUN_B [--out FILE]
     sff sweep SCENARIO --grid KEY=v1,v2,... [--grid ...] [--out DIR] [--jobs N]
+              [--samples N --seed S --random KEY=DIST:ARGS ...]
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
@@ -134,23 +135,35 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from scenarios.launch.montecarlo import MonteCarlo, parse_random
     from scenarios.launch.sweep import default_sweep_dir, is_sweep_file, read_sweep_file, run_sweep
     from scenarios.spec.loader import ScenarioError
 
     out = Path(args.out) if args.out else default_sweep_dir(args.scenario, args.resume)
     try:
-        scenario, grid, sets = args.scenario, list(args.grid), list(args.set)
+        scenario, grid, sets, monte_carlo = args.scenario, list(args.grid), list(args.set), None
         if is_sweep_file(args.scenario):
-            scenario, file_grid, file_sets = read_sweep_file(args.scenario)
+            scenario, file_grid, file_sets, monte_carlo = read_sweep_file(args.scenario)
             grid, sets = file_grid + grid, file_sets + sets
+        if args.random or args.samples is not None:
+            if not args.random or args.samples is None:
+                raise ScenarioError("a Monte Carlo needs --samples N and at least one --random KEY=DIST:ARGS")
+            keys = (monte_carlo.keys if monte_carlo else ()) + tuple(parse_random(r) for r in args.random)
+            monte_carlo = MonteCarlo(args.samples, args.seed if args.seed is not None else 1, keys)
+        elif args.seed is not None:
+            if monte_carlo is None:
+                raise ScenarioError("--seed is the Monte Carlo's (with --samples and --random); the scenario's "
+                                    "is sim.seed (--set sim.seed=S, or --grid sim.seed=1,2,3)")
+            monte_carlo = MonteCarlo(monte_carlo.samples, args.seed, monte_carlo.keys)
         code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet,
-                                figures=not args.no_figures, resume=args.resume)
+                                figures=not args.no_figures, resume=args.resume, monte_carlo=monte_carlo)
     except ScenarioError as error:
         return _bad_input(str(error))
     except KeyboardInterrupt:  # before the runs started (validating the points)
         return EXIT_INTERRUPTED
     print(table.read_text(), end="")
-    print(f"table: {table}; heat maps: {out}/sweep_*.png")
+    stats = out / "sweep_stats.csv"
+    print(f"table: {table}; " + (f"statistics: {stats}; " if stats.exists() else "") + f"figures: {out}/sweep_*.png")
     if code > 128:
         import signal
 
@@ -465,6 +478,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="complete the sweep in --out (default runs/sweep-<scenario>): points whose run there is "
                             "of the same resolved scenario and finished are kept, the others run again")
     sweep.add_argument("--jobs", type=int, default=None, help="runs at once (default: number of cores)")
+    sweep.add_argument("--samples", type=_positive_int, default=None,
+                       help="Monte Carlo: runs of every grid point with the --random keys drawn anew")
+    sweep.add_argument("--random", action="append", default=[], metavar="KEY=DIST:ARGS",
+                       help="Monte Carlo: a drawn key (repeatable): uniform:LO,HI normal:MEAN,SD lognormal:MU,SIGMA "
+                            "choice:A,B,... int:LO,HI")
+    sweep.add_argument("--seed", type=int, default=None, help="Monte Carlo: the draws' seed (default 1)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--no-figures", action="store_true",
                        help="no figures for each run (the sweep's heat maps are drawn all the same)")

@@ -36,6 +36,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bus.process import exit_code_of_signal
+from scenarios.launch.montecarlo import MonteCarlo, parse_random, split_values
 from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
 
@@ -55,16 +56,7 @@ def parse_grid(text: str) -> GridAxis:
     if "=" not in text:
         raise ScenarioError(f"--grid {text!r}: expected KEY=v1,v2,...")
     key, _, raw = text.partition("=")
-    values, depth, current = [], 0, ""
-    for ch in raw:
-        depth += ch in "[{"
-        depth -= ch in "]}"
-        if ch == "," and depth == 0:
-            values.append(current.strip())
-            current = ""
-        else:
-            current += ch
-    values.append(current.strip())
+    values = split_values(raw)
     if not key.strip() or not all(values):
         raise ScenarioError(f"--grid {text!r}: expected KEY=v1,v2,... with no empty value")
     for v in values:
@@ -87,11 +79,12 @@ def toml_value(value) -> str:
     raise ScenarioError(f"sweep: cannot use {value!r} as a value")
 
 
-def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
+def read_sweep_file(ref: str) -> tuple[str, list, list[str], MonteCarlo | None]:
     """A sweep definition: scenario, set (list of KEY=VALUE), [grid] KEY = [values] and [levels.NAME]
     tables (each key a level's name, its value the list of KEY=VALUE overrides it stands for: an
-    axis NAME whose values are the levels, in their order). Returns the scenario, the axes and the
-    --set texts. ``ref`` is a path or a shipped sweep's name."""
+    axis NAME whose values are the levels, in their order), and for a Monte Carlo ``samples``,
+    ``seed`` and a [random] table (KEY = "DIST:ARGS"). Returns the scenario, the axes, the --set
+    texts and the Monte Carlo (or None). ``ref`` is a path or a shipped sweep's name."""
     import tomllib
     from importlib import resources
 
@@ -102,9 +95,9 @@ def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as error:
         raise ScenarioError(f"{path}: cannot read the sweep ({error})") from None
-    unknown = set(data) - {"scenario", "set", "grid", "levels"}
+    unknown = set(data) - {"scenario", "set", "grid", "levels", "samples", "seed", "random"}
     if unknown or not isinstance(data.get("scenario"), str) or not isinstance(data.get("grid", {}), dict) \
-            or not (data.get("grid") or data.get("levels")):
+            or not (data.get("grid") or data.get("levels") or data.get("random")):
         raise ScenarioError(f"{path}: a sweep has `scenario`, optional `set`, a [grid] table and/or [levels.NAME] "
                             f"tables; found {sorted(data)}")
     grid = []
@@ -127,7 +120,20 @@ def read_sweep_file(ref: str) -> tuple[str, list[str], list[str]]:
     sets = data.get("set", [])
     if not isinstance(sets, list) or not all(isinstance(x, str) for x in sets):
         raise ScenarioError(f"{path}: set: expected a list of KEY=VALUE strings")
-    return data["scenario"], grid, sets
+    monte_carlo = None
+    if "random" in data or "samples" in data:
+        random, samples, seed = data.get("random", {}), data.get("samples"), data.get("seed", 1)
+        if not isinstance(random, dict) or not all(isinstance(v, str) for v in random.values()) \
+                or not isinstance(samples, int) or isinstance(samples, bool) or samples < 1 \
+                or not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+            raise ScenarioError(f"{path}: a Monte Carlo has samples (an integer >= 1), seed (>= 0) and a [random] "
+                                f"table of KEY = \"DIST:ARGS\"; found samples = {samples!r}, seed = {seed!r}")
+        try:
+            keys = tuple(parse_random(f"{k}={v}") for k, v in random.items())
+        except ScenarioError as error:
+            raise ScenarioError(f"{path}: random.{error}".replace("--random ", "")) from None
+        monte_carlo = MonteCarlo(samples, seed, keys)
+    return data["scenario"], grid, sets, monte_carlo
 
 
 def is_sweep_file(ref: str) -> bool:
@@ -141,7 +147,7 @@ def is_sweep_file(ref: str) -> bool:
             data = tomllib.loads(path.read_text())
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
             return False
-        return "scenario" in data and (isinstance(data.get("grid"), dict) or isinstance(data.get("levels"), dict))
+        return "scenario" in data and any(isinstance(data.get(t), dict) for t in ("grid", "levels", "random"))
     return (resources.files("scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
 
 
@@ -218,24 +224,38 @@ def _row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False) 
 
 
 def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int | None = None,
-              show_progress: bool = True, figures: bool = True, resume: bool = False) -> tuple[int, Path]:
+              show_progress: bool = True, figures: bool = True, resume: bool = False,
+              monte_carlo: MonteCarlo | None = None) -> tuple[int, Path]:
     """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects; figures: each run draws its own;
-    resume: complete the sweep in ``out`` (see the module's docstring) instead of refusing it."""
+    resume: complete the sweep in ``out`` (see the module's docstring) instead of refusing it;
+    monte_carlo: random keys, ``samples`` runs of each grid point (scenarios.launch.montecarlo)."""
     axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
-    if not axes:
-        raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,...")
+    if not axes and monte_carlo is None:
+        raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,... (or --samples N with --random)")
     points = [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*[a.values for a in axes])]
+    draws = monte_carlo.draws() if monte_carlo is not None else []
+    if draws:  # every grid point at every sample: the drawn values are columns
+        points = [{**point, "sample": str(n), **draw} for point in points for n, draw in enumerate(draws)]
     jobs = jobs or os.cpu_count() or 1
     # Runs side by side would pin their plants to the same CPU (measured, 2 jobs of the paper
     # example on 2 cores: 294-353 steps/s pinned against 342-391 not); a --set of the user's,
     # which comes later, still decides.
     placement = ["processes.pin_cpus=false"] if jobs > 1 else []
     by_key = {a.key: a for a in axes}
-    overrides = [placement + [o for k, v in point.items() for o in by_key[k].overrides(v)] + list(sets)
+    overrides = [placement + [o for k, v in point.items() if k in by_key for o in by_key[k].overrides(v)]
+                 + [f"{k}={v}" for k, v in point.items() if k not in by_key and k != "sample"] + list(sets)
                  for point in points]
     # Every point must be a valid scenario before anything starts; its resolved text is what a
     # resumed sweep compares with the run it finds.
-    resolved = [dump_scenario(load_scenario(scenario, o)) for o in overrides]
+    resolved = []
+    for point, o in zip(points, overrides):
+        try:
+            resolved.append(dump_scenario(load_scenario(scenario, o)))
+        except ScenarioError as error:
+            if "sample" not in point:
+                raise
+            drawn = ", ".join(f"{k}={v}" for k, v in point.items() if k not in by_key and k != "sample")
+            raise ScenarioError(f"sample {point['sample']} ({drawn}): {error}") from None
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"--out {out}: exists and is not a directory")
     if out.exists() and any(out.iterdir()) and not resume:
@@ -268,9 +288,13 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    heat_maps(rows, [a.key for a in axes], out)
-    if SEED_KEY in by_key and len(by_key[SEED_KEY].values) > 1:
-        statistics_over_seeds(rows, [a.key for a in axes if a.key != SEED_KEY], out)
+    if draws:  # several rows per grid cell: the statistics over the samples, not a heat map
+        run_statistics(rows, [a.key for a in axes], out, over="sample")
+    else:
+        if axes:
+            heat_maps(rows, [a.key for a in axes], out)
+        if SEED_KEY in by_key and len(by_key[SEED_KEY].values) > 1:
+            run_statistics(rows, [a.key for a in axes if a.key != SEED_KEY], out)
     if runner.stopped_by is not None:
         return exit_code_of_signal(runner.stopped_by), table
     failed = sum(1 for r in rows if r["status"] != "completed")
@@ -282,21 +306,27 @@ STATISTICS = (("settle_time_s", "worst settle time [s]"), ("final_position_error
               ("delta_v_m_s", "worst follower's delta-v [m/s]"))
 
 
-def statistics_over_seeds(rows: list[dict], keys: list[str], out: Path) -> Path:
-    """With a sim.seed axis: per point of the other axes, the mean, standard deviation, minimum and
-    maximum over the seeds of each metric (a run that never settled counts in ``never_settled``,
-    not in the settle time's statistics), as sweep_stats.csv and a bar chart sweep_stats.png."""
+QUANTILES = (0.05, 0.5, 0.95)
+
+
+def run_statistics(rows: list[dict], keys: list[str], out: Path, over: str = "seeds") -> Path:
+    """With a sim.seed axis, or the samples of a Monte Carlo: per point of the other axes, the mean,
+    standard deviation, minimum, quantiles (5, 50, 95 %) and maximum over the seeds (samples) of each
+    metric (a run that never settled counts in ``never_settled``, not in the settle time's
+    statistics), as sweep_stats.csv and a bar chart sweep_stats.png."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault(tuple(r[k] for k in keys), []).append(r)
     table = []
     for point, members in groups.items():
-        entry = dict(zip(keys, point), seeds=len(members),
+        entry = dict(zip(keys, point), runs=len(members),
                      completed=sum(1 for r in members if r.get("status") == "completed"),
                      never_settled=sum(1 for r in members if r.get("settle_time_s", "") == ""))
         for metric, _ in STATISTICS:
             values = np.array([float(r[metric]) for r in members if r.get(metric, "") != ""])
-            for name, fn in (("mean", np.mean), ("sd", np.std), ("min", np.min), ("max", np.max)):
+            stats = [("mean", np.mean), ("sd", np.std), ("min", np.min)]
+            stats += [(f"p{round(100 * q):02d}", lambda v, q=q: np.quantile(v, q)) for q in QUANTILES] + [("max", np.max)]
+            for name, fn in stats:
                 entry[f"{metric}_{name}"] = float(fn(values)) if len(values) else ""
         table.append(entry)
     path = out / "sweep_stats.csv"
@@ -304,26 +334,26 @@ def statistics_over_seeds(rows: list[dict], keys: list[str], out: Path) -> Path:
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
         writer.writerows(table)
-    _plot_statistics(table, keys, out / "sweep_stats.png")
+    _plot_statistics(table, keys, out / "sweep_stats.png", over)
     return path
 
 
-def _plot_statistics(table: list[dict], keys: list[str], path: Path) -> None:
+def _plot_statistics(table: list[dict], keys: list[str], path: Path, over: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(13, 4.2), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
-    labels = [", ".join(str(e[k]) for k in keys) for e in table]
+    labels = [", ".join(str(e[k]) for k in keys) or "all" for e in table]
     for ax, (metric, label) in zip(fig.subplots(1, len(STATISTICS)), STATISTICS):
         mean = np.array([e[f"{metric}_mean"] if e[f"{metric}_mean"] != "" else np.nan for e in table], dtype=float)
         sd = np.array([e[f"{metric}_sd"] if e[f"{metric}_sd"] != "" else 0.0 for e in table], dtype=float)
         ax.bar(range(len(table)), mean, yerr=sd, capsize=3, color="tab:blue")
         ax.set_xticks(range(len(table)), labels, rotation=60, ha="right", fontsize=6)
-        ax.set_title(label + " (mean, sd over seeds)", fontsize=9)
+        ax.set_title(f"{label} (mean, sd over the {over})", fontsize=9)
         if metric == "final_position_error_m" and np.nanmin(mean) > 0:
             ax.set_yscale("log")
-    fig.suptitle(" x ".join(keys))
+    fig.suptitle(" x ".join(keys) or f"over the {over}")
     fig.savefig(path)
 
 

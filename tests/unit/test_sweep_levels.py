@@ -8,7 +8,7 @@ import itertools
 
 import pytest
 
-from scenarios.launch.sweep import read_sweep_file, statistics_over_seeds
+from scenarios.launch.sweep import read_sweep_file, run_statistics
 from scenarios.spec.loader import ScenarioError, load_scenario
 
 
@@ -17,8 +17,8 @@ def test_a_level_axis_stands_for_its_overrides(tmp_path):
     path.write_text('scenario = "paper"\nset = ["sim.duration_s=1"]\n'
                     '[levels.plant]\nnone = []\nj2 = ["plant.forces.j2=true", "orbit.inclination_deg=51.6"]\n'
                     '[grid]\n"sim.seed" = [1, 2]\n')
-    scenario, axes, sets = read_sweep_file(str(path))
-    assert (scenario, sets) == ("paper", ["sim.duration_s=1"])
+    scenario, axes, sets, monte_carlo = read_sweep_file(str(path))
+    assert (scenario, sets, monte_carlo) == ("paper", ["sim.duration_s=1"], None)
     plant, seed = axes
     assert (plant.key, plant.values, seed.key, seed.values) == ("plant", ("none", "j2"), "sim.seed", ("1", "2"))
     assert plant.overrides("j2") == ["plant.forces.j2=true", "orbit.inclination_deg=51.6"]
@@ -32,7 +32,8 @@ def test_a_level_axis_stands_for_its_overrides(tmp_path):
 
 
 def test_the_shipped_ablation_is_4_laws_by_3_plants_by_3_seeds_of_valid_scenarios():
-    scenario, axes, sets = read_sweep_file("cnn-ablation")
+    scenario, axes, sets, monte_carlo = read_sweep_file("cnn-ablation")
+    assert monte_carlo is None
     assert [a.key for a in axes] == ["law", "plant", "sim.seed"]
     assert [len(a.values) for a in axes] == [4, 3, 3]
     for combo in itertools.product(*[a.values for a in axes]):
@@ -44,14 +45,14 @@ def test_the_shipped_ablation_is_4_laws_by_3_plants_by_3_seeds_of_valid_scenario
     assert (learning.controller.sigma1, learning.controller.sigma2, learning.controller.kappa1) == (0.01, 100.0, 2.0)
 
 
-def test_statistics_over_seeds_group_the_other_axes(tmp_path):
+def test_run_statistics_group_the_other_axes(tmp_path):
     rows = [dict(law="a", seed=s, status="completed", settle_time_s=t, final_position_error_m=e, delta_v_m_s=dv)
             for s, t, e, dv in ((1, 8.0, 1e-3, 10.0), (2, 10.0, 3e-3, 14.0), (3, "", 2e-3, 12.0))]
     rows.append(dict(law="b", seed=1, status="failed (exit 1)", settle_time_s="", final_position_error_m="",
                      delta_v_m_s=""))
-    statistics_over_seeds(rows, ["law"], tmp_path)
+    run_statistics(rows, ["law"], tmp_path)
     a, b = csv.DictReader((tmp_path / "sweep_stats.csv").open())
-    assert (a["law"], a["seeds"], a["completed"], a["never_settled"]) == ("a", "3", "3", "1")
+    assert (a["law"], a["runs"], a["completed"], a["never_settled"]) == ("a", "3", "3", "1")
     assert float(a["settle_time_s_mean"]) == 9.0 and float(a["settle_time_s_sd"]) == 1.0  # the settled runs
     assert float(a["delta_v_m_s_mean"]) == pytest.approx(12.0) and float(a["final_position_error_m_max"]) == 3e-3
     assert (b["completed"], b["settle_time_s_mean"]) == ("0", "")
