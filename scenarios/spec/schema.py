@@ -18,6 +18,7 @@ from agents.law import LAWS, USER_LAW
 from plant.desired import mean_motion_rad_s
 
 EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
+MIN_DRAG_PERIGEE_ALTITUDE_M = 100e3  # below this, drag brings an orbit down within a revolution
 MAX_STEPS = 1e9
 
 Vector3 = Annotated[list[float], Len(3, 3)]
@@ -666,6 +667,10 @@ class Scenario(Section):
         if (forces.j2 or forces.drag) and perigee_m <= EARTH_RADIUS_M:
             raise ValueError(f"orbit: the perigee radius a (1 - e) = {perigee_m:.6g} m is inside the Earth "
                              f"({EARTH_RADIUS_M:.6g} m), where the zonal and drag models do not hold")
+        if forces.drag and perigee_m - EARTH_RADIUS_M < MIN_DRAG_PERIGEE_ALTITUDE_M:
+            raise ValueError(f"orbit: with drag, a perigee {(perigee_m - EARTH_RADIUS_M) / 1e3:.4g} km above the Earth "
+                             f"is a re-entry, not an orbit (a (1 - e) - R must be at least "
+                             f"{MIN_DRAG_PERIGEE_ALTITUDE_M / 1e3:g} km)")
 
     @property
     def inertial(self) -> bool:

@@ -300,3 +300,19 @@ def test_a_follower_without_thrust_moves_under_j2_as_two_inertial_integrations_d
     assert np.abs(data["q"][:, 0] - expected).max() < 1e-4
     assert np.abs(data["q"][-1, 0] - data["q"][0, 0]).max() > 10.0  # it did move
     assert data["leader_r_eci_m"][-1] == pytest.approx(leader[-1, :3], abs=1e-3)
+
+
+def test_the_inertial_plants_f_true_is_what_drives_the_velocity_error_without_thrust():
+    """F_i of (3)-(4) from the inertial plant (J2, drag with a large follower, an eccentric orbit and a
+    thrusting leader): e_i2' of the record, by central differences, when the followers do not thrust."""
+    data = simulate(load_scenario("paper", ["controller.law=none", "sim.duration_s=20", "plant.forces.j2=true",
+                                            "plant.forces.drag=true", "orbit.inclination_deg=51.6",
+                                            "orbit.eccentricity=0.01", "follower.1.drag_area_m2=1.0",
+                                            "leader.thrust_n=[0.01, 0.02, -0.01]"]))
+    dt = 0.01
+    e2_rate = (data["v"][2:] - data["v"][:-2] - data["v_des"][2:] + data["v_des"][:-2]) / (2 * dt)
+    f_true = data["f_true"][1:-1]
+    assert np.abs(f_true).max() > 0.01  # the leader's burn, mostly
+    assert np.abs(e2_rate - f_true).max() < 1e-5 * np.abs(f_true).max()
+    with pytest.raises(Exception, match="re-entry"):
+        load_scenario("paper", ["plant.forces.drag=true", "orbit.eccentricity=0.05"])  # a 13 km perigee
