@@ -4,7 +4,7 @@
     sff plot DIR
     sff compare RUN_A RUN_B [--out FILE]
     sff sweep SCENARIO --grid KEY=v1,v2,... [--grid ...] [--out DIR] [--jobs N]
-              [--samples N --seed S --random KEY=DIST:ARGS ...]
+              [--samples N --seed S --random KEY=DIST:ARGS ...] [--scheduler tcp://HOST:8786]
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
@@ -48,6 +48,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from scenarios.spec.loader import ScenarioError
 
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
+    from bus.process import die_with_parent
+
+    die_with_parent()  # started by a Dask worker (scenarios.launch.cluster): SIGTERM if it dies
 
     overrides = list(args.set) + _realtime_sets(args.realtime)
     if args.followers_per_process is not None:
@@ -156,7 +159,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                                     "is sim.seed (--set sim.seed=S, or --grid sim.seed=1,2,3)")
             monte_carlo = MonteCarlo(monte_carlo.samples, args.seed, monte_carlo.keys)
         code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet,
-                                figures=not args.no_figures, resume=args.resume, monte_carlo=monte_carlo)
+                                figures=not args.no_figures, resume=args.resume, monte_carlo=monte_carlo,
+                                scheduler=args.scheduler)
     except ScenarioError as error:
         return _bad_input(str(error))
     except KeyboardInterrupt:  # before the runs started (validating the points)
@@ -484,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="Monte Carlo: a drawn key (repeatable): uniform:LO,HI normal:MEAN,SD lognormal:MU,SIGMA "
                             "choice:A,B,... int:LO,HI")
     sweep.add_argument("--seed", type=int, default=None, help="Monte Carlo: the draws' seed (default 1)")
+    sweep.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                       help="run the points on this Dask cluster (workers with --resources SWARM=1; pip install "
+                            "'sff[cluster]'), the run directories brought back to --out")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--no-figures", action="store_true",
                        help="no figures for each run (the sweep's heat maps are drawn all the same)")

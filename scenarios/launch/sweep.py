@@ -201,7 +201,7 @@ def default_sweep_dir(scenario: str, resume: bool = False) -> Path:
     return path
 
 
-def _row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False) -> dict:
+def point_row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False) -> dict:
     row = dict(point)
     summary = _summary(run_dir)
     followers = summary.get("followers", [])
@@ -225,10 +225,11 @@ def _row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False) 
 
 def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int | None = None,
               show_progress: bool = True, figures: bool = True, resume: bool = False,
-              monte_carlo: MonteCarlo | None = None) -> tuple[int, Path]:
+              monte_carlo: MonteCarlo | None = None, scheduler: str | None = None) -> tuple[int, Path]:
     """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects; figures: each run draws its own;
     resume: complete the sweep in ``out`` (see the module's docstring) instead of refusing it;
-    monte_carlo: random keys, ``samples`` runs of each grid point (scenarios.launch.montecarlo)."""
+    monte_carlo: random keys, ``samples`` runs of each grid point (scenarios.launch.montecarlo);
+    scheduler: a Dask scheduler's address, whose workers run the points (scenarios.launch.cluster)."""
     axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
     if not axes and monte_carlo is None:
         raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,... (or --samples N with --random)")
@@ -240,7 +241,7 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
     # Runs side by side would pin their plants to the same CPU (measured, 2 jobs of the paper
     # example on 2 cores: 294-353 steps/s pinned against 342-391 not); a --set of the user's,
     # which comes later, still decides.
-    placement = ["processes.pin_cpus=false"] if jobs > 1 else []
+    placement = ["processes.pin_cpus=false"] if jobs > 1 and scheduler is None else []
     by_key = {a.key: a for a in axes}
     overrides = [placement + [o for k, v in point.items() if k in by_key for o in by_key[k].overrides(v)]
                  + [f"{k}={v}" for k, v in point.items() if k not in by_key and k != "sample"] + list(sets)
@@ -271,18 +272,19 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
             elif run_dir.exists():
                 _set_aside(run_dir)
 
-    runner = PointRunner(scenario, out, overrides, figures)
+    if scheduler is not None:  # the cluster's SWARM resources decide how many run at once
+        from scenarios.launch.cluster import ClusterRunner
+
+        runner = ClusterRunner(scheduler, out, resolved, figures)
+        jobs = min(len(points), CLUSTER_WAITERS)
+    else:
+        runner = PointRunner(scenario, out, overrides, figures)
     rows: list[dict] = [{}] * len(points)
-    with runner.stopping_on_signals(), ThreadPoolExecutor(max_workers=jobs) as pool, \
-            tqdm(total=len(points), unit="run", desc="sweep", disable=not show_progress, file=sys.stderr) as bar:
-        futures = {pool.submit(runner.run, i, p, i in reuse): i for i, p in enumerate(points)}
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            for future in done:
-                rows[futures[future]] = future.result()
-                bar.update(1)
-            runner.enforce_stop()
+    try:
+        _run_points(runner, points, reuse, jobs, show_progress, rows)
+    finally:
+        if scheduler is not None:
+            runner.close()
     table = out / "sweep.csv"
     with table.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -357,6 +359,38 @@ def _plot_statistics(table: list[dict], keys: list[str], path: Path, over: str) 
     fig.savefig(path)
 
 
+CLUSTER_WAITERS = 256  # points awaited at once on a cluster (each a thread blocked on its Dask future)
+
+
+def _run_points(runner, points: list[dict], reuse: set[int], jobs: int, show_progress: bool, rows: list[dict]) -> None:
+    """Every point through the runner, ``jobs`` at a time, with the progress bar; rows in point order."""
+    with stopping_on_signals(runner), ThreadPoolExecutor(max_workers=jobs) as pool, \
+            tqdm(total=len(points), unit="run", desc="sweep", disable=not show_progress, file=sys.stderr) as bar:
+        futures = {pool.submit(runner.run, i, p, i in reuse): i for i, p in enumerate(points)}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for future in done:
+                rows[futures[future]] = future.result()
+                bar.update(1)
+            runner.enforce_stop()
+
+
+@contextlib.contextmanager
+def stopping_on_signals(runner):
+    """SIGINT and SIGTERM stop the sweep (``runner.stop``) while it runs (in the main thread only:
+    elsewhere, as from a Python caller's thread, they keep their handlers)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, runner.stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 STOP_WAIT_S = 10.0  # after SIGINT or SIGTERM, how long the runs may take to stop (then SIGKILL)
 
 
@@ -377,7 +411,7 @@ class PointRunner:
     def run(self, index: int, point: dict, reused: bool) -> dict:
         run_dir = self.out / f"run-{index:03d}"
         if reused:
-            return _row(point, run_dir, 0, reused=True)
+            return point_row(point, run_dir, 0, reused=True)
         args = [sys.executable, "-m", "scenarios.cli", "run", self.scenario, "--out", str(run_dir), "--quiet"]
         if not self.figures:
             args.append("--no-figures")
@@ -385,7 +419,7 @@ class PointRunner:
             args += ["--set", override]
         with self.lock:
             if self.stopped_by is not None:
-                return _row(point, run_dir, 0) | {"status": "not run"}
+                return point_row(point, run_dir, 0) | {"status": "not run"}
             process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                        start_new_session=True)
             self.running[index] = process
@@ -394,7 +428,7 @@ class PointRunner:
             del self.running[index]
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (run_dir / "logs" / "launcher.log").write_text(output)
-        return _row(point, run_dir, process.returncode)
+        return point_row(point, run_dir, process.returncode)
 
     def stop(self, signum: int, frame=None) -> None:
         """SIGINT or SIGTERM: every run stops as on Ctrl-C; nothing more starts."""
@@ -413,19 +447,6 @@ class PointRunner:
             for process in self.running.values():
                 _signal_group(process, signal.SIGKILL)
 
-    @contextlib.contextmanager
-    def stopping_on_signals(self):
-        """SIGINT and SIGTERM stop the sweep while it runs (in the main thread only: elsewhere, as
-        from a Python caller's thread, they keep their handlers)."""
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-        previous = {sig: signal.signal(sig, self.stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            yield
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
 
 
 def _signal_group(process: subprocess.Popen, sig: int) -> None:

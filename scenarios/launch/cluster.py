@@ -1,0 +1,143 @@
+"""Sweeps on a Dask cluster: every point of ``sff sweep ... --scheduler tcp://HOST:8786`` is a task.
+
+    dask scheduler --host HOST --port 8786 --no-dashboard                           # one machine
+    dask worker tcp://HOST:8786 --no-nanny --nthreads 1 --resources SWARM=1         # each machine
+
+A task runs its point's ``sff run`` as a subprocess on its worker (not multiprocessing: a worker
+is daemonic), from the point's resolved scenario text, so the worker needs sff but not the
+client's files; it needs one ``SWARM`` resource, so that a worker runs one swarm per resource and
+runs do not share its cores. The run directory comes back as a tar archive and is unpacked into
+the client's ``--out``, so the sweep's table, statistics and ``open_run`` work as for a local
+sweep. A worker that dies mid-sweep takes its ``sff run`` with it (the run asks the kernel for
+SIGTERM when its worker dies) and the scheduler runs the point again elsewhere: the point's row
+is the run that completed, once. Ctrl-C sets the sweep's Dask Event: running tasks stop their
+runs as Ctrl-C does (status interrupted), tasks that start after it run nothing ("not run").
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+from bus.process import PARENT_ENV
+
+STOP_WAIT_S = 10.0  # after the stop, how long a run may take to stop (then SIGKILL)
+POLL_S = 0.5
+
+
+def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> dict:
+    """On a Dask worker: ``sff run`` the resolved scenario in a directory of the worker's, in a process
+    group of its own; returns its exit code, its output and the run directory as a tar archive."""
+    from distributed import Event, get_worker
+
+    stop = Event(stop_event)
+    if stop.is_set():
+        return {"exit_code": None, "output": "", "archive": b""}
+    work = Path(tempfile.mkdtemp(prefix="sff-point-", dir=get_worker().local_directory))
+    (work / "point.toml").write_text(scenario_text)
+    run_dir = work / "run"
+    args = [sys.executable, "-m", "scenarios.cli", "run", str(work / "point.toml"), "--out", str(run_dir), "--quiet"]
+    if not figures:
+        args.append("--no-figures")
+    env = {**os.environ, PARENT_ENV: str(os.getpid())}  # the run dies with this worker (bus.process.die_with_parent)
+    with tempfile.TemporaryFile(mode="w+") as output:
+        process = subprocess.Popen(args, stdout=output, stderr=subprocess.STDOUT, text=True, env=env,
+                                   start_new_session=True)
+        deadline = None
+        while process.poll() is None:
+            try:
+                process.wait(timeout=POLL_S)
+            except subprocess.TimeoutExpired:
+                if deadline is None and stop.is_set():
+                    _signal_group(process, signal.SIGINT)  # as Ctrl-C: the run keeps its completed steps
+                    deadline = time.monotonic() + STOP_WAIT_S
+                elif deadline is not None and time.monotonic() > deadline:
+                    _signal_group(process, signal.SIGKILL)
+        output.seek(0)
+        text = output.read()
+    archive = io.BytesIO()
+    if run_dir.exists():
+        with tarfile.open(fileobj=archive, mode="w:gz") as tar:
+            tar.add(run_dir, arcname=".")
+    shutil.rmtree(work, ignore_errors=True)
+    return {"exit_code": process.returncode, "output": text, "archive": archive.getvalue()}
+
+
+def _signal_group(process: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(process.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def unpack(archive: bytes, run_dir: Path) -> None:
+    """A run directory from its archive (members that would land outside it are refused)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(archive), mode="r:gz") as tar:
+        tar.extractall(run_dir, filter="data")
+
+
+class ClusterRunner:
+    """The sweep's points as tasks of a Dask cluster; the same interface as the local PointRunner."""
+
+    def __init__(self, scheduler: str, out: Path, resolved: list[str], figures: bool) -> None:
+        try:
+            from distributed import Client, Event
+        except ImportError:
+            from scenarios.spec.loader import ScenarioError
+
+            raise ScenarioError("--scheduler needs Dask: pip install 'sff[cluster]'") from None
+        try:
+            self.client = Client(scheduler, timeout=30, set_as_default=False)
+        except (OSError, TimeoutError) as error:
+            from scenarios.spec.loader import ScenarioError
+
+            raise ScenarioError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({error})") from None
+        self.out, self.resolved, self.figures = out, resolved, figures
+        self.token = uuid.uuid4().hex[:12]
+        self.stop_event = f"sff-sweep-stop-{self.token}"
+        self.event = Event(self.stop_event, client=self.client)
+        self.stopped_by: int | None = None
+
+    def run(self, index: int, point: dict, reused: bool) -> dict:
+        from scenarios.launch.sweep import point_row
+
+        run_dir = self.out / f"run-{index:03d}"
+        if reused:
+            return point_row(point, run_dir, 0, reused=True)
+        if self.stopped_by is not None:
+            return point_row(point, run_dir, 0) | {"status": "not run"}
+        future = self.client.submit(run_point_on_worker, self.resolved[index], self.figures, self.stop_event,
+                                    key=f"sff-point-{self.token}-{index}", resources={"SWARM": 1}, pure=False)
+        try:
+            result = future.result()
+        except Exception as error:  # the scheduler gave up on the task (KilledWorker: its workers kept dying)
+            return point_row(point, run_dir, 1) | {"status": f"failed ({type(error).__name__}: {error})"}
+        if result["exit_code"] is None:
+            return point_row(point, run_dir, 0) | {"status": "not run"}
+        if result["archive"]:
+            unpack(result["archive"], run_dir)
+        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        (run_dir / "logs" / "launcher.log").write_text(result["output"])
+        return point_row(point, run_dir, result["exit_code"])
+
+    def stop(self, signum: int, frame=None) -> None:
+        """SIGINT or SIGTERM: the tasks stop their runs as on Ctrl-C; nothing more runs."""
+        if self.stopped_by is None:
+            self.stopped_by = signum
+            self.event.set()
+
+    def enforce_stop(self) -> None:
+        """The tasks themselves kill a run that does not stop within STOP_WAIT_S."""
+
+    def close(self) -> None:
+        self.client.close()

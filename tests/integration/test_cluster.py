@@ -1,0 +1,136 @@
+"""Sweeps on a real Dask cluster (issue 19, item 1): a `dask scheduler` and two `dask worker`
+processes on loopback, started and ended by the test; the points run on the workers and their run
+directories come back; a worker SIGKILLed mid-sweep loses no point and leaves nothing running."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from plant.results import digest_of
+from scenarios.launch.reference import simulate
+from scenarios.spec.loader import load_scenario
+from tests.helpers import SFF, pid_alive, stop_children, wait_for
+
+DASK = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below pid (from /proc's children lists)."""
+    out, todo = [], [pid]
+    while todo:
+        current = todo.pop()
+        try:
+            tasks = os.listdir(f"/proc/{current}/task")
+        except OSError:
+            continue
+        for task in tasks:
+            try:
+                children = Path(f"/proc/{current}/task/{task}/children").read_text().split()
+            except OSError:
+                continue
+            for child in map(int, children):
+                out.append(child)
+                todo.append(child)
+    return out
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A scheduler and two one-swarm workers on loopback, for this module's tests (the last one kills a
+    worker); everything they started ends with the module."""
+    tmp_path = tmp_path_factory.mktemp("cluster")
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    scheduler = subprocess.Popen([*DASK, "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    workers = [subprocess.Popen([*WORKER, address, "--host", "127.0.0.1", "--no-nanny", "--nthreads", "1",
+                                 "--resources", "SWARM=1", "--no-dashboard", "--name", f"w{n}",
+                                 "--local-directory", str(tmp_path / f"w{n}")],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+               for n in range(2)]
+    children = [scheduler, *workers]
+    try:
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            wait_for(lambda: len(client.scheduler_info()["workers"]) == 2, 60, "two Dask workers")
+        yield address, workers
+    finally:
+        below = [p for child in children for p in descendants(child.pid)]
+        stop_children(children)
+        for pid in below:  # a run a test left on a worker
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
+def rows(out: Path) -> list[dict]:
+    return list(csv.DictReader((out / "sweep.csv").open()))
+
+
+def digest(run_dir: str) -> str:
+    return json.loads((Path(run_dir) / "summary.json").read_text())["digest"]
+
+
+def test_a_sweep_on_a_dask_cluster_gives_the_local_sweeps_table_point_by_point(cluster, tmp_path):
+    address, _ = cluster
+    out = tmp_path / "sweep"
+    grid = ["--grid", "follower.0.mass_kg=1.0,1.2", "--grid", "controller.kappa1=2,10"]
+    result = subprocess.run([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--quiet",
+                             "--no-figures", "--set", "sim.duration_s=0.3", *grid],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    table = rows(out)
+    assert [(r["follower.0.mass_kg"], r["controller.kappa1"]) for r in table] == [
+        ("1.0", "2"), ("1.0", "10"), ("1.2", "2"), ("1.2", "10")]
+    for r in table:  # each run came back whole: its digest is that of its point, computed here
+        assert r["status"] == "completed" and Path(r["run_dir"]).parent == out
+        point = ["sim.duration_s=0.3", f"follower.0.mass_kg={r['follower.0.mass_kg']}",
+                 f"controller.kappa1={r['controller.kappa1']}"]
+        assert digest(r["run_dir"]) == digest_of(simulate(load_scenario("paper", point)))
+        assert (Path(r["run_dir"]) / "results.h5").is_file() and (Path(r["run_dir"]) / "logs" / "plant.log").is_file()
+    assert len({digest(r["run_dir"]) for r in table}) == 4
+
+
+def test_a_worker_killed_mid_sweep_loses_no_point_and_leaves_nothing_running(cluster, tmp_path):
+    address, workers = cluster
+    out = tmp_path / "sweep"
+    sweep = subprocess.Popen([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--quiet",
+                              "--no-figures", "--set", "sim.duration_s=3", "--grid", "follower.0.mass_kg=1.0,1.1,1.2,1.3"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        victim = workers[0]
+        # kill the worker once its point's processes (sff run, its plant, its agents) are up
+        runs = wait_for(lambda: len(descendants(victim.pid)) >= 5 and descendants(victim.pid), 120,
+                        "a run on the first worker")
+        time.sleep(1.0)
+        victim.kill()
+        stdout, stderr = sweep.communicate(timeout=300)
+    finally:
+        stop_children([sweep])
+    assert sweep.returncode == 0, stderr
+    table = rows(out)
+    assert [r["follower.0.mass_kg"] for r in table] == ["1.0", "1.1", "1.2", "1.3"]  # no point lost, none twice
+    assert all(r["status"] == "completed" for r in table)
+    for r in table:
+        point = ["sim.duration_s=3", f"follower.0.mass_kg={r['follower.0.mass_kg']}"]
+        assert digest(r["run_dir"]) == digest_of(simulate(load_scenario("paper", point)))
+    wait_for(lambda: not [p for p in runs if pid_alive(p)], 20, "the killed worker's run to end with it")
