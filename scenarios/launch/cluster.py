@@ -40,9 +40,10 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
     from distributed import Event, get_worker
 
     stop = Event(stop_event)
+    worker = get_worker()
     if stop.is_set():
-        return {"exit_code": None, "output": "", "archive": b""}
-    work = Path(tempfile.mkdtemp(prefix="sff-point-", dir=get_worker().local_directory))
+        return {"exit_code": None, "output": "", "archive": b"", "worker": str(worker.name)}
+    work = Path(tempfile.mkdtemp(prefix="sff-point-", dir=worker.local_directory))
     (work / "point.toml").write_text(scenario_text)
     run_dir = work / "run"
     args = [sys.executable, "-m", "scenarios.cli", "run", str(work / "point.toml"), "--out", str(run_dir), "--quiet"]
@@ -69,7 +70,7 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
         with tarfile.open(fileobj=archive, mode="w:gz") as tar:
             tar.add(run_dir, arcname=".")
     shutil.rmtree(work, ignore_errors=True)
-    return {"exit_code": process.returncode, "output": text, "archive": archive.getvalue()}
+    return {"exit_code": process.returncode, "output": text, "archive": archive.getvalue(), "worker": str(worker.name)}
 
 
 def _signal_group(process: subprocess.Popen, sig: int) -> None:
@@ -113,22 +114,22 @@ class ClusterRunner:
 
         run_dir = self.out / f"run-{index:03d}"
         if reused:
-            return point_row(point, run_dir, 0, reused=True)
+            return point_row(point, run_dir, 0, reused=True) | {"worker": ""}
         if self.stopped_by is not None:
-            return point_row(point, run_dir, 0) | {"status": "not run"}
+            return point_row(point, run_dir, 0) | {"status": "not run", "worker": ""}
         future = self.client.submit(run_point_on_worker, self.resolved[index], self.figures, self.stop_event,
                                     key=f"sff-point-{self.token}-{index}", resources={"SWARM": 1}, pure=False)
         try:
             result = future.result()
         except Exception as error:  # the scheduler gave up on the task (KilledWorker: its workers kept dying)
-            return point_row(point, run_dir, 1) | {"status": f"failed ({type(error).__name__}: {error})"}
+            return point_row(point, run_dir, 1) | {"status": f"failed ({type(error).__name__}: {error})", "worker": ""}
         if result["exit_code"] is None:
-            return point_row(point, run_dir, 0) | {"status": "not run"}
+            return point_row(point, run_dir, 0) | {"status": "not run", "worker": result["worker"]}
         if result["archive"]:
             unpack(result["archive"], run_dir)
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (run_dir / "logs" / "launcher.log").write_text(result["output"])
-        return point_row(point, run_dir, result["exit_code"])
+        return point_row(point, run_dir, result["exit_code"]) | {"worker": result["worker"]}
 
     def stop(self, signum: int, frame=None) -> None:
         """SIGINT or SIGTERM: the tasks stop their runs as on Ctrl-C; nothing more runs."""

@@ -108,6 +108,7 @@ def test_a_sweep_on_a_dask_cluster_gives_the_local_sweeps_table_point_by_point(c
         assert digest(r["run_dir"]) == digest_of(simulate(load_scenario("paper", point)))
         assert (Path(r["run_dir"]) / "results.h5").is_file() and (Path(r["run_dir"]) / "logs" / "plant.log").is_file()
     assert len({digest(r["run_dir"]) for r in table}) == 4
+    assert {r["worker"] for r in table} <= {"w0", "w1"} and all(r["worker"] for r in table)
 
 
 def test_a_worker_killed_mid_sweep_loses_no_point_and_leaves_nothing_running(cluster, tmp_path):

@@ -364,3 +364,48 @@ def test_a_secured_run_across_namespaces_keeps_its_digest_and_refuses_outsiders(
     assert rejected.get("checkpoint", 0) > 0, rejected  # what the access control lets through arrives
     assert set(rejected) == {"checkpoint"}, rejected  # nothing on the keys it refused
     assert not [e for e in result["events"] if e["event"] in ("gone", "back")]
+
+
+def test_a_sweep_on_a_dask_cluster_across_namespaces_gives_every_points_digest(tmp_path):
+    """Issue 19: the scheduler and the client on host0, a worker on each of host1 and host2 (two
+    machines); every point runs on a worker and comes back to the client's --out."""
+    lab = Lab(3)
+    try:
+        address = f"tcp://{lab.address(0)}:8786"
+
+        def start(host: int, *argv: str) -> subprocess.Popen:
+            process = subprocess.Popen(["ip", "netns", "exec", lab.hosts[host], sys.executable, "-m", *argv],
+                                       stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"h{host}.log", "a"),
+                                       start_new_session=True)
+            lab.processes.append(process)
+            return process
+
+        start(0, "distributed.cli.dask_scheduler", "--host", lab.address(0), "--port", "8786", "--no-dashboard")
+        for h in (1, 2):
+            start(h, "distributed.cli.dask_worker", address, "--host", lab.address(h), "--no-nanny", "--nthreads", "1",
+                  "--resources", "SWARM=1", "--no-dashboard", "--name", f"host{h}",
+                  "--local-directory", str(tmp_path / f"w{h}"))
+        ready = subprocess.run(["ip", "netns", "exec", lab.hosts[0], sys.executable, "-c",
+                                "import sys; from distributed import Client; "
+                                "Client(sys.argv[1], timeout=60).wait_for_workers(2, timeout=60)", address],
+                               capture_output=True, text=True, timeout=120)
+        assert ready.returncode == 0, ready.stderr[-2000:]
+        out = tmp_path / "sweep"
+        sweep = subprocess.Popen(["ip", "netns", "exec", lab.hosts[0], *SFF, "sweep", "paper", "--out", str(out),
+                                  "--scheduler", address, "--quiet", "--no-figures", "--set", "sim.duration_s=0.5",
+                                  "--grid", "follower.0.mass_kg=1.0,1.2", "--grid", "controller.kappa1=2,10"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        lab.processes.append(sweep)
+        _, err = sweep.communicate(timeout=240)
+        assert sweep.returncode == 0, err[-2000:]
+        rows = list(__import__("csv").DictReader((out / "sweep.csv").open()))
+        assert len(rows) == 4 and all(r["status"] == "completed" for r in rows)
+        for r in rows:
+            point = ["sim.duration_s=0.5", f"follower.0.mass_kg={r['follower.0.mass_kg']}",
+                     f"controller.kappa1={r['controller.kappa1']}"]
+            assert summary(Path(r["run_dir"]))["digest"] == digest_of(simulate(load_scenario("paper", point)))
+        assert {r["worker"] for r in rows} == {"host1", "host2"}  # both machines ran points
+    finally:
+        lab.close()
+        leftover = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        assert not any(ns in leftover for ns in [*lab.hosts, lab.bridge_ns])
