@@ -703,14 +703,14 @@ class Launcher:
             if child.restart_of is not None and child.restart_of not in rejoined and not child.alive():
                 child.expected_exit = True
 
-    def _write_summary_for_dead_plant(self, error: str) -> None:
+    def _write_summary_for_dead_plant(self, error: str, status: str = "failed") -> None:
         results = self.run_dir / "results.h5"
         recovered = recover(results) if results.exists() else 0
         sc = self.scenario
         summary = summarize(
             results if results.exists() else None,
             scenario_name=sc.name, follower_ids=sc.follower_ids, dt_s=sc.sim.step_s, tolerance_m=sc.sim.tolerance_m,
-            status="failed", wall_time_s=0.0, stepping_time_s=0.0, agent_counters={},
+            status=status, wall_time_s=0.0, stepping_time_s=0.0, agent_counters={},
             masses_kg=[f.true_mass_kg or f.mass_kg for f in sc.follower],
             extra={"error": error, "steps_recovered_from_journal": recovered},
         )
@@ -727,7 +727,7 @@ class Launcher:
         stop_all(self.children)
         summary_path = self.run_dir / "summary.json"
         if self.plant is not None and not summary_path.exists():
-            self._write_summary_for_dead_plant("interrupted before the plant wrote its summary")
+            self._write_summary_for_dead_plant("interrupted before the plant wrote its summary", "interrupted")
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         return RunResult(EXIT_INTERRUPTED, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
 

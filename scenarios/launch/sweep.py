@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bus.process import exit_code_of_signal
+from bus.process import EXIT_INTERRUPTED, exit_code_of_signal
 from scenarios.launch.montecarlo import MonteCarlo, parse_random, split_values
 from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
@@ -208,8 +208,10 @@ def point_row(point: dict[str, str], run_dir: Path, code: int, reused: bool = Fa
     errors = [f.get("final_position_error_m") for f in followers]
     settles = [f.get("settle_time_s") for f in followers]
     delta_v = [(f.get("effort") or {}).get("delta_v_m_s") for f in followers]
+    # a run stopped by the sweep's Ctrl-C while it was starting has no summary: it was interrupted, not failed
+    stopped = code in (EXIT_INTERRUPTED, -signal.SIGINT)
     row.update(
-        status=summary.get("status", f"failed (exit {code})"),
+        status=summary.get("status", "interrupted" if stopped else f"failed (exit {code})"),
         converged=bool(summary.get("converged", False)),
         final_position_error_m=max(errors) if errors and None not in errors else "",
         settle_time_s=max(settles) if settles and None not in settles else "",

@@ -111,6 +111,28 @@ def test_a_sweep_on_a_dask_cluster_gives_the_local_sweeps_table_point_by_point(c
     assert {r["worker"] for r in table} <= {"w0", "w1"} and all(r["worker"] for r in table)
 
 
+def test_ctrl_c_stops_a_cluster_sweeps_runs_which_keep_their_completed_steps(cluster, tmp_path):
+    address, workers = cluster
+    out = tmp_path / "sweep"
+    sweep = subprocess.Popen([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--quiet",
+                              "--no-figures", "--set", "sim.duration_s=60", "--grid", "follower.0.mass_kg=1.0,1.1"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        wait_for(lambda: all(len(descendants(w.pid)) >= 5 for w in workers), 120, "a run on each worker")
+        time.sleep(2.0)  # into their steps
+        runs = [p for w in workers for p in descendants(w.pid)]
+        sweep.send_signal(signal.SIGINT)
+        _, stderr = sweep.communicate(timeout=120)
+    finally:
+        stop_children([sweep])
+    assert sweep.returncode == 130, stderr
+    table = rows(out)
+    assert [r["status"] for r in table] == ["interrupted", "interrupted"]
+    for r in table:  # each came back with the steps it completed
+        assert 0 < json.loads((Path(r["run_dir"]) / "summary.json").read_text())["steps"] < 6000
+    wait_for(lambda: not [p for p in runs if pid_alive(p)], 20, "the runs' processes to end")
+
+
 def test_a_worker_killed_mid_sweep_loses_no_point_and_leaves_nothing_running(cluster, tmp_path):
     address, workers = cluster
     out = tmp_path / "sweep"
