@@ -111,12 +111,18 @@ def test_a_sweep_on_a_dask_cluster_gives_the_local_sweeps_table_point_by_point(c
     assert {r["worker"] for r in table} <= {"w0", "w1"} and all(r["worker"] for r in table)
 
 
+def start_sweep(address: str, out: Path, duration_s: float, masses: str) -> subprocess.Popen:
+    """sff sweep on the cluster in the background, over the first follower's mass."""
+    return subprocess.Popen([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--quiet",
+                             "--no-figures", "--set", f"sim.duration_s={duration_s}", "--grid",
+                             f"follower.0.mass_kg={masses}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
 def test_ctrl_c_stops_a_cluster_sweeps_runs_which_keep_their_completed_steps(cluster, tmp_path):
     address, workers = cluster
     out = tmp_path / "sweep"
-    sweep = subprocess.Popen([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--quiet",
-                              "--no-figures", "--set", "sim.duration_s=60", "--grid", "follower.0.mass_kg=1.0,1.1"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    sweep = start_sweep(address, out, 60, "1.0,1.1")
     try:
         wait_for(lambda: all(len(descendants(w.pid)) >= 5 for w in workers), 120, "a run on each worker")
         time.sleep(2.0)  # into their steps
@@ -136,9 +142,7 @@ def test_ctrl_c_stops_a_cluster_sweeps_runs_which_keep_their_completed_steps(clu
 def test_a_worker_killed_mid_sweep_loses_no_point_and_leaves_nothing_running(cluster, tmp_path):
     address, workers = cluster
     out = tmp_path / "sweep"
-    sweep = subprocess.Popen([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--quiet",
-                              "--no-figures", "--set", "sim.duration_s=3", "--grid", "follower.0.mass_kg=1.0,1.1,1.2,1.3"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    sweep = start_sweep(address, out, 3, "1.0,1.1,1.2,1.3")
     try:
         victim = workers[0]
         # kill the worker once its point's processes (sff run, its plant, its agents) are up
