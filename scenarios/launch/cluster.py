@@ -39,6 +39,8 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
     group of its own; returns its exit code, its output and the run directory as a tar archive."""
     from distributed import Event, get_worker
 
+    from scenarios.launch.sweep import signal_group
+
     stop = Event(stop_event)
     worker = get_worker()
     if stop.is_set():
@@ -59,10 +61,10 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
                 process.wait(timeout=POLL_S)
             except subprocess.TimeoutExpired:
                 if deadline is None and stop.is_set():
-                    _signal_group(process, signal.SIGINT)  # as Ctrl-C: the run keeps its completed steps
+                    signal_group(process, signal.SIGINT)  # as Ctrl-C: the run keeps its completed steps
                     deadline = time.monotonic() + STOP_WAIT_S
                 elif deadline is not None and time.monotonic() > deadline:
-                    _signal_group(process, signal.SIGKILL)
+                    signal_group(process, signal.SIGKILL)
         output.seek(0)
         text = output.read()
     archive = io.BytesIO()
@@ -71,13 +73,6 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
             tar.add(run_dir, arcname=".")
     shutil.rmtree(work, ignore_errors=True)
     return {"exit_code": process.returncode, "output": text, "archive": archive.getvalue(), "worker": str(worker.name)}
-
-
-def _signal_group(process: subprocess.Popen, sig: int) -> None:
-    try:
-        os.killpg(process.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
 
 
 def unpack(archive: bytes, run_dir: Path) -> None:

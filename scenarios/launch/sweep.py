@@ -439,7 +439,7 @@ class PointRunner:
                 self.stopped_by = signum
                 self.stop_deadline = time.monotonic() + STOP_WAIT_S
             for process in self.running.values():
-                _signal_group(process, signal.SIGINT)
+                signal_group(process, signal.SIGINT)
 
     def enforce_stop(self) -> None:
         """Once the runs have had STOP_WAIT_S to stop, kill those that did not."""
@@ -447,11 +447,12 @@ class PointRunner:
             return
         with self.lock:
             for process in self.running.values():
-                _signal_group(process, signal.SIGKILL)
+                signal_group(process, signal.SIGKILL)
 
 
 
-def _signal_group(process: subprocess.Popen, sig: int) -> None:
+def signal_group(process: subprocess.Popen, sig: int) -> None:
+    """Send sig to the process group a run was started in (gone already: nothing to do)."""
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(process.pid, sig)
 

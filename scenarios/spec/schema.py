@@ -8,11 +8,11 @@ key, what was expected and what was found.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Optional
 
 import numpy as np
 from annotated_types import Len
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, create_model, model_validator
 
 from agents.law import LAWS, USER_LAW
 from plant.desired import mean_motion_rad_s
@@ -83,6 +83,17 @@ class Sim(Section):
         return int(round(self.duration_s / self.step_s))
 
 
+def key_by_key(model: type[Section], name: str, doc: str) -> type[Section]:
+    """``model``'s keys with their types and ranges, each optional (absent: None): the table of one
+    spacecraft whose keys replace a run-wide table's one by one."""
+    def optional(field):
+        annotation = Annotated[(field.annotation, *field.metadata)] if field.metadata else field.annotation
+        return Optional[annotation], None  # noqa: UP045 - a runtime-built annotation
+
+    return create_model(name, __base__=Section, __doc__=doc,
+                        **{key: optional(field) for key, field in model.model_fields.items()})
+
+
 class Orbit(Section):
     """The leader's orbit at t = 0. The relative dynamics (1) need it circular; the inertial plant
     (plant.dynamics = "inertial", or any force of [plant.forces]) takes it from these elements."""
@@ -107,15 +118,12 @@ class Body(Section):
 
 
 BODY_KEYS = tuple(Body.model_fields)
+Surfaces = key_by_key(Body, "Surfaces", "A spacecraft's own surfaces (absent: [spacecraft]'s).")
 
 
-class Leader(Section):
+class Leader(Surfaces):
     mass_kg: PositiveFloat = 1.0
     thrust_n: Annotated[list[FiniteFloat], Len(3, 3)] = [0.0, 0.0, 0.0]  # u_l of (1), held constant
-    drag_area_m2: NonNegativeFloat | None = None  # absent: [spacecraft]'s
-    drag_coefficient: NonNegativeFloat | None = None
-    srp_area_m2: NonNegativeFloat | None = None
-    reflectivity: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] | None = None
 
 
 class Forces(Section):
@@ -286,20 +294,8 @@ class Actuator(Section):
             raise ValueError("misalignment_axis must be a non-zero vector")
         return self
 
-    @property
-    def ideal(self) -> bool:
-        return self.model_dump(exclude={"misalignment_axis"}) == Actuator().model_dump(exclude={"misalignment_axis"})
 
-
-class ActuatorOverride(Section):
-    scale_error: Annotated[float, Field(gt=-1.0, le=1.0, allow_inf_nan=False)] | None = None
-    misalignment_deg: Annotated[float, Field(ge=0.0, le=90.0, allow_inf_nan=False)] | None = None
-    misalignment_axis: Vector3 | None = None
-    noise_n: NonNegativeFloat | None = None
-    min_impulse_n_s: NonNegativeFloat | None = None
-    quantum_n: NonNegativeFloat | None = None
-    delay_steps: Annotated[int, Field(ge=0, le=10_000)] | None = None
-    isp_s: PositiveFloat | None = None
+ActuatorOverride = key_by_key(Actuator, "ActuatorOverride", "A follower's own [follower.actuator] keys.")
 
 
 NonNegativeVector3 = Annotated[list[NonNegativeFloat], Len(3, 3)]
@@ -315,19 +311,11 @@ class Navigation(Section):
     position_bias_m: Vector3 = [0.0, 0.0, 0.0]
     velocity_bias_m_s: Vector3 = [0.0, 0.0, 0.0]
 
-    @property
-    def ideal(self) -> bool:
-        return self == Navigation()
+
+NavigationOverride = key_by_key(Navigation, "NavigationOverride", "A follower's own [follower.navigation] keys.")
 
 
-class NavigationOverride(Section):
-    position_noise_m: NonNegativeVector3 | None = None
-    velocity_noise_m_s: NonNegativeVector3 | None = None
-    position_bias_m: Vector3 | None = None
-    velocity_bias_m_s: Vector3 | None = None
-
-
-class Follower(Section):
+class Follower(Surfaces):
     id: Annotated[int, Field(ge=1, le=9999)]
     mass_kg: PositiveFloat = 1.0
     initial_state: Annotated[list[FiniteFloat], Len(6, 6)]  # [x, y, z, vx, vy, vz] in m and m/s
@@ -338,12 +326,8 @@ class Follower(Section):
     options: dict[str, Any] = {}  # this follower's law parameters, over controller.options
     pd: PdGains | None = None  # the gains of law "pd" (defaults filled in when law = "pd")
     # The plant's: the true mass at t = 0 (absent: mass_kg; the law always uses mass_kg), the surfaces
-    # (absent: [spacecraft]'s), and this follower's own actuator and navigation errors.
+    # (Surfaces; absent: [spacecraft]'s), and this follower's own actuator and navigation errors.
     true_mass_kg: PositiveFloat | None = None
-    drag_area_m2: NonNegativeFloat | None = None
-    drag_coefficient: NonNegativeFloat | None = None
-    srp_area_m2: NonNegativeFloat | None = None
-    reflectivity: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] | None = None
     actuator: ActuatorOverride | None = None
     navigation: NavigationOverride | None = None
 
