@@ -27,9 +27,10 @@ from agents.config import ConfigError, follower_config, parse_scenario, run_sett
 from agents.core import AgentCore
 from agents.stepping import PLANT, PlantGone, Stepping
 from bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
-from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
+from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable, send
 from bus.keys import Keys
 from bus.messages import (
+    LIVE_MAX_BYTES,
     PROTOCOL_VERSION,
     Checkpoint,
     LinkReport,
@@ -45,7 +46,7 @@ from bus.messages import (
     protocol_fields,
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated
+from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
 from bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
     SessionError,
@@ -91,7 +92,7 @@ class AgentHost:
         self.zenoh_config = zenoh_config
         self.run_key = run_key or RunKey(None)  # bound to the run instance once the plant has named it
         ids = self.ids
-        self.name = "follower " + ",".join(map(str, ids)) if len(ids) < 4 else f"followers {ids[0]}..{ids[-1]}"
+        self.name = ("follower " if len(ids) == 1 else "followers ") + id_list(ids, limit=3)
         self.keys = Keys(run_id)
         self.connect = connect
         self.listen = listen if listen is not None else []
@@ -141,16 +142,17 @@ class AgentHost:
 
     # -- what this process puts (the stepping's port) ------------------------------------------
     def put_sliding(self, fid: int, payload: bytes) -> None:
-        self.sliding_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
+        send(self.dispatcher, self.sliding_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
 
     def put_control(self, fid: int, payload: bytes) -> None:
-        self.control_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
+        send(self.dispatcher, self.control_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
 
     def put_checkpoint(self, fid: int, payload: bytes) -> None:
-        self.checkpoint_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
+        send(self.dispatcher, self.checkpoint_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
 
     def ping_plant(self) -> None:
-        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S, self.wake)
+        send(self.dispatcher, ping, self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S,
+             self.wake, max_bytes=LIVE_MAX_BYTES)
 
     def wake(self) -> None:
         if self.dispatcher is not None:
@@ -201,7 +203,7 @@ class AgentHost:
             close_session(session)
 
     def _locked(self):
-        return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
+        return self.dispatcher.locked() if self.dispatcher is not None else contextlib.nullcontext()
 
     def _reply_report(self, query) -> None:
         """The plant pings a follower (a Ping in the query's payload: it answers a Pong) or asks, at

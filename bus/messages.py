@@ -36,6 +36,8 @@ from typing import ClassVar
 import msgpack
 
 MAX_PAYLOAD_BYTES = 4096
+MAX_FOLLOWERS = 1000  # of a run (the State's membership bitmap has a bit for each)
+LIVE_MAX_BYTES = 8 * MAX_FOLLOWERS  # the plant's answer on `live`: a JSON list of up to 1,000 ids of up to 4 digits
 PROTOCOL_VERSION = 2
 PROTOCOL_PREFIX = "sff-protocol="
 
@@ -111,7 +113,7 @@ def _floats(values: list, name: str, kind: str) -> tuple[float, ...]:
     return tuple(values)
 
 
-def _bitmap(value: object, name: str, kind: str, max_bytes: int = 125) -> bytes:
+def _bitmap(value: object, name: str, kind: str, max_bytes: int = MAX_FOLLOWERS // 8) -> bytes:
     if type(value) is not bytes or len(value) > max_bytes:
         raise MessageRejected(kind, f"{name} must be a bitmap of at most {max_bytes} bytes, found {value!r:.40}")
     return value

@@ -89,3 +89,20 @@ def die_with_parent() -> None:
         return
     if os.getppid() != int(parent):
         raise SystemExit("launcher already gone")
+
+
+def id_list(ids, limit: int = 8) -> str:
+    """Follower ids for a message a person reads: ``3, 5, 9``; a run of consecutive ids as
+    ``301..400``; more than ``limit`` items as the first ones and ``and N more`` (a 1,000-follower
+    run's message stays one line)."""
+    ids = sorted(ids)
+    parts: list[str] = []
+    start = 0
+    for n in range(1, len(ids) + 1):
+        if n == len(ids) or ids[n] != ids[n - 1] + 1:
+            first, last = ids[start], ids[n - 1]
+            parts.append(str(first) if first == last else f"{first}, {last}" if last == first + 1 else f"{first}..{last}")
+            start = n
+    if len(parts) > limit:
+        return ", ".join(parts[:limit]) + f" and {len(parts) - limit} more"
+    return ", ".join(parts)

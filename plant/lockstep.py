@@ -48,7 +48,7 @@ import numpy as np
 
 from bus.clock import StallClock
 from bus.messages import MessageRejected
-from bus.process import RunFailed
+from bus.process import RunFailed, id_list
 from plant.realtime import DeadlineLog
 
 log = logging.getLogger(__name__)
@@ -57,6 +57,7 @@ STALL_EVENT_S = 0.5  # stalls at least this long are also listed among the event
 SLOW_STEP_EVENTS = 100  # the first this many steps that waited past OVERDUE_S are listed among the events
 OVERDUE_S = 0.5  # a step that has waited this long (at most freeze_limit_s / 2) pings its followers
 PING_PERIOD_MAX_S = 0.25  # pings go out at most this far apart (a quarter of the shortest limit if less)
+MAX_STORIES = 6  # the degraded reason tells at most this many groups of followers
 GONE_PING_PERIOD_S = 1.0  # a gone follower whose token lives is asked this often whether it is back
 
 JOINING, LIVE, GONE = "joining", "live", "gone"
@@ -591,14 +592,18 @@ class Lockstep:
     def degraded_reason(self) -> str | None:
         """Why the result is not the clean lockstep result (None if it is): the followers whose
         thrust was substituted with no scheduled fault to explain it, with steps and causes."""
-        parts = []
+        groups: dict[str, list[int]] = {}  # followers with the same story are told once (a 1,000-follower run)
         for m in self.by_index:
             if m.unexplained:
                 first, last = m.unexplained_steps[0], m.unexplained_steps[-1]
                 causes = ", ".join(f"{cause} {n}" for cause, n in sorted(m.substituted.items()))
-                parts.append(f"follower {m.id}: {m.unexplained} step(s) between {first} and {last} ({causes})")
-        if not parts:
+                groups.setdefault(f"{m.unexplained} step(s) between {first} and {last} ({causes})", []).append(m.id)
+        if not groups:
             return None
+        parts = [f"follower{'s' if len(ids) > 1 else ''} {id_list(ids)}: {story}" for story, ids in groups.items()]
+        if len(parts) > MAX_STORIES:
+            parts[MAX_STORIES:] = [f"and {sum(len(ids) for ids in list(groups.values())[MAX_STORIES:])} more "
+                                   "follower(s) (events in summary.json)"]
         return ("thrust substituted (degraded.thrust) with no scheduled fault to explain it - " + "; ".join(parts)
                 + ": not the clean lockstep result")
 

@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from bus.auth import REPLY, RunKey, new_nonce
-from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable
+from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable, send
 from bus.keys import Keys
 from bus.messages import (
     PROTOCOL_PREFIX,
@@ -230,8 +230,8 @@ class PlantProcess:
         for m in self.lockstep.by_index:
             if m.status == "live":
                 payload = ReportRequest(step, series.held(m.id, m.session)).encode()
-                ping(self.session, self.inbox, self.run_key, self.keys.report(m.id), payload, REPORT_TIMEOUT_S,
-                     self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
+                send(self.dispatcher, ping, self.session, self.inbox, self.run_key, self.keys.report(m.id),
+                     payload, REPORT_TIMEOUT_S, self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
 
     def _on_link_report(self, event: Event) -> None:
         fid = self.keys.follower_in(event.key, "report")
@@ -261,7 +261,7 @@ class PlantProcess:
         self.agent_events[str(fid)] = json.loads(report.events)
 
     def _locked(self):
-        return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
+        return self.dispatcher.locked() if self.dispatcher is not None else contextlib.nullcontext()
 
     def _reply_live(self, query) -> None:
         """Which followers are live (confirmed by their own sessions): an agent checks that its id
@@ -306,10 +306,10 @@ class PlantProcess:
     # -- the policy's port ----------------------------------------------------------------
     def publish_states(self, step: int, membership: bytes, indices) -> None:
         t = step * self.settings.dt_s
-        session, core, pubs = self.session, self.core, self.state_pubs
+        session, core, pubs, dispatcher = self.session, self.core, self.state_pubs, self.dispatcher
         for i in indices:
             q, v = core.state(i)
-            pubs[i].put(State(step, t, q, v, membership).encode(), timestamp=session.new_timestamp())
+            send(dispatcher, pubs[i].put, State(step, t, q, v, membership).encode(), timestamp=session.new_timestamp())
         if step == self._published_step:
             return  # the same step again (a new membership, or a state lost on the way)
         self._published_step = step
@@ -319,7 +319,7 @@ class PlantProcess:
             self._request_link_reports(step)
         now = time.perf_counter()
         if now >= self._next_progress:
-            self.progress_pub.put(self._progress_message(step, t).encode())
+            send(dispatcher, self.progress_pub.put, self._progress_message(step, t).encode())
             self._next_progress = now + PROGRESS_INTERVAL_S
 
     def integrate(self, step: int, received: np.ndarray) -> None:
@@ -331,7 +331,8 @@ class PlantProcess:
     def ping(self, follower_ids, step: int) -> None:
         payload = Ping(step).encode()
         for fid in follower_ids:
-            ping(self.session, self.inbox, self.run_key, self.keys.report(fid), payload, self._ping_timeout_s, self.wake)
+            send(self.dispatcher, ping, self.session, self.inbox, self.run_key, self.keys.report(fid), payload,
+                 self._ping_timeout_s, self.wake)
 
     def execute_fault(self, number: int, phase: str) -> float | None:
         """Ask the launcher to carry out fault ``number`` now, at this step; when it did (wall time)."""

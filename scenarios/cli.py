@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, id_list
 
 DEFAULT_PLANT_LISTEN = "tcp/0.0.0.0:7447"
 
@@ -39,6 +39,41 @@ def _bad_input(message: str) -> int:
 
 def _terminate_like_ctrl_c(signum, frame) -> None:
     raise KeyboardInterrupt
+
+
+MAX_FOLLOWER_LINES = 10  # a larger formation's results are summed up in three lines (each follower's: summary.json)
+
+
+def follower_lines(followers: list[dict]) -> list[str]:
+    """The run's result per follower for the terminal; for more than ``MAX_FOLLOWER_LINES``
+    followers the spread over them, and who is worst."""
+    if len(followers) <= MAX_FOLLOWER_LINES:
+        lines = []
+        for f in followers:
+            e, settle = f.get("final_position_error_m"), f.get("settle_time_s")
+            delta_v = (f.get("effort") or {}).get("delta_v_m_s")
+            lines.append(f"  follower {f['id']}: no steps recorded" if e is None else
+                         f"  follower {f['id']}: final |e1| = {e:.3e} m, settled at "
+                         f"{'-' if settle is None else f'{settle:.2f} s'}, max |u| = {f.get('max_thrust_n', 0):.3f} N"
+                         + ("" if delta_v is None else f", delta-v {delta_v:.4g} m/s"))
+        return lines
+    recorded = [f for f in followers if f.get("final_position_error_m") is not None]
+    if not recorded:
+        return [f"  {len(followers)} followers: no steps recorded"]
+    errors = sorted(recorded, key=lambda f: f["final_position_error_m"])
+    worst = errors[-1]
+    settled = [f["settle_time_s"] for f in recorded if f.get("settle_time_s") is not None]
+    delta_v = sorted(f["effort"]["delta_v_m_s"] for f in recorded if (f.get("effort") or {}).get("delta_v_m_s") is not None)
+    lines = [f"  {len(followers)} followers: final |e1| median {errors[len(errors) // 2]['final_position_error_m']:.3e} m, "
+             f"worst {worst['final_position_error_m']:.3e} m (follower {worst['id']}); max |u| "
+             f"{max(f.get('max_thrust_n', 0) for f in recorded):.3f} N",
+             f"  settled: {len(settled)} of {len(followers)}" + (f", the last at {max(settled):.2f} s" if settled else "")
+             + (f"; delta-v median {delta_v[len(delta_v) // 2]:.4g} m/s, most {delta_v[-1]:.4g} m/s, all "
+                f"{sum(delta_v):.4g} m/s" if delta_v else ""),
+             "  each follower's figures: summary.json (followers)"]
+    if len(recorded) < len(followers):
+        lines.insert(1, f"  no steps recorded for {len(followers) - len(recorded)} follower(s)")
+    return lines
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -70,16 +105,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{s.get('stepping_time_s', 0):.2f} s ({s.get('steps_per_s', 0):.0f} steps/s); "
             f"converged: {'yes' if s.get('converged') else 'no'}"
         )
-        for f in s.get("followers", []):
-            e = f.get("final_position_error_m")
-            settle = f.get("settle_time_s")
-            delta_v = (f.get("effort") or {}).get("delta_v_m_s")
-            print(
-                f"  follower {f['id']}: final |e1| = {e:.3e} m, settled at "
-                f"{'-' if settle is None else f'{settle:.2f} s'}, max |u| = {f.get('max_thrust_n', 0):.3f} N"
-                + ("" if delta_v is None else f", delta-v {delta_v:.4g} m/s")
-                if e is not None else f"  follower {f['id']}: no steps recorded"
-            )
+        for line in follower_lines(s.get("followers", [])):
+            print(line)
         for warning in s.get("run_warnings", []):
             print(f"sff: warning: {warning}", file=sys.stderr)
         realtime = s.get("realtime")
@@ -233,7 +260,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
     if len(set(args.id)) != len(args.id):
         return _bad_input(f"--id: each follower once, found {args.id}")
-    setup_logging("agent-" + ",".join(map(str, args.id)))
+    setup_logging("agent-" + id_list(args.id, limit=3).replace(" ", ""))
     install_signal_handlers()
     die_with_parent()
     try:

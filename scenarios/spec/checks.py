@@ -19,6 +19,7 @@ the run measured (kappa1 >= eps_iM).
 
 from __future__ import annotations
 
+from bus.process import id_list
 from scenarios.spec.model import build_link_model, directed_links
 from scenarios.spec.schema import Scenario
 
@@ -96,6 +97,7 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
 
 
 COARSE_DT_S = 0.1  # ten times the paper's step
+MAX_EACH = 5  # more followers than this with the same finding: one warning names them all
 
 
 def _reach_warnings(scenario: Scenario) -> list[str]:
@@ -112,36 +114,58 @@ def _reach_warnings(scenario: Scenario) -> list[str]:
                         f"whole step, and a sliding-mode law held that long chatters or diverges")
     n_rad_s = scenario.mean_motion_rad_s
     a_max = scenario.plant.thrust_limit_n
+    far = []  # (id, distance, mass, time to reach)
     for f, desired in ((f, DesiredMotion.from_spec(f.desired.model_dump())) for f in scenario.follower):
         q_d = desired.motion(0.0, n_rad_s)[:3]
         distance_m = sum((a - b) ** 2 for a, b in zip(f.initial_state[:3], q_d)) ** 0.5
         reach_s = 2.0 * (distance_m * f.mass_kg / a_max) ** 0.5  # accelerate half way, brake half way
         if reach_s > scenario.sim.duration_s:
-            warnings.append(f"follower {f.id} starts {distance_m:.3g} m from its desired motion: at the thrust limit "
-                            f"({a_max:g} N on {f.mass_kg:g} kg) that takes at least {reach_s:.3g} s, longer than the "
-                            f"run ({scenario.sim.duration_s:g} s)")
+            far.append((f.id, distance_m, f.mass_kg, reach_s))
+    run = f"longer than the run ({scenario.sim.duration_s:g} s)"
+    if len(far) <= MAX_EACH:
+        warnings += [f"follower {fid} starts {d:.3g} m from its desired motion: at the thrust limit ({a_max:g} N on "
+                     f"{m:g} kg) that takes at least {t:.3g} s, {run}" for fid, d, m, t in far]
+    elif far:  # a large formation: one line
+        ids, d, m, t = zip(*far)
+        warnings.append(f"{len(far)} followers ({id_list(ids)}) start {_span(d)} m from their desired motion: at the "
+                        f"thrust limit ({a_max:g} N on {_span(m)} kg) that takes at least {_span(t)} s, {run}")
     return warnings
+
+
+def _span(values) -> str:
+    low, high = min(values), max(values)
+    return f"{low:.3g}" if f"{low:.3g}" == f"{high:.3g}" else f"{low:.3g}-{high:.3g}"
 
 
 def _theorem3_warnings(scenario: Scenario, rates: dict[tuple[int, int], float]) -> list[str]:
     """(45) for every follower: rho_ij (1 - h_ij) >= a_ij and sum_j rho_ij < 2 rho_i + sum_j a_ij,
     with rho_ij = rho_ji, so rho_ij >= a_ij / (1 - max(h_ij, h_ji)) on both ends of a link."""
-    warnings = []
+    blocked_by: dict[int, list[int]] = {}
+    sums: dict[int, tuple[float, float]] = {}  # follower -> (sum_j rho_ij, 2 rho_i + sum_j a_ij) where (45) fails
     rho_i = scenario.controller.rho
     for i in scenario.follower_ids:
         neighbours = scenario.neighbours(i)
         both = {j: max(rates[(j, i)], rates[(i, j)]) for j, _ in neighbours}
         blocked = sorted(j for j, h in both.items() if h >= 1.0)
         if blocked:
-            warnings.append(f"Theorem 3, follower {i}: rho_ij (1 - h_ij) >= a_ij (45) cannot hold with h_ij >= 1 "
-                            f"(on the links with {blocked}, either direction)")
+            blocked_by[i] = blocked
             continue
         rho_sum = sum(a / (1.0 - both[j]) for j, a in neighbours)
         a_sum = sum(a for _, a in neighbours)
         if not rho_sum < 2.0 * rho_i + a_sum:
-            warnings.append(
-                f"Theorem 3, follower {i}: sum_j rho_ij = {rho_sum:.4g} (the smallest allowed, rho_ij = rho_ji = "
-                f"a_ij / (1 - max(h_ij, h_ji))) is not < 2 rho_i + sum_j a_ij = {2.0 * rho_i + a_sum:.4g} (45); "
-                f"increase controller.rho"
-            )
+            sums[i] = (rho_sum, 2.0 * rho_i + a_sum)
+    cannot = "rho_ij (1 - h_ij) >= a_ij (45) cannot hold with h_ij >= 1"
+    fails = ("(the smallest allowed, rho_ij = rho_ji = a_ij / (1 - max(h_ij, h_ji))) is not < 2 rho_i + sum_j a_ij "
+             "(45); increase controller.rho")
+    if len(blocked_by) <= MAX_EACH:
+        warnings = [f"Theorem 3, follower {i}: {cannot} (on the links with {js}, either direction)"
+                    for i, js in blocked_by.items()]
+    else:
+        warnings = [f"Theorem 3, {len(blocked_by)} followers ({id_list(blocked_by)}): {cannot} on some of their links"]
+    if len(sums) <= MAX_EACH:
+        warnings += [f"Theorem 3, follower {i}: sum_j rho_ij = {r:.4g} {fails} (= {b:.4g})" for i, (r, b) in sums.items()]
+    elif sums:
+        worst = max(sums, key=lambda i: sums[i][0] - sums[i][1])
+        warnings.append(f"Theorem 3, {len(sums)} followers ({id_list(sums)}): sum_j rho_ij {fails}; the worst, "
+                        f"follower {worst}: {sums[worst][0]:.4g} against {sums[worst][1]:.4g}")
     return warnings
