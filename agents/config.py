@@ -83,6 +83,23 @@ def run_settings(data: dict) -> RunSettings:
         raise ConfigError(f"the scenario lacks or mistypes {error}") from None
 
 
+def graph_neighbours(graph: dict, ids: list[int], only: int | None = None) -> dict[int, list[tuple[int, float]]]:
+    """Each follower's neighbours (j, a_ij) in [[follower]] order, from the scenario's graph table:
+    ``adjacency`` (a matrix in [[follower]] order) or ``edges`` ([i, j, a_ij] by id, each edge
+    once). ``only``: that follower's alone."""
+    wanted = ids if only is None else [only]
+    if "edges" in graph:
+        weights: dict[int, dict[int, float]] = {fid: {} for fid in wanted}
+        for i, j, a in graph["edges"]:
+            if i in weights:
+                weights[i][j] = float(a)
+            if j in weights:
+                weights[j][i] = float(a)
+        return {fid: [(j, weights[fid][j]) for j in ids if j in weights[fid]] for fid in wanted}
+    rows = graph["adjacency"]
+    return {fid: [(ids[j], float(a)) for j, a in enumerate(rows[ids.index(fid)]) if a > 0.0] for fid in wanted}
+
+
 def follower_config(data: dict, follower_id: int) -> FollowerConfig:
     """Everything follower ``follower_id``'s law and links need, from the resolved scenario."""
     try:
@@ -91,8 +108,7 @@ def follower_config(data: dict, follower_id: int) -> FollowerConfig:
             raise ConfigError(f"follower id {follower_id} is not in the scenario (ids {ids})")
         index = ids.index(follower_id)
         follower = data["follower"][index]
-        row = data["graph"]["adjacency"][index]
-        neighbours = tuple((ids[j], float(a)) for j, a in enumerate(row) if a > 0.0)
+        neighbours = tuple(graph_neighbours(data["graph"], ids, follower_id)[follower_id])
         c = data["controller"]
         orbit = data["orbit"]
         n_rad_s = mean_motion_rad_s(float(orbit["mu_m3_s2"]), float(orbit["radius_m"]))

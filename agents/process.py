@@ -30,8 +30,10 @@ from bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
 from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable, send
 from bus.keys import Keys
 from bus.messages import (
+    BATCH_MAX_BYTES,
     LIVE_MAX_BYTES,
     PROTOCOL_VERSION,
+    Batch,
     Checkpoint,
     LinkReport,
     MessageRejected,
@@ -105,6 +107,10 @@ class AgentHost:
         self.cores: dict[int, AgentCore] = {}
         self.dispatcher: Dispatcher | None = None  # set once the process steps
         self.stepping: Stepping | None = None
+        # A process of several followers takes their States in one put per step and sends their
+        # Controls in one (docs/PROTOCOL.md, "Batches"): the plant's messages per step scale with
+        # the processes, not the followers.
+        self.batched = len(self.ids) > 1
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
@@ -123,6 +129,10 @@ class AgentHost:
             elif kind == "state":
                 stepping.on_state(keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
                                   event.source)
+            elif kind == "states":  # the plant's States of a step for our followers, in one put
+                batch = Batch.decode(event.payload)
+                for fid, payload in zip(batch.followers, batch.messages):
+                    stepping.on_state(fid, State.decode(payload), payload, event.source)
             elif kind == "stop":
                 stepping.on_stop(Stop.decode(event.payload), event.source)
             elif kind in ("alive", "gone"):
@@ -146,6 +156,15 @@ class AgentHost:
 
     def put_control(self, fid: int, payload: bytes) -> None:
         send(self.dispatcher, self.control_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
+
+    def put_controls(self, controls: list[tuple[int, bytes]]) -> None:
+        """A step's controls: one Batch for all when this process batches, else one put each."""
+        if self.batched:
+            send(self.dispatcher, self.controls_pub.put, Batch(*zip(*controls)).encode(),
+                 timestamp=self.session.new_timestamp())
+        else:
+            for fid, payload in controls:
+                self.put_control(fid, payload)
 
     def put_checkpoint(self, fid: int, payload: bytes) -> None:
         send(self.dispatcher, self.checkpoint_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
@@ -225,7 +244,7 @@ class AgentHost:
                 self.rejections.add(error, key)
                 return
             if isinstance(request, Ping):
-                answer = Pong(fid, stepping.on_ping(fid, request.step)).encode()
+                answer = Pong(fid, stepping.on_ping(fid, request.step), self.batched).encode()
             else:  # the plant wants what it does not hold of our links' records (all of it at the end)
                 if request is not None:
                     for sender, received, delivered in request.held:
@@ -382,6 +401,12 @@ class AgentHost:
             self._entities += [session.declare_subscriber(keys.sliding(j), on_sliding) for j in stepping.watchers]
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
+        if self.batched:  # one States put in and one Controls put out per step (the plant learns it from our Pongs)
+            zid = str(session.info.zid())
+            self._entities.append(session.declare_subscriber(
+                keys.states(zid), inbox.messages("states", max_bytes=BATCH_MAX_BYTES)))
+            self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(zid),
+                                                                           run_key=self.run_key)
         for fid, core in self.cores.items():
             self._entities += [
                 session.declare_subscriber(keys.state(fid), inbox.messages("state")),

@@ -56,6 +56,7 @@ class Port(Protocol):
 
     def put_sliding(self, fid: int, payload: bytes) -> None: ...
     def put_control(self, fid: int, payload: bytes) -> None: ...
+    def put_controls(self, controls: list[tuple[int, bytes]]) -> None: ...
     def put_checkpoint(self, fid: int, payload: bytes) -> None: ...
     def ping_plant(self) -> None: ...
     def wake(self) -> None: ...
@@ -323,7 +324,7 @@ class Stepping:
 
     def _send_controls(self, k: int) -> None:
         """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""
-        expected = self.expected
+        expected, controls = self.expected, []
         for core in self.cores.values():
             thrust = core.control(k, expected[core.id])
             require_finite(core.id, k, "thrust u_i", thrust, self.states[core.id])
@@ -333,7 +334,8 @@ class Stepping:
                               controller.weights_norm, controller.nn_active, core.messages_sent,
                               self.rejections.total).encode()
             self.last_control[core.id] = (k, payload)
-            self.port.put_control(core.id, payload)
+            controls.append((core.id, payload))
+        self.port.put_controls(controls)
 
     def _advance(self, k: int) -> None:
         """Phase 4, once the controls are out: the weight law (16) and the next step's preparation; W_i to the plant when due."""

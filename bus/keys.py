@@ -6,6 +6,7 @@ import re
 from dataclasses import dataclass
 
 RUN_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+SESSION_ID_PATTERN = re.compile(r"[0-9a-f]{1,32}")  # a Zenoh session id as Zenoh writes it
 
 
 def check_run_id(run_id: str) -> str:
@@ -45,6 +46,24 @@ class Keys:
     @property
     def control_all(self) -> str:
         return f"{self.prefix}/control/*"
+
+    def states(self, session_id: str) -> str:
+        """The plant's States of one step for the followers of the process whose session is this (a Batch)."""
+        return f"{self.prefix}/states/{session_id}"
+
+    def controls(self, session_id: str) -> str:
+        """The Controls of one step of the followers of the process whose session is this (a Batch)."""
+        return f"{self.prefix}/controls/{session_id}"
+
+    @property
+    def controls_all(self) -> str:
+        return f"{self.prefix}/controls/*"
+
+    def session_in(self, key: str, kind: str) -> str | None:
+        """The Zenoh session id that ``key`` names as a key of ``kind`` ("states", "controls"), or None."""
+        prefix = f"{self.prefix}/{kind}/"
+        tail = key[len(prefix):] if key.startswith(prefix) else ""
+        return tail if SESSION_ID_PATTERN.fullmatch(tail) else None
 
     @property
     def progress(self) -> str:

@@ -311,13 +311,54 @@ class Pong:
     sender: int
     state_step: int
 
+    batched: bool = False  # the answering process takes its states and sends its controls in Batches
+
     def encode(self) -> bytes:
-        return msgpack.packb([self.TAG, self.sender, self.state_step])
+        return msgpack.packb([self.TAG, self.sender, self.state_step] + ([True] if self.batched else []))
 
     @classmethod
     def decode(cls, payload: bytes) -> Pong:
-        m = _unpack(payload, cls.KIND, cls.TAG, 3)
-        return cls(_int(m[1], "sender", cls.KIND, 1, 9999), _int(m[2], "state_step", cls.KIND, -1))
+        try:
+            m = _unpack(payload, cls.KIND, cls.TAG, 3)
+        except MessageRejected:
+            m = _unpack(payload, cls.KIND, cls.TAG, 4)  # with the fourth item, batched
+            if type(m[3]) is not bool:
+                raise MessageRejected(cls.KIND, f"batched must be a boolean, found {m[3]!r:.40}") from None
+        return cls(_int(m[1], "sender", cls.KIND, 1, 9999), _int(m[2], "state_step", cls.KIND, -1),
+                   len(m) == 4 and m[3])
+
+
+BATCH_MAX_BYTES = 2**18  # 1,000 Controls or States of at most 256 bytes each
+
+
+@dataclass(frozen=True, slots=True)
+class Batch:
+    """The messages of one step for the followers of one agent process, in one put: on
+    ``states/<Z>`` the plant's States for the followers of the process whose Zenoh session is Z,
+    on ``controls/<Z>`` that process's Controls. ``messages[n]`` is exactly the message that
+    would have gone on follower ``followers[n]``'s own key (``state/I``, ``control/I``), and is
+    read as if it had come there."""
+
+    KIND: ClassVar[str] = "batch"
+    TAG: ClassVar[int] = 11
+    followers: tuple[int, ...]
+    messages: tuple[bytes, ...]
+
+    def encode(self) -> bytes:
+        return msgpack.packb([self.TAG, list(self.followers), list(self.messages)])
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Batch:
+        m = _unpack(payload, cls.KIND, cls.TAG, 3, BATCH_MAX_BYTES)
+        followers, messages = m[1], m[2]
+        if type(followers) is not list or type(messages) is not list or len(followers) != len(messages) \
+                or len(messages) > MAX_FOLLOWERS:
+            raise MessageRejected(cls.KIND, f"expected two arrays of the same length, at most {MAX_FOLLOWERS}")
+        for fid, message in zip(followers, messages):
+            _int(fid, "follower", cls.KIND, 1, 9999)
+            if type(message) is not bytes or len(message) > MAX_PAYLOAD_BYTES:
+                raise MessageRejected(cls.KIND, f"each message must be a bin of at most {MAX_PAYLOAD_BYTES} bytes")
+        return cls(tuple(followers), tuple(messages))
 
 
 REPORT_REQUEST_MAX_BYTES = 2**19  # 10,000 links of three integers

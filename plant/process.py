@@ -30,8 +30,10 @@ from bus.auth import REPLY, RunKey, new_nonce
 from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable, send
 from bus.keys import Keys
 from bus.messages import (
+    BATCH_MAX_BYTES,
     PROTOCOL_PREFIX,
     PROTOCOL_VERSION,
+    Batch,
     Checkpoint,
     Control,
     LinkReport,
@@ -139,6 +141,9 @@ class PlantProcess:
         self._next_progress = 0.0
         self._ping_timeout_s = PING_TIMEOUT_S
         self.link_report_steps = settings.link_report_steps
+        self.batching: dict[int, str] = {}  # follower -> the session that asked for its States in Batches
+        self.batch_pubs: dict = {}  # session -> its Batch publisher (states/<session>)
+        self.puts = {"state_batches": 0, "states_one_by_one": 0}  # what publish_states put
 
     @property
     def steps_done(self) -> int:
@@ -153,6 +158,8 @@ class PlantProcess:
         kind = event.kind
         if kind == "control":
             self._on_control(event)
+        elif kind == "controls":
+            self._on_controls(event)
         elif kind in (ANSWER, UNANSWERED):
             self._on_answer(event)
         elif kind == LINK_REPORT:
@@ -184,6 +191,19 @@ class PlantProcess:
             self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
             lockstep.control_received(i)
 
+    def _on_controls(self, event: Event) -> None:
+        """A process's Controls of a step in one Batch, on the key of its own session: each is read
+        as if it had come on its follower's key from that session."""
+        try:
+            if self.keys.session_in(event.key, "controls") != event.source:
+                raise MessageRejected("batch", f"a batch on {event.key} from session {str(event.source)[:8]}..")
+            batch = Batch.decode(event.payload)
+        except MessageRejected as error:
+            self.rejections.add(error, event.key)
+            return
+        for fid, payload in zip(batch.followers, batch.messages):
+            self._on_control(event._replace(kind="control", key=self.keys.control(fid), payload=payload))
+
     def _on_answer(self, event: Event) -> None:
         """A ping's answer (a Pong signed for its challenge), or its absence."""
         fid = self.keys.follower_in(event.key, "report")
@@ -199,6 +219,7 @@ class PlantProcess:
             refusal = self.lockstep.on_pong(fid, event.source, pong.state_step)
             if refusal is not None:
                 raise MessageRejected("pong", refusal)
+            self._batch(fid, event.source if pong.batched else None)
         except MessageRejected as error:
             self.rejections.add(error, event.key)
 
@@ -303,13 +324,42 @@ class PlantProcess:
         mac = self.run_key.sign(self.keys.scenario, text, REPLY, challenge)
         query.reply(self.keys.scenario, text, attachment=protocol_attachment(nonce=self.nonce, mac=mac))
 
+    def _batch(self, fid: int, source: str | None) -> None:
+        """Follower fid's process (session ``source``) takes its States in Batches (None: one by one)."""
+        if source is None:
+            self.batching.pop(fid, None)
+            return
+        self.batching[fid] = source
+        if source not in self.batch_pubs:
+            self.batch_pubs[source] = declare_publisher(self.session, self.keys.states(source), run_key=self.run_key)
+
     # -- the policy's port ----------------------------------------------------------------
     def publish_states(self, step: int, membership: bytes, indices) -> None:
         t = step * self.settings.dt_s
         session, core, pubs, dispatcher = self.session, self.core, self.state_pubs, self.dispatcher
+        batching, members, batches, puts = self.batching, self.lockstep.by_index, {}, self.puts
         for i in indices:
             q, v = core.state(i)
-            send(dispatcher, pubs[i].put, State(step, t, q, v, membership).encode(), timestamp=session.new_timestamp())
+            payload = State(step, t, q, v, membership).encode()
+            member = members[i]
+            source = batching.get(member.id)
+            if source is not None and source == member.session:
+                batches.setdefault(source, ([], []))
+                batches[source][0].append(member.id)
+                batches[source][1].append(payload)
+            else:
+                send(dispatcher, pubs[i].put, payload, timestamp=session.new_timestamp())
+                puts["states_one_by_one"] += 1
+        for source, (followers, payloads) in batches.items():
+            publisher = self.batch_pubs[source]
+            if publisher.matching_status.matching:
+                send(dispatcher, publisher.put, Batch(tuple(followers), tuple(payloads)).encode(),
+                     timestamp=session.new_timestamp())
+                puts["state_batches"] += 1
+            else:  # its subscription has not reached us yet: one by one, as to any follower
+                for fid, payload in zip(followers, payloads):
+                    send(dispatcher, pubs[self.index[fid]].put, payload, timestamp=session.new_timestamp())
+                puts["states_one_by_one"] += len(followers)
         if step == self._published_step:
             return  # the same step again (a new membership, or a state lost on the way)
         self._published_step = step
@@ -398,6 +448,7 @@ class PlantProcess:
             session.declare_queryable(keys.scenario, lambda query: self._reply_scenario(query, text)),
             session.declare_queryable(keys.live, self._reply_live),
             session.declare_subscriber(keys.control_all, inbox.messages("control")),
+            session.declare_subscriber(keys.controls_all, inbox.messages("controls", max_bytes=BATCH_MAX_BYTES)),
             session.declare_subscriber(keys.checkpoint_all, inbox.messages("checkpoint", max_bytes=CHECKPOINT_MAX_BYTES)),
             session.declare_queryable(keys.checkpoint_all, self._reply_checkpoint),
             session.liveliness().declare_subscriber(keys.alive_agents, inbox.liveliness(), history=True),
@@ -557,7 +608,9 @@ class PlantProcess:
                      "steps_completed": self.steps_done, "steps_in_journal": in_journal,
                      "absence": lockstep.absence(), "plant_stalls": lockstep.stall_summary(),
                      "slow_steps": lockstep.slow_steps, "run_instance": self.nonce.hex(),
-                     "inbox_dropped": self.inbox.dropped if hasattr(self, "inbox") else 0}
+                     "inbox_dropped": self.inbox.dropped if hasattr(self, "inbox") else 0,
+                     "fan_out": {"processes_batched": len(self.batch_pubs), "followers_batched": len(self.batching),
+                                 **self.puts}}
             if lockstep.realtime is not None:
                 extra["realtime"] = lockstep.realtime.summary(self.ids, self.steps_done)
             summary = summarize(

@@ -13,7 +13,7 @@
     seed = 1
 
 The loader expands it, before validation, into ``[[follower]]`` blocks (ids 1..N) and
-``graph.adjacency``; the resolved scenario.toml lists them all and no longer holds the table.
+``graph.edges``; the resolved scenario.toml lists them all and no longer holds the table.
 The draws use numpy's PCG64 seeded by ``seed``, so a formation is the same on every machine.
 """
 
@@ -122,8 +122,10 @@ def followers(formation: Formation, orbit: dict) -> list[dict]:
 
 
 def expand(data: dict, formation: Formation) -> None:
-    """Replace data["formation"] by the [[follower]] list and graph.adjacency it describes."""
+    """Replace data["formation"] by the [[follower]] list and the graph's edges it describes."""
     data.pop("formation")
     data["follower"] = followers(formation, data.get("orbit", {}))
     graph = data.get("graph") if isinstance(data.get("graph"), dict) else {}
-    data["graph"] = {**graph, "adjacency": adjacency(formation).tolist()}
+    a = adjacency(formation)
+    edges = [[int(i) + 1, int(j) + 1, float(a[i, j])] for i, j in zip(*np.nonzero(np.triu(a)))]
+    data["graph"] = {**graph, "edges": edges}

@@ -7,13 +7,15 @@ key, what was expected and what was found.
 
 from __future__ import annotations
 
+import collections
 import math
 from typing import Annotated, Any, Literal, Optional
 
 import numpy as np
 from annotated_types import Len
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, create_model, model_validator
 
+from agents.config import graph_neighbours
 from agents.law import LAWS, USER_LAW
 from plant.desired import mean_motion_rad_s
 
@@ -236,11 +238,33 @@ class Controller(Section):
 
 
 class Graph(Section):
-    # Symmetric weighted adjacency a_ij over the followers, in the order of [[follower]].
-    adjacency: list[list[NonNegativeFloat]]
+    """The communication graph, undirected and weighted, in one of two forms: ``adjacency``, the
+    symmetric a_ij over the followers in the order of [[follower]]; or ``edges``, ``[i, j, a_ij]``
+    by follower id, each edge once - what a [formation] resolves to (a 1,000-follower ring is
+    1,000 edges, not a million entries)."""
+
+    adjacency: list[list[NonNegativeFloat]] | None = None
+    edges: list[list[int | float]] | None = None
 
     @model_validator(mode="after")
     def _shape(self) -> Graph:
+        if (self.adjacency is None) == (self.edges is None):
+            raise ValueError("give the graph as adjacency (a matrix) or as edges ([i, j, a_ij] by follower id), "
+                             f"{'not both' if self.adjacency is not None else 'found neither'}")
+        if self.edges is not None:
+            seen = set()
+            for k, edge in enumerate(self.edges):
+                if len(edge) != 3 or not all(type(v) is int and 1 <= v <= 9999 for v in edge[:2]) or \
+                        not (math.isfinite(edge[2]) and edge[2] > 0.0):
+                    raise ValueError(f"edges.{k}: expected [i, j, a_ij] with follower ids i, j and a_ij > 0, found {edge}")
+                i, j, _ = edge
+                if i == j:
+                    raise ValueError(f"edges.{k} = [{i}, {j}, ...]: no self-loops")
+                if (min(i, j), max(i, j)) in seen:
+                    raise ValueError(f"edges.{k}: the edge between {i} and {j} is given twice (each edge once: the graph "
+                                     "is undirected)")
+                seen.add((min(i, j), max(i, j)))
+            return self
         a = self.adjacency
         n = len(a)
         for i, row in enumerate(a):
@@ -589,14 +613,14 @@ class Scenario(Section):
     degraded: Degraded = Degraded()
     graph: Graph
     follower: Annotated[list[Follower], Len(1, 1000)]
+    _neighbours: dict = PrivateAttr(default_factory=dict)  # follower -> [(j, a_ij)], made by the validation
 
     @model_validator(mode="after")
     def _followers_match_graph(self) -> Scenario:
         ids = [f.id for f in self.follower]
-        dupes = sorted({i for i in ids if ids.count(i) > 1})
+        dupes = sorted(i for i, n in collections.Counter(ids).items() if n > 1)
         if dupes:
             raise ValueError(f"follower ids must be unique; found repeated ids {dupes}")
-        n = len(self.graph.adjacency)
         known = set(ids)
         for k, override in enumerate(self.network.link):
             for end in (override.sender, override.receiver):
@@ -629,11 +653,16 @@ class Scenario(Section):
                 self.navigation_of(f)
             except ValueError as error:
                 raise ValueError(f"follower.{k}: {error}") from None
-        if n != len(self.follower):
+        if self.graph.adjacency is not None and len(self.graph.adjacency) != len(self.follower):
+            n = len(self.graph.adjacency)
             raise ValueError(
                 f"graph.adjacency is {n}x{n} but there are {len(self.follower)} [[follower]] entries; "
                 f"expected a {len(self.follower)}x{len(self.follower)} matrix"
             )
+        for k, (i, j, _) in enumerate(self.graph.edges or ()):
+            if i not in known or j not in known:
+                raise ValueError(f"graph.edges.{k}: follower {i if i not in known else j} is not in [[follower]]")
+        self._neighbours = graph_neighbours(self.graph.model_dump(exclude_none=True), ids)
         return self
 
     def _check_dynamics(self) -> None:
@@ -686,9 +715,16 @@ class Scenario(Section):
 
     def neighbours(self, follower_id: int) -> list[tuple[int, float]]:
         """(neighbour id, a_ij) for follower_id, in [[follower]] order."""
-        i = self.index_of(follower_id)
-        row = self.graph.adjacency[i]
-        return [(f.id, row[j]) for j, f in enumerate(self.follower) if row[j] > 0.0]
+        return self._neighbours[follower_id]
+
+    def adjacency_matrix(self) -> np.ndarray:
+        """a_ij over the followers in [[follower]] order, whichever form the graph was given in."""
+        index = {fid: n for n, fid in enumerate(self.follower_ids)}
+        a = np.zeros((len(index), len(index)))
+        for i in self.follower_ids:
+            for j, weight in self.neighbours(i):
+                a[index[i], index[j]] = weight
+        return a
 
     @property
     def mean_motion_rad_s(self) -> float:

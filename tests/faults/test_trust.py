@@ -252,6 +252,27 @@ def test_a_replayed_old_checkpoint_is_not_handed_to_a_restarted_follower(tmp_pat
     assert summary["rejected_by_kind"]["checkpoint"] > 0  # the old ones, refused: checkpoints only move forward
 
 
+def test_replayed_batches_of_states_and_controls_change_nothing(tmp_path):
+    """Issue 19: a process of several followers takes its States and sends its Controls in one
+    Batch per step, on keys named by its session. Recorded and put again by a stranger into the
+    same run - their MACs still valid - they come from the stranger's session, not the plant's or
+    the process's: refused, counted, and the result is the clean one."""
+    out = tmp_path / "batched"
+    sets = ["sim.duration_s=6", "sim.real_time_factor=2"]
+    with LiveRun(out, "ring10", "--followers-per-process", "5", *[a for kv in sets for a in ("--set", kv)]) as run:
+        run.wait_until_stepping()
+        recorded = report(stranger("record", str(tmp_path / "batches.json"), "1.0", "sff/*/states/*,sff/*/controls/*",
+                                   *endpoints(out)))
+        replayed = report(stranger("replay", str(tmp_path / "batches.json"), "1.0", *endpoints(out)))
+        code, _, stderr = run.communicate(timeout_s=120)
+    assert code == 0, stderr
+    assert {k.split("/")[2] for k in recorded["keys"]} == {"states", "controls"} and replayed["replayed"] > 50
+    summary = summary_of(out)
+    assert summary["status"] == "completed" and summary["digest"] == clean_digest(*sets, scenario="ring10")
+    assert summary["rejected_by_kind"].get("batch", 0) > 0  # the Controls, at the plant
+    assert sum(f["messages_rejected"] for f in summary["followers"]) > 0  # the States, at the agents
+
+
 def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):

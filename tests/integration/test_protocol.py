@@ -26,8 +26,10 @@ def _start(args: list[str], log: Path) -> subprocess.Popen:
     return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=open(log, "w"), start_new_session=True)
 
 
-@pytest.mark.parametrize("law", ["pd", "none"])
-def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, law):
+@pytest.mark.parametrize("law, grouped", [("pd", False), ("none", True)])
+def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, law, grouped):
+    """grouped: followers 1 and 3 in one sff process, which takes its States and sends its Controls
+    in Batches (docs/PROTOCOL.md) while the foreign agent's go one by one."""
     endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "plant"
     sets = [f'follower.1.law="{law}"', "sim.duration_s=5"]
     children = []
@@ -35,19 +37,23 @@ def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, la
         plant = _start([*SFF, "plant", "paper", "--run-id", "foreign", "--listen", endpoint, "--out", str(out),
                         *[a for s in sets for a in ("--set", s)]], tmp_path / "plant.log")
         children.append(plant)
-        children += [_start([*SFF, "agent", "--id", str(fid), "--run-id", "foreign", "--mode", "client", "--connect",
-                             endpoint], tmp_path / f"agent-{fid}.log") for fid in (1, 3)]
+        hosted = [["--id", "1", "--id", "3"]] if grouped else [["--id", "1"], ["--id", "3"]]
+        children += [_start([*SFF, "agent", *ids, "--run-id", "foreign", "--mode", "client", "--connect", endpoint],
+                            tmp_path / f"agent-{n}.log") for n, ids in enumerate(hosted)]
         foreign = _start([sys.executable, str(AGENT), "--id", "2", "--run-id", "foreign", "--connect", endpoint],
                          tmp_path / "foreign.log")
         children.append(foreign)
         wait_for(lambda: plant.poll() is not None, 120, "the plant")
         assert plant.returncode == 0, (tmp_path / "plant.log").read_text()[-2000:]
         assert foreign.wait(timeout=30) == 0, (tmp_path / "foreign.log").read_text()
-        assert [child.wait(timeout=30) for child in children[1:3]] == [0, 0]
+        assert [child.wait(timeout=30) for child in children[1:-1]] == [0] * len(hosted)
     finally:
         stop_children(children)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["steps"] == 500
+    fan_out = summary["fan_out"]
+    assert fan_out["processes_batched"] == (1 if grouped else 0), fan_out
+    assert fan_out["states_one_by_one"] == 500 * (1 if grouped else 3), fan_out  # follower 2's (or everyone's)
     assert summary["plant_messages_rejected"] == 0, summary["rejected_by_kind"]  # none of its messages rejected
     assert all(f["messages_rejected"] == 0 for f in summary["followers"]), summary["followers"]  # by the sff agents
     reference = simulate(load_scenario("paper", sets))

@@ -43,6 +43,14 @@ def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
         assert "rejected" not in " ".join(p.read_text() for p in (out / "logs").glob("agent*.log"))
         roles = sorted(process_table(out)["processes"])
         assert len(roles) == 1 + (10 if k == 1 else 3), roles
+        # Issue 19: a process of several followers takes its States in one put per step (and sends
+        # its Controls in one); a process of one, one by one (the per-follower protocol)
+        fan_out = summary_of(out)["fan_out"]
+        if k == 1:
+            assert fan_out["processes_batched"] == 0 and fan_out["states_one_by_one"] == 10 * 200, fan_out
+        else:
+            assert fan_out["processes_batched"] == 3 and fan_out["followers_batched"] == 10, fan_out
+            assert fan_out["state_batches"] == 3 * 200 and fan_out["states_one_by_one"] == 0, fan_out
     assert "agents-1-4" in process_table(tmp_path / "k4")["processes"]
     assert digests[1] == digests[4] == digest_of(simulate(load_scenario("ring10", ["sim.duration_s=2"])))
 

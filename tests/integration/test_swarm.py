@@ -80,7 +80,7 @@ def test_every_shipped_scenario_runs(tmp_path, preset):
     assert summary["steps"] == round(1.0 / scenario.sim.dt_s)
     assert summary["n_followers"] == len(scenario.follower)
     # every directed link recorded (issue 10, defect 9: a ring of 30 recorded 58 of its 60)
-    assert len(summary["links"]) == sum(1 for row in scenario.graph.adjacency for a in row if a > 0)
+    assert len(summary["links"]) == int((scenario.adjacency_matrix() > 0).sum())
 
 
 def test_open_loop_law_none_applies_zero_thrust(tmp_path):

@@ -19,7 +19,7 @@ def scenario_with(formation: dict, **extra) -> str:
 def test_ring30_expands_into_30_followers_on_a_ring():
     s = load_scenario("ring30")
     assert s.follower_ids == list(range(1, 31))
-    a = np.array(s.graph.adjacency)
+    a = s.adjacency_matrix()
     assert np.array_equal(a, a.T) and set(np.unique(a)) == {0.0, 1.1}
     assert all(sorted(j for j, _ in s.neighbours(i)) == sorted({(i % 30) + 1, ((i - 2) % 30) + 1}) for i in s.follower_ids)
     phases = [f.desired.phase_deg for f in s.follower]
@@ -50,10 +50,10 @@ def test_formation_draws_depend_on_the_seed_only():
 
 def test_complete_and_random_sparse_graphs():
     complete = load_scenario_text(scenario_with({"kind": "complete", "followers": 4, "a_ij": 0.5}), "x")
-    a = np.array(complete.graph.adjacency)
+    a = complete.adjacency_matrix()
     assert np.array_equal(a, 0.5 * (1 - np.eye(4)))
     sparse = load_scenario_text(scenario_with({"kind": "random_sparse", "followers": 40, "degree": 5}), "x")
-    a = np.array(sparse.graph.adjacency) > 0
+    a = sparse.adjacency_matrix() > 0
     degree = a.sum(axis=1)
     assert np.array_equal(a, a.T) and degree.min() >= 4 and degree.max() <= 6  # the draw fills most to 5
     seen, frontier = {0}, [0]
@@ -116,5 +116,5 @@ def test_a_formation_too_dense_for_a_swarm_of_processes_is_refused_naming_the_li
 
 def test_a_large_sparse_formation_draws_each_follower_its_degree():
     s = load_scenario_text(scenario_with({"kind": "random_sparse", "followers": 1000, "degree": 10}), "x")
-    degree = (np.array(s.graph.adjacency) > 0).sum(axis=1)
+    degree = (s.adjacency_matrix() > 0).sum(axis=1)
     assert degree.max() == 10 and (degree == 10).mean() > 0.99 and degree.min() >= 8

@@ -14,7 +14,19 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bus.keys import Keys, canonical_id, check_run_id, follower_of
-from bus.messages import MAX_PAYLOAD_BYTES, MAX_STEP, Control, MessageRejected, Progress, Sliding, State, Stop
+from bus.messages import (
+    BATCH_MAX_BYTES,
+    MAX_PAYLOAD_BYTES,
+    MAX_STEP,
+    Batch,
+    Control,
+    MessageRejected,
+    Pong,
+    Progress,
+    Sliding,
+    State,
+    Stop,
+)
 
 TYPES = [State, Sliding, Control, Progress, Stop]
 
@@ -441,3 +453,52 @@ def test_key_parsers_never_raise_on_arbitrary_text(key):
     n = Keys("r").follower_in(key, "state")
     assert n is None or (type(n) is int and 1 <= n <= 9999)
     assert n is None or key == f"sff/r/state/{n}"
+
+
+# -- Batches (issue 19): a process's States or Controls of a step in one put -----------------------
+
+def test_a_batch_round_trips_and_carries_each_message_as_it_would_go_alone():
+    states = [State(3, 0.03, (float(i), 0.0, 1.0), (0.0, 0.1, 0.0)).encode() for i in range(100)]
+    batch = Batch(tuple(range(1, 101)), tuple(states))
+    decoded = Batch.decode(batch.encode())
+    assert decoded == batch
+    assert State.decode(decoded.messages[41]).position_m == (41.0, 0.0, 1.0)
+
+
+@pytest.mark.parametrize("items", [
+    [11, [1, 2], [b"x"]],  # lengths differ
+    [11, [0], [b"x"]],  # follower id out of range
+    [11, [True], [b"x"]],  # a bool is no id
+    [11, [1], ["text"]],  # a message must be bin
+    [11, [1], [b"x" * (MAX_PAYLOAD_BYTES + 1)]],  # each message within a message's limit
+    [11, list(range(1, 1002)), [b"x"] * 1001],  # more followers than a run has
+    [11, {1: b"x"}, [b"x"]],
+    [1, [1], [b"x"]],  # another tag
+], ids=range(8))
+def test_a_malformed_batch_is_rejected_naming_it(items):
+    with pytest.raises(MessageRejected) as error:
+        Batch.decode(msgpack.packb(items))
+    assert error.value.kind == "batch"
+
+
+def test_a_batch_over_its_size_limit_is_rejected_before_it_is_read():
+    with pytest.raises(MessageRejected, match="exceeds"):
+        Batch.decode(b"\x00" * (BATCH_MAX_BYTES + 1))
+
+
+def test_a_pong_says_whether_its_process_batches_and_a_foreign_agents_three_items_still_decode():
+    assert Pong.decode(msgpack.packb([9, 4, 17])) == Pong(4, 17, False)
+    assert Pong.decode(Pong(4, 17, True).encode()) == Pong(4, 17, True)
+    assert len(msgpack.unpackb(Pong(4, 17).encode())) == 3  # what a process of one follower sends: unchanged
+    with pytest.raises(MessageRejected, match="batched must be a boolean"):
+        Pong.decode(msgpack.packb([9, 4, 17, 1]))
+
+
+def test_a_batch_key_names_a_session_exactly():
+    keys = Keys("run-1")
+    zid = "6b72765145e5989fba7c3f96f8d42c77"
+    assert keys.session_in(keys.states(zid), "states") == zid
+    assert keys.session_in(keys.controls(zid), "controls") == zid
+    for bad in ("*", "**", zid.upper(), zid + "0", "", f"{zid}/x"):
+        assert keys.session_in(f"sff/run-1/controls/{bad}", "controls") is None
+    assert keys.session_in(keys.controls(zid), "states") is None

@@ -62,7 +62,7 @@ def test_every_preset_loads_and_validates(name):
     scenario = load_scenario(name)
     assert isinstance(scenario, Scenario)
     assert scenario.name
-    assert len(scenario.graph.adjacency) == len(scenario.follower)
+    assert scenario.adjacency_matrix().shape == (len(scenario.follower), len(scenario.follower))
     # the same preset by its file name, and by its path
     assert load_scenario(f"{name}.toml") == scenario
     path = loader.resolve_path(name)
@@ -313,6 +313,13 @@ BAD_FILES = [
     ("non-zero-diagonal", _set(["graph", "adjacency"], [[0.0, 1.1, 1.1], [1.1, 0.5, 1.1], [1.1, 1.1, 0.0]]),
      ["graph", "adjacency", "diagonal", "0.5"]),
     ("negative-weight", _set(["graph", "adjacency", 0, 1], -1.1), ["graph.adjacency.0.1", "-1.1"]),
+    ("both-graph-forms", _set(["graph", "edges"], [[1, 2, 1.1]]), ["graph", "adjacency", "edges", "not both"]),
+    ("edge-self-loop", _set(["graph"], {"edges": [[1, 2, 1.1], [3, 3, 1.1]]}), ["graph", "edges.1", "self-loops"]),
+    ("edge-twice", _set(["graph"], {"edges": [[1, 2, 1.1], [2, 1, 1.1]]}), ["graph", "edges.1", "between 2 and 1",
+                                                                          "twice"]),
+    ("edge-unknown-follower", _set(["graph"], {"edges": [[1, 2, 1.1], [2, 7, 1.1]]}), ["graph.edges.1", "follower 7"]),
+    ("edge-zero-weight", _set(["graph"], {"edges": [[1, 2, 0.0]]}), ["graph", "edges.0", "a_ij > 0", "[1, 2, 0.0]"]),
+    ("edge-float-id", _set(["graph"], {"edges": [[1, 2.0, 1.1]]}), ["graph", "edges.0", "follower ids"]),
     ("duplicate-ids", _set(["follower", 2, "id"], 1), ["follower", "id", "unique", "[1]"]),
     ("id-zero", _set(["follower", 0, "id"], 0), ["follower.0.id", "found 0"]),
     ("p-over-q-too-big", _set(["controller", "p"], 20.0), ["controller", "p/q", "(1, 2)", "20"]),

@@ -45,6 +45,9 @@ class Port:
     def put_control(self, fid, payload):
         self.controls.append(payload)
 
+    def put_controls(self, controls):
+        self.controls += [payload for _, payload in controls]
+
     def put_checkpoint(self, fid, payload):
         self.checkpoints.append(payload)
 
