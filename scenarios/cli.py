@@ -10,7 +10,7 @@
     sff router --listen ENDPOINT
     sff watch --connect ENDPOINT [--run-id ID] [--once]
     sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
-    sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100] [--floor PATH]
+    sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
     sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N]
 
@@ -404,15 +404,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return EXIT_OK
     if args.floor is not None and not args.floor.is_file():
         return _bad_input(f"--floor {args.floor}: no such file")
-    sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None
+    try:
+        sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else None
+    except ValueError:
+        return _bad_input(f"--sizes: expected some of 3,10,30,100,1000 separated by commas, found {args.sizes!r}")
     try:
         factors = [float(f) for f in args.realtime_factors.split(",") if f.strip()]
     except ValueError:
         return _bad_input(f"--realtime-factors: expected numbers separated by commas, found {args.realtime_factors!r}")
     if any(not f > 0 for f in factors):
         return _bad_input(f"--realtime-factors: every factor must be > 0, found {args.realtime_factors!r}")
-    if sizes and not set(sizes) <= {3, 10, 30, 100}:
-        return _bad_input(f"--sizes: expected some of 3,10,30,100, found {args.sizes}")
+    if sizes and not set(sizes) <= {3, 10, 30, 100, 1000}:
+        return _bad_input(f"--sizes: expected some of 3,10,30,100,1000, found {args.sizes}")
     report = run_bench(steps=args.steps, repeats=args.repeats or 5, ring_repeats=args.ring_repeats, sizes=sizes,
                        floor=args.floor, out=args.out, per_process=args.per_process, realtime_factors=factors)
     if args.json:
@@ -610,7 +613,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=_positive_int, default=None,
                        help="alternated paper/floor pairs (default 5); with --perturbed, alternated pairs (default 3)")
     bench.add_argument("--ring-repeats", type=_positive_int, default=3, help="repeats of each ring size (default 3)")
-    bench.add_argument("--sizes", help="ring sizes to measure, a subset of 3,10,30,100 (default all)")
+    bench.add_argument("--sizes", help="ring sizes to measure, a subset of 3,10,30,100,1000 (default 3,10,30,100; "
+                       "1000: ten processes of 100 followers against N = 100 in ten of 10)")
     bench.add_argument("--per-process", type=_positive_int, default=10,
                        help="followers per process for the extra N = 100 run (default 10)")
     bench.add_argument("--floor", type=Path, default=None,

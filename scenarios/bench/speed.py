@@ -260,6 +260,35 @@ def measure_ring(n: int, k: int, repeats: int, workdir: Path, log, modes=RING_MO
     return result
 
 
+THOUSAND = {"n": 1000, "k": 100, "steps": 100}  # issue 19: ten processes of 100 followers
+HUNDRED = {"n": 100, "k": 10, "steps": 200}  # what N = 1,000 is measured against
+THOUSAND_TARGETS = {"step0_s": 120.0, "ratio": 12.0, "peak_rss_mb": 6 * 1024.0}
+
+
+def measure_thousand(repeats: int, workdir: Path, log) -> dict:
+    """N = 1,000 followers in ten processes of 100 against N = 100 in ten of 10, alternated: step 0,
+    time per step (and their ratio) and the peak of all processes' RSS."""
+    rows: dict[str, list[dict]] = {"1000": [], "100": []}
+    for r in range(repeats):
+        for size in (THOUSAND, HUNDRED) if r % 2 == 0 else (HUNDRED, THOUSAND):
+            n, k, steps = size["n"], size["k"], size["steps"]
+            overrides = [f"formation.followers={n}", f"sim.duration_s={steps * 0.01!r}",
+                         f"processes.followers_per_process={k}", "sim.startup_timeout_s=300"]
+            row = one_run("ring30", overrides, workdir, f"ring{n}-k{k}-{r}")
+            rows[str(n)].append(row)
+            log(f"  ring N={n:4d} K={k:3d} run {r + 1}/{repeats}: {row['time_per_step_ms']:7.2f} ms/step, step 0 after "
+                f"{row['launch_to_step0_s']:.1f} s, RSS {row['peak_rss_total_mb']:.0f} MB at once "
+                f"({row['sum_of_process_peaks_mb']:.0f} MB summing each process's peak)")
+    result = {"repeats": repeats, "sizes": [THOUSAND, HUNDRED], "runs": rows,
+              **{n: {key: _median(runs, key) for key in runs[0]} for n, runs in rows.items()}}
+    big = result["1000"]
+    result["ratio"] = big["time_per_step_ms"] / result["100"]["time_per_step_ms"]
+    figures = {"step0_s": big["launch_to_step0_s"], "ratio": result["ratio"], "peak_rss_mb": big["sum_of_process_peaks_mb"]}
+    result["targets"] = {name: {"measured": figures[name], "target": limit, "met": figures[name] <= limit}
+                         for name, limit in THOUSAND_TARGETS.items()}
+    return result
+
+
 def measure_realtime(factors, workdir: Path, log) -> dict:
     """The paper preset in real-time mode at each factor, rising, until one misses more than
     0.1 % of its deadlines (and the next one up, to show the edge)."""
@@ -311,6 +340,16 @@ def print_tables(report: dict) -> None:
                 print(f"{ring['n']:4d} {ring['k']:3d} {mode:5} {m['steps_per_s']:8.1f} {m['time_per_step_ms']:8.2f} "
                       f"{m['launch_to_step0_s']:8.1f} {m['sum_of_process_peaks_mb']:8.0f} "
                       f"{m['max_threads_per_agent']:8.0f} {m['max_sockets_per_agent']:8.0f}")
+    big = report.get("thousand")
+    if big:
+        print(f"\nN = 1,000, K = 100 against N = 100, K = 10 (medians of {big['repeats']}):")
+        for n in ("1000", "100"):
+            m = big[n]
+            print(f"  N = {n:>4}: {m['time_per_step_ms']:7.1f} ms/step, step 0 after {m['launch_to_step0_s']:5.1f} s, "
+                  f"peak RSS {m['peak_rss_total_mb']:6.0f} MB at once, {m['sum_of_process_peaks_mb']:6.0f} MB summing "
+                  f"each process's peak")
+        for name, t in big["targets"].items():
+            print(f"  {name}: {t['measured']:.4g} (target at most {t['target']:g}): {'met' if t['met'] else 'NOT met'}")
     rt = report.get("realtime")
     if rt:
         print(f"\nreal time (paper preset, dt 0.01 s): sustained factor {rt['sustained_factor']} ({rt['criterion']})")
@@ -380,9 +419,13 @@ def run_bench(steps: int = 3000, repeats: int = 5, ring_repeats: int = 3, sizes:
         else:
             log("floor.py not found (give --floor PATH): the messaging-floor comparison is skipped")
         for n in sizes:
-            report["rings"].append(measure_ring(n, 1, ring_repeats, workdir, log))
+            if n in RING_STEPS:  # one process per follower
+                report["rings"].append(measure_ring(n, 1, ring_repeats, workdir, log))
         if 100 in sizes and per_process > 1:
             report["rings"].append(measure_ring(100, per_process, ring_repeats, workdir, log, modes=("full",)))
+        if THOUSAND["n"] in sizes:
+            log("N = 1,000 in ten processes of 100 against N = 100 in ten of 10 (alternated):")
+            report["thousand"] = measure_thousand(ring_repeats, workdir, log)
         if realtime_factors:
             log("paper preset in real time, rising factors:")
             report["realtime"] = measure_realtime(realtime_factors, workdir, log)

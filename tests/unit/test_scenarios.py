@@ -492,6 +492,14 @@ def test_cli_run_bad_set_exits_2(tmp_path, module):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("sizes", ["1,x", "50", "1000,2000"])
+def test_cli_bench_bad_sizes_exit_2_naming_them(tmp_path, sizes):
+    result = run_cli(["bench", "--sizes", sizes, "--out", str(tmp_path / "bench")], tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert "--sizes" in result.stderr and sizes in result.stderr and "3,10,30,100,1000" in result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "bench").exists()
+
+
 def test_cli_run_bad_index_and_syntax_exit_2(tmp_path):
     out = tmp_path / "out"
     result = run_cli(["run", "paper", "--out", str(out), "--quiet", "--set", "follower.9.mass_kg=1"], tmp_path)
