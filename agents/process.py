@@ -152,7 +152,11 @@ class AgentHost:
 
     # -- what this process puts (the stepping's port) ------------------------------------------
     def put_sliding(self, fid: int, payload: bytes) -> None:
-        send(self.dispatcher, self.sliding_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
+        stamp = self.session.new_timestamp()
+        send(self.dispatcher, self.sliding_pubs[fid].put, payload, timestamp=stamp)
+        if fid in self.stepping.watchers:  # a neighbour hosted here: delivered here, as if it had come back
+            now = stamp.get_time_as_ntp64().as_nanos()
+            self._handle(Event("sliding", self.keys.sliding(fid), payload, stamp, now, self.zid))
 
     def put_control(self, fid: int, payload: bytes) -> None:
         send(self.dispatcher, self.control_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
@@ -401,8 +405,8 @@ class AgentHost:
             self._entities += [session.declare_subscriber(keys.sliding(j), on_sliding) for j in stepping.watchers]
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
+        zid = self.zid = str(session.info.zid())
         if self.batched:  # one States put in and one Controls put out per step (the plant learns it from our Pongs)
-            zid = str(session.info.zid())
             self._entities.append(session.declare_subscriber(
                 keys.states(zid), inbox.messages("states", max_bytes=BATCH_MAX_BYTES)))
             self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(zid),
@@ -412,13 +416,13 @@ class AgentHost:
                 session.declare_subscriber(keys.state(fid), inbox.messages("state")),
                 session.declare_queryable(keys.report(fid), self._reply_report),
             ]
-            # One put reaches every neighbour; it stays off the bus inside this process unless a
-            # follower hosted here is a neighbour.
-            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid),
-                                                       remote_only=fid not in stepping.watchers, run_key=self.run_key)
+            # One put reaches every neighbour in other processes; a neighbour hosted here has it
+            # handed over in the process (put_sliding): nothing this process puts comes back into
+            # its own callback channels, whose threads may be waiting for its lock.
+            self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid), remote_only=True, run_key=self.run_key)
             self.control_pubs[fid] = declare_publisher(session, keys.control(fid), run_key=self.run_key)
             self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid), run_key=self.run_key)
-            if core.neighbour_ids:
+            if any(j not in self.cores for j in core.neighbour_ids):  # a neighbour in another process
                 publishers[f"sliding:{fid}"] = self.sliding_pubs[fid]
             publishers[f"control:{fid}"] = self.control_pubs[fid]
         if self.on_declared is not None:

@@ -249,8 +249,15 @@ class Stepping:
         """The plant asks whether follower fid is there, at its step ``step``: what fid sent for that
         step goes again (it may have been lost). Returns the step of the newest state fid holds. (Not
         a sign of the plant's life: a Ping's MAC binds the plant's challenge, not ours, so a recorded
-        Ping can be replayed.)"""
-        self._put_again(fid, step)
+        Ping can be replayed.) The plant pings one follower of a process per round: what all of
+        this process's followers sent for the step goes again, in one Batch of Controls if it batches."""
+        for other in self.ids:
+            sent = self.last_sliding.get(other)
+            if sent is not None and sent[0] == step:
+                self.port.put_sliding(other, sent[1])
+        again = [(other, sent[1]) for other in self.ids if (sent := self.last_control.get(other)) and sent[0] == step]
+        if again:
+            self.port.put_controls(again)
         if fid in self.states:
             return self.states[fid].step
         return self.step - 1 if self.step is not None else -1

@@ -218,7 +218,11 @@ class Lockstep:
         member = self.members[fid]
         if member.status == LIVE and session != member.session:
             return f"answered for follower {fid} by session {str(session)[:8]}.., not by its own"
-        self._heard(member)
+        if member.status == LIVE:
+            for other in self._process_of(member):  # the process that answered is there, with all it flies
+                self._heard(other)
+        else:
+            self._heard(member)
         if member.status == JOINING:
             member.status, member.session = LIVE, session
             if self.step >= 0:
@@ -229,8 +233,14 @@ class Lockstep:
             member.status, member.session = LIVE, session
             self._back(member)
         elif state_step < self.step and self.awaiting and fid in self.present and not self.received[member.index]:
-            self._resend_state(member)  # its State of this step was lost on the way
+            for other in self._process_of(member):  # its State of this step was lost on the way (with its
+                self._resend_state(other)  # process's others, if they came in one Batch)
         return None
+
+    def _process_of(self, member: Member) -> list[Member]:
+        """The live followers whose session is this live member's (those of one agent process)."""
+        session = member.session
+        return [m for m in self.by_index if m.session == session and m.status == LIVE] if session else [member]
 
     def on_unanswered(self, fid: int, reachable: bool) -> None:
         """A ping of follower ``fid`` got no answer: no queryable of it was ``reachable`` (a hint of
@@ -552,9 +562,16 @@ class Lockstep:
         if self._overdue is None:
             self._overdue = [m.id for m in self.by_index if m.id in self.present and not self.received[m.index]]
         self._next_ping_round = t + self.limits.ping_period_s
-        asking = []
+        asking, processes = [], set()
         for member in self.by_index:
             if member.status == LIVE and (member.doubt_since is not None or member.id in self.present):
+                if member.doubt_since is None:
+                    # One ping per process: its answer shows the process there, with every follower it
+                    # flies, and has it put again what they all sent for the step (1,000 followers in
+                    # ten processes: ten pings a round, not a storm of a thousand).
+                    if member.session in processes:
+                        continue
+                    processes.add(member.session)
                 asking.append(member)
         if asking:
             self._ping(asking)
@@ -577,7 +594,7 @@ class Lockstep:
             return
         missing = [m for m in self.by_index if m.id in self.present and not self.received[m.index]]
         if missing and all(m.heard_at > self.step_progress for m in missing):  # a silent one is waited for
-            raise RunFailed(f"step {self.step}: follower(s) {[m.id for m in missing]} answer the plant's pings but "
+            raise RunFailed(f"step {self.step}: follower(s) {id_list([m.id for m in missing])} answer the plant's pings but "
                             f"sent no control within {self.limits.step_timeout_s:g} s (sim.step_timeout_s)")
 
     # -- what the run was -------------------------------------------------------------------------

@@ -49,7 +49,7 @@ from bus.messages import (
     protocol_fields,
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated
+from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
 from plant.core import PlantCore
@@ -473,7 +473,7 @@ class PlantProcess:
 
         def missing() -> str:
             absent = lockstep.not_ready() or [self.ids[i] for i in sorted(waiting)]
-            return (f"startup: follower(s) {absent} not live within {timeout:g} s (sim.startup_timeout_s); is every "
+            return (f"startup: follower(s) {id_list(absent)} not live within {timeout:g} s (sim.startup_timeout_s); is every "
                     f"agent started with --run-id {self.keys.run_id} (and the run's key) and connected to this plant?")
 
         def timed_out():

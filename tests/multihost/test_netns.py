@@ -409,3 +409,38 @@ def test_a_sweep_on_a_dask_cluster_across_namespaces_gives_every_points_digest(t
         lab.close()
         leftover = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
         assert not any(ns in leftover for ns in [*lab.hosts, lab.bridge_ns])
+
+
+def test_a_1000_follower_ring_on_ten_agent_hosts_completes_with_the_single_host_digest(tmp_path):
+    """Issue 19: the plant on host0 and ten agent processes of 100 followers, one on each of
+    host1..host10 (eleven machines); each agent process connects to the plant and to the host of
+    its ring neighbour before it. Every follower takes part in every step (none substituted), the
+    States and Controls go as one Batch per process and step, and the result is the in-process one."""
+    sets = ["formation.followers=1000", "sim.duration_s=0.2", "sim.startup_timeout_s=300"]
+    lab = Lab(11)
+    try:
+        out = tmp_path / "plant"
+        plant = lab.start(0, "plant", "ring100", "--run-id", "thousand", "--listen", f"tcp/{lab.address(0)}:{PORT}",
+                          "--out", str(out), *[arg for s in sets for arg in ("--set", s)], log=tmp_path / "plant.log")
+        agents = []
+        for h in range(1, 11):
+            ids = [arg for fid in range(100 * (h - 1) + 1, 100 * h + 1) for arg in ("--id", str(fid))]
+            before = 10 if h == 1 else h - 1  # the host of the ring neighbour before this one's first follower
+            connect = [] if h == 1 else ["--connect", f"tcp/{lab.address(before)}:{AGENT_PORT}"]
+            connect += ["--connect", f"tcp/{lab.address(1)}:{AGENT_PORT}"] if h == 10 else []
+            agents.append(lab.start(h, "agent", *ids, "--run-id", "thousand", "--connect",
+                                    f"tcp/{lab.address(0)}:{PORT}", "--listen", f"tcp/{lab.address(h)}:{AGENT_PORT}",
+                                    *connect, log=tmp_path / f"agent-{h}.log"))
+        assert wait_exit(plant, 240) == 0, (tmp_path / "plant.log").read_text()[-3000:]
+        assert [wait_exit(agent, 60) for agent in agents] == [0] * 10
+        result = summary(out)
+        assert result["status"] == "completed" and result["steps"] == 20 and result["n_followers"] == 1000
+        assert result["fan_out"]["processes_batched"] == 10 and result["fan_out"]["followers_batched"] == 1000
+        assert result["fan_out"]["states_one_by_one"] == 0
+        assert result["plant_messages_rejected"] == 0 and all(f["messages_rejected"] == 0 for f in result["followers"])
+        assert not result["absence"], result["absence"]  # every follower live in every step
+        assert result["digest"] == digest_of(simulate(load_scenario("ring100", sets)))
+    finally:
+        lab.close()
+        leftover = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        assert not any(ns in leftover for ns in [*lab.hosts, lab.bridge_ns])

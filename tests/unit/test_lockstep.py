@@ -244,7 +244,7 @@ def test_an_overdue_step_pings_its_followers_and_a_stuck_one_fails_the_run_namin
     clock.advance(0.3)
     lockstep.tick()
     assert port.pings[-1] == ([1, 2, 3], 0)  # everyone of the step: their answers heal lost messages
-    with pytest.raises(RunFailed, match=r"step 0: follower\(s\) \[2\] answer the plant's pings but sent no control"):
+    with pytest.raises(RunFailed, match=r"step 0: follower\(s\) 2 answer the plant's pings but sent no control"):
         for _ in range(10):
             lockstep.on_pong(2, S[2], 0)  # it answers, but its control never comes: stuck, not slow
             clock.advance(0.2)
@@ -401,3 +401,29 @@ def test_a_gone_follower_is_asked_whether_it_is_back_every_second_whatever_the_s
     assert len([ids for ids, _ in port.pings if 2 in ids]) >= pinged + 1
     lockstep.on_pong(2, S[2], 0)
     assert lockstep.members[2].status == "live"
+
+
+def test_an_overdue_step_pings_one_follower_per_process_and_its_answer_speaks_for_all_it_flies():
+    """Issue 19: 1,000 followers in ten processes - an overdue step pinged all 1,000 every 125 ms
+    (a storm that kept the step from ending). Followers 1 and 2 share a process (a session) here."""
+    clock, port = Clock(), Port()
+    lockstep = Lockstep(IDS, Limits(dt_s=0.01, steps=100, step_timeout_s=60.0), port, clock=clock, wall=clock)
+    clock.lockstep = lockstep
+    sessions = {1: "process-a", 2: "process-a", 3: "process-b"}
+    for fid in IDS:
+        lockstep.on_token(fid, True)
+        lockstep.on_pong(fid, sessions[fid], -1)
+    lockstep.start()
+    lockstep.tick()
+    port.pings.clear()
+    for _ in range(8):  # eight seconds of silence, answered by one follower of each process each round
+        clock.advance(1.0)
+        for ids, _ in port.pings:
+            assert len([fid for fid in ids if sessions[fid] == "process-a"]) <= 1, port.pings
+            for fid in ids:
+                lockstep.on_pong(fid, sessions[fid], 0)
+        assert port.pings, "an overdue step asks"
+        port.pings.clear()
+    clock.advance(3.0)  # beyond the freeze limit (10 s) since step 0: answered, so nobody is gone
+    assert all(m.status == "live" for m in lockstep.by_index), [(m.id, m.status) for m in lockstep.by_index]
+    assert lockstep.check_control(2, 0, "process-a", b"u2@0") == ACCEPTED  # the step goes on
