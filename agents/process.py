@@ -411,7 +411,7 @@ class AgentHost:
                 keys.states(zid), inbox.messages("states", max_bytes=BATCH_MAX_BYTES)))
             self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(zid),
                                                                            run_key=self.run_key)
-        for fid, core in self.cores.items():
+        for fid in self.cores:
             self._entities += [
                 session.declare_subscriber(keys.state(fid), inbox.messages("state")),
                 session.declare_queryable(keys.report(fid), self._reply_report),
@@ -422,13 +422,14 @@ class AgentHost:
             self.sliding_pubs[fid] = declare_publisher(session, keys.sliding(fid), remote_only=True, run_key=self.run_key)
             self.control_pubs[fid] = declare_publisher(session, keys.control(fid), run_key=self.run_key)
             self.checkpoint_pubs[fid] = declare_publisher(session, keys.checkpoint(fid), run_key=self.run_key)
-            if any(j not in self.cores for j in core.neighbour_ids):  # a neighbour in another process
-                publishers[f"sliding:{fid}"] = self.sliding_pubs[fid]
             publishers[f"control:{fid}"] = self.control_pubs[fid]
         if self.on_declared is not None:
             self.on_declared()
-        # Live only once every publisher reaches its subscriber: then step 0 loses nothing. (Polled:
-        # a matching listener would hold a thread per publisher.) Meanwhile the plant must stay there.
+        # Live only once every publisher to the plant reaches its subscriber: then step 0 loses
+        # nothing. (Polled: a matching listener would hold a thread per publisher.) An s_i is held
+        # until every neighbour's token has come instead (``Stepping``): its subscriptions came
+        # before it, and a foreign neighbour whose law uses no s_j subscribes to none. Meanwhile the
+        # plant must stay there.
         deadline = time.monotonic() + self.startup_timeout_s
 
         def declared() -> bool:
