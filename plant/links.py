@@ -21,7 +21,7 @@ group="links/1-2")`` labels them; the attributes ``from``, ``to``, ``duplicates_
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -58,6 +58,8 @@ class _Link:
     delivered_base: int = 0
     counts_before: tuple[int, int] = (0, 0)  # duplicates discarded, out of order: the processes before
     counts: tuple[int, int] = (0, 0)  # the same, of the current process (its running totals)
+    datasets: dict = field(default_factory=dict)  # name -> its dataset (a group lookup costs more than the write)
+    written: tuple[int, int] = (0, 0)  # duplicates discarded and out of order as the group's attributes hold them
 
 
 class LinkSeries:
@@ -118,8 +120,10 @@ class LinkSeries:
             appended += self._append(link, entry, skip_r, skip_d)
             # running totals of the process: they only rise (a slower answer to an earlier request has less)
             link.counts = (max(link.counts[0], entry["duplicates_discarded"]), max(link.counts[1], entry["out_of_order"]))
-            dup, late = (a + b for a, b in zip(link.counts_before, link.counts))
-            link.group.attrs["duplicates_discarded"], link.group.attrs["out_of_order"] = dup, late
+            totals = tuple(a + b for a, b in zip(link.counts_before, link.counts))
+            if totals != link.written:  # an attribute write costs as much as a dataset's append
+                link.group.attrs["duplicates_discarded"], link.group.attrs["out_of_order"] = totals
+                link.written = totals
         return appended
 
     def flush(self) -> None:
@@ -138,12 +142,13 @@ class LinkSeries:
                 scale.attrs.update(long_name=long_name, units="1")
                 scale.make_scale(dim)
                 scales[dim] = scale
+            datasets = dict(scales)
             for name, (_, dtype, unit) in SERIES.items():
-                ds = g.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(self.chunk_rows,), dtype=dtype,
-                                      track_times=False)
+                ds = datasets[name] = g.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(self.chunk_rows,),
+                                                       dtype=dtype, track_times=False)
                 ds.attrs["units"] = unit
                 ds.dims[0].attach_scale(scales[_dimension(name)])
-            self.links[key] = _Link(g)
+            self.links[key] = _Link(g, datasets=datasets)
         return self.links[key]
 
     def _append(self, link: _Link, entry: dict, skip_r: int, skip_d: int) -> int:
@@ -156,7 +161,7 @@ class LinkSeries:
             return 0
         self._room_for(sum(v.nbytes for v in new.values()))
         start = {"message": link.received, "delivery": link.delivered}
-        g = link.group
+        g = link.datasets
         for dim in DIMENSIONS:
             stop = start[dim] + n[dim]
             g[dim].resize(stop, axis=0)
