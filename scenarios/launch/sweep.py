@@ -349,13 +349,20 @@ def _plot_statistics(table: list[dict], keys: list[str], path: Path, over: str) 
     fig = Figure(figsize=(13, 4.2), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     labels = [", ".join(str(e[k]) for k in keys) or "all" for e in table]
+    def column(metric: str, name: str, missing: float = np.nan) -> np.ndarray:
+        return np.array([e[f"{metric}_{name}"] if e[f"{metric}_{name}"] != "" else missing for e in table], dtype=float)
+
+    x = np.arange(len(table))
     for ax, (metric, label) in zip(fig.subplots(1, len(STATISTICS)), STATISTICS):
-        mean = np.array([e[f"{metric}_mean"] if e[f"{metric}_mean"] != "" else np.nan for e in table], dtype=float)
-        sd = np.array([e[f"{metric}_sd"] if e[f"{metric}_sd"] != "" else 0.0 for e in table], dtype=float)
-        ax.bar(range(len(table)), mean, yerr=sd, capsize=3, color="tab:blue")
-        ax.set_xticks(range(len(table)), labels, rotation=60, ha="right", fontsize=6)
-        ax.set_title(f"{label} (mean, sd over the {over})", fontsize=9)
-        if metric == "final_position_error_m" and np.nanmin(mean) > 0:
+        mean = column(metric, "mean")
+        ax.bar(x, mean, yerr=column(metric, "sd", 0.0), capsize=3, color="tab:blue", alpha=0.6, label="mean, sd")
+        low, median, high = (column(metric, name) for name in ("p05", "p50", "p95"))
+        ax.vlines(x + 0.25, low, high, color="black", linewidth=1.2, label="5-95 %")
+        ax.plot(x + 0.25, median, "o", color="black", markersize=3, label="median")
+        ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=6)
+        ax.set_title(f"{label} over the {over}", fontsize=9)
+        ax.legend(fontsize=6)
+        if metric == "final_position_error_m" and np.nanmin(low) > 0:
             ax.set_yscale("log")
     fig.suptitle(" x ".join(keys) or f"over the {over}")
     fig.savefig(path)
