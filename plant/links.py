@@ -21,7 +21,7 @@ group="links/1-2")`` labels them; the attributes ``from``, ``to``, ``duplicates_
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -58,7 +58,6 @@ class _Link:
     delivered_base: int = 0
     counts_before: tuple[int, int] = (0, 0)  # duplicates discarded, out of order: the processes before
     counts: tuple[int, int] = (0, 0)  # the same, of the current process (its running totals)
-    datasets: dict = field(default_factory=dict)  # name -> its dataset (a group lookup costs more than the write)
     written: tuple[int, int] = (0, 0)  # duplicates discarded and out of order as the group's attributes hold them
 
 
@@ -142,13 +141,12 @@ class LinkSeries:
                 scale.attrs.update(long_name=long_name, units="1")
                 scale.make_scale(dim)
                 scales[dim] = scale
-            datasets = dict(scales)
             for name, (_, dtype, unit) in SERIES.items():
-                ds = datasets[name] = g.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(self.chunk_rows,),
-                                                       dtype=dtype, track_times=False)
+                ds = g.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(self.chunk_rows,), dtype=dtype,
+                                      track_times=False)
                 ds.attrs["units"] = unit
                 ds.dims[0].attach_scale(scales[_dimension(name)])
-            self.links[key] = _Link(g, datasets=datasets)
+            self.links[key] = _Link(g)
         return self.links[key]
 
     def _append(self, link: _Link, entry: dict, skip_r: int, skip_d: int) -> int:
@@ -161,7 +159,7 @@ class LinkSeries:
             return 0
         self._room_for(sum(v.nbytes for v in new.values()))
         start = {"message": link.received, "delivery": link.delivered}
-        g = link.datasets
+        g = link.group  # (open dataset handles, kept per link, held 450 MB at 2,000 links)
         for dim in DIMENSIONS:
             stop = start[dim] + n[dim]
             g[dim].resize(stop, axis=0)
