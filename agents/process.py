@@ -27,7 +27,7 @@ from agents.config import ConfigError, follower_config, parse_scenario, run_sett
 from agents.core import AgentCore
 from agents.stepping import PLANT, PlantGone, Stepping
 from bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
-from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable, send
+from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, later, reason_unusable, send
 from bus.keys import Keys
 from bus.messages import (
     BATCH_MAX_BYTES,
@@ -169,6 +169,9 @@ class AgentHost:
         else:
             for fid, payload in controls:
                 self.put_control(fid, payload)
+
+    def later(self, call) -> None:
+        later(self.dispatcher, call)
 
     def put_checkpoint(self, fid: int, payload: bytes) -> None:
         send(self.dispatcher, self.checkpoint_pubs[fid].put, payload, timestamp=self.session.new_timestamp())

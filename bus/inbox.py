@@ -155,6 +155,7 @@ class Dispatcher:
         self._depth = 0  # how deep the holder of the lock is in ``locked`` (read and written under it)
         self._outbox: collections.deque = collections.deque()  # (call, args, kwargs) to make after the lock
         self._flushing = threading.Lock()  # held by the thread making them
+        self._later: collections.deque = collections.deque()  # work to do under the lock once the puts are out
 
     @contextlib.contextmanager
     def locked(self):
@@ -169,6 +170,16 @@ class Dispatcher:
             self.lock.release()
             if outermost:
                 self._flush()
+                while self._later:  # what may wait until the puts are on their way (it may put more)
+                    with self.locked():
+                        if self._later:
+                            self._later.popleft()()
+
+    def later(self, call: Callable[[], None]) -> None:
+        """Have ``call`` made under the lock once what was sent so far has gone out (work off the
+        step's critical path, such as a law's preparation for the next step). A caller that needs
+        it done sooner does it itself: ``call`` must do nothing if that happened."""
+        self._later.append(call)
 
     def send(self, call: Callable[..., Any], *args, **kwargs) -> None:
         """Make a put (or a query) now if the lock is not held, else once it is released."""
@@ -241,6 +252,14 @@ class Dispatcher:
             with self.locked():
                 self._closed = True
                 self.inbox.deliver = self.inbox.post
+
+
+def later(dispatcher: Dispatcher | None, call: Callable[[], None]) -> None:
+    """Work for after the puts (``Dispatcher.later``); without a dispatcher, now."""
+    if dispatcher is not None:
+        dispatcher.later(call)
+    else:
+        call()
 
 
 def send(dispatcher: Dispatcher | None, call: Callable[..., Any], *args, **kwargs) -> None:

@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from bus.auth import REPLY, RunKey, new_nonce
-from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable, send
+from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, later, reason_unusable, send
 from bus.keys import Keys
 from bus.messages import (
     BATCH_MAX_BYTES,
@@ -363,13 +363,18 @@ class PlantProcess:
         if step == self._published_step:
             return  # the same step again (a new membership, or a state lost on the way)
         self._published_step = step
+        later(dispatcher, lambda: self._between_steps(step))  # once the states are on their way
+
+    def _between_steps(self, step: int) -> None:
+        """While the agents work on step ``step``: the HDF5 block write when due (commit() would do
+        it on the critical path otherwise), the link reports when due, and the progress message."""
         if self.recorder is not None:
-            self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
+            self.recorder.flush_if_due()
         if self.link_report_steps and step and step % self.link_report_steps == 0:
             self._request_link_reports(step)
         now = time.perf_counter()
         if now >= self._next_progress:
-            send(dispatcher, self.progress_pub.put, self._progress_message(step, t).encode())
+            send(self.dispatcher, self.progress_pub.put, self._progress_message(step, step * self.settings.dt_s).encode())
             self._next_progress = now + PROGRESS_INTERVAL_S
 
     def integrate(self, step: int, received: np.ndarray) -> None:
