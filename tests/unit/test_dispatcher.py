@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from bus.inbox import Dispatcher, Event, Inbox, send
+from bus.inbox import Dispatcher, Event, Inbox, later, send
 from bus.session import close, declare_publisher, open_session
 
 
@@ -34,6 +34,20 @@ def test_what_is_sent_under_the_lock_goes_out_after_it_in_order():
     assert recorder.calls == [(n, False) for n in range(6)]
     send(dispatcher, recorder.put, 6)  # outside the lock: at once
     assert recorder.calls[-1] == (6, False)
+
+
+def test_later_work_runs_under_the_lock_once_the_puts_are_out():
+    recorder = _Recorder()
+    dispatcher = Dispatcher(Inbox(None, None), lambda event: None, lambda: None)
+    recorder.dispatcher = dispatcher
+    order = []
+    with dispatcher.locked():
+        send(dispatcher, recorder.put, 1)
+        later(dispatcher, lambda: order.append(("later", len(recorder.calls), dispatcher.lock._is_owned())))
+        later(dispatcher, lambda: send(dispatcher, recorder.put, 2))  # later work may put: it goes out after it
+        assert order == []
+    assert order == [("later", 1, True)]
+    assert recorder.calls == [(1, False), (2, False)]
 
 
 def test_a_thread_that_finds_another_flushing_does_not_wait_for_it():
