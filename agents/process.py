@@ -27,7 +27,7 @@ from agents.config import ConfigError, follower_config, parse_scenario, run_sett
 from agents.core import AgentCore
 from agents.stepping import PLANT, PlantGone, Stepping
 from bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
-from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, later, reason_unusable, send
+from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
 from bus.keys import Keys
 from bus.messages import (
     BATCH_MAX_BYTES,
@@ -153,32 +153,28 @@ class AgentHost:
     # -- what this process puts (the stepping's port) ------------------------------------------
     def put_sliding(self, fid: int, payload: bytes) -> None:
         stamp = self.session.new_timestamp()
-        send(self.dispatcher, self.sliding_pubs[fid].put, payload, timestamp=stamp)
+        self.sliding_pubs[fid].put(payload, timestamp=stamp)
         if fid in self.stepping.watchers:  # a neighbour hosted here: delivered here, as if it had come back
             now = stamp.get_time_as_ntp64().as_nanos()
             self._handle(Event("sliding", self.keys.sliding(fid), payload, stamp, now, self.zid))
 
     def put_control(self, fid: int, payload: bytes) -> None:
-        send(self.dispatcher, self.control_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
+        self.control_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
     def put_controls(self, controls: list[tuple[int, bytes]]) -> None:
         """A step's controls: one Batch for all when this process batches, else one put each."""
         if self.batched:
-            send(self.dispatcher, self.controls_pub.put, Batch(*zip(*controls)).encode(),
-                 timestamp=self.session.new_timestamp())
+            self.controls_pub.put(Batch(*zip(*controls)).encode(), timestamp=self.session.new_timestamp())
         else:
             for fid, payload in controls:
                 self.put_control(fid, payload)
 
-    def later(self, call) -> None:
-        later(self.dispatcher, call)
-
     def put_checkpoint(self, fid: int, payload: bytes) -> None:
-        send(self.dispatcher, self.checkpoint_pubs[fid].put, payload, timestamp=self.session.new_timestamp())
+        self.checkpoint_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
     def ping_plant(self) -> None:
-        send(self.dispatcher, ping, self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S,
-             self.wake, max_bytes=LIVE_MAX_BYTES)
+        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S, self.wake,
+             max_bytes=LIVE_MAX_BYTES)
 
     def wake(self) -> None:
         if self.dispatcher is not None:
@@ -229,7 +225,7 @@ class AgentHost:
             close_session(session)
 
     def _locked(self):
-        return self.dispatcher.locked() if self.dispatcher is not None else contextlib.nullcontext()
+        return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
 
     def _reply_report(self, query) -> None:
         """The plant pings a follower (a Ping in the query's payload: it answers a Pong) or asks, at

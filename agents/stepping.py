@@ -58,7 +58,6 @@ class Port(Protocol):
     def put_control(self, fid: int, payload: bytes) -> None: ...
     def put_controls(self, controls: list[tuple[int, bytes]]) -> None: ...
     def put_checkpoint(self, fid: int, payload: bytes) -> None: ...
-    def later(self, call: Callable[[], None]) -> None: ...
     def ping_plant(self) -> None: ...
     def wake(self) -> None: ...
 
@@ -126,7 +125,6 @@ class Stepping:
         self.plant_spoke = False  # a state came since the watcher's last look
         self._next_plant_ping = 0.0
         self._unseen_noticed = False
-        self._advance_pending: int | None = None  # a step whose controls went out and whose (16) is still to do
 
     # -- what arrives -----------------------------------------------------------------------------
     def on_state(self, fid: int, msg: State, payload: bytes, source: str | None) -> None:
@@ -281,7 +279,6 @@ class Stepping:
     def progress(self) -> None:
         """After every event: as far through the step as the messages in hand allow. A newer
         state in either phase (back after being out of some steps) starts over from it."""
-        self._catch_up()
         while self.stopped is None:
             if self.phase is STATES:
                 if self.resync:
@@ -310,10 +307,7 @@ class Stepping:
     def _complete_step(self) -> None:
         k = self.step
         self._send_controls(k)
-        # The weight law (16) and the next step's preparation once the controls are on their way
-        # (before anything of step k + 1 is computed: see _catch_up)
-        self._advance_pending = k
-        self.port.later(self._catch_up)
+        self._advance(k)  # the weight law (16) and the next step's preparation, while the controls travel
         self.previous_payloads = self.state_payloads
         self.states, self.state_payloads = {}, {}
         self.step, self.first = k + 1, False
@@ -349,12 +343,6 @@ class Stepping:
             self.last_control[core.id] = (k, payload)
             controls.append((core.id, payload))
         self.port.put_controls(controls)
-
-    def _catch_up(self) -> None:
-        """Advance past the step whose controls went out last, if that is still to do."""
-        k, self._advance_pending = self._advance_pending, None
-        if k is not None:
-            self._advance(k)
 
     def _advance(self, k: int) -> None:
         """Phase 4, once the controls are out: the weight law (16) and the next step's preparation; W_i to the plant when due."""

@@ -12,8 +12,6 @@ process's state is touched by one thread at a time and every wait has a timeout.
 
 from __future__ import annotations
 
-import collections
-import contextlib
 import logging
 import queue
 import threading
@@ -131,12 +129,13 @@ class Dispatcher:
     event made possible (compute, publish) on that same thread. Measured on 2 cores, waking the
     main thread for every message cost a third of the N = 3 step rate.
 
-    **Puts leave after the lock.** What the process puts or asks while it holds the lock goes
-    through ``send`` and is carried out once the lock is released, by the thread that held it.
-    zenoh-python hands each callback's samples to a thread of its own over a bounded channel, and a
-    put reaches this session's own subscribers through that channel: a process hosting 100
-    followers that put 100 s_i while holding the lock filled the channel of its own sliding
-    subscriber, whose thread waited for that lock - and the put waited for the channel, forever.
+    A handler puts while it holds the lock (at once: the step's messages leave as soon as they
+    exist), so nothing a process puts may come back into its own callbacks: zenoh-python hands each
+    callback's samples to a thread of its own over a bounded channel (about 256 deep), and a put to
+    the session's own subscriber waits for room there - while that thread waits for the lock. A
+    process of 100 followers that put each s_i to its own wildcard subscriber did exactly that,
+    forever; an agent now hands an s_i to a neighbour hosted beside it in the process and puts it
+    for the other processes only (``agents.process``).
 
     The main thread ``watch``es: every ``poll_s`` (or at once after ``wake()``) it takes, under the
     lock, what is still queued (a signal raises there; events that raced the start are handled),
@@ -152,62 +151,9 @@ class Dispatcher:
         self._woken = threading.Event()
         self._error: BaseException | None = None
         self._closed = False
-        self._depth = 0  # how deep the holder of the lock is in ``locked`` (read and written under it)
-        self._outbox: collections.deque = collections.deque()  # (call, args, kwargs) to make after the lock
-        self._flushing = threading.Lock()  # held by the thread making them
-        self._later: collections.deque = collections.deque()  # work to do under the lock once the puts are out
-
-    @contextlib.contextmanager
-    def locked(self):
-        """Hold the process's lock; what was ``send``-ed meanwhile goes out once it is released."""
-        self.lock.acquire()
-        self._depth += 1
-        try:
-            yield
-        finally:
-            self._depth -= 1
-            outermost = self._depth == 0
-            self.lock.release()
-            if outermost:
-                self._flush()
-                while self._later:  # what may wait until the puts are on their way (it may put more)
-                    with self.locked():
-                        if self._later:
-                            self._later.popleft()()
-
-    def later(self, call: Callable[[], None]) -> None:
-        """Have ``call`` made under the lock once what was sent so far has gone out (work off the
-        step's critical path, such as a law's preparation for the next step). A caller that needs
-        it done sooner does it itself: ``call`` must do nothing if that happened."""
-        self._later.append(call)
-
-    def send(self, call: Callable[..., Any], *args, **kwargs) -> None:
-        """Make a put (or a query) now if the lock is not held, else once it is released."""
-        if self._depth:
-            self._outbox.append((call, args, kwargs))
-        else:
-            call(*args, **kwargs)
-
-    def _flush(self) -> None:
-        """Make what was sent, in order, on one thread at a time (two threads taking turns could put
-        a step's states out of order); a thread that finds another flushing leaves it the work and
-        never waits for it (the flusher may be waiting for this thread's callback channel)."""
-        outbox, flushing = self._outbox, self._flushing
-        while outbox and flushing.acquire(blocking=False):
-            try:
-                while outbox:
-                    call, args, kwargs = outbox.popleft()
-                    try:
-                        call(*args, **kwargs)
-                    except Exception as error:  # a closing session: for the main thread to raise
-                        if self._error is None:
-                            self._error = error
-                        self._woken.set()
-            finally:
-                flushing.release()  # and look again: something may have come after the last look
 
     def deliver(self, event: Event) -> None:
-        with self.locked():
+        with self.lock:
             if self._closed or self._error is not None:
                 return
             try:
@@ -233,12 +179,12 @@ class Dispatcher:
         """Start delivering here, then watch until ``check()`` is True, waking every ``poll_s`` or
         at ``next_wake()`` (monotonic) if sooner; stops delivering on the way out."""
         try:
-            with self.locked():
+            with self.lock:
                 self.inbox.deliver = self.deliver
                 self._take_queued()  # what came before the switch, in order
                 self._advance()
             while True:
-                with self.locked():
+                with self.lock:
                     if self._error is not None:
                         raise self._error
                     self._take_queued()
@@ -249,25 +195,9 @@ class Dispatcher:
                     self._woken.wait(wait_s)
                 self._woken.clear()
         finally:
-            with self.locked():
+            with self.lock:
                 self._closed = True
                 self.inbox.deliver = self.inbox.post
-
-
-def later(dispatcher: Dispatcher | None, call: Callable[[], None]) -> None:
-    """Work for after the puts (``Dispatcher.later``); without a dispatcher, now."""
-    if dispatcher is not None:
-        dispatcher.later(call)
-    else:
-        call()
-
-
-def send(dispatcher: Dispatcher | None, call: Callable[..., Any], *args, **kwargs) -> None:
-    """A process's put or query: through its dispatcher once it steps (after the lock), else now."""
-    if dispatcher is not None:
-        dispatcher.send(call, *args, **kwargs)
-    else:
-        call(*args, **kwargs)
 
 
 def reason_unusable(event: Event) -> MessageRejected | None:

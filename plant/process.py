@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from bus.auth import REPLY, RunKey, new_nonce
-from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, later, reason_unusable, send
+from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable
 from bus.keys import Keys
 from bus.messages import (
     BATCH_MAX_BYTES,
@@ -251,8 +251,8 @@ class PlantProcess:
         for m in self.lockstep.by_index:
             if m.status == "live":
                 payload = ReportRequest(step, series.held(m.id, m.session)).encode()
-                send(self.dispatcher, ping, self.session, self.inbox, self.run_key, self.keys.report(m.id),
-                     payload, REPORT_TIMEOUT_S, self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
+                ping(self.session, self.inbox, self.run_key, self.keys.report(m.id), payload, REPORT_TIMEOUT_S,
+                     self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
 
     def _on_link_report(self, event: Event) -> None:
         fid = self.keys.follower_in(event.key, "report")
@@ -282,7 +282,7 @@ class PlantProcess:
         self.agent_events[str(fid)] = json.loads(report.events)
 
     def _locked(self):
-        return self.dispatcher.locked() if self.dispatcher is not None else contextlib.nullcontext()
+        return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
 
     def _reply_live(self, query) -> None:
         """Which followers are live (confirmed by their own sessions): an agent checks that its id
@@ -336,7 +336,7 @@ class PlantProcess:
     # -- the policy's port ----------------------------------------------------------------
     def publish_states(self, step: int, membership: bytes, indices) -> None:
         t = step * self.settings.dt_s
-        session, core, pubs, dispatcher = self.session, self.core, self.state_pubs, self.dispatcher
+        session, core, pubs = self.session, self.core, self.state_pubs
         batching, members, batches, puts = self.batching, self.lockstep.by_index, {}, self.puts
         for i in indices:
             q, v = core.state(i)
@@ -348,33 +348,27 @@ class PlantProcess:
                 batches[source][0].append(member.id)
                 batches[source][1].append(payload)
             else:
-                send(dispatcher, pubs[i].put, payload, timestamp=session.new_timestamp())
+                pubs[i].put(payload, timestamp=session.new_timestamp())
                 puts["states_one_by_one"] += 1
         for source, (followers, payloads) in batches.items():
             publisher = self.batch_pubs[source]
             if publisher.matching_status.matching:
-                send(dispatcher, publisher.put, Batch(tuple(followers), tuple(payloads)).encode(),
-                     timestamp=session.new_timestamp())
+                publisher.put(Batch(tuple(followers), tuple(payloads)).encode(), timestamp=session.new_timestamp())
                 puts["state_batches"] += 1
             else:  # its subscription has not reached us yet: one by one, as to any follower
                 for fid, payload in zip(followers, payloads):
-                    send(dispatcher, pubs[self.index[fid]].put, payload, timestamp=session.new_timestamp())
+                    pubs[self.index[fid]].put(payload, timestamp=session.new_timestamp())
                 puts["states_one_by_one"] += len(followers)
         if step == self._published_step:
             return  # the same step again (a new membership, or a state lost on the way)
         self._published_step = step
-        later(dispatcher, lambda: self._between_steps(step))  # once the states are on their way
-
-    def _between_steps(self, step: int) -> None:
-        """While the agents work on step ``step``: the HDF5 block write when due (commit() would do
-        it on the critical path otherwise), the link reports when due, and the progress message."""
         if self.recorder is not None:
-            self.recorder.flush_if_due()
+            self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
         if self.link_report_steps and step and step % self.link_report_steps == 0:
             self._request_link_reports(step)
         now = time.perf_counter()
         if now >= self._next_progress:
-            send(self.dispatcher, self.progress_pub.put, self._progress_message(step, step * self.settings.dt_s).encode())
+            self.progress_pub.put(self._progress_message(step, t).encode())
             self._next_progress = now + PROGRESS_INTERVAL_S
 
     def integrate(self, step: int, received: np.ndarray) -> None:
@@ -386,8 +380,7 @@ class PlantProcess:
     def ping(self, follower_ids, step: int) -> None:
         payload = Ping(step).encode()
         for fid in follower_ids:
-            send(self.dispatcher, ping, self.session, self.inbox, self.run_key, self.keys.report(fid), payload,
-                 self._ping_timeout_s, self.wake)
+            ping(self.session, self.inbox, self.run_key, self.keys.report(fid), payload, self._ping_timeout_s, self.wake)
 
     def execute_fault(self, number: int, phase: str) -> float | None:
         """Ask the launcher to carry out fault ``number`` now, at this step; when it did (wall time)."""

@@ -55,6 +55,21 @@ def test_followers_per_process_give_the_digest_of_one_process_each(tmp_path):
     assert digests[1] == digests[4] == digest_of(simulate(load_scenario("ring10", ["sim.duration_s=2"])))
 
 
+def test_one_process_of_300_followers_completes_with_the_reference_digest(tmp_path):
+    """Issue 19: each s_i went to the process's own wildcard subscriber through zenoh-python's
+    callback channel (about 256 deep) while that callback's thread waited for the lock the put was
+    made under: 300 followers in one process deadlocked at step 0 (degraded after the freeze limit).
+    A neighbour hosted in the same process now has s_i handed over there."""
+    out = tmp_path / "k300"
+    sets = ["formation.followers=300", "sim.duration_s=0.05"]
+    result = sff("run", "ring30", "--out", str(out), "--followers-per-process", "300", "--quiet", "--no-figures",
+                 "--set", "degraded.freeze_limit_s=5", *[a for kv in sets for a in ("--set", kv)])
+    assert result.returncode == 0, result.stderr[-2000:]
+    summary = summary_of(out)
+    assert summary["status"] == "completed" and summary["steps"] == 5
+    assert summary["digest"] == digest_of(simulate(load_scenario("ring30", sets)))
+
+
 def test_a_30_follower_ring_completes_converging_and_each_process_keeps_to_its_neighbours(tmp_path):
     out = tmp_path / "ring30"
     with LiveRun(out, "ring30", "--set", "sim.duration_s=3") as run:

@@ -48,9 +48,6 @@ class Port:
     def put_controls(self, controls):
         self.controls += [payload for _, payload in controls]
 
-    def later(self, call):
-        call()
-
     def put_checkpoint(self, fid, payload):
         self.checkpoints.append(payload)
 
