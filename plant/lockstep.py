@@ -609,14 +609,21 @@ class Lockstep:
     def degraded_reason(self) -> str | None:
         """Why the result is not the clean lockstep result (None if it is): the followers whose
         thrust was substituted with no scheduled fault to explain it, with steps and causes."""
-        groups: dict[str, list[int]] = {}  # followers with the same story are told once (a 1,000-follower run)
+        stories = []
         for m in self.by_index:
             if m.unexplained:
                 first, last = m.unexplained_steps[0], m.unexplained_steps[-1]
                 causes = ", ".join(f"{cause} {n}" for cause, n in sorted(m.substituted.items()))
-                groups.setdefault(f"{m.unexplained} step(s) between {first} and {last} ({causes})", []).append(m.id)
-        if not groups:
+                stories.append((m.id, f"{m.unexplained} step(s) between {first} and {last} ({causes})"))
+        if not stories:
             return None
+        # each follower by name; beyond MAX_STORIES of them, those with the same story told once (N = 1,000)
+        groups: dict[str, list[int]] = {}
+        for fid, story in stories:
+            groups.setdefault(story if len(stories) > MAX_STORIES else f"{fid}: {story}", []).append(fid)
+        if len(stories) <= MAX_STORIES:
+            return ("thrust substituted (degraded.thrust) with no scheduled fault to explain it - "
+                    + "; ".join(f"follower {key}" for key in groups) + ": not the clean lockstep result")
         parts = [f"follower{'s' if len(ids) > 1 else ''} {id_list(ids)}: {story}" for story, ids in groups.items()]
         if len(parts) > MAX_STORIES:
             parts[MAX_STORIES:] = [f"and {sum(len(ids) for ids in list(groups.values())[MAX_STORIES:])} more "

@@ -12,7 +12,7 @@
     sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
-    sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N]
+    sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
 
 Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
 arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
@@ -386,7 +386,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from scenarios.bench.cluster import run_cluster_bench
 
         out = args.out or Path("runs") / f"cluster-{time.strftime('%Y%m%d-%H%M%S')}.json"
-        report = run_cluster_bench(args.samples, out=Path(out))
+        report = run_cluster_bench(args.samples, out=Path(out), netns=args.netns)
         print(f"report: {out}")
         if args.json:
             print(json.dumps(report, indent=2))
@@ -643,6 +643,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--orbits", type=float, default=1.0, help="--perturbed: orbits of each run (default 1)")
     bench.add_argument("--cluster", action="store_true",
                        help="a Monte Carlo of paper runs on a local Dask cluster of two workers against --jobs 2")
+    bench.add_argument("--netns", action="store_true",
+                       help="--cluster: the scheduler and the client on one network namespace, a worker on each of "
+                            "two others (three machines; needs root and `ip netns`)")
     bench.add_argument("--samples", type=_positive_int, default=40, help="--cluster: runs of 10 s (default 40)")
     bench.set_defaults(func=cmd_bench)
     return parser

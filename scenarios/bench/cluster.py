@@ -2,8 +2,10 @@
 
 The same Monte Carlo (``samples`` paper runs of 10 s, the first follower's mass drawn from a normal)
 runs twice: as a local sweep with ``--jobs 2``, and on a Dask scheduler with two one-swarm workers
-that the bench starts on loopback (and ends). The report gives both wall times and their ratio (the
-issue's target: the cluster within 1.3 x the local sweep on this machine).
+that the bench starts on loopback (and ends) - or, with ``--netns``, the scheduler and the client
+on one network namespace and a worker on each of two others (three machines on veth links). The
+report gives both wall times and their ratio (the issue's target: the cluster within 1.3 x the
+local sweep on this machine).
 """
 
 from __future__ import annotations
@@ -33,33 +35,76 @@ def _start(argv: list[str]) -> subprocess.Popen:
                             start_new_session=True)
 
 
-def run_cluster_bench(samples: int = 40, duration_s: float = 10.0, out: Path | None = None, log=print) -> dict:
+def _start_cluster(machines, work: Path) -> tuple[str, list[subprocess.Popen]]:
+    """A scheduler and two one-swarm workers: on loopback, or (``machines``) the scheduler on the
+    first namespace and a worker on each of the next two."""
+    host = machines.address(0) if machines else "127.0.0.1"
+    port = 8786 if machines else _free_port()
+    address = f"tcp://{host}:{port}"
+
+    def start(where: int, argv: list[str]) -> subprocess.Popen:
+        if machines is None:
+            return _start(argv)
+        return machines.start(where, [sys.executable, "-m", *argv], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+
+    processes = [start(0, ["distributed.cli.dask_scheduler", "--host", host, "--port", str(port), "--no-dashboard"])]
+    for n in range(2):
+        worker_host = machines.address(n + 1) if machines else "127.0.0.1"
+        processes.append(start(n + 1, ["distributed.cli.dask_worker", address, "--host", worker_host, "--no-nanny",
+                                       "--nthreads", "1", "--resources", "SWARM=1", "--no-dashboard",
+                                       "--name", f"worker{n + 1}", "--local-directory", str(work / f"w{n}")]))
+    return address, processes
+
+
+def _cluster_sweep_in_namespace(machines, address: str, samples: int, duration_s: float, out: Path) -> None:
+    """The client's sweep from the scheduler's namespace (the sff command a user there would type)."""
+    ready = machines.start(0, [sys.executable, "-c", "import sys; from distributed import Client; "
+                               "Client(sys.argv[1], timeout=60).wait_for_workers(2, timeout=60)", address])
+    if ready.wait(timeout=120) != 0:
+        raise RuntimeError("the two workers did not join the scheduler across the namespaces")
+    sweep = machines.start(0, [sys.executable, "-m", "scenarios.cli", "sweep", "paper", "--out", str(out),
+                               "--scheduler", address, "--samples", str(samples), "--seed", "1", "--random",
+                               "follower.0.mass_kg=normal:1.0,0.05", "--set", f"sim.duration_s={duration_s!r}",
+                               "--quiet", "--no-figures"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           text=True)
+    _, err = sweep.communicate(timeout=3600)
+    if sweep.returncode != 0:
+        raise RuntimeError(f"the cluster Monte Carlo failed (exit {sweep.returncode}): {err[-2000:]}")
+
+
+def run_cluster_bench(samples: int = 40, duration_s: float = 10.0, out: Path | None = None, log=print,
+                      netns: bool = False) -> dict:
+    """``netns``: the scheduler and the client on one network namespace and a worker on each of two
+    others, as three machines (needs root and ``ip netns``)."""
     from distributed import Client
 
     monte_carlo = MonteCarlo(samples, 1, (parse_random("follower.0.mass_kg=normal:1.0,0.05"),))
     sets = [f"sim.duration_s={duration_s!r}"]
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    processes = []
+    machines = None
+    processes: list[subprocess.Popen] = []
     with tempfile.TemporaryDirectory(prefix="sff-bench-cluster-") as tmp:
         work = Path(tmp)
         try:
-            processes.append(_start(["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                     "--no-dashboard"]))
-            for n in range(2):
-                processes.append(_start(["distributed.cli.dask_worker", address, "--host", "127.0.0.1", "--no-nanny",
-                                         "--nthreads", "1", "--resources", "SWARM=1", "--no-dashboard",
-                                         "--local-directory", str(work / f"w{n}")]))
-            with Client(address, timeout=60) as client:
-                client.wait_for_workers(2, timeout=60)
+            if netns:
+                from scenarios.bench.netns import Machines
+
+                machines = Machines(3)
+            address, processes = _start_cluster(machines, work)
+            if machines is None:
+                with Client(address, timeout=60) as client:
+                    client.wait_for_workers(2, timeout=60)
             timings = {}
             for name, scheduler in (("local", None), ("cluster", address)):
                 started = time.perf_counter()
-                code, table = run_sweep("paper", [], sets, work / name, jobs=2, show_progress=False, figures=False,
-                                        monte_carlo=monte_carlo, scheduler=scheduler)
+                if machines is not None and scheduler is not None:
+                    _cluster_sweep_in_namespace(machines, address, samples, duration_s, work / name)
+                else:
+                    code, table = run_sweep("paper", [], sets, work / name, jobs=2, show_progress=False, figures=False,
+                                            monte_carlo=monte_carlo, scheduler=scheduler)
+                    if code != 0:
+                        raise RuntimeError(f"the {name} Monte Carlo failed (exit {code}): {table}")
                 timings[name] = time.perf_counter() - started
-                if code != 0:
-                    raise RuntimeError(f"the {name} Monte Carlo failed (exit {code}): {table}")
                 log(f"  {name:7s}: {samples} runs in {timings[name]:.1f} s")
         finally:
             for process in processes:
@@ -68,9 +113,11 @@ def run_cluster_bench(samples: int = 40, duration_s: float = 10.0, out: Path | N
                 except ProcessLookupError:
                     pass
                 process.wait(timeout=20)
+            if machines is not None:
+                machines.close()
     report = {"when": time.strftime("%Y-%m-%d %H:%M:%S"), "samples": samples, "duration_s": duration_s,
-              "local_jobs": 2, "workers": 2, "wall_s": timings, "ratio": timings["cluster"] / timings["local"],
-              "target_ratio": 1.3}
+              "local_jobs": 2, "workers": 2, "across_namespaces": netns, "wall_s": timings,
+              "ratio": timings["cluster"] / timings["local"], "target_ratio": 1.3}
     log(f"cluster / local: {report['ratio']:.3f} (target <= 1.3)")
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)

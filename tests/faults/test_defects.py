@@ -79,7 +79,8 @@ def test_defect_7_a_plant_whose_agents_never_come_writes_a_summary_naming_the_ru
                  "--set", "sim.startup_timeout_s=2", timeout=60)
     assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
     summary = summary_of(out)
-    assert summary["status"] == "failed" and "--run-id lonely" in summary["error"] and "[1, 2, 3]" in summary["error"]
+    assert summary["status"] == "failed" and "--run-id lonely" in summary["error"]
+    assert "follower(s) 1..3 not live" in summary["error"]  # (1..3: a 1,000-follower run's message stays one line)
 
 
 @pytest.mark.parametrize("case", ["an existing file", "under a file", "deep toml", "deep --set"])
