@@ -21,6 +21,7 @@ group="links/1-2")`` labels them; the attributes ``from``, ``to``, ``duplicates_
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,6 +73,7 @@ class LinkSeries:
         self.chunk_rows = max(16, int(chunk_rows))
         self.allowed = links  # the run's (sender, receiver) pairs; None: any
         self.links: dict[tuple[int, int], _Link] = {}
+        self._flushed_at = 0.0
 
     @classmethod
     def in_memory(cls, dt_s: float, chunk_rows: int, links: set[tuple[int, int]] | None = None) -> LinkSeries:
@@ -125,8 +127,13 @@ class LinkSeries:
                 link.written = totals
         return appended
 
-    def flush(self) -> None:
-        self.file.flush()
+    def flush(self, every_s: float = 0.0) -> None:
+        """Put what was taken on disk; with ``every_s``, only if the last flush is that old (a burst
+        of 1,000 reports flushed after each spent a quarter of its time there)."""
+        now = time.monotonic()
+        if now - self._flushed_at >= every_s:
+            self.file.flush()
+            self._flushed_at = now
 
     def _link(self, sender: int, receiver: int) -> _Link:
         key = (sender, receiver)

@@ -76,6 +76,7 @@ MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
 CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functions per axis
 LINK_REPORT = "link_report"  # the event of an answer to a ReportRequest
+LINK_FLUSH_S = 0.5  # link reports reach the disk at most this long after they came (a burst: once per this)
 LINK_CHUNK_ROWS = 8192  # HDF5 chunk of a link's series (a short run's: its length)
 PING_TIMEOUT_S = 1.0  # how long a Ping waits for its Pong (a new Ping goes out every ping period meanwhile)
 
@@ -276,7 +277,7 @@ class PlantProcess:
         if self.link_series is not None:
             try:
                 self.link_series.take(report, source)
-                self.link_series.flush()
+                self.link_series.flush(every_s=LINK_FLUSH_S)
             except OSError as error:  # HDF5 could not write (the disk): the run stops as on a full disk
                 raise DiskFull(f"results.h5: the links' records could not be written ({error})") from None
         self.agent_events[str(fid)] = json.loads(report.events)
