@@ -23,6 +23,10 @@ from tests.helpers import SFF, pid_alive, stop_children, wait_for
 
 DASK = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
 WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
+# The workers' runs import this checkout, as the tests' other runs do, and so find numba's kernels
+# already compiled there (an installed copy elsewhere would compile them again, ~20 s).
+WORKER_ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
+    p for p in (str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH")) if p)}
 
 
 def free_port() -> int:
@@ -63,7 +67,8 @@ def cluster(tmp_path_factory):
     workers = [subprocess.Popen([*WORKER, address, "--host", "127.0.0.1", "--no-nanny", "--nthreads", "1",
                                  "--resources", "SWARM=1", "--no-dashboard", "--name", f"w{n}",
                                  "--local-directory", str(tmp_path / f"w{n}")],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                                env=WORKER_ENV)
                for n in range(2)]
     children = [scheduler, *workers]
     try:
