@@ -96,8 +96,8 @@ def graph_neighbours(graph: dict, ids: list[int], only: int | None = None) -> di
             if j in weights:
                 weights[j][i] = float(a)
         return {fid: [(j, weights[fid][j]) for j in ids if j in weights[fid]] for fid in wanted}
-    rows = graph["adjacency"]
-    return {fid: [(ids[j], float(a)) for j, a in enumerate(rows[ids.index(fid)]) if a > 0.0] for fid in wanted}
+    rows, index = graph["adjacency"], {fid: n for n, fid in enumerate(ids)}
+    return {fid: [(ids[j], float(a)) for j, a in enumerate(rows[index[fid]]) if a > 0.0] for fid in wanted}
 
 
 def follower_config(data: dict, follower_id: int) -> FollowerConfig:

@@ -617,17 +617,16 @@ class Lockstep:
                 stories.append((m.id, f"{m.unexplained} step(s) between {first} and {last} ({causes})"))
         if not stories:
             return None
-        # each follower by name; beyond MAX_STORIES of them, those with the same story told once (N = 1,000)
-        groups: dict[str, list[int]] = {}
-        for fid, story in stories:
-            groups.setdefault(story if len(stories) > MAX_STORIES else f"{fid}: {story}", []).append(fid)
-        if len(stories) <= MAX_STORIES:
-            return ("thrust substituted (degraded.thrust) with no scheduled fault to explain it - "
-                    + "; ".join(f"follower {key}" for key in groups) + ": not the clean lockstep result")
-        parts = [f"follower{'s' if len(ids) > 1 else ''} {id_list(ids)}: {story}" for story, ids in groups.items()]
-        if len(parts) > MAX_STORIES:
-            parts[MAX_STORIES:] = [f"and {sum(len(ids) for ids in list(groups.values())[MAX_STORIES:])} more "
-                                   "follower(s) (events in summary.json)"]
+        if len(stories) <= MAX_STORIES:  # each follower by name
+            parts = [f"follower {fid}: {story}" for fid, story in stories]
+        else:  # a large run: the followers with the same story told once, and at most MAX_STORIES stories
+            groups: dict[str, list[int]] = {}
+            for fid, story in stories:
+                groups.setdefault(story, []).append(fid)
+            parts = [f"follower{'s' if len(ids) > 1 else ''} {id_list(ids)}: {story}" for story, ids in groups.items()]
+            if len(parts) > MAX_STORIES:
+                parts[MAX_STORIES:] = [f"and {sum(len(ids) for ids in list(groups.values())[MAX_STORIES:])} more "
+                                       "follower(s) (events in summary.json)"]
         return ("thrust substituted (degraded.thrust) with no scheduled fault to explain it - " + "; ".join(parts)
                 + ": not the clean lockstep result")
 

@@ -345,9 +345,9 @@ class PlantProcess:
             member = members[i]
             source = batching.get(member.id)
             if source is not None and source == member.session:
-                batches.setdefault(source, ([], []))
-                batches[source][0].append(member.id)
-                batches[source][1].append(payload)
+                followers, payloads = batches.setdefault(source, ([], []))
+                followers.append(member.id)
+                payloads.append(payload)
             else:
                 pubs[i].put(payload, timestamp=session.new_timestamp())
                 puts["states_one_by_one"] += 1
