@@ -49,6 +49,7 @@ from bus.messages import (
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from bus.query import first, query, replier_of
 from bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
     SessionError,
@@ -111,6 +112,7 @@ class AgentHost:
         # Controls in one (docs/PROTOCOL.md, "Batches"): the plant's messages per step scale with
         # the processes, not the followers.
         self.batched = len(self.ids) > 1
+        self.restored: dict[int, int] = {}  # follower -> the step of the checkpoint its W_i was restored from
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
@@ -265,15 +267,17 @@ class AgentHost:
         up to degraded.reconnect_s, so it is rechecked for a few seconds."""
         deadline = time.monotonic() + 3.0
         while True:
-            live: set[int] = set()
             challenge, attachment = self.run_key.query_attachment(self.keys.live)
-            for reply in session.get(self.keys.live, timeout=SCENARIO_QUERY_TIMEOUT_S, attachment=attachment):
-                if reply.ok is not None and str(reply.replier_id.zid) == self.senders.known.get(PLANT) \
-                        and self.run_key.signed(reply.ok, challenge):
-                    try:
-                        live = {int(i) for i in json.loads(reply.ok.payload.to_string())} & set(self.ids)
-                    except (ValueError, TypeError):
-                        pass
+
+            def ours_live(reply, challenge=challenge) -> set[int] | None:
+                if reply.ok is None or not self._from_plant(reply, challenge):
+                    return None
+                try:
+                    return {int(i) for i in json.loads(reply.ok.payload.to_string())} & set(self.ids)
+                except (ValueError, TypeError):
+                    return None
+
+            live = first(query(session, self.keys.live, SCENARIO_QUERY_TIMEOUT_S, attachment), ours_live) or set()
             if not live or time.monotonic() >= deadline:
                 break
             time.sleep(0.25)
@@ -288,22 +292,27 @@ class AgentHost:
         for fid in self.ids:
             key = self.keys.checkpoint(fid)
             challenge, attachment = self.run_key.query_attachment(key)
-            handlers[fid] = (challenge, session.get(key, timeout=SCENARIO_QUERY_TIMEOUT_S, attachment=attachment))
+            handlers[fid] = (challenge, query(session, key, SCENARIO_QUERY_TIMEOUT_S, attachment))
         for fid, (challenge, handler) in handlers.items():
-            controller = self.cores[fid].controller
-            for reply in handler:
-                if reply.ok is None or str(reply.replier_id.zid) != self.senders.known.get(PLANT) \
-                        or not self.run_key.signed(reply.ok, challenge):
-                    continue
+            def checkpoint_of(reply, fid=fid, challenge=challenge) -> Checkpoint | None:
+                if reply.ok is None or not self._from_plant(reply, challenge):
+                    return None
                 try:
                     checkpoint = Checkpoint.decode(reply.ok.payload.to_bytes())
                 except MessageRejected as error:
                     self.rejections.add(error, self.keys.checkpoint(fid))
-                    continue
-                if checkpoint.sender == fid and controller.restore(checkpoint.weights):
-                    log.info("follower %d: restored W from the checkpoint of step %d", fid, checkpoint.step)
-                    self.restored = getattr(self, "restored", {})
-                    self.restored[fid] = checkpoint.step
+                    return None
+                return checkpoint if checkpoint.sender == fid else None
+
+            checkpoint = first(handler, checkpoint_of)
+            if checkpoint is not None and self.cores[fid].controller.restore(checkpoint.weights):
+                log.info("follower %d: restored W from the checkpoint of step %d", fid, checkpoint.step)
+                self.restored[fid] = checkpoint.step
+
+    def _from_plant(self, reply, challenge: bytes) -> bool:
+        """Whether a reply comes from the run's plant (the session that sent the scenario) and is
+        signed for our challenge."""
+        return replier_of(reply) == self.senders.known.get(PLANT) and self.run_key.signed(reply.ok, challenge)
 
     def _fetch_scenario(self, session: zenoh.Session) -> dict:
         """Ask the plant's queryable for the run's scenario, retrying until the startup timeout.
@@ -319,8 +328,8 @@ class AgentHost:
             answers = {}  # replier session -> (nonce, scenario text); every reply, not Zenoh's consolidated one
             challenge = new_nonce()
             attachment = protocol_attachment(challenge=challenge)
-            for reply in session.get(self.keys.scenario, timeout=SCENARIO_QUERY_TIMEOUT_S, attachment=attachment,
-                                     consolidation=zenoh.ConsolidationMode.NONE):
+            # Every reply is read (not the first valid one): two sessions answering as the plant are refused.
+            for reply in query(session, self.keys.scenario, SCENARIO_QUERY_TIMEOUT_S, attachment):
                 if reply.ok is None:
                     text = reply.err.payload.to_string() if reply.err is not None else ""
                     if text.startswith("this plant speaks sff protocol") and refusal is None:
@@ -387,7 +396,7 @@ class AgentHost:
         self.inbox = inbox = Inbox(session, self.run_key)
         self.stepping = stepping = Stepping(self.cores, self.settings, self, self.name, self.senders, self.rejections,
                                             lease_s=self.lease_s)
-        for fid, step in getattr(self, "restored", {}).items():
+        for fid, step in self.restored.items():
             stepping.events[fid].append({"event": "restored", "checkpoint_step": step, "wall_time": time.time()})
         inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         # zenoh-python runs each callback on a thread of its own: as few callbacks as will do.

@@ -16,6 +16,7 @@ import zenoh
 from bus.auth import RunKey
 from bus.inbox import Event, Inbox
 from bus.messages import MAX_PAYLOAD_BYTES
+from bus.query import query, replier_of
 
 ANSWER, UNANSWERED = "answer", "unanswered"
 REACHABLE = b"reachable"
@@ -35,7 +36,7 @@ def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payloa
         sample = reply.ok
         if sample is None:
             return  # a timeout (or an error) of a session that took the query
-        replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
+        replier = replier_of(reply)
         size = len(sample.payload)
         if size > max_bytes:  # a large answer is not copied out of Zenoh
             inbox.post(Event(answer_kind, key, source=replier, authentic=False, oversized=size))
@@ -52,7 +53,7 @@ def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payloa
             inbox.post(Event(unanswered_kind, key, REACHABLE if state["reachable"] else b""))
 
     try:
-        session.get(key, zenoh.handlers.Callback(on_reply, on_done, indirect=False), payload=payload,
-                    attachment=attachment, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
+        query(session, key, timeout_s, attachment, payload,
+              handler=zenoh.handlers.Callback(on_reply, on_done, indirect=False))
     except zenoh.ZError:
         pass  # the session is closing

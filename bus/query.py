@@ -1,0 +1,50 @@
+"""Every query of a run, made one way: to every queryable on its key, taking only a valid answer.
+
+Zenoh's default target (``BEST_MATCHING``) hands a query to one queryable declared *complete* when
+there is one; none of sff's is, so a stranger that declares one on ``sff/*/fault/*`` or
+``sff/*/report/*`` and never answers would take every query of that key for itself: the launcher
+would never carry out a fault, an agent never answer a ping (issue 25). A query of sff goes to
+every matching queryable (``QueryTarget.ALL``), its replies are not consolidated (each one arrives
+as it comes, none is held back for another), and the caller reads them until the first valid one
+(``first``): a silent stranger then costs nothing, a valid answer is taken the moment it arrives.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import TypeVar
+
+import zenoh
+
+TARGET = zenoh.QueryTarget.ALL
+CONSOLIDATION = zenoh.ConsolidationMode.NONE
+
+T = TypeVar("T")
+
+
+def query(session: zenoh.Session, key: str, timeout_s: float, attachment: bytes | None = None,
+          payload: bytes | None = None, handler=None):
+    """``session.get`` on ``key`` to every queryable there, replies unconsolidated; returns Zenoh's
+    reply handler (an iterable of replies that ends at the timeout or once every queryable answered),
+    or None with a callback ``handler``."""
+    options = {"target": TARGET, "consolidation": CONSOLIDATION, "timeout": timeout_s, "attachment": attachment}
+    if payload is not None:
+        options["payload"] = payload
+    if handler is not None:
+        return session.get(key, handler, **options)
+    return session.get(key, **options)
+
+
+def first(replies: Iterable[zenoh.Reply], accept: Callable[[zenoh.Reply], T | None]) -> T | None:
+    """What ``accept`` makes of the first reply it takes (not None), reading no further: the query's
+    other queryables - a stranger's that never answers among them - are not waited for."""
+    for reply in replies:
+        value = accept(reply)
+        if value is not None:
+            return value
+    return None
+
+
+def replier_of(reply: zenoh.Reply) -> str | None:
+    """The Zenoh session id of a reply's replier, as sff writes session ids."""
+    return str(reply.replier_id.zid) if reply.replier_id is not None else None
