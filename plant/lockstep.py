@@ -23,6 +23,16 @@ for it, its thrust is substituted (``degraded.thrust``), and the followers still
 step are told its new membership. When it answers again - a thawed process from its session, a
 restarted one from a new session - it is back and takes part from the next step.
 
+**Scheduled faults replay exactly.** The plant knows the schedule, so it does not wait to find out
+what a scheduled fault did: a kill or a freeze takes its follower out from the fault's step (no
+answer of it counts until the fault's end), and a thaw or a restart takes it back at the step of
+its schedule - the plant holds that step until the follower answers (for at most
+``rejoin_timeout_s``; then its absence is no longer explained, and the run is degraded). So the
+same scenario with the same faults gives the same result on every run. What the plant noticed
+and when (``detected``: its token vanished, a ping found nobody or went unanswered) is recorded as
+a wall-clock fact beside it. In real time (no barrier) a step is never held: a thawed or restarted
+follower takes part from the step after it answers, as any follower that is back.
+
 **Slowness is waited for.** While a step waits longer than ``OVERDUE_S`` the plant pings the
 followers of the step. Their answers show they are there; a ping also makes a follower put again
 what it sent for the step (what a reset link lost), and its answer makes the plant put again a
@@ -61,7 +71,7 @@ MAX_STORIES = 6  # the degraded reason tells at most this many groups of followe
 GONE_PING_PERIOD_S = 1.0  # a gone follower whose token lives is asked this often whether it is back
 
 JOINING, LIVE, GONE = "joining", "live", "gone"
-LEFT, SILENT, LATE = "left", "silent", "late"  # why a follower's thrust was substituted
+LEFT, SILENT, LATE, FAULT = "left", "silent", "late", "fault"  # why a follower's thrust was substituted
 ACCEPTED, REPEATED, STALE = "accepted", "repeated", "stale"  # what a control is
 
 
@@ -97,6 +107,7 @@ class Limits:
     real_time_factor: float = 0.0  # pacing (0: as fast as possible)
     realtime: bool = False  # no barrier: each step lasts dt_s / real_time_factor
     thrust_policy: str = "zero"  # degraded.thrust, for the event log
+    rejoin_timeout_s: float = 60.0  # how long a step is held for a thawed or restarted follower (sim.startup_timeout_s)
 
     @property
     def ping_period_s(self) -> float:
@@ -132,6 +143,9 @@ class Member:
     excused: bool = False  # a scheduled fault of its own explains its absence
     frozen_by_schedule: bool = False  # ... a freeze, which has stopped it now
     fault_ended: bool = False  # ... and that fault is over: its next control ends the excuse
+    held_out: bool = False  # out by a scheduled kill or freeze: no answer of it counts until that fault ends
+    awaited_back: bool = False  # a scheduled thaw or restart: the step of its schedule waits for it
+    detecting: bool = False  # a scheduled kill or freeze is out and the plant has not yet noticed it itself
     last_control: bytes = b""  # the payload of its last accepted control (an identical repeat is ignored)
     last_control_step: int = -1  # its newest control's step (accepted or, in real time, late)
     next_ping: float = 0.0
@@ -180,6 +194,8 @@ class Lockstep:
         self.paced_from = 0.0
         self._next_ping_round = 0.0
         self._watching = False
+        self._faults_done_step = -1  # the step whose scheduled faults have been carried out
+        self._held_since = 0.0  # policy clock: when the current step began waiting for followers due back
 
     # -- the clock ------------------------------------------------------------------------------
     def _t(self) -> float:
@@ -202,6 +218,8 @@ class Lockstep:
         """The liveliness token of follower ``fid`` (its exact key) appeared or vanished: a hint."""
         member = self.members[fid]
         member.token = alive
+        if not alive:
+            self._detected(member, "its liveliness token vanished")
         if alive:
             if member.status != LIVE:  # joining, or back: who is it?
                 self._ping([member])
@@ -214,8 +232,12 @@ class Lockstep:
 
     def on_pong(self, fid: int, session: str | None, state_step: int) -> str | None:
         """Follower ``fid`` answered a ping (its MAC and challenge checked) from ``session``; it
-        holds states up to ``state_step``. Returns why the answer is refused, or None."""
+        holds states up to ``state_step``. Returns why the answer is refused, or None. A follower a
+        scheduled kill or freeze took out is not back before that fault ends (an answer that was on
+        its way when the fault struck is not heard)."""
         member = self.members[fid]
+        if member.held_out:
+            return None
         if member.status == LIVE and session != member.session:
             return f"answered for follower {fid} by session {str(session)[:8]}.., not by its own"
         if member.status == LIVE:
@@ -246,6 +268,7 @@ class Lockstep:
         """A ping of follower ``fid`` got no answer: no queryable of it was ``reachable`` (a hint of
         its death), or one was and did not answer in time (silence)."""
         member = self.members[fid]
+        self._detected(member, "a ping went unanswered" if reachable else "a ping found no queryable of it")
         if not reachable and member.status == LIVE and member.doubt_since is None:
             member.doubt_since = self._t()
 
@@ -359,9 +382,14 @@ class Lockstep:
             if t < self._paced_start(k):
                 return False
             self.step = k  # the faults belong to the step they precede
-            for fault, phase in self.schedule.get(k, []):
-                self._execute(fault, phase)
-                self.clock.excuse()  # the launcher's time is not a stall of ours
+            if self._faults_done_step != k:
+                self._faults_done_step = k
+                for fault, phase in self.schedule.get(k, []):
+                    self._execute(fault, phase)
+                    self.clock.excuse()  # the launcher's time is not a stall of ours
+                self._held_since = self._t()
+            if self._holding(self._t()):
+                return False
             self._begin_step()
             if self.missing <= 0 and self.realtime is None:
                 self._finish_step()  # nobody takes part: the step integrates at once
@@ -382,6 +410,8 @@ class Lockstep:
     def next_wake(self) -> float:
         """When (monotonic) the watcher next has something to do: a paced step, a deadline, a ping round."""
         if not self.awaiting:
+            if any(m.awaited_back for m in self.by_index):  # a held step: its pings' period
+                return self.clock.to_monotonic(self._t() + self.limits.ping_period_s)
             return self.clock.to_monotonic(self._paced_start(self.steps_done))
         wake = self._next_ping_round
         if self.realtime is not None:
@@ -398,6 +428,9 @@ class Lockstep:
         return self.step_since + self.limits.dt_s / self.limits.real_time_factor
 
     def _execute(self, fault: ScheduledFault, phase: str) -> None:
+        """Have the launcher carry out a fault at the start of its step, and apply what the schedule
+        says it does: out from this step (a kill, a freeze), or due back at this step (a thaw, a
+        restart)."""
         executed = self.port.execute_fault(fault.number, phase)
         self._event("fault", index=fault.number, kind=fault.kind, phase=phase, follower=fault.follower,
                     executed_wall_time=executed)
@@ -407,9 +440,41 @@ class Lockstep:
         if fault.kind in ("kill", "freeze") and phase == "start":
             member.excused, member.fault_ended = True, False
             member.frozen_by_schedule = fault.kind == "freeze"
+            member.held_out, member.awaited_back, member.detecting = True, False, True
+            if member.status == LIVE:
+                self._gone(member, FAULT, self._t())
+            self._ping([member])  # what the plant itself notices, and when (``detected``)
         elif fault.kind == "restart" or (fault.kind == "freeze" and phase == "end"):
             member.fault_ended = member.excused  # the excuse lasts until its first control
-            member.frozen_by_schedule = False
+            member.frozen_by_schedule = member.held_out = member.detecting = False
+            if member.status != LIVE and self.realtime is None:
+                member.awaited_back = True
+                member.next_ping = 0.0
+
+    def _holding(self, t: float) -> bool:
+        """Whether the step about to begin waits for followers due back by the schedule (a thaw, a
+        restart): they are asked at every ping period. One not back within rejoin_timeout_s is
+        waited for no longer, and its absence from then on is no scheduled fault's."""
+        held = [m for m in self.by_index if m.awaited_back and m.status != LIVE]
+        if not held:
+            return False
+        if t - self._held_since >= self.limits.rejoin_timeout_s:
+            for member in held:
+                member.awaited_back = member.excused = member.fault_ended = False
+                self._event("not_back", follower=member.id, waited_s=t - self._held_since)
+            return False
+        due = [m for m in held if t >= m.next_ping]
+        for member in due:
+            member.next_ping = t + self.limits.ping_period_s
+        if due:
+            self._ping(due)
+        return True
+
+    def _detected(self, member: Member, how: str) -> None:
+        """The first sign that the plant itself saw of a scheduled kill or freeze (a wall-clock fact)."""
+        if member.detecting:
+            member.detecting = False
+            self._event("detected", follower=member.id, how=how)
 
     def _begin_step(self) -> None:
         """Phase 1: the step's membership and every taking-part follower's state."""
@@ -540,6 +605,7 @@ class Lockstep:
 
     def _back(self, member: Member) -> None:
         member.doubt_since = None
+        member.awaited_back = False
         if self.step >= 0 and member.id not in self.present:
             self.rejoining.add(member.id)
             self._event("back", follower=member.id)
@@ -581,7 +647,7 @@ class Lockstep:
         restarted process answers; one answer that came late is not the only chance)."""
         asking = []
         for member in self.by_index:
-            if member.status == GONE and member.token and t >= member.next_ping:
+            if member.status == GONE and member.token and not member.held_out and t >= member.next_ping:
                 member.next_ping = t + GONE_PING_PERIOD_S
                 asking.append(member)
         if asking:

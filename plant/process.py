@@ -50,6 +50,7 @@ from bus.messages import (
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from bus.query import first, query, replier_of
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
 from plant.core import PlantCore
@@ -92,7 +93,7 @@ def lockstep_limits(settings: PlantSettings) -> Limits:
     s = settings
     return Limits(dt_s=s.dt_s, steps=s.steps, step_timeout_s=s.step_timeout_s, freeze_limit_s=s.freeze_limit_s,
                   reconnect_s=s.reconnect_s, on_loss=s.on_loss, real_time_factor=s.real_time_factor,
-                  realtime=s.realtime, thrust_policy=s.degraded_thrust)
+                  realtime=s.realtime, thrust_policy=s.degraded_thrust, rejoin_timeout_s=s.startup_timeout_s)
 
 
 class PlantProcess:
@@ -133,6 +134,9 @@ class PlantProcess:
         self.rejections = Rejections()
         self.stepping_time_s = 0.0
         self.checkpoints: dict[int, tuple[int, bytes]] = {}  # follower -> (step, payload) of its newest checkpoint
+        self.previous_checkpoints: dict[int, tuple[int, bytes]] = {}  # ... and of the one before it
+        # follower -> (the step of its scheduled kill, the checkpoint a restart gets): fixed by the schedule
+        self.restore_checkpoints: dict[int, tuple[int, tuple[int, bytes] | None]] = {}
         self.report_limit = LinkReport.size_limit(settings.steps, max(len(f.neighbours) for f in settings.followers))
         self.recorder: Recorder | None = None
         self.link_series: LinkSeries | None = None
@@ -145,6 +149,7 @@ class PlantProcess:
         self.batching: dict[int, str] = {}  # follower -> the session that asked for its States in Batches
         self.batch_pubs: dict = {}  # session -> its Batch publisher (states/<session>)
         self.puts = {"state_batches": 0, "states_one_by_one": 0}  # what publish_states put
+        self.reported_at_end: set[int] = set()  # followers whose own process answered the last report query
 
     @property
     def steps_done(self) -> int:
@@ -240,8 +245,22 @@ class PlantProcess:
         except MessageRejected as error:
             self.rejections.add(error, event.key)
             return
+        if held is not None:
+            self.previous_checkpoints[msg.sender] = held
         self.checkpoints[msg.sender] = (msg.step, event.payload)
+        pinned = self.restore_checkpoints.get(msg.sender)
+        if pinned is not None and msg.step > pinned[0]:  # a restarted process's own: the pin is done with
+            del self.restore_checkpoints[msg.sender]
         self.lockstep.on_heard(msg.sender, event.source)
+
+    def _pin_checkpoint(self, fid: int, kill_step: int) -> None:
+        """A scheduled kill at ``kill_step``: the checkpoint its restart gets is the newest of step
+        kill_step - 1 or before, whatever else was on its way. (W_i of step c is put after u_i(c - 1),
+        so it has come before the kill at kill_step >= c + 1 can begin; one of step kill_step may or
+        may not have come.)"""
+        held = [c for c in (self.checkpoints.get(fid), self.previous_checkpoints.get(fid))
+                if c is not None and c[0] <= kill_step - 1]
+        self.restore_checkpoints[fid] = (kill_step, max(held, default=None, key=lambda c: c[0]))
 
     def _request_link_reports(self, step: int) -> None:
         """Ask every live follower for its links' records beyond what results.h5 holds (the answers
@@ -304,7 +323,8 @@ class PlantProcess:
             return  # W_i goes to the run's own processes only
         fid = self.keys.follower_in(str(query.key_expr), "checkpoint")
         with self._locked():
-            held = self.checkpoints.get(fid)
+            pinned = self.restore_checkpoints.get(fid)
+            held = pinned[1] if pinned is not None else self.checkpoints.get(fid)
         if held is not None:
             self.run_key.reply(query, self.keys.checkpoint(fid), held[1], challenge)
 
@@ -383,22 +403,30 @@ class PlantProcess:
         for fid in follower_ids:
             ping(self.session, self.inbox, self.run_key, self.keys.report(fid), payload, self._ping_timeout_s, self.wake)
 
-    def execute_fault(self, number: int, phase: str) -> float | None:
-        """Ask the launcher to carry out fault ``number`` now, at this step; when it did (wall time)."""
+    def execute_fault(self, number: int, phase: str) -> float:
+        """Have the launcher carry out fault ``number`` now, at this step; when it did (wall time).
+        A fault nobody carried out fails the run naming it: a run with its faults is a test, and one
+        without them is not the test the scenario asks for."""
         fault = self.settings.faults[number]
-        executed = None
         key = self.keys.fault(f"{number}-{phase}")
         challenge, attachment = self.run_key.query_attachment(key)
-        for reply in self.session.get(key, timeout=FAULT_TIMEOUT_S, attachment=attachment):
-            if reply.ok is not None:
-                if not self._signed_reply(reply.ok, "fault", challenge):
-                    continue
-                try:
-                    executed = float(json.loads(reply.ok.payload.to_string())["executed_wall_time"])
-                except (ValueError, KeyError, TypeError):
-                    pass
+
+        def executed_at(reply) -> float | None:
+            if reply.ok is None or not self._signed_reply(reply.ok, "fault", challenge):
+                return None
+            try:
+                return float(json.loads(reply.ok.payload.to_string())["executed_wall_time"])
+            except (ValueError, KeyError, TypeError):
+                return None
+
+        executed = first(query(self.session, key, FAULT_TIMEOUT_S, attachment), executed_at)
         if executed is None:
-            log.warning("fault %d (%s %s) was not executed: no launcher answered", number, fault.kind, phase)
+            who = f" of follower {fault.follower}" if fault.follower is not None else ""
+            raise RunFailed(f"fault {number} ({fault.kind}{who} at {fault.at_s:g} s, {phase}) was not carried out: no "
+                            f"launcher answered {key} within {FAULT_TIMEOUT_S:g} s with this run's signature; a run "
+                            "without its scheduled faults is not the run the scenario asks for")
+        if fault.kind == "kill" and fault.follower in self.index:
+            self._pin_checkpoint(fault.follower, self.lockstep.step)
         return executed
 
     def wake(self) -> None:
@@ -434,7 +462,7 @@ class PlantProcess:
             status = "interrupted"
             log.warning("interrupted at step %d", self.steps_done)
         finally:
-            self._finish(session, status, error, time.monotonic() - started)
+            status = self._finish(session, status, error, time.monotonic() - started)
         return {"completed": EXIT_OK, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
 
     def _declare(self, session: zenoh.Session) -> None:
@@ -554,28 +582,37 @@ class PlantProcess:
 
     def _collect_reports(self) -> None:
         """At the end, ask every follower for the rest of its links' records (bounded; a dead agent
-        has none: results.h5 keeps what it answered before)."""
+        has none: results.h5 keeps what it answered before). The queries go out together; each is
+        read until its follower's own answer (``_take_link_report`` refuses any other)."""
         try:
             handlers = []
             for fid in self.ids:
                 key = self.keys.report(fid)
                 challenge, attachment = self.run_key.query_attachment(key)
-                handlers.append((fid, challenge, self.session.get(key, timeout=REPORT_TIMEOUT_S, attachment=attachment,
-                                                                  consolidation=zenoh.ConsolidationMode.NONE)))
+                handlers.append((fid, challenge, query(self.session, key, REPORT_TIMEOUT_S, attachment)))
         except (AttributeError, zenoh.ZError):
             return
         for fid, challenge, handler in handlers:
-            for reply in handler:
+            def taken(reply, fid=fid, challenge=challenge) -> bool | None:
                 if reply.ok is None or not self._signed_reply(reply.ok, "link_report", challenge):
-                    continue
-                replier = str(reply.replier_id.zid) if reply.replier_id is not None else None
+                    return None
                 try:
-                    self._take_link_report(fid, replier, reply.ok.payload.to_bytes())
+                    self._take_link_report(fid, replier_of(reply), reply.ok.payload.to_bytes())
                 except MessageRejected as error:
                     self.rejections.add(error, str(reply.ok.key_expr))
+                    return None
+                return True
 
-    def _finish(self, session: zenoh.Session, status: str, error: str | None, wall_time_s: float) -> None:
-        # Write what the run has, whatever else arrives now; the launcher's SIGKILL is the bound.
+            if first(handler, taken):
+                self.reported_at_end.add(fid)
+
+    def _unreported(self) -> list[int]:
+        """The followers live at the end whose process did not answer the last report query."""
+        return [m.id for m in self.lockstep.by_index if m.status == "live" and m.id not in self.reported_at_end]
+
+    def _finish(self, session: zenoh.Session, status: str, error: str | None, wall_time_s: float) -> str:
+        """Write what the run has, whatever else arrives now (the launcher's SIGKILL is the bound);
+        returns the run's status as summary.json has it."""
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:
@@ -585,6 +622,12 @@ class PlantProcess:
                 except DiskFull as failure:
                     self.disk_full = True
                     status, error = "failed", str(failure) if error is None else f"{error}; then {failure}"
+                unreported = self._unreported() if status in ("completed", "degraded") else []
+                if unreported:  # results.h5 would lack their links' records: not the whole result
+                    why = (f"the link records of follower(s) {id_list(unreported)} never came (no answer of their "
+                           f"own process to the plant's last report query within {REPORT_TIMEOUT_S:g} s)")
+                    status, error = "degraded", why if error is None else f"{error}; {why}"
+                    log.error("%s", why)
             links = self.link_series.summaries() if self.link_series is not None else []
             in_journal = 0
             if self.recorder is not None:
@@ -631,6 +674,7 @@ class PlantProcess:
             self._await_departures(DEPARTURE_TIMEOUT_S)
         finally:
             close_session(session)
+        return status
 
 
 def _nothing() -> None:

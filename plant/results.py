@@ -260,10 +260,14 @@ def analyse_faults(events: list[dict], data: dict[str, np.ndarray], follower_ids
         executed = e.get("executed_wall_time")
         fid = e.get("follower")
         if e["kind"] in ("kill", "freeze") and e["phase"] == "start":
+            # Out from the fault's step by the schedule (``gone``); what the plant itself noticed and
+            # when (``detected``) is a wall-clock fact beside it.
             gone = next((x for x in later if x.get("event") == "gone" and x.get("follower") == fid), None)
-            if gone is not None and executed is not None:
-                entry.update(detected_at_step=gone["step"], detected_after_s=gone["wall_time"] - executed,
-                             policy=gone.get("policy"))
+            if gone is not None:
+                entry.update(detected_at_step=gone["step"], policy=gone.get("policy"))
+            seen = next((x for x in later if x.get("event") == "detected" and x.get("follower") == fid), None)
+            if seen is not None and executed is not None:
+                entry.update(detected_after_s=seen["wall_time"] - executed, detected_how=seen["how"])
         if e["kind"] == "restart" or (e["kind"] == "freeze" and e["phase"] == "end"):
             back = next((x for x in later if x.get("event") == "back" and x.get("follower") == fid), None)
             if back is not None:

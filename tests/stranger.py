@@ -8,6 +8,7 @@ one), or floods a key with large forged puts. Used by tests/faults/test_trust.py
     python tests/stranger.py replay FILE SECONDS ENDPOINT...
     python tests/stranger.py flood KEY MIB RATE_PER_S SECONDS ENDPOINT...
     python tests/stranger.py answer KEY SECONDS ENDPOINT...
+    python tests/stranger.py swallow KEY_EXPR[,KEY_EXPR...] SECONDS ENDPOINT...
 
 Each prints one JSON line of what it did. It connects to the endpoints given (sff's sessions do
 no scouting and no gossip: a peer reaches only what it connects to).
@@ -18,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import signal
 import sys
 import time
 
@@ -139,6 +141,26 @@ def answer(session: zenoh.Session, key: str, seconds: float) -> dict:
     return answered
 
 
+def swallow(session: zenoh.Session, key_exprs: str, seconds: float) -> dict:
+    """Queryables declared *complete* that never answer (issue 25: Zenoh's default query target gave
+    such a queryable every query of its key: faults not carried out, pings and link reports lost)."""
+    taken = {"queries": 0}
+
+    def on_query(query: zenoh.Query) -> None:
+        taken["queries"] += 1  # and no reply: the query waits for its timeout
+
+    queryables = [session.declare_queryable(k, on_query, complete=True) for k in key_exprs.split(",")]
+    stopped = []
+    signal.signal(signal.SIGTERM, lambda *_: stopped.append(True))  # a SIGTERM ends it early, with its report
+    print("swallowing", flush=True)
+    end = time.monotonic() + seconds
+    while not stopped and time.monotonic() < end:
+        time.sleep(0.05)
+    for queryable in queryables:
+        queryable.undeclare()
+    return taken
+
+
 def main() -> int:
     command, *args = sys.argv[1:]
     if command == "tokens":
@@ -156,6 +178,9 @@ def main() -> int:
     elif command == "answer":
         key, seconds, *endpoints = args
         work = lambda s: answer(s, key, float(seconds))
+    elif command == "swallow":
+        key_exprs, seconds, *endpoints = args
+        work = lambda s: swallow(s, key_exprs, float(seconds))
     elif command == "flood":
         key, mib, rate, seconds, *endpoints = args
         work = lambda s: flood(s, key, float(mib), float(rate), float(seconds))

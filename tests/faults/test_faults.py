@@ -11,9 +11,6 @@ import numpy as np
 
 from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
 
-RECONNECT_S = 0.5  # degraded.reconnect_s
-DT = 0.01
-
 
 def run_with_faults(tmp_path, name: str, duration_s: float, *faults: str, extra: tuple = ()) -> tuple[dict, object]:
     out = tmp_path / name
@@ -30,17 +27,18 @@ def final_errors(summary) -> dict[int, float]:
     return {f["id"]: f["final_position_error_m"] for f in summary["followers"]}
 
 
-def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_path):
+def test_a_killed_follower_is_out_from_its_step_and_the_others_keep_converging(tmp_path):
     summary, result = run_with_faults(tmp_path, "kill", 20, "kill:2@3", extra=("--set", "plant.link_report_steps=100"))
     assert result.returncode == 0, result.stderr
     assert summary["status"] == "completed"  # the absence is the scheduled fault's
     (fault,) = summary["faults"]
     assert fault["kind"] == "kill" and fault["follower"] == 2 and fault["step"] == 300
-    assert fault["detected_at_step"] == 300
-    # Its token vanishes at once; the plant waits degraded.reconnect_s (0.5 s) for an answer that a
-    # link Zenoh re-opens would give, and a killed process never does: seen within 1 s.
-    assert 0.45 <= fault["detected_after_s"] < 1.0, fault
-    assert summary["absence"]["2"]["unexplained_steps"] == 0 and summary["absence"]["2"]["substituted_steps"]["left"]
+    assert fault["detected_at_step"] == 300  # out from the step of its schedule, by the schedule
+    # What the plant itself saw, and when (a wall-clock fact): its token vanished, or a ping found nobody.
+    assert fault["detected_how"] in ("its liveliness token vanished", "a ping found no queryable of it"), fault
+    assert fault["detected_after_s"] < 5.0, fault
+    assert summary["absence"]["2"] == {"substituted_steps": {"fault": 1700}, "unexplained_steps": 0,
+                                       "unexplained_from_step": None, "unexplained_to_step": None}
     assert fault["policy"] == "zero"
     for neighbour in ("1", "3"):
         assert any(e["neighbour"] == 2 and e["event"] == "gone" for e in summary["neighbour_events"][neighbour])
@@ -49,8 +47,8 @@ def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_p
     with h5py.File(tmp_path / "kill" / "results.h5", "r") as f:
         u = f["u"][()]
         s = f["s"][()]
-    assert np.all(u[301:, 1] == 0.0)  # the policy: zero thrust for the gone follower
-    assert np.all(np.isnan(s[301:, 1])) and not np.any(np.isnan(s[:300, 1]))
+    assert np.all(u[300:, 1] == 0.0)  # the policy: zero thrust for the gone follower, from the fault's step
+    assert np.all(np.isnan(s[300:, 1])) and not np.any(np.isnan(s[:300, 1]))
     # What follower 2 measured on its links went to results.h5 as the run went (every 100 steps):
     # its records up to its last answer outlive it (before, a dead agent's links were not recorded).
     links = {(link["from"], link["to"]): link for link in summary["links"]}
@@ -62,17 +60,22 @@ def test_a_killed_follower_is_detected_fast_and_the_others_keep_converging(tmp_p
         assert np.array_equal(f["links/1-3/send_step"][()], np.arange(2000))  # a live one's: the whole run
 
 
-def test_a_frozen_follower_is_detected_when_silent_and_rejoins_when_thawed(tmp_path):
-    # A follower its own scheduled freeze stopped is gone once silent for degraded.reconnect_s (0.5 s);
-    # an unscheduled one only after degraded.freeze_limit_s (10 s: slowness is waited for).
+def test_a_frozen_follower_is_out_for_its_freeze_and_rejoins_at_the_thaw(tmp_path):
+    # A follower its own scheduled freeze stopped is out from the freeze's step and back at the thaw's
+    # (the plant holds that step until it answers); an unscheduled one is gone only after
+    # degraded.freeze_limit_s (10 s: slowness is waited for).
     summary, result = run_with_faults(tmp_path, "freeze", 30, "freeze:3@3-6")
     assert result.returncode == 0, result.stderr
     start, end = summary["faults"]
     assert start["phase"] == "start" and end["phase"] == "end"
-    assert RECONNECT_S - 0.05 < start["detected_after_s"] < RECONNECT_S + DT + 0.3, start  # silent that long
+    # What the plant noticed itself, if the thaw did not come first (300 steps unpaced take less than
+    # the ping's 1 s): the ping sent with the fault went unanswered.
+    assert start.get("detected_how", "a ping went unanswered") == "a ping went unanswered", start
     gone = next(e for e in summary["events"] if e["event"] == "gone")
-    assert gone["cause"] == "silent" and summary["absence"]["3"]["unexplained_steps"] == 0
-    assert end["rejoined_at_step"] >= 600
+    assert gone["cause"] == "fault" and gone["step"] == 300
+    assert summary["absence"]["3"]["substituted_steps"] == {"fault": 300}
+    assert summary["absence"]["3"]["unexplained_steps"] == 0
+    assert end["rejoined_at_step"] == 600
     assert end["reconverged_after_sim_s"] is not None
     assert all(e < 0.01 for e in final_errors(summary).values())
 
@@ -85,14 +88,14 @@ def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_p
                                       extra=("--set", "plant.link_report_steps=500"))
     assert result.returncode == 0, result.stderr
     kill, restart = summary["faults"]
-    assert restart["kind"] == "restart" and restart["rejoined_at_step"] > 1600
+    assert restart["kind"] == "restart" and restart["rejoined_at_step"] == 1600  # held for it: the schedule's step
     # Its links' series is the whole run's: the killed process's records up to its last answer (step
     # 1000 or 1500), then the restarted one's, from about when it rejoined to the end.
     with h5py.File(tmp_path / "restart" / "results.h5", "r") as f:
         sent = f["links/1-2/send_step"][()]
     (cut,) = np.flatnonzero(np.diff(sent) != 1)
     assert sent[0] == 0 and np.array_equal(sent[: cut + 1], np.arange(cut + 1)) and 999 <= sent[cut] <= 1500
-    assert 1500 < sent[cut + 1] and abs(sent[cut + 1] - restart["rejoined_at_step"]) <= 100 and sent[-1] == 3999
+    assert sent[cut + 1] == 1600 and sent[-1] == 3999
     assert next(link for link in summary["links"] if (link["from"], link["to"]) == (1, 2))["sent"] == len(sent)
     assert restart["rejoined_after_s"] < 30.0
     assert restart["reconverged_after_sim_s"] is not None and restart["reconverged_after_sim_s"] < 20.0, restart

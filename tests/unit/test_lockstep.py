@@ -9,7 +9,7 @@ import pytest
 
 from bus.messages import MessageRejected
 from bus.process import RunFailed
-from plant.lockstep import ACCEPTED, LEFT, REPEATED, SILENT, STALE, Limits, Lockstep, ScheduledFault
+from plant.lockstep import ACCEPTED, FAULT, LEFT, REPEATED, SILENT, STALE, Limits, Lockstep, ScheduledFault
 
 IDS = [1, 2, 3]
 S = {1: "session-1", 2: "session-2", 3: "session-3"}
@@ -268,62 +268,90 @@ def test_a_replayed_control_is_rejected_and_a_late_one_in_real_time_is_late():
     assert lockstep.realtime.late.tolist() == [0, 1, 0]
 
 
-def test_a_scheduled_fault_explains_an_absence_until_the_followers_first_control_after_it():
+def test_a_scheduled_kill_and_restart_take_the_follower_out_and_back_at_the_steps_of_the_schedule():
     kill = ScheduledFault(0, "kill", 2, step=1)
     restart = ScheduledFault(1, "restart", 2, step=3)
     lockstep, port, clock = started(faults=[kill, restart], reconnect_s=0.5)
     step(lockstep, 0)
-    lockstep.tick()  # step 1: the launcher kills follower 2
-    assert port.faults == [(0, "start")]
-    lockstep.on_token(2, False)
+    lockstep.tick()  # step 1: the launcher kills follower 2, which is out of step 1 at once
+    assert port.faults == [(0, "start")] and port.states[-1] == (1, b"\x05", [0, 2])
+    assert lockstep.members[2].gone_cause == FAULT
+    assert lockstep.on_pong(2, S[2], 0) is None and lockstep.members[2].status == "gone"  # an answer on its way
+    lockstep.on_token(2, False)  # what the plant itself notices, as a wall-clock fact
+    assert [e["how"] for e in lockstep.events if e["event"] == "detected"] == ["its liveliness token vanished"]
     step(lockstep, 1, [1, 3])
-    clock.advance(0.6)
     lockstep.tick()
     step(lockstep, 2, [1, 3])
-    lockstep.tick()  # step 3: the restart
-    assert port.faults[-1] == (1, "start")
+    lockstep.tick()  # step 3: the restart; the step waits for the new process
+    assert port.faults[-1] == (1, "start") and port.states[-1][0] == 2
+    clock.advance(2.0)  # however long it takes to start
+    assert port.states[-1][0] == 2 and 2 in port.pinged()
     lockstep.on_token(2, True)
     assert lockstep.on_pong(2, "session-2-restarted", -1) is None  # a new process: a new session is welcome now
+    lockstep.tick()
+    assert port.states[-1] == (3, b"", [0, 1, 2])  # back at the step of its schedule
     S[2] = "session-2-restarted"
     try:
-        step(lockstep, 3, [1, 3])
-        step(lockstep, 4)
+        step(lockstep, 3)
     finally:
         S[2] = "session-2"
     assert lockstep.degraded_reason() is None
-    assert lockstep.absence()["2"] == {"substituted_steps": {LEFT: 3}, "unexplained_steps": 0,
+    assert lockstep.absence()["2"] == {"substituted_steps": {FAULT: 2}, "unexplained_steps": 0,
                                        "unexplained_from_step": None, "unexplained_to_step": None}
+    back = next(e for e in lockstep.events if e["event"] == "back")
+    assert back["step"] == 3
 
 
-def test_a_scheduled_freeze_is_seen_after_reconnect_s_not_the_long_freeze_limit():
-    freeze = ScheduledFault(0, "freeze", 2, step=1, end_step=5)
+def test_a_scheduled_freeze_takes_the_follower_out_at_its_step_and_the_thaw_waits_for_it():
+    freeze = ScheduledFault(0, "freeze", 2, step=1, end_step=3)
     lockstep, port, clock = started(faults=[freeze], freeze_limit_s=10.0, reconnect_s=0.5)
     step(lockstep, 0)
-    lockstep.tick()  # step 1: SIGSTOP of follower 2, asked for
+    lockstep.tick()  # step 1: SIGSTOP of follower 2, out of the step without waiting
     step(lockstep, 1, [1, 3])
-    clock.advance(0.6)
-    assert lockstep.members[2].gone_cause == SILENT and port.integrated[-1] == (1, [True, False, True])
-    assert lockstep.degraded_reason() is None
+    assert lockstep.members[2].gone_cause == FAULT and port.integrated[-1] == (1, [True, False, True])
+    lockstep.on_unanswered(2, reachable=True)  # the ping sent with the fault found it silent
+    assert [e["how"] for e in lockstep.events if e["event"] == "detected"] == ["a ping went unanswered"]
+    lockstep.tick()
+    step(lockstep, 2, [1, 3])
+    lockstep.tick()  # step 3: SIGCONT; the step waits until it answers
+    assert port.faults == [(0, "start"), (0, "end")] and port.states[-1][0] == 2
+    clock.advance(0.3)
+    assert lockstep.on_pong(2, S[2], 0) is None
+    lockstep.tick()
+    assert port.states[-1] == (3, b"", [0, 1, 2])
+    step(lockstep, 3)
+    assert lockstep.degraded_reason() is None and lockstep.absence()["2"]["substituted_steps"] == {FAULT: 2}
+
+
+def test_a_follower_not_back_within_the_rejoin_timeout_is_waited_for_no_longer_and_degrades_the_run():
+    freeze = ScheduledFault(0, "freeze", 2, step=1, end_step=2)
+    lockstep, port, clock = started(faults=[freeze], rejoin_timeout_s=1.0)
+    step(lockstep, 0)
+    lockstep.tick()
+    step(lockstep, 1, [1, 3])
+    lockstep.tick()  # step 2: SIGCONT, and no answer
+    clock.advance(1.1)
+    assert port.states[-1] == (2, b"\x05", [0, 2])
+    assert [e["follower"] for e in lockstep.events if e["event"] == "not_back"] == [2]
+    step(lockstep, 2, [1, 3])
+    assert "follower 2: 1 step(s) between 2 and 2" in lockstep.degraded_reason()
 
 
 def test_an_absence_after_the_fault_is_over_is_not_explained_by_it():
     freeze = ScheduledFault(0, "freeze", 2, step=1, end_step=2)
     lockstep, port, clock = started(faults=[freeze], freeze_limit_s=0.5)
     step(lockstep, 0)
-    lockstep.tick()
+    lockstep.tick()  # frozen: out
     step(lockstep, 1, [1, 3])
-    clock.advance(0.6)
-    lockstep.tick()  # frozen: gone
     lockstep.tick()  # step 2: SIGCONT
     assert port.faults == [(0, "start"), (0, "end")]
-    step(lockstep, 2, [1, 3])
     lockstep.on_pong(2, S[2], 1)
+    lockstep.tick()
+    step(lockstep, 2)  # its first control since the thaw: the fault is over
     step(lockstep, 3, [1, 3])
-    step(lockstep, 4)  # its first control since the thaw: the fault is over
-    step(lockstep, 5, [1, 3])
     clock.advance(0.6)
     lockstep.tick()  # frozen again, by nobody's schedule
-    assert "follower 2: 1 step(s) between 5 and 5" in lockstep.degraded_reason()
+    assert "follower 2: 1 step(s) between 3 and 3" in lockstep.degraded_reason()
 
 
 def test_on_loss_fail_ends_the_run_at_the_first_unexplained_substitution():
