@@ -49,6 +49,7 @@ from bus.messages import (
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from bus.protocol import LIVE_QUERY_TIMEOUT_S, SCENARIO_QUERY_TIMEOUT_S
 from bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
     SessionError,
@@ -62,11 +63,9 @@ from bus.session import close as close_session
 
 log = logging.getLogger(__name__)
 
-SCENARIO_QUERY_TIMEOUT_S = 1.0
 REFUSAL_GRACE_S = 3.0  # an unsigned refusal of our protocol version is believed if no signed answer comes meanwhile
 MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the plant while the callbacks step
-PLANT_PING_TIMEOUT_S = 0.5
 
 
 class AgentHost:
@@ -173,7 +172,7 @@ class AgentHost:
         self.checkpoint_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
     def ping_plant(self) -> None:
-        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S, self.wake,
+        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", LIVE_QUERY_TIMEOUT_S, self.wake,
              max_bytes=LIVE_MAX_BYTES)
 
     def wake(self) -> None:

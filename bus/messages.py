@@ -329,6 +329,7 @@ class Pong:
 
 
 BATCH_MAX_BYTES = 2**18  # 1,000 Controls or States of at most 256 bytes each
+CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functions per axis
 
 
 @dataclass(frozen=True, slots=True)

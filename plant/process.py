@@ -31,6 +31,7 @@ from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unu
 from bus.keys import Keys
 from bus.messages import (
     BATCH_MAX_BYTES,
+    CHECKPOINT_MAX_BYTES,
     PROTOCOL_PREFIX,
     PROTOCOL_VERSION,
     Batch,
@@ -50,6 +51,7 @@ from bus.messages import (
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from bus.protocol import FAULT_TIMEOUT_S, PING_TIMEOUT_S, REPORT_TIMEOUT_S
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
 from plant.core import PlantCore
@@ -69,16 +71,12 @@ from plant.settings import PlantSettings
 log = logging.getLogger(__name__)
 
 PROGRESS_INTERVAL_S = 0.2
-REPORT_TIMEOUT_S = 5.0
-FAULT_TIMEOUT_S = 10.0
 DEPARTURE_TIMEOUT_S = 3.0
 MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
-CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functions per axis
 LINK_REPORT = "link_report"  # the event of an answer to a ReportRequest
 LINK_FLUSH_S = 0.5  # link reports reach the disk at most this long after they came (a burst: once per this)
 LINK_CHUNK_ROWS = 8192  # HDF5 chunk of a link's series (a short run's: its length)
-PING_TIMEOUT_S = 1.0  # how long a Ping waits for its Pong (a new Ping goes out every ping period meanwhile)
 
 
 def scheduled_faults(settings: PlantSettings) -> list[ScheduledFault]:

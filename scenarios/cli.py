@@ -9,7 +9,8 @@
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
     sff watch --connect ENDPOINT [--run-id ID] [--once]
-    sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
+    sff certs DIR [--scenario S] [--followers-per-process K] [--plant-endpoint tls/HOST:PORT]
+              [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
     sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
@@ -342,8 +343,9 @@ def cmd_certs(args: argparse.Namespace) -> int:
 
     try:
         scenario = load_scenario(args.scenario, [])
+        k = args.followers_per_process or scenario.processes.followers_per_process
         written = make_deployment(args.directory, [f.id for f in scenario.follower], args.plant_endpoint,
-                                  args.router_endpoint)
+                                  args.router_endpoint, k)
     except (ScenarioError, CertsError) as error:
         return _bad_input(str(error))
     except OSError as error:
@@ -606,6 +608,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="where router.json5 listens; when given, the agents connect to the router instead of "
                             "the plant (default: router.json5 listens on tls/127.0.0.1:7448, the agents connect to "
                             "the plant)")
+    certs.add_argument("--followers-per-process", type=_positive_int, metavar="K",
+                       help="followers one agent process flies, grouped as `sff run --followers-per-process K` groups "
+                            "them: one agent-I.json5 per process, I its first follower (default: the scenario's "
+                            "processes.followers_per_process)")
     certs.set_defaults(func=cmd_certs)
 
     bench = sub.add_parser("bench", help="the benchmark suite: the messaging floor, and rings of 3 to 100 followers")

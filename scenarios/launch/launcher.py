@@ -387,6 +387,13 @@ def describe_exit(code: int) -> str:
     return f"exit code {code}"
 
 
+def agent_groups(follower_ids: list[int], followers_per_process: int) -> list[list[int]]:
+    """The followers of each agent process: K at a time in the scenario's order, the last process
+    taking what is left (``sff certs --followers-per-process`` writes a config per group)."""
+    k, ids = followers_per_process, list(follower_ids)
+    return [ids[n : n + k] for n in range(0, len(ids), k)]
+
+
 class Launcher:
     def __init__(
         self,
@@ -417,9 +424,8 @@ class Launcher:
         self.lock = threading.Lock()  # guards self.children against the fault queryable's thread
         self.fault_requests: queue.SimpleQueue = queue.SimpleQueue()
         self.endpoint = ""
-        k = scenario.processes.followers_per_process
-        ids = scenario.follower_ids
-        self.hosts = [ids[n : n + k] for n in range(0, len(ids), k)]  # the followers of each agent process
+        ids, k = scenario.follower_ids, scenario.processes.followers_per_process
+        self.hosts = agent_groups(ids, k)  # the followers of each agent process
         self.host_of = {fid: h for h, group in enumerate(self.hosts) for fid in group}
         self.host_listen: list[str] = []
         self.stepping = False  # a progress message has come: step 0 has begun

@@ -1,19 +1,23 @@
 """``sff certs``: the keys, certificates and Zenoh configs of a secured deployment.
 
-One certificate authority; one key and certificate per role (``plant``, ``router``,
-``follower-I``), each certificate's common name being the role, so that Zenoh's access control
-can name the session that sent a message; one user name and password per role; and one Zenoh
-JSON5 config per process:
+One certificate authority; one key and certificate per role (``plant``, ``router``, ``observer``
+and one per agent process: ``follower-I`` for a process of one follower, ``process-I`` for a
+process of several whose first follower is I), each certificate's common name being the role, so
+that Zenoh's access control can name the session that sent a message; one user name and password
+per role; and one Zenoh JSON5 config per process:
 
 - ``plant.json5`` listens on the plant's endpoint (``tls/HOST:PORT``) with mutual TLS and checks
-  user names and passwords against ``users.txt``. Its access-control policy denies by default and
-  lets each session publish only its own keys: follower I its ``sliding/I``, ``control/I`` and
-  ``checkpoint/I`` (and its liveliness token, its report queryable), the plant its states, its
-  progress, its stop and its queryables. Every authenticated role may subscribe; a query reaches
-  only the queryable that expects it (follower I: its own checkpoint; the plant: the reports).
-- ``agent-I.json5`` connects to the plant (or, with ``--router-endpoint``, to the router) as a
-  Zenoh client: the plant's (or router's) session routes its messages to the other followers, so
-  an agent needs no listening port and no neighbour's address.
+  user names and passwords against ``users.txt``. Its access-control policy is made from the
+  protocol's table (``bus.protocol``): it denies by default and lets each role put, answer, ask
+  and declare tokens only on the keys of the kinds it sends - an agent process for its own
+  followers only (its ``sliding/I``, ``control/I``, ``checkpoint/I``, ``report/I``,
+  ``alive/agent/I``), a process of several also its own Batch key ``controls/<Z>`` (its config
+  fixes its Zenoh session id Z), the plant its states, Batches, progress, stop and queryables.
+  Every authenticated role may subscribe.
+- ``agent-I.json5``, for the agent process whose first follower is I, connects to the plant (or,
+  with ``--router-endpoint``, to the router) as a Zenoh client: the plant's (or router's) session
+  routes its messages to the other followers, so an agent needs no listening port and no
+  neighbour's address.
 - ``router.json5`` is a relay for agents that cannot reach the plant directly: it listens on the
   router endpoint with the same TLS, passwords and policy, and connects to the plant.
 - ``observer.json5`` is for ``sff watch`` (a ground station): a client that may subscribe and
@@ -41,6 +45,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from bus.auth import RunKey
+from bus.protocol import Role, Row, Transport, answered_by, sent_by
 
 VALID_DAYS = 365
 DEFAULT_PLANT_ENDPOINT = "tls/127.0.0.1:7447"
@@ -138,52 +143,110 @@ def follower_role(fid: int) -> str:
     return f"follower-{fid}"
 
 
-def access_control(follower_ids: list[int]) -> dict:
-    """Zenoh's access-control policy for the plant's and the router's sessions: deny by default;
-    each role publishes only its own keys (a put of follower 1 on ``control/2`` is dropped at the
-    hub's ingress, before any subscriber); every authenticated role may subscribe; queries reach
-    only the queryables that expect them: anyone's the scenario and the live list, follower I's
-    its own checkpoint, the plant's the followers' reports (and the launcher's faults)."""
+@dataclass(frozen=True)
+class AgentRole:
+    """The certificate, password and config of one agent process: ``follower-I`` for a process of
+    one follower, ``process-I`` for one of several (I its first follower). A process of several
+    also has a Zenoh session id of its own, fixed in its config (``id``), so that the policy can
+    name its Batch key (``controls/<Z>``)."""
+
+    name: str
+    followers: tuple[int, ...]
+    session: str | None = None
+
+    @property
+    def config_name(self) -> str:
+        return f"agent-{self.followers[0]}.json5"
+
+
+def _session_id() -> str:
+    """A Zenoh session id (32 hex digits) that Zenoh writes back unchanged (no zero at either end)."""
+    while True:
+        zid = secrets.token_hex(16)
+        if zid[0] != "0" and zid[-1] != "0":
+            return zid
+
+
+def agent_roles(follower_ids: list[int], followers_per_process: int = 1) -> list[AgentRole]:
+    """One role per agent process, the followers grouped as ``sff run --followers-per-process K``
+    groups them."""
+    from scenarios.launch.launcher import agent_groups
+
+    roles = []
+    for group in agent_groups(follower_ids, followers_per_process):
+        if len(group) == 1:
+            roles.append(AgentRole(follower_role(group[0]), tuple(group)))
+        else:
+            roles.append(AgentRole(f"process-{group[0]}", tuple(group), _session_id()))
+    return roles
+
+
+def _keys(rows: list[Row], followers: list[str], session: str | None) -> list[str]:
+    """The key expressions of ``rows`` for the followers and the session given ("*": any)."""
+    keys: list[str] = []
+    for r in rows:
+        head = r.pattern.rpartition("/")[0]
+        values = {"follower": followers, "session": [session] if session else [], "fault": ["*"]}.get(r.variable)
+        for key in [f"sff/*/{head}/{v}" for v in values] if values is not None else [f"sff/*/{r.pattern}"]:
+            if key not in keys:
+                keys.append(key)
+    return keys
+
+
+# What each role may do on the keys of the rows (bus.protocol), as Zenoh's access control names it.
+ACTIONS = {
+    "puts": (["put"], lambda role: sent_by(role, Transport.PUT)),
+    "answers": (["declare_queryable", "reply"], answered_by),
+    "asks": (["query"], lambda role: sent_by(role, Transport.QUERY)),
+    "tokens": (["liveliness_token"], lambda role: sent_by(role, Transport.TOKEN)),
+}
+
+
+def _role_rules(name: str, role: Role, followers: list[str], session: str | None) -> list[dict]:
+    rules = []
+    for action, (messages, rows_of) in ACTIONS.items():
+        keys = _keys(rows_of(role), followers, session)
+        if keys:
+            rules.append({"id": f"{name}-{action}", "messages": messages, "flows": ["ingress"], "permission": "allow",
+                          "key_exprs": keys})
+    return rules
+
+
+def access_control(agents: list[AgentRole]) -> dict:
+    """Zenoh's access-control policy for the plant's and the router's sessions, made from the
+    protocol's rows (``bus.protocol``): deny by default; each role puts, answers, asks and declares
+    tokens only on the keys of the rows it sends, for its own followers (a put of follower 1 on
+    ``control/2`` is dropped at the hub's ingress, before any subscriber) and, for a process of
+    several, its own session's Batch key; every authenticated role may subscribe."""
     read = {"id": "read", "messages": ["declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"],
             "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": ["sff/**"]}
-    ask = {"id": "ask", "messages": ["query"], "flows": ["ingress"], "permission": "allow",
-           "key_exprs": ["sff/*/scenario", "sff/*/live"]}
     # A query the hub forwards was checked where it came in.
     forward = {"id": "forward", "messages": ["query"], "flows": ["egress"], "permission": "allow",
                "key_exprs": ["sff/**"]}
-    plant_asks = {"id": "plant-asks", "messages": ["query"], "flows": ["ingress"], "permission": "allow",
-                  "key_exprs": ["sff/*/report/*", "sff/*/fault/*"]}
     # What leaves the hub towards any authenticated session was checked where it came in.
     deliver = {"id": "deliver", "messages": ["put", "delete", "reply", "liveliness_token", "declare_queryable"],
                "flows": ["egress"], "permission": "allow", "key_exprs": ["sff/**"]}
-    plant = {"id": "plant-writes", "messages": ["put", "reply", "declare_queryable", "liveliness_token"],
-             "flows": ["ingress"], "permission": "allow",
-             "key_exprs": ["sff/*/state/*", "sff/*/progress", "sff/*/stop", "sff/*/scenario", "sff/*/live",
-                           "sff/*/checkpoint/*", "sff/*/alive/plant"]}
     relay = {"id": "router-relays", "messages": ["put", "reply", "declare_queryable", "liveliness_token", "query"],
              "flows": ["ingress"], "permission": "allow", "key_exprs": ["sff/**"]}
-    rules, subjects, policies = [read, ask, forward, deliver, plant, plant_asks, relay], [], []
-    roles = ["plant", "router", "observer", *map(follower_role, follower_ids)]
+    common = [read, forward, deliver]
+    rules, subjects, policies = [*common, relay], [], []
+    own = [("plant", Role.PLANT, ["*"], "*"), ("observer", Role.OBSERVER, [], None)]
+    own += [(a.name, Role.FOLLOWER if a.session is None else Role.PROCESS, [str(f) for f in a.followers], a.session)
+            for a in agents]
+    roles = ["plant", "router", "observer", *(a.name for a in agents)]
     # A follower (or the observer) always connects, so the hub has checked both its certificate and its password. The
     # plant and the router also accept connections: on the link the router opens to the plant, the
     # router has seen the plant's certificate but no password (passwords go to the listener only).
-    for role in roles:
-        subjects.append({"id": role, "cert_common_names": [role]}
-                        | ({"usernames": [role]} if role not in ("plant", "router") else {}))
-    for fid in follower_ids:
-        rules.append({"id": f"{follower_role(fid)}-writes",
-                      "messages": ["put", "reply", "declare_queryable", "liveliness_token"],
-                      "flows": ["ingress"], "permission": "allow",
-                      "key_exprs": [f"sff/*/sliding/{fid}", f"sff/*/control/{fid}", f"sff/*/checkpoint/{fid}",
-                                    f"sff/*/report/{fid}", f"sff/*/alive/agent/{fid}"]})
-        rules.append({"id": f"{follower_role(fid)}-asks", "messages": ["query"], "flows": ["ingress"],
-                      "permission": "allow", "key_exprs": [f"sff/*/checkpoint/{fid}"]})
-    policies.append({"id": "everyone-reads", "rules": ["read", "ask", "forward", "deliver"], "subjects": roles})
-    policies.append({"id": "plant", "rules": ["plant-writes", "plant-asks"], "subjects": ["plant"]})
+    for name in roles:
+        subjects.append({"id": name, "cert_common_names": [name]}
+                        | ({"usernames": [name]} if name not in ("plant", "router") else {}))
+    policies.append({"id": "everyone-reads", "rules": [r["id"] for r in common], "subjects": roles})
     policies.append({"id": "router", "rules": ["router-relays"], "subjects": ["router"]})
-    for fid in follower_ids:
-        policies.append({"id": follower_role(fid), "rules": [f"{follower_role(fid)}-writes", f"{follower_role(fid)}-asks"],
-                         "subjects": [follower_role(fid)]})
+    for name, role, followers, session in own:
+        mine = _role_rules(name, role, followers, session)
+        rules += mine
+        if mine:
+            policies.append({"id": name, "rules": [r["id"] for r in mine], "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
@@ -216,9 +279,10 @@ def _write_json5(path: Path, header: str, config: dict) -> None:
 
 
 def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: str = DEFAULT_PLANT_ENDPOINT,
-                    router_endpoint: str | None = None) -> list[Path]:
-    """Write the CA, a certificate per role, ``users.txt`` and the Zenoh configs to ``directory``;
-    returns the configs written."""
+                    router_endpoint: str | None = None, followers_per_process: int = 1) -> list[Path]:
+    """Write the CA, a certificate per role, ``users.txt`` and the Zenoh configs to ``directory``
+    (an ``agent-I.json5`` per agent process, I its first follower, the followers grouped
+    ``followers_per_process`` at a time as ``sff run`` groups them); returns the configs written."""
     plant_at = Endpoint.parse(plant_endpoint, "--plant-endpoint")
     router_at = Endpoint.parse(router_endpoint or DEFAULT_ROUTER_ENDPOINT, "--router-endpoint")
     if directory.exists() and not directory.is_dir():
@@ -229,15 +293,15 @@ def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: st
     directory = directory.resolve()
     ca = Authority(directory)
     ca_path = directory / "ca.pem"
-    roles = {"plant": [plant_at.san()], "router": [router_at.san()], "observer": [],
-             **{follower_role(fid): [] for fid in follower_ids}}
+    agents = agent_roles(follower_ids, followers_per_process)
+    roles = {"plant": [plant_at.san()], "router": [router_at.san()], "observer": [], **{a.name: [] for a in agents}}
     passwords = {role: secrets.token_urlsafe(24) for role in roles}
     users = directory / "users.txt"
     fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as f:
         f.writelines(f"{role}:{password}\n" for role, password in passwords.items())
     RunKey.generate().write(directory / "run.key")  # optional: for --run-key-file (bus.auth)
-    acl = access_control(follower_ids)
+    acl = access_control(agents)
     files = {role: ca.issue(role, names) for role, names in roles.items()}
     written = []
     plant_key, plant_cert = files["plant"]
@@ -259,11 +323,15 @@ def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: st
                  _config("client", [], [hub.locator], _tls(ca_path, key, cert, False), "observer",
                          passwords["observer"], None, None))
     written.append(path)
-    for fid in follower_ids:
-        key, cert = files[follower_role(fid)]
-        path = directory / f"agent-{fid}.json5"
-        _write_json5(path, f"the agent of follower {fid}: a client of {hub.locator}",
-                     _config("client", [], [hub.locator], _tls(ca_path, key, cert, False), follower_role(fid),
-                             passwords[follower_role(fid)], None, None))
+    for agent in agents:
+        key, cert = files[agent.name]
+        path = directory / agent.config_name
+        config = _config("client", [], [hub.locator], _tls(ca_path, key, cert, False), agent.name,
+                         passwords[agent.name], None, None)
+        if agent.session is not None:  # the policy names this session's Batch key
+            config = {"id": agent.session} | config
+        flies = (f"follower {agent.followers[0]}" if len(agent.followers) == 1 else
+                 f"followers {', '.join(map(str, agent.followers))} (sff agent --id {' --id '.join(map(str, agent.followers))})")
+        _write_json5(path, f"the agent process of {flies}: a client of {hub.locator}", config)
         written.append(path)
     return written

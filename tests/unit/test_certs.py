@@ -11,8 +11,10 @@ from cryptography import x509
 from cryptography.x509.oid import NameOID
 
 from bus.auth import RunKey
+from bus.protocol import ROWS, Role, Transport, key_pattern
 from bus.session import session_config
-from scenarios.ops.certs import CertsError, access_control, make_deployment
+from scenarios.launch.launcher import agent_groups
+from scenarios.ops.certs import ACTIONS, CertsError, access_control, agent_roles, make_deployment
 from tests.helpers import sff
 
 
@@ -58,20 +60,71 @@ def test_without_a_router_endpoint_the_agents_connect_to_the_plant(tmp_path):
 
 
 def test_the_policy_lets_a_follower_publish_only_its_own_keys():
-    acl = access_control([1, 2])
+    acl = access_control(agent_roles([1, 2]))
     assert acl["enabled"] and acl["default_permission"] == "deny"
     rules = {rule["id"]: rule for rule in acl["rules"]}
     writes = {p["subjects"][0]: p["rules"] for p in acl["policies"] if p["id"].startswith("follower-")}
-    assert writes == {"follower-1": ["follower-1-writes", "follower-1-asks"],
-                      "follower-2": ["follower-2-writes", "follower-2-asks"]}
-    assert rules["follower-1-asks"]["key_exprs"] == ["sff/*/checkpoint/1"]  # its own checkpoint, no other
-    assert all(key.endswith(("/1", "/agent/1")) for key in rules["follower-1-writes"]["key_exprs"])
-    assert rules["follower-1-writes"]["flows"] == ["ingress"]
+    assert writes == {f"follower-{i}": [f"follower-{i}-{a}" for a in ("puts", "answers", "asks", "tokens")]
+                      for i in (1, 2)}
+    assert [k for k in rules["follower-1-asks"]["key_exprs"] if "checkpoint" in k] == ["sff/*/checkpoint/1"]
+    assert all(key.endswith(("/1", "/agent/1")) for key in rules["follower-1-puts"]["key_exprs"])
+    assert not any("controls" in key for key in rules["follower-1-puts"]["key_exprs"])  # one follower: no Batch
+    assert rules["follower-1-puts"]["flows"] == ["ingress"]
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["follower-2"] == {"id": "follower-2", "cert_common_names": ["follower-2"],
                                       "usernames": ["follower-2"]}
-    reads_only = [p["rules"] for p in acl["policies"] if "observer" in p["subjects"]]
-    assert reads_only == [["read", "ask", "forward", "deliver"]]  # the observer may subscribe and ask, not publish
+    observer = [p["rules"] for p in acl["policies"] if "observer" in p["subjects"]]
+    assert observer == [["read", "forward", "deliver"], ["observer-asks"]]  # it may subscribe and ask, not publish
+
+
+def test_the_policy_is_the_protocol_table_for_every_role():
+    """Each role's puts, answers, queries and tokens are exactly the rows (bus.protocol) it sends,
+    on its own followers' keys and, for a process of several, its own session's Batch key."""
+    agents = agent_roles([1, 2, 3, 7, 9], 2)  # processes of 1, 2 and of 3, 7; follower 9 alone
+    assert [(a.name, a.followers) for a in agents] == [("process-1", (1, 2)), ("process-3", (3, 7)),
+                                                       ("follower-9", (9,))]
+    rules = {r["id"]: r for r in access_control(agents)["rules"]}
+    granted = {(rule_id.rsplit("-", 1)[0], rule_id.rsplit("-", 1)[1], key)
+               for rule_id, rule in rules.items() if rule_id.endswith(tuple(ACTIONS)) for key in rule["key_exprs"]}
+    expected = set()
+    subjects = [("plant", Role.PLANT, "*", "*"), ("observer", Role.OBSERVER, None, None)]
+    subjects += [(a.name, Role.PROCESS if a.session else Role.FOLLOWER, a.followers, a.session) for a in agents]
+    for name, role, followers, session in subjects:
+        for r in ROWS:
+            action = {Transport.PUT: "puts", Transport.QUERY: "asks", Transport.TOKEN: "tokens"}[r.transport]
+            doers = [(action, r.senders)] + ([("answers", r.receivers)] if r.transport is Transport.QUERY else [])
+            for act, roles in doers:
+                if role not in roles:
+                    continue
+                values = {"follower": followers if followers != "*" else ["*"], "session": [session] if session
+                          else [], "fault": ["*"], None: [""]}[r.variable]
+                head, _, last = key_pattern(r, "*").rpartition("/")
+                expected |= {(name, act, f"{head}/{v}" if r.variable else f"{head}/{last}") for v in values}
+    assert granted == expected
+    assert ("process-3", "puts", f"sff/*/controls/{agents[1].session}") in granted  # its own Batch key, no other's
+    assert not any(k.startswith("sff/*/controls/") for n, a, k in granted if n == "process-3" and agents[1].session not in k)
+
+
+def test_a_process_of_several_gets_one_config_with_its_own_session_id(tmp_path):
+    written = make_deployment(tmp_path, [1, 2, 3], followers_per_process=3)
+    assert [p.name for p in written] == ["plant.json5", "router.json5", "observer.json5", "agent-1.json5"]
+    config = _json(tmp_path / "agent-1.json5")
+    cert = x509.load_pem_x509_certificate((tmp_path / "process-1.pem").read_bytes())
+    assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "process-1"
+    assert config["transport"]["auth"]["usrpwd"]["user"] == "process-1"
+    policy = {r["id"]: r for r in _json(tmp_path / "plant.json5")["access_control"]["rules"]}
+    assert f"sff/*/controls/{config['id']}" in policy["process-1-puts"]["key_exprs"]
+    # Zenoh takes the id as it is: the session the plant sees is the one the policy names.
+    conf = session_config(listen=["tcp/127.0.0.1:0"], mode="client", zenoh_config=tmp_path / "agent-1.json5")
+    assert json.loads(conf.get_json("id")) == config["id"]
+
+
+def test_sff_certs_groups_the_followers_as_sff_run_does(tmp_path):
+    made = sff("certs", str(tmp_path / "d"), "--scenario", "ring10", "--followers-per-process", "4")
+    assert made.returncode == 0, made.stderr
+    assert sorted(p.name for p in (tmp_path / "d").glob("agent-*.json5")) == ["agent-1.json5", "agent-5.json5",
+                                                                              "agent-9.json5"]
+    assert agent_groups(list(range(1, 11)), 4) == [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10]]
 
 
 @pytest.mark.parametrize("args, says", [
