@@ -8,7 +8,7 @@
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
-    sff watch --connect ENDPOINT [--run-id ID] [--once]
+    sff watch --connect ENDPOINT [--run-id ID] [--once] [--run-key-file FILE]
     sff certs DIR [--scenario S] [--followers-per-process K] [--plant-endpoint tls/HOST:PORT]
               [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
@@ -314,6 +314,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
+    from bus.auth import RunKey, RunKeyError
     from bus.process import Terminated, install_signal_handlers
     from bus.session import SessionError, file_endpoints, open_session
     from bus.session import close as close_session
@@ -324,13 +325,14 @@ def cmd_watch(args: argparse.Namespace) -> int:
         if not args.connect and not file_endpoints(args.zenoh_config, "connect", "client"):
             return _bad_input("sff watch: give --connect ENDPOINT (a plant's or a router's), or a --zenoh-config that "
                               "lists connect endpoints")
+        run_key = RunKey.from_file(args.run_key_file) if args.run_key_file is not None else None
         session = open_session(connect=args.connect, mode="client", zenoh_config=args.zenoh_config,
                                connect_timeout_s=args.connect_timeout_s)
-    except SessionError as error:
+    except (SessionError, RunKeyError) as error:
         return _bad_input(f"sff watch: {error}")
     try:
         return watch(session, " ".join(args.connect) or "(from --zenoh-config)", args.run_id, args.once,
-                     args.interval_s, sys.stdout)
+                     args.interval_s, sys.stdout, run_key)
     except (KeyboardInterrupt, Terminated):
         return EXIT_OK
     finally:
@@ -595,6 +597,9 @@ def build_parser() -> argparse.ArgumentParser:
     watch.add_argument("--connect-timeout-s", type=_positive, default=10.0,
                        help="how long to try to reach the endpoint (default 10)")
     watch.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
+    watch.add_argument("--run-key-file", type=Path, metavar="FILE",
+                       help="the run's key: every Progress, scenario and live answer is checked against it (without "
+                            "it, a keyed run's Progress that carries no signature is not shown, and counted)")
     watch.set_defaults(func=cmd_watch)
 
     certs = sub.add_parser("certs", help="a CA, a certificate per role and secured Zenoh configs for a deployment")

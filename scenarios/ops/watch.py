@@ -1,15 +1,24 @@
 """``sff watch``: the live status of the runs on a bus, in the terminal.
 
 A Zenoh client of the given endpoint (a plant or a router) that listens to every run's
-``progress`` messages and liveliness tokens, and asks each new run's plant for its scenario (for
-the follower ids). Per run: the plant's liveliness, each follower's, the step, the step rate and
-the real-time factor (over the last few seconds), the worst position error, the messages the
-plant rejected and, in real-time mode, the deadline misses. It only listens: it publishes
-nothing and declares no token.
+``progress`` messages and liveliness tokens, asks each new run's plant for its scenario (the
+follower ids, and whether the run is keyed) and, at every refresh, asks the plant's ``live`` for
+the followers it counts as live. Per run: the plant's liveliness, the followers live, the step,
+the step rate and the real-time factor (over the last few seconds), the worst position error,
+the messages the plant rejected and, in real-time mode, the deadline misses. It only listens and
+asks: it publishes nothing and declares no token. Its keys are the protocol table's
+(``bus.protocol``).
+
+**Keyed runs.** A plant that signs (its scenario answer carries a MAC) signs its Progress too. With
+the run's key (``--run-key-file``) the watch checks every Progress, its scenario answer and its
+``live`` answers; without it, it cannot check a MAC but shows no Progress that carries none. A
+Progress that fails is not shown, and counted ("forged progress ignored"). Until a run's scenario
+is read, its Progress waits.
 """
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 import tomllib
@@ -18,21 +27,31 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from bus.auth import MAC_BYTES, NONCE_BYTES, REPLY, RunKey, attachment_bytes, new_nonce
 from bus.keys import RUN_ID_PATTERN
-from bus.messages import MessageRejected, Progress, protocol_attachment
+from bus.messages import MessageRejected, Progress, hex_field, protocol_attachment, protocol_fields
 from bus.process import EXIT_FAILED, EXIT_OK
+from bus.protocol import key_of, row, wildcard
 
 RATE_WINDOW_S = 3.0
+PROGRESS, SCENARIO, LIVE = row("progress"), row("scenario"), row("live")
+WATCH_QUERY_TIMEOUT_S = 2.0  # a plant behind a router on another machine answers within this
 
 
 @dataclass
 class RunView:
     run_id: str
     plant_live: bool = False
-    agents_live: set[int] = field(default_factory=set)
+    agents_live: set[int] = field(default_factory=set)  # from the tokens (a hint until the plant answers live)
+    live: list[int] | None = None  # the plant's answer on live: the followers it counts as live
     follower_ids: list[int] | None = None
     realtime: bool = False
+    keyed: bool | None = None  # the plant signs (its scenario answer carries a MAC); None: not read yet
+    plant: str | None = None  # the plant's session (its scenario answer's)
+    run_key: RunKey | None = None  # the watch's key bound to this run instance, if it holds one
     progress: Progress | None = None
+    waiting: tuple[str, bytes, bytes | None] | None = None  # the newest Progress until the scenario is read
+    forged: int = 0  # Progress messages that failed the run's signature (not shown)
     history: deque = field(default_factory=lambda: deque(maxlen=64))  # (wall, step, time_s)
 
     def rates(self) -> tuple[float | None, float | None]:
@@ -46,18 +65,44 @@ class RunView:
             return None, None
         return (newest[1] - oldest[1]) / wall, (newest[2] - oldest[2]) / wall
 
+    def genuine(self, key: str, payload: bytes, mac: bytes | None) -> bool:
+        """Whether a Progress may be shown: in a keyed run it carries a MAC (checked, with the key)."""
+        if not self.keyed:
+            return True
+        if self.run_key is not None:
+            return self.run_key.check(key, payload, mac)
+        return mac is not None and len(mac) == MAC_BYTES
+
+    def take(self, key: str, payload: bytes, mac: bytes | None, rejected) -> None:
+        if self.keyed is None:
+            self.waiting = (key, payload, mac)
+            return
+        if not self.genuine(key, payload, mac):
+            self.forged += 1
+            return
+        try:
+            progress = Progress.decode(payload)
+        except MessageRejected:
+            rejected()
+            return
+        self.progress = progress
+        self.history.append((time.monotonic(), progress.step, progress.time_s))
+
 
 class Watch:
-    def __init__(self, session: zenoh.Session, run_id: str | None = None) -> None:
+    def __init__(self, session: zenoh.Session, run_id: str | None = None, run_key: RunKey | None = None) -> None:
         self.session = session
-        self.prefix = f"sff/{run_id}" if run_id else "sff/*"
+        self.run_id = run_id or "*"
+        self.run_key = run_key if run_key is not None and run_key.enabled else None
         self.runs: dict[str, RunView] = {}
         self.lock = threading.Lock()
         self._asked: set[str] = set()
         self.rejected = 0  # progress messages that were not ours
+        liveliness = session.liveliness()
         self._entities = [
-            session.declare_subscriber(f"{self.prefix}/progress", self._on_progress),
-            session.liveliness().declare_subscriber(f"{self.prefix}/alive/**", self._on_alive, history=True),
+            session.declare_subscriber(wildcard(PROGRESS, self.run_id), self._on_progress),
+            *(liveliness.declare_subscriber(wildcard(row(name), self.run_id), self._on_alive, history=True)
+              for name in ("alive_plant", "alive_agent")),
         ]
 
     def _run(self, key: str) -> RunView | None:
@@ -66,17 +111,19 @@ class Watch:
             return None
         return self.runs.setdefault(parts[1], RunView(parts[1]))
 
+    def _reject(self) -> None:
+        self.rejected += 1
+
     def _on_progress(self, sample: zenoh.Sample) -> None:
-        try:
-            progress = Progress.decode(sample.payload.to_bytes())
-        except MessageRejected:
+        if len(sample.payload) > PROGRESS.max_bytes:
             self.rejected += 1
             return
+        key = str(sample.key_expr)
+        payload, mac = sample.payload.to_bytes(), attachment_bytes(sample.attachment)
         with self.lock:
-            run = self._run(str(sample.key_expr))
+            run = self._run(key)
             if run is not None:
-                run.progress = progress
-                run.history.append((time.monotonic(), progress.step, progress.time_s))
+                run.take(key, payload, mac, self._reject)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -92,22 +139,59 @@ class Watch:
                 (run.agents_live.add if live else run.agents_live.discard)(int(tail[1]))
 
     def fetch_scenarios(self) -> None:
-        """Ask each run's plant, once, for the scenario: the follower ids, real-time or not."""
+        """Ask each run's plant, once, for the scenario: the follower ids, real-time or not, keyed or not."""
         with self.lock:
             pending = [run_id for run_id, run in self.runs.items() if run.plant_live and run_id not in self._asked]
         for run_id in pending:
             self._asked.add(run_id)
-            for reply in self.session.get(f"sff/{run_id}/scenario", timeout=2.0, attachment=protocol_attachment()):
-                if reply.ok is None:
+            key = key_of(SCENARIO, run_id)
+            challenge = new_nonce()
+            for reply in self.session.get(key, timeout=WATCH_QUERY_TIMEOUT_S,
+                                          attachment=protocol_attachment(challenge=challenge)):
+                if reply.ok is None or len(reply.ok.payload) > SCENARIO.max_bytes:
                     continue
+                fields = protocol_fields(reply.ok.attachment)
+                text, nonce = reply.ok.payload.to_bytes(), hex_field(fields, "nonce", NONCE_BYTES)
+                mac = hex_field(fields, "mac", MAC_BYTES)
+                bound = self.run_key.bound(nonce) if self.run_key is not None and nonce is not None else None
+                if self.run_key is not None and (bound is None or not bound.check(key, text, mac, REPLY, challenge)):
+                    continue  # not the plant of a run of our key
                 try:
-                    data = tomllib.loads(reply.ok.payload.to_string())
+                    data = tomllib.loads(text.decode())
                     ids = [int(f["id"]) for f in data["follower"]]
                     realtime = bool(data.get("sim", {}).get("realtime", False))
-                except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
+                except (UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
                     continue
                 with self.lock:
-                    self.runs[run_id].follower_ids, self.runs[run_id].realtime = ids, realtime
+                    run = self.runs[run_id]
+                    run.follower_ids, run.realtime, run.keyed = ids, realtime, mac is not None
+                    run.plant = str(reply.replier_id.zid) if reply.replier_id is not None else None
+                    run.run_key = bound
+                    if run.waiting is not None:
+                        waiting, run.waiting = run.waiting, None
+                        run.take(*waiting, self._reject)
+                break
+
+    def fetch_live(self) -> None:
+        """Ask each run's plant which followers it counts as live (its answer only: from its session,
+        and signed for our challenge when we hold the key)."""
+        with self.lock:
+            asking = [(run_id, run.plant, run.run_key) for run_id, run in self.runs.items() if run.plant is not None]
+        for run_id, plant, run_key in asking:
+            key = key_of(LIVE, run_id)
+            challenge, attachment = (run_key or RunKey(None)).query_attachment(key)
+            for reply in self.session.get(key, timeout=WATCH_QUERY_TIMEOUT_S, attachment=attachment):
+                if reply.ok is None or reply.replier_id is None or str(reply.replier_id.zid) != plant \
+                        or len(reply.ok.payload) > LIVE.max_bytes:
+                    continue
+                if run_key is not None and not run_key.signed(reply.ok, challenge):
+                    continue
+                try:
+                    live = sorted({int(i) for i in json.loads(reply.ok.payload.to_string())})
+                except (ValueError, TypeError):
+                    continue
+                with self.lock:
+                    self.runs[run_id].live = live
                 break
 
     def render(self, endpoint: str) -> str:
@@ -128,6 +212,8 @@ class Watch:
 def _render_run(run: RunView) -> list[str]:
     p = run.progress
     head = f"run {run.run_id}: plant {'live' if run.plant_live else 'gone'}"
+    if run.keyed:
+        head += ", signed" + ("" if run.run_key is not None else " (not checked: no --run-key-file)")
     if p is not None:
         steps_per_s, factor = run.rates()
         done = 100.0 * p.step / p.steps_total if p.steps_total else 0.0
@@ -135,16 +221,21 @@ def _render_run(run: RunView) -> list[str]:
         if steps_per_s is not None:
             head += f", {steps_per_s:.0f} steps/s, real-time factor {factor:.2f}"
     lines = [head]
-    ids = run.follower_ids or sorted(run.agents_live)
-    gone = [fid for fid in ids if fid not in run.agents_live]
-    live = f"followers live {len(ids) - len(gone)}/{len(ids)}" if run.follower_ids else \
-        f"followers live {len(run.agents_live)} (scenario not read yet)"
+    live_ids = set(run.live) if run.live is not None else run.agents_live
+    ids = run.follower_ids or sorted(live_ids)
+    gone = [fid for fid in ids if fid not in live_ids]
+    if run.follower_ids is None:
+        live = f"followers live {len(live_ids)} (scenario not read yet)"
+    else:
+        live = f"followers live {len(ids) - len(gone)}/{len(ids)}" + ("" if run.live is not None else " (tokens)")
     lines.append(f"  {live}" + (f", gone: {_ids(gone)}" if gone else ""))
     if p is not None:
         detail = f"  worst |e1| {p.worst_position_error_m:.3e} m, messages rejected by the plant {p.messages_rejected}"
         if run.realtime:
             detail += f", deadline misses {p.deadline_misses}"
         lines.append(detail)
+    if run.forged:
+        lines.append(f"  forged progress ignored {run.forged}")
     return lines
 
 
@@ -153,9 +244,10 @@ def _ids(ids: list[int], limit: int = 20) -> str:
     return text + (f" ... ({len(ids)})" if len(ids) > limit else "")
 
 
-def watch(session: zenoh.Session, endpoint: str, run_id: str | None, once: bool, interval_s: float, out) -> int:
+def watch(session: zenoh.Session, endpoint: str, run_id: str | None, once: bool, interval_s: float, out,
+          run_key: RunKey | None = None) -> int:
     """Print the status every interval_s (clearing the terminal), or once after interval_s."""
-    view = Watch(session, run_id)
+    view = Watch(session, run_id, run_key)
     try:
         while True:
             deadline = time.monotonic() + interval_s
@@ -163,6 +255,7 @@ def watch(session: zenoh.Session, endpoint: str, run_id: str | None, once: bool,
                 view.fetch_scenarios()
                 time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
             view.fetch_scenarios()
+            view.fetch_live()
             text = view.render(endpoint)
             if once:
                 print(text, file=out, flush=True)
