@@ -13,6 +13,7 @@ from cryptography.x509.oid import NameOID
 from bus.auth import RunKey
 from bus.protocol import ROWS, Role, Transport, key_pattern
 from bus.session import session_config
+from scenarios.cli import main
 from scenarios.launch.launcher import agent_groups
 from scenarios.ops.certs import ACTIONS, CertsError, access_control, agent_roles, make_deployment
 from tests.helpers import sff
@@ -119,9 +120,8 @@ def test_a_process_of_several_gets_one_config_with_its_own_session_id(tmp_path):
     assert json.loads(conf.get_json("id")) == config["id"]
 
 
-def test_sff_certs_groups_the_followers_as_sff_run_does(tmp_path):
-    made = sff("certs", str(tmp_path / "d"), "--scenario", "ring10", "--followers-per-process", "4")
-    assert made.returncode == 0, made.stderr
+def test_sff_certs_groups_the_followers_as_sff_run_does(tmp_path, capsys):
+    assert main(["certs", str(tmp_path / "d"), "--scenario", "ring10", "--followers-per-process", "4"]) == 0
     assert sorted(p.name for p in (tmp_path / "d").glob("agent-*.json5")) == ["agent-1.json5", "agent-5.json5",
                                                                               "agent-9.json5"]
     assert agent_groups(list(range(1, 11)), 4) == [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10]]
