@@ -63,11 +63,9 @@ from bus.session import close as close_session
 
 log = logging.getLogger(__name__)
 
-SCENARIO_QUERY_TIMEOUT_S = 1.0
 REFUSAL_GRACE_S = 3.0  # an unsigned refusal of our protocol version is believed if no signed answer comes meanwhile
 MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the plant while the callbacks step
-PLANT_PING_TIMEOUT_S = 0.5
 
 
 class AgentHost:
@@ -175,7 +173,7 @@ class AgentHost:
         self.checkpoint_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
 
     def ping_plant(self) -> None:
-        ping(self.session, self.inbox, self.run_key, self.keys.live, b"", PLANT_PING_TIMEOUT_S, self.wake,
+        ping(self.session, self.inbox, self.run_key, "live", self.keys.live, b"", self.wake,
              max_bytes=LIVE_MAX_BYTES)
 
     def wake(self) -> None:
@@ -277,7 +275,7 @@ class AgentHost:
                 except (ValueError, TypeError):
                     return None
 
-            live = first(query(session, self.keys.live, SCENARIO_QUERY_TIMEOUT_S, attachment), ours_live) or set()
+            live = first(query(session, "live", self.keys.live, attachment), ours_live) or set()
             if not live or time.monotonic() >= deadline:
                 break
             time.sleep(0.25)
@@ -292,7 +290,7 @@ class AgentHost:
         for fid in self.ids:
             key = self.keys.checkpoint(fid)
             challenge, attachment = self.run_key.query_attachment(key)
-            handlers[fid] = (challenge, query(session, key, SCENARIO_QUERY_TIMEOUT_S, attachment))
+            handlers[fid] = (challenge, query(session, "restore", key, attachment))
         for fid, (challenge, handler) in handlers.items():
             def checkpoint_of(reply, fid=fid, challenge=challenge) -> Checkpoint | None:
                 if reply.ok is None or not self._from_plant(reply, challenge):
@@ -329,7 +327,7 @@ class AgentHost:
             challenge = new_nonce()
             attachment = protocol_attachment(challenge=challenge)
             # Every reply is read (not the first valid one): two sessions answering as the plant are refused.
-            for reply in query(session, self.keys.scenario, SCENARIO_QUERY_TIMEOUT_S, attachment):
+            for reply in query(session, "scenario", self.keys.scenario, attachment):
                 if reply.ok is None:
                     text = reply.err.payload.to_string() if reply.err is not None else ""
                     if text.startswith("this plant speaks sff protocol") and refusal is None:

@@ -22,11 +22,12 @@ ANSWER, UNANSWERED = "answer", "unanswered"
 REACHABLE = b"reachable"
 
 
-def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payload: bytes, timeout_s: float,
+def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, kind: str, key: str, payload: bytes,
          wake=None, kinds: tuple[str, str | None] = (ANSWER, UNANSWERED), max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
-    """Ask the queryable(s) on ``key``; never blocks. ``wake()``, if given, has the process's watcher
-    take the answer at once (instead of at its next look). ``kinds`` names the events of an answer
-    and of its absence (None: no event), ``max_bytes`` the largest answer taken (a Pong by default)."""
+    """Ask the queryable(s) on ``key`` as the protocol table's row ``kind`` says; never blocks.
+    ``wake()``, if given, has the process's watcher take the answer at once (instead of at its next
+    look). ``kinds`` names the events of an answer and of its absence (None: no event),
+    ``max_bytes`` the largest answer taken (a Pong by default)."""
     answer_kind, unanswered_kind = kinds
     challenge, attachment = run_key.query_attachment(key, payload)
     state = {"answered": False, "reachable": False}
@@ -53,7 +54,7 @@ def ping(session: zenoh.Session, inbox: Inbox, run_key: RunKey, key: str, payloa
             inbox.post(Event(unanswered_kind, key, REACHABLE if state["reachable"] else b""))
 
     try:
-        query(session, key, timeout_s, attachment, payload,
+        query(session, kind, key, attachment, payload,
               handler=zenoh.handlers.Callback(on_reply, on_done, indirect=False))
     except zenoh.ZError:
         pass  # the session is closing

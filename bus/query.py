@@ -16,18 +16,24 @@ from typing import TypeVar
 
 import zenoh
 
-TARGET = zenoh.QueryTarget.ALL
-CONSOLIDATION = zenoh.ConsolidationMode.NONE
+from bus.protocol import row
+
+# How the rows of the protocol table (bus.protocol) say a query is asked, in Zenoh's terms.
+TARGETS = {"all": zenoh.QueryTarget.ALL}
+CONSOLIDATIONS = {"none": zenoh.ConsolidationMode.NONE}
 
 T = TypeVar("T")
 
 
-def query(session: zenoh.Session, key: str, timeout_s: float, attachment: bytes | None = None,
-          payload: bytes | None = None, handler=None):
-    """``session.get`` on ``key`` to every queryable there, replies unconsolidated; returns Zenoh's
-    reply handler (an iterable of replies that ends at the timeout or once every queryable answered),
-    or None with a callback ``handler``."""
-    options = {"target": TARGET, "consolidation": CONSOLIDATION, "timeout": timeout_s, "attachment": attachment}
+def query(session: zenoh.Session, kind: str, key: str, attachment: bytes | None = None,
+          payload: bytes | None = None, handler=None, timeout_s: float | None = None):
+    """``session.get`` on ``key`` as the protocol table's row ``kind`` says (every queryable there,
+    replies unconsolidated, its timeout); returns Zenoh's reply handler (an iterable of replies that
+    ends at the timeout or once every queryable answered), or None with a callback ``handler``.
+    ``timeout_s`` replaces the row's timeout for a querier that waits longer (an observer across routers)."""
+    how = row(kind).query
+    options = {"target": TARGETS[how.target], "consolidation": CONSOLIDATIONS[how.consolidation],
+               "timeout": how.timeout_s if timeout_s is None else timeout_s, "attachment": attachment}
     if payload is not None:
         options["payload"] = payload
     if handler is not None:

@@ -31,6 +31,7 @@ from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unu
 from bus.keys import Keys
 from bus.messages import (
     BATCH_MAX_BYTES,
+    CHECKPOINT_MAX_BYTES,
     PROTOCOL_PREFIX,
     PROTOCOL_VERSION,
     Batch,
@@ -50,6 +51,7 @@ from bus.messages import (
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S
 from bus.query import first, query, replier_of
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
@@ -70,16 +72,12 @@ from plant.settings import PlantSettings
 log = logging.getLogger(__name__)
 
 PROGRESS_INTERVAL_S = 0.2
-REPORT_TIMEOUT_S = 5.0
-FAULT_TIMEOUT_S = 10.0
 DEPARTURE_TIMEOUT_S = 3.0
 MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
-CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functions per axis
 LINK_REPORT = "link_report"  # the event of an answer to a ReportRequest
 LINK_FLUSH_S = 0.5  # link reports reach the disk at most this long after they came (a burst: once per this)
 LINK_CHUNK_ROWS = 8192  # HDF5 chunk of a link's series (a short run's: its length)
-PING_TIMEOUT_S = 1.0  # how long a Ping waits for its Pong (a new Ping goes out every ping period meanwhile)
 
 
 def scheduled_faults(settings: PlantSettings) -> list[ScheduledFault]:
@@ -144,7 +142,6 @@ class PlantProcess:
         self.dispatcher: Dispatcher | None = None
         self._published_step = -1
         self._next_progress = 0.0
-        self._ping_timeout_s = PING_TIMEOUT_S
         self.link_report_steps = settings.link_report_steps
         self.batching: dict[int, str] = {}  # follower -> the session that asked for its States in Batches
         self.batch_pubs: dict = {}  # session -> its Batch publisher (states/<session>)
@@ -271,7 +268,7 @@ class PlantProcess:
         for m in self.lockstep.by_index:
             if m.status == "live":
                 payload = ReportRequest(step, series.held(m.id, m.session)).encode()
-                ping(self.session, self.inbox, self.run_key, self.keys.report(m.id), payload, REPORT_TIMEOUT_S,
+                ping(self.session, self.inbox, self.run_key, "report", self.keys.report(m.id), payload,
                      self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
 
     def _on_link_report(self, event: Event) -> None:
@@ -401,7 +398,7 @@ class PlantProcess:
     def ping(self, follower_ids, step: int) -> None:
         payload = Ping(step).encode()
         for fid in follower_ids:
-            ping(self.session, self.inbox, self.run_key, self.keys.report(fid), payload, self._ping_timeout_s, self.wake)
+            ping(self.session, self.inbox, self.run_key, "ping", self.keys.report(fid), payload, self.wake)
 
     def execute_fault(self, number: int, phase: str) -> float:
         """Have the launcher carry out fault ``number`` now, at this step; when it did (wall time).
@@ -419,7 +416,7 @@ class PlantProcess:
             except (ValueError, KeyError, TypeError):
                 return None
 
-        executed = first(query(self.session, key, FAULT_TIMEOUT_S, attachment), executed_at)
+        executed = first(query(self.session, "fault", key, attachment), executed_at)
         if executed is None:
             who = f" of follower {fault.follower}" if fault.follower is not None else ""
             raise RunFailed(f"fault {number} ({fault.kind}{who} at {fault.at_s:g} s, {phase}) was not carried out: no "
@@ -589,7 +586,7 @@ class PlantProcess:
             for fid in self.ids:
                 key = self.keys.report(fid)
                 challenge, attachment = self.run_key.query_attachment(key)
-                handlers.append((fid, challenge, query(self.session, key, REPORT_TIMEOUT_S, attachment)))
+                handlers.append((fid, challenge, query(self.session, "report", key, attachment)))
         except (AttributeError, zenoh.ZError):
             return
         for fid, challenge, handler in handlers:

@@ -8,8 +8,9 @@
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
-    sff watch --connect ENDPOINT [--run-id ID] [--once]
-    sff certs DIR [--scenario S] [--plant-endpoint tls/HOST:PORT] [--router-endpoint tls/HOST:PORT]
+    sff watch --connect ENDPOINT [--run-id ID] [--once] [--run-key-file FILE]
+    sff certs DIR [--scenario S] [--followers-per-process K] [--plant-endpoint tls/HOST:PORT]
+              [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
     sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
@@ -313,6 +314,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
+    from bus.auth import RunKey, RunKeyError
     from bus.process import Terminated, install_signal_handlers
     from bus.session import SessionError, file_endpoints, open_session
     from bus.session import close as close_session
@@ -323,13 +325,14 @@ def cmd_watch(args: argparse.Namespace) -> int:
         if not args.connect and not file_endpoints(args.zenoh_config, "connect", "client"):
             return _bad_input("sff watch: give --connect ENDPOINT (a plant's or a router's), or a --zenoh-config that "
                               "lists connect endpoints")
+        run_key = RunKey.from_file(args.run_key_file) if args.run_key_file is not None else None
         session = open_session(connect=args.connect, mode="client", zenoh_config=args.zenoh_config,
                                connect_timeout_s=args.connect_timeout_s)
-    except SessionError as error:
+    except (SessionError, RunKeyError) as error:
         return _bad_input(f"sff watch: {error}")
     try:
         return watch(session, " ".join(args.connect) or "(from --zenoh-config)", args.run_id, args.once,
-                     args.interval_s, sys.stdout)
+                     args.interval_s, sys.stdout, run_key)
     except (KeyboardInterrupt, Terminated):
         return EXIT_OK
     finally:
@@ -342,8 +345,9 @@ def cmd_certs(args: argparse.Namespace) -> int:
 
     try:
         scenario = load_scenario(args.scenario, [])
+        k = args.followers_per_process or scenario.processes.followers_per_process
         written = make_deployment(args.directory, [f.id for f in scenario.follower], args.plant_endpoint,
-                                  args.router_endpoint)
+                                  args.router_endpoint, k)
     except (ScenarioError, CertsError) as error:
         return _bad_input(str(error))
     except OSError as error:
@@ -593,6 +597,9 @@ def build_parser() -> argparse.ArgumentParser:
     watch.add_argument("--connect-timeout-s", type=_positive, default=10.0,
                        help="how long to try to reach the endpoint (default 10)")
     watch.add_argument("--zenoh-config", type=Path, metavar="FILE", help=ZENOH_CONFIG_HELP)
+    watch.add_argument("--run-key-file", type=Path, metavar="FILE",
+                       help="the run's key: every Progress, scenario and live answer is checked against it (without "
+                            "it, a keyed run's Progress that carries no signature is not shown, and counted)")
     watch.set_defaults(func=cmd_watch)
 
     certs = sub.add_parser("certs", help="a CA, a certificate per role and secured Zenoh configs for a deployment")
@@ -606,6 +613,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="where router.json5 listens; when given, the agents connect to the router instead of "
                             "the plant (default: router.json5 listens on tls/127.0.0.1:7448, the agents connect to "
                             "the plant)")
+    certs.add_argument("--followers-per-process", type=_positive_int, metavar="K",
+                       help="followers one agent process flies, grouped as `sff run --followers-per-process K` groups "
+                            "them: one agent-I.json5 per process, I its first follower (default: the scenario's "
+                            "processes.followers_per_process)")
     certs.set_defaults(func=cmd_certs)
 
     bench = sub.add_parser("bench", help="the benchmark suite: the messaging floor, and rings of 3 to 100 followers")
