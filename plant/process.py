@@ -433,6 +433,9 @@ class PlantProcess:
         except (KeyboardInterrupt, Terminated):
             status = "interrupted"
             log.warning("interrupted at step %d", self.steps_done)
+        except Exception as failure:  # unforeseen (a compiled kernel's, a library's): summary.json names it
+            error = f"the plant failed at step {self.steps_done}: {type(failure).__name__}: {' '.join(str(failure).split())}"
+            log.exception("run failed: %s", error)
         finally:
             self._finish(session, status, error, time.monotonic() - started)
         return {"completed": EXIT_OK, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)

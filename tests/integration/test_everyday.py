@@ -105,3 +105,19 @@ def test_an_agent_with_another_key_than_the_plant_is_told_in_seconds_not_at_the_
     finally:
         stop_children([plant])
     assert agent.returncode == 2 and "signs with another run key than this agent's" in agent.stderr, agent.stderr
+
+
+def test_a_plant_that_fails_inside_the_run_names_the_failure_in_summary_json_and_the_cli_line(tmp_path):
+    """Issue 25: an exception no check foresaw (a control period of 1e300 s crashed in numba) left
+    summary.json's error null and the CLI saying "the run failed". Here the plant's results.h5 is
+    a link to a volume that is not there: the plant cannot create it once the agents are live."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "results.h5").symlink_to(tmp_path / "unmounted" / "results.h5")
+    result = sff("run", "--out", str(out), "--set", "sim.duration_s=0.05", "--quiet", "--no-figures")
+    summary = summary_of(out)
+    assert result.returncode == 1 and summary["status"] == "failed", result.stderr
+    assert summary["error"].startswith("the plant failed at step 0: FileNotFoundError: ") and \
+        str(out / "results.h5") in summary["error"], summary["error"]
+    assert f"sff: {summary['error']}" in result.stderr.splitlines(), result.stderr
+    assert "Traceback" in (out / "logs" / "plant.log").read_text()  # the whole of it, for whoever reads the log
