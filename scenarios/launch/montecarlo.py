@@ -26,8 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from scenarios.spec.loader import ScenarioError, parse_override
+from scenarios.spec.schema import MAX_SEED
 
 DISTRIBUTIONS = ("uniform", "normal", "lognormal", "choice", "int")
+# Each sample is a full swarm at every grid point, validated before anything runs (about 3 ms
+# each) and run for seconds to hours: 10,000 is days of runs on a workstation, and a larger
+# --samples spent minutes of CPU validating before a single run started.
+MAX_SAMPLES = 10_000
 
 
 def split_values(raw: str) -> list[str]:
@@ -105,10 +110,16 @@ class MonteCarlo:
     seed: int
     keys: tuple[RandomKey, ...]
 
+    def __post_init__(self) -> None:
+        if not 1 <= self.samples <= MAX_SAMPLES:
+            raise ScenarioError(f"--samples: expected 1 to {MAX_SAMPLES:,} runs of each grid point, found "
+                                f"{self.samples:,}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ScenarioError(f"--seed: expected an integer from 0 to 2**63 - 1 (numpy takes no negative seed, TOML no "
+                                f"larger integer), found {self.seed}")
+
     def draws(self) -> list[dict[str, str]]:
         """One {key: TOML text} per sample, in sample order."""
-        if self.samples < 1:
-            raise ScenarioError(f"--samples: expected at least 1, found {self.samples}")
         rng = np.random.default_rng(self.seed)
         columns = {k.key: k.draw(rng, self.samples) for k in self.keys}
         return [{key: values[n] for key, values in columns.items()} for n in range(self.samples)]

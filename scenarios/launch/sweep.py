@@ -22,6 +22,7 @@ import contextlib
 import csv
 import itertools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -36,7 +37,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bus.process import EXIT_INTERRUPTED, exit_code_of_signal
-from scenarios.launch.montecarlo import MonteCarlo, parse_random, split_values
+from scenarios.launch.montecarlo import MAX_SAMPLES, MonteCarlo, parse_random, split_values
 from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
 
@@ -124,15 +125,18 @@ def read_sweep_file(ref: str) -> tuple[str, list, list[str], MonteCarlo | None]:
     if "random" in data or "samples" in data:
         random, samples, seed = data.get("random", {}), data.get("samples"), data.get("seed", 1)
         if not isinstance(random, dict) or not all(isinstance(v, str) for v in random.values()) \
-                or not isinstance(samples, int) or isinstance(samples, bool) or samples < 1 \
-                or not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+                or not isinstance(samples, int) or isinstance(samples, bool) \
+                or not isinstance(seed, int) or isinstance(seed, bool):
             raise ScenarioError(f"{path}: a Monte Carlo has samples (an integer >= 1), seed (>= 0) and a [random] "
                                 f"table of KEY = \"DIST:ARGS\"; found samples = {samples!r}, seed = {seed!r}")
         try:
             keys = tuple(parse_random(f"{k}={v}") for k, v in random.items())
         except ScenarioError as error:
             raise ScenarioError(f"{path}: random.{error}".replace("--random ", "")) from None
-        monte_carlo = MonteCarlo(samples, seed, keys)
+        try:
+            monte_carlo = MonteCarlo(samples, seed, keys)
+        except ScenarioError as error:  # samples or seed out of bounds
+            raise ScenarioError(f"{path}: {str(error).removeprefix('--')}") from None
     return data["scenario"], grid, sets, monte_carlo
 
 
@@ -235,6 +239,10 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
     axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
     if not axes and monte_carlo is None:
         raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,... (or --samples N with --random)")
+    runs = math.prod(len(a.values) for a in axes) * (monte_carlo.samples if monte_carlo is not None else 1)
+    if runs > MAX_RUNS:
+        raise ScenarioError(f"sweep: {runs:,} runs (grid points x --samples); expected at most {MAX_RUNS:,}, each a swarm "
+                            f"validated before anything starts")
     points = [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*[a.values for a in axes])]
     draws = monte_carlo.draws() if monte_carlo is not None else []
     if draws:  # every grid point at every sample: the drawn values are columns
@@ -305,6 +313,7 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
     return (1 if failed else 0), table
 
 
+MAX_RUNS = MAX_SAMPLES  # grid points x samples: the same bound as the samples alone (montecarlo.MAX_SAMPLES)
 SEED_KEY = "sim.seed"
 STATISTICS = (("settle_time_s", "worst settle time [s]"), ("final_position_error_m", "worst final |e_i1| [m]"),
               ("delta_v_m_s", "worst follower's delta-v [m/s]"))

@@ -93,7 +93,31 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
         warnings.append("the communication graph is not connected (graph.adjacency): the paper assumes an "
                         "undirected connected graph; the followers' groups do not synchronise with each other")
     warnings += _reach_warnings(scenario)
+    warnings += _propellant_warnings(scenario)
     return warnings
+
+
+def _propellant_warnings(scenario: Scenario) -> list[str]:
+    """Followers whose propellant (actuator.isp_s) runs out within the run if they thrust at the
+    limit: the step at which it does (the schema refuses an Isp that empties it in one step)."""
+    from scenarios.spec.schema import propellant_burn
+
+    dry = []  # (id, step, burn)
+    for f in scenario.follower:
+        burn = propellant_burn(scenario, f, scenario.actuator_of(f))
+        if burn is not None and burn.steps_to_dry <= scenario.sim.steps:
+            dry.append((f.id, burn.steps_to_dry, burn))
+    if not dry:
+        return []
+    step_s = scenario.sim.step_s
+    then = (f"of the run's {scenario.sim.steps}; the plant then keeps the dry mass ({dry[0][2].dry_fraction:.1%} of "
+            f"the true mass)")
+    if len(dry) <= MAX_EACH:
+        return [f"follower {fid}: actuator.isp_s = {b.isp_s:g} s at the thrust limit ({b.thrust_n:g} N) burns its "
+                f"{b.propellant_kg:.4g} kg of propellant by step {k} (t = {k * step_s:g} s) {then}" for fid, k, b in dry]
+    first = min(k for _, k, _ in dry)
+    return [f"{len(dry)} followers ({id_list([fid for fid, _, _ in dry])}): at the thrust limit their propellant "
+            f"(actuator.isp_s) is burnt by step {first} (t = {first * step_s:g} s) at the earliest {then}"]
 
 
 COARSE_DT_S = 0.1  # ten times the paper's step

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import math
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal, Optional
 
 import numpy as np
@@ -21,7 +22,10 @@ from plant.desired import mean_motion_rad_s
 
 EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
 MIN_DRAG_PERIGEE_ALTITUDE_M = 100e3  # below this, drag brings an orbit down within a revolution
-MAX_STEPS = 1e9
+MAX_STEPS = 1e9  # control steps of a run, and integration steps (duration_s / dt_s)
+# The largest seed: numpy's SeedSequence takes any integer >= 0, TOML (scenario.toml, the agents'
+# copy of the scenario) none above a signed 64-bit integer.
+MAX_SEED = 2**63 - 1
 
 Vector3 = Annotated[list[float], Len(3, 3)]
 Vector6 = Annotated[list[float], Len(6, 6)]
@@ -41,7 +45,7 @@ class Sim(Section):
     # period / dt_s integration steps (zero-order hold). Steps, delays, faults and the record count
     # control steps. Absent: dt_s (the paper's loop, one integration step per control).
     control_period_s: PositiveFloat | None = None
-    seed: Annotated[int, Field(ge=0)] = 1
+    seed: Annotated[int, Field(ge=0, le=MAX_SEED)] = 1
     tolerance_m: PositiveFloat = 0.01  # |e_i1| bound for "converged" and settle time
     step_timeout_s: PositiveFloat = 10.0  # longest wait for any message within a step
     startup_timeout_s: PositiveFloat = 60.0  # longest wait for every process to be live before step 0
@@ -54,15 +58,20 @@ class Sim(Section):
     def _steps(self) -> Sim:
         if self.realtime and self.real_time_factor <= 0.0:
             raise ValueError("realtime = true needs real_time_factor > 0 (the wall-clock pace, e.g. 1.0)")
+        step_name = "dt_s" if self.control_period_s is None else "control_period_s"
+        if self.duration_s < self.step_s * (1.0 - 1e-6):  # a run is at least one (control) step
+            raise ValueError(f"{step_name} ({self.step_s:g} s) is longer than the run (duration_s = {self.duration_s:g} "
+                             f"s); expected duration_s >= {step_name}, a run of at least one step")
         if self.control_period_s is not None:
             substeps = self.control_period_s / self.dt_s
             if round(substeps) < 1 or abs(substeps - round(substeps)) > 1e-6 * substeps:
                 raise ValueError(f"control_period_s ({self.control_period_s}) must be a whole multiple of dt_s "
                                  f"({self.dt_s}); found {substeps:.6g} integration steps per control period")
-        step_name = "dt_s" if self.control_period_s is None else "control_period_s"
+        integration_steps = self.duration_s / self.dt_s  # at least the control steps (a period is >= dt_s)
+        if not math.isfinite(integration_steps) or integration_steps > MAX_STEPS:
+            raise ValueError(f"duration_s / dt_s must be at most {MAX_STEPS:.0e} integration steps; found "
+                             f"{integration_steps:.3g}")
         steps = self.duration_s / self.step_s
-        if not math.isfinite(steps) or steps > MAX_STEPS:
-            raise ValueError(f"duration_s / {step_name} must be at most {MAX_STEPS:.0e} steps; found {steps:.3g}")
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ValueError(
                 f"duration_s ({self.duration_s}) must be a whole number of steps of {step_name} ({self.step_s}); "
@@ -594,6 +603,65 @@ class Processes(Section):
     pin_cpus: bool | Literal["auto"] = "auto"
 
 
+def check_navigation(navigation: Navigation | Section, where: str, radius_m: float, orbital_speed_m_s: float) -> None:
+    """A navigation error no larger than the orbit: a bias (or a noise's standard deviations, as a
+    vector) of the orbit radius would put the measured follower on the other side of the Earth, and
+    one of the orbital speed would reverse its orbit; neither is a measurement of a formation (the
+    relative dynamics (1) hold near the leader), and the law's arithmetic overflows long before
+    (a bias of 1e300 m killed every agent with an OverflowError). The same bounds as initial_state."""
+    for key, bound, unit, what in (("position_bias_m", radius_m, "m", "the orbit radius"),
+                                   ("position_noise_m", radius_m, "m", "the orbit radius"),
+                                   ("velocity_bias_m_s", orbital_speed_m_s, "m/s", "the orbital speed"),
+                                   ("velocity_noise_m_s", orbital_speed_m_s, "m/s", "the orbital speed")):
+        vector = getattr(navigation, key)
+        if vector is not None and not math.hypot(*vector) < bound:
+            raise ValueError(f"{where}.{key}: |{vector}| = {math.hypot(*vector):.3g} {unit}; expected less than {what} "
+                             f"({bound:.4g} {unit}), or the measured follower is not near the leader")
+
+
+@dataclass(frozen=True)
+class PropellantBurn:
+    """What a follower's thrusters burn at the thrust limit, against what it has to burn
+    (plant.actuators: the mass falls by T F / (Isp g0) a step, down to a dry MASS_FLOOR of the
+    initial mass). F is the thrust limit's largest applied magnitude, scaled by 1 + scale_error:
+    the axes' sum for per-axis thrusters (3 u_max), u_max for a single engine (noise aside)."""
+
+    isp_s: float
+    thrust_n: float
+    step_s: float  # the control period: the thrust is held over it
+    propellant_kg: float
+    dry_fraction: float
+
+    @property
+    def per_step_kg(self) -> float:
+        from plant.actuators import STANDARD_GRAVITY_M_S2
+
+        return self.step_s * self.thrust_n / (self.isp_s * STANDARD_GRAVITY_M_S2)
+
+    @property
+    def steps_to_dry(self) -> int:
+        """Control steps at the thrust limit until only the dry mass is left."""
+        return math.ceil(self.propellant_kg / self.per_step_kg)
+
+    @property
+    def min_isp_s(self) -> float:
+        """The Isp at which one step at the thrust limit burns exactly the propellant."""
+        return self.isp_s * self.per_step_kg / self.propellant_kg
+
+
+def propellant_burn(scenario: Scenario, follower: Follower, actuator: Actuator) -> PropellantBurn | None:
+    """The worst case of a follower's propellant (None: no isp_s, the mass stays)."""
+    if actuator.isp_s is None:
+        return None
+    from plant.actuators import MASS_FLOOR
+
+    plant = scenario.plant
+    axes = 3 if plant.thrust_limit_mode == "per_axis" else 1
+    mass_kg = follower.true_mass_kg if follower.true_mass_kg is not None else follower.mass_kg
+    return PropellantBurn(actuator.isp_s, axes * plant.thrust_limit_n * (1.0 + actuator.scale_error),
+                          scenario.sim.step_s, (1.0 - MASS_FLOOR) * mass_kg, MASS_FLOOR)
+
+
 class Scenario(Section):
     name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
     description: str = ""
@@ -647,12 +715,16 @@ class Scenario(Section):
                 raise ValueError(f"follower.{k}.initial_state: a relative speed of {speed_m_s:.3g} m/s is not less "
                                  f"than the orbital speed ({orbital_speed_m_s:.3g} m/s)")
         self._check_dynamics()
+        check_navigation(self.navigation, "navigation", self.orbit.radius_m, orbital_speed_m_s)
         for k, f in enumerate(self.follower):
             try:
-                self.actuator_of(f)
+                actuator = self.actuator_of(f)
                 self.navigation_of(f)
             except ValueError as error:
                 raise ValueError(f"follower.{k}: {error}") from None
+            if f.navigation is not None:  # its own keys (the others are [navigation]'s, checked above)
+                check_navigation(f.navigation, f"follower.{k}.navigation", self.orbit.radius_m, orbital_speed_m_s)
+            self._check_propellant(k, f, actuator)
         if self.graph.adjacency is not None and len(self.graph.adjacency) != len(self.follower):
             n = len(self.graph.adjacency)
             raise ValueError(
@@ -676,14 +748,28 @@ class Scenario(Section):
                                  "\"inertial\" (or \"auto\")")
         from plant.forces import EARTH_RADIUS_M
 
+        # Whatever the forces: the central body is the Earth, and an orbit that dips below its
+        # surface (EGM96's equatorial radius) is a collision, whichever dynamics integrate it.
         perigee_m = orbit.radius_m * (1.0 - orbit.eccentricity)
-        if (forces.j2 or forces.drag) and perigee_m <= EARTH_RADIUS_M:
-            raise ValueError(f"orbit: the perigee radius a (1 - e) = {perigee_m:.6g} m is inside the Earth "
-                             f"({EARTH_RADIUS_M:.6g} m), where the zonal and drag models do not hold")
+        if perigee_m <= EARTH_RADIUS_M:
+            raise ValueError(f"orbit: the perigee radius orbit.radius_m (1 - orbit.eccentricity) = {orbit.radius_m:.6g} m "
+                             f"x (1 - {orbit.eccentricity:g}) = {perigee_m:.6g} m is {(EARTH_RADIUS_M - perigee_m) / 1e3:.4g} "
+                             f"km below the Earth's surface; expected more than the Earth's radius, {EARTH_RADIUS_M:.8g} m "
+                             f"(EGM96, equatorial)")
         if forces.drag and perigee_m - EARTH_RADIUS_M < MIN_DRAG_PERIGEE_ALTITUDE_M:
             raise ValueError(f"orbit: with drag, a perigee {(perigee_m - EARTH_RADIUS_M) / 1e3:.4g} km above the Earth "
-                             f"is a re-entry, not an orbit (a (1 - e) - R must be at least "
+                             f"is a re-entry, not an orbit (orbit.radius_m (1 - orbit.eccentricity) - R must be at least "
                              f"{MIN_DRAG_PERIGEE_ALTITUDE_M / 1e3:g} km)")
+
+    def _check_propellant(self, k: int, follower: Follower, actuator: Actuator) -> None:
+        """An Isp so low that one control step at the thrust limit burns all of the propellant."""
+        burn = propellant_burn(self, follower, actuator)
+        if burn is not None and burn.per_step_kg >= burn.propellant_kg:
+            raise ValueError(
+                f"follower.{k}: actuator.isp_s = {actuator.isp_s:g} s burns {burn.per_step_kg:.3g} kg in one control step "
+                f"at the thrust limit ({burn.thrust_n:g} N for {self.sim.step_s:g} s), more than its propellant "
+                f"({burn.propellant_kg:.4g} kg: the true mass but the dry {burn.dry_fraction:.1%}); expected isp_s > "
+                f"{burn.min_isp_s:.3g} s")
 
     @property
     def inertial(self) -> bool:

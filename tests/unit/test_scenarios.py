@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import re
 import subprocess
 import sys
 import tomllib
@@ -784,3 +785,117 @@ def test_listen_ports_for_a_large_swarm_are_distinct_and_below_the_ephemeral_ran
     ports = [free_listen_port(taken) for _ in range(300)]
     assert len(set(ports)) == 300 and set(ports) == taken
     assert max(ports) < ephemeral_port_range()[0]
+
+
+# --------------------------------------------------------------------------------------------
+# Physical bounds at load time (issue 25): values the physics refuses are refused before anything
+# starts, in one line naming the key, the bound and what was found.
+
+PHYSICAL_BOUNDS = [
+    # a control period longer than the run: the plant crashed in numba (1e302 substeps), "the run failed"
+    ("control-period-longer-than-run", ["sim.control_period_s=1e300", "sim.duration_s=0.05"],
+     ["sim: control_period_s (1e+300 s) is longer than the run (duration_s = 0.05 s)", "expected duration_s >="]),
+    # a run of fewer than one step: one step ran, "completed"
+    ("run-shorter-than-a-step", ["sim.duration_s=1e-9"],
+     ["sim: dt_s (0.01 s) is longer than the run (duration_s = 1e-09 s)"]),
+    ("integration-steps", ["sim.duration_s=1e8", "sim.control_period_s=1", "sim.dt_s=0.01"],
+     ["duration_s / dt_s must be at most 1e+09 integration steps; found 1e+10"]),
+    # every agent died with an OverflowError traceback
+    ("position-bias", ["navigation.position_bias_m=[1e300,0,0]"],
+     ["navigation.position_bias_m: |[1e+300, 0.0, 0.0]| = 1e+300 m; expected less than the orbit radius"]),
+    ("position-noise", ["navigation.position_noise_m=[5e6,5e6,0]"],
+     ["navigation.position_noise_m: |[5000000.0, 5000000.0, 0.0]| = 7.07e+06 m; expected less than the orbit radius"]),
+    ("velocity-bias-of-a-follower", ["follower.2.navigation.velocity_bias_m_s=[0,8000,0]"],
+     ["follower.2.navigation.velocity_bias_m_s: |[0.0, 8000.0, 0.0]| = 8e+03 m/s; expected less than the orbital "
+      "speed (7697 m/s)"]),
+    ("velocity-noise", ["navigation.velocity_noise_m_s=[1e4,0,0]"],
+     ["navigation.velocity_noise_m_s", "expected less than the orbital speed"]),
+    # 5,000 km below the surface, completed, exit 0
+    ("perigee-without-drag", ["orbit.eccentricity=0.8"],
+     ["orbit.radius_m (1 - orbit.eccentricity) = 6.728e+06 m x (1 - 0.8) = 1.3456e+06 m is 5033 km below the "
+      "Earth's surface; expected more than the Earth's radius, 6378136.3 m"]),
+    ("circular-orbit-inside-the-earth", ["orbit.radius_m=6.3e6"], ["orbit.radius_m", "78.14 km below the Earth's surface"]),
+    ("perigee-with-drag", ["plant.forces.drag=true", "orbit.eccentricity=0.04"],
+     ["orbit.eccentricity", "with drag, a perigee", "re-entry"]),
+    # 99.9 % of the mass burnt, no word
+    ("isp-burns-everything-in-a-step", ["actuator.isp_s=1e-300"],
+     ["follower.0: actuator.isp_s = 1e-300 s burns 6.12e+297 kg in one control step at the thrust limit (6 N for "
+      "0.01 s), more than its propellant (0.999 kg", "expected isp_s > 0.00612 s"]),
+    ("isp-of-one-follower", ["follower.1.actuator.isp_s=0.001", "plant.thrust_limit_mode=norm"],
+     ["follower.1: actuator.isp_s = 0.001 s", "(2 N for 0.01 s)", "expected isp_s > 0.00204 s"]),
+    ("seed-negative", ["sim.seed=-1"], ["sim.seed", "greater than or equal to 0", "found -1"]),
+    ("seed-beyond-toml", [f"sim.seed={2**63}"], ["sim.seed", "less than or equal to 9223372036854775807"]),
+]
+
+
+@pytest.mark.parametrize("overrides, must_contain", [c[1:] for c in PHYSICAL_BOUNDS], ids=[c[0] for c in PHYSICAL_BOUNDS])
+def test_a_value_the_physics_refuses_is_refused_before_anything_starts(tmp_path, overrides, must_contain):
+    from scenarios.launch.launcher import run_scenario
+
+    out = tmp_path / "out"
+    with pytest.raises(ScenarioError) as info:
+        run_scenario("paper", overrides, out, show_progress=False)
+    message = str(info.value)
+    assert len(message.splitlines()) == 1, message
+    for text in must_contain:
+        assert text in message, (text, message)
+    assert not out.exists()  # nothing was prepared, nothing started
+
+
+def test_a_bound_is_one_line_and_exit_2_from_the_command_line(tmp_path):
+    out = tmp_path / "out"
+    result = run_cli(["run", "paper", "--out", str(out), "--quiet", "--set", "orbit.eccentricity=0.8"], tmp_path)
+    errors = [line for line in result.stderr.splitlines() if not line.startswith("sff: warning")]
+    assert result.returncode == 2 and len(errors) == 1 and errors[0].startswith("sff: error: "), result.stderr
+    assert "orbit.eccentricity" in errors[0] and "below the Earth's surface" in errors[0]
+    assert not out.exists()
+
+
+def test_an_orbit_just_above_the_surface_and_a_run_of_one_step_are_allowed():
+    assert load_scenario("paper", ["orbit.radius_m=6378200"]).orbit.radius_m == 6378200.0
+    assert load_scenario("paper", ["sim.duration_s=0.01"]).sim.steps == 1
+    assert load_scenario("paper", ["sim.control_period_s=0.05", "sim.duration_s=0.05"]).sim.steps == 1
+    assert load_scenario("paper", [f"sim.seed={2**63 - 1}"]).sim.seed == 2**63 - 1
+
+
+def test_an_isp_that_runs_dry_within_the_run_is_a_warning_naming_the_step():
+    """At the thrust limit (3 x 2 N) an Isp of 1 s burns 0.999 kg by step 164 of 6,000."""
+    from scenarios.spec.checks import scenario_warnings
+
+    warnings = [w for w in scenario_warnings(load_scenario("paper", ["follower.1.actuator.isp_s=1"])) if "isp_s" in w]
+    assert warnings == ["follower 2: actuator.isp_s = 1 s at the thrust limit (6 N) burns its 0.999 kg of propellant by "
+                        "step 164 (t = 1.64 s) of the run's 6000; the plant then keeps the dry mass (0.1% of the true "
+                        "mass)"]
+    assert not [w for w in scenario_warnings(load_scenario("paper", ["actuator.isp_s=220"])) if "isp_s" in w]
+
+
+@pytest.mark.parametrize("args, must_contain", [
+    # 120 s of silent CPU, nothing written
+    (["--samples", "1000000000", "--random", "sim.seed=int:1,5"],
+     "--samples: expected 1 to 10,000 runs of each grid point, found 1,000,000,000"),
+    # a numpy traceback
+    (["--samples", "2", "--seed", "-1", "--random", "sim.seed=int:1,5"],
+     "--seed: expected an integer from 0 to 2**63 - 1"),
+    (["--samples", "2", "--seed", str(2**63), "--random", "sim.seed=int:1,5"], f"found {2**63}"),
+    (["--grid", "sim.seed=" + ",".join(map(str, range(1, 101))), "--grid", "controller.rho=" +
+      ",".join(map(str, range(1, 102)))], "sweep: 10,100 runs (grid points x --samples); expected at most 10,000"),
+], ids=["samples", "seed-negative", "seed-too-large", "grid-times-samples"])
+def test_a_sweep_beyond_its_bounds_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, must_contain):
+    from scenarios.cli import main
+
+    out = tmp_path / "sweep"
+    assert main(["sweep", "paper", "--out", str(out), "--quiet", *args]) == 2
+    errors = capsys.readouterr().err.splitlines()
+    assert len(errors) == 1 and errors[0].startswith("sff: error: ") and must_contain in errors[0], errors
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("line, must_contain", [("samples = 20000", "samples: expected 1 to 10,000 runs"),
+                                                ("samples = 2\nseed = -5", "seed: expected an integer from 0")])
+def test_a_sweep_file_beyond_its_bounds_names_the_file_and_the_key(tmp_path, line, must_contain):
+    from scenarios.launch.sweep import read_sweep_file
+
+    path = tmp_path / "mc.toml"
+    path.write_text(f'scenario = "paper"\n{line}\n[random]\n"sim.seed" = "int:1,5"\n')
+    with pytest.raises(ScenarioError, match=re.escape(f"{path}: {must_contain}")):
+        read_sweep_file(str(path))
