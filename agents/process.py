@@ -30,7 +30,6 @@ from bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
 from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
 from bus.keys import Keys
 from bus.messages import (
-    BATCH_MAX_BYTES,
     LIVE_MAX_BYTES,
     PROTOCOL_VERSION,
     Batch,
@@ -49,6 +48,7 @@ from bus.messages import (
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from bus.protocol import Role, Row, dispatch_table, key_of, wildcard
 from bus.query import first, query, replier_of
 from bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
@@ -60,6 +60,7 @@ from bus.session import (
     unmatched,
 )
 from bus.session import close as close_session
+from bus.wiring import declare_receivers
 
 log = logging.getLogger(__name__)
 
@@ -111,44 +112,57 @@ class AgentHost:
         # the processes, not the followers.
         self.batched = len(self.ids) > 1
         self.restored: dict[int, int] = {}  # follower -> the step of the checkpoint its W_i was restored from
+        self.role = Role.PROCESS if self.batched else Role.FOLLOWER
+        self._handlers = dispatch_table(self, self.role, replies=(ANSWER, UNANSWERED))
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
+        """Every event, to its handler by name (``bus.protocol.dispatch_table``)."""
         unusable = reason_unusable(event)
         if unusable is not None:
             self.rejections.add(unusable, event.key)
             return
-        kind, keys, stepping = event.kind, self.keys, self.stepping
         try:
-            if kind == "sliding":
-                msg = Sliding.decode(event.payload)
-                latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9 \
-                    if event.timestamp is not None else 0.0
-                stepping.on_sliding(keys.follower_in(event.key, "sliding"), msg, event.source,
-                                    event.timestamp is not None, latency_s)
-            elif kind == "state":
-                stepping.on_state(keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
-                                  event.source)
-            elif kind == "states":  # the plant's States of a step for our followers, in one put
-                batch = Batch.decode(event.payload)
-                for fid, payload in zip(batch.followers, batch.messages):
-                    stepping.on_state(fid, State.decode(payload), payload, event.source)
-            elif kind == "stop":
-                stepping.on_stop(Stop.decode(event.payload), event.source)
-            elif kind in ("alive", "gone"):
-                if event.key == keys.alive_plant:
-                    stepping.on_token(None, kind == "alive")
-                else:
-                    j = keys.follower_in(event.key, "alive/agent")
-                    if j is None:
-                        raise MessageRejected("liveliness", f"a token on {event.key} names no follower exactly")
-                    stepping.on_token(j, kind == "alive")
-            elif kind == ANSWER:
-                stepping.on_plant_answer(event.source if event.authentic else None)
-            elif kind == UNANSWERED:
-                stepping.on_plant_unanswered(event.payload == REACHABLE)
+            self._handlers[event.kind](event)
         except MessageRejected as error:
             self.rejections.add(error, event.key)
+
+    def on_sliding(self, event: Event) -> None:
+        msg = Sliding.decode(event.payload)
+        latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9 \
+            if event.timestamp is not None else 0.0
+        self.stepping.on_sliding(self.keys.follower_in(event.key, "sliding"), msg, event.source,
+                                 event.timestamp is not None, latency_s)
+
+    def on_state(self, event: Event) -> None:
+        self.stepping.on_state(self.keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
+                               event.source)
+
+    def on_states(self, event: Event) -> None:
+        """The plant's States of a step for our followers, in one put."""
+        batch = Batch.decode(event.payload)
+        for fid, payload in zip(batch.followers, batch.messages):
+            self.stepping.on_state(fid, State.decode(payload), payload, event.source)
+
+    def on_stop(self, event: Event) -> None:
+        self.stepping.on_stop(Stop.decode(event.payload), event.source)
+
+    def on_token(self, event: Event) -> None:
+        alive = event.kind == "alive"
+        if event.key == self.keys.alive_plant:
+            self.stepping.on_token(None, alive)
+            return
+        j = self.keys.follower_in(event.key, "alive/agent")
+        if j is None:
+            raise MessageRejected("liveliness", f"a token on {event.key} names no follower exactly")
+        self.stepping.on_token(j, alive)
+
+    def on_answer(self, event: Event) -> None:
+        """The plant's answer to our question on ``live`` (signed for it, or not: then it shows nothing)."""
+        self.stepping.on_plant_answer(event.source if event.authentic else None)
+
+    def on_unanswered(self, event: Event) -> None:
+        self.stepping.on_plant_unanswered(event.payload == REACHABLE)
 
     # -- what this process puts (the stepping's port) ------------------------------------------
     def put_sliding(self, fid: int, payload: bytes) -> None:
@@ -227,7 +241,7 @@ class AgentHost:
     def _locked(self):
         return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
 
-    def _reply_report(self, query) -> None:
+    def answer_report(self, query) -> None:
         """The plant pings a follower (a Ping in the query's payload: it answers a Pong) or asks, at
         the end of the run, what it measured on its links. Only the run's own plant is answered."""
         challenge = self.run_key.allows(query)
@@ -398,30 +412,15 @@ class AgentHost:
             stepping.events[fid].append({"event": "restored", "checkpoint_step": step, "wall_time": time.time()})
         inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         # zenoh-python runs each callback on a thread of its own: as few callbacks as will do.
-        self._entities = [
-            session.declare_subscriber(keys.stop, inbox.messages("stop")),
-            session.liveliness().declare_subscriber(keys.alive_all, inbox.liveliness(), history=True),  # plant + agents
-        ]
-        on_sliding = inbox.messages("sliding", stamp_arrival=True)
-        if self.settings.topology == "graph":
-            # Only the graph neighbours are connected (peers do not route for each other), so one
-            # subscription hears exactly them, and our own puts: one callback thread, not one per neighbour.
-            self._entities.append(session.declare_subscriber(keys.sliding_all, on_sliding))
-        else:  # behind a router, a wildcard would bring every follower's s_i
-            self._entities += [session.declare_subscriber(keys.sliding(j), on_sliding) for j in stepping.watchers]
+        self.zid = str(session.info.zid())
+        self._entities = declare_receivers(session, inbox, self, self.role, keys.run_id, self._keys_of,
+                                           stamp_arrival=("sliding",))
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
-        zid = self.zid = str(session.info.zid())
         if self.batched:  # one States put in and one Controls put out per step (the plant learns it from our Pongs)
-            self._entities.append(session.declare_subscriber(
-                keys.states(zid), inbox.messages("states", max_bytes=BATCH_MAX_BYTES)))
-            self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(zid),
+            self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(self.zid),
                                                                            run_key=self.run_key)
         for fid in self.cores:
-            self._entities += [
-                session.declare_subscriber(keys.state(fid), inbox.messages("state")),
-                session.declare_queryable(keys.report(fid), self._reply_report),
-            ]
             # One put reaches every neighbour in other processes; a neighbour hosted here has it
             # handed over in the process (put_sliding): nothing this process puts comes back into
             # its own callback channels, whose threads may be waiting for its lock.
@@ -454,6 +453,24 @@ class AgentHost:
                     lambda: time.monotonic() + MATCHING_POLL_S)
         self.tokens = [session.liveliness().declare_token(keys.alive_agent(fid)) for fid in self.ids]
         stepping.live = True
+
+    def _keys_of(self, r: Row) -> list[str]:
+        """The keys of a row of the table this process takes in: its own followers' (``state``,
+        ``report``), its own session's (``states``), the run's one (``stop``); for ``sliding``, in a
+        graph, every follower's - only the graph neighbours are connected (peers do not route for
+        each other), so one subscription hears exactly them: one callback thread, not one per
+        neighbour - and behind a router, where a wildcard would bring every follower's s_i, each
+        neighbour's it listens to."""
+        run_id = self.keys.run_id
+        if r.name == "sliding":
+            if self.settings.topology == "graph":
+                return [wildcard(r, run_id)]
+            return [key_of(r, run_id, j) for j in self.stepping.watchers]
+        if r.variable == "follower":
+            return [key_of(r, run_id, fid) for fid in self.ids]
+        if r.variable == "session":
+            return [key_of(r, run_id, self.zid)]
+        return [key_of(r, run_id)]
 
     def _loop(self) -> None:
         """Step after step until the plant's Stop. Each event is handled on the Zenoh thread that

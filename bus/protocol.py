@@ -183,3 +183,25 @@ def key_of(r: Row, run_id: str, variable: int | str | None = None) -> str:
     name for a row whose key has one)."""
     made = getattr(Keys(run_id), r.key)
     return made(variable) if r.variable is not None else made
+
+
+TOKEN_EVENTS = ("alive", "gone")  # what bus.inbox makes of a token appearing and vanishing
+
+
+def dispatch_table(adapter, role: Role, replies: tuple[str, ...] = ()) -> dict:
+    """Event kind -> the adapter's handler, by name: ``on_<row>`` for every row ``role`` subscribes
+    to, ``on_token`` for the tokens it watches, ``on_<kind>`` for the events of the answers to its
+    own queries (``replies``). A row without its handler is an AttributeError when the adapter is
+    made, not a message dropped at run time."""
+    table = {r.name: getattr(adapter, handler(r)) for r in subscribed_by(role)}
+    if received_by(role, TOKEN):
+        table.update(dict.fromkeys(TOKEN_EVENTS, adapter.on_token))
+    table.update({kind: getattr(adapter, f"on_{kind}") for kind in replies})
+    return table
+
+
+def queryables(role: Role) -> dict[str, str]:
+    """The keys (``Keys`` methods) ``role`` declares a queryable on -> the adapter's method that
+    answers there, ``answer_<key>`` (one queryable answers every row on a key: ``ping`` and
+    ``report`` on ``report/<I>``)."""
+    return {r.key: f"answer_{r.key}" for r in answered_by(role)}

@@ -30,8 +30,6 @@ from bus.auth import REPLY, RunKey, new_nonce
 from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable
 from bus.keys import Keys
 from bus.messages import (
-    BATCH_MAX_BYTES,
-    CHECKPOINT_MAX_BYTES,
     PROTOCOL_PREFIX,
     PROTOCOL_VERSION,
     Batch,
@@ -51,10 +49,11 @@ from bus.messages import (
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
-from bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S
+from bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
 from bus.query import first, query, replier_of
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from bus.session import close as close_session
+from bus.wiring import declare_receivers
 from plant.core import PlantCore
 from plant.links import LinkSeries
 from plant.lockstep import ACCEPTED, Limits, Lockstep, ScheduledFault
@@ -119,6 +118,7 @@ class PlantProcess:
         self.zenoh_config = zenoh_config
         self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.spec.checks), for the summary
         self.scenario_text = scenario_text
+        self.scenario_bytes = scenario_text.encode()
         self.run_dir = Path(run_dir)
         self.keys = Keys(run_id)
         self.listen = listen
@@ -146,6 +146,7 @@ class PlantProcess:
         self.batching: dict[int, str] = {}  # follower -> the session that asked for its States in Batches
         self.batch_pubs: dict = {}  # session -> its Batch publisher (states/<session>)
         self.puts = {"state_batches": 0, "states_one_by_one": 0}  # what publish_states put
+        self._handlers = dispatch_table(self, Role.PLANT, replies=(ANSWER, UNANSWERED, LINK_REPORT))
         self.reported_at_end: set[int] = set()  # followers whose own process answered the last report query
 
     @property
@@ -154,35 +155,34 @@ class PlantProcess:
 
     # -- events -------------------------------------------------------------------------
     def _handle(self, event: Event) -> None:
+        """Every event, to its handler by name (``bus.protocol.dispatch_table``)."""
         unusable = reason_unusable(event)
         if unusable is not None:
             self.rejections.add(unusable, event.key)
             return
-        kind = event.kind
-        if kind == "control":
-            self._on_control(event)
-        elif kind == "controls":
-            self._on_controls(event)
-        elif kind in (ANSWER, UNANSWERED):
-            self._on_answer(event)
-        elif kind == LINK_REPORT:
-            self._on_link_report(event)
-        elif kind == "checkpoint":
-            self._on_checkpoint(event)
-        elif kind in ("alive", "gone"):
-            fid = self.keys.follower_in(event.key, "alive/agent")
-            if fid not in self.index:
-                self.rejections.add(MessageRejected("liveliness", f"a token on {event.key} names no follower of "
-                                                    "this run exactly"), event.key)
-                return
-            self.lockstep.on_token(fid, kind == "alive")
+        self._handlers[event.kind](event)
 
-    def _on_control(self, event: Event) -> None:
+    def _sender(self, event: Event, kind: str, claimed: int) -> int:
+        """The follower a message speaks for: the one its key names, which must be the one the
+        message says sent it and a follower of this run (its session is the lockstep's to check)."""
+        fid = self.keys.follower_in(event.key, kind)
+        if fid != claimed or fid not in self.index:
+            raise MessageRejected(kind, f"sender {claimed} does not match key {event.key}")
+        return fid
+
+    def on_token(self, event: Event) -> None:
+        fid = self.keys.follower_in(event.key, "alive/agent")
+        if fid not in self.index:
+            self.rejections.add(MessageRejected("liveliness", f"a token on {event.key} names no follower of "
+                                                "this run exactly"), event.key)
+            return
+        self.lockstep.on_token(fid, event.kind == "alive")
+
+    def on_control(self, event: Event) -> None:
         lockstep = self.lockstep
         try:
             msg = Control.decode(event.payload)
-            if self.keys.follower_in(event.key, "control") != msg.sender or msg.sender not in self.index:
-                raise MessageRejected("control", f"sender {msg.sender} does not match key {event.key}")
+            self._sender(event, "control", msg.sender)
             verdict = lockstep.check_control(msg.sender, msg.step, event.source, event.payload)
         except MessageRejected as error:
             self.rejections.add(error, event.key)
@@ -194,7 +194,7 @@ class PlantProcess:
             self.counters[msg.sender] = {"messages_sent": msg.messages_sent, "messages_rejected": msg.messages_rejected}
             lockstep.control_received(i)
 
-    def _on_controls(self, event: Event) -> None:
+    def on_controls(self, event: Event) -> None:
         """A process's Controls of a step in one Batch, on the key of its own session: each is read
         as if it had come on its follower's key from that session."""
         try:
@@ -205,15 +205,18 @@ class PlantProcess:
             self.rejections.add(error, event.key)
             return
         for fid, payload in zip(batch.followers, batch.messages):
-            self._on_control(event._replace(kind="control", key=self.keys.control(fid), payload=payload))
+            self.on_control(event._replace(kind="control", key=self.keys.control(fid), payload=payload))
 
-    def _on_answer(self, event: Event) -> None:
-        """A ping's answer (a Pong signed for its challenge), or its absence."""
+    def on_unanswered(self, event: Event) -> None:
+        """A ping got no valid answer."""
+        fid = self.keys.follower_in(event.key, "report")
+        if fid in self.index:
+            self.lockstep.on_unanswered(fid, reachable=event.payload == REACHABLE)
+
+    def on_answer(self, event: Event) -> None:
+        """A ping's answer (a Pong signed for its challenge)."""
         fid = self.keys.follower_in(event.key, "report")
         if fid not in self.index:
-            return
-        if event.kind == UNANSWERED:
-            self.lockstep.on_unanswered(fid, reachable=event.payload == REACHABLE)
             return
         try:
             pong = Pong.decode(event.payload)
@@ -226,13 +229,12 @@ class PlantProcess:
         except MessageRejected as error:
             self.rejections.add(error, event.key)
 
-    def _on_checkpoint(self, event: Event) -> None:
+    def on_checkpoint(self, event: Event) -> None:
         """W_i from an agent: kept if it is newer than the one held (checkpoints only move forward:
         a replayed old one cannot be handed to a restarted follower)."""
         try:
             msg = Checkpoint.decode(event.payload)
-            if self.keys.follower_in(event.key, "checkpoint") != msg.sender or msg.sender not in self.index:
-                raise MessageRejected("checkpoint", f"sender {msg.sender} does not match key {event.key}")
+            self._sender(event, "checkpoint", msg.sender)
             member = self.lockstep.members[msg.sender]
             if event.source is None or event.source != member.session:
                 raise MessageRejected("checkpoint", f"not from the session of follower {msg.sender}")
@@ -271,7 +273,7 @@ class PlantProcess:
                 ping(self.session, self.inbox, self.run_key, "report", self.keys.report(m.id), payload,
                      self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
 
-    def _on_link_report(self, event: Event) -> None:
+    def on_link_report(self, event: Event) -> None:
         fid = self.keys.follower_in(event.key, "report")
         if fid in self.index:
             try:
@@ -301,7 +303,7 @@ class PlantProcess:
     def _locked(self):
         return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
 
-    def _reply_live(self, query) -> None:
+    def answer_live(self, query) -> None:
         """Which followers are live (confirmed by their own sessions): an agent checks that its id
         is not taken before it joins, and asks it to learn whether the plant is still there."""
         challenge = self.run_key.allows(query)
@@ -313,7 +315,7 @@ class PlantProcess:
         else:  # an observer without the key (sff watch): answered all the same, unbound
             self.run_key.reply(query, self.keys.live, payload, b"")
 
-    def _reply_checkpoint(self, query) -> None:
+    def answer_checkpoint(self, query) -> None:
         """A restarted agent asks for its last checkpoint (nothing is answered before the first)."""
         challenge = self.run_key.allows(query)
         if challenge is None:
@@ -325,7 +327,7 @@ class PlantProcess:
         if held is not None:
             self.run_key.reply(query, self.keys.checkpoint(fid), held[1], challenge)
 
-    def _reply_scenario(self, query: zenoh.Query, text: bytes) -> None:
+    def answer_scenario(self, query: zenoh.Query) -> None:
         """The resolved scenario and the run instance's nonce, signed for the query's challenge, to
         an agent that speaks this plant's protocol version; to any other an error naming both
         versions (docs/PROTOCOL.md, "Versions")."""
@@ -339,6 +341,7 @@ class PlantProcess:
             query.reply_err(refusal.encode())
             return
         challenge = hex_field(fields, "challenge", 16) or b""
+        text = self.scenario_bytes
         mac = self.run_key.sign(self.keys.scenario, text, REPLY, challenge)
         query.reply(self.keys.scenario, text, attachment=protocol_attachment(nonce=self.nonce, mac=mac))
 
@@ -470,16 +473,7 @@ class PlantProcess:
         self.session = session
         self.inbox = inbox = Inbox(session, self.run_key)
         inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
-        text = self.scenario_text.encode()
-        self._entities = [
-            session.declare_queryable(keys.scenario, lambda query: self._reply_scenario(query, text)),
-            session.declare_queryable(keys.live, self._reply_live),
-            session.declare_subscriber(keys.control_all, inbox.messages("control")),
-            session.declare_subscriber(keys.controls_all, inbox.messages("controls", max_bytes=BATCH_MAX_BYTES)),
-            session.declare_subscriber(keys.checkpoint_all, inbox.messages("checkpoint", max_bytes=CHECKPOINT_MAX_BYTES)),
-            session.declare_queryable(keys.checkpoint_all, self._reply_checkpoint),
-            session.liveliness().declare_subscriber(keys.alive_agents, inbox.liveliness(), history=True),
-        ]
+        self._entities = declare_receivers(session, inbox, self, Role.PLANT, keys.run_id)
         run_key = self.run_key
         self.state_pubs = [declare_publisher(session, keys.state(fid), run_key=run_key) for fid in self.ids]
         self.progress_pub = declare_publisher(session, keys.progress, run_key=run_key)

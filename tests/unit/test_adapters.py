@@ -1,0 +1,295 @@
+"""The two process adapters driven through a fake session (no Zenoh): what each declares is the
+protocol table's (bus/protocol.py), and a sample of every row it takes in reaches its handler and
+changes what it should - through the same subscriber callbacks, inbox and dispatch as a run."""
+
+from __future__ import annotations
+
+import signal
+from types import SimpleNamespace
+
+import pytest
+import zenoh
+
+from agents.core import AgentCore
+from agents.process import AgentHost
+from bus.messages import Batch, Checkpoint, Control, Ping, Pong, Sliding, State, Stop
+from bus.protocol import ROWS, Role, Transport, dispatch_table, key_of, queryables, received_by, subscribed_by, wildcard
+from bus.wiring import token_key
+from plant.process import PlantProcess
+from scenarios.spec.loader import dump_scenario, load_scenario
+from scenarios.spec.model import plant_settings, resolved_data
+
+RUN = "unit"
+
+
+class Stamp:
+    def __init__(self, zid: str, ns: int = 1) -> None:
+        self.zid, self.ns = zid, ns
+
+    def get_id(self) -> str:
+        return self.zid
+
+    def get_time_as_ntp64(self):
+        return SimpleNamespace(as_nanos=lambda: self.ns)
+
+
+class Payload:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+    def to_string(self) -> str:
+        return self.data.decode()
+
+
+def sample(key: str, payload: bytes, zid: str | None) -> SimpleNamespace:
+    return SimpleNamespace(key_expr=key, payload=Payload(payload), timestamp=Stamp(zid) if zid else None,
+                           attachment=None, kind=None)
+
+
+class Publisher:
+    def __init__(self) -> None:
+        self.puts: list[bytes] = []
+        self.matching_status = SimpleNamespace(matching=True)
+
+    def put(self, payload, timestamp=None, attachment=None) -> None:
+        self.puts.append(payload)
+
+    def undeclare(self) -> None:
+        pass
+
+
+class Query:
+    """A query as a queryable sees it: its answers are kept."""
+
+    def __init__(self, key: str, payload: bytes = b"", attachment: bytes | None = None) -> None:
+        self.key_expr, self.replies, self.errors = key, [], []
+        self.payload = Payload(payload) if payload else None
+        self.attachment = Payload(attachment) if attachment is not None else None
+
+    def reply(self, key, payload, attachment=None) -> None:
+        self.replies.append(payload)
+
+    def reply_err(self, payload) -> None:
+        self.errors.append(payload)
+
+
+class Session:
+    """What an adapter asks of a zenoh.Session, recorded."""
+
+    def __init__(self, zid: str) -> None:
+        self.zid = zid
+        self.subscribers, self.queryables, self.publishers, self.token_subscribers = {}, {}, {}, {}
+        self.tokens: list[str] = []
+        self.queries: list[str] = []
+        self.info = SimpleNamespace(zid=lambda: zid, routers_zid=lambda: [], peers_zid=lambda: [])
+
+    def declare_subscriber(self, key, callback):
+        self.subscribers[key] = callback
+        return key
+
+    def declare_queryable(self, key, callback):
+        self.queryables[key] = callback
+        return key
+
+    def declare_publisher(self, key, **options):
+        return self.publishers.setdefault(key, Publisher())
+
+    def liveliness(self):
+        return SimpleNamespace(declare_subscriber=lambda key, callback, history=False:
+                               self.token_subscribers.setdefault(key, callback),
+                               declare_token=lambda key: self.tokens.append(key))
+
+    def new_timestamp(self) -> Stamp:
+        return Stamp(self.zid)
+
+    def get(self, key, handler=None, **options):
+        self.queries.append(key)
+        return []
+
+    def deliver(self, key: str, payload: bytes, zid: str | None) -> None:
+        """A sample on ``key``, through the subscriber declared for it (exactly, or its wildcard)."""
+        for pattern, callback in self.subscribers.items():
+            if pattern == key or (pattern.endswith("/*") and key.rsplit("/", 1)[0] == pattern[:-2]):
+                callback(sample(key, payload, zid))
+                return
+        raise AssertionError(f"nobody subscribes to {key}")
+
+
+def drain(adapter) -> None:
+    """Hand every queued event to the adapter, as its dispatcher would."""
+    while (event := adapter.inbox.get(0.0)) is not None:
+        adapter._handle(event)
+
+
+@pytest.fixture
+def signals():
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, handler in saved.items():
+        signal.signal(s, handler)
+
+
+@pytest.fixture
+def plant(tmp_path, signals):
+    """The paper's plant (bare: no physics) with its receivers declared on a fake session, every follower live from its
+    own session, step 0's states out."""
+    scenario = load_scenario("paper", [])
+    process = PlantProcess(plant_settings(scenario), dump_scenario(scenario), tmp_path, RUN, listen=[], bare=True)
+    session = Session("plant")
+    process._declare(session)
+    for fid in process.ids:
+        assert process.lockstep.on_pong(fid, f"agent{fid}", -1) is None
+    process.lockstep.start()
+    process.wall_start = 0.0
+    process.lockstep.tick()
+    return process, session
+
+
+def test_the_plant_declares_what_the_table_says_and_has_a_handler_for_every_kind_it_takes():
+    with pytest.raises(AttributeError):  # a row without its handler is refused when the adapter is made
+        dispatch_table(object(), Role.PLANT)
+    kinds = {r.name for r in subscribed_by(Role.PLANT)}
+    assert kinds == {"control", "controls", "checkpoint"}
+    assert set(queryables(Role.PLANT)) == {"checkpoint", "scenario", "live"}
+
+
+def test_the_plants_receivers_are_the_table_and_every_kind_reaches_its_handler(plant):
+    process, session = plant
+    assert set(session.subscribers) == {wildcard(r, RUN) for r in subscribed_by(Role.PLANT)}
+    assert set(session.queryables) == {f"sff/{RUN}/checkpoint/*", f"sff/{RUN}/scenario", f"sff/{RUN}/live"}
+    assert set(session.token_subscribers) == {token_key(received_by(Role.PLANT, Transport.TOKEN), RUN)}
+    states = session.publishers[f"sff/{RUN}/state/1"].puts
+    assert State.decode(states[-1]).step == 0
+
+    def control(fid: int, step: int, zid: str | None = None, key_id: int | None = None) -> bytes:
+        payload = Control(fid, step, (0.1, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, False, 1, 0).encode()
+        session.deliver(f"sff/{RUN}/control/{key_id or fid}", payload, zid or f"agent{fid}")
+        drain(process)
+        return payload
+
+    control(1, 0, key_id=2)  # the key names another sender: the one check refuses it
+    control(2, 0, zid="stranger")  # from a session that does not speak for 2
+    assert process.rejections.by_kind == {"control": 2}
+    assert process.lockstep.missing == 3
+    control(1, 0)
+    control(2, 0)
+    batch = Batch((3,), (Control(3, 0, (0.0, 0.0, 0.0), (0.0,) * 3, (0.0,) * 3, 0.0, False, 1, 0).encode(),)).encode()
+    session.deliver(f"sff/{RUN}/controls/abcdef", batch, "agent3")  # a Batch on another session's key
+    drain(process)
+    assert process.rejections.by_kind == {"control": 2, "batch": 1} and process.lockstep.missing == 1
+    session.deliver(f"sff/{RUN}/controls/agent3".replace("agent3", "a3"), batch, "a3")  # session id a3: not 3's
+    drain(process)
+    assert process.lockstep.missing == 1
+    control(3, 0)
+    assert process.lockstep.steps_done == 1 and State.decode(states[-1]).step == 1  # step 0 done, step 1 out
+
+    checkpoint = Checkpoint(2, 1, (0.5,) * 6).encode()  # W_i: 3 m floats
+    session.deliver(f"sff/{RUN}/checkpoint/2", checkpoint, "agent1")  # not 2's session
+    drain(process)
+    assert 2 not in process.checkpoints
+    session.deliver(f"sff/{RUN}/checkpoint/2", checkpoint, "agent2")
+    drain(process)
+    assert process.checkpoints[2][0] == 1
+
+    session.token_subscribers[f"sff/{RUN}/alive/agent/*"](SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/02",
+                                                                          kind=None))
+    drain(process)
+    assert process.rejections.by_kind["liveliness"] == 1
+
+    live, restore = Query(f"sff/{RUN}/live"), Query(f"sff/{RUN}/checkpoint/2")
+    session.queryables[f"sff/{RUN}/live"](live)
+    session.queryables[f"sff/{RUN}/checkpoint/*"](restore)
+    assert live.replies == [b"[1, 2, 3]"] and restore.replies == [checkpoint]
+    refused = Query(f"sff/{RUN}/scenario", attachment=b"sff-protocol=1")
+    session.queryables[f"sff/{RUN}/scenario"](refused)
+    assert refused.replies == [] and b"speaks sff protocol" in refused.errors[0]
+
+
+def test_every_row_has_a_receiver_and_every_receiver_role_has_its_handlers():
+    made = {"plant": PlantProcess, "follower": AgentHost, "process": AgentHost}
+    for role in (Role.PLANT, Role.FOLLOWER, Role.PROCESS):
+        for r in subscribed_by(role):
+            assert hasattr(made[role.value], f"on_{r.name}"), (role, r.name)
+        for method in queryables(role).values():
+            assert hasattr(made[role.value], method), (role, method)
+    assert all(r.receivers for r in ROWS)
+
+
+@pytest.fixture
+def agent(signals):
+    """Follower 1 of the paper's example in an agent process on a fake session, declared and live."""
+    data = resolved_data(load_scenario("paper", []))
+    from agents.config import follower_config, run_settings
+
+    host = AgentHost([1], RUN, connect=["tcp/127.0.0.1:1"])
+    host.settings = settings = run_settings(data)
+    host.cores[1] = AgentCore(follower_config(data, 1), settings)
+    host.senders.learn("plant", "plant")
+    host.on_declared = None
+    session = Session("agent1")
+    host._declare(session)
+    return host, session
+
+
+def test_the_agents_receivers_are_the_table_and_a_step_goes_through_them(agent):
+    host, session = agent
+    assert set(session.subscribers) == {f"sff/{RUN}/state/1", f"sff/{RUN}/sliding/*", f"sff/{RUN}/stop"}
+    assert set(session.queryables) == {key_of(next(r for r in ROWS if r.name == "report"), RUN, 1)}
+    assert set(session.token_subscribers) == {f"sff/{RUN}/alive/**"} and session.tokens == [f"sff/{RUN}/alive/agent/1"]
+    for j in (2, 3):  # the neighbours' tokens: their subscriptions came before them
+        session.token_subscribers[f"sff/{RUN}/alive/**"](SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/{j}",
+                                                                        kind=zenoh.SampleKind.PUT))
+    session.deliver(f"sff/{RUN}/state/1", State(0, 0.0, (10.0, 0.0, 0.0), (0.0, 0.0, 0.0)).encode(), "plant")
+    drain(host)
+    host.stepping.progress()
+    (sliding,) = session.publishers[f"sff/{RUN}/sliding/1"].puts
+    assert Sliding.decode(sliding).step == 0
+    session.deliver(f"sff/{RUN}/sliding/2", Sliding(2, 0, 0.0, 0, (0.1, 0.0, 0.0)).encode(), "agent2")
+    drain(host)
+    host.stepping.progress()
+    assert session.publishers[f"sff/{RUN}/control/1"].puts == []  # s_3 still missing
+    session.deliver(f"sff/{RUN}/sliding/3", Sliding(3, 0, 0.0, 0, (0.1, 0.0, 0.0)).encode(), "agent3")
+    drain(host)
+    host.stepping.progress()
+    (control,) = session.publishers[f"sff/{RUN}/control/1"].puts
+    assert Control.decode(control).step == 0
+    rejected = host.rejections.total
+    session.deliver(f"sff/{RUN}/sliding/3", Sliding(3, 1, 0.01, 1, (0.1, 0.0, 0.0)).encode(), "stranger-of-3")
+    drain(host)
+    assert host.rejections.total == rejected + 1  # 3 speaks from its first session only
+
+    ping = Query(f"sff/{RUN}/report/1", Ping(0).encode())
+    session.queryables[f"sff/{RUN}/report/1"](ping)
+    assert Pong.decode(ping.replies[0]) == Pong(1, 0, False)
+    session.deliver(f"sff/{RUN}/stop", Stop(1, "completed").encode(), "stranger")  # not the plant's session
+    drain(host)
+    assert host.stepping.stopped is None and host.rejections.total >= 2
+    session.deliver(f"sff/{RUN}/stop", Stop(1, "completed").encode(), "plant")
+    drain(host)
+    assert host.stepping.stopped is not None
+
+
+def test_a_process_of_several_followers_takes_its_states_in_one_batch_on_its_own_key(signals):
+    data = resolved_data(load_scenario("paper", []))
+    from agents.config import follower_config, run_settings
+
+    host = AgentHost([1, 2], RUN, connect=["tcp/127.0.0.1:1"])
+    host.settings = settings = run_settings(data)
+    for fid in (1, 2):
+        host.cores[fid] = AgentCore(follower_config(data, fid), settings)
+    host.senders.learn("plant", "plant")
+    host.on_declared = None
+    session = Session("ab12")
+    host._declare(session)
+    assert host.role is Role.PROCESS
+    assert {f"sff/{RUN}/states/ab12", f"sff/{RUN}/state/1", f"sff/{RUN}/state/2"} <= set(session.subscribers)
+    states = [State(0, 0.0, (10.0, 0.0, 0.0), (0.0, 0.0, 0.0)).encode() for _ in (1, 2)]
+    session.deliver(f"sff/{RUN}/states/ab12", Batch((1, 2), tuple(states)).encode(), "plant")
+    drain(host)
+    assert host.stepping.states.keys() == {1, 2}
