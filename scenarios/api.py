@@ -144,7 +144,7 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
           out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True,
           resume: bool = False, levels: dict[str, dict[str, Overrides]] | None = None,
           samples: int | None = None, seed: int = 1, random: dict[str, str] | None = None,
-          scheduler: str | None = None):
+          scheduler: str | None = None, certs: str | Path | None = None, insecure: bool = False):
     """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
     parallel, and return the sweep's table as a pandas DataFrame (one row per point: the point,
     status, converged, final error, settle time, steps/s, warnings, run_dir, reused). Values are
@@ -155,7 +155,10 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     A Monte Carlo: ``samples`` runs of every grid point with the ``random`` keys drawn from their
     distributions ({"network.default.delay.value_s": "uniform:0,1.5"}; scenarios.launch.montecarlo)
     by ``seed``; the table then has a column per drawn key, and sweep_stats.csv the statistics.
-    ``scheduler``: a Dask scheduler's address ("tcp://HOST:8786") whose workers run the points."""
+    ``scheduler``: a Dask scheduler's address ("tls://HOST:8786", ``sff cluster scheduler``) whose workers
+    run the points, with ``certs`` the directory ``sff certs`` wrote (its dask/ holds the client's
+    certificate); a plain "tcp://HOST:8786" is refused (anyone who reaches it runs code on the
+    workers) unless ``insecure=True``."""
     import pandas
 
     from scenarios.launch.montecarlo import MonteCarlo, parse_random
@@ -173,7 +176,8 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     axes += [GridAxis(key, tuple(toml_value(v) for v in values)) for key, values in grid.items()]
     target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
     code, table = run_sweep(str(scenario), axes, override_texts(overrides), target, jobs, show_progress=progress,
-                            figures=figures, resume=resume, monte_carlo=monte_carlo, scheduler=scheduler)
+                            figures=figures, resume=resume, monte_carlo=monte_carlo, scheduler=scheduler,
+                            certs=None if certs is None else Path(certs), insecure=insecure)
     if code == EXIT_INTERRUPTED:  # Ctrl-C: every run stopped, the table of what ran is written; say so as Python does
         raise KeyboardInterrupt(f"sweep interrupted; {table} holds the points that ran")
     return pandas.read_csv(table)

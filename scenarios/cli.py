@@ -4,7 +4,8 @@
     sff plot DIR
     sff compare RUN_A RUN_B [--out FILE]
     sff sweep SCENARIO --grid KEY=v1,v2,... [--grid ...] [--out DIR] [--jobs N]
-              [--samples N --seed S --random KEY=DIST:ARGS ...] [--scheduler tcp://HOST:8786]
+              [--samples N --seed S --random KEY=DIST:ARGS ...] [--scheduler tls://HOST:8786 --certs DIR]
+    sff cluster scheduler --certs DIR [--host H] [--port P] | sff cluster worker tls://H:P --certs DIR
     sff plant SCENARIO --run-id ID [--listen ENDPOINT] [--connect ENDPOINT] [--out DIR] [--set ...]
     sff agent --id I --run-id ID --connect ENDPOINT [--listen ENDPOINT]
     sff router --listen ENDPOINT
@@ -187,7 +188,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             monte_carlo = MonteCarlo(monte_carlo.samples, args.seed, monte_carlo.keys)
         code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet,
                                 figures=not args.no_figures, resume=args.resume, monte_carlo=monte_carlo,
-                                scheduler=args.scheduler)
+                                scheduler=args.scheduler, certs=args.certs, insecure=args.insecure)
     except ScenarioError as error:
         return _bad_input(str(error))
     except KeyboardInterrupt:  # before the runs started (validating the points)
@@ -353,6 +354,27 @@ def cmd_certs(args: argparse.Namespace) -> int:
     for path in written:
         print(f"  {path.name}")
     print("keep ca.key offline; give each host its own .json5 with the files it names")
+    print(f"and Dask's TLS material in {args.directory.resolve() / 'dask'} (its own CA; sff cluster ... --certs DIR, "
+          f"sff sweep --scheduler tls://... --certs DIR)")
+    return EXIT_OK
+
+
+def cmd_cluster(args: argparse.Namespace) -> int:
+    import importlib.util
+
+    from scenarios.launch.cluster_node import become, scheduler_argv, worker_argv
+    from scenarios.ops.dask_tls import DaskTLSError
+
+    if importlib.util.find_spec("distributed") is None:
+        return _bad_input("sff cluster needs Dask: pip install 'sff[cluster]'")
+    try:
+        if args.role == "scheduler":
+            argv = scheduler_argv(args.certs, args.host, args.port)
+        else:
+            argv = worker_argv(args.scheduler, args.certs, args.host, args.swarms, args.name, args.local_directory)
+    except DaskTLSError as error:
+        return _bad_input(str(error))
+    become(argv)  # Dask's own command from here on (its Ctrl-C and SIGTERM handlers stop it cleanly)
     return EXIT_OK
 
 
@@ -462,6 +484,12 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _port(text: str) -> int:
+    if not text.isdigit() or not 0 < int(text) < 65536:
+        raise argparse.ArgumentTypeError(f"expected a port in 1-65535, found {text!r}")
+    return int(text)
+
+
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -527,9 +555,15 @@ def build_parser() -> argparse.ArgumentParser:
                        help="Monte Carlo: a drawn key (repeatable): uniform:LO,HI normal:MEAN,SD lognormal:MU,SIGMA "
                             "choice:A,B,... int:LO,HI")
     sweep.add_argument("--seed", type=int, default=None, help="Monte Carlo: the draws' seed (default 1)")
-    sweep.add_argument("--scheduler", metavar="tcp://HOST:8786",
-                       help="run the points on this Dask cluster (workers with --resources SWARM=1; pip install "
+    sweep.add_argument("--scheduler", metavar="tls://HOST:8786",
+                       help="run the points on this Dask cluster (sff cluster scheduler|worker; pip install "
                             "'sff[cluster]'), the run directories brought back to --out")
+    sweep.add_argument("--certs", type=Path, metavar="DIR",
+                       help="--scheduler tls://...: the directory `sff certs` wrote (the client's certificate in "
+                            "DIR/dask)")
+    sweep.add_argument("--insecure", action="store_true",
+                       help="accept a plain tcp:// --scheduler, which authenticates no one: anyone who reaches it "
+                            "runs code on the workers")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--no-figures", action="store_true",
                        help="no figures for each run (the sweep's heat maps are drawn all the same)")
@@ -607,6 +641,29 @@ def build_parser() -> argparse.ArgumentParser:
                             "the plant (default: router.json5 listens on tls/127.0.0.1:7448, the agents connect to "
                             "the plant)")
     certs.set_defaults(func=cmd_certs)
+
+    cluster = sub.add_parser("cluster", help="Dask's scheduler or worker for sff sweep --scheduler, mutual TLS "
+                             "required (certificates of sff certs DIR)")
+    roles = cluster.add_subparsers(dest="role", required=True, help="scheduler (one machine) or worker (each machine)")
+    scheduler = roles.add_parser("scheduler", help="the scheduler: listens on tls://HOST:PORT")
+    scheduler.add_argument("--certs", type=Path, required=True, metavar="DIR",
+                           help="the directory sff certs wrote (DIR/dask: ca.pem, scheduler.pem, scheduler.key)")
+    scheduler.add_argument("--host", default="127.0.0.1",
+                           help="the address to listen on, which workers and clients connect to (default 127.0.0.1)")
+    scheduler.add_argument("--port", type=_port, default=8786, help="the port (default 8786)")
+    scheduler.set_defaults(func=cmd_cluster)
+    worker = roles.add_parser("worker", help="a worker that runs sweep points (SWARM resources)")
+    worker.add_argument("scheduler", metavar="tls://HOST:PORT", help="the scheduler's address")
+    worker.add_argument("--certs", type=Path, required=True, metavar="DIR",
+                        help="the directory sff certs wrote (DIR/dask: ca.pem, worker.pem, worker.key)")
+    worker.add_argument("--host", help="the address this worker listens on (default: Dask's choice, the interface "
+                                       "towards the scheduler)")
+    worker.add_argument("--swarms", type=_positive_int, default=1,
+                        help="runs at once, the worker's SWARM resources (default 1; one per few cores)")
+    worker.add_argument("--name", help="the worker's name in the sweep's worker column (default: its address)")
+    worker.add_argument("--local-directory", type=Path, metavar="DIR",
+                        help="where the points' runs are written before they go back (default: Dask's)")
+    worker.set_defaults(func=cmd_cluster)
 
     bench = sub.add_parser("bench", help="the benchmark suite: the messaging floor, and rings of 3 to 100 followers")
     bench.add_argument("--steps", type=_positive_int, default=3000, help="steps of each paper/floor run (default 3000)")

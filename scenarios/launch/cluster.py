@@ -1,7 +1,13 @@
-"""Sweeps on a Dask cluster: every point of ``sff sweep ... --scheduler tcp://HOST:8786`` is a task.
+"""Sweeps on a Dask cluster: every point of ``sff sweep ... --scheduler tls://HOST:8786 --certs DIR`` is a task.
 
-    dask scheduler --host HOST --port 8786 --no-dashboard                           # one machine
-    dask worker tcp://HOST:8786 --no-nanny --nthreads 1 --resources SWARM=1         # each machine
+    sff certs DIR                                                  # once; DIR/dask to every machine
+    sff cluster scheduler --certs DIR --host HOST --port 8786      # one machine
+    sff cluster worker tls://HOST:8786 --certs DIR                 # each machine (SWARM=1)
+
+Anyone who reaches a Dask scheduler runs code on its workers and could answer for the sweep's
+points, so the client speaks mutual TLS with the cluster's authority (scenarios.ops.dask_tls,
+scenarios.launch.cluster_node): a ``tls://`` scheduler needs ``--certs DIR``, and a plain
+``tcp://`` one is refused unless ``--insecure`` is given (then with a warning).
 
 A task runs its point's ``sff run`` as a subprocess on its worker (not multiprocessing: a worker
 is daemonic), from the point's resolved scenario text, so the worker needs sff but not the
@@ -30,8 +36,44 @@ from pathlib import Path
 
 from bus.process import PARENT_ENV
 
+INSECURE_WARNING = ("a plain tcp:// Dask scheduler authenticates no one: anyone who reaches it runs code on the "
+                    "workers (and can forge the sweep's rows)")
 STOP_WAIT_S = 10.0  # after the stop, how long a run may take to stop (then SIGKILL)
 POLL_S = 0.5
+
+
+def cluster_security(scheduler: str, certs: Path | None, insecure: bool):
+    """Dask's Security for the client of ``scheduler`` (None for a plain one with ``insecure``);
+    a ScenarioError, before anything starts, for what would not be secured."""
+    from scenarios.ops.dask_tls import DaskTLS, DaskTLSError
+    from scenarios.spec.loader import ScenarioError
+
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ScenarioError("--scheduler needs Dask: pip install 'sff[cluster]'") from None
+    protocol = scheduler.partition("://")[0] if "://" in scheduler else "tcp"  # Dask's default
+    if protocol == "tls":
+        if certs is None:
+            raise ScenarioError(f"--scheduler {scheduler}: give --certs DIR, the directory `sff certs` wrote (its "
+                                f"dask/ holds the client's certificate)")
+        if insecure:
+            raise ScenarioError(f"--insecure: --scheduler {scheduler} is secured; --insecure is for a tcp:// one")
+        try:
+            return DaskTLS.of(certs, "client").security()
+        except DaskTLSError as error:
+            raise ScenarioError(str(error)) from None
+    if protocol != "tcp":
+        raise ScenarioError(f"--scheduler {scheduler}: expected tls://HOST:PORT (sff cluster scheduler), or "
+                            f"tcp://HOST:PORT with --insecure")
+    if certs is not None:
+        raise ScenarioError(f"--certs: --scheduler {scheduler} is plain TCP; give the cluster's tls:// address")
+    if not insecure:
+        raise ScenarioError(f"--scheduler {scheduler}: refused: {INSECURE_WARNING}. Start the cluster with "
+                            f"`sff cluster scheduler --certs DIR` and give --scheduler tls://HOST:PORT --certs DIR, "
+                            f"or --insecure to use this one anyway")
+    print(f"sff: warning: --insecure: {INSECURE_WARNING}", file=sys.stderr)
+    return None
 
 
 def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> dict:
@@ -85,15 +127,11 @@ def unpack(archive: bytes, run_dir: Path) -> None:
 class ClusterRunner:
     """The sweep's points as tasks of a Dask cluster; the same interface as the local PointRunner."""
 
-    def __init__(self, scheduler: str, out: Path, resolved: list[str], figures: bool) -> None:
-        try:
-            from distributed import Client, Event
-        except ImportError:
-            from scenarios.spec.loader import ScenarioError
+    def __init__(self, scheduler: str, security, out: Path, resolved: list[str], figures: bool) -> None:
+        from distributed import Client, Event
 
-            raise ScenarioError("--scheduler needs Dask: pip install 'sff[cluster]'") from None
         try:
-            self.client = Client(scheduler, timeout=30, set_as_default=False)
+            self.client = Client(scheduler, security=security, timeout=30, set_as_default=False)
         except (OSError, TimeoutError) as error:
             from scenarios.spec.loader import ScenarioError
 

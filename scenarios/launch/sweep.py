@@ -227,11 +227,20 @@ def point_row(point: dict[str, str], run_dir: Path, code: int, reused: bool = Fa
 
 def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int | None = None,
               show_progress: bool = True, figures: bool = True, resume: bool = False,
-              monte_carlo: MonteCarlo | None = None, scheduler: str | None = None) -> tuple[int, Path]:
+              monte_carlo: MonteCarlo | None = None, scheduler: str | None = None, certs: Path | None = None,
+              insecure: bool = False) -> tuple[int, Path]:
     """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects; figures: each run draws its own;
     resume: complete the sweep in ``out`` (see the module's docstring) instead of refusing it;
     monte_carlo: random keys, ``samples`` runs of each grid point (scenarios.launch.montecarlo);
-    scheduler: a Dask scheduler's address, whose workers run the points (scenarios.launch.cluster)."""
+    scheduler: a Dask scheduler's address, whose workers run the points (scenarios.launch.cluster): tls://
+    with ``certs`` (the directory of ``sff certs``), tcp:// only with ``insecure``."""
+    security = None
+    if scheduler is not None:
+        from scenarios.launch.cluster import cluster_security
+
+        security = cluster_security(scheduler, certs, insecure)
+    elif certs is not None or insecure:
+        raise ScenarioError("--certs and --insecure are for a cluster sweep (--scheduler)")
     axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
     if not axes and monte_carlo is None:
         raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,... (or --samples N with --random)")
@@ -277,7 +286,7 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
     if scheduler is not None:  # the cluster's SWARM resources decide how many run at once
         from scenarios.launch.cluster import ClusterRunner
 
-        runner = ClusterRunner(scheduler, out, resolved, figures)
+        runner = ClusterRunner(scheduler, security, out, resolved, figures)
         jobs = min(len(points), CLUSTER_WAITERS)
     else:
         runner = PointRunner(scenario, out, overrides, figures)

@@ -20,6 +20,7 @@ JSON5 config per process:
   query, and publish nothing.
 - ``run.key``: a run key for ``--run-key-file`` (``bus.auth``), should the plant and the agents
   also sign their messages (a second layer under the access control).
+- ``dask/``: the Dask cluster's TLS material, under an authority of its own (scenarios.ops.dask_tls).
 
 Keys are written owner-readable only (0600). The configs name the key and certificate files by
 absolute path, so they are used from where ``sff certs`` wrote them (copy the directory whole).
@@ -96,13 +97,13 @@ def _write_cert(path: Path, cert: x509.Certificate) -> None:
 class Authority:
     """A certificate authority that signs one certificate per role."""
 
-    def __init__(self, directory: Path) -> None:
+    def __init__(self, directory: Path, name: str = "sff CA") -> None:
         self.directory = directory
         self.key = ec.generate_private_key(ec.SECP256R1())
         now = datetime.datetime.now(datetime.UTC)
         self.not_before, self.not_after = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=VALID_DAYS)
         self.cert = (
-            x509.CertificateBuilder().subject_name(_name("sff CA")).issuer_name(_name("sff CA"))
+            x509.CertificateBuilder().subject_name(_name(name)).issuer_name(_name(name))
             .public_key(self.key.public_key()).serial_number(x509.random_serial_number())
             .not_valid_before(self.not_before).not_valid_after(self.not_after)
             .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
@@ -266,4 +267,7 @@ def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: st
                      _config("client", [], [hub.locator], _tls(ca_path, key, cert, False), follower_role(fid),
                              passwords[follower_role(fid)], None, None))
         written.append(path)
+    from scenarios.ops.dask_tls import DASK_DIR, write_dask_tls  # (it signs with Authority)
+
+    write_dask_tls(directory / DASK_DIR)  # a CA of its own: no Zenoh certificate opens the Dask cluster
     return written
