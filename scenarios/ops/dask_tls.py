@@ -12,8 +12,8 @@ deployment's: the certificates handed to every agent host do not open the cluste
     dask/worker.pem, .key         every worker's           (sff cluster worker ... --certs DIR)
     dask/client.pem, .key         the sweeping client's    (sff sweep ... --certs DIR)
     dask/scheduler.yaml, worker.yaml, client.yaml
-                                  the same as Dask configuration, for Dask's own tools (copied into
-                                  ~/.config/dask/ on that machine, or dask.config.set(...) from it)
+                                  the same as Dask configuration, for Dask's own tools and clients
+                                  (copied into ~/.config/dask/ on that machine)
 
 A machine needs ``ca.pem`` and its role's two files only. Hosts are not checked against the
 certificates (Dask does not check host names: the cluster's own authority is the check), so one
