@@ -368,10 +368,13 @@ def test_a_secured_run_across_namespaces_keeps_its_digest_and_refuses_outsiders(
 
 def test_a_sweep_on_a_dask_cluster_across_namespaces_gives_every_points_digest(tmp_path):
     """Issue 19: the scheduler and the client on host0, a worker on each of host1 and host2 (two
-    machines); every point runs on a worker and comes back to the client's --out."""
+    machines); every point runs on a worker and comes back to the client's --out. The cluster is
+    the secured one of `sff cluster` (issue 25): mutual TLS across the veth links."""
     lab = Lab(3)
     try:
-        address = f"tcp://{lab.address(0)}:8786"
+        address = f"tls://{lab.address(0)}:8786"
+        certs = tmp_path / "certs"
+        assert subprocess.run([*SFF, "certs", str(certs)], capture_output=True).returncode == 0
 
         def start(host: int, *argv: str) -> subprocess.Popen:
             process = subprocess.Popen(["ip", "netns", "exec", lab.hosts[host], sys.executable, "-m", *argv],
@@ -380,19 +383,22 @@ def test_a_sweep_on_a_dask_cluster_across_namespaces_gives_every_points_digest(t
             lab.processes.append(process)
             return process
 
-        start(0, "distributed.cli.dask_scheduler", "--host", lab.address(0), "--port", "8786", "--no-dashboard")
+        start(0, "scenarios.cli", "cluster", "scheduler", "--certs", str(certs), "--host", lab.address(0),
+              "--port", "8786")
         for h in (1, 2):
-            start(h, "distributed.cli.dask_worker", address, "--host", lab.address(h), "--no-nanny", "--nthreads", "1",
-                  "--resources", "SWARM=1", "--no-dashboard", "--name", f"host{h}",
-                  "--local-directory", str(tmp_path / f"w{h}"))
+            start(h, "scenarios.cli", "cluster", "worker", address, "--certs", str(certs), "--host", lab.address(h),
+                  "--name", f"host{h}", "--local-directory", str(tmp_path / f"w{h}"))
         ready = subprocess.run(["ip", "netns", "exec", lab.hosts[0], sys.executable, "-c",
-                                "import sys; from distributed import Client; "
-                                "Client(sys.argv[1], timeout=60).wait_for_workers(2, timeout=60)", address],
+                                "import sys; from pathlib import Path; from distributed import Client; "
+                                "from scenarios.ops.dask_tls import DaskTLS; "
+                                "Client(sys.argv[1], security=DaskTLS.of(Path(sys.argv[2]), 'client').security(), "
+                                "timeout=60).wait_for_workers(2, timeout=60)", address, str(certs)],
                                capture_output=True, text=True, timeout=120)
         assert ready.returncode == 0, ready.stderr[-2000:]
         out = tmp_path / "sweep"
         sweep = subprocess.Popen(["ip", "netns", "exec", lab.hosts[0], *SFF, "sweep", "paper", "--out", str(out),
-                                  "--scheduler", address, "--quiet", "--no-figures", "--set", "sim.duration_s=0.5",
+                                  "--scheduler", address, "--certs", str(certs), "--quiet", "--no-figures",
+                                  "--set", "sim.duration_s=0.5",
                                   "--grid", "follower.0.mass_kg=1.0,1.2", "--grid", "controller.kappa1=2,10"],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
         lab.processes.append(sweep)
