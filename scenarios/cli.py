@@ -658,7 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the directory sff certs wrote (DIR/dask: ca.pem, worker.pem, worker.key)")
     worker.add_argument("--host", help="the address this worker listens on (default: Dask's choice, the interface "
                                        "towards the scheduler)")
-    worker.add_argument("--swarms", type=_positive_int, default=1,
+    worker.add_argument("--swarms", type=_positive_int, default=1, metavar="K",
                         help="runs at once, the worker's SWARM resources (default 1; one per few cores)")
     worker.add_argument("--name", help="the worker's name in the sweep's worker column (default: its address)")
     worker.add_argument("--local-directory", type=Path, metavar="DIR",
@@ -699,7 +699,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="one orbit at control_period_s = 0.1 with J2 and drag against the two-body plant")
     bench.add_argument("--orbits", type=float, default=1.0, help="--perturbed: orbits of each run (default 1)")
     bench.add_argument("--cluster", action="store_true",
-                       help="a Monte Carlo of paper runs on a local Dask cluster of two workers against --jobs 2")
+                       help="a Monte Carlo of paper runs on a local Dask cluster of two workers (sff cluster, TLS) "
+                            "against --jobs 2")
     bench.add_argument("--netns", action="store_true",
                        help="--cluster: the scheduler and the client on one network namespace, a worker on each of "
                             "two others (three machines; needs root and `ip netns`)")
