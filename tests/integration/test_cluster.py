@@ -137,9 +137,10 @@ def test_a_client_without_the_clusters_certificate_is_refused_by_the_scheduler(c
         Client(f"tcp://127.0.0.1:{port}", timeout=10, set_as_default=False)
     context = ssl.create_default_context(cafile=ca)  # trusts the scheduler, shows no certificate
     context.check_hostname = False
-    with pytest.raises(ssl.SSLError, match="certificate required"):
+    # Accepted, Dask would send its handshake message first; refused, the connection ends with the
+    # alert "certificate required" (or, racing it, without: EOF in the TLS protocol, a reset)
+    with pytest.raises((ssl.SSLError, ConnectionResetError)):
         with socket.create_connection(("127.0.0.1", port), timeout=10) as raw, context.wrap_socket(raw) as tls:
-            tls.sendall(b"\0" * 8)
             tls.recv(1)
     write_dask_tls(tmp_path / "other")
     for cert, key in ((tmp_path / "other" / "client.pem", tmp_path / "other" / "client.key"),
