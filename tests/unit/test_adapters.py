@@ -13,6 +13,7 @@ import zenoh
 from agents.core import AgentCore
 from agents.process import AgentHost
 from bus.messages import Batch, Checkpoint, Control, Ping, Pong, Sliding, State, Stop
+from bus.process import deliver_signals_to
 from bus.protocol import ROWS, Role, Transport, dispatch_table, key_of, queryables, received_by, subscribed_by, wildcard
 from bus.wiring import token_key
 from plant.process import PlantProcess
@@ -131,6 +132,7 @@ def drain(adapter) -> None:
 def signals():
     saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     yield
+    deliver_signals_to(None)  # the adapters' inboxes took the signals (Inbox.take_signals)
     for s, handler in saved.items():
         signal.signal(s, handler)
 
