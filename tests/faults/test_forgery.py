@@ -69,8 +69,9 @@ def test_forged_messages_under_copied_ids_and_replays_change_nothing_and_are_cou
     # Unkeyed (before the run key) the same forger left the followers 15-19 m off with exit 0
     # and replaced every link record: here each forgery is refused and counted.
     rejected = summary["rejected_by_kind"]
-    # a forged answer to each report query: 3 followers x (the request at step 2000 and the one at the end)
-    assert rejected["control"] >= sent["control"] / 2 and rejected["link_report"] == 3 * 2, rejected
+    # a forged answer to each report query: 3 followers x (the request at step 2000 and the one at the end;
+    # the end's is read only until the follower's own answer, so a forgery that came after it is not counted)
+    assert rejected["control"] >= sent["control"] / 2 and 3 <= rejected["link_report"] <= 3 * 2, rejected
     assert sum(f["messages_rejected"] for f in summary["followers"]) >= sent["sliding"], summary["followers"]
     assert len(summary["links"]) == 6  # the real link records, not the forged empty ones
 
