@@ -34,7 +34,7 @@ from agents.config import RunSettings
 from agents.core import AgentCore
 from bus.clock import StallClock
 from bus.messages import Checkpoint, Control, MessageRejected, Sliding, State, Stop
-from bus.process import RunFailed
+from bus.process import RunFailed, RunStatus
 from bus.rejections import Rejections, Senders
 
 log = logging.getLogger(__name__)
@@ -384,7 +384,7 @@ class Stepping:
         doubt = self.plant_doubt_since
         if doubt is not None and self.step == self.settings.steps:
             log.info("%s: the plant left after the last step; the run is over", self.name)
-            self.stopped = Stop(self.step, "completed")  # its Stop was lost on the way: the run is over all the same
+            self.stopped = Stop(self.step, RunStatus.COMPLETED)  # its Stop was lost on the way: the run is over all the same
             return True
         grace = self.settings.plant_grace_s
         if doubt is not None and t - doubt >= grace:

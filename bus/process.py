@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import enum
 import logging
 import os
 import signal
@@ -15,11 +16,26 @@ READY_LINE = "SFF-PLANT-LISTENING"  # the plant's first line on stdout, with its
 AGENT_READY_LINE = "SFF-AGENT-DECLARED"  # an agent process has imported, parsed and declared: its start-up work is done
 
 
+class RunStatus(enum.StrEnum):
+    """What a run was, as summary.json, the Stop message and the sweep's rows say it (a str: JSON
+    writes it as the word)."""
+
+    COMPLETED = "completed"  # the clean lockstep result
+    DEGRADED = "degraded"  # completed, but a follower's thrust was substituted with no scheduled fault to explain it
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+
 # The exit codes of every sff process and command (the README's "Exit codes"):
 EXIT_OK = 0  # the run completed (or the command did its work)
 EXIT_FAILED = 1  # the run failed or was degraded: it is not the clean result
 EXIT_BAD_INPUT = 2  # a scenario, an argument or a file is wrong: nothing ran
 EXIT_INTERRUPTED = 128 + signal.SIGINT  # 130: Ctrl-C (or SIGTERM: a process winds down as on Ctrl-C)
+
+
+def exit_code_of(status: RunStatus) -> int:
+    """The exit code of a process whose run ended so."""
+    return {RunStatus.COMPLETED: EXIT_OK, RunStatus.INTERRUPTED: EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
 
 
 def exit_code_of_signal(signum: int) -> int:

@@ -48,6 +48,7 @@ makes the run degraded; ``degraded.on_loss = "fail"`` ends the run at the first 
 
 from __future__ import annotations
 
+import enum
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -70,7 +71,15 @@ PING_PERIOD_MAX_S = 0.25  # pings go out at most this far apart (a quarter of th
 MAX_STORIES = 6  # the degraded reason tells at most this many groups of followers
 GONE_PING_PERIOD_S = 1.0  # a gone follower whose token lives is asked this often whether it is back
 
-JOINING, LIVE, GONE = "joining", "live", "gone"
+class Membership(enum.StrEnum):
+    """Where a follower stands in the run, as the plant sees it."""
+
+    JOINING = "joining"  # not yet answered from a session of its own
+    LIVE = "live"  # takes part (or will, from the next step)
+    GONE = "gone"  # dead or frozen: its thrust substituted
+
+
+JOINING, LIVE, GONE = Membership
 LEFT, SILENT, LATE, FAULT = "left", "silent", "late", "fault"  # why a follower's thrust was substituted
 ACCEPTED, REPEATED, STALE = "accepted", "repeated", "stale"  # what a control is
 
@@ -133,7 +142,7 @@ class Member:
 
     id: int
     index: int
-    status: str = JOINING
+    status: Membership = JOINING
     session: str | None = None  # the Zenoh session that speaks for it (learnt from its first answer)
     token: bool = False  # its liveliness token, as last heard (a hint)
     heard_at: float = 0.0  # the last time a control or an answer came from its session (policy clock)

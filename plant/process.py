@@ -48,7 +48,7 @@ from bus.messages import (
     protocol_fields,
 )
 from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from bus.process import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from bus.process import RunFailed, RunStatus, Terminated, exit_code_of, id_list
 from bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
 from bus.query import first, query, replier_of
 from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
@@ -56,7 +56,7 @@ from bus.session import close as close_session
 from bus.wiring import declare_receivers
 from plant.core import PlantCore
 from plant.links import LinkSeries
-from plant.lockstep import ACCEPTED, Limits, Lockstep, ScheduledFault
+from plant.lockstep import ACCEPTED, LIVE, Limits, Lockstep, ScheduledFault
 from plant.recorder import DiskFull, Recorder
 from plant.results import (
     analyse_faults,
@@ -148,6 +148,18 @@ class PlantProcess:
         self.puts = {"state_batches": 0, "states_one_by_one": 0}  # what publish_states put
         self._handlers = dispatch_table(self, Role.PLANT, replies=(ANSWER, UNANSWERED, LINK_REPORT))
         self.reported_at_end: set[int] = set()  # followers whose own process answered the last report query
+        # What the run's life sets, each once: the session and what is declared on it, the clocks of
+        # the stepping, whether the disk filled.
+        self.session: zenoh.Session | None = None
+        self.inbox: Inbox | None = None
+        self._entities: list = []
+        self.state_pubs: list = []
+        self.progress_pub = self.stop_pub = self.token = None
+        self.started = 0.0  # monotonic, when run() began
+        self.wall_start = 0.0  # perf_counter, when step 0 began
+        self.startup_time_s: float | None = None
+        self.step0_wall_time: float | None = None
+        self.disk_full = False
 
     @property
     def steps_done(self) -> int:
@@ -268,7 +280,7 @@ class PlantProcess:
         if series is None:
             return
         for m in self.lockstep.by_index:
-            if m.status == "live":
+            if m.status is LIVE:
                 payload = ReportRequest(step, series.held(m.id, m.session)).encode()
                 ping(self.session, self.inbox, self.run_key, "report", self.keys.report(m.id), payload,
                      self.wake, kinds=(LINK_REPORT, None), max_bytes=self.report_limit)
@@ -308,7 +320,7 @@ class PlantProcess:
         is not taken before it joins, and asks it to learn whether the plant is still there."""
         challenge = self.run_key.allows(query)
         with self._locked():
-            live = [m.id for m in self.lockstep.by_index if m.status == "live"]
+            live = [m.id for m in self.lockstep.by_index if m.status is LIVE]
         payload = json.dumps(live).encode()
         if challenge is not None:
             self.run_key.reply(query, self.keys.live, payload, challenge)
@@ -438,7 +450,7 @@ class PlantProcess:
         """The whole run; returns the process's exit code. on_listening() is called once the
         session listens (the launcher waits for that before it starts the agents)."""
         started = self.started = time.monotonic()
-        status, error = "failed", None
+        status, error = RunStatus.FAILED, None
         mode = "router" if self.settings.topology == "star" else "peer"  # star: the agents are our clients
         session = open_session(listen=self.listen, connect=self.connect, lease_s=self.settings.lease_s, mode=mode,
                                zenoh_config=self.zenoh_config,
@@ -449,24 +461,24 @@ class PlantProcess:
             self._declare(session)
             self._wait_for_agents()
             self._step_loop()
-            status = "completed"
+            status = RunStatus.COMPLETED
             reason = self.lockstep.degraded_reason()
             if reason:  # a follower's thrust was substituted and no scheduled fault explains it
-                status, error = "degraded", reason
+                status, error = RunStatus.DEGRADED, reason
                 log.error("%s", error)
         except (RunFailed, DiskFull) as failure:
             error = str(failure)
             self.disk_full = isinstance(failure, DiskFull)
             log.error("run failed: %s", error)
         except (KeyboardInterrupt, Terminated):
-            status = "interrupted"
+            status = RunStatus.INTERRUPTED
             log.warning("interrupted at step %d", self.steps_done)
         except Exception as failure:  # unforeseen (a compiled kernel's, a library's): summary.json names it
             error = f"the plant failed at step {self.steps_done}: {type(failure).__name__}: {' '.join(str(failure).split())}"
             log.exception("run failed: %s", error)
         finally:
             status = self._finish(session, status, error, time.monotonic() - started)
-        return {"completed": EXIT_OK, "interrupted": EXIT_INTERRUPTED}.get(status, EXIT_FAILED)
+        return exit_code_of(status)
 
     def _declare(self, session: zenoh.Session) -> None:
         keys = self.keys
@@ -556,7 +568,7 @@ class PlantProcess:
         """After the Stop, wait (bounded) until the agents have left: closing the session at once
         could drop the Stop on its way to some of a hundred agents, which would then take the
         plant's vanished token for a failure."""
-        inbox = getattr(self, "inbox", None)
+        inbox = self.inbox
         members = self.lockstep.members
         deadline = time.monotonic() + timeout_s
         while inbox is not None and any(m.token for m in members.values()) and time.monotonic() < deadline:
@@ -578,13 +590,15 @@ class PlantProcess:
         """At the end, ask every follower for the rest of its links' records (bounded; a dead agent
         has none: results.h5 keeps what it answered before). The queries go out together; each is
         read until its follower's own answer (``_take_link_report`` refuses any other)."""
+        if self.session is None:
+            return  # the run ended before its session was declared
         try:
             handlers = []
             for fid in self.ids:
                 key = self.keys.report(fid)
                 challenge, attachment = self.run_key.query_attachment(key)
                 handlers.append((fid, challenge, query(self.session, "report", key, attachment)))
-        except (AttributeError, zenoh.ZError):
+        except zenoh.ZError:
             return
         for fid, challenge, handler in handlers:
             def taken(reply, fid=fid, challenge=challenge) -> bool | None:
@@ -602,49 +616,50 @@ class PlantProcess:
 
     def _unreported(self) -> list[int]:
         """The followers live at the end whose process did not answer the last report query."""
-        return [m.id for m in self.lockstep.by_index if m.status == "live" and m.id not in self.reported_at_end]
+        return [m.id for m in self.lockstep.by_index if m.status is LIVE and m.id not in self.reported_at_end]
 
-    def _finish(self, session: zenoh.Session, status: str, error: str | None, wall_time_s: float) -> str:
+    def _finish(self, session: zenoh.Session, status: RunStatus, error: str | None, wall_time_s: float) -> RunStatus:
         """Write what the run has, whatever else arrives now (the launcher's SIGKILL is the bound);
         returns the run's status as summary.json has it."""
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:
-            if not getattr(self, "disk_full", False):
+            if not self.disk_full:
                 try:
                     self._collect_reports()
                 except DiskFull as failure:
                     self.disk_full = True
-                    status, error = "failed", str(failure) if error is None else f"{error}; then {failure}"
-                unreported = self._unreported() if status in ("completed", "degraded") else []
+                    status, error = RunStatus.FAILED, str(failure) if error is None else f"{error}; then {failure}"
+                unreported = self._unreported() if status in (RunStatus.COMPLETED, RunStatus.DEGRADED) else []
                 if unreported:  # results.h5 would lack their links' records: not the whole result
                     why = (f"the link records of follower(s) {id_list(unreported)} never came (no answer of their "
                            f"own process to the plant's last report query within {REPORT_TIMEOUT_S:g} s)")
-                    status, error = "degraded", why if error is None else f"{error}; {why}"
+                    status, error = RunStatus.DEGRADED, why if error is None else f"{error}; {why}"
                     log.error("%s", why)
             links = self.link_series.summaries() if self.link_series is not None else []
             in_journal = 0
             if self.recorder is not None:
                 pending = self.recorder.pending
-                full = self.recorder.close(keep_journal=getattr(self, "disk_full", False))
+                full = self.recorder.close(keep_journal=self.disk_full)
                 in_journal = pending if full else 0
                 if full and error is None:  # the last block found the disk full
-                    status, error = "failed", "the disk filled at the end of the run: the last block is in the journal"
+                    status, error = RunStatus.FAILED, "the disk filled at the end of the run: the last block is in the journal"
             try:
-                self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
-            except (AttributeError, zenoh.ZError):
+                if self.stop_pub is not None:
+                    self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
+            except zenoh.ZError:
                 pass
             sc = self.settings
             lockstep = self.lockstep
             extra = {"error": error, "warnings": self.warnings, "plant_messages_rejected": self.rejections.total,
                      "links": links,
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done,
-                     "startup_time_s": getattr(self, "startup_time_s", None),
-                     "step0_wall_time": getattr(self, "step0_wall_time", None),
+                     "startup_time_s": self.startup_time_s,
+                     "step0_wall_time": self.step0_wall_time,
                      "steps_completed": self.steps_done, "steps_in_journal": in_journal,
                      "absence": lockstep.absence(), "plant_stalls": lockstep.stall_summary(),
                      "slow_steps": lockstep.slow_steps, "run_instance": self.nonce.hex(),
-                     "inbox_dropped": self.inbox.dropped if hasattr(self, "inbox") else 0,
+                     "inbox_dropped": self.inbox.dropped if self.inbox is not None else 0,
                      "fan_out": {"processes_batched": len(self.batch_pubs), "followers_batched": len(self.batching),
                                  **self.puts}}
             if lockstep.realtime is not None:

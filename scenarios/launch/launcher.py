@@ -42,7 +42,7 @@ from bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
 from bus.inbox import Event, Inbox
 from bus.keys import Keys
 from bus.messages import MessageRejected, Progress
-from bus.process import AGENT_READY_LINE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PARENT_ENV, READY_LINE
+from bus.process import AGENT_READY_LINE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PARENT_ENV, READY_LINE, RunStatus
 from bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from bus.session import close as close_session
 from plant.recorder import recover
@@ -676,23 +676,23 @@ class Launcher:
             self._write_summary_for_dead_plant(failure)
         summary = json.loads(summary_path.read_text())
         self._excuse_late_restarts(summary)
-        if summary.get("status") == "completed" and failure is None:
+        if summary.get("status") == RunStatus.COMPLETED and failure is None:
             for child in self.children[1:]:
                 if child.process.returncode != 0 and not child.expected_exit:
                     failure = f"{child.role} process ended ({describe_exit(child.process.returncode)}); see {child.log_path}"
-        if summary.get("status") in ("completed", "degraded") and failure is not None:
+        if summary.get("status") in (RunStatus.COMPLETED, RunStatus.DEGRADED) and failure is not None:
             # The plant finished, but a process of ours died on the way (not a scheduled fault):
             # the result is a degraded one, and the summary says so (exit 1), with what the plant saw.
             plant_said = summary.get("error")
-            summary.update(status="degraded", error=failure + (f"\nplant: {plant_said}" if plant_said else ""))
+            summary.update(status=RunStatus.DEGRADED, error=failure + (f"\nplant: {plant_said}" if plant_said else ""))
             write_json_atomic(summary_path, summary)
-        if summary.get("status") == "interrupted" and failure is not None and not self.stepping:
+        if summary.get("status") == RunStatus.INTERRUPTED and failure is not None and not self.stepping:
             # stopped by the launcher because a process died during start-up: that is a failure
-            summary.update(status="failed", error=failure)
+            summary.update(status=RunStatus.FAILED, error=failure)
             write_json_atomic(summary_path, summary)
-        if summary.get("status") == "interrupted" and failure is None:
+        if summary.get("status") == RunStatus.INTERRUPTED and failure is None:
             return RunResult(EXIT_INTERRUPTED, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
-        if summary.get("status") != "completed" or failure:
+        if summary.get("status") != RunStatus.COMPLETED or failure:
             message = failure or summary.get("error") or "the run failed"
             if summary.get("error") and failure and summary["error"] not in failure:
                 message = f"{failure}\nplant: {summary['error']}"
@@ -709,7 +709,7 @@ class Launcher:
             if child.restart_of is not None and child.restart_of not in rejoined and not child.alive():
                 child.expected_exit = True
 
-    def _write_summary_for_dead_plant(self, error: str, status: str = "failed") -> None:
+    def _write_summary_for_dead_plant(self, error: str, status: RunStatus = RunStatus.FAILED) -> None:
         results = self.run_dir / "results.h5"
         recovered = recover(results) if results.exists() else 0
         sc = self.scenario
@@ -733,7 +733,7 @@ class Launcher:
         stop_all(self.children)
         summary_path = self.run_dir / "summary.json"
         if self.plant is not None and not summary_path.exists():
-            self._write_summary_for_dead_plant("interrupted before the plant wrote its summary", "interrupted")
+            self._write_summary_for_dead_plant("interrupted before the plant wrote its summary", RunStatus.INTERRUPTED)
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         return RunResult(EXIT_INTERRUPTED, self.run_dir, summary, "interrupted; the completed steps are in the run directory")
 

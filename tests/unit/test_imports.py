@@ -19,8 +19,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("bus", "plant", "agents", "scenarios")
-ADAPTERS = {"bus/session.py", "bus/inbox.py", "bus/ping.py", "bus/query.py", "bus/wiring.py", "bus/messages.py", "bus/process.py",
-            "agents/process.py", "plant/process.py"}
+ADAPTERS = {"bus/session.py", "bus/inbox.py", "bus/ping.py", "bus/query.py", "bus/wiring.py", "bus/messages.py",
+            "bus/process.py", "agents/handshake.py", "agents/process.py", "plant/process.py"}
 
 
 def imports_of(path: Path) -> set[str]:
