@@ -58,14 +58,7 @@ from plant.core import PlantCore
 from plant.links import LinkSeries
 from plant.lockstep import ACCEPTED, LIVE, Limits, Lockstep, ScheduledFault
 from plant.recorder import DiskFull, Recorder
-from plant.results import (
-    analyse_faults,
-    divergence_warnings,
-    network_warnings,
-    read_datasets,
-    summarize,
-    write_json_atomic,
-)
+from plant.report import write_run_report
 from plant.settings import PlantSettings
 
 log = logging.getLogger(__name__)
@@ -649,10 +642,8 @@ class PlantProcess:
                     self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
             except zenoh.ZError:
                 pass
-            sc = self.settings
             lockstep = self.lockstep
-            extra = {"error": error, "warnings": self.warnings, "plant_messages_rejected": self.rejections.total,
-                     "links": links,
+            extra = {"plant_messages_rejected": self.rejections.total, "links": links,
                      "rejected_by_kind": self.rejections.by_kind, "bare": self.bare, "steps": self.steps_done,
                      "startup_time_s": self.startup_time_s,
                      "step0_wall_time": self.step0_wall_time,
@@ -664,22 +655,10 @@ class PlantProcess:
                                  **self.puts}}
             if lockstep.realtime is not None:
                 extra["realtime"] = lockstep.realtime.summary(self.ids, self.steps_done)
-            summary = summarize(
-                None if self.bare else self.run_dir / "results.h5",
-                scenario_name=sc.name, follower_ids=self.ids, dt_s=sc.dt_s, tolerance_m=sc.tolerance_m,
-                status=status, wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
-                agent_counters=self.counters, extra=extra,
-                surface=sc.surface, masses_kg=[f.true_mass_kg for f in sc.followers],
-            )
-            results = self.run_dir / "results.h5"
-            data = read_datasets(results) if self.recorder is not None and results.exists() else {}
-            found = network_warnings(data, self.ids, sc.kappa1) + divergence_warnings(data, self.ids)
-            summary["warnings"] = self.warnings + found
-            summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
-            summary["events"] = lockstep.events
-            summary["faults"] = analyse_faults(lockstep.events, data, self.ids, sc.tolerance_m)
-            summary["neighbour_events"] = self.agent_events
-            write_json_atomic(self.run_dir / "summary.json", summary)
+            write_run_report(self.run_dir, self.settings, status, error, recorded=self.recorder is not None,
+                             wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
+                             agent_counters=self.counters, extra=extra, warnings=self.warnings,
+                             events=lockstep.events, neighbour_events=self.agent_events)
             self._await_departures(DEPARTURE_TIMEOUT_S)
         finally:
             close_session(session)

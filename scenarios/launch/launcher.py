@@ -46,7 +46,8 @@ from bus.process import AGENT_READY_LINE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from bus.session import close as close_session
 from plant.recorder import recover
-from plant.results import summarize, write_json_atomic
+from plant.report import write_run_report
+from plant.results import write_json_atomic
 from scenarios.spec.checks import scenario_warnings
 from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
 from scenarios.spec.schema import Scenario
@@ -710,17 +711,14 @@ class Launcher:
                 child.expected_exit = True
 
     def _write_summary_for_dead_plant(self, error: str, status: RunStatus = RunStatus.FAILED) -> None:
+        """The plant died before it wrote summary.json: the same report, from what results.h5 holds."""
+        from scenarios.spec.model import plant_settings
+
         results = self.run_dir / "results.h5"
         recovered = recover(results) if results.exists() else 0
-        sc = self.scenario
-        summary = summarize(
-            results if results.exists() else None,
-            scenario_name=sc.name, follower_ids=sc.follower_ids, dt_s=sc.sim.step_s, tolerance_m=sc.sim.tolerance_m,
-            status=status, wall_time_s=0.0, stepping_time_s=0.0, agent_counters={},
-            masses_kg=[f.true_mass_kg or f.mass_kg for f in sc.follower],
-            extra={"error": error, "steps_recovered_from_journal": recovered},
-        )
-        write_json_atomic(self.run_dir / "summary.json", summary)
+        write_run_report(self.run_dir, plant_settings(self.scenario), status, error,
+                         extra={"steps_recovered_from_journal": recovered},
+                         warnings=scenario_warnings(self.scenario))
 
     def _interrupted(self) -> RunResult:
         """Ctrl-C: ask the plant to stop after its current step; it writes what it has."""

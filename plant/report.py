@@ -1,0 +1,51 @@
+"""The run's end report: summary.json, made one way whoever writes it.
+
+The plant writes it when its run ends (``plant.process``), with what its lockstep saw - events,
+absences, stalls, the link records - and the launcher writes it for a plant that died before it
+could (``scenarios.launch.launcher``), from what results.h5 holds (after recovering its journal).
+Both go through ``write_run_report``: the per-follower metrics of results.h5 (``summarize``), the
+warnings the recorded series show, the faults analysed from the events.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from plant.results import (
+    analyse_faults,
+    divergence_warnings,
+    network_warnings,
+    read_datasets,
+    summarize,
+    write_json_atomic,
+)
+from plant.settings import PlantSettings
+
+
+def write_run_report(run_dir: Path, settings: PlantSettings, status: str, error: str | None, *, recorded: bool = True,
+                     wall_time_s: float = 0.0, stepping_time_s: float = 0.0, agent_counters: dict | None = None,
+                     extra: dict | None = None, warnings: list[str] | None = None, events: list[dict] | None = None,
+                     neighbour_events: dict | None = None) -> dict:
+    """Write ``run_dir/summary.json`` (atomically) and return it. ``recorded``: the run wrote
+    results.h5 (a bare run records nothing); ``warnings``: the start-up checks' findings;
+    ``events``: the plant's event log (none for a plant that died)."""
+    results = Path(run_dir) / "results.h5"
+    recorded = recorded and results.exists()
+    events = list(events or [])
+    ids = settings.follower_ids
+    summary = summarize(
+        results if recorded else None,
+        scenario_name=settings.name, follower_ids=ids, dt_s=settings.dt_s, tolerance_m=settings.tolerance_m,
+        status=status, wall_time_s=wall_time_s, stepping_time_s=stepping_time_s, agent_counters=agent_counters or {},
+        extra={"error": error, **(extra or {})}, surface=settings.surface,
+        masses_kg=[f.true_mass_kg for f in settings.followers],
+    )
+    data = read_datasets(results) if recorded else {}
+    found = network_warnings(data, ids, settings.kappa1) + divergence_warnings(data, ids)
+    summary["warnings"] = list(warnings or []) + found
+    summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
+    summary["events"] = events
+    summary["faults"] = analyse_faults(events, data, ids, settings.tolerance_m)
+    summary["neighbour_events"] = neighbour_events or {}
+    write_json_atomic(Path(run_dir) / "summary.json", summary)
+    return summary
