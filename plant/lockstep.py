@@ -30,8 +30,9 @@ its schedule - the plant holds that step until the follower answers (for at most
 ``rejoin_timeout_s``; then its absence is no longer explained, and the run is degraded). So the
 same scenario with the same faults gives the same result on every run. What the plant noticed
 and when (``detected``: its token vanished, a ping found nobody or went unanswered) is recorded as
-a wall-clock fact beside it. In real time (no barrier) a step is never held: a thawed or restarted
-follower takes part from the step after it answers, as any follower that is back.
+a wall-clock fact beside it. In real time (no barrier) a fault acts as it does on the machine and
+no step is held: a frozen follower misses its deadlines until it is found gone, and a thawed or
+restarted one takes part from the step after it answers, as any follower that is back.
 
 **Slowness is waited for.** While a step waits longer than ``OVERDUE_S`` the plant pings the
 followers of the step. Their answers show they are there; a ping also makes a follower put again
@@ -449,6 +450,8 @@ class Lockstep:
         if fault.kind in ("kill", "freeze") and phase == "start":
             member.excused, member.fault_ended = True, False
             member.frozen_by_schedule = fault.kind == "freeze"
+            if self.realtime is not None:
+                return  # no barrier: the fault shows as on the machine (missed deadlines, then gone)
             member.held_out, member.awaited_back, member.detecting = True, False, True
             if member.status == LIVE:
                 self._gone(member, FAULT, self._t())

@@ -455,3 +455,13 @@ def test_an_overdue_step_pings_one_follower_per_process_and_its_answer_speaks_fo
     clock.advance(3.0)  # beyond the freeze limit (10 s) since step 0: answered, so nobody is gone
     assert all(m.status == "live" for m in lockstep.by_index), [(m.id, m.status) for m in lockstep.by_index]
     assert lockstep.check_control(2, 0, "process-a", b"u2@0") == ACCEPTED  # the step goes on
+
+
+def test_in_real_time_a_scheduled_freeze_shows_as_missed_deadlines_not_as_a_take_out():
+    freeze = ScheduledFault(0, "freeze", 2, step=1, end_step=3)
+    lockstep, port, clock = started(faults=[freeze], realtime=True, real_time_factor=1.0)
+    step(lockstep, 0)
+    clock.advance(0.011)
+    lockstep.tick()  # step 1 begins at its pace, with the fault carried out first
+    assert port.faults == [(0, "start")] and lockstep.members[2].status == "live"
+    assert port.states[-1] == (1, b"", [0, 1, 2])  # still in the step: no barrier, its deadline decides
