@@ -11,10 +11,10 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass
 
-from agents.chebyshev import ChebyshevBasis
-from agents.law import Law, LawContext, LawError, LawGains, law_class
-from bus.network import LinkModel, build_link_model
-from plant.desired import DesiredMotion, mean_motion_rad_s
+from sff.agents.chebyshev import ChebyshevBasis
+from sff.agents.law import Law, LawContext, LawError, LawGains, law_class
+from sff.bus.network import LinkModel, build_link_model
+from sff.plant.desired import DesiredMotion, mean_motion_rad_s
 
 
 class ConfigError(Exception):

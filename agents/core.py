@@ -16,8 +16,8 @@ directly. Step k as a core sees it:
 
 from __future__ import annotations
 
-from agents.config import FollowerConfig, RunSettings
-from bus.network import LinkReceiver
+from sff.agents.config import FollowerConfig, RunSettings
+from sff.bus.network import LinkReceiver
 
 MAX_STEPS_AHEAD = 10**6  # a lagging (thawed) agent keeps what its neighbours sent ahead of it
 ZERO = (0.0, 0.0, 0.0)

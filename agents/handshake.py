@@ -18,15 +18,14 @@ import logging
 import time
 
 import zenoh
-
-from agents.config import ConfigError, parse_scenario
-from agents.stepping import PLANT
-from bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
-from bus.inbox import Rejections, Senders
-from bus.keys import Keys
-from bus.messages import PROTOCOL_VERSION, Checkpoint, MessageRejected, hex_field, protocol_attachment, protocol_fields
-from bus.query import first, query, replier_of
-from bus.session import file_endpoints
+from sff.agents.config import ConfigError, parse_scenario
+from sff.agents.stepping import PLANT
+from sff.bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
+from sff.bus.inbox import Rejections, Senders
+from sff.bus.keys import Keys
+from sff.bus.messages import PROTOCOL_VERSION, Checkpoint, MessageRejected, hex_field, protocol_attachment, protocol_fields
+from sff.bus.query import first, query, replier_of
+from sff.bus.session import file_endpoints
 
 log = logging.getLogger(__name__)
 

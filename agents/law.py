@@ -44,9 +44,9 @@ import math
 import re
 from dataclasses import dataclass, field
 
-from agents.chebyshev import ChebyshevBasis
-from agents.surface import sig
-from plant.desired import DesiredMotion
+from sff.agents.chebyshev import ChebyshevBasis
+from sff.agents.surface import sig
+from sff.plant.desired import DesiredMotion
 
 
 @dataclass(frozen=True)

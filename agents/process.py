@@ -22,15 +22,14 @@ import logging
 import time
 
 import zenoh
-
-from agents.config import ConfigError, follower_config, run_settings
-from agents.core import AgentCore
-from agents.handshake import Handshake
-from agents.stepping import PlantGone, Stepping
-from bus.auth import RunKey
-from bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
-from bus.keys import Keys
-from bus.messages import (
+from sff.agents.config import ConfigError, follower_config, run_settings
+from sff.agents.core import AgentCore
+from sff.agents.handshake import Handshake
+from sff.agents.stepping import PlantGone, Stepping
+from sff.bus.auth import RunKey
+from sff.bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
+from sff.bus.keys import Keys
+from sff.bus.messages import (
     LIVE_MAX_BYTES,
     Batch,
     LinkReport,
@@ -42,10 +41,10 @@ from bus.messages import (
     Stop,
     decode_report_query,
 )
-from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
-from bus.protocol import Role, Row, dispatch_table, key_of, wildcard
-from bus.session import (
+from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
+from sff.bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from sff.bus.protocol import Role, Row, dispatch_table, key_of, wildcard
+from sff.bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
     SessionError,
     declare_publisher,
@@ -54,8 +53,8 @@ from bus.session import (
     open_session,
     unmatched,
 )
-from bus.session import close as close_session
-from bus.wiring import declare_receivers
+from sff.bus.session import close as close_session
+from sff.bus.wiring import declare_receivers
 
 log = logging.getLogger(__name__)
 

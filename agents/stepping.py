@@ -30,12 +30,12 @@ import time
 from collections.abc import Callable
 from typing import Protocol
 
-from agents.config import RunSettings
-from agents.core import AgentCore
-from bus.clock import StallClock
-from bus.messages import Checkpoint, Control, MessageRejected, Sliding, State, Stop
-from bus.process import RunFailed, RunStatus
-from bus.rejections import Rejections, Senders
+from sff.agents.config import RunSettings
+from sff.agents.core import AgentCore
+from sff.bus.clock import StallClock
+from sff.bus.messages import Checkpoint, Control, MessageRejected, Sliding, State, Stop
+from sff.bus.process import RunFailed, RunStatus
+from sff.bus.rejections import Rejections, Senders
 
 log = logging.getLogger(__name__)
 

@@ -108,7 +108,7 @@ class RunKey:
 
     @classmethod
     def from_file(cls, path: Path | str) -> RunKey:
-        from bus.files import not_a_regular_file
+        from sff.bus.files import not_a_regular_file
 
         why = not_a_regular_file(path)
         if why is not None:

@@ -20,11 +20,10 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import zenoh
-
-from bus.auth import RunKey, attachment_bytes
-from bus.messages import MAX_PAYLOAD_BYTES, MessageRejected
-from bus.process import deliver_signals_to, interruption
-from bus.rejections import UNSIGNED, Rejections, Senders  # noqa: F401 (what the processes take from here)
+from sff.bus.auth import RunKey, attachment_bytes
+from sff.bus.messages import MAX_PAYLOAD_BYTES, MessageRejected
+from sff.bus.process import deliver_signals_to, interruption
+from sff.bus.rejections import UNSIGNED, Rejections, Senders  # noqa: F401 (what the processes take from here)
 
 log = logging.getLogger(__name__)
 

@@ -12,11 +12,10 @@ thread (no Python thread per query) and only post events; the process handles th
 from __future__ import annotations
 
 import zenoh
-
-from bus.auth import RunKey
-from bus.inbox import Event, Inbox
-from bus.messages import MAX_PAYLOAD_BYTES
-from bus.query import query, replier_of
+from sff.bus.auth import RunKey
+from sff.bus.inbox import Event, Inbox
+from sff.bus.messages import MAX_PAYLOAD_BYTES
+from sff.bus.query import query, replier_of
 
 ANSWER, UNANSWERED = "answer", "unanswered"
 REACHABLE = b"reachable"

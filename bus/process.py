@@ -57,6 +57,9 @@ def setup_logging(role: str) -> None:
         format=f"%(asctime)s {role} %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    # Which copy of sff this process runs (a launcher's children run the launcher's: see
+    # sff.scenarios.launch.launcher.python_command).
+    logging.getLogger("sff").info("sff imported from %s", sys.modules["sff"].__path__[0])
 
 
 _signal_sink: Callable[[int], None] | None = None

@@ -18,8 +18,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from bus.keys import Keys
-from bus.messages import (
+from sff.bus.keys import Keys
+from sff.bus.messages import (
     BATCH_MAX_BYTES,
     CHECKPOINT_MAX_BYTES,
     LIVE_MAX_BYTES,
@@ -37,7 +37,7 @@ from bus.messages import (
     State,
     Stop,
 )
-from bus.session import AGENT_MAX_MESSAGE_BYTES
+from sff.bus.session import AGENT_MAX_MESSAGE_BYTES
 
 # How long each query waits for its answers (the querier's side).
 SCENARIO_QUERY_TIMEOUT_S = 1.0  # an agent asks again until its start-up timeout: the plant may start after it

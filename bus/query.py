@@ -15,8 +15,7 @@ from collections.abc import Callable, Iterable
 from typing import TypeVar
 
 import zenoh
-
-from bus.protocol import row
+from sff.bus.protocol import row
 
 # How the rows of the protocol table (bus.protocol) say a query is asked, in Zenoh's terms.
 TARGETS = {"all": zenoh.QueryTarget.ALL}

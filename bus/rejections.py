@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 
-from bus.messages import MessageRejected
+from sff.bus.messages import MessageRejected
 
 log = logging.getLogger(__name__)
 

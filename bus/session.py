@@ -17,9 +17,8 @@ import re
 from pathlib import Path
 
 import zenoh
-
-from bus.auth import RunKey
-from bus.files import not_a_regular_file
+from sff.bus.auth import RunKey
+from sff.bus.files import not_a_regular_file
 
 # Settings sff chooses, which a user's Zenoh config file may change: (key, JSON5 value).
 # Shared memory would map a segment (and a watchdog thread) into every process on the host:

@@ -13,9 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import zenoh
-
-from bus.inbox import Inbox
-from bus.protocol import TOKEN, Role, Row, answered_by, key_pattern, queryables, received_by, subscribed_by, wildcard
+from sff.bus.inbox import Inbox
+from sff.bus.protocol import TOKEN, Role, Row, answered_by, key_pattern, queryables, received_by, subscribed_by, wildcard
 
 
 def token_key(rows: list[Row], run_id: str) -> str:

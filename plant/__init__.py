@@ -47,3 +47,7 @@ def check_numba_cache() -> None:
     if not _checked:
         _checked = True
         drop_stale_numba_cache(Path(__file__).parent)
+
+
+if __name__ != "sff.plant":  # the repository's folder imported as a top-level package of its own
+    raise ImportError(f"{__name__} is not sff's: its plant/ is sff.plant (import sff)")

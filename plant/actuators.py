@@ -24,9 +24,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from plant.dynamics import saturate_kernel
-from plant.settings import FollowerSettings
+from sff.plant.dynamics import saturate_kernel
+from sff.plant.settings import FollowerSettings
 
 STANDARD_GRAVITY_M_S2 = 9.80665
 NOISE_STREAM, AXIS_STREAM, NAVIGATION_STREAM = 1, 2, 3

@@ -14,14 +14,13 @@ agents receive is the state, or what their navigation measures of it (``plant.na
 from __future__ import annotations
 
 import numpy as np
-
-from plant.actuators import Actuators
-from plant.desired import DesiredMotion
-from plant.dynamics import THRUST_LIMIT_MODES, CircularOrbit, RelativeDynamics, saturate_kernel
-from plant.navigation import Navigation
-from plant.recorder import base_record_width
-from plant.settings import PlantSettings
-from plant.stepper import InertialStepper, PlantStepper
+from sff.plant.actuators import Actuators
+from sff.plant.desired import DesiredMotion
+from sff.plant.dynamics import THRUST_LIMIT_MODES, CircularOrbit, RelativeDynamics, saturate_kernel
+from sff.plant.navigation import Navigation
+from sff.plant.recorder import base_record_width
+from sff.plant.settings import PlantSettings
+from sff.plant.stepper import InertialStepper, PlantStepper
 
 
 def build_dynamics(settings: PlantSettings) -> RelativeDynamics:

@@ -15,9 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-
-from plant import check_numba_cache
-from plant.desired import mean_motion_rad_s
+from sff.plant import check_numba_cache
+from sff.plant.desired import mean_motion_rad_s
 
 check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 

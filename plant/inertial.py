@@ -22,9 +22,8 @@ import math
 
 import numpy as np
 from numba import njit
-
-from plant import check_numba_cache
-from plant.forces import BODY_MASS, MU, central_acceleration, perturbing_acceleration
+from sff.plant import check_numba_cache
+from sff.plant.forces import BODY_MASS, MU, central_acceleration, perturbing_acceleration
 
 check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 

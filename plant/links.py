@@ -27,9 +27,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-
-from bus.messages import LinkReport, MessageRejected
-from plant.recorder import require_room
+from sff.bus.messages import LinkReport, MessageRejected
+from sff.plant.recorder import require_room
 
 # name: (the report's array it comes from, dtype, unit); the per-delivery ones start with "delivered"/"measured".
 SERIES: dict[str, tuple[str, str, str]] = {

@@ -57,11 +57,10 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-
-from bus.clock import StallClock
-from bus.messages import MessageRejected
-from bus.process import RunFailed, id_list
-from plant.realtime import DeadlineLog
+from sff.bus.clock import StallClock
+from sff.bus.messages import MessageRejected
+from sff.bus.process import RunFailed, id_list
+from sff.plant.realtime import DeadlineLog
 
 log = logging.getLogger(__name__)
 

@@ -9,9 +9,8 @@ sends the measured state in its State messages and records both (``q``/``v`` and
 from __future__ import annotations
 
 import numpy as np
-
-from plant.actuators import NAVIGATION_STREAM, follower_rng
-from plant.settings import FollowerSettings
+from sff.plant.actuators import NAVIGATION_STREAM, follower_rng
+from sff.plant.settings import FollowerSettings
 
 
 class Navigation:

@@ -25,11 +25,10 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-
-from bus.auth import REPLY, RunKey, new_nonce
-from bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable
-from bus.keys import Keys
-from bus.messages import (
+from sff.bus.auth import REPLY, RunKey, new_nonce
+from sff.bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable
+from sff.bus.keys import Keys
+from sff.bus.messages import (
     PROTOCOL_PREFIX,
     PROTOCOL_VERSION,
     Batch,
@@ -47,19 +46,19 @@ from bus.messages import (
     protocol_attachment,
     protocol_fields,
 )
-from bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from bus.process import RunFailed, RunStatus, Terminated, exit_code_of, id_list
-from bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
-from bus.query import first, query, replier_of
-from bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
-from bus.session import close as close_session
-from bus.wiring import declare_receivers
-from plant.core import PlantCore
-from plant.links import LinkSeries
-from plant.lockstep import ACCEPTED, LIVE, Limits, Lockstep, ScheduledFault
-from plant.recorder import DiskFull, Recorder
-from plant.report import write_run_report
-from plant.settings import PlantSettings
+from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
+from sff.bus.process import RunFailed, RunStatus, Terminated, exit_code_of, id_list
+from sff.bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
+from sff.bus.query import first, query, replier_of
+from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
+from sff.bus.session import close as close_session
+from sff.bus.wiring import declare_receivers
+from sff.plant.core import PlantCore
+from sff.plant.links import LinkSeries
+from sff.plant.lockstep import ACCEPTED, LIVE, Limits, Lockstep, ScheduledFault
+from sff.plant.recorder import DiskFull, Recorder
+from sff.plant.report import write_run_report
+from sff.plant.settings import PlantSettings
 
 log = logging.getLogger(__name__)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from plant.results import (
+from sff.plant.results import (
     analyse_faults,
     divergence_warnings,
     network_warnings,
@@ -19,7 +19,7 @@ from plant.results import (
     summarize,
     write_json_atomic,
 )
-from plant.settings import PlantSettings
+from sff.plant.settings import PlantSettings
 
 
 def write_run_report(run_dir: Path, settings: PlantSettings, status: str, error: str | None, *, recorded: bool = True,

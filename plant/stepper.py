@@ -13,20 +13,19 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit
-
-from plant import check_numba_cache
-from plant.desired import DesiredMotion, desired_motion
-from plant.dynamics import RelativeDynamics, acceleration_kernel, rk4_kernel
-from plant.forces import environment, julian_date_tt
-from plant.inertial import (
+from sff.plant import check_numba_cache
+from sff.plant.desired import DesiredMotion, desired_motion
+from sff.plant.dynamics import RelativeDynamics, acceleration_kernel, rk4_kernel
+from sff.plant.forces import environment, julian_date_tt
+from sff.plant.inertial import (
     elements_to_state,
     frame_residual_kernel,
     from_frame_kernel,
     inertial_substeps_kernel,
     to_frame_kernel,
 )
-from plant.recorder import write_record
-from plant.settings import PlantSettings
+from sff.plant.recorder import write_record
+from sff.plant.settings import PlantSettings
 
 check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 

@@ -1,6 +1,6 @@
 """sff from Python: run a scenario, open a run's results, sweep a grid.
 
-    import scenarios as sff
+    import sff.scenarios as sff
 
     run = sff.run("paper", {"sim.duration_s": 20})       # the launcher of `sff run`
     run.status, run.exit_code, run.message                # "completed", 0, ""
@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bus.process import EXIT_INTERRUPTED
-from scenarios.spec.loader import RunDataError, ScenarioError, SffError
+from sff.bus.process import EXIT_INTERRUPTED
+from sff.scenarios.spec.loader import RunDataError, ScenarioError, SffError
 
 Overrides = Mapping[str, Any] | Iterable[str] | None
 
@@ -41,7 +41,7 @@ def override_texts(overrides: Overrides) -> list[str]:
     if overrides is None:
         return []
     if isinstance(overrides, Mapping):
-        from scenarios.launch.sweep import toml_value
+        from sff.scenarios.launch.sweep import toml_value
 
         return [f"{key}={toml_value(value)}" for key, value in overrides.items()]
     if isinstance(overrides, str):
@@ -68,14 +68,14 @@ class Run:
     @property
     def summary(self) -> dict:
         """summary.json as a dict (status, digest, per-follower errors and settle times, ...)."""
-        from scenarios.report.rundir import read_summary
+        from sff.scenarios.report.rundir import read_summary
 
         return read_summary(self.run_dir)
 
     @property
     def scenario(self):
         """The resolved scenario the run used (scenarios.spec.schema.Scenario)."""
-        from scenarios.spec.loader import load_scenario
+        from sff.scenarios.spec.loader import load_scenario
 
         return load_scenario(str(self.run_dir / "scenario.toml"))
 
@@ -85,9 +85,8 @@ class Run:
         attributes), opened lazily with h5netcdf. An interrupted run's journal is recovered first."""
         if self._dataset is None:
             import xarray
-
-            from plant.recorder import recover
-            from scenarios.report.rundir import results_file
+            from sff.plant.recorder import recover
+            from sff.scenarios.report.rundir import results_file
 
             results = results_file(self.run_dir)
             recover(results)
@@ -98,15 +97,14 @@ class Run:
         """What receiver measured on its link from sender, as an xarray Dataset (dims message,
         delivery)."""
         import xarray
-
-        from scenarios.report.rundir import link_group
+        from sff.scenarios.report.rundir import link_group
 
         group = link_group(self.run_dir, sender, receiver)
         return xarray.open_dataset(self.run_dir / "results.h5", engine="h5netcdf", group=group)
 
     def plot(self) -> list[Path]:
         """Draw (again) the run's figures into run_dir/figures; returns their paths."""
-        from scenarios.report.figures import make_figures
+        from sff.scenarios.report.figures import make_figures
 
         self.close()  # the figures read the file; a dataset held open here must not lock it
         return make_figures(self.run_dir)
@@ -123,7 +121,7 @@ def run(scenario: str | Path = "paper", overrides: Overrides = None, out: str | 
     """Run a scenario (a file or a shipped preset) as ``sff run`` does - one process per
     follower over Zenoh - and return its run directory. ``overrides``: {"sim.duration_s": 20, ...}
     (or ``--set`` texts); ``faults``: ``--fault`` texts ("kill:2@5")."""
-    from scenarios.launch.launcher import run_scenario
+    from sff.scenarios.launch.launcher import run_scenario
 
     result = run_scenario(scenario, override_texts(overrides), None if out is None else Path(out),
                           show_progress=progress, figures=figures, faults=list(faults or []),
@@ -133,7 +131,7 @@ def run(scenario: str | Path = "paper", overrides: Overrides = None, out: str | 
 
 def open_run(run_dir: str | Path) -> Run:
     """A run directory written by ``sff run`` or ``sff plant`` (complete or interrupted)."""
-    from scenarios.report.rundir import results_file
+    from sff.scenarios.report.rundir import results_file
 
     path = Path(run_dir)
     results_file(path)
@@ -160,9 +158,8 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     certificate); a plain "tcp://HOST:8786" is refused (anyone who reaches it runs code on the
     workers) unless ``insecure=True``."""
     import pandas
-
-    from scenarios.launch.montecarlo import MonteCarlo, parse_random
-    from scenarios.launch.sweep import GridAxis, default_sweep_dir, run_sweep, toml_value
+    from sff.scenarios.launch.montecarlo import MonteCarlo, parse_random
+    from sff.scenarios.launch.sweep import GridAxis, default_sweep_dir, run_sweep, toml_value
 
     monte_carlo = None
     if samples is not None or random:

@@ -29,7 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, id_list
+from sff.bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, id_list
 
 DEFAULT_PLANT_LISTEN = "tcp/0.0.0.0:7447"
 
@@ -81,11 +81,11 @@ def follower_lines(followers: list[dict]) -> list[str]:
 def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
-    from scenarios.launch.launcher import run_scenario
-    from scenarios.spec.loader import ScenarioError
+    from sff.scenarios.launch.launcher import run_scenario
+    from sff.scenarios.spec.loader import ScenarioError
 
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
-    from bus.process import die_with_parent
+    from sff.bus.process import die_with_parent
 
     die_with_parent()  # started by a Dask worker (scenarios.launch.cluster): SIGTERM if it dies
 
@@ -124,10 +124,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from plant.recorder import recover
-    from scenarios.report.figures import make_figures
-    from scenarios.report.rundir import results_file
-    from scenarios.spec.loader import RunDataError
+    from sff.plant.recorder import recover
+    from sff.scenarios.report.figures import make_figures
+    from sff.scenarios.report.rundir import results_file
+    from sff.scenarios.spec.loader import RunDataError
 
     run_dir = Path(args.run_dir)
     if not (run_dir / "results.h5").exists():
@@ -146,9 +146,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from scenarios.report.figures import compare_runs
-    from scenarios.report.rundir import results_file
-    from scenarios.spec.loader import RunDataError
+    from sff.scenarios.report.figures import compare_runs
+    from sff.scenarios.report.rundir import results_file
+    from sff.scenarios.spec.loader import RunDataError
 
     dirs = [Path(d) for d in args.run_dirs]
     for d in dirs:
@@ -167,9 +167,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from scenarios.launch.montecarlo import MonteCarlo, parse_random
-    from scenarios.launch.sweep import default_sweep_dir, is_sweep_file, read_sweep_file, run_sweep
-    from scenarios.spec.loader import ScenarioError
+    from sff.scenarios.launch.montecarlo import MonteCarlo, parse_random
+    from sff.scenarios.launch.sweep import default_sweep_dir, is_sweep_file, read_sweep_file, run_sweep
+    from sff.scenarios.spec.loader import ScenarioError
 
     out = Path(args.out) if args.out else default_sweep_dir(args.scenario, args.resume)
     try:
@@ -207,8 +207,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from bus.process import READY_LINE, die_with_parent, install_signal_handlers, setup_logging
-    from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
+    from sff.bus.process import READY_LINE, die_with_parent, install_signal_handlers, setup_logging
+    from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
 
     setup_logging("plant")
     install_signal_handlers()
@@ -217,12 +217,12 @@ def cmd_plant(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
     except ScenarioError as error:
         return _bad_input(str(error))
-    from bus.auth import RunKey, RunKeyError, nonce_from_environment
-    from bus.session import SessionError, file_endpoints
-    from plant.process import PlantProcess
-    from scenarios.launch.launcher import CLAIMED_ENV, claim_run_dir
-    from scenarios.spec.checks import scenario_warnings
-    from scenarios.spec.model import plant_settings
+    from sff.bus.auth import RunKey, RunKeyError, nonce_from_environment
+    from sff.bus.session import SessionError, file_endpoints
+    from sff.plant.process import PlantProcess
+    from sff.scenarios.launch.launcher import CLAIMED_ENV, claim_run_dir
+    from sff.scenarios.spec.checks import scenario_warnings
+    from sff.scenarios.spec.model import plant_settings
 
     try:
         run_key = RunKey.from_environment(args.run_key_file)
@@ -255,10 +255,10 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agents.process import AgentHost
-    from bus.auth import RunKey, RunKeyError
-    from bus.process import die_with_parent, install_signal_handlers, setup_logging
-    from bus.session import SessionError, file_endpoints
+    from sff.agents.process import AgentHost
+    from sff.bus.auth import RunKey, RunKeyError
+    from sff.bus.process import die_with_parent, install_signal_handlers, setup_logging
+    from sff.bus.session import SessionError, file_endpoints
 
     if len(set(args.id)) != len(args.id):
         return _bad_input(f"--id: each follower once, found {args.id}")
@@ -276,7 +276,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
                               "connect endpoints")
     except (SessionError, RunKeyError) as error:
         return _bad_input(f"sff agent: {error}")
-    from bus.process import AGENT_READY_LINE
+    from sff.bus.process import AGENT_READY_LINE
 
     def declared() -> None:
         try:  # one write: the launcher closes its end once it has read the line
@@ -290,9 +290,9 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
-    from bus.process import Terminated, install_signal_handlers, setup_logging
-    from bus.session import SessionError, file_endpoints, open_session
-    from bus.session import close as close_session
+    from sff.bus.process import Terminated, install_signal_handlers, setup_logging
+    from sff.bus.session import SessionError, file_endpoints, open_session
+    from sff.bus.session import close as close_session
 
     setup_logging("router")
     install_signal_handlers()
@@ -315,11 +315,11 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
-    from bus.auth import RunKey, RunKeyError
-    from bus.process import Terminated, install_signal_handlers
-    from bus.session import SessionError, file_endpoints, open_session
-    from bus.session import close as close_session
-    from scenarios.ops.watch import watch
+    from sff.bus.auth import RunKey, RunKeyError
+    from sff.bus.process import Terminated, install_signal_handlers
+    from sff.bus.session import SessionError, file_endpoints, open_session
+    from sff.bus.session import close as close_session
+    from sff.scenarios.ops.watch import watch
 
     install_signal_handlers()
     try:
@@ -341,8 +341,8 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_certs(args: argparse.Namespace) -> int:
-    from scenarios.ops.certs import CertsError, make_deployment
-    from scenarios.spec.loader import ScenarioError, load_scenario
+    from sff.scenarios.ops.certs import CertsError, make_deployment
+    from sff.scenarios.spec.loader import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario, [])
@@ -366,8 +366,8 @@ def cmd_certs(args: argparse.Namespace) -> int:
 def cmd_cluster(args: argparse.Namespace) -> int:
     import importlib.util
 
-    from scenarios.launch.cluster_node import become, scheduler_argv, worker_argv
-    from scenarios.ops.dask_tls import DaskTLSError
+    from sff.scenarios.launch.cluster_node import become, scheduler_argv, worker_argv
+    from sff.scenarios.ops.dask_tls import DaskTLSError
 
     if importlib.util.find_spec("distributed") is None:
         return _bad_input("sff cluster needs Dask: pip install 'sff[cluster]'")
@@ -383,10 +383,10 @@ def cmd_cluster(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from scenarios.bench.speed import run_bench
+    from sff.scenarios.bench.speed import run_bench
 
     if args.trust:
-        from scenarios.bench.trust import run_trust
+        from sff.scenarios.bench.trust import run_trust
 
         if args.flood_s < 0:
             return _bad_input(f"--flood-s: expected seconds >= 0, found {args.flood_s:g}")
@@ -395,11 +395,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         report = run_trust(trials=args.trials, flood_s=args.flood_s, out=Path(out))
         if args.json:
             print(json.dumps(report, indent=2))
-        from scenarios.bench.trust import silent_trials
+        from sff.scenarios.bench.trust import silent_trials
 
         return EXIT_FAILED if silent_trials(report) else EXIT_OK
     if args.soak:
-        from scenarios.bench.soak import print_report, run_soak
+        from sff.scenarios.bench.soak import print_report, run_soak
 
         if args.soak_s <= 0 or args.soak_factor <= 0 or args.soak_sample_s <= 0:
             return _bad_input("--soak-s, --soak-factor and --soak-sample-s must be > 0")
@@ -409,7 +409,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"report: {out}")
         return EXIT_OK if report["flat"] else EXIT_FAILED
     if args.cluster:
-        from scenarios.bench.cluster import run_cluster_bench
+        from sff.scenarios.bench.cluster import run_cluster_bench
 
         out = args.out or Path("runs") / f"cluster-{time.strftime('%Y%m%d-%H%M%S')}.json"
         report = run_cluster_bench(args.samples, out=Path(out), netns=args.netns)
@@ -418,7 +418,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             print(json.dumps(report, indent=2))
         return EXIT_OK
     if args.perturbed:
-        from scenarios.bench.perturbed import run_perturbed
+        from sff.scenarios.bench.perturbed import run_perturbed
 
         if not args.orbits > 0:
             return _bad_input(f"--orbits: expected a number > 0, found {args.orbits:g}")
@@ -460,7 +460,7 @@ REALTIME_HELP = ("real-time mode: pace simulated time to the wall clock at FACTO
 
 
 def _run_id(text: str) -> str:
-    from bus.keys import check_run_id
+    from sff.bus.keys import check_run_id
 
     try:
         return check_run_id(text)

@@ -9,9 +9,9 @@ def pytest_sessionstart(session):
     """Compile the plant's numba kernels once, in this process, before any test starts processes
     that need them: the plants then load them from numba's on-disk cache instead of compiling
     several at once (which on a fresh clone takes longer than a test should wait)."""
-    from plant.core import PlantCore
-    from scenarios.spec.loader import load_scenario
-    from scenarios.spec.model import plant_settings
+    from sff.plant.core import PlantCore
+    from sff.scenarios.spec.loader import load_scenario
+    from sff.scenarios.spec.model import plant_settings
 
     for name in ("paper", "ring10"):
         PlantCore(plant_settings(load_scenario(name))).warm_up()

@@ -23,10 +23,9 @@ from pathlib import Path
 
 import msgpack
 import zenoh
-
-from bus.keys import Keys
-from bus.messages import Checkpoint, Control, LinkReport, Sliding, State, Stop
-from bus.session import open_session
+from sff.bus.keys import Keys
+from sff.bus.messages import Checkpoint, Control, LinkReport, Sliding, State, Stop
+from sff.bus.session import open_session
 
 
 def copied(session: zenoh.Session, stamp_id: bytes) -> zenoh.Timestamp:

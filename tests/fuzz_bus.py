@@ -22,11 +22,10 @@ import time
 from pathlib import Path
 
 import msgpack
-
-from bus.auth import NONCE_BYTES, RunKey, new_nonce
-from bus.keys import Keys
-from bus.messages import Control, Progress, Sliding, State, Stop, hex_field, protocol_attachment, protocol_fields
-from bus.session import open_session
+from sff.bus.auth import NONCE_BYTES, RunKey, new_nonce
+from sff.bus.keys import Keys
+from sff.bus.messages import Control, Progress, Sliding, State, Stop, hex_field, protocol_attachment, protocol_fields
+from sff.bus.session import open_session
 
 ODD_VALUES = [float("nan"), float("inf"), -float("inf"), "x", None, True, 2**70, -1, [], {}, b"\x00", 1e308, 0]
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import h5py
 
-SFF = [sys.executable, "-m", "scenarios.cli"]
+SFF = [sys.executable, "-m", "sff.scenarios.cli"]
 
 
 def foreign_peer_script(mode: str, body: str) -> str:

@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-import scenarios as sff  # noqa: E402
+import sff  # noqa: E402
 
 
 def main() -> None:

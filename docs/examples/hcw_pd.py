@@ -17,8 +17,8 @@ sff calls configure once, then sliding, finish and advance every control step (a
 
 from __future__ import annotations
 
-from agents.law import Law, LawContext
-from agents.surface import sig
+from sff.agents.law import Law, LawContext
+from sff.agents.surface import sig
 
 
 class HcwPdLaw(Law):

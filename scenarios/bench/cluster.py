@@ -21,9 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from scenarios.launch.montecarlo import MonteCarlo, parse_random
-from scenarios.launch.sweep import run_sweep
-from scenarios.ops.dask_tls import DASK_DIR, DaskTLS, write_dask_tls
+from sff.scenarios.launch.montecarlo import MonteCarlo, parse_random
+from sff.scenarios.launch.sweep import run_sweep
+from sff.scenarios.ops.dask_tls import DASK_DIR, DaskTLS, write_dask_tls
 
 
 def _free_port() -> int:
@@ -50,7 +50,7 @@ def _start_cluster(machines, work: Path, certs: Path) -> tuple[str, list[subproc
         return machines.start(where, [sys.executable, "-m", *argv], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
 
-    cluster = ["scenarios.cli", "cluster"]
+    cluster = ["sff.scenarios.cli", "cluster"]
     processes = [start(0, [*cluster, "scheduler", "--certs", str(certs), "--host", host, "--port", str(port)])]
     for n in range(2):
         worker_host = machines.address(n + 1) if machines else "127.0.0.1"
@@ -63,12 +63,12 @@ def _cluster_sweep_in_namespace(machines, address: str, certs: Path, samples: in
                                 out: Path) -> None:
     """The client's sweep from the scheduler's namespace (the sff command a user there would type)."""
     ready = machines.start(0, [sys.executable, "-c", "import sys; from pathlib import Path; "
-                               "from distributed import Client; from scenarios.ops.dask_tls import DaskTLS; "
+                               "from distributed import Client; from sff.scenarios.ops.dask_tls import DaskTLS; "
                                "Client(sys.argv[1], security=DaskTLS.of(Path(sys.argv[2]), 'client').security(), "
                                "timeout=60).wait_for_workers(2, timeout=60)", address, str(certs)])
     if ready.wait(timeout=120) != 0:
         raise RuntimeError("the two workers did not join the scheduler across the namespaces")
-    sweep = machines.start(0, [sys.executable, "-m", "scenarios.cli", "sweep", "paper", "--out", str(out),
+    sweep = machines.start(0, [sys.executable, "-m", "sff.scenarios.cli", "sweep", "paper", "--out", str(out),
                                "--scheduler", address, "--certs", str(certs), "--samples", str(samples), "--seed", "1",
                                "--random", "follower.0.mass_kg=normal:1.0,0.05", "--set", f"sim.duration_s={duration_s!r}",
                                "--quiet", "--no-figures"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -94,7 +94,7 @@ def run_cluster_bench(samples: int = 40, duration_s: float = 10.0, out: Path | N
         write_dask_tls(certs / DASK_DIR)
         try:
             if netns:
-                from scenarios.bench.netns import Machines
+                from sff.scenarios.bench.netns import Machines
 
                 machines = Machines(3)
             address, processes = _start_cluster(machines, work, certs)

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from scenarios.bench.speed import one_run
+from sff.scenarios.bench.speed import one_run
 
 ORBIT_S = 5700.0
 COMMON = ["sim.control_period_s=0.1", "degraded.checkpoint_every_s=10"]

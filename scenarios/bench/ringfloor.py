@@ -154,7 +154,8 @@ def plant(n: int, steps: int, port: int, cpus: list[int] | None = None) -> float
         for i in range(n):
             if len(starting) >= STARTING_AT_ONCE:
                 starting.pop(0).stdout.readline()
-            child = subprocess.Popen([sys.executable, "-m", "scenarios.bench.ringfloor", "follower", str(i), str(n), str(port)],
+            child = subprocess.Popen([sys.executable, "-P", "-m", "sff.scenarios.bench.ringfloor", "follower", str(i), str(n),
+                                      str(port)],
                                      stdout=subprocess.PIPE, text=True)
             if cpus:
                 os.sched_setaffinity(child.pid, {cpus[1 + i]})  # still importing: its threads inherit it

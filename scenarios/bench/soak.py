@@ -23,9 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from scenarios.bench.speed import process_status
+from sff.scenarios.bench.speed import process_status
 
-SFF = [sys.executable, "-m", "scenarios.cli"]
+SFF = [sys.executable, "-m", "sff.scenarios.cli"]
 TARGET_MB_PER_100K_STEPS = 1.0
 
 

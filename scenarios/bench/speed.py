@@ -36,7 +36,7 @@ import threading
 import time
 from pathlib import Path
 
-from scenarios.launch.launcher import ephemeral_port_range, run_scenario
+from sff.scenarios.launch.launcher import ephemeral_port_range, python_command, run_scenario
 
 _RANDOM = random.SystemRandom()
 
@@ -94,7 +94,7 @@ def run_floor(floor: Path, n: int, steps: int) -> float:
 def run_ring_floor(n: int, steps: int) -> dict:
     """The ring floor (``scenarios.bench.ringfloor``) at N, with the Zenoh runtimes sff's processes get
     and, where ``sff run`` would pin a ring of N (processes.pin_cpus = "auto"), the same CPUs."""
-    from scenarios.launch.launcher import RunsHere, child_environment, placement
+    from sff.scenarios.launch.launcher import RunsHere, child_environment, placement
 
     port = _free_port_block(n + 1)
     runs = RunsHere()
@@ -102,7 +102,7 @@ def run_ring_floor(n: int, steps: int) -> dict:
     try:
         cpus = placement("auto", n, n, runs)
         pinning = [",".join(map(str, cpus))] if cpus else []
-        out = subprocess.run([sys.executable, "-m", "scenarios.bench.ringfloor", str(n), str(steps), str(port), *pinning],
+        out = subprocess.run(python_command("sff.scenarios.bench.ringfloor", str(n), str(steps), str(port), *pinning),
                              capture_output=True, text=True, timeout=900, env=child_environment(),
                              cwd=Path(__file__).resolve().parents[2])
     finally:

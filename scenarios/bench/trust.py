@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-SFF = [sys.executable, "-m", "scenarios.cli"]
+SFF = [sys.executable, "-m", "sff.scenarios.cli"]
 BUSY = [sys.executable, "-c", "while True: pass"]
 
 
@@ -69,9 +69,9 @@ def launch(scenario: str, sets: list[str], out: Path) -> subprocess.Popen:
 
 
 def reference_digest(scenario: str, sets: list[str]) -> str:
-    from plant.results import digest_of
-    from scenarios.launch.reference import simulate
-    from scenarios.spec.loader import load_scenario
+    from sff.plant.results import digest_of
+    from sff.scenarios.launch.reference import simulate
+    from sff.scenarios.spec.loader import load_scenario
 
     return digest_of(simulate(load_scenario(scenario, sets)))
 

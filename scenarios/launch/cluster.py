@@ -34,7 +34,7 @@ import time
 import uuid
 from pathlib import Path
 
-from bus.process import PARENT_ENV
+from sff.bus.process import PARENT_ENV
 
 INSECURE_WARNING = ("a plain tcp:// Dask scheduler authenticates no one: anyone who reaches it runs code on the "
                     "workers (and can forge the sweep's rows)")
@@ -45,8 +45,8 @@ POLL_S = 0.5
 def cluster_security(scheduler: str, certs: Path | None, insecure: bool):
     """Dask's Security for the client of ``scheduler`` (None for a plain one with ``insecure``);
     a ScenarioError, before anything starts, for what would not be secured."""
-    from scenarios.ops.dask_tls import DaskTLS, DaskTLSError
-    from scenarios.spec.loader import ScenarioError
+    from sff.scenarios.ops.dask_tls import DaskTLS, DaskTLSError
+    from sff.scenarios.spec.loader import ScenarioError
 
     try:
         import distributed  # noqa: F401
@@ -80,8 +80,8 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
     """On a Dask worker: ``sff run`` the resolved scenario in a directory of the worker's, in a process
     group of its own; returns its exit code, its output and the run directory as a tar archive."""
     from distributed import Event, get_worker
-
-    from scenarios.launch.sweep import signal_group
+    from sff.scenarios.launch.launcher import child_environment, python_command
+    from sff.scenarios.launch.sweep import signal_group
 
     stop = Event(stop_event)
     worker = get_worker()
@@ -90,10 +90,10 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
     work = Path(tempfile.mkdtemp(prefix="sff-point-", dir=worker.local_directory))
     (work / "point.toml").write_text(scenario_text)
     run_dir = work / "run"
-    args = [sys.executable, "-m", "scenarios.cli", "run", str(work / "point.toml"), "--out", str(run_dir), "--quiet"]
+    args = python_command("sff.scenarios.cli", "run", str(work / "point.toml"), "--out", str(run_dir), "--quiet")
     if not figures:
         args.append("--no-figures")
-    env = {**os.environ, PARENT_ENV: str(os.getpid())}  # the run dies with this worker (bus.process.die_with_parent)
+    env = {**child_environment(), PARENT_ENV: str(os.getpid())}  # the run dies with this worker (die_with_parent)
     with tempfile.TemporaryFile(mode="w+") as output:
         process = subprocess.Popen(args, stdout=output, stderr=subprocess.STDOUT, text=True, env=env,
                                    start_new_session=True)
@@ -133,7 +133,7 @@ class ClusterRunner:
         try:
             self.client = Client(scheduler, security=security, timeout=30, set_as_default=False)
         except (OSError, TimeoutError) as error:
-            from scenarios.spec.loader import ScenarioError
+            from sff.scenarios.spec.loader import ScenarioError
 
             raise ScenarioError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({error})") from None
         self.out, self.resolved, self.figures = out, resolved, figures
@@ -143,7 +143,7 @@ class ClusterRunner:
         self.stopped_by: int | None = None
 
     def run(self, index: int, point: dict, reused: bool) -> dict:
-        from scenarios.launch.sweep import point_row
+        from sff.scenarios.launch.sweep import point_row
 
         run_dir = self.out / f"run-{index:03d}"
         if reused:

@@ -18,7 +18,7 @@ import os
 import sys
 from pathlib import Path
 
-from scenarios.ops.dask_tls import NODE_ENV, DaskTLS, DaskTLSError
+from sff.scenarios.ops.dask_tls import NODE_ENV, DaskTLS, DaskTLSError
 
 DEFAULT_PORT = 8786
 

@@ -27,6 +27,7 @@ import re
 import secrets
 import select
 import signal
+import site
 import socket
 import subprocess
 import sys
@@ -36,21 +37,20 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sff.bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
+from sff.bus.inbox import Event, Inbox
+from sff.bus.keys import Keys
+from sff.bus.messages import MessageRejected, Progress
+from sff.bus.process import AGENT_READY_LINE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PARENT_ENV, READY_LINE, RunStatus
+from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
+from sff.bus.session import close as close_session
+from sff.plant.recorder import recover
+from sff.plant.report import write_run_report
+from sff.plant.results import write_json_atomic
+from sff.scenarios.spec.checks import scenario_warnings
+from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
+from sff.scenarios.spec.schema import Scenario
 from tqdm import tqdm
-
-from bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
-from bus.inbox import Event, Inbox
-from bus.keys import Keys
-from bus.messages import MessageRejected, Progress
-from bus.process import AGENT_READY_LINE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PARENT_ENV, READY_LINE, RunStatus
-from bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
-from bus.session import close as close_session
-from plant.recorder import recover
-from plant.report import write_run_report
-from plant.results import write_json_atomic
-from scenarios.spec.checks import scenario_warnings
-from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
-from scenarios.spec.schema import Scenario
 
 STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # agent processes in start-up at a time (start-up is CPU-bound)
 # Thread pools for processes that each do one small thing: one worker per Zenoh runtime, one
@@ -291,9 +291,28 @@ def usable_cpus() -> list[int]:
     return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
 
 
+def sff_root() -> Path:
+    """The directory the running sff is imported from: a site-packages directory, or a checkout."""
+    import sff
+
+    return Path(sff.__file__).resolve().parent.parent
+
+
 def child_environment() -> dict[str, str]:
-    """The environment of a child process: ours, with CHILD_ENV's thread-pool sizes where we set none."""
-    return {**os.environ, **{key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)}}
+    """The environment of a child process: ours, with CHILD_ENV's thread-pool sizes where we set none,
+    and the import path of the sff we run: a child imports the same copy (``python_command``)."""
+    env = {**os.environ, **{key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)}}
+    root = str(sff_root())
+    if root not in {str(Path(p).resolve()) for p in site.getsitepackages()}:  # a checkout: put it first
+        given = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p and p != root]
+        env["PYTHONPATH"] = os.pathsep.join([root, *given])
+    return env
+
+
+def python_command(module: str, *args: str) -> list[str]:
+    """``python -m module`` in this interpreter, without the working directory on its import path
+    (-P): a checkout there would shadow the sff this process runs, and numba would compile both."""
+    return [sys.executable, "-P", "-m", module, *args]
 
 
 def pin(process: subprocess.Popen, cpu: int | None) -> None:
@@ -305,7 +324,7 @@ def pin(process: subprocess.Popen, cpu: int | None) -> None:
 
 
 def child_command(*args: str) -> list[str]:
-    return [sys.executable, "-m", "scenarios.cli", *args]
+    return python_command("sff.scenarios.cli", *args)
 
 
 def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None,
@@ -712,7 +731,7 @@ class Launcher:
 
     def _write_summary_for_dead_plant(self, error: str, status: RunStatus = RunStatus.FAILED) -> None:
         """The plant died before it wrote summary.json: the same report, from what results.h5 holds."""
-        from scenarios.spec.model import plant_settings
+        from sff.scenarios.spec.model import plant_settings
 
         results = self.run_dir / "results.h5"
         recovered = recover(results) if results.exists() else 0
@@ -739,9 +758,9 @@ class Launcher:
 def compile_numeric_core(scenario: Scenario) -> None:
     """Compile the plant's kernels here, saying so, when numba's cache does not hold them yet
     (a fresh install): otherwise the progress bar would sit at 0 for half a minute."""
-    from plant.core import PlantCore
-    from plant.stepper import numeric_core_is_cached
-    from scenarios.spec.model import plant_settings
+    from sff.plant.core import PlantCore
+    from sff.plant.stepper import numeric_core_is_cached
+    from sff.scenarios.spec.model import plant_settings
 
     if not numeric_core_is_cached(scenario.inertial):
         print("sff: compiling the numeric core once, about 30 s (numba keeps it for every later run)...",
@@ -752,7 +771,7 @@ def compile_numeric_core(scenario: Scenario) -> None:
 def check_laws(scenario: Scenario) -> None:
     """Every law the scenario names imports here, with the law's methods (a user's "module:Class" that
     does not is refused before anything starts; the agents import it again in their processes)."""
-    from agents.law import LawError, law_class
+    from sff.agents.law import LawError, law_class
 
     for name in dict.fromkeys([scenario.controller.law, *(f.law for f in scenario.follower if f.law)]):
         try:
@@ -764,7 +783,7 @@ def check_laws(scenario: Scenario) -> None:
 def check_listen(endpoint: str) -> None:
     """``sff run --listen``: an endpoint Zenoh can parse, and for TCP a port free to listen on -
     refused before anything starts (ScenarioError), not after a plant that could not listen."""
-    from bus.session import SessionError, session_config
+    from sff.bus.session import SessionError, session_config
 
     try:
         session_config(listen=[endpoint])
@@ -785,7 +804,7 @@ def check_listen(endpoint: str) -> None:
 def check_run_zenoh_config(path: Path, lease_s: float) -> None:
     """A Zenoh config for every process of ``sff run``: it must load, and list no endpoints (the
     launcher chooses each process's). Raises ScenarioError."""
-    from bus.session import SessionError, session_config
+    from sff.bus.session import SessionError, session_config
 
     try:
         conf = session_config(lease_s=lease_s, zenoh_config=path)
@@ -825,7 +844,7 @@ def run_scenario(
     if figures and result.exit_code == EXIT_INTERRUPTED:  # stop promptly when asked to; the figures can wait
         result.message += f"\nfigures not drawn: sff plot {run_dir} draws them"
     elif figures and not bare and (run_dir / "results.h5").exists():
-        from scenarios.report.figures import make_figures
+        from sff.scenarios.report.figures import make_figures
 
         try:
             make_figures(run_dir)

@@ -24,9 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from scenarios.spec.loader import ScenarioError, parse_override
-from scenarios.spec.schema import MAX_SEED
+from sff.scenarios.spec.loader import ScenarioError, parse_override
+from sff.scenarios.spec.schema import MAX_SEED
 
 DISTRIBUTIONS = ("uniform", "normal", "lognormal", "choice", "int")
 # Each sample is a full swarm at every grid point, validated before anything runs (about 3 ms

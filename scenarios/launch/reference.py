@@ -8,13 +8,12 @@ Handy for quick studies of gains, too.
 from __future__ import annotations
 
 import numpy as np
-
-from agents.config import follower_config, run_settings
-from agents.core import AgentCore
-from plant.core import PlantCore
-from plant.recorder import record_width, split_records
-from scenarios.spec.model import plant_settings, resolved_data
-from scenarios.spec.schema import Scenario
+from sff.agents.config import follower_config, run_settings
+from sff.agents.core import AgentCore
+from sff.plant.core import PlantCore
+from sff.plant.recorder import record_width, split_records
+from sff.scenarios.spec.model import plant_settings, resolved_data
+from sff.scenarios.spec.schema import Scenario
 
 
 def simulate(scenario: Scenario, steps: int | None = None, links_out: list | None = None) -> dict[str, np.ndarray]:

@@ -34,11 +34,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from sff.bus.process import EXIT_INTERRUPTED, exit_code_of_signal
+from sff.scenarios.launch.launcher import child_environment, python_command
+from sff.scenarios.launch.montecarlo import MAX_SAMPLES, MonteCarlo, parse_random, split_values
+from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 from tqdm import tqdm
-
-from bus.process import EXIT_INTERRUPTED, exit_code_of_signal
-from scenarios.launch.montecarlo import MAX_SAMPLES, MonteCarlo, parse_random, split_values
-from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ def read_sweep_file(ref: str) -> tuple[str, list, list[str], MonteCarlo | None]:
 
     path = Path(ref)
     if not path.is_file():
-        path = Path(str(resources.files("scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml"))
+        path = Path(str(resources.files("sff.scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml"))
     try:
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as error:
@@ -152,7 +152,7 @@ def is_sweep_file(ref: str) -> bool:
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
             return False
         return "scenario" in data and any(isinstance(data.get(t), dict) for t in ("grid", "levels", "random"))
-    return (resources.files("scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
+    return (resources.files("sff.scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
 
 
 def _summary(run_dir: Path) -> dict:
@@ -240,7 +240,7 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
     with ``certs`` (the directory of ``sff certs``), tcp:// only with ``insecure``."""
     security = None
     if scheduler is not None:
-        from scenarios.launch.cluster import cluster_security
+        from sff.scenarios.launch.cluster import cluster_security
 
         security = cluster_security(scheduler, certs, insecure)
     elif certs is not None or insecure:
@@ -292,7 +292,7 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
                 _set_aside(run_dir)
 
     if scheduler is not None:  # the cluster's SWARM resources decide how many run at once
-        from scenarios.launch.cluster import ClusterRunner
+        from sff.scenarios.launch.cluster import ClusterRunner
 
         runner = ClusterRunner(scheduler, security, out, resolved, figures)
         jobs = min(len(points), CLUSTER_WAITERS)
@@ -439,7 +439,7 @@ class PointRunner:
         run_dir = self.out / f"run-{index:03d}"
         if reused:
             return point_row(point, run_dir, 0, reused=True)
-        args = [sys.executable, "-m", "scenarios.cli", "run", self.scenario, "--out", str(run_dir), "--quiet"]
+        args = python_command("sff.scenarios.cli", "run", self.scenario, "--out", str(run_dir), "--quiet")
         if not self.figures:
             args.append("--no-figures")
         for override in self.overrides[index]:
@@ -448,7 +448,7 @@ class PointRunner:
             if self.stopped_by is not None:
                 return point_row(point, run_dir, 0) | {"status": "not run"}
             process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                       start_new_session=True)
+                                       start_new_session=True, env=child_environment())
             self.running[index] = process
         output, _ = process.communicate()
         with self.lock:

@@ -44,9 +44,8 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
-
-from bus.auth import RunKey
-from bus.protocol import Role, Row, Transport, answered_by, sent_by
+from sff.bus.auth import RunKey
+from sff.bus.protocol import Role, Row, Transport, answered_by, sent_by
 
 VALID_DAYS = 365
 DEFAULT_PLANT_ENDPOINT = "tls/127.0.0.1:7447"
@@ -171,7 +170,7 @@ def _session_id() -> str:
 def agent_roles(follower_ids: list[int], followers_per_process: int = 1) -> list[AgentRole]:
     """One role per agent process, the followers grouped as ``sff run --followers-per-process K``
     groups them."""
-    from scenarios.launch.launcher import agent_groups
+    from sff.scenarios.launch.launcher import agent_groups
 
     roles = []
     for group in agent_groups(follower_ids, followers_per_process):
@@ -335,7 +334,7 @@ def make_deployment(directory: Path, follower_ids: list[int], plant_endpoint: st
                  f"followers {', '.join(map(str, agent.followers))} (sff agent --id {' --id '.join(map(str, agent.followers))})")
         _write_json5(path, f"the agent process of {flies}: a client of {hub.locator}", config)
         written.append(path)
-    from scenarios.ops.dask_tls import DASK_DIR, write_dask_tls  # (it signs with Authority)
+    from sff.scenarios.ops.dask_tls import DASK_DIR, write_dask_tls  # (it signs with Authority)
 
     write_dask_tls(directory / DASK_DIR)  # a CA of its own: no Zenoh certificate opens the Dask cluster
     return written

@@ -44,7 +44,7 @@ class DaskTLSError(Exception):
 def write_dask_tls(directory: Path) -> list[Path]:
     """An authority, a key and certificate per role and a Dask configuration per role in
     ``directory``; returns the configurations written."""
-    from scenarios.ops.certs import Authority
+    from sff.scenarios.ops.certs import Authority
 
     directory.mkdir(parents=True, exist_ok=True)
     directory = directory.resolve()

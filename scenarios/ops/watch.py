@@ -26,13 +26,12 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import zenoh
-
-from bus.auth import MAC_BYTES, NONCE_BYTES, REPLY, RunKey, attachment_bytes, new_nonce
-from bus.keys import RUN_ID_PATTERN
-from bus.messages import MessageRejected, Progress, hex_field, protocol_attachment, protocol_fields
-from bus.process import EXIT_FAILED, EXIT_OK
-from bus.protocol import key_of, row, wildcard
-from bus.query import query
+from sff.bus.auth import MAC_BYTES, NONCE_BYTES, REPLY, RunKey, attachment_bytes, new_nonce
+from sff.bus.keys import RUN_ID_PATTERN
+from sff.bus.messages import MessageRejected, Progress, hex_field, protocol_attachment, protocol_fields
+from sff.bus.process import EXIT_FAILED, EXIT_OK
+from sff.bus.protocol import key_of, row, wildcard
+from sff.bus.query import query
 
 RATE_WINDOW_S = 3.0
 PROGRESS, SCENARIO, LIVE = row("progress"), row("scenario"), row("live")

@@ -8,14 +8,13 @@ import json
 import re
 from pathlib import Path
 
-from scenarios.spec.loader import RunDataError
+from sff.scenarios.spec.loader import RunDataError
 
 
 def results_file(run_dir: Path) -> Path:
     """run_dir/results.h5, checked to open as HDF5 (the journal of an interrupted plant aside)."""
     import h5py
-
-    from bus.files import not_a_regular_file
+    from sff.bus.files import not_a_regular_file
 
     path = Path(run_dir) / "results.h5"
     why = "no such file" if not path.exists() else not_a_regular_file(path)

@@ -19,9 +19,9 @@ the run measured (kappa1 >= eps_iM).
 
 from __future__ import annotations
 
-from bus.process import id_list
-from scenarios.spec.model import build_link_model, directed_links
-from scenarios.spec.schema import Scenario
+from sff.bus.process import id_list
+from sff.scenarios.spec.model import build_link_model, directed_links
+from sff.scenarios.spec.schema import Scenario
 
 
 def delay_rate_bound(scenario: Scenario, sender: int, receiver: int) -> float:
@@ -100,7 +100,7 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
 def _propellant_warnings(scenario: Scenario) -> list[str]:
     """Followers whose propellant (actuator.isp_s) runs out within the run if they thrust at the
     limit: the step at which it does (the schema refuses an Isp that empties it in one step)."""
-    from scenarios.spec.schema import propellant_burn
+    from sff.scenarios.spec.schema import propellant_burn
 
     dry = []  # (id, step, burn)
     for f in scenario.follower:
@@ -128,7 +128,7 @@ def _reach_warnings(scenario: Scenario) -> list[str]:
     """What the discrete loop and the thrust limit allow: a step far coarser than the paper's (the
     law is a zero-order hold of one step), and followers too far from their desired motion to
     reach it within the run at full thrust."""
-    from plant.desired import DesiredMotion
+    from sff.plant.desired import DesiredMotion
 
     warnings = []
     dt = scenario.sim.step_s

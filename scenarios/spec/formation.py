@@ -23,8 +23,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
-
-from scenarios.spec.schema import EARTH_MU_M3_S2, NonNegativeFloat, PositiveFloat, Section
+from sff.scenarios.spec.schema import EARTH_MU_M3_S2, NonNegativeFloat, PositiveFloat, Section
 
 Range = Annotated[list[NonNegativeFloat], Field(min_length=2, max_length=2)]
 # A follower subscribes to each neighbour's s_j and (graph topology) holds a link to it: a swarm of
@@ -102,7 +101,7 @@ def adjacency(formation: Formation) -> np.ndarray:
 def followers(formation: Formation, orbit: dict) -> list[dict]:
     """[[follower]] tables: ids 1..N on projected circular orbits, phases spread evenly, initial
     states at the desired state plus bounded random offsets."""
-    from plant.desired import DesiredMotion, mean_motion_rad_s
+    from sff.plant.desired import DesiredMotion, mean_motion_rad_s
 
     mu = float(orbit.get("mu_m3_s2", EARTH_MU_M3_S2)) if isinstance(orbit, dict) else EARTH_MU_M3_S2
     radius = float(orbit.get("radius_m", 6728e3)) if isinstance(orbit, dict) else 6728e3

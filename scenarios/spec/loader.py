@@ -14,8 +14,7 @@ from typing import Any
 
 import tomli_w
 from pydantic import ValidationError
-
-from scenarios.spec.schema import Scenario
+from sff.scenarios.spec.schema import Scenario
 
 
 class SffError(Exception):
@@ -33,7 +32,7 @@ class RunDataError(SffError):
 
 def preset_names() -> list[str]:
     """Names of the scenarios shipped inside the package."""
-    return sorted(p.name[:-5] for p in resources.files("scenarios.spec.presets").iterdir() if p.name.endswith(".toml"))
+    return sorted(p.name[:-5] for p in resources.files("sff.scenarios.spec.presets").iterdir() if p.name.endswith(".toml"))
 
 
 def resolve_path(ref: str | Path) -> Path:
@@ -43,7 +42,7 @@ def resolve_path(ref: str | Path) -> Path:
         return path
     name = str(ref).removesuffix(".toml")
     if name in preset_names():
-        return Path(str(resources.files("scenarios.spec.presets") / f"{name}.toml"))
+        return Path(str(resources.files("sff.scenarios.spec.presets") / f"{name}.toml"))
     if path.exists():
         raise ScenarioError(f"{path}: not a file")
     raise ScenarioError(f"{ref}: no such scenario file, and not a shipped preset ({', '.join(preset_names())})")
@@ -148,7 +147,7 @@ def expand_formation(data: dict, origin: str) -> None:
     """A [formation] table becomes [[follower]] blocks and graph.adjacency (scenarios.spec.formation)."""
     if not isinstance(data, dict) or "formation" not in data:
         return
-    from scenarios.spec.formation import Formation, expand
+    from sff.scenarios.spec.formation import Formation, expand
 
     table = data["formation"]
     if not isinstance(table, dict):
@@ -168,7 +167,7 @@ def expand_formation(data: dict, origin: str) -> None:
 
 def _check_orbit(orbit, origin: str) -> None:
     """The [orbit] table alone, with the scenario's own messages (before a formation is expanded on it)."""
-    from scenarios.spec.schema import Orbit
+    from sff.scenarios.spec.schema import Orbit
 
     try:
         Orbit.model_validate(orbit)
@@ -179,7 +178,7 @@ def _check_orbit(orbit, origin: str) -> None:
 
 
 def read_toml(path: Path) -> dict:
-    from bus.files import not_a_regular_file
+    from sff.bus.files import not_a_regular_file
 
     why = not_a_regular_file(path)
     if why is not None:
@@ -200,7 +199,7 @@ def read_toml(path: Path) -> dict:
 
 def inline_traces(data: dict, base_dir: Path, origin: str) -> None:
     """Read every delay trace file (relative to the scenario's folder) into times_s/delays_s."""
-    from bus.network import read_trace
+    from sff.bus.network import read_trace
 
     network = data.get("network")
     if not isinstance(network, dict):
@@ -217,7 +216,7 @@ def inline_traces(data: dict, base_dir: Path, origin: str) -> None:
             raise ScenarioError(f"{origin}: {where}.file: expected a path, found {delay['file']!r}")
         path = Path(delay["file"])
         path = path if path.is_absolute() else base_dir / path
-        from bus.files import not_a_regular_file
+        from sff.bus.files import not_a_regular_file
 
         why = not_a_regular_file(path)
         if why is not None:

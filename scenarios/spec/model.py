@@ -8,9 +8,9 @@ reference the same views of a ``Scenario``.
 
 from __future__ import annotations
 
-from agents.config import parse_scenario
-from bus import network as net
-from plant.settings import (
+from sff.agents.config import parse_scenario
+from sff.bus import network as net
+from sff.plant.settings import (
     ActuatorSettings,
     BodySettings,
     FaultSettings,
@@ -19,8 +19,8 @@ from plant.settings import (
     NavigationSettings,
     PlantSettings,
 )
-from scenarios.spec.loader import dump_scenario
-from scenarios.spec.schema import Scenario
+from sff.scenarios.spec.loader import dump_scenario
+from sff.scenarios.spec.schema import Scenario
 
 
 def resolved_data(scenario: Scenario) -> dict:

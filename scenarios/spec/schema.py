@@ -15,10 +15,9 @@ from typing import Annotated, Any, Literal, Optional
 import numpy as np
 from annotated_types import Len
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, create_model, model_validator
-
-from agents.config import graph_neighbours
-from agents.law import LAWS, USER_LAW
-from plant.desired import mean_motion_rad_s
+from sff.agents.config import graph_neighbours
+from sff.agents.law import LAWS, USER_LAW
+from sff.plant.desired import mean_motion_rad_s
 
 EARTH_MU_M3_S2 = 3.986004418e14  # the paper does not print mu; the standard Earth value
 MIN_DRAG_PERIGEE_ALTITUDE_M = 100e3  # below this, drag brings an orbit down within a revolution
@@ -634,7 +633,7 @@ class PropellantBurn:
 
     @property
     def per_step_kg(self) -> float:
-        from plant.actuators import STANDARD_GRAVITY_M_S2
+        from sff.plant.actuators import STANDARD_GRAVITY_M_S2
 
         return self.step_s * self.thrust_n / (self.isp_s * STANDARD_GRAVITY_M_S2)
 
@@ -653,7 +652,7 @@ def propellant_burn(scenario: Scenario, follower: Follower, actuator: Actuator) 
     """The worst case of a follower's propellant (None: no isp_s, the mass stays)."""
     if actuator.isp_s is None:
         return None
-    from plant.actuators import MASS_FLOOR
+    from sff.plant.actuators import MASS_FLOOR
 
     plant = scenario.plant
     axes = 3 if plant.thrust_limit_mode == "per_axis" else 1
@@ -746,7 +745,7 @@ class Scenario(Section):
             if forces.any:
                 raise ValueError("plant.dynamics = \"relative\" has no perturbations; [plant.forces] needs "
                                  "\"inertial\" (or \"auto\")")
-        from plant.forces import EARTH_RADIUS_M
+        from sff.plant.forces import EARTH_RADIUS_M
 
         # Whatever the forces: the central body is the Earth, and an orbit that dips below its
         # surface (EGM96's equatorial radius) is a collision, whichever dynamics integrate it.

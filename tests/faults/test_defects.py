@@ -12,11 +12,11 @@ import time
 
 import h5py
 import pytest
+from sff.plant.results import digest_of, finite_json
+from sff.scenarios.launch.launcher import free_port
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import load_scenario
 
-from plant.results import digest_of, finite_json
-from scenarios.launch.launcher import free_port
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, LiveRun, foreign_peer_script, pause, sff, summary_of, wait_for
 
 
@@ -63,9 +63,9 @@ def test_defect_6_an_absurd_initial_state_is_bad_input_and_a_blown_up_value_stil
 
 
 def test_defect_6_a_law_that_yields_a_non_finite_value_fails_naming_it():
-    from agents.stepping import require_finite as _require_finite
-    from bus.messages import State
-    from bus.process import RunFailed
+    from sff.agents.stepping import require_finite as _require_finite
+    from sff.bus.messages import State
+    from sff.bus.process import RunFailed
 
     state = State(7, 0.07, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
     _require_finite(2, 7, "thrust u_i", (1.0, 2.0, 3.0), state)  # finite: nothing happens
@@ -193,10 +193,10 @@ def test_defect_8_a_links_memory_per_step_is_its_packed_records_only_and_long_ru
     over 64 MiB were refused (link data lost from ~830 k steps on)."""
     import tracemalloc
 
-    from bus.messages import MAX_REPORT_BYTES, LinkReport
-    from bus.network import LinkReceiver
-    from scenarios.spec.loader import load_scenario
-    from scenarios.spec.model import build_link_model
+    from sff.bus.messages import MAX_REPORT_BYTES, LinkReport
+    from sff.bus.network import LinkReceiver
+    from sff.scenarios.spec.loader import load_scenario
+    from sff.scenarios.spec.model import build_link_model
 
     scenario = load_scenario("paper-delay", [])
     receiver = LinkReceiver(build_link_model(scenario, 2, 1), 0.01)
@@ -283,9 +283,9 @@ def test_defect_14_huge_payloads_on_a_live_key_are_dropped_before_they_cost_the_
 def test_a_far_sequence_number_costs_a_set_entry_not_a_bitmap_of_its_size():
     """Sequences are the sender's (PROTOCOL.md: strictly increasing); one like a millisecond
     timestamp must not make the receiver allocate sequence / 8 bytes."""
-    from bus.network import LinkReceiver
-    from scenarios.spec.loader import load_scenario
-    from scenarios.spec.model import build_link_model
+    from sff.bus.network import LinkReceiver
+    from sff.scenarios.spec.loader import load_scenario
+    from sff.scenarios.spec.model import build_link_model
 
     receiver = LinkReceiver(build_link_model(load_scenario("paper", []), 2, 1), 0.01)
     far = 1_700_000_000_000
@@ -297,8 +297,8 @@ def test_a_far_sequence_number_costs_a_set_entry_not_a_bitmap_of_its_size():
 
 
 def test_a_resolved_scenario_too_large_for_the_agents_is_bad_input(tmp_path):
-    from scenarios.launch.launcher import SCENARIO_MAX_BYTES, claim_run_dir
-    from scenarios.spec.loader import ScenarioError
+    from sff.scenarios.launch.launcher import SCENARIO_MAX_BYTES, claim_run_dir
+    from sff.scenarios.spec.loader import ScenarioError
 
     with pytest.raises(ScenarioError, match="the agents take at most"):
         claim_run_dir(tmp_path / "run", "x" * (SCENARIO_MAX_BYTES + 1))

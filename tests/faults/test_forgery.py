@@ -8,11 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-from bus.auth import RunKey
-from plant.results import digest_of
-from scenarios.launch.launcher import free_port
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import load_scenario
+from sff.bus.auth import RunKey
+from sff.plant.results import digest_of
+from sff.scenarios.launch.launcher import free_port
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import load_scenario
+
 from tests.helpers import (
     SFF,
     LiveRun,

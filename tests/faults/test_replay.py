@@ -16,7 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from scenarios.launch.launcher import free_port
+from sff.scenarios.launch.launcher import free_port
+
 from tests.helpers import LiveRun, process_table, stop_children, summary_of, wait_for
 
 STRANGER = Path(__file__).resolve().parents[1] / "stranger.py"

@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import sff.scenarios as sff
 import xarray
-
-import scenarios as sff
-from plant.results import DIGEST_DATASETS, digest_of
+from sff.plant.results import DIGEST_DATASETS, digest_of
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "figure2.py"
 

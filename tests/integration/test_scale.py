@@ -10,12 +10,12 @@ import time
 import h5py
 import numpy as np
 import pytest
+from sff.plant.results import digest_of
+from sff.scenarios.bench.speed import sockets_of
+from sff.scenarios.launch.launcher import free_port
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import load_scenario
 
-from plant.results import digest_of
-from scenarios.bench.speed import sockets_of
-from scenarios.launch.launcher import free_port
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import load_scenario
 from tests.helpers import (
     SFF,
     LiveRun,
@@ -200,7 +200,7 @@ def test_sff_run_refuses_a_zenoh_config_it_cannot_use(tmp_path, text, says):
 
 def test_the_ring_floor_steps_a_ring_and_leaves_no_process_behind():
     """sff bench's yardstick for the scale ratios: the bare step on a ring, one process per follower."""
-    from scenarios.bench.speed import run_ring_floor, scale_ratios
+    from sff.scenarios.bench.speed import run_ring_floor, scale_ratios
 
     row = run_ring_floor(5, 200)
     assert row["steps_per_s"] > 0 and row["time_per_step_ms"] == pytest.approx(1e3 / row["steps_per_s"])
@@ -215,9 +215,9 @@ def test_the_ring_floors_followers_leave_when_its_plant_is_killed():
     """A bench killed halfway (its timeout, Ctrl-C) leaves no floor follower stepping forever."""
     import sys
 
-    from scenarios.bench.speed import _free_port_block
+    from sff.scenarios.bench.speed import _free_port_block
 
-    plant = subprocess.Popen([sys.executable, "-m", "scenarios.bench.ringfloor", "4", "10000000", str(_free_port_block(5))],
+    plant = subprocess.Popen([sys.executable, "-m", "sff.scenarios.bench.ringfloor", "4", "10000000", str(_free_port_block(5))],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def followers() -> list[int]:

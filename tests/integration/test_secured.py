@@ -12,11 +12,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-from bus.process import READY_LINE
-from plant.results import digest_of
-from scenarios.launch.launcher import free_port
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import load_scenario
+from sff.bus.process import READY_LINE
+from sff.plant.results import digest_of
+from sff.scenarios.launch.launcher import free_port
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import load_scenario
+
 from tests.helpers import SFF, sff, stop_children, wait_for
 
 PROBE = Path(__file__).resolve().parents[1] / "multihost" / "probe.py"

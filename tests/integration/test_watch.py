@@ -8,7 +8,8 @@ import signal
 import subprocess
 import sys
 
-from scenarios.launch.launcher import free_port
+from sff.scenarios.launch.launcher import free_port
+
 from tests.helpers import SFF, assert_realtime_outcome, foreign_peer_script, sff, summary_of, wait_for
 
 

@@ -19,10 +19,10 @@ import uuid
 from pathlib import Path
 
 import pytest
+from sff.plant.results import digest_of
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import load_scenario
 
-from plant.results import digest_of
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, pid_alive
 
 PROBE = Path(__file__).with_name("probe.py")
@@ -383,14 +383,14 @@ def test_a_sweep_on_a_dask_cluster_across_namespaces_gives_every_points_digest(t
             lab.processes.append(process)
             return process
 
-        start(0, "scenarios.cli", "cluster", "scheduler", "--certs", str(certs), "--host", lab.address(0),
+        start(0, "sff.scenarios.cli", "cluster", "scheduler", "--certs", str(certs), "--host", lab.address(0),
               "--port", "8786")
         for h in (1, 2):
-            start(h, "scenarios.cli", "cluster", "worker", address, "--certs", str(certs), "--host", lab.address(h),
+            start(h, "sff.scenarios.cli", "cluster", "worker", address, "--certs", str(certs), "--host", lab.address(h),
                   "--name", f"host{h}", "--local-directory", str(tmp_path / f"w{h}"))
         ready = subprocess.run(["ip", "netns", "exec", lab.hosts[0], sys.executable, "-c",
                                 "import sys; from pathlib import Path; from distributed import Client; "
-                                "from scenarios.ops.dask_tls import DaskTLS; "
+                                "from sff.scenarios.ops.dask_tls import DaskTLS; "
                                 "Client(sys.argv[1], security=DaskTLS.of(Path(sys.argv[2]), 'client').security(), "
                                 "timeout=60).wait_for_workers(2, timeout=60)", address, str(certs)],
                                capture_output=True, text=True, timeout=120)

@@ -8,11 +8,10 @@ import math
 
 import numpy as np
 import pytest
-
-from plant.actuators import STANDARD_GRAVITY_M_S2
-from plant.results import digest_of
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import ScenarioError, load_scenario
+from sff.plant.actuators import STANDARD_GRAVITY_M_S2
+from sff.plant.results import digest_of
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import ScenarioError, load_scenario
 
 # sha256 of the paper's first 2 s before the inertial plant, the actuators and the navigation existed
 PAPER_2S_DIGEST = "44444f771fc209d357bd5a49b93c16ee09b10f3f10f45f0c159d67ea89391f08"
@@ -104,7 +103,7 @@ def test_a_followers_own_table_replaces_the_run_wide_keys():
 
 
 def test_the_effort_of_a_run_is_its_thrust_over_its_mass():
-    from plant.results import follower_metrics
+    from sff.plant.results import follower_metrics
 
     scenario, data = run("actuator.isp_s=220", "follower.1.true_mass_kg=2.0", duration_s=5.0)
     metrics = follower_metrics(data, scenario.follower_ids, 0.01, dt_s=0.01, masses_kg=[1.0, 2.0, 1.0])

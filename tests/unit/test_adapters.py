@@ -9,16 +9,15 @@ from types import SimpleNamespace
 
 import pytest
 import zenoh
-
-from agents.core import AgentCore
-from agents.process import AgentHost
-from bus.messages import Batch, Checkpoint, Control, Ping, Pong, Sliding, State, Stop
-from bus.process import deliver_signals_to
-from bus.protocol import ROWS, Role, Transport, dispatch_table, key_of, queryables, received_by, subscribed_by, wildcard
-from bus.wiring import token_key
-from plant.process import PlantProcess
-from scenarios.spec.loader import dump_scenario, load_scenario
-from scenarios.spec.model import plant_settings, resolved_data
+from sff.agents.core import AgentCore
+from sff.agents.process import AgentHost
+from sff.bus.messages import Batch, Checkpoint, Control, Ping, Pong, Sliding, State, Stop
+from sff.bus.process import deliver_signals_to
+from sff.bus.protocol import ROWS, Role, Transport, dispatch_table, key_of, queryables, received_by, subscribed_by, wildcard
+from sff.bus.wiring import token_key
+from sff.plant.process import PlantProcess
+from sff.scenarios.spec.loader import dump_scenario, load_scenario
+from sff.scenarios.spec.model import plant_settings, resolved_data
 
 RUN = "unit"
 
@@ -227,7 +226,7 @@ def test_every_row_has_a_receiver_and_every_receiver_role_has_its_handlers():
 def agent(signals):
     """Follower 1 of the paper's example in an agent process on a fake session, declared and live."""
     data = resolved_data(load_scenario("paper", []))
-    from agents.config import follower_config, run_settings
+    from sff.agents.config import follower_config, run_settings
 
     host = AgentHost([1], RUN, connect=["tcp/127.0.0.1:1"])
     host.settings = settings = run_settings(data)
@@ -279,7 +278,7 @@ def test_the_agents_receivers_are_the_table_and_a_step_goes_through_them(agent):
 
 def test_a_process_of_several_followers_takes_its_states_in_one_batch_on_its_own_key(signals):
     data = resolved_data(load_scenario("paper", []))
-    from agents.config import follower_config, run_settings
+    from sff.agents.config import follower_config, run_settings
 
     host = AgentHost([1, 2], RUN, connect=["tcp/127.0.0.1:1"])
     host.settings = settings = run_settings(data)

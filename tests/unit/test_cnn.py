@@ -3,10 +3,9 @@ the agents' estimate W_i zeta, and the preset in which the network stays on and 
 
 import numpy as np
 import pytest
-
-from plant.results import network_metrics
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import load_scenario
+from sff.plant.results import network_metrics
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +64,7 @@ def test_network_metrics_leave_out_the_steps_of_a_gone_follower():
 
 
 def test_kappa1_is_checked_against_the_measured_approximation_error_while_the_network_is_on():
-    from plant.results import network_warnings
+    from sff.plant.results import network_warnings
 
     f_true = np.zeros((10, 2, 3))
     f_hat = np.zeros((10, 2, 3))
@@ -81,7 +80,7 @@ def test_kappa1_is_checked_against_the_measured_approximation_error_while_the_ne
 
 def test_the_sliding_phase_time_is_the_integral_of_the_surface_dynamics():
     """On s = 0 with a = 0, e' = -(e / b)^{q/p}: the time from e0 to e1 is b^r (e0^{1-r} - e1^{1-r}) / (1 - r)."""
-    from plant.results import sliding_phase_time_s
+    from sff.plant.results import sliding_phase_time_s
 
     surface = {"a": 0.0, "b": 0.2, "g": 1.2, "h": 1.0, "p": 10.0, "q": 9.0}
     r = 0.9
@@ -96,9 +95,8 @@ def test_in_cnn_helps_the_network_learns_the_unannounced_burn_that_the_plain_law
     """The README's answer to "does the network help?": with a weak robust term and a persistent
     unmodelled F_i, nftsm-cnn learns F_i (W_i zeta -> the leader's -u_l / m_l) and nftsm does not."""
     import numpy as np
-
-    from scenarios.launch.reference import simulate
-    from scenarios.spec.loader import load_scenario
+    from sff.scenarios.launch.reference import simulate
+    from sff.scenarios.spec.loader import load_scenario
 
     errors, learnt = {}, {}
     for law in ("nftsm", "nftsm-cnn"):

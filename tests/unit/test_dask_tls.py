@@ -9,12 +9,11 @@ import stat
 import pytest
 import yaml
 from cryptography import x509
-
-from scenarios.cli import main
-from scenarios.launch.cluster import cluster_security
-from scenarios.ops.certs import make_deployment
-from scenarios.ops.dask_tls import ROLES, DaskTLS, DaskTLSError
-from scenarios.spec.loader import ScenarioError
+from sff.scenarios.cli import main
+from sff.scenarios.launch.cluster import cluster_security
+from sff.scenarios.ops.certs import make_deployment
+from sff.scenarios.ops.dask_tls import ROLES, DaskTLS, DaskTLSError
+from sff.scenarios.spec.loader import ScenarioError
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-from plant.dynamics import CircularOrbit, RelativeDynamics, gravity_and_frame_acceleration, saturate_thrust
+from sff.plant.dynamics import CircularOrbit, RelativeDynamics, gravity_and_frame_acceleration, saturate_thrust
 
 ORBIT = CircularOrbit(radius_m=6728e3, mu_m3_s2=3.986004418e14)
 
@@ -97,7 +96,7 @@ def test_thrust_and_disturbance_enter_as_accelerations():
 
 def test_a_changed_source_drops_the_plants_numba_cache(tmp_path):
     """numba would keep a caller's cached code compiled against an older callee in another file."""
-    from plant import drop_stale_numba_cache
+    from sff.plant import drop_stale_numba_cache
 
     (tmp_path / "kernels.py").write_text("x = 1\n")
     cache = tmp_path / "__pycache__"

@@ -6,8 +6,7 @@ import json
 import h5py
 import numpy as np
 import pytest
-
-from scenarios.report.figures import make_figures
+from sff.scenarios.report.figures import make_figures
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 EXPECTED_NAMES = [
@@ -152,7 +151,7 @@ def test_network_figure_when_the_file_holds_f_true_and_f_hat(tmp_path):
 
 
 def test_compare_draws_the_papers_figures_2_to_4_with_one_column_per_run(tmp_path):
-    from scenarios.report.figures import compare_runs
+    from sff.scenarios.report.figures import compare_runs
 
     runs = []
     for name in ("a", "b"):
@@ -169,7 +168,7 @@ def test_compare_draws_the_papers_figures_2_to_4_with_one_column_per_run(tmp_pat
 def test_a_large_swarm_gets_overlaid_panels_not_one_per_follower_or_link(tmp_path):
     """A 100-follower ring drew 100 thrust panels and 200 link panels (35 s, 380 inches tall);
     beyond MAX_PANELS the followers and links share panels."""
-    from scenarios.report.figures import MAX_PANELS, plot_link_delays, plot_thrust
+    from sff.scenarios.report.figures import MAX_PANELS, plot_link_delays, plot_thrust
 
     n, steps = MAX_PANELS + 28, 50
     time_s = np.arange(steps) * 0.01

@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.special import eval_legendre
-
-from plant import forces as fm
-from plant.dynamics import rk4_kernel
-from plant.inertial import elements_to_state, from_frame_kernel, inertial_substeps_kernel, to_frame_kernel
-from scenarios.launch.reference import simulate
-from scenarios.spec.loader import load_scenario
+from sff.plant import forces as fm
+from sff.plant.dynamics import rk4_kernel
+from sff.plant.inertial import elements_to_state, from_frame_kernel, inertial_substeps_kernel, to_frame_kernel
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.loader import load_scenario
 
 MU = 3.986004418e14
 R_E = 6378136.3

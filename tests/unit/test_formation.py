@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pytest
 import tomli_w
-
-from plant.desired import DesiredMotion
-from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
+from sff.plant.desired import DesiredMotion
+from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
 
 
 def scenario_with(formation: dict, **extra) -> str:

@@ -35,7 +35,8 @@ def imports_of(path: Path) -> set[str]:
 
 
 def ours(names: set[str]) -> set[str]:
-    return {n for n in names if n.split(".")[0] in PACKAGES}
+    """The project's modules among these names, as their package-relative names (sff.bus.keys -> bus.keys)."""
+    return {n.removeprefix("sff.") for n in names if n.startswith("sff.") and n.split(".")[1] in PACKAGES}
 
 
 def files(package: str) -> list[Path]:
@@ -77,7 +78,8 @@ def test_an_agent_process_loads_no_heavy_library():
     """What `sff agent` loads before it opens its session: no numpy, numba, pydantic, scipy,
     h5py, matplotlib, nor OpenSSL's libcrypto through hashlib (3.6 MB each; a 100-follower swarm is
     100 of these processes)."""
-    code = ("import sys, scenarios.cli as c; c.build_parser(); import agents.process, agents.config, agents.core; "
+    code = ("import sys, sff.scenarios.cli as c; c.build_parser(); import sff.agents.process, sff.agents.config, "
+            "sff.agents.core; "
             "print(sorted(m for m in ('numpy', 'numba', 'pydantic', 'scipy', 'h5py', 'matplotlib', 'tqdm', '_hashlib') "
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)

@@ -4,11 +4,10 @@ import math
 
 import numpy as np
 import pytest
-
-from agents.chebyshev import ChebyshevBasis, basis_size
-from agents.law import LawGains, NftsmCnnController
-from agents.surface import sig, sliding_variable, sliding_variable_rate
-from plant.desired import DesiredMotion
+from sff.agents.chebyshev import ChebyshevBasis, basis_size
+from sff.agents.law import LawGains, NftsmCnnController
+from sff.agents.surface import sig, sliding_variable, sliding_variable_rate
+from sff.plant.desired import DesiredMotion
 
 N_RAD_S = 0.0011440365869807487
 RNG = np.random.default_rng(20171114)
@@ -178,9 +177,9 @@ def test_desired_pco_is_a_solution_of_the_linearised_dynamics():
 def test_a_followers_pd_law_commands_mass_times_feedforward_minus_pd_and_still_sends_s_13():
     import tomllib
 
-    from agents.config import follower_config
-    from agents.law import PdController
-    from scenarios.spec.loader import dump_scenario, load_scenario
+    from sff.agents.config import follower_config
+    from sff.agents.law import PdController
+    from sff.scenarios.spec.loader import dump_scenario, load_scenario
 
     data = tomllib.loads(dump_scenario(load_scenario("paper", ['follower.1.law="pd"', "follower.1.mass_kg=2.0",
                                                                 "follower.1.pd.kp_per_s2=0.5", "follower.1.pd.kd_per_s=1.5"])))
@@ -200,14 +199,14 @@ def test_a_followers_pd_law_commands_mass_times_feedforward_minus_pd_and_still_s
 
 
 def test_a_pd_table_without_law_pd_is_refused():
-    from scenarios.spec.loader import ScenarioError, load_scenario
+    from sff.scenarios.spec.loader import ScenarioError, load_scenario
 
     with pytest.raises(ScenarioError, match='has a \\[pd\\] table but law = None'):
         load_scenario("paper", ["follower.1.pd.kp_per_s2=0.5"])
 
 
 def test_the_nftsm_law_is_nftsm_cnn_with_the_network_switched_off_for_good():
-    from agents.law import NftsmController
+    from sff.agents.law import NftsmController
 
     g = gains(switch_threshold=-1.0)  # |W zeta| <= -1 never holds: mu_i = 0 from the start, W_i frozen at 0
     desired = DesiredMotion.from_spec({"kind": "pco", "rho_m": 100.0, "phase_deg": 30.0})
@@ -231,8 +230,8 @@ def test_the_nftsm_law_is_nftsm_cnn_with_the_network_switched_off_for_good():
 
 
 def test_the_schemas_laws_are_the_registrys_and_a_users_class_must_have_the_laws_methods(tmp_path, monkeypatch):
-    from agents.law import LAWS, LawError, law_class
-    from scenarios.spec.loader import ScenarioError, load_scenario
+    from sff.agents.law import LAWS, LawError, law_class
+    from sff.scenarios.spec.loader import ScenarioError, load_scenario
 
     with pytest.raises(ScenarioError) as error:
         load_scenario("paper", ['controller.law="nftsm-cnn-dealy"'])

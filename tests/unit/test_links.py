@@ -8,11 +8,10 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-
-from bus import network as net
-from bus.messages import LinkReport, MessageRejected, ReportRequest, decode_report_query
-from bus.network import BernoulliLoss, DrawStream, JitterDelay, LinkModel, LinkReceiver
-from plant.links import LinkSeries
+from sff.bus import network as net
+from sff.bus.messages import LinkReport, MessageRejected, ReportRequest, decode_report_query
+from sff.bus.network import BernoulliLoss, DrawStream, JitterDelay, LinkModel, LinkReceiver
+from sff.plant.links import LinkSeries
 
 DT = 0.01
 

@@ -6,10 +6,9 @@ cases over real processes."""
 from __future__ import annotations
 
 import pytest
-
-from bus.messages import MessageRejected
-from bus.process import RunFailed
-from plant.lockstep import ACCEPTED, FAULT, LEFT, REPEATED, SILENT, STALE, Limits, Lockstep, ScheduledFault
+from sff.bus.messages import MessageRejected
+from sff.bus.process import RunFailed
+from sff.plant.lockstep import ACCEPTED, FAULT, LEFT, REPEATED, SILENT, STALE, Limits, Lockstep, ScheduledFault
 
 IDS = [1, 2, 3]
 S = {1: "session-1", 2: "session-2", 3: "session-3"}

@@ -12,9 +12,8 @@ import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from bus.keys import Keys, canonical_id, check_run_id, follower_of
-from bus.messages import (
+from sff.bus.keys import Keys, canonical_id, check_run_id, follower_of
+from sff.bus.messages import (
     BATCH_MAX_BYTES,
     MAX_PAYLOAD_BYTES,
     MAX_STEP,

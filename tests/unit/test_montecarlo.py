@@ -8,9 +8,8 @@ import collections
 import numpy as np
 import pytest
 from scipy import stats
-
-from scenarios.launch.montecarlo import MonteCarlo, parse_random
-from scenarios.spec.loader import ScenarioError
+from sff.scenarios.launch.montecarlo import MonteCarlo, parse_random
+from sff.scenarios.spec.loader import ScenarioError
 
 N = 2000
 

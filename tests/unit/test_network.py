@@ -21,9 +21,8 @@ import numpy as np
 import pytest
 import tomli_w
 from scipy.stats import truncnorm
-
-from bus import network as net
-from bus.network import (
+from sff.bus import network as net
+from sff.bus.network import (
     BernoulliLoss,
     ConstantDelay,
     DrawStream,
@@ -39,11 +38,11 @@ from bus.network import (
     delivery_step,
     read_trace,
 )
-from scenarios.launch.reference import simulate
-from scenarios.spec.checks import delay_rate_bound, scenario_warnings
-from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
-from scenarios.spec.model import build_link_model, directed_links
-from scenarios.spec.schema import LinkOverride, LinkSpec, Network
+from sff.scenarios.launch.reference import simulate
+from sff.scenarios.spec.checks import delay_rate_bound, scenario_warnings
+from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
+from sff.scenarios.spec.model import build_link_model, directed_links
+from sff.scenarios.spec.schema import LinkOverride, LinkSpec, Network
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = tomllib.loads((REPO / "scenarios" / "spec" / "presets" / "paper.toml").read_text(encoding="utf-8"))
@@ -821,7 +820,7 @@ def test_trace_file_is_read_relative_to_the_scenario(tmp_path, monkeypatch):
 def test_sff_run_bad_network_exits_2(tmp_path, network, key):
     path = write_scenario(tmp_path, paper(network))
     out = tmp_path / "x"
-    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "sff.scenarios.cli", "run", str(path), "--out", str(out)],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert key in proc.stderr and "sff: error:" in proc.stderr

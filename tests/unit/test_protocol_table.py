@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from bus.protocol import ROWS, Row, key_of, key_pattern
+from sff.bus.protocol import ROWS, Row, key_of, key_pattern
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "PROTOCOL.md"
 COLUMNS = ("kind", "key", "Keys", "messages", "transport", "senders", "receivers", "max bytes", "timeout s",

@@ -3,8 +3,8 @@
 import threading
 import time
 
-from bus.session import close, declare_publisher, open_session
-from scenarios.launch.launcher import free_port
+from sff.bus.session import close, declare_publisher, open_session
+from sff.scenarios.launch.launcher import free_port
 
 
 def test_a_remote_only_put_reaches_another_session_and_not_its_own():

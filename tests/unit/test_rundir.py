@@ -9,10 +9,9 @@ import os
 import h5py
 import numpy as np
 import pytest
-
-import scenarios as sff
-from plant.recorder import Recorder
-from scenarios.report.rundir import link_group, read_summary, results_file
+import sff.scenarios as sff
+from sff.plant.recorder import Recorder
+from sff.scenarios.report.rundir import link_group, read_summary, results_file
 
 
 @pytest.fixture

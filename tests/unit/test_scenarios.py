@@ -19,10 +19,9 @@ import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from scenarios.spec import loader
-from scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text, preset_names, validate
-from scenarios.spec.schema import Scenario
+from sff.scenarios.spec import loader
+from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text, preset_names, validate
+from sff.scenarios.spec.schema import Scenario
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER_PATH = REPO / "scenarios" / "spec" / "presets" / "paper.toml"
@@ -463,7 +462,7 @@ CLI_BAD_FILES = {c[0]: c for c in BAD_FILES if c[0] in ("unknown-in-sim", "strin
 
 
 def run_cli(args, cwd, module=False):
-    command = [sys.executable, "-m", "scenarios.cli", *args] if module else [str(SFF), *args]
+    command = [sys.executable, "-m", "sff.scenarios.cli", *args] if module else [str(SFF), *args]
     return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=60)
 
 
@@ -703,7 +702,7 @@ def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
 
 
 def test_cpu_pinning_puts_the_plant_first_and_agents_round_robin_and_auto_spares_large_runs():
-    from scenarios.launch.launcher import PIN_FOLLOWERS_PER_CPU, cpu_assignment
+    from sff.scenarios.launch.launcher import PIN_FOLLOWERS_PER_CPU, cpu_assignment
 
     assert cpu_assignment("auto", 3, 3, [0, 1]) == [0, 1, 0, 1]  # plant, agent processes 1..3
     assert cpu_assignment(True, 10, 4, [2, 5, 7]) == [2, 5, 7, 2, 5]  # the CPUs the launcher may use
@@ -722,9 +721,9 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
     import subprocess
     import sys
 
-    from scenarios.launch.launcher import RunsHere, placement
+    from sff.scenarios.launch.launcher import RunsHere, placement
 
-    monkeypatch.setattr("scenarios.launch.launcher.usable_cpus", lambda: [0, 1])
+    monkeypatch.setattr("sff.scenarios.launch.launcher.usable_cpus", lambda: [0, 1])
     first, second = RunsHere(tmp_path), RunsHere(tmp_path)
     first.enter()
     assert placement("auto", 3, 3, first) == [0, 1, 0, 1]  # alone: pinned
@@ -737,7 +736,7 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
     first.leave()
     # A launcher killed during its run: the kernel drops its lock, and its file is cleared away.
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
-                               "from scenarios.launch.launcher import RunsHere; r = RunsHere(Path(sys.argv[1])); r.enter(); "
+                               "from sff.scenarios.launch.launcher import RunsHere; r = RunsHere(Path(sys.argv[1])); r.enter(); "
                                "print('in', flush=True); time.sleep(60)", str(tmp_path)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "in"
@@ -749,7 +748,7 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
 
 
 def test_the_trust_bench_counts_a_silent_trial_wherever_it_is():
-    from scenarios.bench.trust import silent_trials
+    from sff.scenarios.bench.trust import silent_trials
 
     clean = {"verdict": "clean", "beside": "clean"}
     report = {"loaded": {"paper": [clean, {"verdict": "clean", "beside": "silent"}]}, "stopped": {"ring10": [clean]},
@@ -763,7 +762,7 @@ def test_a_restarted_process_cut_off_by_the_end_of_the_run_is_not_a_failure():
     import sys
     from types import SimpleNamespace
 
-    from scenarios.launch.launcher import Child, Launcher
+    from sff.scenarios.launch.launcher import Child, Launcher
 
     def ended(code: int) -> subprocess.Popen:
         process = subprocess.Popen([sys.executable, "-c", f"raise SystemExit({code})"])
@@ -779,7 +778,7 @@ def test_a_restarted_process_cut_off_by_the_end_of_the_run_is_not_a_failure():
 
 
 def test_listen_ports_for_a_large_swarm_are_distinct_and_below_the_ephemeral_range():
-    from scenarios.launch.launcher import ephemeral_port_range, free_listen_port
+    from sff.scenarios.launch.launcher import ephemeral_port_range, free_listen_port
 
     taken: set[int] = set()
     ports = [free_listen_port(taken) for _ in range(300)]
@@ -830,7 +829,7 @@ PHYSICAL_BOUNDS = [
 
 @pytest.mark.parametrize("overrides, must_contain", [c[1:] for c in PHYSICAL_BOUNDS], ids=[c[0] for c in PHYSICAL_BOUNDS])
 def test_a_value_the_physics_refuses_is_refused_before_anything_starts(tmp_path, overrides, must_contain):
-    from scenarios.launch.launcher import run_scenario
+    from sff.scenarios.launch.launcher import run_scenario
 
     out = tmp_path / "out"
     with pytest.raises(ScenarioError) as info:
@@ -860,7 +859,7 @@ def test_an_orbit_just_above_the_surface_and_a_run_of_one_step_are_allowed():
 
 def test_an_isp_that_runs_dry_within_the_run_is_a_warning_naming_the_step():
     """At the thrust limit (3 x 2 N) an Isp of 1 s burns 0.999 kg by step 164 of 6,000."""
-    from scenarios.spec.checks import scenario_warnings
+    from sff.scenarios.spec.checks import scenario_warnings
 
     warnings = [w for w in scenario_warnings(load_scenario("paper", ["follower.1.actuator.isp_s=1"])) if "isp_s" in w]
     assert warnings == ["follower 2: actuator.isp_s = 1 s at the thrust limit (6 N) burns its 0.999 kg of propellant by "
@@ -881,7 +880,7 @@ def test_an_isp_that_runs_dry_within_the_run_is_a_warning_naming_the_step():
       ",".join(map(str, range(1, 102)))], "sweep: 10,100 runs (grid points x --samples); expected at most 10,000"),
 ], ids=["samples", "seed-negative", "seed-too-large", "grid-times-samples"])
 def test_a_sweep_beyond_its_bounds_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, must_contain):
-    from scenarios.cli import main
+    from sff.scenarios.cli import main
 
     out = tmp_path / "sweep"
     assert main(["sweep", "paper", "--out", str(out), "--quiet", *args]) == 2
@@ -893,7 +892,7 @@ def test_a_sweep_beyond_its_bounds_is_one_line_exit_2_and_writes_nothing(tmp_pat
 @pytest.mark.parametrize("line, must_contain", [("samples = 20000", "samples: expected 1 to 10,000 runs"),
                                                 ("samples = 2\nseed = -5", "seed: expected an integer from 0")])
 def test_a_sweep_file_beyond_its_bounds_names_the_file_and_the_key(tmp_path, line, must_contain):
-    from scenarios.launch.sweep import read_sweep_file
+    from sff.scenarios.launch.sweep import read_sweep_file
 
     path = tmp_path / "mc.toml"
     path.write_text(f'scenario = "paper"\n{line}\n[random]\n"sim.seed" = "int:1,5"\n')

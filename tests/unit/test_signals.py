@@ -5,9 +5,8 @@ import signal
 import time
 
 import pytest
-
-from bus.inbox import Event, Inbox
-from bus.process import Terminated, deliver_signals_to, install_signal_handlers
+from sff.bus.inbox import Event, Inbox
+from sff.bus.process import Terminated, deliver_signals_to, install_signal_handlers
 
 
 @pytest.fixture

@@ -4,14 +4,13 @@ and when. (The integration tests run it over real Zenoh sessions.)"""
 from __future__ import annotations
 
 import pytest
-
-from agents.config import follower_config, run_settings
-from agents.core import AgentCore
-from agents.stepping import NEIGHBOURS, STATES, PlantGone, Stepping
-from bus.messages import Control, MessageRejected, Sliding, State, Stop
-from bus.rejections import Rejections, Senders
-from scenarios.spec.loader import load_scenario
-from scenarios.spec.model import resolved_data
+from sff.agents.config import follower_config, run_settings
+from sff.agents.core import AgentCore
+from sff.agents.stepping import NEIGHBOURS, STATES, PlantGone, Stepping
+from sff.bus.messages import Control, MessageRejected, Sliding, State, Stop
+from sff.bus.rejections import Rejections, Senders
+from sff.scenarios.spec.loader import load_scenario
+from sff.scenarios.spec.model import resolved_data
 
 PLANT = "plant-session"
 

@@ -7,9 +7,8 @@ import csv
 import itertools
 
 import pytest
-
-from scenarios.launch.sweep import read_sweep_file, run_statistics
-from scenarios.spec.loader import ScenarioError, load_scenario
+from sff.scenarios.launch.sweep import read_sweep_file, run_statistics
+from sff.scenarios.spec.loader import ScenarioError, load_scenario
 
 
 def test_a_level_axis_stands_for_its_overrides(tmp_path):

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from bus.auth import RunKey, new_nonce
-from bus.messages import Progress
-from scenarios.ops.watch import RunView
+from sff.bus.auth import RunKey, new_nonce
+from sff.bus.messages import Progress
+from sff.scenarios.ops.watch import RunView
 
 KEY = "sff/r/progress"
 GENUINE, FORGED = Progress(10, 100, 0.1).encode(), Progress(99999, 100000, 999.9).encode()

@@ -4,9 +4,8 @@ import json
 import socket
 
 import pytest
-
-from bus.session import SessionError, open_session, session_config
-from scenarios.cli import build_parser
+from sff.bus.session import SessionError, open_session, session_config
+from sff.scenarios.cli import build_parser
 
 
 def write(tmp_path, text: str):
