@@ -13,7 +13,7 @@
     earlier = sff.open_run("runs/paper-20261215-0942")   # any run directory, also an interrupted one
     table = sff.sweep("paper", {"controller.kappa1": [2, 10]}, {"sim.duration_s": 10})  # a DataFrame
 
-Overrides are a mapping of dotted keys to Python values ({"follower.0.mass_kg": 2.0,
+Overrides are a mapping of dotted keys to Python values ({"follower.1.mass_kg": 2.0,
 "controller.law": "none"}), as the grid of a sweep is; the texts of ``--set`` ("sim.duration_s=20")
 are taken too.
 

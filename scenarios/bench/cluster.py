@@ -70,7 +70,7 @@ def _cluster_sweep_in_namespace(machines, address: str, certs: Path, samples: in
         raise RuntimeError("the two workers did not join the scheduler across the namespaces")
     sweep = machines.start(0, [sys.executable, "-m", "sff.scenarios.cli", "sweep", "paper", "--out", str(out),
                                "--scheduler", address, "--certs", str(certs), "--samples", str(samples), "--seed", "1",
-                               "--random", "follower.0.mass_kg=normal:1.0,0.05", "--set", f"sim.duration_s={duration_s!r}",
+                               "--random", "follower.1.mass_kg=normal:1.0,0.05", "--set", f"sim.duration_s={duration_s!r}",
                                "--quiet", "--no-figures"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                            text=True)
     _, err = sweep.communicate(timeout=3600)
@@ -84,7 +84,7 @@ def run_cluster_bench(samples: int = 40, duration_s: float = 10.0, out: Path | N
     others, as three machines (needs root and ``ip netns``)."""
     from distributed import Client
 
-    monte_carlo = MonteCarlo(samples, 1, (parse_random("follower.0.mass_kg=normal:1.0,0.05"),))
+    monte_carlo = MonteCarlo(samples, 1, (parse_random("follower.1.mass_kg=normal:1.0,0.05"),))
     sets = [f"sim.duration_s={duration_s!r}"]
     machines = None
     processes: list[subprocess.Popen] = []

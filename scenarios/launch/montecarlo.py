@@ -1,7 +1,7 @@
 """Monte Carlo sweeps: random scenario keys drawn beside a sweep's grid.
 
     sff sweep paper --grid controller.law=nftsm-cnn,nftsm --samples 40 --seed 7 \\
-        --random network.default.delay.value_s=uniform:0,1.5 --random follower.0.mass_kg=normal:1.0,0.05
+        --random network.default.delay.value_s=uniform:0,1.5 --random follower.1.mass_kg=normal:1.0,0.05
 
 ``--random KEY=DIST:ARGS`` draws KEY from one of
 

@@ -67,7 +67,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def apply_override(data: dict, parts: list[str], value: Any, origin: str) -> None:
-    """Set data[parts] = value; numeric parts index arrays of tables (0-based, e.g. follower.0.mass_kg)."""
+    """Set data[parts] = value. A number after ``follower`` is a follower's id (``follower.1.mass_kg``
+    is follower 1's, as in faults, logs and links); in other arrays of tables, an index from 0."""
     node: Any = data
     for depth, part in enumerate(parts[:-1]):
         where = ".".join(parts[: depth + 1])
@@ -90,19 +91,38 @@ def apply_override(data: dict, parts: list[str], value: Any, origin: str) -> Non
 
 
 def _index(items: list, part: str, where: str, origin: str) -> int:
+    ids = _ids(items)
+    if ids is not None:  # [[follower]]: by id
+        number = int(part) if part.isascii() and part.isdigit() else None
+        if number not in ids:
+            start = " (follower ids start at 1)" if number == 0 else ""
+            raise ScenarioError(f"{origin}: {where}: expected a follower id ({_id_list(ids)}), found {part!r}{start}")
+        return ids.index(number)
     if not (part.isascii() and part.isdigit()) or int(part) >= len(items):
         raise ScenarioError(f"{origin}: {where}: expected an index 0..{len(items) - 1}, found {part!r}")
     return int(part)
+
+
+def _ids(items: list) -> list[int] | None:
+    """The ids of an array of tables that has them ([[follower]]), in order; None for any other array."""
+    if items and all(isinstance(item, dict) and isinstance(item.get("id"), int) for item in items):
+        return [item["id"] for item in items]
+    return None
+
+
+def _id_list(ids: list[int]) -> str:
+    return ", ".join(map(str, ids)) if len(ids) <= 6 else f"{ids[0]}..{ids[-1]}"
 
 
 def _list_item(items: list, part: str, where: str, origin: str) -> Any:
     return items[_index(items, part, where, origin)]
 
 
-def format_validation_error(origin: str, error: ValidationError) -> str:
+def format_validation_error(origin: str, error: ValidationError, data: dict | None = None) -> str:
+    """One line per error, naming its key as a user writes it: a follower by its id (``follower.2.mass_kg``)."""
     lines = []
     for e in error.errors(include_url=False):
-        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        loc = ".".join(str(p) for p in _by_id(e["loc"], data)) or "(top level)"
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             lines.append(f"{origin}: {loc}: unknown key (found {e['input']!r})")
@@ -115,6 +135,16 @@ def format_validation_error(origin: str, error: ValidationError) -> str:
         found_text = "" if isinstance(found, dict) else f" (found {found!r})"
         lines.append(f"{origin}: {loc}: {msg}{found_text}")
     return "\n".join(lines)
+
+
+def _by_id(loc: tuple, data: dict | None) -> tuple:
+    """A validation error's location with a follower's list index replaced by its id."""
+    followers = data.get("follower") if isinstance(data, dict) else None
+    if len(loc) >= 2 and loc[0] == "follower" and isinstance(loc[1], int) and isinstance(followers, list):
+        ids = _ids(followers)
+        if ids is not None and loc[1] < len(ids):
+            return ("follower", ids[loc[1]], *loc[2:])
+    return loc
 
 
 MAX_NESTING = 8  # a scenario's deepest key is three tables down (network.link.delay.kind)
@@ -140,7 +170,7 @@ def validate(data: dict, origin: str) -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as error:
-        raise ScenarioError(format_validation_error(origin, error)) from None
+        raise ScenarioError(format_validation_error(origin, error, data)) from None
 
 
 def expand_formation(data: dict, origin: str) -> None:

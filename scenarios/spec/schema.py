@@ -704,26 +704,26 @@ class Scenario(Section):
                     raise ValueError(f"network.partition.{k}: follower {end} is not in [[follower]] (ids {sorted(known)})")
         # The relative dynamics (1) hold for followers near the leader's orbit, not beyond it.
         orbital_speed_m_s = math.sqrt(self.orbit.mu_m3_s2 / self.orbit.radius_m)
-        for k, f in enumerate(self.follower):
+        for f in self.follower:
             distance_m = math.hypot(*f.initial_state[:3])
             speed_m_s = math.hypot(*f.initial_state[3:])
             if not distance_m < self.orbit.radius_m:
-                raise ValueError(f"follower.{k}.initial_state: the follower is {distance_m:.3g} m from the leader, "
+                raise ValueError(f"follower.{f.id}.initial_state: the follower is {distance_m:.3g} m from the leader, "
                                  f"not less than the orbit radius ({self.orbit.radius_m:.3g} m)")
             if not speed_m_s < orbital_speed_m_s:
-                raise ValueError(f"follower.{k}.initial_state: a relative speed of {speed_m_s:.3g} m/s is not less "
+                raise ValueError(f"follower.{f.id}.initial_state: a relative speed of {speed_m_s:.3g} m/s is not less "
                                  f"than the orbital speed ({orbital_speed_m_s:.3g} m/s)")
         self._check_dynamics()
         check_navigation(self.navigation, "navigation", self.orbit.radius_m, orbital_speed_m_s)
-        for k, f in enumerate(self.follower):
+        for f in self.follower:
             try:
                 actuator = self.actuator_of(f)
                 self.navigation_of(f)
             except ValueError as error:
-                raise ValueError(f"follower.{k}: {error}") from None
+                raise ValueError(f"follower.{f.id}: {error}") from None
             if f.navigation is not None:  # its own keys (the others are [navigation]'s, checked above)
-                check_navigation(f.navigation, f"follower.{k}.navigation", self.orbit.radius_m, orbital_speed_m_s)
-            self._check_propellant(k, f, actuator)
+                check_navigation(f.navigation, f"follower.{f.id}.navigation", self.orbit.radius_m, orbital_speed_m_s)
+            self._check_propellant(f, actuator)
         if self.graph.adjacency is not None and len(self.graph.adjacency) != len(self.follower):
             n = len(self.graph.adjacency)
             raise ValueError(
@@ -760,13 +760,13 @@ class Scenario(Section):
                              f"is a re-entry, not an orbit (orbit.radius_m (1 - orbit.eccentricity) - R must be at least "
                              f"{MIN_DRAG_PERIGEE_ALTITUDE_M / 1e3:g} km)")
 
-    def _check_propellant(self, k: int, follower: Follower, actuator: Actuator) -> None:
+    def _check_propellant(self, follower: Follower, actuator: Actuator) -> None:
         """An Isp so low that one control step at the thrust limit burns all of the propellant."""
         burn = propellant_burn(self, follower, actuator)
         if burn is not None and burn.per_step_kg >= burn.propellant_kg:
             raise ValueError(
-                f"follower.{k}: actuator.isp_s = {actuator.isp_s:g} s burns {burn.per_step_kg:.3g} kg in one control step "
-                f"at the thrust limit ({burn.thrust_n:g} N for {self.sim.step_s:g} s), more than its propellant "
+                f"follower.{follower.id}: actuator.isp_s = {actuator.isp_s:g} s burns {burn.per_step_kg:.3g} kg in one "
+                f"control step at the thrust limit ({burn.thrust_n:g} N for {self.sim.step_s:g} s), more than its propellant "
                 f"({burn.propellant_kg:.4g} kg: the true mass but the dry {burn.dry_fraction:.1%}); expected isp_s > "
                 f"{burn.min_isp_s:.3g} s")
 

@@ -54,7 +54,7 @@ def test_defect_3_sff_plant_never_overwrites_an_earlier_run(tmp_path):
 
 def test_defect_6_an_absurd_initial_state_is_bad_input_and_a_blown_up_value_still_gets_a_summary(tmp_path):
     result = sff("run", "paper", "--out", str(tmp_path / "far"), "--quiet",
-                 "--set", "follower.0.initial_state=[1e200,0.0,0.0,0.0,0.0,0.0]")
+                 "--set", "follower.1.initial_state=[1e200,0.0,0.0,0.0,0.0,0.0]")
     assert result.returncode == 2 and "not less than the orbit radius" in result.stderr, result.stderr
     assert "Traceback" not in result.stderr
     # What made the summary writer raise (inf in a JSON document) is written as null instead.
@@ -110,7 +110,7 @@ def test_defect_11_a_coarse_step_and_a_diverging_run_are_warned_about(tmp_path):
     warnings = summary_of(out)["warnings"]
     assert any("diverged" in w for w in warnings) and any("sim.dt_s = 10 s" in w for w in warnings)
     far = sff("run", "paper", "--out", str(tmp_path / "far"), "--set", "sim.duration_s=1", "--quiet", "--no-figures",
-              "--set", "follower.0.initial_state=[1e6,0.0,0.0,0.0,0.0,0.0]")
+              "--set", "follower.1.initial_state=[1e6,0.0,0.0,0.0,0.0,0.0]")
     assert "follower 1 starts 1e+06 m from its desired motion" in far.stderr, far.stderr
 
 

@@ -17,7 +17,7 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "figure2.p
 
 def test_run_returns_a_run_whose_dataset_is_labeled_and_holds_the_digested_data(tmp_path):
     # Overrides as Python values (issue 17: a dict failed with "--set 'sim.duration_s': expected KEY=VALUE")
-    run = sff.run("paper", {"sim.duration_s": 2, "follower.0.mass_kg": 1.0}, out=tmp_path / "run", figures=False)
+    run = sff.run("paper", {"sim.duration_s": 2, "follower.1.mass_kg": 1.0}, out=tmp_path / "run", figures=False)
     assert (run.status, run.exit_code, run.message) == ("completed", 0, "")
     assert run.scenario.sim.duration_s == 2.0
     ds = run.dataset

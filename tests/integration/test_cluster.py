@@ -102,18 +102,18 @@ def digest(run_dir: str) -> str:
 def test_a_sweep_on_a_dask_cluster_gives_the_local_sweeps_table_point_by_point(cluster, tmp_path):
     address, certs, _, _ = cluster
     out = tmp_path / "sweep"
-    grid = ["--grid", "follower.0.mass_kg=1.0,1.2", "--grid", "controller.kappa1=2,10"]
+    grid = ["--grid", "follower.1.mass_kg=1.0,1.2", "--grid", "controller.kappa1=2,10"]
     result = subprocess.run([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--certs", str(certs),
                              "--quiet",
                              "--no-figures", "--set", "sim.duration_s=0.3", *grid],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     table = rows(out)
-    assert [(r["follower.0.mass_kg"], r["controller.kappa1"]) for r in table] == [
+    assert [(r["follower.1.mass_kg"], r["controller.kappa1"]) for r in table] == [
         ("1.0", "2"), ("1.0", "10"), ("1.2", "2"), ("1.2", "10")]
     for r in table:  # each run came back whole: its digest is that of its point, computed here
         assert r["status"] == "completed" and Path(r["run_dir"]).parent == out
-        point = ["sim.duration_s=0.3", f"follower.0.mass_kg={r['follower.0.mass_kg']}",
+        point = ["sim.duration_s=0.3", f"follower.1.mass_kg={r['follower.1.mass_kg']}",
                  f"controller.kappa1={r['controller.kappa1']}"]
         assert digest(r["run_dir"]) == digest_of(simulate(load_scenario("paper", point)))
         assert (Path(r["run_dir"]) / "results.h5").is_file() and (Path(r["run_dir"]) / "logs" / "plant.log").is_file()
@@ -156,7 +156,7 @@ def start_sweep(address: str, certs: Path, out: Path, duration_s: float, masses:
     return subprocess.Popen([*SFF, "sweep", "paper", "--out", str(out), "--scheduler", address, "--certs", str(certs),
                              "--quiet",
                              "--no-figures", "--set", f"sim.duration_s={duration_s}", "--grid",
-                             f"follower.0.mass_kg={masses}"],
+                             f"follower.1.mass_kg={masses}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
@@ -196,10 +196,10 @@ def test_a_worker_killed_mid_sweep_loses_no_point_and_leaves_nothing_running(clu
         stop_children([sweep])
     assert sweep.returncode == 0, stderr
     table = rows(out)
-    assert [r["follower.0.mass_kg"] for r in table] == ["1.0", "1.1", "1.2", "1.3"]  # no point lost, none twice
+    assert [r["follower.1.mass_kg"] for r in table] == ["1.0", "1.1", "1.2", "1.3"]  # no point lost, none twice
     assert all(r["status"] == "completed" for r in table)
     for r in table:
-        point = ["sim.duration_s=3", f"follower.0.mass_kg={r['follower.0.mass_kg']}"]
+        point = ["sim.duration_s=3", f"follower.1.mass_kg={r['follower.1.mass_kg']}"]
         assert digest(r["run_dir"]) == digest_of(simulate(load_scenario("paper", point)))
     wait_for(lambda: not [p for p in runs if pid_alive(p)], 20, "the killed worker's run to end with it")
 

@@ -14,7 +14,7 @@ from tests.helpers import sff, summary_of
 
 SETS = ["sim.duration_s=1", "sim.control_period_s=0.02", "plant.forces.j2=true", "plant.forces.zonal_degree=4",
         "plant.forces.drag=true", "plant.forces.srp=true", "plant.forces.third_body=true", "orbit.eccentricity=0.01",
-        "orbit.inclination_deg=97.5", "follower.2.drag_area_m2=0.1", "actuator.scale_error=-0.05",
+        "orbit.inclination_deg=97.5", "follower.3.drag_area_m2=0.1", "actuator.scale_error=-0.05",
         "actuator.misalignment_deg=1", "actuator.noise_n=0.001", "actuator.isp_s=220", "actuator.delay_steps=1",
         "navigation.position_noise_m=[0.001,0.001,0.001]"]
 

@@ -19,7 +19,7 @@ from sff.scenarios.spec.loader import load_scenario
 from tests.helpers import SFF, stop_children, wait_for
 
 AGENT = Path(__file__).resolve().parents[1] / "conformance_agent.py"
-PD_FOLLOWER = ['follower.1.law="pd"', "sim.duration_s=5"]  # follower 2 (the second [[follower]])
+PD_FOLLOWER = ['follower.2.law="pd"', "sim.duration_s=5"]  # follower 2 (the second [[follower]])
 
 
 def _start(args: list[str], log: Path) -> subprocess.Popen:
@@ -31,7 +31,7 @@ def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, la
     """grouped: followers 1 and 3 in one sff process, which takes its States and sends its Controls
     in Batches (docs/PROTOCOL.md) while the foreign agent's go one by one."""
     endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "plant"
-    sets = [f'follower.1.law="{law}"', "sim.duration_s=5"]
+    sets = [f'follower.2.law="{law}"', "sim.duration_s=5"]
     children = []
     try:
         plant = _start([*SFF, "plant", "paper", "--run-id", "foreign", "--listen", endpoint, "--out", str(out),

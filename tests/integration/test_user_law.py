@@ -20,8 +20,8 @@ def test_a_users_law_from_a_file_flies_one_follower_beside_the_papers_law(tmp_pa
     env = {**os.environ, "PYTHONPATH": f"{EXAMPLES}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     out = tmp_path / "run"
     result = subprocess.run([*SFF, "run", "paper", "--out", str(out), "--quiet", "--no-figures",
-                             "--set", "sim.duration_s=2", "--set", 'follower.0.law="hcw_pd:HcwPdLaw"',
-                             "--set", "follower.0.options={kp_per_s2 = 0.3, kd_per_s = 0.8, kc = 0.5}"],
+                             "--set", "sim.duration_s=2", "--set", 'follower.1.law="hcw_pd:HcwPdLaw"',
+                             "--set", "follower.1.options={kp_per_s2 = 0.3, kd_per_s = 0.8, kc = 0.5}"],
                             capture_output=True, text=True, timeout=240, env=env)
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / "summary.json").read_text())

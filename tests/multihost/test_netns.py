@@ -399,7 +399,7 @@ def test_a_sweep_on_a_dask_cluster_across_namespaces_gives_every_points_digest(t
         sweep = subprocess.Popen(["ip", "netns", "exec", lab.hosts[0], *SFF, "sweep", "paper", "--out", str(out),
                                   "--scheduler", address, "--certs", str(certs), "--quiet", "--no-figures",
                                   "--set", "sim.duration_s=0.5",
-                                  "--grid", "follower.0.mass_kg=1.0,1.2", "--grid", "controller.kappa1=2,10"],
+                                  "--grid", "follower.1.mass_kg=1.0,1.2", "--grid", "controller.kappa1=2,10"],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
         lab.processes.append(sweep)
         _, err = sweep.communicate(timeout=240)
@@ -407,7 +407,7 @@ def test_a_sweep_on_a_dask_cluster_across_namespaces_gives_every_points_digest(t
         rows = list(__import__("csv").DictReader((out / "sweep.csv").open()))
         assert len(rows) == 4 and all(r["status"] == "completed" for r in rows)
         for r in rows:
-            point = ["sim.duration_s=0.5", f"follower.0.mass_kg={r['follower.0.mass_kg']}",
+            point = ["sim.duration_s=0.5", f"follower.1.mass_kg={r['follower.1.mass_kg']}",
                      f"controller.kappa1={r['controller.kappa1']}"]
             assert summary(Path(r["run_dir"]))["digest"] == digest_of(simulate(load_scenario("paper", point)))
         assert {r["worker"] for r in rows} == {"host1", "host2"}  # both machines ran points

@@ -91,13 +91,13 @@ def test_navigation_adds_the_bias_and_the_seeded_noise_to_what_the_agent_receive
 
 
 def test_a_followers_own_table_replaces_the_run_wide_keys():
-    scenario = load_scenario("paper", ["actuator.scale_error=0.1", "follower.1.actuator.scale_error=-0.2",
-                                       "follower.1.navigation.position_bias_m=[1,2,3]"])
+    scenario = load_scenario("paper", ["actuator.scale_error=0.1", "follower.2.actuator.scale_error=-0.2",
+                                       "follower.2.navigation.position_bias_m=[1,2,3]"])
     errors = [scenario.actuator_of(f).scale_error for f in scenario.follower]
     assert errors == [0.1, -0.2, 0.1]
     assert scenario.navigation_of(scenario.follower[1]).position_bias_m == [1.0, 2.0, 3.0]
     with pytest.raises(ScenarioError, match="actuator.scale_error"):
-        load_scenario("paper", ["follower.0.actuator.scale_error=-1.5"])
+        load_scenario("paper", ["follower.1.actuator.scale_error=-1.5"])
     with pytest.raises(ScenarioError, match="misalignment_axis"):
         load_scenario("paper", ["actuator.misalignment_deg=1", "actuator.misalignment_axis=[0,0,0]"])
 
@@ -105,7 +105,7 @@ def test_a_followers_own_table_replaces_the_run_wide_keys():
 def test_the_effort_of_a_run_is_its_thrust_over_its_mass():
     from sff.plant.results import follower_metrics
 
-    scenario, data = run("actuator.isp_s=220", "follower.1.true_mass_kg=2.0", duration_s=5.0)
+    scenario, data = run("actuator.isp_s=220", "follower.2.true_mass_kg=2.0", duration_s=5.0)
     metrics = follower_metrics(data, scenario.follower_ids, 0.01, dt_s=0.01, masses_kg=[1.0, 2.0, 1.0])
     norm = np.linalg.norm(data["u"], axis=2)
     for i, entry in enumerate(metrics):

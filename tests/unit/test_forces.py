@@ -306,7 +306,7 @@ def test_the_inertial_plants_f_true_is_what_drives_the_velocity_error_without_th
     thrusting leader): e_i2' of the record, by central differences, when the followers do not thrust."""
     data = simulate(load_scenario("paper", ["controller.law=none", "sim.duration_s=20", "plant.forces.j2=true",
                                             "plant.forces.drag=true", "orbit.inclination_deg=51.6",
-                                            "orbit.eccentricity=0.01", "follower.1.drag_area_m2=1.0",
+                                            "orbit.eccentricity=0.01", "follower.2.drag_area_m2=1.0",
                                             "leader.thrust_n=[0.01, 0.02, -0.01]"]))
     dt = 0.01
     e2_rate = (data["v"][2:] - data["v"][:-2] - data["v_des"][2:] + data["v_des"][:-2]) / (2 * dt)

@@ -181,8 +181,8 @@ def test_a_followers_pd_law_commands_mass_times_feedforward_minus_pd_and_still_s
     from sff.agents.law import PdController
     from sff.scenarios.spec.loader import dump_scenario, load_scenario
 
-    data = tomllib.loads(dump_scenario(load_scenario("paper", ['follower.1.law="pd"', "follower.1.mass_kg=2.0",
-                                                                "follower.1.pd.kp_per_s2=0.5", "follower.1.pd.kd_per_s=1.5"])))
+    data = tomllib.loads(dump_scenario(load_scenario("paper", ['follower.2.law="pd"', "follower.2.mass_kg=2.0",
+                                                                "follower.2.pd.kp_per_s2=0.5", "follower.2.pd.kd_per_s=1.5"])))
     pd, nftsm = follower_config(data, 2).controller(), follower_config(data, 1).controller()
     assert isinstance(pd, PdController) and not isinstance(nftsm, PdController)
     t, state = 3.0, (10.0, -20.0, 5.0, 0.1, 0.2, -0.3)
@@ -202,7 +202,7 @@ def test_a_pd_table_without_law_pd_is_refused():
     from sff.scenarios.spec.loader import ScenarioError, load_scenario
 
     with pytest.raises(ScenarioError, match='has a \\[pd\\] table but law = None'):
-        load_scenario("paper", ["follower.1.pd.kp_per_s2=0.5"])
+        load_scenario("paper", ["follower.2.pd.kp_per_s2=0.5"])
 
 
 def test_the_nftsm_law_is_nftsm_cnn_with_the_network_switched_off_for_good():

@@ -23,12 +23,12 @@ def column(rows, key, kind=float):
 
 
 def test_the_same_seed_gives_the_same_draws_and_another_seed_others():
-    specs = ("network.default.delay.value_s=uniform:0,1.5", "follower.0.mass_kg=normal:1.0,0.05")
+    specs = ("network.default.delay.value_s=uniform:0,1.5", "follower.1.mass_kg=normal:1.0,0.05")
     assert draws(*specs) == draws(*specs)
     assert draws(*specs) != draws(*specs, seed=2)
     first = draws(*specs, samples=10)
     assert draws(*specs, samples=10) == first and len(first) == 10
-    assert set(first[0]) == {"network.default.delay.value_s", "follower.0.mass_kg"}
+    assert set(first[0]) == {"network.default.delay.value_s", "follower.1.mass_kg"}
 
 
 @pytest.mark.parametrize("spec, reference", [

@@ -159,7 +159,7 @@ def test_override_nested_key():
 
 
 def test_override_array_of_tables_index():
-    s = load_scenario("paper", ["follower.0.mass_kg=2.0", "follower.2.desired.phase_deg=10"])
+    s = load_scenario("paper", ["follower.1.mass_kg=2.0", "follower.3.desired.phase_deg=10"])
     assert [f.mass_kg for f in s.follower] == [2.0, 1.0, 1.0]
     assert s.follower[2].desired.phase_deg == 10.0
 
@@ -203,14 +203,14 @@ def test_overrides_do_not_touch_the_file(tmp_path):
         ("sim.seed=1.5", ["sim.seed", "1.5"]),
         ("sim.seed=true", ["sim.seed", "True"]),
         ("controller.law=fancy", ["controller.law", "'fancy'"]),
-        ("follower.9.mass_kg=1", ["follower.9", "'9'"]),  # index out of range
-        ("follower.3.mass_kg=1", ["follower.3", "0..2"]),
+        ("follower.10.mass_kg=1", ["follower.10", "'10'", "expected a follower id (1, 2, 3)"]),  # no such id
+        ("follower.0.mass_kg=1", ["follower.0", "follower ids start at 1"]),  # ids count from 1, as everywhere
         ("follower.x.mass_kg=1", ["follower.x", "'x'"]),
         ("follower.-1.mass_kg=1", ["follower.-1", "'-1'"]),
         ("controller.k1.3=0.1", ["controller.k1.3", "'3'"]),
         ("controller.k1.0.x=1", ["controller.k1.0", "not a table"]),
         ("sim.dt_s.x=1", ["sim.dt_s"]),
-        ("follower.0.mass_kg=-2.0", ["follower.0.mass_kg", "-2.0"]),
+        ("follower.1.mass_kg=-2.0", ["follower.1.mass_kg", "-2.0"]),
         ("controller.k1=[0.1,0.1]", ["controller.k1", "2"]),
         ("=3", ["=3"]),
         ("sim..dt_s=1", ["sim..dt_s"]),
@@ -292,7 +292,7 @@ def _delete(key):
 BAD_FILES = [
     ("unknown-top-level", _set(["bogus_key"], 1), ["bogus_key", "unknown key", "found 1"]),
     ("unknown-in-sim", _set(["sim", "stepsize"], 0.1), ["sim.stepsize", "unknown key", "found 0.1"]),
-    ("unknown-in-follower", _set(["follower", 1, "colour"], "red"), ["follower.1.colour", "unknown key", "'red'"]),
+    ("unknown-in-follower", _set(["follower", 1, "colour"], "red"), ["follower.2.colour", "unknown key", "'red'"]),
     ("string-dt", _set(["sim", "dt_s"], "fast"), ["sim.dt_s", "valid number", "found 'fast'"]),
     ("bool-dt", _set(["sim", "dt_s"], True), ["sim.dt_s", "found True"]),
     ("string-seed", _set(["sim", "seed"], "1"), ["sim.seed", "found '1'"]),
@@ -300,9 +300,9 @@ BAD_FILES = [
     ("negative-dt", _set(["sim", "dt_s"], -0.01), ["sim.dt_s", "greater than 0", "found -0.01"]),
     ("duration-not-multiple", _set(["sim", "duration_s"], 60.005), ["sim", "duration_s", "dt_s", "6000.5"]),
     ("initial-state-5", _set(["follower", 0, "initial_state"], [1.0, 2.0, 3.0, 4.0, 5.0]),
-     ["follower.0.initial_state", "6", "5"]),
+     ["follower.1.initial_state", "6", "5"]),
     ("initial-state-string", _set(["follower", 2, "initial_state"], [1.0, 2.0, "x", 4.0, 5.0, 6.0]),
-     ["follower.2.initial_state.2", "'x'"]),
+     ["follower.3.initial_state.2", "'x'"]),
     ("adjacency-2x2", _set(["graph", "adjacency"], [[0.0, 1.0], [1.0, 0.0]]),
      ["graph.adjacency", "2x2", "3 [[follower]]"]),
     ("too-few-followers", _mut(lambda d: d["follower"].pop()), ["graph.adjacency", "3x3", "2 [[follower]]"]),
@@ -330,11 +330,11 @@ BAD_FILES = [
     ("missing-follower", _delete("follower"), ["follower", "required key is missing"]),
     ("missing-name", _delete("name"), ["name", "required key is missing"]),
     ("missing-initial-state", _mut(lambda d: d["follower"][1].pop("initial_state")),
-     ["follower.1.initial_state", "required key is missing"]),
+     ["follower.2.initial_state", "required key is missing"]),
     ("nan-dt", _set(["sim", "dt_s"], math.nan), ["sim.dt_s", "finite", "found nan"]),
     ("inf-mu", _set(["orbit", "mu_m3_s2"], math.inf), ["orbit.mu_m3_s2", "finite", "found inf"]),
     ("minus-inf-offset", _set(["follower", 0, "initial_state", 3], -math.inf),
-     ["follower.0.initial_state.3", "found -inf"]),
+     ["follower.1.initial_state.3", "found -inf"]),
     ("nan-thrust", _set(["leader", "thrust_n"], [0.0, math.nan, 0.0]), ["leader.thrust_n.1", "found nan"]),
     ("bad-literal", _set(["plant", "thrust_limit_mode"], "box"), ["plant.thrust_limit_mode", "'box'"]),
     ("bad-name", _set(["name"], "has space"), ["name", "'has space'"]),
@@ -502,8 +502,8 @@ def test_cli_bench_bad_sizes_exit_2_naming_them(tmp_path, sizes):
 
 def test_cli_run_bad_index_and_syntax_exit_2(tmp_path):
     out = tmp_path / "out"
-    result = run_cli(["run", "paper", "--out", str(out), "--quiet", "--set", "follower.9.mass_kg=1"], tmp_path)
-    assert result.returncode == 2 and "follower.9" in result.stderr and "Traceback" not in result.stderr
+    result = run_cli(["run", "paper", "--out", str(out), "--quiet", "--set", "follower.10.mass_kg=1"], tmp_path)
+    assert result.returncode == 2 and "follower.10" in result.stderr and "Traceback" not in result.stderr
     path = tmp_path / "syntax.toml"
     path.write_text("name = \n")
     result = run_cli(["run", str(path), "--out", str(out), "--quiet"], tmp_path)
@@ -804,8 +804,8 @@ PHYSICAL_BOUNDS = [
      ["navigation.position_bias_m: |[1e+300, 0.0, 0.0]| = 1e+300 m; expected less than the orbit radius"]),
     ("position-noise", ["navigation.position_noise_m=[5e6,5e6,0]"],
      ["navigation.position_noise_m: |[5000000.0, 5000000.0, 0.0]| = 7.07e+06 m; expected less than the orbit radius"]),
-    ("velocity-bias-of-a-follower", ["follower.2.navigation.velocity_bias_m_s=[0,8000,0]"],
-     ["follower.2.navigation.velocity_bias_m_s: |[0.0, 8000.0, 0.0]| = 8e+03 m/s; expected less than the orbital "
+    ("velocity-bias-of-a-follower", ["follower.3.navigation.velocity_bias_m_s=[0,8000,0]"],
+     ["follower.3.navigation.velocity_bias_m_s: |[0.0, 8000.0, 0.0]| = 8e+03 m/s; expected less than the orbital "
       "speed (7697 m/s)"]),
     ("velocity-noise", ["navigation.velocity_noise_m_s=[1e4,0,0]"],
      ["navigation.velocity_noise_m_s", "expected less than the orbital speed"]),
@@ -818,10 +818,10 @@ PHYSICAL_BOUNDS = [
      ["orbit.eccentricity", "with drag, a perigee", "re-entry"]),
     # 99.9 % of the mass burnt, no word
     ("isp-burns-everything-in-a-step", ["actuator.isp_s=1e-300"],
-     ["follower.0: actuator.isp_s = 1e-300 s burns 6.12e+297 kg in one control step at the thrust limit (6 N for "
+     ["follower.1: actuator.isp_s = 1e-300 s burns 6.12e+297 kg in one control step at the thrust limit (6 N for "
       "0.01 s), more than its propellant (0.999 kg", "expected isp_s > 0.00612 s"]),
-    ("isp-of-one-follower", ["follower.1.actuator.isp_s=0.001", "plant.thrust_limit_mode=norm"],
-     ["follower.1: actuator.isp_s = 0.001 s", "(2 N for 0.01 s)", "expected isp_s > 0.00204 s"]),
+    ("isp-of-one-follower", ["follower.2.actuator.isp_s=0.001", "plant.thrust_limit_mode=norm"],
+     ["follower.2: actuator.isp_s = 0.001 s", "(2 N for 0.01 s)", "expected isp_s > 0.00204 s"]),
     ("seed-negative", ["sim.seed=-1"], ["sim.seed", "greater than or equal to 0", "found -1"]),
     ("seed-beyond-toml", [f"sim.seed={2**63}"], ["sim.seed", "less than or equal to 9223372036854775807"]),
 ]
@@ -861,7 +861,7 @@ def test_an_isp_that_runs_dry_within_the_run_is_a_warning_naming_the_step():
     """At the thrust limit (3 x 2 N) an Isp of 1 s burns 0.999 kg by step 164 of 6,000."""
     from sff.scenarios.spec.checks import scenario_warnings
 
-    warnings = [w for w in scenario_warnings(load_scenario("paper", ["follower.1.actuator.isp_s=1"])) if "isp_s" in w]
+    warnings = [w for w in scenario_warnings(load_scenario("paper", ["follower.2.actuator.isp_s=1"])) if "isp_s" in w]
     assert warnings == ["follower 2: actuator.isp_s = 1 s at the thrust limit (6 N) burns its 0.999 kg of propellant by "
                         "step 164 (t = 1.64 s) of the run's 6000; the plant then keeps the dry mass (0.1% of the true "
                         "mass)"]
