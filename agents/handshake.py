@@ -18,6 +18,7 @@ import logging
 import time
 
 import zenoh
+
 from sff.agents.config import ConfigError, parse_scenario
 from sff.agents.stepping import PLANT
 from sff.bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce

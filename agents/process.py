@@ -22,6 +22,7 @@ import logging
 import time
 
 import zenoh
+
 from sff.agents.config import ConfigError, follower_config, run_settings
 from sff.agents.core import AgentCore
 from sff.agents.handshake import Handshake

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import zenoh
+
 from sff.bus.auth import RunKey, attachment_bytes
 from sff.bus.messages import MAX_PAYLOAD_BYTES, MessageRejected
 from sff.bus.process import deliver_signals_to, interruption

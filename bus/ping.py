@@ -12,6 +12,7 @@ thread (no Python thread per query) and only post events; the process handles th
 from __future__ import annotations
 
 import zenoh
+
 from sff.bus.auth import RunKey
 from sff.bus.inbox import Event, Inbox
 from sff.bus.messages import MAX_PAYLOAD_BYTES

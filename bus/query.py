@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable
 from typing import TypeVar
 
 import zenoh
+
 from sff.bus.protocol import row
 
 # How the rows of the protocol table (bus.protocol) say a query is asked, in Zenoh's terms.

@@ -17,6 +17,7 @@ import re
 from pathlib import Path
 
 import zenoh
+
 from sff.bus.auth import RunKey
 from sff.bus.files import not_a_regular_file
 

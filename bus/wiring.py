@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import zenoh
+
 from sff.bus.inbox import Inbox
 from sff.bus.protocol import TOKEN, Role, Row, answered_by, key_pattern, queryables, received_by, subscribed_by, wildcard
 

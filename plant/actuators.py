@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from sff.plant.dynamics import saturate_kernel
 from sff.plant.settings import FollowerSettings
 

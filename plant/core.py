@@ -14,6 +14,7 @@ agents receive is the state, or what their navigation measures of it (``plant.na
 from __future__ import annotations
 
 import numpy as np
+
 from sff.plant.actuators import Actuators
 from sff.plant.desired import DesiredMotion
 from sff.plant.dynamics import THRUST_LIMIT_MODES, CircularOrbit, RelativeDynamics, saturate_kernel

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
 from sff.plant import check_numba_cache
 from sff.plant.desired import mean_motion_rad_s
 

@@ -20,6 +20,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 from numba import njit
+
 from sff.plant import check_numba_cache
 
 check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 from numba import njit
+
 from sff.plant import check_numba_cache
 from sff.plant.forces import BODY_MASS, MU, central_acceleration, perturbing_acceleration
 

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+
 from sff.bus.messages import LinkReport, MessageRejected
 from sff.plant.recorder import require_room
 

@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+
 from sff.bus.clock import StallClock
 from sff.bus.messages import MessageRejected
 from sff.bus.process import RunFailed, id_list

@@ -9,6 +9,7 @@ sends the measured state in its State messages and records both (``q``/``v`` and
 from __future__ import annotations
 
 import numpy as np
+
 from sff.plant.actuators import NAVIGATION_STREAM, follower_rng
 from sff.plant.settings import FollowerSettings
 

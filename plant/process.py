@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
+
 from sff.bus.auth import REPLY, RunKey, new_nonce
 from sff.bus.inbox import UNSIGNED, Dispatcher, Event, Inbox, Rejections, reason_unusable
 from sff.bus.keys import Keys

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit
+
 from sff.plant import check_numba_cache
 from sff.plant.desired import DesiredMotion, desired_motion
 from sff.plant.dynamics import RelativeDynamics, acceleration_kernel, rk4_kernel

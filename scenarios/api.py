@@ -85,6 +85,7 @@ class Run:
         attributes), opened lazily with h5netcdf. An interrupted run's journal is recovered first."""
         if self._dataset is None:
             import xarray
+
             from sff.plant.recorder import recover
             from sff.scenarios.report.rundir import results_file
 
@@ -97,6 +98,7 @@ class Run:
         """What receiver measured on its link from sender, as an xarray Dataset (dims message,
         delivery)."""
         import xarray
+
         from sff.scenarios.report.rundir import link_group
 
         group = link_group(self.run_dir, sender, receiver)
@@ -158,6 +160,7 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     certificate); a plain "tcp://HOST:8786" is refused (anyone who reaches it runs code on the
     workers) unless ``insecure=True``."""
     import pandas
+
     from sff.scenarios.launch.montecarlo import MonteCarlo, parse_random
     from sff.scenarios.launch.sweep import GridAxis, default_sweep_dir, run_sweep, toml_value
 

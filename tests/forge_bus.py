@@ -23,6 +23,7 @@ from pathlib import Path
 
 import msgpack
 import zenoh
+
 from sff.bus.keys import Keys
 from sff.bus.messages import Checkpoint, Control, LinkReport, Sliding, State, Stop
 from sff.bus.session import open_session

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import msgpack
+
 from sff.bus.auth import NONCE_BYTES, RunKey, new_nonce
 from sff.bus.keys import Keys
 from sff.bus.messages import Control, Progress, Sliding, State, Stop, hex_field, protocol_attachment, protocol_fields

@@ -37,6 +37,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from sff.bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
 from sff.bus.inbox import Event, Inbox
 from sff.bus.keys import Keys
@@ -50,7 +52,6 @@ from sff.plant.results import write_json_atomic
 from sff.scenarios.spec.checks import scenario_warnings
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
 from sff.scenarios.spec.schema import Scenario
-from tqdm import tqdm
 
 STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # agent processes in start-up at a time (start-up is CPU-bound)
 # Thread pools for processes that each do one small thing: one worker per Zenoh runtime, one

@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from sff.scenarios.spec.loader import ScenarioError, parse_override
 from sff.scenarios.spec.schema import MAX_SEED
 

@@ -8,6 +8,7 @@ Handy for quick studies of gains, too.
 from __future__ import annotations
 
 import numpy as np
+
 from sff.agents.config import follower_config, run_settings
 from sff.agents.core import AgentCore
 from sff.plant.core import PlantCore

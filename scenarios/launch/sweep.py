@@ -34,11 +34,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
 from sff.bus.process import EXIT_INTERRUPTED, exit_code_of_signal
 from sff.scenarios.launch.launcher import child_environment, python_command
 from sff.scenarios.launch.montecarlo import MAX_SAMPLES, MonteCarlo, parse_random, split_values
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
-from tqdm import tqdm
 
 
 @dataclass(frozen=True)
@@ -155,6 +156,13 @@ def is_sweep_file(ref: str) -> bool:
     return (resources.files("sff.scenarios.spec.sweeps") / f"{str(ref).removesuffix('.toml')}.toml").is_file()
 
 
+def sweep_definitions() -> list[str]:
+    """The names of the sweep definitions shipped inside the package (``sff sweep NAME``)."""
+    from importlib import resources
+
+    return sorted(p.name[:-5] for p in resources.files("sff.scenarios.spec.sweeps").iterdir() if p.name.endswith(".toml"))
+
+
 def _summary(run_dir: Path) -> dict:
     try:
         summary = json.loads((run_dir / "summary.json").read_text())
@@ -247,7 +255,8 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         raise ScenarioError("--certs and --insecure are for a cluster sweep (--scheduler)")
     axes = [g if isinstance(g, GridAxis) else parse_grid(g) for g in grid]
     if not axes and monte_carlo is None:
-        raise ScenarioError("sweep: give at least one --grid KEY=v1,v2,... (or --samples N with --random)")
+        raise ScenarioError(f"sweep: give at least one --grid KEY=v1,v2,... (or --samples N with --random), or name a "
+                            f"sweep definition ({', '.join(sweep_definitions())})")
     runs = math.prod(len(a.values) for a in axes) * (monte_carlo.samples if monte_carlo is not None else 1)
     if runs > MAX_RUNS:
         raise ScenarioError(f"sweep: {runs:,} runs (grid points x --samples); expected at most {MAX_RUNS:,}, each a swarm "
@@ -272,10 +281,13 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         try:
             resolved.append(dump_scenario(load_scenario(scenario, o)))
         except ScenarioError as error:
-            if "sample" not in point:
-                raise
-            drawn = ", ".join(f"{k}={v}" for k, v in point.items() if k not in by_key and k != "sample")
-            raise ScenarioError(f"sample {point['sample']} ({drawn}): {error}") from None
+            # Named by where its values came from: the grid point (--grid), the draw (--random), --set.
+            grid = ", ".join(f"{k}={v}" for k, v in point.items() if k in by_key)
+            where = f"--grid point {grid}" if grid else "--set"
+            if "sample" in point:
+                drawn = ", ".join(f"{k}={v}" for k, v in point.items() if k not in by_key and k != "sample")
+                where = f"sample {point['sample']} (--random {drawn})" + (f", {where}" if grid else "")
+            raise ScenarioError(str(error).replace("(with --set)", f"(with {where})")) from None
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"--out {out}: exists and is not a directory")
     if out.exists() and any(out.iterdir()) and not resume:

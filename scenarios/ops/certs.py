@@ -44,6 +44,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
 from sff.bus.auth import RunKey
 from sff.bus.protocol import Role, Row, Transport, answered_by, sent_by
 

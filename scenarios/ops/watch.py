@@ -26,6 +26,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import zenoh
+
 from sff.bus.auth import MAC_BYTES, NONCE_BYTES, REPLY, RunKey, attachment_bytes, new_nonce
 from sff.bus.keys import RUN_ID_PATTERN
 from sff.bus.messages import MessageRejected, Progress, hex_field, protocol_attachment, protocol_fields

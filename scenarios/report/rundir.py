@@ -14,6 +14,7 @@ from sff.scenarios.spec.loader import RunDataError
 def results_file(run_dir: Path) -> Path:
     """run_dir/results.h5, checked to open as HDF5 (the journal of an interrupted plant aside)."""
     import h5py
+
     from sff.bus.files import not_a_regular_file
 
     path = Path(run_dir) / "results.h5"

@@ -23,6 +23,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
+
 from sff.scenarios.spec.schema import EARTH_MU_M3_S2, NonNegativeFloat, PositiveFloat, Section
 
 Range = Annotated[list[NonNegativeFloat], Field(min_length=2, max_length=2)]

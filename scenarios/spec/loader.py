@@ -6,6 +6,7 @@ expected and what was found; the command line prints it and exits with code 2.
 
 from __future__ import annotations
 
+import difflib
 import re
 import tomllib
 from importlib import resources
@@ -14,6 +15,7 @@ from typing import Any
 
 import tomli_w
 from pydantic import ValidationError
+
 from sff.scenarios.spec.schema import Scenario
 
 
@@ -45,13 +47,26 @@ def resolve_path(ref: str | Path) -> Path:
         return Path(str(resources.files("sff.scenarios.spec.presets") / f"{name}.toml"))
     if path.exists():
         raise ScenarioError(f"{path}: not a file")
-    raise ScenarioError(f"{ref}: no such scenario file, and not a shipped preset ({', '.join(preset_names())})")
+    raise ScenarioError(f"{ref}: no such scenario file, and not a shipped preset{did_you_mean(name, preset_names())} "
+                        f"({', '.join(preset_names())})")
+
+
+def did_you_mean(given: str, known) -> str:
+    """' (did you mean X?)' for the known name closest to ``given``, or '' when none is close."""
+    close = difflib.get_close_matches(given, list(known), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
+def scenario_label(ref: str | Path, path: Path) -> str:
+    """How messages name a scenario: a shipped preset by its name, a file by its path."""
+    return str(ref).removesuffix(".toml") if not Path(ref).is_file() else str(path)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """KEY=VALUE with a dotted TOML path; VALUE is read as a TOML value, or else as a string."""
     if "=" not in text:
-        raise ScenarioError(f"--set {text!r}: expected KEY=VALUE, e.g. sim.duration_s=30")
+        raise ScenarioError(f"--set {text!r}: expected KEY=VALUE in one word, e.g. sim.duration_s=30 (a value given "
+                            f"apart, `--set KEY VALUE`, is read as the scenario)")
     key, _, raw = text.partition("=")
     key = key.strip()
     parts = key.split(".")
@@ -125,7 +140,7 @@ def format_validation_error(origin: str, error: ValidationError, data: dict | No
         loc = ".".join(str(p) for p in _by_id(e["loc"], data)) or "(top level)"
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
-            lines.append(f"{origin}: {loc}: unknown key (found {e['input']!r})")
+            lines.append(f"{origin}: {loc}: unknown key{_closest_key(loc)} (found {e['input']!r})")
             continue
         if e["type"] == "missing":
             lines.append(f"{origin}: {loc}: required key is missing")
@@ -135,6 +150,44 @@ def format_validation_error(origin: str, error: ValidationError, data: dict | No
         found_text = "" if isinstance(found, dict) else f" (found {found!r})"
         lines.append(f"{origin}: {loc}: {msg}{found_text}")
     return "\n".join(lines)
+
+
+def scenario_keys() -> list[str]:
+    """Every key a scenario may hold, dotted (an array of tables' items as ``follower.ID``)."""
+    from pydantic import BaseModel
+
+    from sff.scenarios.spec.schema import Scenario
+
+    def keys(model, prefix: str) -> list[str]:
+        found = []
+        for name, field in model.model_fields.items():
+            key = f"{prefix}{field.alias or name}"
+            annotation = field.annotation
+            inner = [a for a in getattr(annotation, "__args__", ()) if isinstance(a, type) and issubclass(a, BaseModel)]
+            if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+                found += keys(annotation, f"{key}.")
+            elif inner:
+                found += keys(inner[0], f"{key}.ID." if key in ("follower", "faults") else f"{key}.")
+            else:
+                found.append(key)
+        return found
+
+    return keys(Scenario, "")
+
+
+def _closest_key(loc: str) -> str:
+    """' (did you mean K?)' for the known key beside an unknown one (same table) whose name is closest."""
+    prefix, _, leaf = loc.rpartition(".")
+    generic = _generic(prefix)
+    paths = {".".join(k.split(".")[:n]) for k in scenario_keys() for n in range(1, k.count(".") + 2)}
+    siblings = [p.rpartition(".")[2] for p in paths if p.rpartition(".")[0] == generic]
+    hint = did_you_mean(leaf, siblings)
+    return hint.replace("mean ", f"mean {prefix}.") if hint and prefix else hint
+
+
+def _generic(loc: str) -> str:
+    """A key as ``scenario_keys`` writes it: a follower's id (or an item's index) as ID."""
+    return re.sub(r"\.\d+(?=\.|$)", ".ID", loc)
 
 
 def _by_id(loc: tuple, data: dict | None) -> tuple:
@@ -286,18 +339,19 @@ def parse_fault(text: str) -> dict:
 def load_scenario(ref: str | Path, overrides: list[str] | None = None, faults: list[str] | None = None) -> Scenario:
     """Read a scenario file or preset, apply --set overrides and --fault additions, read trace
     files, validate."""
+    parsed = [(text, *parse_override(text)) for text in overrides or []]  # a bad --set first: it may have eaten the scenario
     path = resolve_path(ref)
     data = read_toml(path)
-    origin = str(path)
-    for text in overrides or []:
-        parts, value = parse_override(text)
+    label = scenario_label(ref, path)
+    origin = label
+    for text, parts, value in parsed:
         apply_override(data, parts, value, f"--set {text}")
-        origin = f"{path} (with --set)"
+        origin = f"{label} (with --set)"
     if faults:
         if not isinstance(data.get("faults", []), list):
             raise ScenarioError(f"{origin}: faults: expected an array of tables")
         data["faults"] = list(data.get("faults", [])) + [parse_fault(text) for text in faults]
-        origin = f"{path} (with --fault)"
+        origin = f"{label} (with --fault)"
     inline_traces(data, path.parent, origin)
     return validate(data, origin)
 

@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal, Optional
 import numpy as np
 from annotated_types import Len
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, create_model, model_validator
+
 from sff.agents.config import graph_neighbours
 from sff.agents.law import LAWS, USER_LAW
 from sff.plant.desired import mean_motion_rad_s

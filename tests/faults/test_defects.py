@@ -12,11 +12,11 @@ import time
 
 import h5py
 import pytest
+
 from sff.plant.results import digest_of, finite_json
 from sff.scenarios.launch.launcher import free_port
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import SFF, LiveRun, foreign_peer_script, pause, sff, summary_of, wait_for
 
 

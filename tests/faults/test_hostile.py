@@ -11,7 +11,6 @@ from sff.bus.auth import ENV, RunKey
 from sff.plant.results import digest_of
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import SFF, LiveRun, assert_all_gone, steps_written, wait_for
 
 FUZZER = Path(__file__).resolve().parents[1] / "fuzz_bus.py"

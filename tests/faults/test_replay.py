@@ -17,7 +17,6 @@ import sys
 from pathlib import Path
 
 from sff.scenarios.launch.launcher import free_port
-
 from tests.helpers import LiveRun, process_table, stop_children, summary_of, wait_for
 
 STRANGER = Path(__file__).resolve().parents[1] / "stranger.py"

@@ -16,12 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
+
 from sff.bus.auth import RunKey
 from sff.plant.results import digest_of
 from sff.scenarios.launch.launcher import free_port
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import SFF, LiveRun, pause, process_table, stop_children, summary_of, wait_for
 
 STRANGER = Path(__file__).resolve().parents[1] / "stranger.py"

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import sff.scenarios as sff
 import xarray
+
+import sff.scenarios as sff
 from sff.plant.results import DIGEST_DATASETS, digest_of
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "figure2.py"

@@ -17,11 +17,11 @@ import time
 from pathlib import Path
 
 import pytest
+
 from sff.plant.results import digest_of
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.ops.dask_tls import DaskTLS
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import SFF, pid_alive, sff, stop_children, wait_for
 
 # The workers' runs import this checkout, as the tests' other runs do, and so find numba's kernels
@@ -127,6 +127,7 @@ def test_a_client_without_the_clusters_certificate_is_refused_by_the_scheduler(c
     cluster's client certificate gets in, and the cluster is as it was."""
     from distributed import Client
     from distributed.security import Security
+
     from sff.scenarios.ops.dask_tls import write_dask_tls
 
     address, certs, _, _ = cluster

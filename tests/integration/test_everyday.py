@@ -7,9 +7,9 @@ import socket
 import subprocess
 
 import pytest
+
 from sff.scenarios.launch.launcher import CLAIM_FILE, claim_run_dir, free_port
 from sff.scenarios.spec.loader import ScenarioError
-
 from tests.helpers import SFF, sff, summary_of
 
 
@@ -90,7 +90,6 @@ def test_a_mistyped_flag_shows_the_subcommands_usage(tmp_path):
 def test_an_agent_with_another_key_than_the_plant_is_told_in_seconds_not_at_the_start_up_timeout(tmp_path):
     """It was told only after the whole start-up timeout (60 s by default)."""
     from sff.bus.auth import RunKey
-
     from tests.helpers import stop_children
 
     keys = [tmp_path / "plant.key", tmp_path / "agent.key"]

@@ -8,10 +8,10 @@ import json
 import h5py
 import numpy as np
 import pytest
+
 from sff.plant.results import digest_of, read_datasets
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import sff
 
 DT = 0.01

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import h5py
 import numpy as np
+
 from sff.plant.results import digest_of
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import sff, summary_of
 
 SETS = ["sim.duration_s=1", "sim.control_period_s=0.02", "plant.forces.j2=true", "plant.forces.zonal_degree=4",

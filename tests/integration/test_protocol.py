@@ -12,10 +12,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+
 from sff.scenarios.launch.launcher import free_port
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import SFF, stop_children, wait_for
 
 AGENT = Path(__file__).resolve().parents[1] / "conformance_agent.py"

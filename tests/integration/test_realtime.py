@@ -7,8 +7,8 @@ import json
 
 import h5py
 import numpy as np
-from sff.plant.realtime import DeadlineLog
 
+from sff.plant.realtime import DeadlineLog
 from tests.helpers import assert_realtime_outcome, sff
 
 

@@ -10,12 +10,12 @@ import time
 import h5py
 import numpy as np
 import pytest
+
 from sff.plant.results import digest_of
 from sff.scenarios.bench.speed import sockets_of
 from sff.scenarios.launch.launcher import free_port
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import (
     SFF,
     LiveRun,

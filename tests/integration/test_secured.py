@@ -17,7 +17,6 @@ from sff.plant.results import digest_of
 from sff.scenarios.launch.launcher import free_port
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import SFF, sff, stop_children, wait_for
 
 PROBE = Path(__file__).resolve().parents[1] / "multihost" / "probe.py"

@@ -10,10 +10,10 @@ import h5py
 import numpy as np
 import pytest
 import tomli_w
+
 from sff.plant.results import digest_of, read_datasets
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario, load_scenario_text, preset_names, resolve_path
-
 from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, summary_of, wait_for
 
 DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")

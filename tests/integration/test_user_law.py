@@ -9,8 +9,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from sff.plant.desired import DesiredMotion
 
+from sff.plant.desired import DesiredMotion
 from tests.helpers import SFF
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "docs" / "examples"

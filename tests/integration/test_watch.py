@@ -9,7 +9,6 @@ import subprocess
 import sys
 
 from sff.scenarios.launch.launcher import free_port
-
 from tests.helpers import SFF, assert_realtime_outcome, foreign_peer_script, sff, summary_of, wait_for
 
 

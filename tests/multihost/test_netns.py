@@ -19,10 +19,10 @@ import uuid
 from pathlib import Path
 
 import pytest
+
 from sff.plant.results import digest_of
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
-
 from tests.helpers import SFF, pid_alive
 
 PROBE = Path(__file__).with_name("probe.py")

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+
 from sff.plant.actuators import STANDARD_GRAVITY_M_S2
 from sff.plant.results import digest_of
 from sff.scenarios.launch.reference import simulate

@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import pytest
 import zenoh
+
 from sff.agents.core import AgentCore
 from sff.agents.process import AgentHost
 from sff.bus.messages import Batch, Checkpoint, Control, Ping, Pong, Sliding, State, Stop

@@ -1,6 +1,7 @@
 """The run key (bus.auth): what a MAC binds, and the errors of a bad key."""
 
 import pytest
+
 from sff.bus.auth import ENV, MAC_BYTES, NONCE_BYTES, QUERY, REPLY, RunKey, RunKeyError, new_nonce
 from sff.bus.messages import hex_field, protocol_attachment, protocol_fields
 

@@ -9,13 +9,13 @@ import stat
 import pytest
 from cryptography import x509
 from cryptography.x509.oid import NameOID
+
 from sff.bus.auth import RunKey
 from sff.bus.protocol import ROWS, Role, Transport, key_pattern
 from sff.bus.session import session_config
 from sff.scenarios.cli import main
 from sff.scenarios.launch.launcher import agent_groups
 from sff.scenarios.ops.certs import ACTIONS, CertsError, access_control, agent_roles, make_deployment
-
 from tests.helpers import sff
 
 

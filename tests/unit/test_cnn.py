@@ -3,6 +3,7 @@ the agents' estimate W_i zeta, and the preset in which the network stays on and 
 
 import numpy as np
 import pytest
+
 from sff.plant.results import network_metrics
 from sff.scenarios.launch.reference import simulate
 from sff.scenarios.spec.loader import load_scenario
@@ -95,6 +96,7 @@ def test_in_cnn_helps_the_network_learns_the_unannounced_burn_that_the_plain_law
     """The README's answer to "does the network help?": with a weak robust term and a persistent
     unmodelled F_i, nftsm-cnn learns F_i (W_i zeta -> the leader's -u_l / m_l) and nftsm does not."""
     import numpy as np
+
     from sff.scenarios.launch.reference import simulate
     from sff.scenarios.spec.loader import load_scenario
 

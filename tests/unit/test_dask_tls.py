@@ -9,6 +9,7 @@ import stat
 import pytest
 import yaml
 from cryptography import x509
+
 from sff.scenarios.cli import main
 from sff.scenarios.launch.cluster import cluster_security
 from sff.scenarios.ops.certs import make_deployment

@@ -4,6 +4,7 @@ import re
 from pathlib import Path
 
 from pydantic import BaseModel
+
 from sff.scenarios.spec.schema import Scenario
 
 README = Path(__file__).resolve().parents[2] / "README.md"

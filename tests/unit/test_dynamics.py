@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+
 from sff.plant.dynamics import CircularOrbit, RelativeDynamics, gravity_and_frame_acceleration, saturate_thrust
 
 ORBIT = CircularOrbit(radius_m=6728e3, mu_m3_s2=3.986004418e14)

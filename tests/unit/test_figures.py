@@ -6,6 +6,7 @@ import json
 import h5py
 import numpy as np
 import pytest
+
 from sff.scenarios.report.figures import make_figures
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.special import eval_legendre
+
 from sff.plant import forces as fm
 from sff.plant.dynamics import rk4_kernel
 from sff.plant.inertial import elements_to_state, from_frame_kernel, inertial_substeps_kernel, to_frame_kernel

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import tomli_w
+
 from sff.plant.desired import DesiredMotion
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text
 

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from sff.agents.chebyshev import ChebyshevBasis, basis_size
 from sff.agents.law import LawGains, NftsmCnnController
 from sff.agents.surface import sig, sliding_variable, sliding_variable_rate

@@ -8,6 +8,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+
 from sff.bus import network as net
 from sff.bus.messages import LinkReport, MessageRejected, ReportRequest, decode_report_query
 from sff.bus.network import BernoulliLoss, DrawStream, JitterDelay, LinkModel, LinkReceiver

@@ -6,6 +6,7 @@ cases over real processes."""
 from __future__ import annotations
 
 import pytest
+
 from sff.bus.messages import MessageRejected
 from sff.bus.process import RunFailed
 from sff.plant.lockstep import ACCEPTED, FAULT, LEFT, REPEATED, SILENT, STALE, Limits, Lockstep, ScheduledFault

@@ -12,6 +12,7 @@ import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from sff.bus.keys import Keys, canonical_id, check_run_id, follower_of
 from sff.bus.messages import (
     BATCH_MAX_BYTES,

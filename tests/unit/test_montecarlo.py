@@ -8,6 +8,7 @@ import collections
 import numpy as np
 import pytest
 from scipy import stats
+
 from sff.scenarios.launch.montecarlo import MonteCarlo, parse_random
 from sff.scenarios.spec.loader import ScenarioError
 

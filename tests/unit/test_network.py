@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import tomli_w
 from scipy.stats import truncnorm
+
 from sff.bus import network as net
 from sff.bus.network import (
     BernoulliLoss,

@@ -9,6 +9,7 @@ import os
 import h5py
 import numpy as np
 import pytest
+
 import sff.scenarios as sff
 from sff.plant.recorder import Recorder
 from sff.scenarios.report.rundir import link_group, read_summary, results_file

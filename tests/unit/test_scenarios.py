@@ -19,6 +19,7 @@ import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from sff.scenarios.spec import loader
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, load_scenario_text, preset_names, validate
 from sff.scenarios.spec.schema import Scenario
@@ -223,9 +224,12 @@ def test_bad_override(override, must_contain):
         assert text in message, (text, message)
 
 
-def test_bad_override_names_the_file_when_validation_fails():
+def test_bad_override_names_the_preset_or_the_file_when_validation_fails(tmp_path):
     message = error_of("paper", ["sim.dt_s=abc"])
-    assert str(PAPER_PATH) in message and "--set" in message
+    assert message.startswith("paper (with --set): sim.dt_s") and str(PAPER_PATH) not in message  # not a path never opened
+    path = tmp_path / "mine.toml"
+    path.write_text(PAPER_PATH.read_text())
+    assert error_of(str(path), ["sim.dt_s=abc"]).startswith(f"{path} (with --set): sim.dt_s")
 
 
 def test_bad_override_on_missing_scenario():
@@ -898,3 +902,27 @@ def test_a_sweep_file_beyond_its_bounds_names_the_file_and_the_key(tmp_path, lin
     path.write_text(f'scenario = "paper"\n{line}\n[random]\n"sim.seed" = "int:1,5"\n')
     with pytest.raises(ScenarioError, match=re.escape(f"{path}: {must_contain}")):
         read_sweep_file(str(path))
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["sim.duraton_s=3"], "paper (with --set): sim.duraton_s: unknown key (did you mean sim.duration_s?) (found 3)"),
+    (["follower.2.mas_kg=2"], "follower.2.mas_kg: unknown key (did you mean follower.2.mass_kg?)"),
+    (["simm.duration_s=3"], "simm: unknown key (did you mean sim?)"),
+    (["follower.1.colour=red"], "follower.1.colour: unknown key (found 'red')"),  # nothing close: no guess
+    (["sim.duration_s"], "--set 'sim.duration_s': expected KEY=VALUE in one word"),
+])
+def test_a_bad_key_is_named_as_given_with_the_closest_known_one_and_the_preset_by_its_name(overrides, message):
+    with pytest.raises(ScenarioError) as error:
+        load_scenario("paper", overrides)
+    assert message in str(error.value) and "presets" not in str(error.value)
+
+
+def test_a_misspelt_preset_and_an_empty_sweep_name_what_there_is():
+    with pytest.raises(ScenarioError, match=r"papr: no such scenario file, and not a shipped preset \(did you mean paper\?\)"):
+        load_scenario("papr")
+    from sff.scenarios.launch.sweep import run_sweep
+
+    with pytest.raises(ScenarioError, match=r"or name a sweep definition \(cnn-ablation, delay-margin\)"):
+        run_sweep("paper", [], [], Path("unused"))
+    with pytest.raises(ScenarioError, match=r"paper \(with --grid point controller.kappa2=a\): controller.kappa2"):
+        run_sweep("paper", ["controller.kappa2=a,b"], [], Path("unused"))

@@ -5,6 +5,7 @@ import signal
 import time
 
 import pytest
+
 from sff.bus.inbox import Event, Inbox
 from sff.bus.process import Terminated, deliver_signals_to, install_signal_handlers
 

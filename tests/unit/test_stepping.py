@@ -4,6 +4,7 @@ and when. (The integration tests run it over real Zenoh sessions.)"""
 from __future__ import annotations
 
 import pytest
+
 from sff.agents.config import follower_config, run_settings
 from sff.agents.core import AgentCore
 from sff.agents.stepping import NEIGHBOURS, STATES, PlantGone, Stepping

@@ -7,6 +7,7 @@ import csv
 import itertools
 
 import pytest
+
 from sff.scenarios.launch.sweep import read_sweep_file, run_statistics
 from sff.scenarios.spec.loader import ScenarioError, load_scenario
 

@@ -4,6 +4,7 @@ import json
 import socket
 
 import pytest
+
 from sff.bus.session import SessionError, open_session, session_config
 from sff.scenarios.cli import build_parser
 
