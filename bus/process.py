@@ -59,7 +59,7 @@ def setup_logging(role: str) -> None:
     )
     # Which copy of sff this process runs (a launcher's children run the launcher's: see
     # sff.scenarios.launch.launcher.python_command).
-    logging.getLogger("sff").info("sff imported from %s", sys.modules["sff"].__path__[0])
+    logging.getLogger("sff").debug("sff imported from %s", sys.modules["sff"].__path__[0])
 
 
 _signal_sink: Callable[[int], None] | None = None

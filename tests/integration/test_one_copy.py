@@ -5,6 +5,7 @@ packages of their own."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -20,7 +21,8 @@ def test_every_process_of_a_run_imports_the_launchers_copy_of_sff(tmp_path):
                                    capture_output=True, text=True, check=True).stdout.strip()
     out = tmp_path / "run"
     result = subprocess.run([str(sff_command), "run", "--set", "sim.duration_s=0.5", "--no-figures", "--quiet",
-                             "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
+                             "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240,
+                            env={**os.environ, "SFF_LOG_LEVEL": "DEBUG"})  # each process names its copy at DEBUG
     assert result.returncode == 0, result.stderr
     copies = {log.name: re.findall(r"sff imported from (\S+)", log.read_text()) for log in (out / "logs").glob("*.log")}
     assert set(copies) == {"plant.log", "agent-1.log", "agent-2.log", "agent-3.log"}
