@@ -41,7 +41,7 @@ def write_run_report(run_dir: Path, settings: PlantSettings, status: str, error:
         masses_kg=[f.true_mass_kg for f in settings.followers],
     )
     data = read_datasets(results) if recorded else {}
-    found = network_warnings(data, ids, settings.kappa1) + divergence_warnings(data, ids)
+    found = network_warnings(data, ids, settings.kappa1) + divergence_warnings(data, ids, settings.tolerance_m)
     summary["warnings"] = list(warnings or []) + found
     summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
     summary["events"] = events

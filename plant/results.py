@@ -81,15 +81,16 @@ def effort_metrics(u: np.ndarray, dt_s: float, mass_kg) -> dict:
     }
 
 
-def divergence_warnings(data: dict[str, np.ndarray], follower_ids: list[int]) -> list[str]:
-    """After the run: a follower whose position error ended larger than it began diverged."""
+def divergence_warnings(data: dict[str, np.ndarray], follower_ids: list[int], tolerance_m: float) -> list[str]:
+    """After the run: a follower whose position error ended larger than it began, and outside the
+    run's tolerance, diverged (one that began on its desired motion and ended micrometres off did not)."""
     if not all(name in data for name in ("q", "q_des")) or len(data["q"]) < 2:
         return []
     error = np.linalg.norm(data["q"] - data["q_des"], axis=2)
     warnings = []
     for i, fid in enumerate(follower_ids):
         valid = error[:, i][np.isfinite(error[:, i])]
-        if len(valid) >= 2 and valid[-1] > max(valid[0], 1e-9) * 1.001:
+        if len(valid) >= 2 and valid[-1] > max(valid[0] * 1.001, tolerance_m):
             warnings.append(f"follower {fid} diverged: |e_i1| grew from {valid[0]:.3g} m to {valid[-1]:.3g} m")
     return warnings
 

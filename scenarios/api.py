@@ -1,6 +1,6 @@
 """sff from Python: run a scenario, open a run's results, sweep a grid.
 
-    import sff.scenarios as sff
+    import sff
 
     run = sff.run("paper", {"sim.duration_s": 20})       # the launcher of `sff run`
     run.status, run.exit_code, run.message                # "completed", 0, ""

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import xarray
 
-import sff.scenarios as sff
+import sff
 from sff.plant.results import DIGEST_DATASETS, digest_of
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "figure2.py"

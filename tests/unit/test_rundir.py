@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-import sff.scenarios as sff
+import sff
 from sff.plant.recorder import Recorder
 from sff.scenarios.report.rundir import link_group, read_summary, results_file
 
@@ -66,3 +66,20 @@ def test_a_file_that_is_not_a_run_is_named(tmp_path):
         results_file(tmp_path)
     with pytest.raises(sff.RunDataError, match="no such file"):
         results_file(tmp_path / "nowhere")
+
+
+def test_diverged_is_said_only_of_a_follower_that_ended_outside_the_tolerance_and_farther_than_it_began():
+    """sff run cnn-helps said 'follower 1 diverged: |e_i1| grew from 0 m to 6.68e-06 m' beside
+    'converged: yes'."""
+    import numpy as np
+
+    from sff.plant.results import divergence_warnings
+
+    steps = np.linspace(0.0, 1.0, 5)
+    q_des = np.zeros((5, 3, 3))
+    q = np.zeros((5, 3, 3))
+    q[:, 0, 0] = 6.68e-6 * steps  # from its desired motion to micrometres off: within 1 cm
+    q[:, 1, 0] = 5.0 * steps  # from 0 to 5 m off: diverged
+    q[:, 2, 0] = 10.0 - 9.0 * steps  # from 10 m to 1 m off: converging, if not yet in
+    assert divergence_warnings({"q": q, "q_des": q_des}, [1, 2, 3], 0.01) == [
+        "follower 2 diverged: |e_i1| grew from 0 m to 5 m"]
