@@ -17,6 +17,7 @@ directly. Step k as a core sees it:
 from __future__ import annotations
 
 from sff.agents.config import FollowerConfig, RunSettings
+from sff.agents.law import LawFailed
 from sff.bus.network import LinkReceiver
 
 MAX_STEPS_AHEAD = 10**6  # a lagging (thawed) agent keeps what its neighbours sent ahead of it
@@ -84,7 +85,13 @@ class AgentCore:
     # -- the step ---------------------------------------------------------------------------
     def sliding(self, step: int, time_s: float, state) -> tuple[float, float, float]:
         """Step 1: s_i(k) (13) from the state [q_i, q_i'] at t_k (zero in bare mode)."""
-        self.sliding_m = ZERO if self.bare else self.controller.sliding(time_s, state)
+        if self.bare:
+            self.sliding_m = ZERO
+            return ZERO
+        try:
+            self.sliding_m = self.controller.sliding(time_s, state)
+        except Exception as error:  # the law's own (a user's law): the run stops, naming it
+            raise self._failed(step, "sliding", error) from error
         return self.sliding_m
 
     def control(self, step: int, expected: list[int]) -> tuple[float, float, float]:
@@ -105,7 +112,12 @@ class AgentCore:
             if buffer and min(buffer) < step:
                 for stale in [k for k in buffer if k < step]:
                     del buffer[stale]
-        return self.controller.finish(values, weights) if self.closed_loop else ZERO
+        if not self.closed_loop:
+            return ZERO
+        try:
+            return self.controller.finish(values, weights)
+        except Exception as error:
+            raise self._failed(step, "finish", error) from error
 
     def advance(self, step: int) -> tuple[float, ...] | None:
         """Step 4: (16) over the step and the next step's preparation; returns W_i when a
@@ -113,7 +125,13 @@ class AgentCore:
         if self.bare:
             return None
         dt = self.settings.dt_s
-        self.controller.advance(dt, (step + 1) * dt, adapt=self.closed_loop)
-        if step % self.settings.checkpoint_every_steps == 0:
-            return tuple(self.controller.checkpoint()) or None  # a law with nothing to keep sends nothing
+        try:
+            self.controller.advance(dt, (step + 1) * dt, adapt=self.closed_loop)
+            if step % self.settings.checkpoint_every_steps == 0:
+                return tuple(self.controller.checkpoint()) or None  # a law with nothing to keep sends nothing
+        except Exception as error:
+            raise self._failed(step, "advance", error) from error
         return None
+
+    def _failed(self, step: int, where: str, error: Exception) -> LawFailed:
+        return LawFailed(self.id, step, type(self.controller).__name__, where, error)

@@ -327,6 +327,17 @@ USER_LAW = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")  # package.module:Class
 REQUIRED_METHODS = ("configure", "sliding", "finish", "advance", "checkpoint", "restore")
 
 
+class LawFailed(Exception):
+    """A follower's law raised while the run flew it: the run is not that law's result."""
+
+    def __init__(self, follower_id: int, step: int, law: str, where: str, error: BaseException) -> None:
+        import traceback
+
+        self.traceback = "".join(traceback.format_exception(error)).rstrip()
+        super().__init__(f"follower {follower_id}: its law ({law}) raised in {where} at step {step}: "
+                         f"{type(error).__name__}: {error}")
+
+
 class LawError(Exception):
     """A law name that names no shipped law and no importable class with the law's methods."""
 

@@ -26,6 +26,7 @@ import zenoh
 from sff.agents.config import ConfigError, follower_config, run_settings
 from sff.agents.core import AgentCore
 from sff.agents.handshake import Handshake
+from sff.agents.law import LawFailed
 from sff.agents.stepping import PlantGone, Stepping
 from sff.bus.auth import RunKey
 from sff.bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
@@ -43,7 +44,16 @@ from sff.bus.messages import (
     decode_report_query,
 )
 from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
-from sff.bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, RunFailed, Terminated, id_list
+from sff.bus.process import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_LAW_FAILED,
+    EXIT_OK,
+    RunFailed,
+    Terminated,
+    id_list,
+)
 from sff.bus.protocol import Role, Row, dispatch_table, key_of, wildcard
 from sff.bus.session import (
     AGENT_MAX_MESSAGE_BYTES,
@@ -223,6 +233,9 @@ class AgentHost:
             self._declare(session)
             self._loop()
             return EXIT_OK
+        except LawFailed as failure:  # the launcher stops the run at once, with this line and the traceback
+            log.error("%s\n%s", failure, failure.traceback)
+            return EXIT_LAW_FAILED
         except (RunFailed, PlantGone) as failure:
             log.error("%s", failure)
             return EXIT_FAILED

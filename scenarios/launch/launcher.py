@@ -43,7 +43,16 @@ from sff.bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
 from sff.bus.inbox import Event, Inbox
 from sff.bus.keys import Keys
 from sff.bus.messages import MessageRejected, Progress
-from sff.bus.process import AGENT_READY_LINE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, PARENT_ENV, READY_LINE, RunStatus
+from sff.bus.process import (
+    AGENT_READY_LINE,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_LAW_FAILED,
+    EXIT_OK,
+    PARENT_ENV,
+    READY_LINE,
+    RunStatus,
+)
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from sff.bus.session import close as close_session
 from sff.plant.recorder import recover
@@ -450,6 +459,7 @@ class Launcher:
         self.host_of = {fid: h for h, group in enumerate(self.hosts) for fid in group}
         self.host_listen: list[str] = []
         self.stepping = False  # a progress message has come: step 0 has begun
+        self.law_failed = False  # a follower's law raised (its agent exited EXIT_LAW_FAILED)
         self.runs_here = RunsHere()
         self.runs_here.enter()
         self.cpus = placement(scenario.processes.pin_cpus, len(ids), len(self.hosts), self.runs_here)
@@ -656,7 +666,13 @@ class Launcher:
             with self.lock:
                 agents = [c for c in self.children if c is not self.plant and not c.expected_exit]
             for child in agents:
-                if not child.alive() and child.process.returncode != 0 and failure is None:
+                if not child.alive() and child.process.returncode == EXIT_LAW_FAILED and failure is None:
+                    # A follower's law raised: the run is not that law's result, so it stops now
+                    # (the plant writes what it has), with the agent's line and the traceback, once.
+                    self.law_failed = True
+                    failure = f"{child.log_tail(lines=200).strip()}\n(see {child.log_path})"
+                    self.plant.signal(signal.SIGINT)
+                elif not child.alive() and child.process.returncode != 0 and failure is None:
                     failure = (f"{child.role} process ended ({describe_exit(child.process.returncode)}) while the run "
                                f"was going; see {child.log_path}:\n{child.log_tail()}")
                     if bar.n == 0 and not self.stepping:
@@ -707,8 +723,8 @@ class Launcher:
             plant_said = summary.get("error")
             summary.update(status=RunStatus.DEGRADED, error=failure + (f"\nplant: {plant_said}" if plant_said else ""))
             write_json_atomic(summary_path, summary)
-        if summary.get("status") == RunStatus.INTERRUPTED and failure is not None and not self.stepping:
-            # stopped by the launcher because a process died during start-up: that is a failure
+        if summary.get("status") == RunStatus.INTERRUPTED and failure is not None and (self.law_failed or not self.stepping):
+            # stopped by the launcher because a process died during start-up, or a law raised: a failure
             summary.update(status=RunStatus.FAILED, error=failure)
             write_json_atomic(summary_path, summary)
         if summary.get("status") == RunStatus.INTERRUPTED and failure is None:

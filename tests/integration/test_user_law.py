@@ -50,3 +50,36 @@ def test_a_user_law_that_does_not_import_is_refused_before_anything_starts(tmp_p
     assert result.returncode == 2
     assert "cannot import no_such_package.laws" in result.stderr and "PYTHONPATH" in result.stderr
     assert not (tmp_path / "run" / "results.h5").exists()
+
+
+RAISING_LAW = '''
+from hcw_pd import HcwPdLaw
+
+
+class FailsAtStep50(HcwPdLaw):
+    """The example's law, with a bug that shows at its 51st step (t = 0.5 s)."""
+
+    calls = 0
+
+    def finish(self, neighbour_sliding, neighbour_weights):
+        self.calls += 1
+        if self.calls > 50:
+            return neighbour_sliding[5]  # an IndexError, as a user's bug would be
+        return super().finish(neighbour_sliding, neighbour_weights)
+'''
+
+
+def test_a_user_law_that_raises_stops_the_run_at_once_naming_the_follower_and_the_step(tmp_path):
+    """It flew the whole run with that follower at zero thrust, then 'degraded', the traceback twice."""
+    (tmp_path / "failing_law.py").write_text(RAISING_LAW)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(EXAMPLES), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "run"
+    result = subprocess.run([*SFF, "run", "paper", "--out", str(out), "--quiet", "--no-figures",
+                             "--set", "sim.duration_s=60", "--set", 'follower.2.law="failing_law:FailsAtStep50"'],
+                            capture_output=True, text=True, timeout=240, env=env)
+    assert result.returncode == 1, result.stderr
+    assert "follower 2: its law (FailsAtStep50) raised in finish at step 50: IndexError" in result.stderr
+    assert result.stderr.count("Traceback (most recent call last)") == 1 and "failing_law.py" in result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "IndexError" in summary["error"]
+    assert 50 <= summary["steps"] < 1000  # stopped at once, not after 6,000 steps at zero thrust
