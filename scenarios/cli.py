@@ -97,8 +97,13 @@ def cmd_run(args: argparse.Namespace) -> int:
                               faults=args.fault, zenoh_config=args.zenoh_config, figures=not args.no_figures)
     except ScenarioError as error:
         return _bad_input(str(error))
-    s = result.summary
-    print(f"run directory: {result.run_dir}")
+    print_result(result.run_dir, result.summary, result.message)
+    return result.exit_code
+
+
+def print_result(run_dir: Path, s: dict, message: str = "") -> None:
+    """The run's result on the terminal, the same whichever role ran it (sff run, a hand-started sff plant)."""
+    print(f"run directory: {run_dir}")
     if s:
         in_journal = s.get("steps_in_journal") or 0
         where = f" (+{in_journal} in the journal: `sff plot` appends them)" if in_journal else ""
@@ -118,9 +123,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                   f"misses ({100 * realtime['miss_fraction']:.3g} % of controls, deadline "
                   f"{1e3 * realtime['deadline_s']:.3g} ms), worst p99 latency {1e3 * worst:.2f} ms, plant start lag "
                   f"max {1e3 * realtime['max_start_lag_s']:.1f} ms")
-    if result.message:
-        print(f"sff: {result.message}", file=sys.stderr)
-    return result.exit_code
+    if message:
+        print(f"sff: {message}", file=sys.stderr)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -248,10 +252,23 @@ def cmd_plant(args: argparse.Namespace) -> int:
                   nonce=nonce)
     try:
         # The session opens inside run(); announce readiness from its first moment.
-        return plant.run(on_listening=lambda: print(f"{READY_LINE} {' '.join(listen) or 'as configured'}", flush=True))
+        # The marker is for a launcher reading the plant's stdout (a pipe), not for a person's terminal.
+        marker = (lambda: print(f"{READY_LINE} {' '.join(listen) or 'as configured'}", flush=True)) \
+            if not sys.stdout.isatty() else None
+        code = plant.run(on_listening=marker)
     except SessionError as error:
         print(f"sff plant: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if os.environ.get(CLAIMED_ENV) != str(out.resolve()):  # started by hand: the result as sff run shows it
+        import json
+
+        try:
+            summary = json.loads((out / "summary.json").read_text())
+        except (OSError, ValueError):
+            summary = {}
+        print_result(out, summary, summary.get("error") or "")
+        print(f"figures: sff plot {out}")
+    return code
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -284,7 +301,8 @@ def cmd_agent(args: argparse.Namespace) -> int:
         except OSError:
             pass
 
-    return host.run(on_declared=declared)
+    # The marker is for a launcher reading the agent's stdout (a pipe), not for a person's terminal.
+    return host.run(on_declared=declared if not sys.stdout.isatty() else None)
 
 
 def cmd_router(args: argparse.Namespace) -> int:

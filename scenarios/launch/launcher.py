@@ -851,8 +851,9 @@ def run_scenario(
         check_run_zenoh_config(zenoh_config, scenario.bus.lease_s)
     if listen is not None:
         check_listen(listen)
-    for warning in scenario_warnings(scenario):
-        print(f"sff: warning: {warning}", file=sys.stderr)
+    if show_progress:  # --quiet: nothing but the result (the warnings are in summary.json all the same)
+        for warning in scenario_warnings(scenario):
+            print(f"sff: warning: {warning}", file=sys.stderr)
     run_dir = prepare_run_dir(scenario, out)
     if not bare:
         compile_numeric_core(scenario)

@@ -102,8 +102,7 @@ def test_defect_10_bad_paths_and_absurd_nesting_exit_2_in_one_line(tmp_path, cas
 
 def test_defect_11_a_coarse_step_and_a_diverging_run_are_warned_about(tmp_path):
     out = tmp_path / "coarse"
-    result = sff("run", "paper", "--out", str(out), "--set", "sim.dt_s=10", "--set", "sim.duration_s=100", "--quiet",
-                 "--no-figures")
+    result = sff("run", "paper", "--out", str(out), "--set", "sim.dt_s=10", "--set", "sim.duration_s=100", "--no-figures")
     assert result.returncode == 0
     assert "sim.dt_s = 10 s is 1000 times the paper's 0.01 s" in result.stderr
     assert "follower 1 diverged" in result.stderr
@@ -111,7 +110,9 @@ def test_defect_11_a_coarse_step_and_a_diverging_run_are_warned_about(tmp_path):
     assert any("diverged" in w for w in warnings) and any("sim.dt_s = 10 s" in w for w in warnings)
     far = sff("run", "paper", "--out", str(tmp_path / "far"), "--set", "sim.duration_s=1", "--quiet", "--no-figures",
               "--set", "follower.1.initial_state=[1e6,0.0,0.0,0.0,0.0,0.0]")
-    assert "follower 1 starts 1e+06 m from its desired motion" in far.stderr, far.stderr
+    # --quiet: nothing but the result on the terminal; the start-up warning is the summary's
+    assert "starts 1e+06 m" not in far.stderr and "nu = 1.111" not in far.stderr, far.stderr
+    assert any("follower 1 starts 1e+06 m from its desired motion" in w for w in summary_of(tmp_path / "far")["warnings"])
 
 
 def test_defect_12_an_agent_terminated_from_outside_marks_the_summary_degraded(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 
 from sff.scenarios.launch.launcher import CLAIM_FILE, claim_run_dir, free_port
 from sff.scenarios.spec.loader import ScenarioError
-from tests.helpers import SFF, sff, summary_of
+from tests.helpers import SFF, sff, stop_children, summary_of
 
 
 def one_line(result: subprocess.CompletedProcess) -> str:
@@ -121,3 +121,37 @@ def test_a_plant_that_fails_inside_the_run_names_the_failure_in_summary_json_and
         str(out / "results.h5") in summary["error"], summary["error"]
     assert f"sff: {summary['error']}" in result.stderr.splitlines(), result.stderr
     assert "Traceback" in (out / "logs" / "plant.log").read_text()  # the whole of it, for whoever reads the log
+
+
+def test_a_hand_started_plant_ends_with_the_result_line_and_shows_a_person_no_marker(tmp_path):
+    """It printed SFF-PLANT-LISTENING and INFO lines but no result and no figures (issue 26)."""
+    import pty
+
+    from sff.bus.process import READY_LINE
+
+    endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "by-hand"
+    terminal, plant_end = pty.openpty()  # the plant's stdout is a person's terminal
+    plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "by-hand", "--listen", endpoint, "--out", str(out),
+                              "--set", "sim.duration_s=1"], stdout=plant_end, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+    os.close(plant_end)
+    agents = [subprocess.Popen([*SFF, "agent", "--id", str(i), "--run-id", "by-hand", "--mode", "client", "--connect",
+                                endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+              for i in (1, 2, 3)]
+    try:
+        assert plant.wait(timeout=120) == 0
+        shown = b""
+        while True:
+            try:
+                chunk = os.read(terminal, 65536)
+            except OSError:  # the plant has closed its end
+                break
+            if not chunk:
+                break
+            shown += chunk
+    finally:
+        stop_children([plant, *agents])
+        os.close(terminal)
+    text = shown.decode()
+    assert READY_LINE not in text
+    assert "completed: 100 steps, 1.00 s simulated" in text and f"figures: sff plot {out}" in text, text
