@@ -155,6 +155,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from sff.scenarios.spec.loader import RunDataError
 
     dirs = [Path(d) for d in args.run_dirs]
+    seen: dict[Path, Path] = {}
+    for d in dirs:  # a shell glob that matches a run twice (runs/paper-* runs/paper-delay-*) drew it twice
+        if d.resolve() in seen:
+            return _bad_input(f"sff compare: {d} is given twice (also as {seen[d.resolve()]}): give each run once")
+        seen[d.resolve()] = d
     for d in dirs:
         if not (d / "results.h5").exists():
             return _bad_input(f"{d}: no results.h5 here (is this a run directory?)")

@@ -36,6 +36,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
+from sff.scenarios.report.rundir import run_label
+
+LABEL_WIDTH = 72  # characters of a run's label per line of a figure's title
+
 LOG_FLOOR = 1e-9
 FIGSIZE_IN = (9.0, 6.0)
 DPI = 120
@@ -618,17 +622,27 @@ def plot_paper_style(runs: list[tuple[str, dict]], quantity: str, out_path: path
     return _save(fig, out_path)
 
 
+def wrapped_label(run_dir: pathlib.Path, data: dict) -> str:
+    """The run's label (``run_label``; its results' scenario name without a scenario.toml) broken
+    into lines a figure's title can hold."""
+    import textwrap
+
+    label = run_label(run_dir) or data["scenario"]
+    return textwrap.fill(label, width=LABEL_WIDTH, break_long_words=False, break_on_hyphens=False)
+
+
 def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> list[pathlib.Path]:
     """|e_i1| of the runs together (log, ``out_path``) and, beside it, the paper-style figures
     compare_position/velocity/thrust/sliding.png (one column per run)."""
     runs = []
     for run_dir in run_dirs:
         data = _read_results(pathlib.Path(run_dir) / "results.h5")
-        runs.append((f"{pathlib.Path(run_dir).name} ({data['scenario']}, law {data['law']})", data))
+        data["scenario"] = wrapped_label(pathlib.Path(run_dir), data)
+        runs.append((f"{pathlib.Path(run_dir).name} ({data['scenario']})", data))
     out_path = pathlib.Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     paths = [plot_comparison(runs, out_path)]
-    short = [(f"{data['scenario']}, {data['law']}", data) for _, data in runs]
+    short = [(data["scenario"], data) for _, data in runs]
     for quantity in PAPER_FIGURES:
         paths.append(plot_paper_style(short, quantity, out_path.with_name(f"{out_path.stem}_{quantity}.png")))
     if all(_has_effort(data) for _, data in runs):
@@ -690,6 +704,7 @@ def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
     """Write the five result figures into ``run_dir/figures/``; return their paths."""
     run_dir = pathlib.Path(run_dir)
     data = _read_results(run_dir / "results.h5")
+    data["scenario"] = wrapped_label(run_dir, data)  # every title names the run: scenario, law, what differs from the preset
     figures_dir = run_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
     paths = [

@@ -65,3 +65,57 @@ def link_group(run_dir: Path, sender: int, receiver: int) -> str:
         have = ", ".join(links) if links else "none (no follower of this run has a neighbour, or it did not finish)"
         raise RunDataError(f"{path}: no link {sender} -> {receiver} recorded; links: {have}")
     return f"links/{name}"
+
+
+# Not what tells runs apart: how they were run and recorded, and their length (the time axis shows it).
+IGNORED_IN_LABEL = ("processes.", "bus.", "plant.record_flush_steps", "plant.link_report_steps", "name", "sim.duration_s")
+LABEL_KEYS_SHOWN = 4
+
+
+def run_label(run_dir: Path) -> str | None:
+    """How a run's figures name it: its scenario, its law and - for a shipped preset - the keys its
+    resolved scenario sets otherwise than the preset does (``paper, nftsm-cnn, plant.forces.j2=true``),
+    so that runs of one preset with different overrides can be told apart. Keys that do not change
+    the physics (processes, bus, recording) are left out. None without a readable scenario.toml."""
+    import tomllib
+
+    from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, preset_names
+
+    try:
+        ran = tomllib.loads((Path(run_dir) / "scenario.toml").read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    name = str(ran.get("name", Path(run_dir).name))
+    parts = [name, str(ran.get("controller", {}).get("law", "?"))]
+    if name in preset_names():
+        try:
+            preset = tomllib.loads(dump_scenario(load_scenario(name)))
+        except ScenarioError:
+            preset = {}
+        ours, theirs = _flat(ran), _flat(preset)
+        changed = [f"{k}={_short(v)}" for k, v in ours.items()
+                   if theirs.get(k) != v and not k.startswith(IGNORED_IN_LABEL)]
+        changed += [f"{k} unset" for k in theirs if k not in ours and not k.startswith(IGNORED_IN_LABEL)]
+        if len(changed) > LABEL_KEYS_SHOWN:
+            changed[LABEL_KEYS_SHOWN:] = [f"+{len(changed) - LABEL_KEYS_SHOWN} more"]
+        parts += changed
+    return ", ".join(parts)
+
+
+def _flat(data, prefix: str = "") -> dict:
+    """A TOML table as dotted keys; an array of tables by its items' ids (``follower.2.mass_kg``) or indices."""
+    flat = {}
+    if isinstance(data, dict):
+        for key, value in data.items():
+            flat.update(_flat(value, f"{prefix}{key}."))
+    elif isinstance(data, list) and data and all(isinstance(item, dict) for item in data):
+        for n, item in enumerate(data):
+            flat.update(_flat(item, f"{prefix}{item.get('id', n)}."))
+    else:
+        flat[prefix[:-1]] = data
+    return flat
+
+
+def _short(value) -> str:
+    text = str(value).lower() if isinstance(value, bool) else f"{value:g}" if isinstance(value, float) else str(value)
+    return text if len(text) <= 24 else text[:21] + "..."

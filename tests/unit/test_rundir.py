@@ -83,3 +83,29 @@ def test_diverged_is_said_only_of_a_follower_that_ended_outside_the_tolerance_an
     q[:, 2, 0] = 10.0 - 9.0 * steps  # from 10 m to 1 m off: converging, if not yet in
     assert divergence_warnings({"q": q, "q_des": q_des}, [1, 2, 3], 0.01) == [
         "follower 2 diverged: |e_i1| grew from 0 m to 5 m"]
+
+
+def test_a_runs_label_names_its_preset_its_law_and_what_it_sets_otherwise(tmp_path):
+    """Every figure was titled "paper, nftsm-cnn" whatever the overrides (baseline, J2 + drag, eccentric)."""
+    from sff.scenarios.report.rundir import run_label
+    from sff.scenarios.spec.loader import dump_scenario, load_scenario
+
+    plain, perturbed = tmp_path / "plain", tmp_path / "perturbed"
+    for run_dir, overrides in ((plain, ["sim.duration_s=3"]),
+                               (perturbed, ["plant.forces.drag=true", "follower.2.mass_kg=1.5", "controller.law=pd"])):
+        run_dir.mkdir()
+        (run_dir / "scenario.toml").write_text(dump_scenario(load_scenario("paper", overrides)))
+    assert run_label(plain) == "paper, nftsm-cnn"  # its length is the time axis's to show
+    label = run_label(perturbed)
+    assert label.startswith("paper, pd, ") and "plant.forces.drag=true" in label and "follower.2.mass_kg=1.5" in label
+    assert run_label(tmp_path) is None  # no scenario.toml: the figures fall back to the results' scenario name
+
+
+def test_compare_refuses_a_run_given_twice(tmp_path, capsys):
+    """`sff compare runs/paper-* runs/paper-delay-*`: the first glob matches the delay run too, which was drawn twice."""
+    from sff.scenarios.cli import main
+
+    run = tmp_path / "paper-delay-1"
+    run.mkdir()
+    assert main(["compare", str(tmp_path / "paper-delay-1"), str(run / ".." / "paper-delay-1")]) == 2
+    assert "is given twice" in capsys.readouterr().err
