@@ -26,7 +26,7 @@ class RunStatus(enum.StrEnum):
     INTERRUPTED = "interrupted"
 
 
-# The exit codes of every sff process and command (the README's "Exit codes"):
+# The exit codes of every sff process and command (README.md and docs/running.md, "Exit codes"):
 EXIT_OK = 0  # the run completed (or the command did its work)
 EXIT_FAILED = 1  # the run failed or was degraded: it is not the clean result
 EXIT_BAD_INPUT = 2  # a scenario, an argument or a file is wrong: nothing ran

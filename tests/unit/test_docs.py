@@ -1,4 +1,5 @@
-"""The README documents every scenario key and the commands it promises."""
+"""The documentation documents every scenario key, and the README stays a front page: the two
+commands first, at most 150 lines, every page it links to there."""
 
 import re
 from pathlib import Path
@@ -7,7 +8,9 @@ from pydantic import BaseModel
 
 from sff.scenarios.spec.schema import Scenario
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+ROOT = Path(__file__).resolve().parents[2]
+README = ROOT / "README.md"
+REFERENCE = ROOT / "docs" / "scenario-reference.md"
 
 
 def leaf_keys(model: type[BaseModel], prefix: str = "") -> list[str]:
@@ -53,12 +56,10 @@ def documented_keys(section: str) -> set[str]:
     return keys
 
 
-def test_every_scenario_key_is_in_the_readme_reference():
-    text = README.read_text()
-    section = text[text.index("## Scenario reference") : text.index("## The run directory")]
-    documented = documented_keys(section)
+def test_every_scenario_key_is_in_the_scenario_reference():
+    documented = documented_keys(REFERENCE.read_text())
     missing = [key for key in leaf_keys(Scenario) if key not in documented]
-    assert not missing, f"scenario keys missing from the README's scenario reference: {missing}"
+    assert not missing, f"scenario keys missing from docs/scenario-reference.md: {missing}"
 
 
 def test_the_reference_check_reads_full_keys_not_last_parts():
@@ -67,7 +68,19 @@ def test_the_reference_check_reads_full_keys_not_last_parts():
     assert "orbit.b" not in documented_keys(rows)  # a last part alone documents nothing elsewhere
 
 
-def test_readme_starts_with_the_two_commands():
-    head = README.read_text().splitlines()[:12]
+def test_readme_starts_with_the_two_commands_and_is_a_front_page():
+    lines = README.read_text().splitlines()
+    head = lines[:12]
     assert any("sff run" in line for line in head)
     assert any("pytest" in line for line in head)
+    assert len(lines) <= 150, len(lines)
+    for target in re.findall(r"\]\((docs/[^)#]+)", README.read_text()):
+        assert (ROOT / target).is_file(), target
+
+
+def test_ci_runs_the_readmes_test_command():
+    """.ci/run runs what the README's second command runs (the docs build among it)."""
+    command = README.read_text().splitlines()[8].strip()
+    ci = (ROOT / ".ci" / "run").read_text().replace("\\\n", " ")
+    for step in ("pip install --quiet '.[test,docs]'", "ruff check .", "mkdocs build --strict", "python -m pytest"):
+        assert step.split()[-1] in command and " ".join(step.split()[-2:]) in " ".join(ci.split()), step
