@@ -51,7 +51,8 @@ NETWORK_DATASETS = ("f_true", "f_hat")  # [K, N, 3]; older results files lack th
 # Figures with a panel per follower or per link draw at most this many panels; a larger swarm
 # gets one panel per axis (or one for every link) with every follower overlaid (a 100-follower
 # ring's 200 link panels took 35 s to draw into a picture 380 inches tall).
-MAX_PANELS = 12
+MAX_PANELS = 12  # beyond this many followers a figure shows their spread (bands), not a line each
+COMMAND_SHOWN = 3.0  # a commanded thrust is drawn up to this many times the limit (the paper's law asks 40-54 N of 2)
 
 
 # --------------------------------------------------------------------------
@@ -82,7 +83,7 @@ def _read_results(results_path: pathlib.Path) -> dict:
     with h5py.File(results_path, "r") as h5:
         attrs = dict(h5.attrs)
         arrays = {name: np.asarray(h5[name][()]) for name in REQUIRED_DATASETS}
-        for name in OPTIONAL_DATASETS + NETWORK_DATASETS:
+        for name in OPTIONAL_DATASETS + NETWORK_DATASETS + ("u_cmd",):
             if name in h5:
                 arrays[name] = np.asarray(h5[name][()])
 
@@ -95,7 +96,7 @@ def _read_results(results_path: pathlib.Path) -> dict:
 
     # Give empty datasets their nominal shape so indexing below works.
     arrays["t"] = arrays["t"].reshape(-1).astype(float)
-    for name in ("q", "v", "q_des", "v_des", "u", "s") + NETWORK_DATASETS:
+    for name in ("q", "v", "q_des", "v_des", "u", "s", "u_cmd") + NETWORK_DATASETS:
         if name in arrays:
             arrays[name] = arrays[name].astype(float).reshape(-1, n_followers, 3)
     for name in OPTIONAL_DATASETS:
@@ -121,6 +122,46 @@ def _read_results(results_path: pathlib.Path) -> dict:
 # --------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------
+
+def _bands(ax, time_s, value, follower_ids, unit: str) -> None:
+    """The median and the 5-95 % band over the followers, and the worst one (largest at the end) by name."""
+    low, mid, high = np.percentile(value, (5, 50, 95), axis=1)
+    ax.fill_between(time_s, low, high, color="C0", alpha=0.25, linewidth=0, label=f"5-95 % of {len(follower_ids)} followers")
+    ax.plot(time_s, mid, color="C0", linewidth=1.2, label="median")
+    worst = int(np.argmax(value[-1]))
+    ax.plot(time_s, value[:, worst], color="C3", linewidth=0.9, label=f"worst: follower {follower_ids[worst]} "
+            f"({value[-1, worst]:.3g} {unit} at the end)")
+
+
+def _mark_events(ax, marks, text: bool = True) -> None:
+    """Faults and absences on a time axis: a dotted line at each time, named (those at one time together)."""
+    at: dict[float, list[str]] = {}
+    for time_s, label, _follower in marks:
+        at.setdefault(time_s, []).append(label)
+    for time_s, labels in at.items():
+        ax.axvline(time_s, color="0.35", linestyle=":", linewidth=0.9)
+        if text:
+            ax.annotate(", ".join(labels), (time_s, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
+                        textcoords="offset points", fontsize=7, color="0.25", rotation=90, va="top", ha="left")
+
+
+def event_marks(summary: dict) -> list[tuple[float, str, int | None]]:
+    """(sim time, label, follower) of what happened to the run: each scheduled fault, and each
+    follower out of the run (gone) and back, from summary.json's events."""
+    marks = []
+    for e in summary.get("events") or []:
+        kind, fid, t = e.get("event"), e.get("follower"), e.get("sim_time_s")
+        if t is None:
+            continue
+        if kind == "fault":
+            name = {"freeze": "freeze" if e.get("phase") == "start" else "thaw"}.get(e.get("kind"), e.get("kind"))
+            marks.append((float(t), f"{name} {fid}" if fid is not None else str(name), fid))
+        elif kind == "gone" and e.get("cause") != "fault":
+            marks.append((float(t), f"{fid} gone ({e.get('cause')})", fid))
+        elif kind == "back":
+            marks.append((float(t), f"{fid} back", fid))
+    return marks
+
 
 def _new_figure(figsize_in=FIGSIZE_IN) -> Figure:
     fig = Figure(figsize=figsize_in, dpi=DPI, layout="constrained")
@@ -189,7 +230,7 @@ def _symlog_threshold(values: np.ndarray, preferred: float | None = None) -> flo
 
 
 def _error_figure(time_s, error_xyz, follower_ids, title, symbol, unit,
-                  tolerance=None) -> Figure:
+                  tolerance=None, marks=()) -> Figure:
     """Norm of the error (log) on top, one per-axis panel per axis below."""
     n_steps = len(time_s)
     error_norm = np.maximum(np.linalg.norm(error_xyz, axis=2), LOG_FLOOR)
@@ -198,9 +239,13 @@ def _error_figure(time_s, error_xyz, follower_ids, title, symbol, unit,
     fig = _new_figure()
     grid = fig.add_gridspec(2, 3, height_ratios=(1.3, 1.0))
     ax_norm = fig.add_subplot(grid[0, :])
-    for i, follower_id in enumerate(follower_ids):
-        ax_norm.plot(time_s, error_norm[:, i], color=_follower_color(i),
-                     label=f"follower {follower_id}", **style)
+    banded = len(follower_ids) > MAX_PANELS and n_steps > 0
+    if banded:  # a line per follower is a smear beyond a dozen: the spread, and who is worst
+        _bands(ax_norm, time_s, error_norm, follower_ids, unit)
+    else:
+        for i, follower_id in enumerate(follower_ids):
+            ax_norm.plot(time_s, error_norm[:, i], color=_follower_color(i),
+                         label=f"follower {follower_id}", **style)
     if tolerance is not None and tolerance > 0:
         ax_norm.axhline(tolerance, color="k", linestyle="--", linewidth=1.0,
                         label=f"tolerance {tolerance:g} {unit}")
@@ -209,7 +254,8 @@ def _error_figure(time_s, error_xyz, follower_ids, title, symbol, unit,
     ax_norm.set_ylabel(f"|{symbol}| [{unit}]")
     ax_norm.set_xlabel("time [s]")
     ax_norm.grid(True, which="major", alpha=0.4)
-    ax_norm.legend(loc="upper right", fontsize="small")
+    _mark_events(ax_norm, marks)
+    ax_norm.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)  # beside the data
     _note_if_empty(ax_norm, n_steps)
 
     linthresh = _symlog_threshold(error_xyz, tolerance)
@@ -218,10 +264,16 @@ def _error_figure(time_s, error_xyz, follower_ids, title, symbol, unit,
         share_y = axes_xyz[0] if axes_xyz else None
         ax = fig.add_subplot(grid[1, k], sharex=ax_norm, sharey=share_y)
         axes_xyz.append(ax)
-        for i in range(len(follower_ids)):
-            ax.plot(time_s, error_xyz[:, i, k], color=_follower_color(i),
-                    linewidth=1.0, **style)
+        if banded:
+            low, mid, high = np.percentile(error_xyz[:, :, k], (5, 50, 95), axis=1)
+            ax.fill_between(time_s, low, high, color="C0", alpha=0.25, linewidth=0)
+            ax.plot(time_s, mid, color="C0", linewidth=1.0)
+        else:
+            for i in range(len(follower_ids)):
+                ax.plot(time_s, error_xyz[:, i, k], color=_follower_color(i),
+                        linewidth=1.0, **style)
         ax.axhline(0.0, color="0.5", linewidth=0.6)
+        _mark_events(ax, marks, text=False)
         if n_steps:
             ax.set_yscale("symlog", linthresh=linthresh)
         ax.set_title(f"{symbol}_{axis_name}", fontsize="medium")
@@ -245,7 +297,7 @@ def plot_position_error(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     title = f"{data['scenario']}: position error e1 = q - q_des"
     fig = _error_figure(data["t"], position_error_m, data["follower_ids"],
                         title, "e1", "m",
-                        tolerance=data["tolerance_m"])
+                        tolerance=data["tolerance_m"], marks=data.get("marks", ()))
     return _save(fig, out_path)
 
 
@@ -253,7 +305,7 @@ def plot_velocity_error(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     velocity_error_mps = data["v"] - data["v_des"]
     title = f"{data['scenario']}: velocity error e2 = v - v_des"
     fig = _error_figure(data["t"], velocity_error_mps, data["follower_ids"],
-                        title, "e2", "m/s")
+                        title, "e2", "m/s", marks=data.get("marks", ()))
     return _save(fig, out_path)
 
 
@@ -276,7 +328,11 @@ def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
         ax = axes[i]
         for k, axis_name in enumerate(AXIS_NAMES):
             ax.plot(time_s, thrust_n[:, i, k], color=f"C{k}", linewidth=1.0,
-                    label=f"u_{axis_name}", **style)
+                    label=f"u_{axis_name} applied" if "u_cmd" in data else f"u_{axis_name}", **style)
+            if "u_cmd" in data:  # what the law asked for, before the thrust limit and the actuator
+                ax.plot(time_s, np.clip(data["u_cmd"][:, i, k], -COMMAND_SHOWN * (thrust_limit_n or np.inf),
+                                        COMMAND_SHOWN * (thrust_limit_n or np.inf)),
+                        color=f"C{k}", linewidth=0.8, linestyle=":", label=f"u_{axis_name} commanded", **style)
         if norm_mode:
             ax.plot(time_s, np.linalg.norm(thrust_n[:, i], axis=1), color="k",
                     linewidth=1.0, label="|u|", **style)
@@ -288,13 +344,16 @@ def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
         ax.set_ylabel("thrust [N]")
         ax.set_title(f"follower {follower_id}", fontsize="medium", loc="left")
         ax.grid(True, alpha=0.4)
+        _mark_events(ax, [m for m in data.get("marks", ()) if m[2] in (None, follower_id)])  # its own faults
+        if thrust_limit_n is not None and "u_cmd" in data:
+            ax.set_ylim(-COMMAND_SHOWN * 1.05 * thrust_limit_n, COMMAND_SHOWN * 1.05 * thrust_limit_n)
         _note_if_empty(ax, n_steps)
     if follower_ids:
         # Outside the axes: saturated thrust would hide under an inner legend.
         fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center",
                    fontsize="small", ncol=5)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{data['scenario']}: applied thrust")
+    fig.suptitle(f"{data['scenario']}: applied and commanded thrust")
     return _save(fig, out_path)
 
 
@@ -705,6 +764,12 @@ def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
     run_dir = pathlib.Path(run_dir)
     data = _read_results(run_dir / "results.h5")
     data["scenario"] = wrapped_label(run_dir, data)  # every title names the run: scenario, law, what differs from the preset
+    summary_path = run_dir / "summary.json"
+    try:
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    except ValueError:
+        summary = {}
+    data["marks"] = event_marks(summary)
     figures_dir = run_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
     paths = [
@@ -722,14 +787,12 @@ def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
     if links:
         with h5py.File(run_dir / "results.h5", "r") as f:
             dt_s = float(f.attrs.get("dt_s", 0.0))
-        paths.append(plot_link_delays(links, dt_s, data["scenario"], figures_dir / "network_delays.png"))
+        if any(np.nanmax(np.asarray(link["imposed_delay_s"]), initial=0.0) > 0.0 for link in links):
+            # only where there are delays (six panels of zeros said nothing)
+            paths.append(plot_link_delays(links, dt_s, data["scenario"], figures_dir / "network_delays.png"))
+        else:
+            (figures_dir / "network_delays.png").unlink(missing_ok=True)
         paths.append(plot_transport_latency(links, data["scenario"], figures_dir / "transport_latency.png"))
-    summary_path = run_dir / "summary.json"
-    if summary_path.exists():
-        try:
-            realtime = json.loads(summary_path.read_text()).get("realtime")
-        except ValueError:
-            realtime = None
-        if realtime:
-            paths.append(plot_realtime(realtime, data["scenario"], figures_dir / "realtime.png"))
+    if summary.get("realtime"):
+        paths.append(plot_realtime(summary["realtime"], data["scenario"], figures_dir / "realtime.png"))
     return paths

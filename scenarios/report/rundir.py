@@ -68,7 +68,8 @@ def link_group(run_dir: Path, sender: int, receiver: int) -> str:
 
 
 # Not what tells runs apart: how they were run and recorded, and their length (the time axis shows it).
-IGNORED_IN_LABEL = ("processes.", "bus.", "plant.record_flush_steps", "plant.link_report_steps", "name", "sim.duration_s")
+IGNORED_IN_LABEL = ("processes.", "bus.", "plant.record_flush_steps", "plant.link_report_steps", "name", "sim.duration_s",
+                    "faults")  # the faults are marked on the figures' time axes, and counted in the label
 LABEL_KEYS_SHOWN = 4
 
 
@@ -99,6 +100,9 @@ def run_label(run_dir: Path) -> str | None:
         if len(changed) > LABEL_KEYS_SHOWN:
             changed[LABEL_KEYS_SHOWN:] = [f"+{len(changed) - LABEL_KEYS_SHOWN} more"]
         parts += changed
+    faults = len(ran.get("faults") or [])
+    if faults:
+        parts.append(f"{faults} scheduled fault{'s' if faults > 1 else ''}")
     return ", ".join(parts)
 
 

@@ -109,3 +109,17 @@ def test_compare_refuses_a_run_given_twice(tmp_path, capsys):
     run.mkdir()
     assert main(["compare", str(tmp_path / "paper-delay-1"), str(run / ".." / "paper-delay-1")]) == 2
     assert "is given twice" in capsys.readouterr().err
+
+
+def test_the_figures_mark_each_fault_and_each_unexplained_absence_on_the_time_axes():
+    from sff.scenarios.report.figures import event_marks
+
+    events = [{"event": "fault", "kind": "kill", "phase": "start", "follower": 2, "sim_time_s": 4.0},
+              {"event": "gone", "cause": "fault", "follower": 2, "sim_time_s": 4.0},  # the kill's own: its mark says it
+              {"event": "fault", "kind": "restart", "phase": "start", "follower": 2, "sim_time_s": 6.0},
+              {"event": "back", "follower": 2, "sim_time_s": 6.0},
+              {"event": "fault", "kind": "freeze", "phase": "end", "follower": 3, "sim_time_s": 9.0},
+              {"event": "gone", "cause": "silent", "follower": 1, "sim_time_s": 11.0},
+              {"event": "slow_step", "sim_time_s": 12.0}]
+    assert event_marks({"events": events}) == [(4.0, "kill 2", 2), (6.0, "restart 2", 2), (6.0, "2 back", 2),
+                                               (9.0, "thaw 3", 3), (11.0, "1 gone (silent)", 1)]
