@@ -81,24 +81,23 @@ def test_a_frozen_follower_is_out_for_its_freeze_and_rejoins_at_the_thaw(tmp_pat
 
 
 def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_path):
-    # Killed after the formation settled (about 9 s), restarted 1 s later; a new process takes a
-    # moment of wall time to join, during which the run goes on (the follower coasts with zero
-    # thrust). 40 s leave it 20 s of simulated time to reconverge.
-    summary, result = run_with_faults(tmp_path, "restart", 40, "kill:2@15", "restart:2@16",
+    # Killed after the formation settled (about 9 s), restarted 1 s later, at which step the plant
+    # waits for the new process; 25 s leave it 14 s of simulated time to reconverge.
+    summary, result = run_with_faults(tmp_path, "restart", 25, "kill:2@10", "restart:2@11",
                                       extra=("--set", "plant.link_report_steps=500"))
     assert result.returncode == 0, result.stderr
     kill, restart = summary["faults"]
-    assert restart["kind"] == "restart" and restart["rejoined_at_step"] == 1600  # held for it: the schedule's step
+    assert restart["kind"] == "restart" and restart["rejoined_at_step"] == 1100  # held for it: the schedule's step
     # Its links' series is the whole run's: the killed process's records up to its last answer (step
-    # 1000 or 1500), then the restarted one's, from about when it rejoined to the end.
+    # 500 or 1000), then the restarted one's, from the step it rejoined to the end.
     with h5py.File(tmp_path / "restart" / "results.h5", "r") as f:
         sent = f["links/1-2/send_step"][()]
     (cut,) = np.flatnonzero(np.diff(sent) != 1)
-    assert sent[0] == 0 and np.array_equal(sent[: cut + 1], np.arange(cut + 1)) and 999 <= sent[cut] <= 1500
-    assert sent[cut + 1] == 1600 and sent[-1] == 3999
+    assert sent[0] == 0 and np.array_equal(sent[: cut + 1], np.arange(cut + 1)) and 499 <= sent[cut] <= 1000
+    assert sent[cut + 1] == 1100 and sent[-1] == 2499
     assert next(link for link in summary["links"] if (link["from"], link["to"]) == (1, 2))["sent"] == len(sent)
     assert restart["rejoined_after_s"] < 30.0
-    assert restart["reconverged_after_sim_s"] is not None and restart["reconverged_after_sim_s"] < 20.0, restart
+    assert restart["reconverged_after_sim_s"] is not None and restart["reconverged_after_sim_s"] < 14.0, restart
     assert all(e < 0.01 for e in final_errors(summary).values())
     log = (tmp_path / "restart" / "logs" / "agent-2.restart-1.log").read_text()
     assert "restored W from the checkpoint" in log
