@@ -52,6 +52,7 @@ NETWORK_DATASETS = ("f_true", "f_hat")  # [K, N, 3]; older results files lack th
 # gets one panel per axis (or one for every link) with every follower overlaid (a 100-follower
 # ring's 200 link panels took 35 s to draw into a picture 380 inches tall).
 MAX_PANELS = 12  # beyond this many followers a figure shows their spread (bands), not a line each
+MAX_LEGEND_ENTRIES = MAX_PANELS + 6  # a legend beyond this is dropped (its series named in figures.json)
 COMMAND_SHOWN = 3.0  # a commanded thrust is drawn up to this many times the limit (the paper's law asks 40-54 N of 2)
 
 
@@ -133,6 +134,14 @@ def _bands(ax, time_s, value, follower_ids, unit: str) -> None:
             f"({value[-1, worst]:.3g} {unit} at the end)")
 
 
+def _follower_rows(ax, follower_ids) -> None:
+    """A row per follower named on the y axis; beyond MAX_PANELS a few rows named, not a wall of labels."""
+    rows = np.arange(len(follower_ids))
+    if len(follower_ids) > MAX_PANELS:
+        rows = np.unique(np.linspace(0, len(follower_ids) - 1, MAX_PANELS // 2).round().astype(int))
+    ax.set_yticks(rows + 0.35, [f"follower {follower_ids[r]}" for r in rows], fontsize="small")
+
+
 def _mark_events(ax, marks, text: bool = True) -> None:
     """Faults and absences on a time axis: a dotted line at each time, named (those at one time together)."""
     at: dict[float, list[str]] = {}
@@ -189,6 +198,13 @@ def describe(fig: Figure) -> dict:
 def _save(fig: Figure, path: pathlib.Path) -> pathlib.Path:
     """Write the PNG, note what it shows (``describe``: figures.json beside it) and release the
     figure (it is not registered with pyplot)."""
+    for ax in fig.axes:  # a legend of a thousand followers covers the figure (and collapses its layout)
+        legend = ax.get_legend()
+        if legend is not None and len(legend.get_texts()) > MAX_LEGEND_ENTRIES:
+            legend.remove()
+            text = getattr(ax, "text2D", ax.text)  # a 3-D axes places text in its 2-D frame so
+            text(0.99, 0.98, f"{len(legend.get_texts())} series; each follower's: summary.json", transform=ax.transAxes,
+                 ha="right", va="top", fontsize=7, color="0.3")
     fig.savefig(path, dpi=DPI)
     index = path.parent / "figures.json"
     try:
@@ -358,15 +374,20 @@ def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
 
 
 def _plot_thrust_overlaid(data: dict, out_path: pathlib.Path) -> pathlib.Path:
-    """Thrust of a large swarm: one panel per axis, every follower in it (its colour)."""
+    """Thrust of a large swarm: one panel per axis, the followers' spread in it (median, 5-95 %,
+    the extremes) - a line each was a smear of colours, and slow to draw at 1,000."""
     time_s, thrust_n, follower_ids = data["t"], data["u"], data["follower_ids"]
     limit_n, mode = data["thrust_limit_n"], data["thrust_limit_mode"]
-    style = _line_style(len(time_s))
     fig = _new_figure()
     axes = fig.subplots(3, 1, sharex=True, squeeze=False)[:, 0]
     for k, (ax, axis_name) in enumerate(zip(axes, AXIS_NAMES)):
-        for i in range(len(follower_ids)):
-            ax.plot(time_s, thrust_n[:, i, k], color=_follower_color(i), linewidth=0.6, **style)
+        if len(time_s):
+            values = thrust_n[:, :, k]
+            low, mid, high = np.nanpercentile(values, (5, 50, 95), axis=1)
+            ax.fill_between(time_s, np.nanmin(values, axis=1), np.nanmax(values, axis=1), color="C0", alpha=0.12,
+                            linewidth=0, label="all followers")
+            ax.fill_between(time_s, low, high, color="C0", alpha=0.3, linewidth=0, label="5-95 %")
+            ax.plot(time_s, mid, color="C0", linewidth=1.0, label="median")
         if limit_n is not None:
             ax.axhline(limit_n, color="0.3", linestyle="--", linewidth=1.0, label=f"limit ±{limit_n:g} N ({mode})")
             ax.axhline(-limit_n, color="0.3", linestyle="--", linewidth=1.0)
@@ -443,7 +464,7 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     n_panels = 1 + (weights_norm is not None) + (nn_active is not None)
     height_ratios = [1.5, 1.0, 1.0][:n_panels]
     if nn_active is not None:
-        height_ratios[-1] = 0.4 + 0.25 * len(follower_ids)
+        height_ratios[-1] = 0.4 + 0.25 * min(len(follower_ids), MAX_PANELS)
     fig = _new_figure()
     axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False,
                         height_ratios=height_ratios)[:, 0]
@@ -475,8 +496,7 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
         for i in range(len(follower_ids)):
             ax.step(time_s, i + 0.7 * nn_active[:, i], where="post",
                     color=_follower_color(i), **style)
-        ax.set_yticks(np.arange(len(follower_ids)) + 0.35,
-                      [f"follower {fid}" for fid in follower_ids], fontsize="small")
+        _follower_rows(ax, follower_ids)
         ax.set_ylim(-0.3, len(follower_ids))
         ax.set_ylabel("NN active")
         ax.grid(True, axis="x", alpha=0.4)
@@ -545,7 +565,7 @@ def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     if nn_active is not None:
         for i in range(len(follower_ids)):
             ax.step(time_s, i + 0.7 * nn_active[:, i], where="post", color=_follower_color(i), **style)
-    ax.set_yticks(np.arange(len(follower_ids)) + 0.35, [f"follower {fid}" for fid in follower_ids], fontsize="small")
+    _follower_rows(ax, follower_ids)
     ax.set_ylim(-0.3, len(follower_ids))
     ax.set_ylabel(r"$\mu_i$ (15)")
     ax.grid(True, axis="x", alpha=0.4)

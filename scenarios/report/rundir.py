@@ -94,9 +94,13 @@ def run_label(run_dir: Path) -> str | None:
         except ScenarioError:
             preset = {}
         ours, theirs = _flat(ran), _flat(preset)
-        changed = [f"{k}={_short(v)}" for k, v in ours.items()
-                   if theirs.get(k) != v and not k.startswith(IGNORED_IN_LABEL)]
-        changed += [f"{k} unset" for k in theirs if k not in ours and not k.startswith(IGNORED_IN_LABEL)]
+        ignored = IGNORED_IN_LABEL
+        followers = len(ran.get("follower") or [])
+        if followers != len(preset.get("follower") or []):  # another formation: its size says it, not 6,000 keys
+            ignored += ("follower", "graph")
+            parts.append(f"{followers} followers")
+        changed = [f"{k}={_short(v)}" for k, v in ours.items() if theirs.get(k) != v and not k.startswith(ignored)]
+        changed += [f"{k} unset" for k in theirs if k not in ours and not k.startswith(ignored)]
         if len(changed) > LABEL_KEYS_SHOWN:
             changed[LABEL_KEYS_SHOWN:] = [f"+{len(changed) - LABEL_KEYS_SHOWN} more"]
         parts += changed

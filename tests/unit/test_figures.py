@@ -184,7 +184,8 @@ def test_a_large_swarm_gets_overlaid_panels_not_one_per_follower_or_link(tmp_pat
     thrust = figures["thrust.png"]
     assert thrust["title"] == f"big: applied thrust, all {n} followers"
     assert [a["ylabel"] for a in thrust["axes"]] == ["u_x [N]", "u_y [N]", "u_z [N]"]
-    assert all(a["lines"] == n + 2 and a["series"] == ["limit ±2 N (per_axis)"] for a in thrust["axes"])
+    # the followers' spread (bands, their median), not a line each: n lines were a smear of colours
+    assert all(a["lines"] == 3 and a["series"] == ["median", "limit ±2 N (per_axis)"] for a in thrust["axes"])
     (delays,) = figures["network_delays.png"]["axes"]
     assert delays["title"] == f"all {2 * n} links" and delays["lines"] == 3 * 2 * n
     assert delays["series"] == ["imposed T_ij(t)", "measured at the receiver", "lost"]  # each once

@@ -99,6 +99,10 @@ def test_a_runs_label_names_its_preset_its_law_and_what_it_sets_otherwise(tmp_pa
     label = run_label(perturbed)
     assert label.startswith("paper, pd, ") and "plant.forces.drag=true" in label and "follower.2.mass_kg=1.5" in label
     assert run_label(tmp_path) is None  # no scenario.toml: the figures fall back to the results' scenario name
+    other_size = tmp_path / "ring"
+    other_size.mkdir()
+    (other_size / "scenario.toml").write_text(dump_scenario(load_scenario("ring100", ["formation.followers=12"])))
+    assert run_label(other_size) == "ring100, nftsm-cnn, 12 followers"  # not the thousands of keys a formation makes
 
 
 def test_compare_refuses_a_run_given_twice(tmp_path, capsys):
