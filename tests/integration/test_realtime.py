@@ -27,9 +27,10 @@ def test_a_frozen_agent_misses_its_deadlines_while_the_others_and_the_plant_keep
     assert 2.95 <= summary["stepping_time_s"] <= 4.0  # 3 s simulated at the wall clock's pace
     misses = {int(fid): f["deadline_misses"] for fid, f in realtime["followers"].items()}
     # Frozen for 0.3 s of simulated time = 30 steps: each a missed deadline. The others do not
-    # wait for its s_2 (no barrier), so they keep theirs.
+    # wait for its s_2 (no barrier), so they keep theirs - but for what a busy 2-core machine costs
+    # any process at a 10 ms deadline (0-12 misses of 300 seen), far fewer than the frozen one.
     assert 20 <= misses[2] <= 60, misses
-    assert misses[1] < 10 and misses[3] < 10, misses
+    assert misses[1] < misses[2] / 2 and misses[3] < misses[2] / 2, misses
     assert realtime["miss_bucket_s"] == 1.0 and realtime["misses_per_bucket"][1][1] >= 20  # in the second of the freeze
     assert realtime["followers"]["1"]["latency_median_s"] < realtime["deadline_s"]
     with h5py.File(out / "results.h5", "r") as f:
