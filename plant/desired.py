@@ -4,7 +4,8 @@ A leaf module: plain Python and ``math``, so that an agent process can evaluate 
 motion without numpy or numba, and the plant's compiled step can compile the same function.
 
 The paper's Table 2 is missing from its text, so the shipped scenarios use closed natural
-motions of the linearised dynamics in the paper's frame (y radial, z normal, x along-track):
+motions of the linearised dynamics in the paper's frame (y radial, z normal, x = y cross z, which
+points against the motion):
 
 * ``pco`` - projected circular orbit of radius rho (the paper leaves the trajectories open)::
 

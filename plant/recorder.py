@@ -63,7 +63,7 @@ LONG_NAMES = {
     "weights_norm": "Frobenius norm of the network weights W_i",
     "nn_active": "network switch mu_i (15)",
 }
-AXES = ("x", "y", "z")  # x along-track, y radial, z orbit normal
+AXES = ("x", "y", "z")  # y radial, z orbit normal, x = y cross z (against the motion)
 
 
 def _declare_dimensions(f: h5py.File, follower_ids, chunk_rows: int, extras: tuple[str, ...] = ()) -> None:
@@ -76,7 +76,7 @@ def _declare_dimensions(f: h5py.File, follower_ids, chunk_rows: int, extras: tup
     follower.attrs.update(long_name="follower id", units="1")
     follower.make_scale("follower")
     axis = f.create_dataset("axis", data=np.array(AXES, dtype=object), dtype=h5py.string_dtype(), track_times=False)
-    axis.attrs["long_name"] = "axis of the leader's frame: x along-track, y radial, z orbit normal"
+    axis.attrs["long_name"] = "axis of the leader's frame: y radial, z orbit normal, x = y cross z (against the motion)"
     axis.make_scale("axis")
     eci = [name for name in extras if name not in PER_FOLLOWER and row_shape(name, 1) == (3,)]
     if eci:

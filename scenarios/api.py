@@ -119,15 +119,16 @@ class Run:
 
 def run(scenario: str | Path = "paper", overrides: Overrides = None, out: str | Path | None = None, *,
         faults: list[str] | None = None, progress: bool = False, figures: bool = True,
-        zenoh_config: str | Path | None = None) -> Run:
+        zenoh_config: str | Path | None = None, label: str | None = None) -> Run:
     """Run a scenario (a file or a shipped preset) as ``sff run`` does - one process per
     follower over Zenoh - and return its run directory. ``overrides``: {"sim.duration_s": 20, ...}
-    (or ``--set`` texts); ``faults``: ``--fault`` texts ("kill:2@5")."""
+    (or ``--set`` texts); ``faults``: ``--fault`` texts ("kill:2@5"); ``label``: how the figures
+    name the run (``sff run --label``)."""
     from sff.scenarios.launch.launcher import run_scenario
 
     result = run_scenario(scenario, override_texts(overrides), None if out is None else Path(out),
                           show_progress=progress, figures=figures, faults=list(faults or []),
-                          zenoh_config=None if zenoh_config is None else Path(zenoh_config))
+                          zenoh_config=None if zenoh_config is None else Path(zenoh_config), label=label)
     return Run(Path(result.run_dir), result.exit_code, result.message)
 
 

@@ -94,10 +94,30 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"processes.followers_per_process={args.followers_per_process}")
     try:
         result = run_scenario(args.scenario, overrides, args.out, args.listen, show_progress=not args.quiet,
-                              faults=args.fault, zenoh_config=args.zenoh_config, figures=not args.no_figures)
+                              faults=args.fault, zenoh_config=args.zenoh_config, figures=False, label=args.label)
     except ScenarioError as error:
         return _bad_input(str(error))
-    print_result(result.run_dir, result.summary, result.message)
+    print_result(result.run_dir, result.summary, result.message)  # the result first: a swarm's figures take a while
+    if args.no_figures or not result.summary:
+        return result.exit_code
+    return _figures_after_run(result, progress=not args.quiet)
+
+
+def _figures_after_run(result, progress: bool) -> int:
+    """`sff run`'s figures, drawn after its result is on the terminal; Ctrl-C there ends with
+    exit 130 and a line saying how to draw them, not a traceback."""
+    from sff.scenarios.launch.launcher import draw_figures
+
+    try:
+        why_not = draw_figures(result, progress=progress)
+    except KeyboardInterrupt:
+        print(f"sff: figures interrupted (those drawn are whole); sff plot {result.run_dir} draws them",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED if result.exit_code == EXIT_OK else result.exit_code
+    if why_not:
+        print(f"sff: {why_not}", file=sys.stderr)
+    elif (result.run_dir / "figures").is_dir():
+        print(f"figures: {result.run_dir / 'figures'}")
     return result.exit_code
 
 
@@ -144,7 +164,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
     recovered = recover(results)
     if recovered:
         print(f"recovered {recovered} steps from the journal of an interrupted plant")
-    for path in make_figures(run_dir):
+    try:
+        paths = make_figures(run_dir, progress=True)
+    except KeyboardInterrupt:
+        print(f"sff: interrupted; the figures drawn so far are whole, sff plot {run_dir} draws them all",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    for path in paths:
         print(path)
     return EXIT_OK
 
@@ -549,6 +575,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--followers-per-process", type=_positive_int, metavar="K",
                      help="followers hosted by one agent process (default 1; processes.followers_per_process)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--label", metavar="TEXT",
+                     help="how the figures' titles and sff compare name this run (default: the scenario, its law and "
+                          "the keys that differ from the preset; the scenario's label key)")
     run.add_argument("--no-figures", action="store_true",
                      help="do not draw the figures at the end (sff plot DIR draws them later)")
     run.add_argument("--realtime", type=_positive, nargs="?", const=1.0, metavar="FACTOR", help=REALTIME_HELP)
@@ -749,7 +778,11 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:  # argparse would name them under the top-level usage: show the subcommand's own
         subcommands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         subcommands.choices[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:  # before a command's own handling of it (importing, reading): a line, not a traceback
+        print(f"sff {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

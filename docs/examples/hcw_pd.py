@@ -3,7 +3,7 @@ PD on the error, and a consensus term over the neighbours' sliding variables.
 
     u_i = m_i [ q_id'' - f_HCW(q_i, q_i') - k_p e_i1 - k_d e_i2 - k_c sum_j a_ij (s_i - s_j) ]
 
-with f_HCW the linearised (1) in sff's frame (x along-track, y radial, z normal):
+with f_HCW the linearised (1) in sff's frame (y radial, z normal, x = y x z against the motion):
 x'' = 2n y',  y'' = -2n x' + 3n^2 y,  z'' = -n^2 z. The sliding variable it sends is the run's
 surface (13), so that neighbours flying the paper's law see it as they would any follower.
 

@@ -843,8 +843,12 @@ def run_scenario(
     figures: bool = True,
     faults: list[str] | None = None,
     zenoh_config: Path | None = None,
+    label: str | None = None,
 ) -> RunResult:
-    """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input."""
+    """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input.
+    ``label``: how the figures and ``sff compare`` name the run (the scenario's ``label``)."""
+    if label is not None:  # a TOML string, whatever it looks like ("1e3" stays text)
+        overrides = [*(overrides or []), f"label={json.dumps(label)}"]
     scenario = load_scenario(ref, overrides, faults)
     check_laws(scenario)
     if zenoh_config is not None:
@@ -859,13 +863,26 @@ def run_scenario(
         compile_numeric_core(scenario)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress,
                       zenoh_config=zenoh_config).run()
-    if figures and result.exit_code == EXIT_INTERRUPTED:  # stop promptly when asked to; the figures can wait
-        result.message += f"\nfigures not drawn: sff plot {run_dir} draws them"
-    elif figures and not bare and (run_dir / "results.h5").exists():
-        from sff.scenarios.report.figures import make_figures
-
-        try:
-            make_figures(run_dir)
-        except Exception as error:  # a figure must never hide the run's own outcome
-            result.message += f"\n(figures not drawn: {error})"
+    if figures and not bare:
+        why_not = draw_figures(result)
+        if why_not:
+            result.message += f"\n{why_not}"
     return result
+
+
+def draw_figures(result: RunResult, progress: bool = False) -> str | None:
+    """Draw a finished run's figures (``progress``: a bar on a terminal); None when they were
+    drawn or there is nothing to draw, else the line that says why not - a figure never hides the
+    run's own outcome. A KeyboardInterrupt goes through (the figures drawn so far are whole)."""
+    run_dir = result.run_dir
+    if result.exit_code == EXIT_INTERRUPTED:  # stop promptly when asked to; the figures can wait
+        return f"figures not drawn: sff plot {run_dir} draws them"
+    if not (run_dir / "results.h5").exists():
+        return None
+    from sff.scenarios.report.figures import make_figures
+
+    try:
+        make_figures(run_dir, progress=progress)
+    except Exception as error:
+        return f"(figures not drawn: {error})"
+    return None

@@ -17,7 +17,9 @@ five PNGs into ``run_dir/figures/``, and two more when the file holds link serie
 
 ``compare_runs`` draws |e_i1| of several runs together (the analogue of Fig. 2).
 
-Frame convention: x along-track, y radial, z orbit-normal; SI units.
+Frame convention (the paper's): y radial (up), z orbit normal, x = y cross z, which points against
+the motion (a follower ahead of the leader has x < 0); formation_3d.png adds the radial /
+along-track / normal view (R = y, T = -x, N = z). SI units.
 Figures are drawn on ``matplotlib.figure.Figure`` objects with the Agg
 canvas, so no pyplot global state is touched.  A run that was interrupted
 early (zero or one recorded step) still yields all five files; empty plots
@@ -27,7 +29,9 @@ carry a "no samples recorded" note.
 from __future__ import annotations
 
 import json
+import os
 import pathlib
+import sys
 
 import h5py
 import numpy as np
@@ -36,6 +40,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
+from sff.plant.results import write_json_atomic
 from sff.scenarios.report.rundir import run_label
 
 LABEL_WIDTH = 72  # characters of a run's label per line of a figure's title
@@ -44,7 +49,11 @@ LOG_FLOOR = 1e-9
 FIGSIZE_IN = (9.0, 6.0)
 DPI = 120
 AXIS_NAMES = ("x", "y", "z")
-AXIS_LABELS_M = ("x along-track [m]", "y radial [m]", "z normal [m]")
+AXIS_LABELS_M = ("x [m] (+: against the motion)", "y [m] (+: radial, up)", "z [m] (+: orbit normal)")
+RTN_LABELS_M = ("radial R = y [m] (+: up)", "along-track T = -x [m] (+: ahead)", "normal N = z [m]")
+DESIRED_ORBIT_POINTS = 241  # samples of one orbit period of a desired relative orbit
+MAX_DESIRED_ORBITS = 24  # distinct desired orbits drawn (a ring of one radius draws one)
+TRACK_POINTS = 400  # samples of each trajectory drawn (the first and last kept)
 REQUIRED_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "s")
 OPTIONAL_DATASETS = ("weights_norm", "nn_active", "mass_kg")
 NETWORK_DATASETS = ("f_true", "f_hat")  # [K, N, 3]; older results files lack them
@@ -142,6 +151,22 @@ def _follower_rows(ax, follower_ids) -> None:
     ax.set_yticks(rows + 0.35, [f"follower {follower_ids[r]}" for r in rows], fontsize="small")
 
 
+def _activity(ax, time_s, active, follower_ids, banded: bool, style: dict) -> None:
+    """When each follower's network was on (mu_i of (15)): a lane per follower, the step at the
+    lane's base when off and 0.7 above it when on; for a swarm, the share of followers on."""
+    if banded:
+        ax.plot(time_s, 100.0 * np.mean(active > 0.5, axis=1), color="C0", linewidth=1.0)
+        ax.set_ylim(-5.0, 105.0)
+        ax.set_yticks([0, 50, 100], ["0 %", "50 %", "100 %"], fontsize="small")
+        ax.grid(True, alpha=0.4)
+        return
+    for i in range(len(follower_ids)):
+        ax.step(time_s, i + 0.7 * active[:, i], where="post", color=_follower_color(i), **style)
+    _follower_rows(ax, follower_ids)
+    ax.set_ylim(-0.3, len(follower_ids))
+    ax.grid(True, axis="x", alpha=0.4)
+
+
 def _mark_events(ax, marks, text: bool = True) -> None:
     """Faults and absences on a time axis: a dotted line at each time, named (those at one time together)."""
     at: dict[float, list[str]] = {}
@@ -205,14 +230,19 @@ def _save(fig: Figure, path: pathlib.Path) -> pathlib.Path:
             text = getattr(ax, "text2D", ax.text)  # a 3-D axes places text in its 2-D frame so
             text(0.99, 0.98, f"{len(legend.get_texts())} series; each follower's: summary.json", transform=ax.transAxes,
                  ha="right", va="top", fontsize=7, color="0.3")
-    fig.savefig(path, dpi=DPI)
+    partial = path.with_name(f".{path.name}.partial")  # whole or not at all: a Ctrl-C leaves no broken PNG
+    try:
+        fig.savefig(partial, dpi=DPI, format="png")
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
     index = path.parent / "figures.json"
     try:
         described = json.loads(index.read_text()) if index.exists() else {}
     except ValueError:
         described = {}
     described[path.name] = describe(fig)
-    index.write_text(json.dumps(described, indent=1) + "\n")
+    write_json_atomic(index, described)
     fig.clear()
     return path
 
@@ -400,54 +430,131 @@ def _plot_thrust_overlaid(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     return _save(fig, out_path)
 
 
+def desired_orbits(run_dir: pathlib.Path) -> list[np.ndarray] | None:
+    """The desired relative orbits of a run, one [M, 3] closed curve (one period of the leader's
+    orbit, the paper's frame) per distinct desired motion, from its scenario.toml (fully resolved:
+    every follower's ``desired`` table and the orbit). None without a readable one."""
+    import tomllib
+
+    from sff.plant.desired import DesiredMotion, mean_motion_rad_s
+
+    try:
+        ran = tomllib.loads((pathlib.Path(run_dir) / "scenario.toml").read_text())
+        n_rad_s = mean_motion_rad_s(float(ran["orbit"]["mu_m3_s2"]), float(ran["orbit"]["radius_m"]))
+        motions = {DesiredMotion.from_spec(f["desired"]) for f in ran["follower"]}
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
+        return None
+    # A pco's phase only moves the follower along its curve: one curve per radius (a ring draws one).
+    distinct = {(m.kind_is_pco, m.rho_m if m.kind_is_pco else m.offset_m): m for m in motions}
+    time_s = np.linspace(0.0, 2.0 * np.pi / n_rad_s, DESIRED_ORBIT_POINTS)
+    return [np.array([motion.motion(t, n_rad_s)[:3] for t in time_s])
+            for _, motion in sorted(distinct.items())[:MAX_DESIRED_ORBITS]]
+
+
+def _rtn(points_m: np.ndarray) -> np.ndarray:
+    """[..., 3] in the paper's frame (x = y cross z against the motion, y radial, z normal) to
+    radial, along-track (the direction of motion), normal: R = y, T = -x, N = z."""
+    return np.stack([points_m[..., 1], -points_m[..., 0], points_m[..., 2]], axis=-1)
+
+
+def _thinned(track_m: np.ndarray, most: int = TRACK_POINTS) -> np.ndarray:
+    """[K, N, 3] trajectories at no more than ``most`` instants (the first and last kept)."""
+    if len(track_m) <= most:
+        return track_m
+    return track_m[np.unique(np.linspace(0, len(track_m) - 1, most).round().astype(int))]
+
+
 def plot_formation_3d(data: dict, out_path: pathlib.Path) -> pathlib.Path:
-    position_m = data["q"]
-    desired_position_m = data["q_des"]
-    follower_ids = data["follower_ids"]
-    n_steps = data["n_steps"]
+    """The formation in the leader's frame: a 3-D view in the paper's axes, and the three planes of
+    the radial / along-track / normal frame (R = y, T = -x, N = z) that formation design works in.
+    Each follower's path (start o, end x), where it should be at the end (hollow), and the desired
+    relative orbits over a whole orbit (dashed; the run itself is often a small arc of one)."""
+    from matplotlib.collections import LineCollection
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-    fig = _new_figure()
-    ax = fig.add_subplot(projection="3d")
-    handles = []
-    for i, follower_id in enumerate(follower_ids):
-        color = _follower_color(i)
-        x_m, y_m, z_m = position_m[:, i].T
-        ax.plot(x_m, y_m, z_m, color=color, linewidth=1.2)
-        xd_m, yd_m, zd_m = desired_position_m[:, i].T
-        ax.plot(xd_m, yd_m, zd_m, color=color, linestyle="--", linewidth=0.9,
-                alpha=0.7)
-        if n_steps:
-            ax.scatter(x_m[0], y_m[0], z_m[0], color=color, marker="o", s=30)
-            ax.scatter(x_m[-1], y_m[-1], z_m[-1], color=color, marker="x", s=40)
-        handles.append(Line2D([], [], color=color, label=f"follower {follower_id}"))
-    ax.scatter(0.0, 0.0, 0.0, color="gold", edgecolor="k", marker="*", s=160)
-    handles += [
-        Line2D([], [], color="0.4", linestyle="--", label="desired"),
-        Line2D([], [], color="0.4", marker="o", linestyle="", label="start"),
-        Line2D([], [], color="0.4", marker="x", linestyle="", label="end"),
-        Line2D([], [], color="gold", markeredgecolor="k", marker="*",
-               markersize=12, linestyle="", label="leader"),
-    ]
+    position_m, desired_m = data["q"], data["q_des"]
+    follower_ids, n_steps = data["follower_ids"], data["n_steps"]
+    orbits = data.get("desired_orbits") or []
+    many = len(follower_ids) > MAX_PANELS
+    colors = ["C0"] * len(follower_ids) if many else [_follower_color(i) for i in range(len(follower_ids))]
+    start_colors = "0.65" if many else colors  # a swarm's cloud of starts must not hide where it ends
+    orbit_style = {"color": "k" if many else "0.35", "linestyle": "--", "linewidth": 0.9, "zorder": 5}
+    track_m = _thinned(position_m)
+    end_m = position_m[-1] if n_steps else np.zeros((0, 3))
+    start_m = position_m[0] if n_steps else np.zeros((0, 3))
+    desired_end_m = desired_m[-1] if n_steps else np.zeros((0, 3))
 
-    # Equal scaling on all axes (the formation geometry matters), leader in view.
-    points_m = np.concatenate(
-        [position_m.reshape(-1, 3), desired_position_m.reshape(-1, 3), np.zeros((1, 3))])
+    fig = _new_figure((12.0, 9.5))
+    grid = fig.add_gridspec(2, 2)
+    ax3 = fig.add_subplot(grid[0, 0], projection="3d")
+    track_width = 0.4 if many else 1.2
+    if n_steps:
+        ax3.add_collection3d(Line3DCollection(np.swapaxes(track_m, 0, 1), colors=colors, linewidths=track_width,
+                                              alpha=0.5 if many else 1.0))
+        ax3.scatter(*start_m.T, c=start_colors, marker="o", s=6 if many else 24, depthshade=False)
+        ax3.scatter(*end_m.T, c=colors, marker="x", s=8 if many else 36, depthshade=False)
+        ax3.scatter(*desired_end_m.T, facecolors="none", edgecolors=colors, marker="o", s=8 if many else 60,
+                    depthshade=False)
+    for curve in orbits:
+        ax3.plot(*curve.T, **orbit_style)
+    if not orbits and n_steps:  # no scenario.toml: the desired path the run recorded
+        ax3.add_collection3d(Line3DCollection(np.swapaxes(_thinned(desired_m), 0, 1), colors="0.35",
+                                              linestyles="--", linewidths=0.8))
+    ax3.scatter(0.0, 0.0, 0.0, color="gold", edgecolor="k", marker="*", s=140, depthshade=False)
+    points_m = np.concatenate([position_m.reshape(-1, 3), desired_m.reshape(-1, 3), np.zeros((1, 3))]
+                              + [c for c in orbits])
     points_m = points_m[np.all(np.isfinite(points_m), axis=1)]
     low_m, high_m = points_m.min(axis=0), points_m.max(axis=0)
     center_m = 0.5 * (low_m + high_m)
-    half_span_m = max(0.5 * float(np.max(high_m - low_m)) * 1.05, 1.0)
-    ax.set_xlim(center_m[0] - half_span_m, center_m[0] + half_span_m)
-    ax.set_ylim(center_m[1] - half_span_m, center_m[1] + half_span_m)
-    ax.set_zlim(center_m[2] - half_span_m, center_m[2] + half_span_m)
-    ax.set_box_aspect((1, 1, 1))
-
-    ax.set_xlabel(AXIS_LABELS_M[0])
-    ax.set_ylabel(AXIS_LABELS_M[1])
-    ax.set_zlabel(AXIS_LABELS_M[2])
-    ax.legend(handles=handles, loc="upper left", fontsize="small")
+    half_span_m = max(0.5 * float(np.max(high_m - low_m)) * 1.05, 1.0)  # equal scales: the geometry matters
+    ax3.set_xlim(center_m[0] - half_span_m, center_m[0] + half_span_m)
+    ax3.set_ylim(center_m[1] - half_span_m, center_m[1] + half_span_m)
+    ax3.set_zlim(center_m[2] - half_span_m, center_m[2] + half_span_m)
+    ax3.set_box_aspect((1, 1, 1))
+    for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):
+        axis.set_major_locator(MaxNLocator(5))
+    for set_label, text in zip((ax3.set_xlabel, ax3.set_ylabel, ax3.set_zlabel), AXIS_LABELS_M):
+        set_label(text, fontsize="small")
+    ax3.set_title("the paper's frame", fontsize="medium", loc="left")
     if n_steps == 0:
-        ax.text2D(0.5, 0.5, "no samples recorded", transform=ax.transAxes,
-                  ha="center", va="center", color="0.4")
+        ax3.text2D(0.5, 0.5, "no samples recorded", transform=ax3.transAxes, ha="center", va="center", color="0.4")
+
+    rtn = {name: _rtn(value) for name, value in (("track", track_m), ("start", start_m), ("end", end_m),
+                                                 ("desired_end", desired_end_m))}
+    for place, (h, v), title in (((0, 1), (1, 0), "in plane"), ((1, 0), (1, 2), "along-track and normal"),
+                                 ((1, 1), (2, 0), "cross-track plane")):
+        ax = fig.add_subplot(grid[place])
+        if n_steps:
+            ax.add_collection(LineCollection(np.swapaxes(rtn["track"][:, :, [h, v]], 0, 1), colors=colors,
+                                             linewidths=track_width, alpha=0.5 if many else 1.0))
+            ax.scatter(rtn["start"][:, h], rtn["start"][:, v], c=start_colors, marker="o", s=6 if many else 24)
+            ax.scatter(rtn["end"][:, h], rtn["end"][:, v], c=colors, marker="x", s=8 if many else 36)
+            ax.scatter(rtn["desired_end"][:, h], rtn["desired_end"][:, v], facecolors="none", edgecolors=colors,
+                       marker="o", s=8 if many else 60)
+        for curve in orbits:
+            c = _rtn(curve)
+            ax.plot(c[:, h], c[:, v], **orbit_style)
+        ax.plot(0.0, 0.0, marker="*", color="gold", markeredgecolor="k", markersize=12, linestyle="")
+        ax.set_xlabel(RTN_LABELS_M[h])
+        ax.set_ylabel(RTN_LABELS_M[v])
+        ax.set_title(title, fontsize="medium", loc="left")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.autoscale_view()
+        ax.grid(True, alpha=0.4)
+
+    handles = [Line2D([], [], color=orbit_style["color"], linestyle="--",
+                      label="desired relative orbit" if orbits else "desired"),
+               Line2D([], [], color="0.3", marker="o", linestyle="", markersize=5, label="start"),
+               Line2D([], [], color="0.3", marker="x", linestyle="", markersize=6, label="end"),
+               Line2D([], [], color="0.3", marker="o", markerfacecolor="none", linestyle="", markersize=7,
+                      label="desired at the end"),
+               Line2D([], [], color="gold", markeredgecolor="k", marker="*", markersize=11, linestyle="",
+                      label="leader")]
+    if many:
+        handles.insert(0, Line2D([], [], color="C0", label=f"all {len(follower_ids)} followers"))
+    else:
+        handles = [Line2D([], [], color=c, label=f"follower {fid}") for c, fid in zip(colors, follower_ids)] + handles
+    fig.legend(handles=handles, loc="outside lower center", fontsize="small", ncol=min(len(handles), 6))
     fig.suptitle(f"{data['scenario']}: formation in the leader's frame")
     return _save(fig, out_path)
 
@@ -461,45 +568,46 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     weights_norm = data.get("weights_norm")
     nn_active = data.get("nn_active")
 
+    banded = len(follower_ids) > MAX_PANELS and n_steps > 0  # the spread, not a line each
     n_panels = 1 + (weights_norm is not None) + (nn_active is not None)
     height_ratios = [1.5, 1.0, 1.0][:n_panels]
     if nn_active is not None:
-        height_ratios[-1] = 0.4 + 0.25 * min(len(follower_ids), MAX_PANELS)
+        height_ratios[-1] = 1.0 if banded else 0.4 + 0.25 * len(follower_ids)
     fig = _new_figure()
     axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False,
                         height_ratios=height_ratios)[:, 0]
 
     ax = axes[0]
-    for i, follower_id in enumerate(follower_ids):
-        ax.plot(time_s, sliding_norm_m[:, i], color=_follower_color(i),
-                label=f"follower {follower_id}", **style)
+    if banded:
+        _bands(ax, time_s, sliding_norm_m, follower_ids, "m")
+    else:
+        for i, follower_id in enumerate(follower_ids):
+            ax.plot(time_s, sliding_norm_m[:, i], color=_follower_color(i),
+                    label=f"follower {follower_id}", **style)
     if n_steps:
         ax.set_yscale("log")
     ax.set_ylabel("|s| [m]")
     ax.grid(True, alpha=0.4)
-    ax.legend(loc="upper right", fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
+    _mark_events(ax, data.get("marks", ()))
     _note_if_empty(ax, n_steps)
 
     panel = 1
     if weights_norm is not None:
         ax = axes[panel]
         panel += 1
-        for i in range(len(follower_ids)):
-            ax.plot(time_s, weights_norm[:, i], color=_follower_color(i), **style)
+        if banded:
+            _bands(ax, time_s, weights_norm, follower_ids, "")
+        else:
+            for i in range(len(follower_ids)):
+                ax.plot(time_s, weights_norm[:, i], color=_follower_color(i), **style)
         ax.set_ylabel(r"NN weights $\|W\|_F$")
         ax.grid(True, alpha=0.4)
 
     if nn_active is not None:
-        # One lane per follower: the step sits at the lane's base when the
-        # network is off and 0.7 above it when on.
         ax = axes[panel]
-        for i in range(len(follower_ids)):
-            ax.step(time_s, i + 0.7 * nn_active[:, i], where="post",
-                    color=_follower_color(i), **style)
-        _follower_rows(ax, follower_ids)
-        ax.set_ylim(-0.3, len(follower_ids))
+        _activity(ax, time_s, nn_active, follower_ids, banded, style)
         ax.set_ylabel("NN active")
-        ax.grid(True, axis="x", alpha=0.4)
 
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{data['scenario']}: sliding variable and neural network")
@@ -524,14 +632,19 @@ def plot_effort(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     ax = fig.subplots()
     t, n = data["t"], data["n_steps"]
     spent = _delta_v_spent(data)
-    for i, fid in enumerate(data["follower_ids"]):
-        ax.plot(t, spent[:, i], color=_follower_color(i), label=f"follower {fid}: {spent[-1, i]:.4g} m/s"
-                if n else f"follower {fid}", **_line_style(n))
+    if len(data["follower_ids"]) > MAX_PANELS and n:
+        _bands(ax, t, spent, data["follower_ids"], "m/s")
+        ax.plot([], [], " ", label=f"all followers: {float(np.sum(spent[-1])):.4g} m/s")
+    else:
+        for i, fid in enumerate(data["follower_ids"]):
+            ax.plot(t, spent[:, i], color=_follower_color(i), label=f"follower {fid}: {spent[-1, i]:.4g} m/s"
+                    if n else f"follower {fid}", **_line_style(n))
     _note_if_empty(ax, n)
+    _mark_events(ax, data.get("marks", ()))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("delta-v spent [m/s]")
     ax.set_title(f"{data['scenario']}: effort (integral of |u_i| / m_i dt)")
-    ax.legend(fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
     return _save(fig, out_path)
 
 
@@ -546,29 +659,38 @@ def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     curves = ((np.linalg.norm(f_true, axis=2), "-", r"$|F_i|$"), (np.linalg.norm(f_hat, axis=2), "--", r"$|W_i\zeta|$"),
               (np.linalg.norm(f_true - f_hat, axis=2), ":", r"$|F_i - W_i\zeta|$"))
     nn_active = data.get("nn_active")
+    banded = len(follower_ids) > MAX_PANELS and n_steps > 0  # each quantity's spread, not a line each
     fig = _new_figure()
-    axes = fig.subplots(2, 1, sharex=True, squeeze=False, height_ratios=[2.5, 0.4 + 0.25 * len(follower_ids)])[:, 0]
+    axes = fig.subplots(2, 1, sharex=True, squeeze=False,
+                        height_ratios=[2.5, 1.0 if banded else 0.4 + 0.25 * len(follower_ids)])[:, 0]
     ax = axes[0]
-    for i in range(len(follower_ids)):
-        for values, line, _ in curves:
-            ax.plot(time_s, np.maximum(values[:, i], LOG_FLOOR * 1e-3), color=_follower_color(i), linestyle=line,
-                    **style)
+    for n, (values, line, _) in enumerate(curves):
+        values = np.maximum(values, LOG_FLOOR * 1e-3)
+        if banded:
+            low, mid, high = np.percentile(values, (5, 50, 95), axis=1)
+            ax.fill_between(time_s, low, high, color=f"C{n}", alpha=0.2, linewidth=0)
+            ax.plot(time_s, mid, color=f"C{n}", linestyle=line, linewidth=1.1)
+            continue
+        for i in range(len(follower_ids)):
+            ax.plot(time_s, values[:, i], color=_follower_color(i), linestyle=line, **style)
     if n_steps:
         ax.set_yscale("log")
     ax.set_ylabel(r"[m/s$^2$]")
     ax.grid(True, alpha=0.4)
-    handles = [Line2D([], [], color="0.3", linestyle=line, label=label) for _, line, label in curves]
-    handles += [Line2D([], [], color=_follower_color(i), label=f"follower {fid}") for i, fid in enumerate(follower_ids)]
-    ax.legend(handles=handles, loc="upper right", fontsize="small", ncol=2)
+    if banded:
+        handles = [Line2D([], [], color=f"C{n}", linestyle=line, label=f"{label}: median, 5-95 % band")
+                   for n, (_, line, label) in enumerate(curves)]
+    else:
+        handles = [Line2D([], [], color="0.3", linestyle=line, label=label) for _, line, label in curves]
+        handles += [Line2D([], [], color=_follower_color(i), label=f"follower {fid}")
+                    for i, fid in enumerate(follower_ids)]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
+    _mark_events(ax, data.get("marks", ()))
     _note_if_empty(ax, n_steps)
     ax = axes[1]
     if nn_active is not None:
-        for i in range(len(follower_ids)):
-            ax.step(time_s, i + 0.7 * nn_active[:, i], where="post", color=_follower_color(i), **style)
-    _follower_rows(ax, follower_ids)
-    ax.set_ylim(-0.3, len(follower_ids))
+        _activity(ax, time_s, nn_active, follower_ids, banded, style)
     ax.set_ylabel(r"$\mu_i$ (15)")
-    ax.grid(True, axis="x", alpha=0.4)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{data['scenario']}: the Chebyshev network against the true $F_i = f_i + w_i$")
     return _save(fig, out_path)
@@ -631,8 +753,19 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
     if values:
         upper = float(np.percentile(np.concatenate(values), 99.5))
         bins = np.linspace(0.0, max(upper, 1.0), 60)
-        for link, v in zip(links, values):
-            ax.hist(np.clip(v, 0.0, bins[-1]), bins=bins, histtype="step", label=link["name"])
+        if len(values) > MAX_PANELS:  # a histogram of every link: the messages of all, and the slowest link named
+            named = [link["name"] for link in links if len(link["transport_latency_s"])]
+            p99 = [float(np.percentile(v, 99)) for v in values]
+            slowest = int(np.argmax(p99))
+            everything = np.concatenate(values)
+            ax.hist(np.clip(everything, 0.0, bins[-1]), bins=bins, histtype="stepfilled", alpha=0.5, color="C0",
+                    label=f"all {len(values)} links: median {np.median(everything):.3g} us, "
+                          f"p99 {np.percentile(everything, 99):.3g} us")
+            ax.hist(np.clip(values[slowest], 0.0, bins[-1]), bins=bins, histtype="step", color="C3",
+                    label=f"slowest link {named[slowest]}: p99 {p99[slowest]:.3g} us")
+        else:
+            for link, v in zip(links, values):
+                ax.hist(np.clip(v, 0.0, bins[-1]), bins=bins, histtype="step", label=link["name"])
         ax.legend(fontsize=8, ncols=2)
     ax.set_xlabel("transport latency [us] (last bin: everything beyond the 99.5th percentile)")
     ax.set_ylabel("messages")
@@ -779,40 +912,49 @@ def plot_realtime(realtime: dict, scenario: str, out_path: pathlib.Path) -> path
     return _save(fig, out_path)
 
 
-def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
-    """Write the five result figures into ``run_dir/figures/``; return their paths."""
+def make_figures(run_dir: str | pathlib.Path, progress: bool = False) -> list[pathlib.Path]:
+    """Write the run's figures into ``run_dir/figures/``; return their paths. ``progress``: a bar
+    on stderr naming the figure being drawn (on a terminal only). Each PNG is written whole or
+    not at all, so an interrupted call leaves the figures drawn so far and no broken file."""
+    from tqdm import tqdm
+
     run_dir = pathlib.Path(run_dir)
-    data = _read_results(run_dir / "results.h5")
-    data["scenario"] = wrapped_label(run_dir, data)  # every title names the run: scenario, law, what differs from the preset
-    summary_path = run_dir / "summary.json"
-    try:
-        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    except ValueError:
-        summary = {}
-    data["marks"] = event_marks(summary)
     figures_dir = run_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
-    paths = [
-        plot_position_error(data, figures_dir / "position_error.png"),
-        plot_velocity_error(data, figures_dir / "velocity_error.png"),
-        plot_thrust(data, figures_dir / "thrust.png"),
-        plot_formation_3d(data, figures_dir / "formation_3d.png"),
-        plot_sliding(data, figures_dir / "sliding.png"),
-    ]
-    if all(name in data for name in NETWORK_DATASETS):
-        paths.append(plot_network(data, figures_dir / "network.png"))
-    if _has_effort(data):
-        paths.append(plot_effort(data, figures_dir / "effort.png"))
-    links = _read_links(run_dir / "results.h5")
-    if links:
+    with tqdm(total=1, unit="figure", desc="figures: reading results", disable=None if progress else True,
+              leave=False, file=sys.stderr, dynamic_ncols=True) as bar:
+        data = _read_results(run_dir / "results.h5")
+        data["scenario"] = wrapped_label(run_dir, data)  # every title names the run: scenario, law, what differs
+        summary_path = run_dir / "summary.json"
+        try:
+            summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+        except ValueError:
+            summary = {}
+        data["marks"] = event_marks(summary)
+        data["desired_orbits"] = desired_orbits(run_dir)
+        links = _read_links(run_dir / "results.h5")
         with h5py.File(run_dir / "results.h5", "r") as f:
             dt_s = float(f.attrs.get("dt_s", 0.0))
-        if any(np.nanmax(np.asarray(link["imposed_delay_s"]), initial=0.0) > 0.0 for link in links):
-            # only where there are delays (six panels of zeros said nothing)
-            paths.append(plot_link_delays(links, dt_s, data["scenario"], figures_dir / "network_delays.png"))
-        else:
-            (figures_dir / "network_delays.png").unlink(missing_ok=True)
-        paths.append(plot_transport_latency(links, data["scenario"], figures_dir / "transport_latency.png"))
-    if summary.get("realtime"):
-        paths.append(plot_realtime(summary["realtime"], data["scenario"], figures_dir / "realtime.png"))
+        drawn = [(name, lambda path, plot=plot: plot(data, path)) for name, plot in (
+            ("position_error", plot_position_error), ("velocity_error", plot_velocity_error), ("thrust", plot_thrust),
+            ("formation_3d", plot_formation_3d), ("sliding", plot_sliding))]
+        if all(name in data for name in NETWORK_DATASETS):
+            drawn.append(("network", lambda path: plot_network(data, path)))
+        if _has_effort(data):
+            drawn.append(("effort", lambda path: plot_effort(data, path)))
+        if links:
+            if any(np.nanmax(np.asarray(link["imposed_delay_s"]), initial=0.0) > 0.0 for link in links):
+                # only where there are delays (six panels of zeros said nothing)
+                drawn.append(("network_delays", lambda path: plot_link_delays(links, dt_s, data["scenario"], path)))
+            else:
+                (figures_dir / "network_delays.png").unlink(missing_ok=True)
+            drawn.append(("transport_latency", lambda path: plot_transport_latency(links, data["scenario"], path)))
+        if summary.get("realtime"):
+            drawn.append(("realtime", lambda path: plot_realtime(summary["realtime"], data["scenario"], path)))
+        bar.reset(total=len(drawn))
+        paths = []
+        for name, draw in drawn:
+            bar.set_description(f"figures: {name}")
+            paths.append(draw(figures_dir / f"{name}.png"))
+            bar.update()
     return paths

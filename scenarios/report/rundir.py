@@ -68,8 +68,8 @@ def link_group(run_dir: Path, sender: int, receiver: int) -> str:
 
 
 # Not what tells runs apart: how they were run and recorded, and their length (the time axis shows it).
-IGNORED_IN_LABEL = ("processes.", "bus.", "plant.record_flush_steps", "plant.link_report_steps", "name", "sim.duration_s",
-                    "faults")  # the faults are marked on the figures' time axes, and counted in the label
+IGNORED_IN_LABEL = ("label", "processes.", "bus.", "plant.record_flush_steps", "plant.link_report_steps", "name",
+                    "sim.duration_s", "faults")  # the faults are marked on the figures' time axes, and counted in the label
 LABEL_KEYS_SHOWN = 4
 
 
@@ -86,6 +86,8 @@ def run_label(run_dir: Path) -> str | None:
         ran = tomllib.loads((Path(run_dir) / "scenario.toml").read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return None
+    if str(ran.get("label") or "").strip():  # the run's own label (sff run --label) says it all
+        return str(ran["label"]).strip()
     name = str(ran.get("name", Path(run_dir).name))
     parts = [name, str(ran.get("controller", {}).get("law", "?"))]
     if name in preset_names():

@@ -665,6 +665,9 @@ def propellant_burn(scenario: Scenario, follower: Follower, actuator: Actuator) 
 class Scenario(Section):
     name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
     description: str = ""
+    # How the figures' titles and sff compare name a run (sff run --label); empty: the scenario, its
+    # law and the keys that differ from its preset (scenarios.report.rundir.run_label).
+    label: Annotated[str, Field(max_length=120)] = ""
     sim: Sim = Sim()
     orbit: Orbit = Orbit()
     leader: Leader = Leader()

@@ -155,3 +155,30 @@ def test_a_hand_started_plant_ends_with_the_result_line_and_shows_a_person_no_ma
     text = shown.decode()
     assert READY_LINE not in text
     assert "completed: 100 steps, 1.00 s simulated" in text and f"figures: sff plot {out}" in text, text
+
+
+def test_ctrl_c_while_sff_plot_draws_ends_with_a_line_and_whole_figures(tmp_path):
+    """A Ctrl-C while a 1,000-follower run's figures were drawn printed a 30-line matplotlib
+    traceback: now one line naming `sff plot DIR`, exit 130, and only whole PNGs."""
+    import signal
+    import time
+
+    from tests.helpers import wait_for
+    from tests.unit.test_figures import PNG_SIGNATURE, write_results
+
+    write_results(tmp_path)
+    started = time.time()
+    plot = subprocess.Popen([*SFF, "plot", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: any(p.stat().st_mtime >= started for p in (tmp_path / "figures").glob("*.png")), 60.0,
+                 "the first figure")
+        plot.send_signal(signal.SIGINT)
+        _, err = plot.communicate(timeout=60)
+    finally:
+        stop_children([plot])
+    assert plot.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines() == [
+        f"sff: interrupted; the figures drawn so far are whole, sff plot {tmp_path} draws them all"]
+    left = list((tmp_path / "figures").iterdir())
+    assert all(p.suffix in (".png", ".json") for p in left)  # no partial file left behind
+    assert all(p.read_bytes()[:8] == PNG_SIGNATURE for p in left if p.suffix == ".png")

@@ -93,7 +93,14 @@ def test_the_figures_show_what_they_say(tmp_path):
     sliding = figures["sliding.png"]
     assert sliding["axes"][0]["series"] == followers and sliding["axes"][0]["yscale"] == "log"
     assert [a["ylabel"] for a in sliding["axes"][1:]] == ["NN weights $\\|W\\|_F$", "NN active"]
-    assert figures["formation_3d.png"]["axes"][0]["lines"] >= len(FOLLOWER_IDS)
+    formation = figures["formation_3d.png"]["axes"]
+    # the paper's frame in 3-D, each axis with its sense (x = y cross z points against the motion),
+    # and the radial / along-track / normal planes beside it
+    assert formation[0]["xlabel"] == "x [m] (+: against the motion)" and formation[0]["ylabel"] == "y [m] (+: radial, up)"
+    assert [(a["title"], a["xlabel"], a["ylabel"]) for a in formation[1:]] == [
+        ("in plane", "along-track T = -x [m] (+: ahead)", "radial R = y [m] (+: up)"),
+        ("along-track and normal", "along-track T = -x [m] (+: ahead)", "normal N = z [m]"),
+        ("cross-track plane", "normal N = z [m]", "radial R = y [m] (+: up)")]
 
 
 def digest(path):
@@ -204,3 +211,94 @@ def test_the_effort_figure_shows_each_followers_delta_v(tmp_path):
     spent = np.linalg.norm(u, axis=2).sum(axis=0) * 10.0 / np.array([1.0, 2.0, 4.0])
     assert effort["axes"][0]["series"] == [f"follower {i}: {dv:.4g} m/s" for i, dv in zip(FOLLOWER_IDS, spent)]
     assert effort["axes"][0]["ylabel"] == "delta-v spent [m/s]"
+
+
+def write_scenario(run_dir, rho_m=(100.0, 100.0, 250.0)):
+    """The parts of a resolved scenario.toml the formation figure reads: the orbit, each follower's desired motion."""
+    followers = "".join(f"[[follower]]\nid = {i + 1}\ndesired = {{ kind = \"pco\", rho_m = {rho}, phase_deg = {120 * i} }}\n"
+                        for i, rho in enumerate(rho_m))
+    (run_dir / "scenario.toml").write_text(f"name = \"synthetic\"\n[orbit]\nradius_m = 7.0e6\nmu_m3_s2 = 3.986e14\n{followers}")
+
+
+def test_the_desired_relative_orbits_are_whole_closed_curves_one_per_radius(tmp_path):
+    """A run of 60 s flies a small arc of a 97-minute relative orbit: the figure draws the whole
+    orbit of each distinct desired motion (a pco's phase only moves a follower along its curve)."""
+    from sff.scenarios.report.figures import desired_orbits
+
+    assert desired_orbits(tmp_path) is None  # no scenario.toml: the recorded desired path only
+    write_scenario(tmp_path)
+    orbits = desired_orbits(tmp_path)
+    assert len(orbits) == 2  # radii 100 and 250 m; the two of 100 m share a curve
+    for curve, rho in zip(orbits, (100.0, 250.0)):
+        np.testing.assert_allclose(curve[0], curve[-1], atol=1e-6 * rho)  # closed: one whole period
+        span = curve.max(axis=0) - curve.min(axis=0)
+        np.testing.assert_allclose(span, [2 * rho, rho, 2 * rho], rtol=1e-3)  # x = -rho cos, y = rho/2 sin, z = rho sin
+    write_results(tmp_path)
+    make_figures(tmp_path)
+    formation = drawn(tmp_path)["formation_3d.png"]["axes"]
+    assert formation[0]["lines"] == 2 and all(a["lines"] == 3 for a in formation[1:])  # 2 orbits (+ the leader in 2-D)
+
+
+def test_a_swarm_figures_show_spread_not_a_line_per_follower(tmp_path):
+    """Beyond MAX_PANELS followers |s|, the network's terms, its activity and the effort are bands
+    (median, 5-95 %, the worst named); the latency histogram of 2,000 links is one, the slowest named."""
+    from sff.scenarios.report.figures import (
+        MAX_PANELS,
+        _read_results,
+        plot_effort,
+        plot_network,
+        plot_sliding,
+        plot_transport_latency,
+    )
+
+    n, steps = MAX_PANELS + 28, 40
+    rng = np.random.default_rng(2)
+    with h5py.File(tmp_path / "results.h5", "w") as h5:
+        for name in ("q", "v", "q_des", "v_des", "u", "s", "f_true", "f_hat"):
+            h5[name] = rng.normal(size=(steps, n, 3))
+        h5["t"] = np.arange(steps) * 0.1
+        h5["weights_norm"] = rng.random((steps, n))
+        h5["nn_active"] = (rng.random((steps, n)) > 0.5).astype(np.int8)
+        h5.attrs.update(follower_ids=np.arange(1, n + 1), dt_s=0.1, true_mass_kg=np.ones(n), scenario="big")
+    data = _read_results(tmp_path / "results.h5")
+    plot_sliding(data, tmp_path / "sliding.png")
+    plot_network(data, tmp_path / "network.png")
+    plot_effort(data, tmp_path / "effort.png")
+    latency = [{"name": f"{i}->{i % n + 1}", "transport_latency_s": rng.random(30) * (2e-3 if i == 7 else 1e-4)}
+               for i in range(1, 2 * n + 1)]
+    plot_transport_latency(latency, "big", tmp_path / "transport_latency.png")
+    figures = json.loads((tmp_path / "figures.json").read_text())
+    sliding, network, effort = (figures[f"{k}.png"]["axes"] for k in ("sliding", "network", "effort"))
+    worst = int(np.argmax(np.linalg.norm(data["s"][-1], axis=1))) + 1
+    assert sliding[0]["series"][:2] == ["median", f"worst: follower {worst} "
+                                        f"({np.linalg.norm(data['s'][-1, worst - 1]):.3g} m at the end)"]
+    assert all(a["lines"] <= 3 for a in sliding + network + effort)  # never a line per follower
+    assert sliding[2]["ylabel"] == "NN active" and network[1]["ylabel"] == r"$\mu_i$ (15)"
+    assert [t.split(":")[0] for t in network[0]["legend"]] == [r"$|F_i|$", r"$|W_i\zeta|$", r"$|F_i - W_i\zeta|$"]
+    assert effort[0]["series"][-1].startswith("all followers: ")
+    (histogram,) = figures["transport_latency.png"]["axes"]
+    assert histogram["series"][0].startswith(f"all {2 * n} links: median ")
+    assert histogram["series"][1].startswith("slowest link 7->8: p99 ")
+
+
+def test_an_interrupted_figure_leaves_no_broken_file(tmp_path, monkeypatch):
+    """A Ctrl-C inside savefig (a 1,000-follower figure takes seconds) must not leave half a PNG:
+    the figures drawn before it stay, the one being written never takes a PNG's name."""
+    from matplotlib.figure import Figure
+
+    write_results(tmp_path)
+    real_savefig, saved = Figure.savefig, []
+
+    def interrupted_at_the_third(self, fname, **kwargs):
+        if len(saved) == 2:
+            __import__("pathlib").Path(fname).write_bytes(b"\x89PNG half")
+            raise KeyboardInterrupt
+        saved.append(fname)
+        return real_savefig(self, fname, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", interrupted_at_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        make_figures(tmp_path)
+    left = sorted(p.name for p in (tmp_path / "figures").iterdir())
+    assert left == ["figures.json", "position_error.png", "velocity_error.png"]
+    assert all((tmp_path / "figures" / n).read_bytes()[:8] == PNG_SIGNATURE for n in left[1:])
