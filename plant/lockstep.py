@@ -441,7 +441,12 @@ class Lockstep:
         """Have the launcher carry out a fault at the start of its step, and apply what the schedule
         says it does: out from this step (a kill, a freeze), or due back at this step (a thaw, a
         restart)."""
-        executed = self.port.execute_fault(fault.number, phase)
+        try:
+            executed = self.port.execute_fault(fault.number, phase)
+        except Exception:  # nobody carried it out (the run fails): the record says so
+            self._event("fault", index=fault.number, kind=fault.kind, phase=phase, follower=fault.follower,
+                        executed_wall_time=None)
+            raise
         self._event("fault", index=fault.number, kind=fault.kind, phase=phase, follower=fault.follower,
                     executed_wall_time=executed)
         member = self.members.get(fault.follower) if fault.follower is not None else None

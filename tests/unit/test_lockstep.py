@@ -465,3 +465,17 @@ def test_in_real_time_a_scheduled_freeze_shows_as_missed_deadlines_not_as_a_take
     lockstep.tick()  # step 1 begins at its pace, with the fault carried out first
     assert port.faults == [(0, "start")] and lockstep.members[2].status == "live"
     assert port.states[-1] == (1, b"", [0, 1, 2])  # still in the step: no barrier, its deadline decides
+
+
+def test_a_fault_nobody_carried_out_is_recorded_so_and_fails_the_run():
+    lockstep, port, clock = started(faults=[ScheduledFault(0, "kill", 2, step=1)])
+
+    def nobody(number, phase):
+        raise RunFailed(f"fault {number} ({phase}) was not carried out")
+
+    port.execute_fault = nobody
+    step(lockstep, 0)
+    with pytest.raises(RunFailed, match="not carried out"):
+        lockstep.tick()
+    (fault,) = [e for e in lockstep.events if e["event"] == "fault"]
+    assert fault["step"] == 1 and fault["executed_wall_time"] is None  # the summary's record says so
