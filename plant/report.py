@@ -4,7 +4,12 @@ The plant writes it when its run ends (``plant.process``), with what its lockste
 absences, stalls, the link records - and the launcher writes it for a plant that died before it
 could (``scenarios.launch.launcher``), from what results.h5 holds (after recovering its journal).
 Both go through ``write_run_report``: the per-follower metrics of results.h5 (``summarize``), the
-warnings the recorded series show, the faults analysed from the events.
+warnings the recorded series show, the faults analysed from the events, and the scheduled faults
+the run never reached.
+
+A plant that died wrote no event log: the launcher then hands in what it carried out itself (its
+own ``fault`` events, ``recorded_by: "launcher"``), so the faults before a ``kill_plant`` keep
+their records; what the plant alone saw (``detected``, ``gone``, ``back``) died with it.
 """
 
 from __future__ import annotations
@@ -22,13 +27,27 @@ from sff.plant.results import (
 from sff.plant.settings import PlantSettings
 
 
+def fault_phases(settings: PlantSettings) -> list[dict]:
+    """The schedule, one entry per thing the launcher does: a fault's start, and a freeze's end (its
+    SIGCONT) too; each with the step it is due at (the step the plant carries it out before)."""
+    dt = settings.dt_s
+    phases = []
+    for n, f in enumerate(settings.faults):
+        due = [("start", f.at_s)] + ([("end", f.until_s)] if f.kind == "freeze" else [])
+        for phase, at_s in due:
+            step = round(at_s / dt)
+            phases.append({"index": n, "kind": f.kind, "phase": phase, "follower": f.follower, "step": step,
+                           "sim_time_s": step * dt})
+    return phases
+
+
 def write_run_report(run_dir: Path, settings: PlantSettings, status: str, error: str | None, *, recorded: bool = True,
                      wall_time_s: float = 0.0, stepping_time_s: float = 0.0, agent_counters: dict | None = None,
                      extra: dict | None = None, warnings: list[str] | None = None, events: list[dict] | None = None,
                      neighbour_events: dict | None = None) -> dict:
     """Write ``run_dir/summary.json`` (atomically) and return it. ``recorded``: the run wrote
     results.h5 (a bare run records nothing); ``warnings``: the start-up checks' findings;
-    ``events``: the plant's event log (none for a plant that died)."""
+    ``events``: the plant's event log (for a plant that died: the faults the launcher carried out)."""
     results = Path(run_dir) / "results.h5"
     recorded = recorded and results.exists()
     events = list(events or [])
@@ -46,6 +65,8 @@ def write_run_report(run_dir: Path, settings: PlantSettings, status: str, error:
     summary["run_warnings"] = found  # what the run itself showed (sff run prints them)
     summary["events"] = events
     summary["faults"] = analyse_faults(events, data, ids, settings.tolerance_m)
+    reached = {(f["index"], f["phase"]) for f in summary["faults"]}
+    summary["faults_not_reached"] = [f for f in fault_phases(settings) if (f["index"], f["phase"]) not in reached]
     summary["neighbour_events"] = neighbour_events or {}
     write_json_atomic(Path(run_dir) / "summary.json", summary)
     return summary

@@ -257,6 +257,9 @@ def analyse_faults(events: list[dict], data: dict[str, np.ndarray], follower_ids
         if e.get("event") != "fault":
             continue
         entry = {k: e.get(k) for k in ("index", "kind", "phase", "follower", "step", "sim_time_s", "executed_wall_time")}
+        entry["carried_out"] = e.get("executed_wall_time") is not None
+        if "recorded_by" in e:  # the launcher's record of a plant that died (what the plant saw died with it)
+            entry["recorded_by"] = e["recorded_by"]
         later = events[n + 1 :]
         executed = e.get("executed_wall_time")
         fid = e.get("follower")

@@ -78,6 +78,68 @@ def follower_lines(followers: list[dict]) -> list[str]:
     return lines
 
 
+MAX_FAULT_LINES = 10  # beyond, a count: every fault's record is in summary.json (faults, faults_not_reached)
+EVENTS_COUNTED = ("gone", "back", "not_back", "slow_step", "plant_stalled", "left_during_startup")
+
+
+def _fault_name(f: dict) -> str:
+    if f["kind"] == "kill_plant":
+        return "kill_plant"
+    what = "thaw" if f["kind"] == "freeze" and f.get("phase") == "end" else f["kind"]
+    return f"{what} follower {f['follower']}"
+
+
+def _fault_outcome(f: dict) -> str:
+    """What became of a fault the run reached: carried out or not, and what the plant saw of it."""
+    if not f.get("carried_out", f.get("executed_wall_time") is not None):
+        return "NOT carried out (nobody answered the plant's query: the run failed)"
+    said = ["carried out"]
+    if f.get("detected_at_step") is not None:
+        said.append(f"out from step {f['detected_at_step']}")
+    if f.get("detected_how"):
+        said.append(f"detected after {f['detected_after_s']:.3g} s ({f['detected_how']})")
+    if f.get("recorded_by") == "launcher":
+        pass  # the plant died: what it saw of the fault died with it (a note follows the list)
+    elif f.get("rejoined_at_step") is not None:
+        after = f.get("rejoined_after_s")
+        said.append(f"back at step {f['rejoined_at_step']}" + ("" if after is None else f" after {after:.3g} s"))
+        again = f.get("reconverged_after_sim_s")
+        said.append("not re-converged by the end" if again is None else f"re-converged {again:.3g} s (sim) later")
+    elif f["kind"] == "restart" or (f["kind"] == "freeze" and f.get("phase") == "end"):
+        said.append("not back by the run's end")
+    return "; ".join(said)
+
+
+def fault_lines(s: dict, quiet: bool = False) -> list[str]:
+    """The run's faults for the terminal: a count, then one line each (in step order; beyond
+    ``MAX_FAULT_LINES`` a count of the rest) and a count of the plant's other events. Quiet: the
+    count alone. Nothing for a run without faults or events."""
+    reached, not_reached = s.get("faults") or [], s.get("faults_not_reached") or []
+    counts = {}
+    for e in s.get("events") or []:
+        if e.get("event") in EVENTS_COUNTED:
+            counts[e["event"]] = counts.get(e["event"], 0) + 1
+    lines = []
+    if reached or not_reached:
+        done = sum(1 for f in reached if f.get("carried_out", f.get("executed_wall_time") is not None))
+        parts = [f"{done} carried out"] + ([f"{len(reached) - done} NOT carried out"] if done < len(reached) else []) \
+            + ([f"{len(not_reached)} not reached"] if not_reached else [])
+        lines.append(f"faults: {len(reached) + len(not_reached)} scheduled ({', '.join(parts)})")
+    if quiet:
+        return lines
+    listed = sorted([(f, _fault_outcome(f)) for f in reached] + [(f, "not reached") for f in not_reached],
+                    key=lambda item: (item[0]["step"], item[0]["index"], item[0].get("phase") != "start"))
+    for f, outcome in listed[:MAX_FAULT_LINES]:
+        lines.append(f"  {_fault_name(f)} at {f['sim_time_s']:g} s (step {f['step']}): {outcome}")
+    if len(listed) > MAX_FAULT_LINES:
+        lines.append(f"  and {len(listed) - MAX_FAULT_LINES} more, see summary.json (faults)")
+    if any(f.get("recorded_by") == "launcher" for f in reached):
+        lines.append("  (the launcher's records: the plant died, and what it saw of the faults with it)")
+    if counts:
+        lines.append("events: " + ", ".join(f"{name} {n}" for name, n in counts.items()) + " (summary.json events)")
+    return lines
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
@@ -97,22 +159,25 @@ def cmd_run(args: argparse.Namespace) -> int:
                               faults=args.fault, zenoh_config=args.zenoh_config, figures=not args.no_figures)
     except ScenarioError as error:
         return _bad_input(str(error))
-    print_result(result.run_dir, result.summary, result.message)
+    print_result(result.run_dir, result.summary, result.message, quiet=args.quiet)
     return result.exit_code
 
 
-def print_result(run_dir: Path, s: dict, message: str = "") -> None:
-    """The run's result on the terminal, the same whichever role ran it (sff run, a hand-started sff plant)."""
+def print_result(run_dir: Path, s: dict, message: str = "", quiet: bool = False) -> None:
+    """The run's result on the terminal, the same whichever role ran it (sff run, a hand-started sff plant);
+    ``quiet``: its faults as one count line."""
     print(f"run directory: {run_dir}")
     if s:
         in_journal = s.get("steps_in_journal") or 0
         where = f" (+{in_journal} in the journal: `sff plot` appends them)" if in_journal else ""
+        stepping_s = s.get("stepping_time_s") or 0.0
+        how_fast = (f"in {stepping_s:.2f} s ({s.get('steps_per_s', 0):.0f} steps/s)" if stepping_s > 0 or not s.get("steps")
+                    else "(the stepping time was not measured)")
         print(
-            f"{s.get('status')}: {s.get('steps')} steps{where}, {s.get('sim_time_s', 0):.2f} s simulated in "
-            f"{s.get('stepping_time_s', 0):.2f} s ({s.get('steps_per_s', 0):.0f} steps/s); "
+            f"{s.get('status')}: {s.get('steps')} steps{where}, {s.get('sim_time_s', 0):.2f} s simulated {how_fast}; "
             f"converged: {'yes' if s.get('converged') else 'no'}"
         )
-        for line in follower_lines(s.get("followers", [])):
+        for line in follower_lines(s.get("followers", [])) + fault_lines(s, quiet):
             print(line)
         for warning in s.get("run_warnings", []):
             print(f"sff: warning: {warning}", file=sys.stderr)
@@ -548,7 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="schedule a fault: kill:ID@T, freeze:ID@T1-T2, restart:ID@T, kill_plant@T (repeatable)")
     run.add_argument("--followers-per-process", type=_positive_int, metavar="K",
                      help="followers hosted by one agent process (default 1; processes.followers_per_process)")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--quiet", action="store_true", help="no progress bar; only the result (the faults as one count line)")
     run.add_argument("--no-figures", action="store_true",
                      help="do not draw the figures at the end (sff plot DIR draws them later)")
     run.add_argument("--realtime", type=_positive, nargs="?", const=1.0, metavar="FACTOR", help=REALTIME_HELP)
