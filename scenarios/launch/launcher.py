@@ -56,7 +56,7 @@ from sff.bus.process import (
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from sff.bus.session import close as close_session
 from sff.plant.recorder import recover
-from sff.plant.report import write_run_report
+from sff.plant.report import fault_phases, write_run_report
 from sff.plant.results import write_json_atomic
 from sff.scenarios.spec.checks import scenario_warnings
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
@@ -449,6 +449,13 @@ class Launcher:
         self.nonce = new_nonce()
         self.run_key = (RunKey.from_environment() if os.environ.get(ENV) else RunKey.generate()).bound(self.nonce)
         self.faults_asked: dict[str, dict] = {}  # fault name ("<n>-<phase>") -> its request
+        # What the launcher itself knows of the run, for the summary of a plant that died before it
+        # wrote its own: the faults it carried out (as the plant's ``fault`` events), the newest
+        # Progress and when it came, when the plant started and when it was found gone (monotonic).
+        self.fault_events: list[dict] = []
+        self.last_progress: tuple[Progress, float] | None = None
+        self.plant_started_at: float | None = None
+        self.plant_gone_at: float | None = None
         self.children: list[Child] = []
         self.plant: Child | None = None
         self.lock = threading.Lock()  # guards self.children against the fault queryable's thread
@@ -491,6 +498,7 @@ class Launcher:
                                  cpu=self._cpu(None), extra_env={NONCE_ENV: self.nonce.hex(),
                                                                  CLAIMED_ENV: str(self.run_dir.resolve())})
         self.children.append(self.plant)
+        self.plant_started_at = time.monotonic()
         endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
         self.endpoint = connect
@@ -574,8 +582,8 @@ class Launcher:
             request = self.faults_asked.get(name)
             first = request is None
             if first:
-                request = self.faults_asked[name] = {"fault": self.scenario.faults[int(number)], "phase": phase,
-                                                     "done": threading.Event(), "action": ""}
+                request = self.faults_asked[name] = {"number": int(number), "fault": self.scenario.faults[int(number)],
+                                                     "phase": phase, "done": threading.Event(), "action": ""}
         if first:
             self.fault_requests.put(request)
             self.inbox.post(Event("fault", name))
@@ -589,12 +597,25 @@ class Launcher:
             with self.lock:
                 request["action"] = self._apply_fault(request["fault"], request["phase"])
             request["executed_wall_time"] = time.time()
+            self._record_fault(request)
             request["done"].set()
+
+    def _record_fault(self, request: dict) -> None:
+        """The fault just carried out, as the plant's event log has it (``plant.lockstep``): the
+        summary of a plant that died keeps it (the plant's own log died with it)."""
+        from sff.scenarios.spec.model import plant_settings
+
+        due = next(f for f in fault_phases(plant_settings(self.scenario))
+                   if (f["index"], f["phase"]) == (request["number"], request["phase"]))
+        self.fault_events.append({"event": "fault", **due, "wall_time": request["executed_wall_time"],
+                                  "executed_wall_time": request["executed_wall_time"], "action": request["action"],
+                                  "recorded_by": "launcher"})
 
     def _apply_fault(self, fault, phase: str) -> str:
         if fault.kind == "kill_plant":
             self.plant.expected_exit = True
             self.plant.signal(signal.SIGKILL)
+            self.plant_gone_at = time.monotonic()  # it stepped until now (it waited for this answer)
             return "SIGKILL plant"
         child = self._agent(fault.follower)
         if fault.kind == "restart":
@@ -659,6 +680,7 @@ class Launcher:
                 except MessageRejected:
                     continue
                 self.stepping = True
+                self.last_progress = (p, time.monotonic())
                 bar.update(max(0, p.step - bar.n))
                 rtf = p.time_s / max(1e-9, p.stepping_time_s)  # stepping only, start-up excluded
                 bar.set_postfix_str(f"t={p.time_s:.1f}/{total_sim_s:g} s, RTF {rtf:.1f}x", refresh=False)
@@ -677,6 +699,8 @@ class Launcher:
                                f"was going; see {child.log_path}:\n{child.log_tail()}")
                     if bar.n == 0 and not self.stepping:
                         return failure  # before step 0 the run cannot start without it: stop now
+        if self.plant_gone_at is None:
+            self.plant_gone_at = time.monotonic()
         return failure
 
     def _unpin_beside_another_run(self) -> None:
@@ -747,14 +771,24 @@ class Launcher:
                 child.expected_exit = True
 
     def _write_summary_for_dead_plant(self, error: str, status: RunStatus = RunStatus.FAILED) -> None:
-        """The plant died before it wrote summary.json: the same report, from what results.h5 holds."""
+        """The plant died before it wrote summary.json: the same report, from what results.h5 holds
+        (every completed step, after the journal's recovery) and what the launcher saw: the faults
+        it carried out, and the times (the stepping time: the newest Progress's, and the wall
+        time from it until the plant was gone - it stepped until then)."""
         from sff.scenarios.spec.model import plant_settings
 
         results = self.run_dir / "results.h5"
         recovered = recover(results) if results.exists() else 0
+        gone_at = self.plant_gone_at if self.plant_gone_at is not None else time.monotonic()
+        stepping_time_s = 0.0
+        if self.last_progress is not None:
+            progress, received_at = self.last_progress
+            stepping_time_s = progress.stepping_time_s + max(0.0, gone_at - received_at)
+        wall_time_s = gone_at - self.plant_started_at if self.plant_started_at is not None else 0.0
         write_run_report(self.run_dir, plant_settings(self.scenario), status, error,
+                         wall_time_s=wall_time_s, stepping_time_s=stepping_time_s,
                          extra={"steps_recovered_from_journal": recovered},
-                         warnings=scenario_warnings(self.scenario))
+                         warnings=scenario_warnings(self.scenario), events=self.fault_events)
 
     def _interrupted(self) -> RunResult:
         """Ctrl-C: ask the plant to stop after its current step; it writes what it has."""

@@ -12,9 +12,11 @@ import numpy as np
 from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
 
 
-def run_with_faults(tmp_path, name: str, duration_s: float, *faults: str, extra: tuple = ()) -> tuple[dict, object]:
+def run_with_faults(tmp_path, name: str, duration_s: float, *faults: str, extra: tuple = (),
+                    quiet: bool = True) -> tuple[dict, object]:
     out = tmp_path / name
-    args = ["run", "--out", str(out), "--quiet", "--no-figures", "--set", f"sim.duration_s={duration_s}", *extra]
+    args = ["run", "--out", str(out), "--no-figures", "--set", f"sim.duration_s={duration_s}", *extra]
+    args += ["--quiet"] if quiet else []
     for fault in faults:
         args += ["--fault", fault]
     result = sff(*args, timeout=400)
@@ -31,6 +33,8 @@ def test_a_killed_follower_is_out_from_its_step_and_the_others_keep_converging(t
     summary, result = run_with_faults(tmp_path, "kill", 20, "kill:2@3", extra=("--set", "plant.link_report_steps=100"))
     assert result.returncode == 0, result.stderr
     assert summary["status"] == "completed"  # the absence is the scheduled fault's
+    # --quiet: the result, and of the faults a count (each one's line is the unquiet terminal's)
+    assert "faults: 1 scheduled (1 carried out)\n" in result.stdout and "kill follower 2" not in result.stdout
     (fault,) = summary["faults"]
     assert fault["kind"] == "kill" and fault["follower"] == 2 and fault["step"] == 300
     assert fault["detected_at_step"] == 300  # out from the step of its schedule, by the schedule
@@ -103,13 +107,30 @@ def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_p
     assert "restored W from the checkpoint" in log
 
 
-def test_a_scheduled_plant_kill_ends_the_run_and_keeps_the_completed_steps(tmp_path):
-    summary, result = run_with_faults(tmp_path, "plant", 100, "kill_plant@4")
+def test_a_scheduled_plant_kill_ends_the_run_and_keeps_the_completed_steps_and_the_faults_before_it(tmp_path):
+    summary, result = run_with_faults(tmp_path, "plant", 100, "freeze:3@1-2", "kill:2@3", "kill_plant@4",
+                                      "restart:2@50", quiet=False)
     assert result.returncode == 1 and "plant" in result.stderr
     assert summary["status"] == "failed"
     with h5py.File(tmp_path / "plant" / "results.h5", "r") as f:
         steps = f["t"].shape[0]
     assert steps == summary["steps"] and 390 <= steps <= 401
+    # The faults before the plant's death keep their records (the launcher's: the plant's died with it),
+    # and the one after it is listed as not reached.
+    done = [(f["kind"], f["phase"], f["step"], f["carried_out"], f["recorded_by"]) for f in summary["faults"]]
+    assert done == [("freeze", "start", 100, True, "launcher"), ("freeze", "end", 200, True, "launcher"),
+                    ("kill", "start", 300, True, "launcher"), ("kill_plant", "start", 400, True, "launcher")], done
+    assert [(f["kind"], f["step"]) for f in summary["faults_not_reached"]] == [("restart", 5000)]
+    # What was stepped, timed: the stepping time up to the plant's death, not 0 s (0 steps/s).
+    assert 0.05 < summary["stepping_time_s"] < summary["wall_time_s"] and summary["steps_per_s"] > 20, summary
+    assert f"{steps} steps, {steps / 100:.2f} s simulated in {summary['stepping_time_s']:.2f} s" in result.stdout
+    terminal = result.stdout.split("faults: ", 1)[1].splitlines()
+    assert terminal[:6] == ["5 scheduled (4 carried out, 1 not reached)",
+                            "  freeze follower 3 at 1 s (step 100): carried out",
+                            "  thaw follower 3 at 2 s (step 200): carried out",
+                            "  kill follower 2 at 3 s (step 300): carried out",
+                            "  kill_plant at 4 s (step 400): carried out",
+                            "  restart follower 2 at 50 s (step 5000): not reached"], result.stdout
     assert sff("plot", str(tmp_path / "plant")).returncode == 0
 
 
