@@ -417,7 +417,13 @@ def cmd_watch(args: argparse.Namespace) -> int:
         run_key = RunKey.from_file(args.run_key_file) if args.run_key_file is not None else None
         session = open_session(connect=args.connect, mode="client", zenoh_config=args.zenoh_config,
                                connect_timeout_s=args.connect_timeout_s)
-    except (SessionError, RunKeyError) as error:
+    except SessionError as error:
+        unreached = "Unable to connect" in str(error)  # nothing listens there (yet), as against a bad locator
+        return _bad_input(f"sff watch: {error}" + (
+            f"\nnothing listened on {' '.join(args.connect) or 'the endpoints'} within {args.connect_timeout_s:g} s "
+            "(--connect-timeout-s): a run's plant listens only once it has started (sff run: after it compiled its "
+            "numeric core, if it had to), so try again, or give the plant's or a router's endpoint" if unreached else ""))
+    except RunKeyError as error:
         return _bad_input(f"sff watch: {error}")
     try:
         return watch(session, " ".join(args.connect) or "(from --zenoh-config)", args.run_id, args.once,

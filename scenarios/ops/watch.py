@@ -14,6 +14,11 @@ the run's key (``--run-key-file``) the watch checks every Progress, its scenario
 ``live`` answers; without it, it cannot check a MAC but shows no Progress that carries none. A
 Progress that fails is not shown, and counted ("forged progress ignored"). Until a run's scenario
 is read, its Progress waits.
+
+**Start-up.** A run whose plant is up (its token, its ``live`` answers) but has sent no Progress has
+not reached step 0: the watch says it waits for step 0 and counts the followers that have joined so
+far (none of them is "gone" yet). Nothing on the bus at all (a router no plant has reached yet, or
+not an sff endpoint) is said apart from that.
 """
 
 from __future__ import annotations
@@ -200,7 +205,9 @@ class Watch:
         with self.lock:
             runs = sorted(self.runs.values(), key=lambda r: r.run_id)
             if not runs:
-                lines.append("  no run seen yet (is the endpoint a plant's or a router's?)")
+                lines.append(f"  no run seen yet: something listens on {endpoint}, but no plant has declared itself "
+                             "there (a router that no plant has reached yet, a plant still opening its session, or "
+                             "not an sff endpoint: the endpoint is a plant's or a router's)")
             for run in runs:
                 lines += ["", *_render_run(run)]
         return "\n".join(lines)
@@ -215,12 +222,15 @@ def _render_run(run: RunView) -> list[str]:
     head = f"run {run.run_id}: plant {'live' if run.plant_live else 'gone'}"
     if run.keyed:
         head += ", signed" + ("" if run.run_key is not None else " (not checked: no --run-key-file)")
+    starting = p is None and run.plant_live  # the plant is up and has not stepped yet
     if p is not None:
         steps_per_s, factor = run.rates()
         done = 100.0 * p.step / p.steps_total if p.steps_total else 0.0
         head += f", step {p.step}/{p.steps_total} ({done:.0f} %), t = {p.time_s:.2f} s"
         if steps_per_s is not None:
             head += f", {steps_per_s:.0f} steps/s, real-time factor {factor:.2f}"
+    elif starting:
+        head += ", starting up: waiting for step 0 (the plant starts once every follower has joined)"
     lines = [head]
     live_ids = set(run.live) if run.live is not None else run.agents_live
     ids = run.follower_ids or sorted(live_ids)
@@ -229,7 +239,8 @@ def _render_run(run: RunView) -> list[str]:
         live = f"followers live {len(live_ids)} (scenario not read yet)"
     else:
         live = f"followers live {len(ids) - len(gone)}/{len(ids)}" + ("" if run.live is not None else " (tokens)")
-    lines.append(f"  {live}" + (f", gone: {_ids(gone)}" if gone else ""))
+    missing = ", not joined yet: " if starting else ", gone: "  # before step 0 nobody has left
+    lines.append(f"  {live}" + (f"{missing}{_ids(gone)}" if gone else ""))
     if p is not None:
         detail = f"  worst |e1| {p.worst_position_error_m:.3e} m, messages rejected by the plant {p.messages_rejected}"
         if run.realtime:

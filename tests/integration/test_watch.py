@@ -9,7 +9,15 @@ import subprocess
 import sys
 
 from sff.scenarios.launch.launcher import free_port
-from tests.helpers import SFF, assert_realtime_outcome, foreign_peer_script, sff, summary_of, wait_for
+from tests.helpers import (
+    SFF,
+    assert_realtime_outcome,
+    foreign_peer_script,
+    sff,
+    stop_children,
+    summary_of,
+    wait_for,
+)
 
 
 def test_watch_shows_a_live_runs_followers_rate_error_and_misses(tmp_path):
@@ -76,3 +84,32 @@ def test_watch_with_nothing_on_the_bus_says_so_and_exits_1():
         os.killpg(router.pid, signal.SIGTERM)
         router.wait(timeout=20)
     assert result.returncode == 1 and "no run seen yet" in result.stdout, result.stdout
+    assert "no plant has declared itself" in result.stdout, result.stdout
+    # Nothing listening there at all (yet): said so, with the way on, not a bare Zenoh timeout.
+    unreached = sff("watch", "--connect", f"tcp/127.0.0.1:{free_port()}", "--once", "--connect-timeout-s", "1",
+                    timeout=60)
+    assert unreached.returncode == 2 and "nothing listened on tcp/127.0.0.1:" in unreached.stderr, unreached.stderr
+
+
+def test_watch_during_start_up_says_it_waits_for_step_0_and_who_has_joined(tmp_path):
+    """It showed a starting run's followers as gone, as if the endpoint or the run were wrong (issue 26)."""
+    from sff.bus.process import AGENT_READY_LINE, READY_LINE
+
+    endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "starting"
+    plant = subprocess.Popen([*SFF, "plant", "paper", "--run-id", "starting", "--listen", endpoint, "--out", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    children = [plant]
+    try:
+        assert plant.stdout.readline().startswith(READY_LINE)
+        # Follower 1 joins; 2 and 3 never come: the plant waits for them (sim.startup_timeout_s, 60 s).
+        agent = subprocess.Popen([*SFF, "agent", "--id", "1", "--run-id", "starting", "--mode", "client", "--connect",
+                                  endpoint], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                 start_new_session=True)
+        children.append(agent)
+        assert agent.stdout.readline().strip() == AGENT_READY_LINE
+        result = sff("watch", "--connect", endpoint, "--once", "--interval-s", "0.5", timeout=60)
+    finally:
+        stop_children(children)
+    assert result.returncode == 0, result.stdout
+    assert "run starting: plant live, starting up: waiting for step 0" in result.stdout, result.stdout
+    assert "followers live 1/3, not joined yet: 2 3" in result.stdout and "gone" not in result.stdout, result.stdout
