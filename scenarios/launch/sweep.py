@@ -39,6 +39,7 @@ from tqdm import tqdm
 from sff.bus.process import EXIT_INTERRUPTED, exit_code_of_signal
 from sff.scenarios.launch.launcher import child_environment, python_command
 from sff.scenarios.launch.montecarlo import MAX_SAMPLES, MonteCarlo, parse_random, split_values
+from sff.scenarios.report.sweep_figures import STATISTICS, error_bands, heat_maps, point_label, statistics
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
 
@@ -322,7 +323,7 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         writer.writeheader()
         writer.writerows(rows)
     if draws:  # several rows per grid cell: the statistics over the samples, not a heat map
-        run_statistics(rows, [a.key for a in axes], out, over="sample")
+        run_statistics(rows, [a.key for a in axes], out, over="samples")
     else:
         if axes:
             heat_maps(rows, [a.key for a in axes], out)
@@ -336,8 +337,6 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
 
 MAX_RUNS = MAX_SAMPLES  # grid points x samples: the same bound as the samples alone (montecarlo.MAX_SAMPLES)
 SEED_KEY = "sim.seed"
-STATISTICS = (("settle_time_s", "worst settle time [s]"), ("final_position_error_m", "worst final |e_i1| [m]"),
-              ("delta_v_m_s", "worst follower's delta-v [m/s]"))
 
 
 QUANTILES = (0.05, 0.5, 0.95)
@@ -346,8 +345,10 @@ QUANTILES = (0.05, 0.5, 0.95)
 def run_statistics(rows: list[dict], keys: list[str], out: Path, over: str = "seeds") -> Path:
     """With a sim.seed axis, or the samples of a Monte Carlo: per point of the other axes, the mean,
     standard deviation, minimum, quantiles (5, 50, 95 %) and maximum over the seeds (samples) of each
-    metric (a run that never settled counts in ``never_settled``, not in the settle time's
-    statistics), as sweep_stats.csv and a bar chart sweep_stats.png."""
+    metric (a run that has a final error but never settled counts in ``never_settled``, not in the
+    settle time's statistics), as sweep_stats.csv and its figure sweep_stats.png; and each point's
+    worst |e_i1| against time over its seeds (samples), median and 5-95 % band, read from the runs'
+    results.h5, as sweep_error_bands.png (scenarios.report.sweep_figures)."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault(tuple(r[k] for k in keys), []).append(r)
@@ -355,7 +356,8 @@ def run_statistics(rows: list[dict], keys: list[str], out: Path, over: str = "se
     for point, members in groups.items():
         entry = dict(zip(keys, point), runs=len(members),
                      completed=sum(1 for r in members if r.get("status") == "completed"),
-                     never_settled=sum(1 for r in members if r.get("settle_time_s", "") == ""))
+                     never_settled=sum(1 for r in members if r.get("settle_time_s", "") == ""
+                                       and r.get("final_position_error_m", "") != ""))
         for metric, _ in STATISTICS:
             values = np.array([float(r[metric]) for r in members if r.get(metric, "") != ""])
             stats = [("mean", np.mean), ("sd", np.std), ("min", np.min)]
@@ -368,34 +370,12 @@ def run_statistics(rows: list[dict], keys: list[str], out: Path, over: str = "se
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
         writer.writerows(table)
-    _plot_statistics(table, keys, out / "sweep_stats.png", over)
+    statistics(table, keys, out / "sweep_stats.png", over)
+    bands = [(point_label(keys, point), [Path(r["run_dir"]) / "results.h5" for r in members
+                                         if r.get("run_dir") and (Path(r["run_dir"]) / "results.h5").is_file()],
+              len(members)) for point, members in groups.items()]
+    error_bands(bands, out / "sweep_error_bands.png", over)
     return path
-
-
-def _plot_statistics(table: list[dict], keys: list[str], path: Path, over: str) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(13, 4.2), dpi=120, layout="constrained")
-    FigureCanvasAgg(fig)
-    labels = [", ".join(str(e[k]) for k in keys) or "all" for e in table]
-    def column(metric: str, name: str, missing: float = np.nan) -> np.ndarray:
-        return np.array([e[f"{metric}_{name}"] if e[f"{metric}_{name}"] != "" else missing for e in table], dtype=float)
-
-    x = np.arange(len(table))
-    for ax, (metric, label) in zip(fig.subplots(1, len(STATISTICS)), STATISTICS):
-        mean = column(metric, "mean")
-        ax.bar(x, mean, yerr=column(metric, "sd", 0.0), capsize=3, color="tab:blue", alpha=0.6, label="mean, sd")
-        low, median, high = (column(metric, name) for name in ("p05", "p50", "p95"))
-        ax.vlines(x + 0.25, low, high, color="black", linewidth=1.2, label="5-95 %")
-        ax.plot(x + 0.25, median, "o", color="black", markersize=3, label="median")
-        ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=6)
-        ax.set_title(f"{label} over the {over}", fontsize=9)
-        ax.legend(fontsize=6)
-        if metric == "final_position_error_m" and np.nanmin(low) > 0:
-            ax.set_yscale("log")
-    fig.suptitle(" x ".join(keys) or f"over the {over}")
-    fig.savefig(path)
 
 
 CLUSTER_WAITERS = 256  # points awaited at once on a cluster (each a thread blocked on its Dask future)
@@ -492,47 +472,3 @@ def signal_group(process: subprocess.Popen, sig: int) -> None:
     """Send sig to the process group a run was started in (gone already: nothing to do)."""
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(process.pid, sig)
-
-
-def heat_maps(rows: list[dict], keys: list[str], out: Path) -> list[Path]:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    x_key = keys[0]
-    y_key = keys[1] if len(keys) > 1 else None
-    rest = keys[2:]
-    x_values = list(dict.fromkeys(r[x_key] for r in rows))
-    y_values = list(dict.fromkeys(r[y_key] for r in rows)) if y_key else [""]
-    panels = list(dict.fromkeys(tuple(r[k] for k in rest) for r in rows))
-    paths = []
-    for metric, label, log in (("final_position_error_m", "worst final |e_i1| [m] (log10)", True),
-                               ("settle_time_s", "worst settle time [s] (blank: never settled)", False),
-                               ("delta_v_m_s", "worst follower's delta-v [m/s]", False)):
-        fig = Figure(figsize=(4.5 * len(panels) + 1.5, 4.2), dpi=120, layout="constrained")
-        FigureCanvasAgg(fig)
-        axes = fig.subplots(1, len(panels), squeeze=False)[0]
-        for ax, panel in zip(axes, panels):
-            grid = np.full((len(y_values), len(x_values)), np.nan)
-            for r in rows:
-                if tuple(r[k] for k in rest) != panel or r.get(metric, "") == "":
-                    continue
-                value = float(r[metric])
-                grid[y_values.index(r[y_key]) if y_key else 0, x_values.index(r[x_key])] = (
-                    np.log10(max(value, 1e-12)) if log else value)
-            image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
-            for (yi, xi), value in np.ndenumerate(grid):
-                if np.isfinite(value):
-                    ax.text(xi, yi, f"{value:.2g}", ha="center", va="center", color="w", fontsize=8)
-            ax.set_xticks(range(len(x_values)), x_values, rotation=30, fontsize=7)
-            ax.set_yticks(range(len(y_values)), y_values, fontsize=7)
-            ax.set_xlabel(x_key)
-            if y_key:
-                ax.set_ylabel(y_key)
-            if rest:
-                ax.set_title(", ".join(f"{k}={v}" for k, v in zip(rest, panel)), fontsize=8)
-            fig.colorbar(image, ax=ax, shrink=0.8)
-        fig.suptitle(label)
-        path = out / f"sweep_{metric}.png"
-        fig.savefig(path)
-        paths.append(path)
-    return paths

@@ -75,7 +75,7 @@ def _attr_float(value) -> float | None:
     return value if np.isfinite(value) else None
 
 
-def _read_results(results_path: pathlib.Path) -> dict:
+def read_results(results_path: pathlib.Path) -> dict:
     """Load the datasets and attributes needed for the figures.
 
     All per-step arrays are truncated to the shortest recorded length, so a
@@ -172,30 +172,33 @@ def event_marks(summary: dict) -> list[tuple[float, str, int | None]]:
     return marks
 
 
-def _new_figure(figsize_in=FIGSIZE_IN) -> Figure:
+def new_figure(figsize_in=FIGSIZE_IN) -> Figure:
     fig = Figure(figsize=figsize_in, dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
 def describe(fig: Figure) -> dict:
-    """What a figure shows, as data: its title, and per axes the labels, scales and the labelled
-    series (lines, steps, histograms). Written beside the PNGs as figures.json, for readers
-    and programs that cannot look at a picture."""
+    """What a figure shows, as data: its title, and per axes the labels, scales, the labelled
+    series (lines, steps, histograms), the labelled bands (fill_between) and the texts written in
+    it. Written beside the PNGs as figures.json, for readers and programs that cannot look at a
+    picture."""
     title = fig._suptitle.get_text() if fig._suptitle is not None else ""
     axes = []
     for ax in fig.axes:
         legend = ax.get_legend()
         series = [line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")]
         series += [p.get_label() for p in ax.patches if not p.get_label().startswith("_")]
+        bands = [c.get_label() for c in ax.collections if not c.get_label().startswith("_")]
         title_text = ax.get_title() or ax.get_title(loc="left") or ax.get_title(loc="right")
         axes.append({"title": title_text, "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel(),
                      "xscale": ax.get_xscale(), "yscale": ax.get_yscale(), "series": series,
-                     "lines": len(ax.get_lines()), "legend": [t.get_text() for t in legend.get_texts()] if legend else []})
+                     "bands": bands, "texts": [t.get_text() for t in ax.texts], "lines": len(ax.get_lines()),
+                     "legend": [t.get_text() for t in legend.get_texts()] if legend else []})
     return {"title": title, "axes": axes}
 
 
-def _save(fig: Figure, path: pathlib.Path) -> pathlib.Path:
+def save_figure(fig: Figure, path: pathlib.Path) -> pathlib.Path:
     """Write the PNG, note what it shows (``describe``: figures.json beside it) and release the
     figure (it is not registered with pyplot)."""
     for ax in fig.axes:  # a legend of a thousand followers covers the figure (and collapses its layout)
@@ -252,7 +255,7 @@ def _error_figure(time_s, error_xyz, follower_ids, title, symbol, unit,
     error_norm = np.maximum(np.linalg.norm(error_xyz, axis=2), LOG_FLOOR)
     style = _line_style(n_steps)
 
-    fig = _new_figure()
+    fig = new_figure()
     grid = fig.add_gridspec(2, 3, height_ratios=(1.3, 1.0))
     ax_norm = fig.add_subplot(grid[0, :])
     banded = len(follower_ids) > MAX_PANELS and n_steps > 0
@@ -314,7 +317,7 @@ def plot_position_error(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     fig = _error_figure(data["t"], position_error_m, data["follower_ids"],
                         title, "e1", "m",
                         tolerance=data["tolerance_m"], marks=data.get("marks", ()))
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def plot_velocity_error(data: dict, out_path: pathlib.Path) -> pathlib.Path:
@@ -322,7 +325,7 @@ def plot_velocity_error(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     title = f"{data['scenario']}: velocity error e2 = v - v_des"
     fig = _error_figure(data["t"], velocity_error_mps, data["follower_ids"],
                         title, "e2", "m/s", marks=data.get("marks", ()))
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
@@ -338,7 +341,7 @@ def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
         return _plot_thrust_overlaid(data, out_path)
     n_rows = max(len(follower_ids), 1)
     height_in = max(FIGSIZE_IN[1], 2.0 * n_rows)
-    fig = _new_figure((FIGSIZE_IN[0], height_in))
+    fig = new_figure((FIGSIZE_IN[0], height_in))
     axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
     for i, follower_id in enumerate(follower_ids):
         ax = axes[i]
@@ -370,7 +373,7 @@ def plot_thrust(data: dict, out_path: pathlib.Path) -> pathlib.Path:
                    fontsize="small", ncol=5)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{data['scenario']}: applied and commanded thrust")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def _plot_thrust_overlaid(data: dict, out_path: pathlib.Path) -> pathlib.Path:
@@ -378,7 +381,7 @@ def _plot_thrust_overlaid(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     the extremes) - a line each was a smear of colours, and slow to draw at 1,000."""
     time_s, thrust_n, follower_ids = data["t"], data["u"], data["follower_ids"]
     limit_n, mode = data["thrust_limit_n"], data["thrust_limit_mode"]
-    fig = _new_figure()
+    fig = new_figure()
     axes = fig.subplots(3, 1, sharex=True, squeeze=False)[:, 0]
     for k, (ax, axis_name) in enumerate(zip(axes, AXIS_NAMES)):
         if len(time_s):
@@ -397,7 +400,7 @@ def _plot_thrust_overlaid(data: dict, out_path: pathlib.Path) -> pathlib.Path:
         _note_if_empty(ax, len(time_s))
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{data['scenario']}: applied thrust, all {len(follower_ids)} followers")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def plot_formation_3d(data: dict, out_path: pathlib.Path) -> pathlib.Path:
@@ -406,7 +409,7 @@ def plot_formation_3d(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     follower_ids = data["follower_ids"]
     n_steps = data["n_steps"]
 
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.add_subplot(projection="3d")
     handles = []
     for i, follower_id in enumerate(follower_ids):
@@ -449,7 +452,7 @@ def plot_formation_3d(data: dict, out_path: pathlib.Path) -> pathlib.Path:
         ax.text2D(0.5, 0.5, "no samples recorded", transform=ax.transAxes,
                   ha="center", va="center", color="0.4")
     fig.suptitle(f"{data['scenario']}: formation in the leader's frame")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
@@ -465,7 +468,7 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     height_ratios = [1.5, 1.0, 1.0][:n_panels]
     if nn_active is not None:
         height_ratios[-1] = 0.4 + 0.25 * min(len(follower_ids), MAX_PANELS)
-    fig = _new_figure()
+    fig = new_figure()
     axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False,
                         height_ratios=height_ratios)[:, 0]
 
@@ -503,7 +506,7 @@ def plot_sliding(data: dict, out_path: pathlib.Path) -> pathlib.Path:
 
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{data['scenario']}: sliding variable and neural network")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def _has_effort(data: dict) -> bool:
@@ -520,7 +523,7 @@ def _delta_v_spent(data: dict) -> np.ndarray:
 
 def plot_effort(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     """The delta-v each follower has spent, sum_k |u_k| / m_k dt, against time."""
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.subplots()
     t, n = data["t"], data["n_steps"]
     spent = _delta_v_spent(data)
@@ -532,7 +535,7 @@ def plot_effort(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     ax.set_ylabel("delta-v spent [m/s]")
     ax.set_title(f"{data['scenario']}: effort (integral of |u_i| / m_i dt)")
     ax.legend(fontsize=8)
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
@@ -546,7 +549,7 @@ def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     curves = ((np.linalg.norm(f_true, axis=2), "-", r"$|F_i|$"), (np.linalg.norm(f_hat, axis=2), "--", r"$|W_i\zeta|$"),
               (np.linalg.norm(f_true - f_hat, axis=2), ":", r"$|F_i - W_i\zeta|$"))
     nn_active = data.get("nn_active")
-    fig = _new_figure()
+    fig = new_figure()
     axes = fig.subplots(2, 1, sharex=True, squeeze=False, height_ratios=[2.5, 0.4 + 0.25 * len(follower_ids)])[:, 0]
     ax = axes[0]
     for i in range(len(follower_ids)):
@@ -571,7 +574,7 @@ def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
     ax.grid(True, axis="x", alpha=0.4)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{data['scenario']}: the Chebyshev network against the true $F_i = f_i + w_i$")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 # --------------------------------------------------------------------------
@@ -594,7 +597,7 @@ def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pa
     measured at the receiver (delivery step time minus send time, dots), and the losses; more
     than MAX_PANELS links share one panel."""
     overlaid = len(links) > MAX_PANELS
-    fig = _new_figure((9.0, 4.5 if overlaid else max(3.0, 1.9 * len(links))))
+    fig = new_figure((9.0, 4.5 if overlaid else max(3.0, 1.9 * len(links))))
     axes = fig.subplots(1 if overlaid else len(links), 1, sharex=True, squeeze=False)[:, 0]
     labelled: set[tuple] = set()
 
@@ -620,12 +623,12 @@ def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pa
     axes[-1].set_xlabel("send time [s]")
     axes[0].legend(loc="upper right", fontsize=8, ncols=3)
     fig.suptitle(f"{scenario}: imposed and measured delays per link")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.Path) -> pathlib.Path:
     """Histogram of the wall-clock latency on the wire (receiver HLC minus sender HLC)."""
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.subplots()
     values = [link["transport_latency_s"] * 1e6 for link in links if len(link["transport_latency_s"])]
     if values:
@@ -638,13 +641,13 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
     ax.set_ylabel("messages")
     ax.grid(True, alpha=0.3)
     ax.set_title(f"{scenario}: latency of sliding-variable messages on the wire")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def plot_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pathlib.Path:
     """|e_i1| of several runs, one panel per follower (the analogue of the paper's Figure 2)."""
     ids = runs[0][1]["follower_ids"]
-    fig = _new_figure((9.0, 2.4 * len(ids)))
+    fig = new_figure((9.0, 2.4 * len(ids)))
     axes = fig.subplots(len(ids), 1, sharex=True, squeeze=False)[:, 0]
     for i, (ax, fid) in enumerate(zip(axes, ids)):
         for k, (label, data) in enumerate(runs):
@@ -661,7 +664,7 @@ def plot_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pat
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("position tracking error")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 # The paper's Figures 2-4 and our sliding-variable analogue: (quantity, symbol, unit, title).
@@ -678,7 +681,7 @@ def plot_paper_style(runs: list[tuple[str, dict]], quantity: str, out_path: path
     law (43)), each with the x, y, z components on linear axes in SI units."""
     values_of, symbol, unit, title = PAPER_FIGURES[quantity]
     ids = runs[0][1]["follower_ids"]
-    fig = _new_figure((4.5 * len(runs) + 1.0, 2.3 * len(ids) + 0.6))
+    fig = new_figure((4.5 * len(runs) + 1.0, 2.3 * len(ids) + 0.6))
     axes = fig.subplots(len(ids), len(runs), sharex=True, squeeze=False)
     for col, (label, data) in enumerate(runs):
         values = values_of(data)
@@ -698,7 +701,7 @@ def plot_paper_style(runs: list[tuple[str, dict]], quantity: str, out_path: path
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     fig.suptitle(title)
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def wrapped_label(run_dir: pathlib.Path, data: dict) -> str:
@@ -715,7 +718,7 @@ def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> list[p
     compare_position/velocity/thrust/sliding.png (one column per run)."""
     runs = []
     for run_dir in run_dirs:
-        data = _read_results(pathlib.Path(run_dir) / "results.h5")
+        data = read_results(pathlib.Path(run_dir) / "results.h5")
         data["scenario"] = wrapped_label(pathlib.Path(run_dir), data)
         runs.append((f"{pathlib.Path(run_dir).name} ({data['scenario']})", data))
     out_path = pathlib.Path(out_path)
@@ -731,7 +734,7 @@ def compare_runs(run_dirs: list[pathlib.Path], out_path: pathlib.Path) -> list[p
 
 def plot_effort_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pathlib.Path:
     """The formation's delta-v (the sum over its followers) against time, one line per run."""
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.subplots()
     for n, (label, data) in enumerate(runs):
         total = _delta_v_spent(data).sum(axis=1)
@@ -741,7 +744,7 @@ def plot_effort_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path)
     ax.set_ylabel("delta-v spent by the formation [m/s]")
     ax.set_title("effort")
     ax.legend(fontsize=7)
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 # --------------------------------------------------------------------------
@@ -751,7 +754,7 @@ def plot_effort_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path)
 def plot_realtime(realtime: dict, scenario: str, out_path: pathlib.Path) -> pathlib.Path:
     """Real-time mode: each follower's control latency (State(k) out -> Control(k) in, wall
     clock) against the deadline, and its deadline misses per span of simulated time."""
-    fig = _new_figure()
+    fig = new_figure()
     latency_ax, miss_ax = fig.subplots(1, 2)
     edges = np.asarray(realtime["latency_histogram"]["edges_s"]) * 1e3
     ids = list(realtime["followers"])
@@ -776,13 +779,13 @@ def plot_realtime(realtime: dict, scenario: str, out_path: pathlib.Path) -> path
     miss_ax.grid(True, alpha=0.3)
     fig.suptitle(f"{scenario}: real time x{realtime['factor']:g}, {realtime['deadline_misses']} misses "
                  f"({100 * realtime['miss_fraction']:.3g} %), plant start lag max {1e3 * realtime['max_start_lag_s']:.1f} ms")
-    return _save(fig, out_path)
+    return save_figure(fig, out_path)
 
 
 def make_figures(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
     """Write the five result figures into ``run_dir/figures/``; return their paths."""
     run_dir = pathlib.Path(run_dir)
-    data = _read_results(run_dir / "results.h5")
+    data = read_results(run_dir / "results.h5")
     data["scenario"] = wrapped_label(run_dir, data)  # every title names the run: scenario, law, what differs from the preset
     summary_path = run_dir / "summary.json"
     try:
