@@ -62,6 +62,29 @@ def test_every_scenario_key_is_in_the_scenario_reference():
     assert not missing, f"scenario keys missing from docs/scenario-reference.md: {missing}"
 
 
+def test_the_scenario_reference_is_the_generators_output():
+    """docs/scenario-reference.md is generated from the schema (scenarios/spec/reference.py): a key, type,
+    default or bound changed in the schema without regenerating the page fails here."""
+    from sff.scenarios.spec.reference import render
+
+    assert REFERENCE.read_text() == render(), (
+        "docs/scenario-reference.md differs from the schema's reference; regenerate it with "
+        "`python -m sff.scenarios.spec.reference docs/scenario-reference.md` (a new key needs its meaning in "
+        "scenarios/spec/reference.py MEANINGS)")
+
+
+def test_the_reference_gives_every_key_a_type_default_and_meaning():
+    from sff.scenarios.spec.reference import render
+
+    rows = [r.split(" | ") for r in render().splitlines() if r.startswith("| `") and r.count(" | ") == 5]
+    assert len(rows) > 150
+    assert all(r[1] and r[2] and r[5].strip(" |") for r in rows), [r for r in rows if not (r[1] and r[2] and r[5])]
+    by_key = {r[0].strip("| `"): r for r in rows}
+    assert by_key["sim.dt_s"][1:5] == ["float", "0.01", "s", "> 0"]
+    assert by_key["orbit.inclination_deg"][3:5] == ["deg", "0 to 180"]
+    assert by_key["plant.thrust_limit_mode"][4] == '"per_axis", "norm"'
+
+
 def test_the_reference_check_reads_full_keys_not_last_parts():
     rows = "| `controller.a`, `b` | 1, 2 | x |\n| `[[follower]] id` | required | `mass_kg` |\n"
     assert documented_keys(rows) == {"controller.a", "controller.b", "follower.id", "follower.mass_kg"}
