@@ -244,7 +244,7 @@ def test_a_swarm_figures_show_spread_not_a_line_per_follower(tmp_path):
     (median, 5-95 %, the worst named); the latency histogram of 2,000 links is one, the slowest named."""
     from sff.scenarios.report.figures import (
         MAX_PANELS,
-        _read_results,
+        read_results,
         plot_effort,
         plot_network,
         plot_sliding,
@@ -260,7 +260,7 @@ def test_a_swarm_figures_show_spread_not_a_line_per_follower(tmp_path):
         h5["weights_norm"] = rng.random((steps, n))
         h5["nn_active"] = (rng.random((steps, n)) > 0.5).astype(np.int8)
         h5.attrs.update(follower_ids=np.arange(1, n + 1), dt_s=0.1, true_mass_kg=np.ones(n), scenario="big")
-    data = _read_results(tmp_path / "results.h5")
+    data = read_results(tmp_path / "results.h5")
     plot_sliding(data, tmp_path / "sliding.png")
     plot_network(data, tmp_path / "network.png")
     plot_effort(data, tmp_path / "effort.png")
