@@ -74,7 +74,8 @@ OWN_SURFACES = ("leader", "follower")  # their drag_area_m2 ... replace [spacecr
 MEANINGS = {
     "name": "letters, digits, `_ . -`",
     "description": "free text",
-    "label": "how the figures' titles and `sff compare` name the run (`sff run --label`); empty: the scenario, its law and the keys that differ from its preset",
+    "label": "how the figures' titles and `sff compare` name the run (`sff run --label`); empty: the scenario, its law "
+             "and the keys that differ from its preset",
     "sim.duration_s": "simulated time; a whole number of (control) steps, at least one",
     "sim.dt_s": "the plant's integration step (RK4); also the control step unless `control_period_s` is given",
     "sim.control_period_s": "the agents' step (absent: `dt_s`): they control once per period and the plant integrates "

@@ -244,11 +244,11 @@ def test_a_swarm_figures_show_spread_not_a_line_per_follower(tmp_path):
     (median, 5-95 %, the worst named); the latency histogram of 2,000 links is one, the slowest named."""
     from sff.scenarios.report.figures import (
         MAX_PANELS,
-        read_results,
         plot_effort,
         plot_network,
         plot_sliding,
         plot_transport_latency,
+        read_results,
     )
 
     n, steps = MAX_PANELS + 28, 40
