@@ -145,7 +145,7 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
           out: str | Path | None = None, jobs: int | None = None, progress: bool = False, figures: bool = True,
           resume: bool = False, levels: dict[str, dict[str, Overrides]] | None = None,
           samples: int | None = None, seed: int = 1, random: dict[str, str] | None = None,
-          scheduler: str | None = None, certs: str | Path | None = None, insecure: bool = False):
+          scheduler: str | None = None, certs: str | Path | None = None, insecure: bool = False, warm: bool = True):
     """Run ``scenario`` at every point of ``grid`` ({key: [values]}, the product of the axes), in
     parallel, and return the sweep's table as a pandas DataFrame (one row per point: the point,
     status, converged, final error, settle time, steps/s, warnings, run_dir, reused). Values are
@@ -159,7 +159,8 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     ``scheduler``: a Dask scheduler's address ("tls://HOST:8786", ``sff cluster scheduler``) whose workers
     run the points, with ``certs`` the directory ``sff certs`` wrote (its dask/ holds the client's
     certificate); a plain "tcp://HOST:8786" is refused (anyone who reaches it runs code on the
-    workers) unless ``insecure=True``."""
+    workers) unless ``insecure=True``. ``warm=False``: every point's processes start anew (by default
+    they are forked from one that has imported everything: the same results, seconds sooner)."""
     import pandas
 
     from sff.scenarios.launch.montecarlo import MonteCarlo, parse_random
@@ -178,7 +179,7 @@ def sweep(scenario: str | Path, grid: dict[str, list], overrides: Overrides = No
     target = Path(out) if out is not None else default_sweep_dir(str(scenario), resume)
     code, table = run_sweep(str(scenario), axes, override_texts(overrides), target, jobs, show_progress=progress,
                             figures=figures, resume=resume, monte_carlo=monte_carlo, scheduler=scheduler,
-                            certs=None if certs is None else Path(certs), insecure=insecure)
+                            certs=None if certs is None else Path(certs), insecure=insecure, warm=warm)
     if code == EXIT_INTERRUPTED:  # Ctrl-C: every run stopped, the table of what ran is written; say so as Python does
         raise KeyboardInterrupt(f"sweep interrupted; {table} holds the points that ran")
     return pandas.read_csv(table)

@@ -15,6 +15,7 @@
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
     sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
+    sff bench --campaign [--samples N] [--repeats R] [--with-cluster]
 
 Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
 arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
@@ -290,7 +291,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             monte_carlo = MonteCarlo(monte_carlo.samples, args.seed, monte_carlo.keys)
         code, table = run_sweep(scenario, grid, sets, out, args.jobs, show_progress=not args.quiet,
                                 figures=not args.no_figures, resume=args.resume, monte_carlo=monte_carlo,
-                                scheduler=args.scheduler, certs=args.certs, insecure=args.insecure)
+                                scheduler=args.scheduler, certs=args.certs, insecure=args.insecure, warm=not args.cold)
     except ScenarioError as error:
         return _bad_input(str(error))
     except KeyboardInterrupt:  # before the runs started (validating the points)
@@ -529,11 +530,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print_report(report)
         print(f"report: {out}")
         return EXIT_OK if report["flat"] else EXIT_FAILED
+    if args.campaign:
+        from sff.scenarios.bench.campaign import run_campaign_bench
+
+        out = args.out or Path("runs") / f"campaign-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        report = run_campaign_bench(args.samples or 20, repeats=args.repeats or 2, cluster=args.with_cluster,
+                                    out=Path(out))
+        print(f"report: {out}")
+        if args.json:
+            print(json.dumps(report, indent=2))
+        return EXIT_OK if report["warm_digests_equal_cold"] else EXIT_FAILED
     if args.cluster:
         from sff.scenarios.bench.cluster import run_cluster_bench
 
         out = args.out or Path("runs") / f"cluster-{time.strftime('%Y%m%d-%H%M%S')}.json"
-        report = run_cluster_bench(args.samples, out=Path(out), netns=args.netns)
+        report = run_cluster_bench(args.samples or 40, out=Path(out), netns=args.netns)
         print(f"report: {out}")
         if args.json:
             print(json.dumps(report, indent=2))
@@ -693,6 +704,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="accept a plain tcp:// --scheduler, which authenticates no one: anyone who reaches it "
                             "runs code on the workers")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.add_argument("--cold", action="store_true",
+                       help="start every point's processes anew (default: forked from a process that has imported "
+                            "everything once: the same results, without seconds of start-up per point)")
     sweep.add_argument("--no-figures", action="store_true",
                        help="no figures for each run (the sweep's heat maps are drawn all the same)")
     sweep.set_defaults(func=cmd_sweep)
@@ -833,13 +847,20 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--perturbed", action="store_true",
                        help="one orbit at control_period_s = 0.1 with J2 and drag against the two-body plant")
     bench.add_argument("--orbits", type=float, default=1.0, help="--perturbed: orbits of each run (default 1)")
+    bench.add_argument("--campaign", action="store_true",
+                       help="a Monte Carlo of --samples (default 20) 10 s paper runs at --jobs 1, warm (forked from a "
+                            "zygote) against cold, alternated --repeats (default 2) times: its wall time against its "
+                            "points' stepping, the overhead per point, and warm digests = cold")
+    bench.add_argument("--with-cluster", action="store_true",
+                       help="--campaign: also warm on a two-worker Dask cluster on loopback (mutual TLS)")
     bench.add_argument("--cluster", action="store_true",
                        help="a Monte Carlo of paper runs on a local Dask cluster of two workers (sff cluster, TLS) "
                             "against --jobs 2")
     bench.add_argument("--netns", action="store_true",
                        help="--cluster: the scheduler and the client on one network namespace, a worker on each of "
                             "two others (three machines; needs root and `ip netns`)")
-    bench.add_argument("--samples", type=_positive_int, default=40, help="--cluster: runs of 10 s (default 40)")
+    bench.add_argument("--samples", type=_positive_int, default=None,
+                       help="--cluster: runs of 10 s (default 40); --campaign: (default 20)")
     bench.set_defaults(func=cmd_bench)
     return parser
 

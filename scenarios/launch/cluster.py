@@ -22,6 +22,7 @@ runs as Ctrl-C does (status interrupted), tasks that start after it run nothing 
 
 from __future__ import annotations
 
+import atexit
 import io
 import os
 import shutil
@@ -30,6 +31,7 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -76,6 +78,27 @@ def cluster_security(scheduler: str, certs: Path | None, insecure: bool):
     return None
 
 
+_ZYGOTE: list = []  # this worker's zygote, started by its first point (and ended with the worker)
+_ZYGOTE_LOCK = threading.Lock()
+
+
+def worker_zygote():
+    """The worker's zygote: every point's processes are forked from it, imports done (None when it
+    cannot be started: then they start cold, said once in the worker's log)."""
+    from sff.scenarios.launch.zygote import Zygote
+
+    with _ZYGOTE_LOCK:
+        if not _ZYGOTE:
+            try:
+                _ZYGOTE.append(Zygote())
+                atexit.register(_ZYGOTE[0].close)
+            except OSError as error:
+                print(f"sff: warning: no warm processes on this worker ({error}); its points start cold",
+                      file=sys.stderr)
+                _ZYGOTE.append(None)
+        return _ZYGOTE[0]
+
+
 def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> dict:
     """On a Dask worker: ``sff run`` the resolved scenario in a directory of the worker's, in a process
     group of its own; returns its exit code, its output and the run directory as a tar archive."""
@@ -91,13 +114,18 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
     work = Path(tempfile.mkdtemp(prefix="sff-point-", dir=worker.local_directory))
     (work / "point.toml").write_text(scenario_text)
     run_dir = work / "run"
-    args = python_command("sff.scenarios.cli", "run", str(work / "point.toml"), "--out", str(run_dir), "--quiet")
+    args = ["run", str(work / "point.toml"), "--out", str(run_dir), "--quiet"]
     if not figures:
         args.append("--no-figures")
     env = {**child_environment(), PARENT_ENV: str(os.getpid())}  # the run dies with this worker (die_with_parent)
     with tempfile.TemporaryFile(mode="w+") as output:
-        process = subprocess.Popen(args, stdout=output, stderr=subprocess.STDOUT, text=True, env=env,
-                                   start_new_session=True)
+        zygote = worker_zygote()
+        started = time.perf_counter()
+        if zygote is not None:  # warm: forked from the worker's zygote (scenarios.launch.zygote)
+            process = zygote.fork(args, env, stdout=output, stderr=output)
+        else:
+            process = subprocess.Popen(python_command("sff.scenarios.cli", *args), stdout=output,
+                                       stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True)
         deadline = None
         while process.poll() is None:
             try:
@@ -108,6 +136,7 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
                     deadline = time.monotonic() + STOP_WAIT_S
                 elif deadline is not None and time.monotonic() > deadline:
                     signal_group(process, signal.SIGKILL)
+        wall_time_s = time.perf_counter() - started
         output.seek(0)
         text = output.read()
     archive = io.BytesIO()
@@ -115,7 +144,8 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
         with tarfile.open(fileobj=archive, mode="w:gz") as tar:
             tar.add(run_dir, arcname=".")
     shutil.rmtree(work, ignore_errors=True)
-    return {"exit_code": process.returncode, "output": text, "archive": archive.getvalue(), "worker": str(worker.name)}
+    return {"exit_code": process.returncode, "output": text, "archive": archive.getvalue(), "worker": str(worker.name),
+            "wall_time_s": wall_time_s}
 
 
 def unpack(archive: bytes, run_dir: Path) -> None:
@@ -163,7 +193,8 @@ class ClusterRunner:
             unpack(result["archive"], run_dir)
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (run_dir / "logs" / "launcher.log").write_text(result["output"])
-        return point_row(point, run_dir, result["exit_code"]) | {"worker": result["worker"]}
+        return point_row(point, run_dir, result["exit_code"], wall_time_s=result.get("wall_time_s")) | {
+            "worker": result["worker"]}
 
     def stop(self, signum: int, frame=None) -> None:
         """SIGINT or SIGTERM: the tasks stop their runs as on Ctrl-C; nothing more runs."""

@@ -58,6 +58,7 @@ from sff.bus.session import close as close_session
 from sff.plant.recorder import recover
 from sff.plant.report import fault_phases, write_run_report
 from sff.plant.results import write_json_atomic
+from sff.scenarios.launch.zygote import ZYGOTE_ENV, ForkedProcess, fork
 from sff.scenarios.spec.checks import scenario_warnings
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
 from sff.scenarios.spec.schema import Scenario
@@ -84,7 +85,7 @@ FAULT_ACTION_TIMEOUT_S = 5.0
 @dataclass
 class Child:
     role: str  # "plant" or "agent-<id>"
-    process: subprocess.Popen
+    process: subprocess.Popen | ForkedProcess
     log_path: Path
     cpu: int | None = None  # the CPU it is pinned to (processes.pin_cpus)
     expected_exit: bool = False
@@ -343,14 +344,18 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
            **(extra_env or {})}
     log = open(log_path, "ab")
     try:
-        process = subprocess.Popen(
-            child_command(*args),
-            stdin=subprocess.DEVNULL,
-            stdout=stdout if stdout is not None else log,
-            stderr=log,
-            env=env,
-            start_new_session=True,
-        )
+        zygote = os.environ.get(ZYGOTE_ENV)
+        if zygote:  # a campaign's warm processes: forked from its zygote, imports done (scenarios.launch.zygote)
+            process = fork(zygote, args, env, stdout=stdout if stdout is not None else log, stderr=log)
+        else:
+            process = subprocess.Popen(
+                child_command(*args),
+                stdin=subprocess.DEVNULL,
+                stdout=stdout if stdout is not None else log,
+                stderr=log,
+                env=env,
+                start_new_session=True,
+            )
     finally:
         log.close()
     pin(process, cpu)

@@ -27,6 +27,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
@@ -39,6 +40,7 @@ from tqdm import tqdm
 from sff.bus.process import EXIT_INTERRUPTED, exit_code_of_signal
 from sff.scenarios.launch.launcher import child_environment, python_command
 from sff.scenarios.launch.montecarlo import MAX_SAMPLES, MonteCarlo, parse_random, split_values
+from sff.scenarios.launch.zygote import ForkedProcess, Zygote
 from sff.scenarios.report.sweep_figures import STATISTICS, error_bands, heat_maps, point_label, statistics
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario, parse_override
 
@@ -214,7 +216,10 @@ def default_sweep_dir(scenario: str, resume: bool = False) -> Path:
     return path
 
 
-def point_row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False) -> dict:
+def point_row(point: dict[str, str], run_dir: Path, code: int, reused: bool = False,
+              wall_time_s: float | None = None) -> dict:
+    """A point's row of sweep.csv; ``wall_time_s``: its ``sff run`` from start to exit (start-up,
+    stepping - ``stepping_time_s`` - and the end)."""
     row = dict(point)
     summary = _summary(run_dir)
     followers = summary.get("followers", [])
@@ -231,6 +236,8 @@ def point_row(point: dict[str, str], run_dir: Path, code: int, reused: bool = Fa
         delta_v_m_s=max(delta_v) if delta_v and None not in delta_v else "",  # the worst follower's
         delta_v_total_m_s=sum(delta_v) if delta_v and None not in delta_v else "",
         steps_per_s=round(summary.get("steps_per_s", 0.0), 1),
+        stepping_time_s=round(summary.get("stepping_time_s", 0.0), 4),
+        wall_time_s="" if wall_time_s is None else round(wall_time_s, 4),
         warnings=len(summary.get("warnings") or []),
         run_dir=str(run_dir),
         reused=reused,
@@ -241,12 +248,13 @@ def point_row(point: dict[str, str], run_dir: Path, code: int, reused: bool = Fa
 def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int | None = None,
               show_progress: bool = True, figures: bool = True, resume: bool = False,
               monte_carlo: MonteCarlo | None = None, scheduler: str | None = None, certs: Path | None = None,
-              insecure: bool = False) -> tuple[int, Path]:
+              insecure: bool = False, warm: bool = True) -> tuple[int, Path]:
     """grid: --grid texts (KEY=v1,v2,...) or GridAxis objects; figures: each run draws its own;
     resume: complete the sweep in ``out`` (see the module's docstring) instead of refusing it;
     monte_carlo: random keys, ``samples`` runs of each grid point (scenarios.launch.montecarlo);
     scheduler: a Dask scheduler's address, whose workers run the points (scenarios.launch.cluster): tls://
-    with ``certs`` (the directory of ``sff certs``), tcp:// only with ``insecure``."""
+    with ``certs`` (the directory of ``sff certs``), tcp:// only with ``insecure``; warm: the points' processes
+    forked from a zygote that has imported everything (scenarios.launch.zygote), else each started cold."""
     security = None
     if scheduler is not None:
         from sff.scenarios.launch.cluster import cluster_security
@@ -310,13 +318,12 @@ def run_sweep(scenario: str, grid: list, sets: list[str], out: Path, jobs: int |
         runner = ClusterRunner(scheduler, security, out, resolved, figures)
         jobs = min(len(points), CLUSTER_WAITERS)
     else:
-        runner = PointRunner(scenario, out, overrides, figures)
+        runner = PointRunner(scenario, out, overrides, figures, warm=warm)
     rows: list[dict] = [{}] * len(points)
     try:
         _run_points(runner, points, reuse, jobs, show_progress, rows)
     finally:
-        if scheduler is not None:
-            runner.close()
+        runner.close()
     table = out / "sweep.csv"
     with table.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -420,34 +427,58 @@ class PointRunner:
     not started are not started ("not run" in the table), and what still runs after STOP_WAIT_S
     is killed (its processes die with their launcher)."""
 
-    def __init__(self, scenario: str, out: Path, overrides: list[list[str]], figures: bool) -> None:
+    def __init__(self, scenario: str, out: Path, overrides: list[list[str]], figures: bool, warm: bool = True) -> None:
         self.scenario, self.out, self.overrides, self.figures = scenario, out, overrides, figures
-        self.running: dict[int, subprocess.Popen] = {}
+        self.running: dict[int, subprocess.Popen | ForkedProcess] = {}
         self.lock = threading.Lock()
         self.stopped_by: int | None = None  # the signal that stops the sweep
         self.stop_deadline = 0.0
+        self.warm = warm  # each point's processes forked from a zygote (scenarios.launch.zygote), not started cold
+        self.zygote: Zygote | None = None
+
+    def _start(self, index: int, args: list[str], output) -> subprocess.Popen | ForkedProcess:
+        """The point's ``sff run``: forked from the sweep's zygote (started at the first point), or
+        a cold interpreter when it is off or cannot be had (said once)."""
+        if self.warm and self.zygote is None:
+            try:
+                self.zygote = Zygote()
+            except OSError as error:
+                print(f"sff sweep: warning: no warm processes ({error}); every point starts cold", file=sys.stderr)
+                self.warm = False
+        if self.zygote is not None:
+            return self.zygote.fork(args, child_environment(), stdout=output, stderr=output)
+        return subprocess.Popen(python_command("sff.scenarios.cli", *args), stdout=output, stderr=subprocess.STDOUT,
+                                start_new_session=True, env=child_environment())
+
+    def close(self) -> None:
+        if self.zygote is not None:
+            self.zygote.close()
+            self.zygote = None
 
     def run(self, index: int, point: dict, reused: bool) -> dict:
         run_dir = self.out / f"run-{index:03d}"
         if reused:
             return point_row(point, run_dir, 0, reused=True)
-        args = python_command("sff.scenarios.cli", "run", self.scenario, "--out", str(run_dir), "--quiet")
+        args = ["run", self.scenario, "--out", str(run_dir), "--quiet"]
         if not self.figures:
             args.append("--no-figures")
         for override in self.overrides[index]:
             args += ["--set", override]
-        with self.lock:
-            if self.stopped_by is not None:
-                return point_row(point, run_dir, 0) | {"status": "not run"}
-            process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                       start_new_session=True, env=child_environment())
-            self.running[index] = process
-        output, _ = process.communicate()
-        with self.lock:
-            del self.running[index]
-        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-        (run_dir / "logs" / "launcher.log").write_text(output)
-        return point_row(point, run_dir, process.returncode)
+        with tempfile.TemporaryFile() as output:
+            with self.lock:
+                if self.stopped_by is not None:
+                    return point_row(point, run_dir, 0) | {"status": "not run"}
+                started = time.perf_counter()
+                process = self._start(index, args, output)
+                self.running[index] = process
+            process.wait()
+            wall_time_s = time.perf_counter() - started
+            with self.lock:
+                del self.running[index]
+            output.seek(0)
+            (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+            (run_dir / "logs" / "launcher.log").write_bytes(output.read())
+        return point_row(point, run_dir, process.returncode, wall_time_s=wall_time_s)
 
     def stop(self, signum: int, frame=None) -> None:
         """SIGINT or SIGTERM: every run stops as on Ctrl-C; nothing more starts."""

@@ -1,0 +1,407 @@
+"""A fork server for campaigns: warm processes for every point of a sweep (issue 27).
+
+A cold point of a sweep starts five interpreters (a launcher, a plant, three agents), each importing
+numpy, numba's compiled core, h5py, pydantic and Zenoh: seconds of a 10 s run's few seconds of
+stepping. The zygote is one process that has imported all of it - and opened **no Zenoh session**:
+a process must never fork after opening one (/work/shared/notes/ZENOH.md) - and forks each of a
+point's processes on request, in milliseconds. A forked process is a fresh copy of the zygote, which
+never ran a point: nothing of one point reaches the next, and no process that took part in a point
+(completed, failed or degraded) is ever used again. It then runs the same ``sff`` command a cold
+process would (``sff.scenarios.cli.main``), in its own session and process group, with the
+environment, the working directory and the standard streams of the request, so its results are
+bit for bit those of a cold run.
+
+The protocol (a Unix socket of the zygote's, one connection per process): the client sends one
+JSON request ``{"argv", "env", "cwd"}`` with the file descriptors for stdin, stdout and stderr
+(``SCM_RIGHTS``); the zygote answers ``{"pid": P}`` when it has forked, and ``{"exit": CODE}``
+(``subprocess``'s returncode: negative for a signal) when the process has ended. A connection
+that closes before its process has ended - its launcher died - makes the zygote SIGTERM the
+process's group, as the kernel's parent-death signal does for a cold one (``die_with_parent``).
+
+``ForkedProcess`` is the client's handle, with the parts of ``subprocess.Popen`` the launcher and
+the sweep use (pid, poll, wait, returncode, stdout). A launcher uses the zygote named by
+``SFF_ZYGOTE`` in its environment for the processes it starts (``scenarios.launch.launcher``);
+``sff sweep`` starts one for its points (``Zygote``), and so does each Dask worker.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+ZYGOTE_ENV = "SFF_ZYGOTE"  # the socket of the zygote a launcher forks its processes from
+READY_LINE = "SFF-ZYGOTE-READY"
+MAX_MESSAGE_BYTES = 1 << 20  # a request: the argv and the environment
+READY_TIMEOUT_S = 120.0  # the zygote's imports (and numba's cache) on a busy machine
+
+
+# --------------------------------------------------------------------------
+# the client
+# --------------------------------------------------------------------------
+
+def _send(sock: socket.socket, message: dict, fds: list[int] = ()) -> None:
+    data = json.dumps(message).encode()
+    payload = len(data).to_bytes(4, "big") + data
+    if fds:
+        socket.send_fds(sock, [payload], list(fds))
+    else:
+        sock.sendall(payload)
+
+
+class _Reader:
+    """Length-prefixed JSON messages from a stream socket (and the descriptors sent with them)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock, self.buffer, self.fds = sock, b"", []
+
+    def read(self) -> dict | None:
+        """The next whole message, or None when it has not arrived yet (EOFError at the end)."""
+        while True:
+            if len(self.buffer) >= 4:
+                size = int.from_bytes(self.buffer[:4], "big")
+                if size > MAX_MESSAGE_BYTES:
+                    raise EOFError(f"a message of {size} bytes")
+                if len(self.buffer) >= 4 + size:
+                    data, self.buffer = self.buffer[4:4 + size], self.buffer[4 + size:]
+                    return json.loads(data)
+            try:
+                chunk, fds, _, _ = socket.recv_fds(self.sock, 65536, 8)
+            except BlockingIOError:
+                return None
+            if not chunk:
+                raise EOFError("the connection closed")
+            self.buffer += chunk
+            self.fds += fds
+
+
+class ForkedProcess:
+    """A process the zygote forked: what the launcher and the sweep use of ``subprocess.Popen``."""
+
+    def __init__(self, sock: socket.socket, pid: int, stdout) -> None:
+        self._sock, self._reader = sock, _Reader(sock)
+        self.pid, self.stdout, self.returncode = pid, stdout, None
+        self.args = ()
+
+    def _collect(self, timeout_s: float | None) -> None:
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while self.returncode is None:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            ready, _, _ = select.select([self._sock], [], [], left)
+            if not ready:
+                return
+            try:
+                message = self._reader.read()
+            except (EOFError, OSError):  # the zygote itself died: the process died with it
+                self.returncode = -signal.SIGKILL
+                break
+            if message is not None and "exit" in message:
+                self.returncode = int(message["exit"])
+        self._sock.close()
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            self._collect(0.0)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        if self.returncode is None:
+            self._collect(timeout)
+        if self.returncode is None:
+            raise subprocess.TimeoutExpired(["sff (forked)"], timeout)
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, stderr=None,
+         cwd: str | None = None) -> ForkedProcess:
+    """``sff ARGV`` forked from the zygote at socket_path. stdout / stderr: a file object or
+    descriptor, ``subprocess.PIPE`` (stdout only: the handle's ``stdout`` reads it), or None
+    (this process's own); stdin is /dev/null."""
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.connect(socket_path)
+    read_end = None
+    close_after: list[int] = []
+
+    def descriptor(stream, default: int) -> int:
+        nonlocal read_end
+        if stream is None:
+            return default
+        if stream == subprocess.PIPE:
+            read_end, write_end = os.pipe()
+            close_after.append(write_end)
+            return write_end
+        return stream if isinstance(stream, int) else stream.fileno()
+
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    close_after.append(devnull)
+    try:
+        fds = [devnull, descriptor(stdout, 1), descriptor(stderr, 2)]
+        _send(sock, {"argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd()}, fds)
+    finally:
+        for fd in close_after:
+            os.close(fd)
+    reader = _Reader(sock)
+    answer = None
+    while answer is None:
+        select.select([sock], [], [], None)
+        answer = reader.read()
+    if "pid" not in answer:
+        sock.close()
+        raise OSError(f"the zygote did not fork: {answer.get('error', answer)}")
+    sock.setblocking(False)
+    return ForkedProcess(sock, int(answer["pid"]), os.fdopen(read_end, "rb", buffering=0) if read_end is not None
+                         else None)
+
+
+class Zygote:
+    """A zygote process of our own (``sff sweep``, a Dask worker): started, waited for until it has
+    imported everything, and stopped with its socket removed."""
+
+    def __init__(self) -> None:
+        from sff.bus.process import PARENT_ENV
+        from sff.scenarios.launch.launcher import child_environment, python_command
+
+        self.directory = tempfile.mkdtemp(prefix="sff-zygote-")  # 0700: the socket is ours alone
+        self.socket_path = os.path.join(self.directory, "socket")
+        env = {**child_environment(), PARENT_ENV: str(os.getpid())}
+        self.process = subprocess.Popen(python_command("sff.scenarios.launch.zygote", self.socket_path),
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, env=env,
+                                        start_new_session=True)
+        ready, _, _ = select.select([self.process.stdout], [], [], READY_TIMEOUT_S)
+        line = self.process.stdout.readline().decode(errors="replace") if ready else ""
+        if not line.startswith(READY_LINE):
+            self.close()
+            raise OSError(f"the zygote did not start within {READY_TIMEOUT_S:g} s"
+                          + (f" (exit code {self.process.poll()})" if self.process.poll() is not None else ""))
+
+    def environment(self) -> dict[str, str]:
+        """What a launcher's environment needs to fork its processes from this zygote."""
+        return {ZYGOTE_ENV: self.socket_path}
+
+    def fork(self, argv: list[str], env: dict[str, str], stdout=None, stderr=None) -> ForkedProcess:
+        return fork(self.socket_path, argv, {**env, **self.environment()}, stdout=stdout, stderr=stderr)
+
+    def close(self) -> None:
+        if self.process.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.process.pid, signal.SIGTERM)
+            try:
+                self.process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.process.pid, signal.SIGKILL)
+                self.process.wait()
+        self.process.stdout.close()
+        with contextlib.suppress(OSError):
+            os.unlink(self.socket_path)
+        with contextlib.suppress(OSError):
+            os.rmdir(self.directory)
+
+    def __enter__(self) -> Zygote:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------
+# the server
+# --------------------------------------------------------------------------
+
+def preload() -> None:
+    """Import what a launcher, a plant and an agent import, and load numba's compiled core from
+    its cache (never compile here: a launcher says so and compiles where it is needed)."""
+    import h5py  # noqa: F401  the plant's results
+    import zenoh  # noqa: F401  imported, never opened: a session's threads must not meet a fork
+
+    import sff.agents.process  # noqa: F401
+    import sff.plant.process  # noqa: F401
+    import sff.scenarios.cli  # noqa: F401
+    import sff.scenarios.launch.launcher  # noqa: F401
+    from sff.plant.core import PlantCore
+    from sff.plant.stepper import numeric_core_is_cached
+    from sff.scenarios.spec.loader import load_scenario
+    from sff.scenarios.spec.model import plant_settings
+
+    scenario = load_scenario("paper")
+    if numeric_core_is_cached(scenario.inertial):
+        PlantCore(plant_settings(scenario)).warm_up()
+
+
+def _child(request: dict, fds: list[int]) -> list[str]:
+    """In the forked process: become the process the request asks for (a session of its own,
+    its standard streams, environment and directory, default signal handlers); its argv."""
+    os.setsid()
+    for target, fd in zip((0, 1, 2), fds):
+        os.dup2(fd, target)
+    for fd in set(fds):
+        if fd > 2:
+            os.close(fd)
+    from sff.bus.process import PARENT_ENV
+
+    env = dict(request["env"])
+    env[PARENT_ENV] = str(os.getppid())  # the zygote: it ends the process if its launcher goes
+    # The import path a cold interpreter would have: the request's PYTHONPATH first (a user's law
+    # found there), then what is not the zygote's own PYTHONPATH.
+    ours = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    theirs = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    sys.path[:] = theirs + [p for p in sys.path if p not in ours and p not in theirs]
+    os.environ.clear()
+    os.environ.update(env)
+    os.chdir(request["cwd"])
+    for sig in (signal.SIGTERM, signal.SIGCHLD, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    sys.argv = ["sff", *request["argv"]]
+    return list(request["argv"])
+
+
+def serve(socket_path: str, parent: int) -> list[str] | None:
+    """The zygote's loop: fork on each request, report each exit. Returns (in a forked process
+    only) the argv that process is to run; the zygote itself returns None when stopped."""
+    wake_read, wake_write = socket.socketpair()
+    wake_read.setblocking(False)
+    wake_write.setblocking(False)
+    signal.set_wakeup_fd(wake_write.fileno())
+    signal.signal(signal.SIGCHLD, lambda *_: None)  # wakes the select below
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C is for the runs, not for us
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(socket_path)
+    listener.listen(64)
+    readers: dict[socket.socket, _Reader] = {}
+    by_pid: dict[int, socket.socket] = {}
+    of_connection: dict[socket.socket, int] = {}
+    print(READY_LINE, flush=True)
+    sys.stdout.flush()
+    try:
+        while not stopping:
+            ready, _, _ = select.select([listener, wake_read, *readers], [], [], 1.0)
+            for sock in ready:
+                if sock is listener:
+                    conn, _ = listener.accept()
+                    conn.setblocking(False)
+                    readers[conn] = _Reader(conn)
+                elif sock is wake_read:
+                    with contextlib.suppress(BlockingIOError):
+                        wake_read.recv(4096)
+                else:
+                    argv = _on_request(sock, readers, by_pid, of_connection)
+                    if argv is not None:  # the forked process: leave the loop, close what is the zygote's
+                        for conn in readers:
+                            conn.close()
+                        listener.close()
+                        signal.set_wakeup_fd(-1)
+                        wake_read.close()
+                        wake_write.close()
+                        return argv
+            _reap(by_pid, of_connection)
+            if os.getppid() != parent:
+                break
+    finally:
+        if os.getpid() == _ZYGOTE_PID[0]:
+            for pid in by_pid:  # stopped: the processes it forked go with it, as a launcher's do
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(pid, signal.SIGTERM)
+            with contextlib.suppress(OSError):
+                os.unlink(socket_path)
+    return None
+
+
+_ZYGOTE_PID = [0]
+
+
+def _on_request(conn, readers, by_pid, of_connection) -> list[str] | None:
+    reader = readers[conn]
+    try:
+        request = reader.read()
+    except (EOFError, OSError, ValueError):
+        _drop(conn, readers, by_pid, of_connection)
+        return None
+    if request is None:
+        return None
+    fds, reader.fds = reader.fds, []
+    if len(fds) != 3 or not isinstance(request.get("argv"), list):
+        for fd in fds:
+            os.close(fd)
+        _send(conn, {"error": "a request is {argv, env, cwd} with three descriptors"})
+        return None
+    if threading.active_count() > 1:  # never fork with threads of ours (a Zenoh session's would hang)
+        for fd in fds:
+            os.close(fd)
+        _send(conn, {"error": f"the zygote has {threading.active_count()} threads; it forks with one"})
+        return None
+    pid = os.fork()
+    if pid == 0:
+        return _child(request, fds)
+    for fd in fds:
+        os.close(fd)
+    by_pid[pid] = conn
+    of_connection[conn] = pid
+    _send(conn, {"pid": pid})
+    return None
+
+
+def _drop(conn, readers, by_pid, of_connection) -> None:
+    """A client went: its process (if still running) gets SIGTERM, as from the parent-death signal."""
+    readers.pop(conn, None)
+    pid = of_connection.pop(conn, None)
+    if pid is not None and pid in by_pid:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(pid, signal.SIGTERM)
+    conn.close()
+
+
+def _reap(by_pid: dict, of_connection: dict) -> None:
+    while True:
+        try:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+        conn = by_pid.pop(pid, None)
+        if conn is not None and of_connection.get(conn) == pid:
+            with contextlib.suppress(OSError):
+                conn.setblocking(True)
+                _send(conn, {"exit": os.waitstatus_to_exitcode(status)})
+                conn.setblocking(False)
+
+
+def main(argv: list[str]) -> int:
+    from sff.bus.process import PARENT_ENV
+
+    _ZYGOTE_PID[0] = os.getpid()
+    # It ends with the process that started it (a sweep, a Dask worker), looked at once a second:
+    # not the kernel's parent-death signal, which follows the starting *thread* (a pool's may end first).
+    parent = int(os.environ.get(PARENT_ENV) or os.getppid())
+    if os.getppid() != parent:
+        return 1
+    preload()
+    forked = serve(argv[0], parent)
+    if forked is None:
+        return 0
+    from sff.scenarios.cli import main as sff_main
+
+    return sff_main(forked)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,73 @@
+"""Warm processes for campaigns (issue 27): a point forked from the zygote is bit for bit a cold
+`sff run` of the same scenario, nothing of one point reaches the next, and no process of a point
+- completed, failed or degraded - takes part in another."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import tempfile
+
+from sff.scenarios.launch.launcher import child_environment
+from sff.scenarios.launch.zygote import Zygote
+from tests.helpers import SFF, pid_alive
+from tests.integration.test_user_law import EXAMPLES, RAISING_LAW
+
+PLAIN = ["--set", "sim.duration_s=2"]
+FAULTED = ["--set", "sim.duration_s=2", "--set", "follower.2.mass_kg=1.3", "--fault", "freeze:3@0.5-1",
+           "--fault", "kill:1@1.2", "--fault", "restart:1@1.5"]
+FAILING = ["--set", "sim.duration_s=5", "--set", 'follower.2.law="failing_law:FailsAtStep50"']
+# a restarted follower cannot be back within 50 ms: its absence is no longer excused, the run is degraded
+DEGRADED = ["--set", "sim.duration_s=2", "--set", "sim.startup_timeout_s=0.05", "--fault", "kill:1@0.5",
+            "--fault", "restart:1@1"]
+
+
+def warm_point(zygote: Zygote, out, args: list[str], env: dict) -> tuple[int, str]:
+    with tempfile.TemporaryFile() as output:
+        process = zygote.fork(["run", "paper", "--out", str(out), "--quiet", "--no-figures", *args], env,
+                              stdout=output, stderr=output)
+        code = process.wait(timeout=240)
+        output.seek(0)
+        return code, output.read().decode(errors="replace")
+
+
+def digest(run_dir) -> str:
+    return json.loads((run_dir / "summary.json").read_text())["digest"]
+
+
+def point_pids(run_dir) -> set[int]:
+    return set(json.loads((run_dir / "processes.json").read_text())["all"])
+
+
+def test_warm_points_alternating_scenarios_and_faults_equal_cold_runs_and_share_no_process(tmp_path):
+    (tmp_path / "failing_law.py").write_text(RAISING_LAW)
+    env = {**child_environment(),
+           "PYTHONPATH": os.pathsep.join([str(tmp_path), str(EXAMPLES), child_environment().get("PYTHONPATH", "")])}
+    cold = {}
+    for name, args in (("plain", PLAIN), ("faulted", FAULTED)):
+        run = subprocess.run([*SFF, "run", "paper", "--out", str(tmp_path / f"cold-{name}"), "--quiet", "--no-figures",
+                              *args], capture_output=True, text=True, timeout=240)
+        assert run.returncode == 0, run.stderr
+        cold[name] = digest(tmp_path / f"cold-{name}")
+    assert cold["plain"] != cold["faulted"]
+    with Zygote() as zygote:
+        seen: set[int] = set()
+        for n, (name, args) in enumerate((("plain", PLAIN), ("faulted", FAULTED), ("failing", FAILING),
+                                          ("plain", PLAIN), ("degraded", DEGRADED), ("faulted", FAULTED))):
+            out = tmp_path / f"warm-{n}-{name}"
+            code, output = warm_point(zygote, out, args, env)
+            pids = point_pids(out)
+            assert not pids & seen, f"point {n} ({name}) reused a process of an earlier point"
+            seen |= pids
+            assert not any(pid_alive(pid) for pid in pids), f"point {n} ({name}) left a process running"
+            if name == "failing":  # a user's law (found on the request's PYTHONPATH) raised: the point failed
+                assert code == 1 and "FailsAtStep50) raised in finish at step 50" in output, output
+                assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+                continue
+            if name == "degraded":
+                assert code == 1 and json.loads((out / "summary.json").read_text())["status"] in ("degraded", "failed")
+                continue
+            assert code == 0, output
+            assert digest(out) == cold[name], f"point {n} ({name}): warm digest differs from the cold run's"
+            assert "sff: warning: nu" not in output  # --quiet, as a cold run
