@@ -36,6 +36,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def run_processes(worker: int) -> list[int]:
+    """The processes of the worker's runs: its descendants but its zygote (which stays, warm, for the
+    next point: a direct child of the worker; the processes it forks are its children)."""
+    def is_zygote(pid: int) -> bool:
+        try:
+            return b"sff.scenarios.launch.zygote" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            return False
+
+    direct = {int(c) for task in Path(f"/proc/{worker}/task").iterdir() for c in (task / "children").read_text().split()}
+    return [p for p in descendants(worker) if not (p in direct and is_zygote(p))]
+
+
 def descendants(pid: int) -> list[int]:
     """Every process below pid (from /proc's children lists)."""
     out, todo = [], [pid]
@@ -166,9 +179,9 @@ def test_ctrl_c_stops_a_cluster_sweeps_runs_which_keep_their_completed_steps(clu
     out = tmp_path / "sweep"
     sweep = start_sweep(address, certs, out, 60, "1.0,1.1")
     try:
-        wait_for(lambda: all(len(descendants(w.pid)) >= 5 for w in workers), 120, "a run on each worker")
+        wait_for(lambda: all(len(run_processes(w.pid)) >= 5 for w in workers), 120, "a run on each worker")
         time.sleep(2.0)  # into their steps
-        runs = [p for w in workers for p in descendants(w.pid)]
+        runs = [p for w in workers for p in run_processes(w.pid)]
         sweep.send_signal(signal.SIGINT)
         _, stderr = sweep.communicate(timeout=120)
     finally:
