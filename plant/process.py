@@ -69,7 +69,7 @@ MATCHING_POLL_S = 0.05
 WATCH_POLL_S = 0.05  # how often the main thread looks at the deadlines while the callbacks step
 LINK_REPORT = "link_report"  # the event of an answer to a ReportRequest
 LINK_FLUSH_S = 0.5  # link reports reach the disk at most this long after they came (a burst: once per this)
-LINK_CHUNK_ROWS = 8192  # HDF5 chunk of a link's series (a short run's: its length)
+LINK_CHUNK_ROWS = 1 << 16  # HDF5 chunk of the links' table (512 KiB of float64; a short run's: its length)
 
 
 def scheduled_faults(settings: PlantSettings) -> list[ScheduledFault]:
@@ -298,12 +298,18 @@ class PlantProcess:
         if report.receiver != fid:
             raise MessageRejected("link_report", f"the report of {report.receiver} on follower {fid}'s key")
         if self.link_series is not None:
+            self.link_series.take(report, source)
+            self._flush_links(every_s=LINK_FLUSH_S)
+        self.agent_events[str(fid)] = json.loads(report.events)
+
+    def _flush_links(self, every_s: float = 0.0) -> None:
+        """Append the link records taken since the last flush to results.h5 (all links' in one
+        write per series), if the last flush is ``every_s`` old."""
+        if self.link_series is not None:
             try:
-                self.link_series.take(report, source)
-                self.link_series.flush(every_s=LINK_FLUSH_S)
+                self.link_series.flush(every_s)
             except OSError as error:  # HDF5 could not write (the disk): the run stops as on a full disk
                 raise DiskFull(f"results.h5: the links' records could not be written ({error})") from None
-        self.agent_events[str(fid)] = json.loads(report.events)
 
     def _locked(self):
         return self.dispatcher.lock if self.dispatcher is not None else contextlib.nullcontext()
@@ -390,6 +396,8 @@ class PlantProcess:
         self._published_step = step
         if self.recorder is not None:
             self.recorder.flush_if_due()  # HDF5 block write while the agents work on step k
+        if self.link_series is not None and self.link_series.unwritten:
+            self._flush_links(every_s=LINK_FLUSH_S)  # the last answers of a burst, once it is LINK_FLUSH_S old
         if self.link_report_steps and step and step % self.link_report_steps == 0:
             self._request_link_reports(step)
         now = time.perf_counter()
@@ -514,9 +522,9 @@ class PlantProcess:
         policy calls back ``integrate`` and ``publish_states``); this thread is the policy's
         watcher (``Lockstep.tick``): pacing, faults, who is gone, pings, deadlines."""
         s = self.settings
-        # chunks of about one report's records: an append rewrites at most the partial chunk it starts in
-        chunk_rows = min(max(s.steps, 1), s.link_report_steps or LINK_CHUNK_ROWS, LINK_CHUNK_ROWS)
         links = {(j, f.id) for f in s.followers for j in f.neighbours}
+        # chunks of the table of all links: a short run's whole records (about one per step and link), at most 64 Ki rows
+        chunk_rows = min(max(s.steps, 1) * max(len(links), 1), LINK_CHUNK_ROWS)
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), s.record_flush_steps,
                                      self.core.extras)
@@ -616,10 +624,19 @@ class PlantProcess:
         returns the run's status as summary.json has it."""
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        phases, began = {}, time.monotonic()  # how long each part of the end takes (logged)
+
+        def done(phase: str) -> None:
+            nonlocal began
+            phases[phase] = time.monotonic() - began
+            began += phases[phase]
+
         try:
             if not self.disk_full:
                 try:
                     self._collect_reports()
+                    done("link reports")
+                    self._flush_links()
                 except DiskFull as failure:
                     self.disk_full = True
                     status, error = RunStatus.FAILED, str(failure) if error is None else f"{error}; then {failure}"
@@ -629,7 +646,9 @@ class PlantProcess:
                            f"own process to the plant's last report query within {REPORT_TIMEOUT_S:g} s)")
                     status, error = RunStatus.DEGRADED, why if error is None else f"{error}; {why}"
                     log.error("%s", why)
+            done("links written")
             links = self.link_series.summaries() if self.link_series is not None else []
+            done("link summaries")
             in_journal = 0
             if self.recorder is not None:
                 pending = self.recorder.pending
@@ -637,6 +656,7 @@ class PlantProcess:
                 in_journal = pending if full else 0
                 if full and error is None:  # the last block found the disk full
                     status, error = RunStatus.FAILED, "the disk filled at the end of the run: the last block is in the journal"
+            done("results closed")
             try:
                 if self.stop_pub is not None:
                     self.stop_pub.put(Stop(self.steps_done, status).encode(), timestamp=session.new_timestamp())
@@ -659,7 +679,10 @@ class PlantProcess:
                              wall_time_s=wall_time_s, stepping_time_s=self.stepping_time_s,
                              agent_counters=self.counters, extra=extra, warnings=self.warnings,
                              events=lockstep.events, neighbour_events=self.agent_events)
+            done("summary")
             self._await_departures(DEPARTURE_TIMEOUT_S)
+            done("departures")
+            log.info("the end of the run: %s", ", ".join(f"{k} {v:.2f} s" for k, v in phases.items()))
         finally:
             close_session(session)
         return status

@@ -58,6 +58,7 @@ class Run:
     exit_code: int | None = None  # of run(); None for open_run()
     message: str = ""  # why it did not complete cleanly ("" when it did)
     _dataset: object = field(default=None, repr=False)
+    _links: object = field(default=None, repr=False)
 
     @property
     def status(self) -> str | None:
@@ -94,15 +95,38 @@ class Run:
             self._dataset = xarray.open_dataset(results, engine="h5netcdf")
         return self._dataset
 
+    @property
+    def links(self):
+        """results.h5's links as an xarray Dataset, opened lazily: dims ``link`` (coordinates
+        ``from``, ``to``; per link ``duplicates_discarded``, ``out_of_order``), ``message`` (every
+        reception on any link: ``send_step``, ``send_time_s``, ``imposed_delay_s``,
+        ``transport_latency_s``, ``fate``, each with the coordinate ``message_link``, its link's
+        index along ``link``) and ``delivery`` (``delivered_send_step``, ``delivered_step``,
+        ``measured_delay_s``, coordinate ``delivery_link``). One link's: ``link(sender, receiver)``."""
+        if self._links is None:
+            import xarray
+
+            from sff.scenarios.report.rundir import links_group
+
+            self._links = xarray.open_dataset(self.run_dir / "results.h5", engine="h5netcdf",
+                                              group=links_group(self.run_dir))
+        return self._links
+
     def link(self, sender: int, receiver: int):
         """What receiver measured on its link from sender, as an xarray Dataset (dims message,
-        delivery)."""
-        import xarray
+        delivery, in the order measured; attributes from, to, duplicates_discarded, out_of_order)."""
+        import numpy as np
 
-        from sff.scenarios.report.rundir import link_group
+        from sff.scenarios.report.rundir import link_index
 
-        group = link_group(self.run_dir, sender, receiver)
-        return xarray.open_dataset(self.run_dir / "results.h5", engine="h5netcdf", group=group)
+        k = link_index(self.run_dir, sender, receiver)
+        links = self.links
+        one = links.drop_dims("link").drop_vars(["message_link", "delivery_link"])
+        one = one.isel(message=np.flatnonzero(links.message_link.values == k),
+                       delivery=np.flatnonzero(links.delivery_link.values == k)).load()
+        one.attrs.update({name: int(links[name].values[k])
+                          for name in ("from", "to", "duplicates_discarded", "out_of_order")})
+        return one
 
     def plot(self) -> list[Path]:
         """Draw (again) the run's figures into run_dir/figures; returns their paths."""
@@ -112,9 +136,10 @@ class Run:
         return make_figures(self.run_dir)
 
     def close(self) -> None:
-        if self._dataset is not None:
-            self._dataset.close()
-            self._dataset = None
+        for name in ("_dataset", "_links"):
+            if getattr(self, name) is not None:
+                getattr(self, name).close()
+                setattr(self, name, None)
 
 
 def run(scenario: str | Path = "paper", overrides: Overrides = None, out: str | Path | None = None, *,

@@ -4,6 +4,7 @@ from h5py or json. Used by ``sff plot``, ``sff compare`` and the Python API's ``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from pathlib import Path
@@ -53,18 +54,66 @@ def read_summary(run_dir: Path) -> dict:
     return summary
 
 
-def link_group(run_dir: Path, sender: int, receiver: int) -> str:
-    """The HDF5 group of the link sender -> receiver, checked to be there."""
+def read_links(results) -> dict[tuple[int, int], dict]:
+    """results.h5's table of links (``plant.links``; a path or an open h5py.File) split per link,
+    in (from, to) order: {(from, to): {"from", "to", "duplicates_discarded", "out_of_order" (ints),
+    and each series of plant.links.MESSAGE_SERIES and DELIVERY_SERIES as an array, in the order
+    measured}} ({} for a run without links)."""
     import h5py
+
+    from sff.plant.links import GROUP, INDEX, LINK_FIELDS, SERIES, split_by_link
+
+    with contextlib.nullcontext(results) if isinstance(results, h5py.File) else h5py.File(results, "r") as f:
+        if GROUP not in f:
+            return {}
+        g = f[GROUP]
+        table = {name: g[name][:] for name in LINK_FIELDS}
+        columns = {dim: {name: g[name][:] for name in series} for dim, series in SERIES.items()}
+    rows = {dim: split_by_link(cols[INDEX[dim]]) for dim, cols in columns.items()}
+    links = {}
+    for k in sorted(range(len(table["from"])), key=lambda k: (table["from"][k], table["to"][k])):
+        link = {name: int(table[name][k]) for name in LINK_FIELDS}
+        for dim, cols in columns.items():
+            mine = rows[dim](k)
+            link.update({name: values[mine] for name, values in cols.items() if name != INDEX[dim]})
+        links[(link["from"], link["to"])] = link
+    return links
+
+
+NO_LINKS = "none (no follower of this run has a neighbour, or it did not finish)"
+
+
+def _link_pairs(run_dir: Path) -> tuple[Path, list[tuple[int, int]] | None]:
+    """results.h5 and its links' (from, to) along /links/link (None: no /links)."""
+    import h5py
+
+    from sff.plant.links import GROUP
 
     path = results_file(run_dir)
     with h5py.File(path, "r") as f:
-        links = sorted(f["links"]) if "links" in f else []
-    name = f"{sender}-{receiver}"
-    if name not in links:
-        have = ", ".join(links) if links else "none (no follower of this run has a neighbour, or it did not finish)"
-        raise RunDataError(f"{path}: no link {sender} -> {receiver} recorded; links: {have}")
-    return f"links/{name}"
+        if GROUP not in f:
+            return path, None
+        return path, list(zip(f[GROUP]["from"][:].tolist(), f[GROUP]["to"][:].tolist()))
+
+
+def links_group(run_dir: Path) -> str:
+    """The HDF5 group of results.h5's links, checked to be there."""
+    from sff.plant.links import GROUP
+
+    path, pairs = _link_pairs(run_dir)
+    if pairs is None:
+        raise RunDataError(f"{path}: no links recorded; links: {NO_LINKS}")
+    return GROUP
+
+
+def link_index(run_dir: Path, sender: int, receiver: int) -> int:
+    """The index along results.h5's /links/link of the link sender -> receiver, checked to be there."""
+    path, pairs = _link_pairs(run_dir)
+    if (sender, receiver) not in (pairs or []):
+        listed = sorted(pairs or [])
+        have = ", ".join(f"{a}-{b}" for a, b in listed[:20]) + (f", ... ({len(listed)} links)" if len(listed) > 20 else "")
+        raise RunDataError(f"{path}: no link {sender} -> {receiver} recorded; links: {have or NO_LINKS}")
+    return pairs.index((sender, receiver))
 
 
 # Not what tells runs apart: how they were run and recorded, and their length (the time axis shows it).

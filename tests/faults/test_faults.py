@@ -9,6 +9,7 @@ import signal
 import h5py
 import numpy as np
 
+from sff.scenarios.report.rundir import read_links
 from tests.helpers import LiveRun, assert_all_gone, process_table, sff, steps_written, wait_for
 
 
@@ -52,12 +53,12 @@ def test_a_killed_follower_is_out_from_its_step_and_the_others_keep_converging(t
     # What follower 2 measured on its links went to results.h5 as the run went (every 100 steps):
     # its records up to its last answer outlive it (before, a dead agent's links were not recorded).
     links = {(link["from"], link["to"]): link for link in summary["links"]}
-    with h5py.File(tmp_path / "kill" / "results.h5", "r") as f:
-        for sender in (1, 3):
-            sent = f[f"links/{sender}-2/send_step"][()]
-            assert 200 <= len(sent) <= 301 and np.array_equal(sent, np.arange(len(sent)))
-            assert links[(sender, 2)]["sent"] == len(sent)
-        assert np.array_equal(f["links/1-3/send_step"][()], np.arange(2000))  # a live one's: the whole run
+    recorded = read_links(tmp_path / "kill" / "results.h5")
+    for sender in (1, 3):
+        sent = recorded[(sender, 2)]["send_step"]
+        assert 200 <= len(sent) <= 301 and np.array_equal(sent, np.arange(len(sent)))
+        assert links[(sender, 2)]["sent"] == len(sent)
+    assert np.array_equal(recorded[(1, 3)]["send_step"], np.arange(2000))  # a live one's: the whole run
 
 
 def test_a_frozen_follower_is_out_for_its_freeze_and_rejoins_at_the_thaw(tmp_path):
@@ -90,8 +91,7 @@ def test_a_restarted_follower_recovers_its_weights_rejoins_and_reconverges(tmp_p
     assert restart["kind"] == "restart" and restart["rejoined_at_step"] == 1100  # held for it: the schedule's step
     # Its links' series is the whole run's: the killed process's records up to its last answer (step
     # 500 or 1000), then the restarted one's, from the step it rejoined to the end.
-    with h5py.File(tmp_path / "restart" / "results.h5", "r") as f:
-        sent = f["links/1-2/send_step"][()]
+    sent = read_links(tmp_path / "restart" / "results.h5")[(1, 2)]["send_step"]
     (cut,) = np.flatnonzero(np.diff(sent) != 1)
     assert sent[0] == 0 and np.array_equal(sent[: cut + 1], np.arange(cut + 1)) and 499 <= sent[cut] <= 1000
     assert sent[cut + 1] == 1100 and sent[-1] == 2499

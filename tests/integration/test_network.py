@@ -5,21 +5,16 @@ from __future__ import annotations
 import csv
 import json
 
-import h5py
 import numpy as np
 import pytest
 
 from sff.plant.results import digest_of, read_datasets
 from sff.scenarios.launch.reference import simulate
+from sff.scenarios.report.rundir import read_links
 from sff.scenarios.spec.loader import load_scenario
 from tests.helpers import sff
 
 DT = 0.01
-
-
-def read_links(path) -> dict[tuple[int, int], dict]:
-    with h5py.File(path, "r") as f:
-        return {(int(g.attrs["from"]), int(g.attrs["to"])): {k: g[k][()] for k in g} for g in f["links"].values()}
 
 
 @pytest.fixture(scope="module", params=["receive", "send"])

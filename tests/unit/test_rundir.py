@@ -12,7 +12,7 @@ import pytest
 
 import sff
 from sff.plant.recorder import Recorder
-from sff.scenarios.report.rundir import link_group, read_summary, results_file
+from sff.scenarios.report.rundir import link_index, read_summary, results_file
 
 
 @pytest.fixture
@@ -48,9 +48,11 @@ def test_a_garbage_summary_and_a_missing_link_are_named(run_dir):
     with pytest.raises(sff.RunDataError, match="a JSON list, not an object"):
         read_summary(run_dir)
     with pytest.raises(sff.RunDataError, match="no link 1 -> 2 recorded; links: none"):
-        link_group(run_dir, 1, 2)
+        link_index(run_dir, 1, 2)
+    with pytest.raises(sff.RunDataError, match="no links recorded; links: none"):
+        assert sff.open_run(run_dir).links is None  # raises before
     with h5py.File(run_dir / "results.h5", "a") as f:
-        f.create_group("links/1-3")
+        f["links/from"], f["links/to"] = [1], [3]
     with pytest.raises(sff.RunDataError, match="links: 1-3"):
         sff.open_run(run_dir).link(1, 2)
 
