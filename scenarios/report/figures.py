@@ -579,14 +579,20 @@ def plot_network(data: dict, out_path: pathlib.Path) -> pathlib.Path:
 # --------------------------------------------------------------------------
 
 def _read_links(results_path: pathlib.Path) -> list[dict]:
-    links = []
-    with h5py.File(results_path, "r") as f:
-        if "links" not in f:
-            return links
-        for name in sorted(f["links"], key=lambda n: tuple(int(x) for x in n.split("-"))):
-            g = f["links"][name]
-            links.append({key: g[key][()] for key in g} | {"name": name.replace("-", "->")})
-    return links
+    """Each link's series (results.h5's table of all links split per link), in (from, to) order."""
+    from sff.scenarios.report.rundir import read_links
+
+    return [link | {"name": f"{sender}->{receiver}"} for (sender, receiver), link in read_links(results_path).items()]
+
+
+def _as_one_link(links: list[dict]) -> dict:
+    """All links' series end to end as one link's, a NaN between links to break the line: a shared
+    panel's one line instead of one per link (2,000 lines took seconds to draw)."""
+    joined = {}
+    for key in ("send_time_s", "imposed_delay_s", "fate", "delivered_send_step", "measured_delay_s"):
+        gap = np.zeros(1) if key == "fate" else np.full(1, np.nan)  # (a gap is no loss)
+        joined[key] = np.concatenate([part for link in links for part in (np.asarray(link[key], float), gap)])
+    return joined | {"name": f"all {len(links)} links"}
 
 
 def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pathlib.Path) -> pathlib.Path:
@@ -604,8 +610,9 @@ def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pa
         labelled.add((id(ax), text))
         return text
 
-    for n, link in enumerate(links):
-        ax = axes[0 if overlaid else n]
+    panels = [_as_one_link(links)] if overlaid else links
+    for n, link in enumerate(panels):
+        ax = axes[n]
         send_t = link["send_time_s"]
         lost = link["fate"] == 1
         ax.plot(send_t[~lost], link["imposed_delay_s"][~lost], color="C0", lw=0.6 if overlaid else 1.2,
@@ -615,7 +622,7 @@ def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pa
         if lost.any():
             ax.plot(send_t[lost], np.zeros(int(lost.sum())), "x", color="C3", ms=3, label=label(ax, "lost"))
         ax.set_ylabel("delay [s]")
-        ax.set_title(f"all {len(links)} links" if overlaid else f"link {link['name']}", loc="left", fontsize=9)
+        ax.set_title(link["name"] if overlaid else f"link {link['name']}", loc="left", fontsize=9)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("send time [s]")
     axes[0].legend(loc="upper right", fontsize=8, ncols=3)
@@ -627,11 +634,14 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
     """Histogram of the wall-clock latency on the wire (receiver HLC minus sender HLC)."""
     fig = _new_figure()
     ax = fig.subplots()
-    values = [link["transport_latency_s"] * 1e6 for link in links if len(link["transport_latency_s"])]
+    measured = [link for link in links if len(link["transport_latency_s"])]
+    values = [link["transport_latency_s"] * 1e6 for link in measured]
     if values:
         upper = float(np.percentile(np.concatenate(values), 99.5))
         bins = np.linspace(0.0, max(upper, 1.0), 60)
-        for link, v in zip(links, values):
+        if len(measured) > MAX_PANELS:  # beyond a dozen links, one histogram of all (2,000 of their own: 12 s)
+            values, measured = [np.concatenate(values)], [{"name": f"all {len(measured)} links"}]
+        for link, v in zip(measured, values):
             ax.hist(np.clip(v, 0.0, bins[-1]), bins=bins, histtype="step", label=link["name"])
         ax.legend(fontsize=8, ncols=2)
     ax.set_xlabel("transport latency [us] (last bin: everything beyond the 99.5th percentile)")
