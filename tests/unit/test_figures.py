@@ -169,7 +169,7 @@ def test_compare_draws_the_papers_figures_2_to_4_with_one_column_per_run(tmp_pat
 def test_a_large_swarm_gets_overlaid_panels_not_one_per_follower_or_link(tmp_path):
     """A 100-follower ring drew 100 thrust panels and 200 link panels (35 s, 380 inches tall);
     beyond MAX_PANELS the followers and links share panels."""
-    from sff.scenarios.report.figures import MAX_PANELS, plot_link_delays, plot_thrust
+    from sff.scenarios.report.figures import MAX_PANELS, plot_link_delays, plot_thrust, plot_transport_latency
 
     n, steps = MAX_PANELS + 28, 50
     time_s = np.arange(steps) * 0.01
@@ -187,9 +187,13 @@ def test_a_large_swarm_gets_overlaid_panels_not_one_per_follower_or_link(tmp_pat
     # the followers' spread (bands, their median), not a line each: n lines were a smear of colours
     assert all(a["lines"] == 3 and a["series"] == ["median", "limit ±2 N (per_axis)"] for a in thrust["axes"])
     (delays,) = figures["network_delays.png"]["axes"]
-    assert delays["title"] == f"all {2 * n} links" and delays["lines"] == 3 * 2 * n
+    assert delays["title"] == f"all {2 * n} links" and delays["lines"] == 3  # one of each for all links, not 3 a link
     assert delays["series"] == ["imposed T_ij(t)", "measured at the receiver", "lost"]  # each once
     assert (tmp_path / "network_delays.png").stat().st_size < 2_000_000
+    plot_transport_latency([link | {"transport_latency_s": np.full(steps, 1e-4)} for link in links], "big",
+                           tmp_path / "transport_latency.png")
+    (latency,) = json.loads((tmp_path / "figures.json").read_text())["transport_latency.png"]["axes"]
+    assert latency["legend"] == [f"all {2 * n} links"]  # one histogram of all, not 80
 
 
 def test_the_effort_figure_shows_each_followers_delta_v(tmp_path):
