@@ -8,6 +8,8 @@
     ds = run.dataset                                     # xarray: dims time, follower, axis
     ds.q.sel(follower=2, axis="x")                       # labeled, with units and long names
     run.scenario.controller.kappa1                       # the resolved scenario
+    run.link(1, 2).imposed_delay_s                       # what follower 2 measured on its link from 1
+    run.links                                            # all links: dims link (from, to), message, delivery
     run.plot()                                           # the figures, into run_dir/figures
 
     earlier = sff.open_run("runs/paper-20261215-0942")   # any run directory, also an interrupted one
