@@ -194,7 +194,7 @@ def test_a_large_swarm_gets_overlaid_panels_not_one_per_follower_or_link(tmp_pat
     # the followers' spread (bands, their median), not a line each: n lines were a smear of colours
     assert all(a["lines"] == 3 and a["series"] == ["median", "limit ±2 N (per_axis)"] for a in thrust["axes"])
     (delays,) = figures["network_delays.png"]["axes"]
-    assert delays["title"] == f"all {2 * n} links" and delays["lines"] == 3 * 2 * n
+    assert delays["title"] == f"all {2 * n} links" and delays["lines"] == 3  # one of each for all links, not 3 a link
     assert delays["series"] == ["imposed T_ij(t)", "measured at the receiver", "lost"]  # each once
     assert (tmp_path / "network_delays.png").stat().st_size < 2_000_000
 
