@@ -15,7 +15,7 @@
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
     sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
-    sff bench --campaign [--samples N] [--repeats R] [--with-cluster]
+    sff bench --campaign [--samples N] [--repeats R] [--no-cluster]
 
 Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
 arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
@@ -534,7 +534,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from sff.scenarios.bench.campaign import run_campaign_bench
 
         out = args.out or Path("runs") / f"campaign-{time.strftime('%Y%m%d-%H%M%S')}.json"
-        report = run_campaign_bench(args.samples or 20, repeats=args.repeats or 2, cluster=args.with_cluster,
+        report = run_campaign_bench(args.samples or 20, repeats=args.repeats or 2, cluster=not args.no_cluster,
                                     out=Path(out))
         print(f"report: {out}")
         if args.json:
@@ -849,10 +849,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--orbits", type=float, default=1.0, help="--perturbed: orbits of each run (default 1)")
     bench.add_argument("--campaign", action="store_true",
                        help="a Monte Carlo of --samples (default 20) 10 s paper runs at --jobs 1, warm (forked from a "
-                            "zygote) against cold, alternated --repeats (default 2) times: its wall time against its "
-                            "points' stepping, the overhead per point, and warm digests = cold")
-    bench.add_argument("--with-cluster", action="store_true",
-                       help="--campaign: also warm on a two-worker Dask cluster on loopback (mutual TLS)")
+                            "zygote) against cold, alternated --repeats (default 2) times, and warm on a two-worker "
+                            "Dask cluster on loopback (mutual TLS): wall time against the points' stepping, the "
+                            "overhead per point, and warm digests = cold")
+    bench.add_argument("--no-cluster", action="store_true", help="--campaign: the local sweeps only")
     bench.add_argument("--cluster", action="store_true",
                        help="a Monte Carlo of paper runs on a local Dask cluster of two workers (sff cluster, TLS) "
                             "against --jobs 2")

@@ -131,8 +131,8 @@ class ForkedProcess:
 def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, stderr=None,
          cwd: str | None = None) -> ForkedProcess:
     """``sff ARGV`` forked from the zygote at socket_path. stdout / stderr: a file object or
-    descriptor, ``subprocess.PIPE`` (stdout only: the handle's ``stdout`` reads it), or None
-    (this process's own); stdin is /dev/null."""
+    descriptor, ``subprocess.PIPE`` (stdout only: the handle's ``stdout`` reads it),
+    ``subprocess.DEVNULL``, or None (this process's own); stdin is /dev/null."""
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     sock.connect(socket_path)
     read_end = None
@@ -146,6 +146,9 @@ def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, st
             read_end, write_end = os.pipe()
             close_after.append(write_end)
             return write_end
+        if stream == subprocess.DEVNULL:
+            close_after.append(os.open(os.devnull, os.O_WRONLY))
+            return close_after[-1]
         return stream if isinstance(stream, int) else stream.fileno()
 
     devnull = os.open(os.devnull, os.O_RDONLY)

@@ -71,3 +71,29 @@ def test_warm_points_alternating_scenarios_and_faults_equal_cold_runs_and_share_
             assert code == 0, output
             assert digest(out) == cold[name], f"point {n} ({name}): warm digest differs from the cold run's"
             assert "sff: warning: nu" not in output  # --quiet, as a cold run
+
+
+def test_a_forked_process_reports_its_exit_and_ends_when_its_launcher_goes(tmp_path):
+    """The handle a launcher holds behaves as subprocess.Popen's: the exit code (negative for a
+    signal), a pipe for stdout; a launcher that dies (its connection closes) takes its process along."""
+    import signal
+    import socket
+    import subprocess as sp
+
+    from sff.scenarios.launch.launcher import free_port
+    from tests.helpers import wait_for
+
+    env = child_environment()
+    with Zygote() as zygote:
+        refused = zygote.fork(["run", "no-such-preset"], env, stdout=sp.PIPE, stderr=sp.DEVNULL)
+        assert refused.wait(timeout=60) == 2  # bad input, as a cold `sff run no-such-preset`
+        assert refused.stdout.read() == b""
+        router = zygote.fork(["router", "--listen", f"tcp/127.0.0.1:{free_port()}"], env, stdout=sp.PIPE)
+        assert b"router listening on" in router.stdout.readline()
+        assert router.poll() is None
+        os.killpg(router.pid, signal.SIGKILL)  # its own process group, as a cold child's
+        assert router.wait(timeout=30) == -signal.SIGKILL
+        orphan = zygote.fork(["router", "--listen", f"tcp/127.0.0.1:{free_port()}"], env, stdout=sp.PIPE)
+        assert b"router listening on" in orphan.stdout.readline()
+        orphan._sock.shutdown(socket.SHUT_RDWR)  # its launcher is gone
+        wait_for(lambda: not pid_alive(orphan.pid), 30, "the orphaned process to end")
