@@ -18,7 +18,7 @@ def pytest_sessionstart(session):
 
 
 SLOW_TIERS = {"integration", "faults", "multihost"}  # tests that start OS processes over real Zenoh sessions
-SLOW_MODULES = {"test_figures.py"}  # simulates and renders PNGs (a few seconds each)
+SLOW_MODULES = {"test_figures.py", "test_sweep_figures.py"}  # simulates and renders PNGs (a few seconds each)
 
 
 def pytest_collection_modifyitems(config, items):

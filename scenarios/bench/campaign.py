@@ -59,12 +59,12 @@ def run_campaign_bench(samples: int = 20, duration_s: float = 10.0, repeats: int
                 log(f"  {case} #{n + 1}: {samples} runs in {result['wall_s']:.1f} s, stepping {result['stepping_sum_s']:.1f} s "
                     f"(x{result['ratio']:.2f}), overhead per point {result['overhead_median_s']:.2f} s (median)")
         if cluster:
-            from sff.scenarios.bench.cluster import _start_cluster
+            from sff.scenarios.bench.cluster import start_cluster
             from sff.scenarios.ops.dask_tls import DASK_DIR, DaskTLS, write_dask_tls
 
             certs = work / "certs"
             write_dask_tls(certs / DASK_DIR)
-            address, processes = _start_cluster(None, work, certs)
+            address, processes = start_cluster(None, work, certs)
             try:
                 from distributed import Client
 

@@ -37,7 +37,7 @@ def _start(argv: list[str]) -> subprocess.Popen:
                             start_new_session=True)
 
 
-def _start_cluster(machines, work: Path, certs: Path) -> tuple[str, list[subprocess.Popen]]:
+def start_cluster(machines, work: Path, certs: Path) -> tuple[str, list[subprocess.Popen]]:
     """A TLS scheduler and two one-swarm workers (``sff cluster``): on loopback, or (``machines``) the
     scheduler on the first namespace and a worker on each of the next two."""
     host = machines.address(0) if machines else "127.0.0.1"
@@ -97,7 +97,7 @@ def run_cluster_bench(samples: int = 40, duration_s: float = 10.0, out: Path | N
                 from sff.scenarios.bench.netns import Machines
 
                 machines = Machines(3)
-            address, processes = _start_cluster(machines, work, certs)
+            address, processes = start_cluster(machines, work, certs)
             if machines is None:
                 with Client(address, security=DaskTLS.of(certs, "client").security(), timeout=60) as client:
                     client.wait_for_workers(2, timeout=60)
