@@ -105,6 +105,12 @@ def test_a_runs_label_names_its_preset_its_law_and_what_it_sets_otherwise(tmp_pa
     other_size.mkdir()
     (other_size / "scenario.toml").write_text(dump_scenario(load_scenario("ring100", ["formation.followers=12"])))
     assert run_label(other_size) == "ring100, nftsm-cnn, 12 followers"  # not the thousands of keys a formation makes
+    labelled = tmp_path / "labelled"
+    labelled.mkdir()
+    text = 'J2 + drag, 1e3 "as flown"'  # sff run --label: any text, a number-like one too, stays the run's name
+    (labelled / "scenario.toml").write_text(dump_scenario(load_scenario("paper", ["plant.forces.drag=true",
+                                                                                  f"label={json.dumps(text)}"])))
+    assert run_label(labelled) == text
 
 
 def test_compare_refuses_a_run_given_twice(tmp_path, capsys):
