@@ -390,9 +390,14 @@ class Stepping:
         if doubt is not None and t - doubt >= grace:
             raise PlantGone(f"{self.name}: the plant left the run (its token vanished or its session is unreachable) "
                             f"at step {self.step}")
-        if t - self.plant_heard_at >= self.plant_silence_s:
+        # Before its first state the plant may still be waiting for the rest of the swarm to start (a
+        # thousand followers on a busy machine take longer than a lease): its start-up timeout bounds that.
+        starting = self.step is None
+        silence_s = max(self.plant_silence_s, self.settings.startup_timeout_s) if starting else self.plant_silence_s
+        if t - self.plant_heard_at >= silence_s:
             raise PlantGone(f"{self.name}: the plant has answered nothing for {t - self.plant_heard_at:.1f} s "
-                            f"(bus.lease_s + degraded.plant_grace_s) at step {self.step}")
+                            + ("before step 0 (sim.startup_timeout_s)" if starting else
+                               f"(bus.lease_s + degraded.plant_grace_s) at step {self.step}"))
         quiet = t - self.plant_heard_at >= PLANT_QUIET_S
         if (doubt is not None or quiet) and t >= self._next_plant_ping:
             self._next_plant_ping = t + (min(PLANT_PING_PERIOD_S, grace / 4) if doubt is not None else PLANT_PING_PERIOD_S)

@@ -252,3 +252,16 @@ def test_an_s_j_this_process_has_no_use_for_is_ignored_and_only_a_strangers_id_i
         stepping.on_sliding(8, Sliding(8, 0, 0.0, 0, (0.1, 0.0, 0.0)), "stranger", True, 0.0)
     with pytest.raises(MessageRejected, match="sender 2 on sliding/3"):
         stepping.on_sliding(3, Sliding(2, 0, 0.0, 0, (0.1, 0.0, 0.0)), "agent-3", True, 0.0)
+
+
+def test_before_step_0_a_quiet_plant_is_waited_for_until_the_start_up_timeout(agent):
+    """A 1,000-follower run on a busy machine failed at start-up: its first agents gave up on a
+    plant still waiting for the rest of the swarm ("answered nothing for 12 s at step None")."""
+    stepping, port, clock = agent
+    tokens(stepping)
+    limit_s = max(stepping.plant_silence_s, stepping.settings.startup_timeout_s)
+    assert limit_s > stepping.plant_silence_s  # the start-up timeout is the longer wait
+    clock.advance(stepping.plant_silence_s + 1.0)
+    assert stepping.tick() is False  # past a lease and a grace: still waiting for step 0
+    with pytest.raises(PlantGone, match="before step 0"):
+        clock.advance(limit_s)
