@@ -13,6 +13,7 @@
     sff certs DIR [--scenario S] [--followers-per-process K] [--plant-endpoint tls/HOST:PORT]
               [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
+    sff bench --delay [--steps N] [--repeats R]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
     sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
 
@@ -564,7 +565,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if sizes and not set(sizes) <= {3, 10, 30, 100, 1000}:
         return _bad_input(f"--sizes: expected some of 3,10,30,100,1000, found {args.sizes}")
     report = run_bench(steps=args.steps, repeats=args.repeats or 5, ring_repeats=args.ring_repeats, sizes=sizes,
-                       floor=args.floor, out=args.out, per_process=args.per_process, realtime_factors=factors)
+                       floor=args.floor, out=args.out, per_process=args.per_process, realtime_factors=factors,
+                       delay_only=args.delay)
     if args.json:
         print(json.dumps(report, indent=2))
     return EXIT_OK
@@ -816,6 +818,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="real-time factors to try, rising, for the sustained factor (default 1,2,4,8,16,32,64; "
                             "empty: skip)")
     bench.add_argument("--json", action="store_true", help="also print the report as JSON")
+    bench.add_argument("--delay", action="store_true",
+                       help="only the two-phase step: paper-delay against paper (and paper-delay forced to three "
+                            "phases), alternated rounds of --steps steps, --repeats of them; the ratio of steps/s")
     bench.add_argument("--trust", action="store_true",
                        help="instead of speed: whether this machine gives the clean lockstep result under stress "
                             "(load, a second run, a stopped agent, a loaded start-up, a flood of forged puts)")

@@ -11,7 +11,12 @@
    all the run's processes together, threads and sockets per agent process, and the wall time
    from launch to step 0. The floor's own N30/N10 and N100/N10 say what the machine allows.
 
-3. **Real time**: the paper preset in real-time mode (``sim.realtime``) at rising factors, each
+3. **The two-phase step** (``--delay``): the paper-delay preset (every link delayed by about 1 s,
+   so its step can be two-phase: docs/PROTOCOL.md) against the paper preset (three phases: its
+   links have no delay), alternated, each pair's ratio of steps/s; and, where the scenario key
+   exists, paper-delay forced to three phases (``sim.phases = "three"``) in the same pairs, the
+   speed of the same run before the two-phase step.
+4. **Real time**: the paper preset in real-time mode (``sim.realtime``) at rising factors, each
    for about ``REALTIME_WALL_S`` of wall time (at least 1,000 steps): deadline misses, control
    latency (median, p99) and the plant's start lag; the highest factor with at most 0.1 % of the
    controls late is the sustained factor.
@@ -265,6 +270,43 @@ HUNDRED = {"n": 100, "k": 10, "steps": 200}  # what N = 1,000 is measured agains
 THOUSAND_TARGETS = {"step0_s": 120.0, "ratio": 12.0, "peak_rss_mb": 6 * 1024.0}
 
 
+DELAY_CASES = (("paper", "paper", []), ("paper-delay", "paper-delay", []),
+               ("paper-delay-three", "paper-delay", ["sim.phases=three"]))
+DELAY_RATIO_TARGET = 1.2  # issue 27: paper-delay / paper steps per second, in the same minutes
+
+
+def measure_delay(steps: int, repeats: int, workdir: Path, log, cases=DELAY_CASES) -> dict:
+    """The paper-delay preset against the paper preset (and paper-delay forced to three phases),
+    the cases alternated in rotating order so that every case sees the same minutes of machine
+    load; each round's ratios to that round's paper run, and their medians."""
+    overrides = [f"sim.duration_s={steps * 0.01!r}"]
+    one_run("paper-delay", overrides, workdir, "delay-warmup")  # numba's cache, the page cache
+    rows: dict[str, list[float]] = {name: [] for name, _, _ in cases}
+    phases: dict[str, int | None] = {}
+    for r in range(repeats):
+        order = list(cases[r % len(cases):]) + list(cases[:r % len(cases)])
+        for name, scenario, extra in order:
+            out = workdir / f"{name}-{r}"
+            result = run_scenario(scenario, overrides + extra, out=out, show_progress=False, figures=False)
+            if result.exit_code != 0:
+                raise RuntimeError(f"{scenario} {extra} failed: {result.message}")
+            s = result.summary
+            rows[name].append(s["steps"] / s["stepping_time_s"])
+            phases[name] = s.get("phases")  # absent before the two-phase step existed
+            log(f"  {name:18s} round {r + 1}/{repeats}: {rows[name][-1]:7.0f} steps/s (phases {phases[name]})")
+    ratios = {name: [x / p for x, p in zip(values, rows["paper"])] for name, values in rows.items() if name != "paper"}
+    result = {"steps": steps, "repeats": repeats, "steps_per_s": rows, "phases": phases,
+              "median_steps_per_s": {name: statistics.median(v) for name, v in rows.items()},
+              "ratios_to_paper": ratios, "median_ratio_to_paper": {n: statistics.median(v) for n, v in ratios.items()}}
+    if "paper-delay-three" in rows:  # the same run in one sitting, three phases against two
+        speedups = [a / b for a, b in zip(rows["paper-delay"], rows["paper-delay-three"])]
+        result["two_over_three"] = speedups
+        result["median_two_over_three"] = statistics.median(speedups)
+    ratio = result["median_ratio_to_paper"]["paper-delay"]
+    result["target"] = {"measured": ratio, "target": DELAY_RATIO_TARGET, "met": ratio >= DELAY_RATIO_TARGET}
+    return result
+
+
 def measure_thousand(repeats: int, workdir: Path, log) -> dict:
     """N = 1,000 followers in ten processes of 100 against N = 100 in ten of 10, alternated: step 0,
     time per step (and their ratio) and the peak of all processes' RSS."""
@@ -321,14 +363,21 @@ def measure_realtime(factors, workdir: Path, log) -> dict:
     return {"rows": rows, "sustained_factor": sustained, "criterion": f"miss fraction <= {SUSTAINED_MISS_FRACTION:g}"}
 
 
+def _has_phases_key() -> bool:
+    from sff.scenarios.spec.schema import Sim
+
+    return "phases" in Sim.model_fields
+
+
 def print_tables(report: dict) -> None:
     f = report.get("floor")
     if f:
         print(f"\nmessaging floor (medians of {f['repeats']} alternated pairs, {f['steps']} steps):")
         print(f"  sff run paper {f['paper_median']:7.0f} steps/s   floor.py 3 {f['floor_median']:7.0f} steps/s   "
               f"ratio {f['ratio']:.2f}")
-    print(f"\n{'N':>4} {'K':>3} {'mode':5} {'steps/s':>8} {'ms/step':>8} {'step0 s':>8} {'RSS MB':>8} "
-          f"{'threads':>8} {'sockets':>8}")
+    if report.get("rings"):
+        print(f"\n{'N':>4} {'K':>3} {'mode':5} {'steps/s':>8} {'ms/step':>8} {'step0 s':>8} {'RSS MB':>8} "
+              f"{'threads':>8} {'sockets':>8}")
     for ring in report.get("rings", []):
         for mode in RING_MODES:
             m = ring.get(mode)
@@ -350,6 +399,18 @@ def print_tables(report: dict) -> None:
                   f"each process's peak")
         for name, t in big["targets"].items():
             print(f"  {name}: {t['measured']:.4g} (target at most {t['target']:g}): {'met' if t['met'] else 'NOT met'}")
+    d = report.get("delay")
+    if d:
+        print(f"\nthe two-phase step (medians of {d['repeats']} alternated rounds, {d['steps']} steps):")
+        for name, median in d["median_steps_per_s"].items():
+            ratio = d["median_ratio_to_paper"].get(name)
+            print(f"  {name:18s} {median:7.0f} steps/s  phases {d['phases'].get(name)}"
+                  + (f"  ratio to paper {ratio:.2f}" if ratio is not None else ""))
+        if "median_two_over_three" in d:
+            print(f"  paper-delay two phases / three phases: {d['median_two_over_three']:.2f}")
+        t = d["target"]
+        print(f"  paper-delay / paper {t['measured']:.2f} (target at least {t['target']:g}): "
+              f"{'met' if t['met'] else 'NOT met'}")
     rt = report.get("realtime")
     if rt:
         print(f"\nreal time (paper preset, dt 0.01 s): sustained factor {rt['sustained_factor']} ({rt['criterion']})")
@@ -406,34 +467,39 @@ def plot(report: dict, path: Path) -> None:
 
 def run_bench(steps: int = 3000, repeats: int = 5, ring_repeats: int = 3, sizes: list[int] | None = None,
               floor: Path | None = None, out: Path | None = None, per_process: int = 10,
-              realtime_factors=REALTIME_FACTORS) -> dict:
+              realtime_factors=REALTIME_FACTORS, delay_only: bool = False) -> dict:
     log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
     sizes = sizes or list(RING_STEPS)
     floor = floor or default_floor()
     report: dict = {"machine": {"cores": os.cpu_count(), "python": sys.version.split()[0]}, "rings": []}
     with tempfile.TemporaryDirectory(prefix="sff-bench-") as tmp:
         workdir = Path(tmp)
-        if floor is not None:
+        if delay_only:
+            log("paper-delay against paper (alternated rounds):")
+            cases = DELAY_CASES if _has_phases_key() else DELAY_CASES[:2]
+            report["delay"] = measure_delay(steps, repeats, workdir, log, cases)
+        elif floor is not None:
             log(f"paper preset against {floor} (alternated pairs):")
             report["floor"] = measure_floor(floor, steps, repeats, workdir, log)
         else:
             log("floor.py not found (give --floor PATH): the messaging-floor comparison is skipped")
-        for n in sizes:
+        for n in ([] if delay_only else sizes):
             if n in RING_STEPS:  # one process per follower
                 report["rings"].append(measure_ring(n, 1, ring_repeats, workdir, log))
-        if 100 in sizes and per_process > 1:
+        if 100 in sizes and per_process > 1 and not delay_only:
             report["rings"].append(measure_ring(100, per_process, ring_repeats, workdir, log, modes=("full",)))
-        if THOUSAND["n"] in sizes:
+        if THOUSAND["n"] in sizes and not delay_only:
             log("N = 1,000 in ten processes of 100 against N = 100 in ten of 10 (alternated):")
             report["thousand"] = measure_thousand(ring_repeats, workdir, log)
-        if realtime_factors:
+        if realtime_factors and not delay_only:
             log("paper preset in real time, rising factors:")
             report["realtime"] = measure_realtime(realtime_factors, workdir, log)
     out = out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     report["scale_ratios"] = scale_ratios(report)
     (out / "bench.json").write_text(json.dumps(report, indent=2))
-    plot(report, out / "time_per_step.png")
+    if report["rings"]:
+        plot(report, out / "time_per_step.png")
     print_tables(report)
-    print(f"\nreport: {out / 'bench.json'}; plot: {out / 'time_per_step.png'}")
+    print(f"\nreport: {out / 'bench.json'}" + (f"; plot: {out / 'time_per_step.png'}" if report["rings"] else ""))
     return report
