@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from sff.agents.chebyshev import ChebyshevBasis
 from sff.agents.law import Law, LawContext, LawError, LawGains, law_class
 from sff.bus.network import LinkModel, build_link_model
+from sff.bus.phases import step_phases
 from sff.plant.desired import DesiredMotion, mean_motion_rad_s
 
 
@@ -36,6 +37,7 @@ class RunSettings:
     checkpoint_every_steps: int
     topology: str  # bus.topology: "graph" (agents are peers) or "star" (agents are clients of the plant's router)
     realtime: bool = False  # sim.realtime: act on what has arrived, no waiting for the neighbours
+    phases: int = 3  # 2: State -> Control, each s_i(k) sent with u_i(k) (``step_phases``); 3: State -> Sliding -> Control
 
 
 @dataclass(frozen=True)
@@ -62,10 +64,15 @@ def parse_scenario(text: str) -> dict:
         raise ConfigError(f"not a TOML scenario: {error}") from None
 
 
+def step_s(sim: dict) -> float:
+    """The agents' step: the control period, else the integration step."""
+    return float(sim.get("control_period_s", sim["dt_s"]))
+
+
 def run_settings(data: dict) -> RunSettings:
     try:
         sim, degraded = data["sim"], data["degraded"]
-        dt = float(sim.get("control_period_s", sim["dt_s"]))  # the agents' step
+        dt = step_s(sim)
         return RunSettings(
             dt_s=dt,
             steps=round(float(sim["duration_s"]) / dt),
@@ -78,6 +85,7 @@ def run_settings(data: dict) -> RunSettings:
             checkpoint_every_steps=max(1, round(float(degraded["checkpoint_every_s"]) / dt)),
             topology=str(data.get("bus", {}).get("topology", "graph")),
             realtime=bool(sim.get("realtime", False)),
+            phases=step_phases(data)[0],
         )
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario lacks or mistypes {error}") from None
@@ -130,7 +138,7 @@ def follower_config(data: dict, follower_id: int) -> FollowerConfig:
         )
         law = str(follower.get("law") or c["law"])
         options = {**c.get("options", {}), **follower.get("options", {}), **follower.get("pd", {})}
-        context = LawContext(follower_id, float(follower["mass_kg"]), desired, n_rad_s, run_settings(data).dt_s,
+        context = LawContext(follower_id, float(follower["mass_kg"]), desired, n_rad_s, step_s(data["sim"]),
                              tuple(j for j, _ in neighbours), tuple(a for _, a in neighbours), gains, basis, options)
         seed = int(data["sim"]["seed"])
         links = {j: build_link_model(data.get("network", {}), seed, j, follower_id) for j, _ in neighbours}

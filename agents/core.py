@@ -12,6 +12,12 @@ directly. Step k as a core sees it:
    membership), never this process's own view of its neighbours: so every agent of a step uses
    the same neighbours;
 4. ``advance(k)``: the weight law (16) over the step, and the next step's preparation.
+
+In a two-phase run (``RunSettings.phases``, ``agents.config.step_phases``) step k's law needs
+only what its neighbours sent up to step k - 1 (every link delays s_j by at least a step), so
+``control(k)`` takes every message held up to step k through its link - those of step k only
+queue there, due at k + 1 at the earliest - and ``missing_before(k, ...)`` says whose s_j(k - 1)
+has not come.
 """
 
 from __future__ import annotations
@@ -49,6 +55,9 @@ class AgentCore:
         self._a = tuple(a for _, a in config.neighbours)  # a_ij, in neighbour order
         self._weights = list(self._a)
         self.realtime = settings.realtime
+        self.two_phase = settings.phases == 2
+        self._newest = [-1] * len(self.neighbour_ids)  # per neighbour, the newest step of an s_j that came
+        self._position = {j: n for n, j in enumerate(self.neighbour_ids)}
         self.sliding_m = ZERO
         self.messages_sent = 0
 
@@ -69,6 +78,9 @@ class AgentCore:
     def deliver(self, sender: int, step: int, sequence: int, time_s: float, value: tuple, latency_s: float) -> None:
         self.last_sequence[sender] = sequence
         self.buffers[sender][step] = (sequence, time_s, value, latency_s)
+        n = self._position[sender]
+        if step > self._newest[n]:
+            self._newest[n] = step
 
     def expected(self, membership: bytes) -> list[int]:
         """Positions (in neighbour order) of the neighbours taking part in the step."""
@@ -81,6 +93,14 @@ class AgentCore:
             return []
         ids, buffers = self.neighbour_ids, self._buffers
         return [ids[n] for n in expected if step not in buffers[n]]
+
+    def missing_before(self, step: int, previous: list[int], expected: list[int]) -> list[int]:
+        """Two phases: the neighbours taking part in step - 1 (``previous``, as this agent last
+        knew it) and in this step whose s_j(step - 1) has not come - nor a later one: a neighbour
+        that has sent one of this step or after will not send that of step - 1 any more (it was
+        out of step - 1 as the plant saw it)."""
+        ids, newest, before = self.neighbour_ids, self._newest, step - 1
+        return [ids[n] for n in expected if n in previous and newest[n] < before]
 
     # -- the step ---------------------------------------------------------------------------
     def sliding(self, step: int, time_s: float, state) -> tuple[float, float, float]:
@@ -98,8 +118,12 @@ class AgentCore:
         """Step 3: each neighbour's message of this step through its link, then u_i(k)."""
         values, weights, a = [], self._weights, self._a
         hold = self.hold_gone
+        through = self.realtime or self.two_phase
         for n, (link, buffer) in enumerate(zip(self._receivers, self._buffers)):
-            if self.realtime and buffer:  # everything sent up to this step, in order, however late it came
+            # Everything sent up to this step, in order: in real time however late it came; in two
+            # phases the s_j(k - 1) awaited and, if it has come already, s_j(k) (due at k + 1 at the
+            # earliest: its link only queues it, as three phases would at step k).
+            if through and buffer:
                 for sent in sorted(k for k in buffer if k <= step):
                     sequence, time_s, value, latency_s = buffer.pop(sent)
                     link.receive(sequence, sent, time_s, value, latency_s)

@@ -15,6 +15,16 @@ process put what they produce through a ``Port``. Unit tests drive it with event
    state's membership, which the plant sends again mid-step when a follower leaves the step;
 4. each u_i(k), the weight law (16) over the step, now and then W_i as a checkpoint.
 
+In a two-phase run (``RunSettings.phases == 2``: every link delays s_j by at least a step,
+``agents.config.step_phases``) the step is STATES, then NEIGHBOURS for the s_j(k - 1) of every
+neighbour that took part in step k - 1 and takes part in step k - which came with their controls
+of step k - 1, before the plant put State(k), so nearly always before this process wakes - then
+each s_i(k) put just before its u_i(k): one wake a step. The run's last step keeps three phases
+(s_i(K - 1) out first, then every s_j(K - 1) awaited), so that every message of the run goes
+through its link's emulation as in three phases. A neighbour speaking three phases (a foreign
+agent) is served all the same: it waits for our s_i(k), which we send without waiting for anything
+of step k.
+
 Nothing here gives up on a slow plant or neighbour: the plant decides who takes part and when a
 run fails (and says so in its Stop). The process leaves only when the plant is gone: its token
 vanished or its queryable is nowhere for degraded.plant_grace_s, or it answered nothing for the
@@ -106,6 +116,9 @@ class Stepping:
         self.resync = False  # a newer state arrived while a step was in progress (back from being out)
         self.rejoin_step: int | None = None  # the step a resynchronisation jumped to
         self.expected: dict[int, list[int]] = {}
+        self.two_phase = settings.phases == 2 and not settings.realtime
+        self.previous: dict[int, set[int]] | None = None  # two phases: the neighbours each core awaited at the step before
+        self.sliding_out = False  # s_i of the step in hand has been put
         self.live = False  # the tokens are declared: the process takes part from its next state
         self.stopped: Stop | None = None
         self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
@@ -148,6 +161,7 @@ class Stepping:
                 self.rejoin_step = msg.step  # back from being out: the neighbours may not know our subscriptions yet
                 self.states.clear()
                 self.state_payloads.clear()
+                self.previous = None  # two phases: nothing of the steps it missed is awaited
         if msg.present:
             self._forget_absent(msg.present)
         self.states[fid] = msg
@@ -285,14 +299,31 @@ class Stepping:
                     self.resync, self.phase_since = False, self.clock.now()
                 if len(self.states) < len(self.ids) or self._unseen_neighbours():
                     return
-                self.expected = self._send_sliding(self.step)
+                k = self.step
+                if self.two_phase and k < self.settings.steps - 1:  # s_i(k) goes with u_i(k)
+                    self.expected = {fid: core.expected(self.states[fid].present) for fid, core in self.cores.items()}
+                    self.sliding_out = False
+                else:
+                    self.expected = self._send_sliding(k)
+                    self.sliding_out = True
                 self.phase, self.phase_since = NEIGHBOURS, self.clock.now()
             elif self.resync:
                 self.phase = STATES
-            elif any(core.missing(self.step, self.expected[core.id]) for core in self.cores.values()):
+            elif self._awaiting():
                 return
             else:
                 self._complete_step()
+
+    def _awaiting(self) -> bool:
+        """Whether some neighbour's message the step needs has not come: s_j(k) from those taking
+        part (three phases, and a two-phase run's last step), s_j(k - 1) from those that took part
+        in step k - 1 too (two phases)."""
+        k, expected = self.step, self.expected
+        if self.sliding_out and any(core.missing(k, expected[core.id]) for core in self.cores.values()):
+            return True
+        previous = self.previous
+        return previous is not None and any(core.missing_before(k, previous[core.id], expected[core.id])
+                                            for core in self.cores.values())
 
     def _unseen_neighbours(self) -> list[int]:
         """Before the first put of the run, the neighbours whose liveliness token has not reached
@@ -306,6 +337,11 @@ class Stepping:
 
     def _complete_step(self) -> None:
         k = self.step
+        if not self.sliding_out:  # two phases: s_i(k) just before u_i(k), for the neighbours' step k + 1
+            self._send_sliding(k)
+            self.sliding_out = True
+        if self.two_phase:
+            self.previous = {fid: set(expected) for fid, expected in self.expected.items()}
         self._send_controls(k)
         self._advance(k)  # the weight law (16) and the next step's preparation, while the controls travel
         self.previous_payloads = self.state_payloads

@@ -482,6 +482,23 @@ def link_spec(network: dict, sender: int, receiver: int) -> dict:
     return spec
 
 
+def delay_floor_s(spec: dict) -> float:
+    """A lower bound, in seconds, of every delay the model of ``spec`` (a [network] ``delay`` table)
+    can draw over the whole run: 0 where the delay can come arbitrarily close to zero (no delay, a
+    truncated normal, a log-normal) or where the kind is unknown here. Loss, duplication,
+    reordering (which only adds delay) and partitions do not lower it."""
+    kind = spec.get("kind", "none")
+    if kind == "constant":
+        return float(spec["value_s"])
+    if kind == "sinusoid":  # c + A sin(.) >= c - |A|, the least of the paper's (51)
+        return max(0.0, float(spec["c_s"]) - abs(float(spec["amplitude_s"])))
+    if kind == "uniform":
+        return float(spec["low_s"])
+    if kind == "trace":  # linear interpolation, held or looped: never below the least sample
+        return min((float(d) for d in spec.get("delays_s") or ()), default=0.0)
+    return 0.0
+
+
 def build_delay(spec: dict, draws: DrawStream | None) -> DelayModel:
     kind = spec["kind"]
     if kind == "none":

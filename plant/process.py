@@ -21,6 +21,7 @@ import json
 import logging
 import signal
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,7 @@ from sff.bus.messages import (
     protocol_attachment,
     protocol_fields,
 )
+from sff.bus.phases import step_phases
 from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from sff.bus.process import RunFailed, RunStatus, Terminated, exit_code_of, id_list
 from sff.bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
@@ -112,6 +114,10 @@ class PlantProcess:
         self.warnings = list(warnings or [])  # the start-up checks' findings (scenarios.spec.checks), for the summary
         self.scenario_text = scenario_text
         self.scenario_bytes = scenario_text.encode()
+        # Two phases or three (docs/PROTOCOL.md, "The step cycle"): each agent decides it with the
+        # same function from the same resolved scenario; the plant's own step is the same either
+        # way (State out, every Control in), it only says which in summary.json.
+        self.phases, self.phases_reason = step_phases(tomllib.loads(scenario_text))
         self.run_dir = Path(run_dir)
         self.keys = Keys(run_id)
         self.listen = listen
@@ -648,6 +654,7 @@ class PlantProcess:
                      "startup_time_s": self.startup_time_s,
                      "step0_wall_time": self.step0_wall_time,
                      "steps_completed": self.steps_done, "steps_in_journal": in_journal,
+                     "phases": self.phases, "phases_reason": self.phases_reason,
                      "absence": lockstep.absence(), "plant_stalls": lockstep.stall_summary(),
                      "slow_steps": lockstep.slow_steps, "run_instance": self.nonce.hex(),
                      "inbox_dropped": self.inbox.dropped if self.inbox is not None else 0,

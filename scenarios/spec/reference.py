@@ -90,6 +90,10 @@ MEANINGS = {
                             "the swarm runs in real time, which also makes restart times meaningful in simulated time",
     "sim.realtime": "real-time mode (no lockstep barrier, deadline misses; needs `real_time_factor` > 0): "
                     "[Real-time mode](realtime.md#real-time-mode)",
+    "sim.phases": "the lockstep's step: `auto` - two phases (State, Control) where every link's delay is bounded "
+                  "below for the whole run, else three (State, Sliding, Control); `three` - always three. The same "
+                  "trajectories either way; `phases` in summary.json says which and why: "
+                  "[the step cycle](PROTOCOL.md#the-step-cycle-lockstep)",
     "orbit.radius_m": "the leader's semi-major axis (its circular orbit's radius)",
     "orbit.mu_m3_s2": "gravitational parameter (the paper prints none: the standard Earth value)",
     "orbit.eccentricity": "the leader's eccentricity at t = 0; above 0 the plant is inertial",

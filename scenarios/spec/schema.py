@@ -53,6 +53,11 @@ class Sim(Section):
     # No lockstep barrier: each step lasts dt_s / real_time_factor of wall time, the agents act on
     # what has arrived, a control later than its step is a deadline miss (degraded.thrust applies).
     realtime: bool = False
+    # The lockstep's step: "auto" - two phases (State -> Control, each s_i sent with its control)
+    # where every link's delay is bounded below for the whole run, so that no law uses a
+    # neighbour's s_j of the current step (agents.config.step_phases), else three (State -> Sliding
+    # -> Control); "three" - always three. The same trajectories either way; summary.json says which.
+    phases: Literal["auto", "three"] = "auto"
 
     @model_validator(mode="after")
     def _steps(self) -> Sim:
