@@ -146,6 +146,27 @@ def test_no_delay_layer_gives_the_plain_digest(tmp_path):
     assert digests[0] == digests[1]
 
 
+def test_the_two_phase_step_gives_the_three_phase_digest(tmp_path):
+    """paper-delay's links delay every s_j by 0.7 s or more: its step is two-phase (docs/PROTOCOL.md),
+    with the trajectories - and the link records - of the three-phase exchange forced by sim.phases."""
+    runs = {}
+    for phases in ("auto", "three"):
+        out = tmp_path / phases
+        result = sff("run", "paper-delay", "--out", str(out), "--set", "sim.duration_s=3", "--set",
+                     f"sim.phases={phases}", "--quiet", "--no-figures")
+        assert result.returncode == 0, result.stderr
+        runs[phases] = {"summary": json.loads((out / "summary.json").read_text()), "links": read_links(out / "results.h5")}
+    two, three = runs["auto"]["summary"], runs["three"]["summary"]
+    assert (two["phases"], three["phases"]) == (2, 3), (two["phases_reason"], three["phases_reason"])
+    assert "at least 0.7 s" in two["phases_reason"] and three["phases_reason"] == 'sim.phases = "three"'
+    assert two["digest"] == three["digest"] == digest_of(simulate(load_scenario("paper-delay", ["sim.duration_s=3"])))
+    assert two["rejected_by_kind"] == {} and all(f["messages_rejected"] == 0 for f in two["followers"])
+    for link, series in runs["auto"]["links"].items():  # every message through its link's emulation, as in three
+        for name in ("send_step", "imposed_delay_s", "fate", "delivered_send_step", "delivered_step"):
+            np.testing.assert_array_equal(series[name], runs["three"]["links"][link][name], err_msg=f"{link} {name}")
+        assert len(series["fate"]) == 300
+
+
 def test_paper_delay_run_with_law_43_converges_within_60_s(tmp_path):
     out = tmp_path / "paper-delay"
     result = sff("run", "paper-delay", "--out", str(out), "--quiet")

@@ -26,15 +26,19 @@ def _start(args: list[str], log: Path) -> subprocess.Popen:
     return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=open(log, "w"), start_new_session=True)
 
 
-@pytest.mark.parametrize("law, grouped", [("pd", False), ("none", True)])
-def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, law, grouped):
+@pytest.mark.parametrize("scenario, law, grouped", [("paper", "pd", False), ("paper", "none", True),
+                                                    ("paper-delay", "pd", False)])
+def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, scenario, law, grouped):
     """grouped: followers 1 and 3 in one sff process, which takes its States and sends its Controls
-    in Batches (docs/PROTOCOL.md) while the foreign agent's go one by one."""
+    in Batches (docs/PROTOCOL.md) while the foreign agent's go one by one. paper-delay: the sff
+    agents' step is two-phase (each s_i(k) with u_i(k), s_j(k - 1) awaited) and the foreign agent's
+    three-phase (its s_i(k) before its u_i(k)), which the sff agents' laws use."""
     endpoint, out = f"tcp/127.0.0.1:{free_port()}", tmp_path / "plant"
-    sets = [f'follower.2.law="{law}"', "sim.duration_s=5"]
+    steps = 300 if scenario == "paper-delay" else 500
+    sets = [f'follower.2.law="{law}"', f"sim.duration_s={steps / 100}"]
     children = []
     try:
-        plant = _start([*SFF, "plant", "paper", "--run-id", "foreign", "--listen", endpoint, "--out", str(out),
+        plant = _start([*SFF, "plant", scenario, "--run-id", "foreign", "--listen", endpoint, "--out", str(out),
                         *[a for s in sets for a in ("--set", s)]], tmp_path / "plant.log")
         children.append(plant)
         hosted = [["--id", "1", "--id", "3"]] if grouped else [["--id", "1"], ["--id", "3"]]
@@ -50,13 +54,14 @@ def test_a_foreign_agent_written_from_the_protocol_flies_a_follower(tmp_path, la
     finally:
         stop_children(children)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "completed" and summary["steps"] == 500
+    assert summary["status"] == "completed" and summary["steps"] == steps
+    assert summary["phases"] == (2 if scenario == "paper-delay" else 3), summary["phases_reason"]
     fan_out = summary["fan_out"]
     assert fan_out["processes_batched"] == (1 if grouped else 0), fan_out
-    assert fan_out["states_one_by_one"] == 500 * (1 if grouped else 3), fan_out  # follower 2's (or everyone's)
+    assert fan_out["states_one_by_one"] == steps * (1 if grouped else 3), fan_out  # follower 2's (or everyone's)
     assert summary["plant_messages_rejected"] == 0, summary["rejected_by_kind"]  # none of its messages rejected
     assert all(f["messages_rejected"] == 0 for f in summary["followers"]), summary["followers"]  # by the sff agents
-    reference = simulate(load_scenario("paper", sets))
+    reference = simulate(load_scenario(scenario, sets))
     with h5py.File(out / "results.h5", "r") as f:
         q, v = f["q"][:], f["v"][:]
     deviation_m = float(np.max(np.abs(q - reference["q"])))
