@@ -10,17 +10,24 @@ the cache when they differ. (Not here: an agent imports ``plant.desired`` and no
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 NUMERIC_SOURCES_STAMP = "numba-sources.sha256"
 
 
+def sources_digest(package_dir: Path) -> str:
+    """The digest of a package's sources that its numba cache was built from."""
+    import hashlib
+
+    return hashlib.sha256(b"".join(p.read_bytes() for p in sorted(package_dir.glob("*.py")))).hexdigest()
+
+
 def drop_stale_numba_cache(package_dir: Path) -> bool:
     """Remove the numba cache of ``package_dir`` if its sources changed since it was built; returns
     whether it did. (A read-only install keeps no cache there: nothing to do.)"""
-    import hashlib
-
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(package_dir.glob("*.py")))).hexdigest()
+    digest = sources_digest(package_dir)
     cache = package_dir / "__pycache__"
     stamp = cache / NUMERIC_SOURCES_STAMP
     try:
@@ -47,6 +54,28 @@ def check_numba_cache() -> None:
     if not _checked:
         _checked = True
         drop_stale_numba_cache(Path(__file__).parent)
+
+
+def numeric_core_is_cached(inertial: bool = False) -> bool:
+    """Whether numba's cache holds the compiled step (relative or inertial), read from the files
+    numba keeps beside ``plant/stepper.py`` without importing numba (a second of ``sff run``'s
+    start-up, before the plant can start): the index of the step, newer than its source, and built
+    from the current sources (``check_numba_cache`` would drop it otherwise). Where numba keeps its
+    cache elsewhere (NUMBA_CACHE_DIR, a read-only install) numba itself is asked."""
+    package_dir = Path(__file__).parent
+    cache = package_dir / "__pycache__"
+    if os.environ.get("NUMBA_CACHE_DIR") or not os.access(cache if cache.is_dir() else package_dir, os.W_OK):
+        from sff.plant.stepper import numeric_core_is_cached as ask_numba
+
+        return ask_numba(inertial)
+    kernel = "_inertial_plant_step" if inertial else "_plant_step"
+    tag = f"py{sys.version_info[0]}{sys.version_info[1]}"
+    try:
+        source_mtime = (package_dir / "stepper.py").stat().st_mtime
+        fresh = any(index.stat().st_mtime >= source_mtime for index in cache.glob(f"stepper.{kernel}-*.{tag}*.nbi"))
+        return fresh and (cache / NUMERIC_SOURCES_STAMP).read_text() == sources_digest(package_dir)
+    except OSError:
+        return False
 
 
 if __name__ != "sff.plant":  # the repository's folder imported as a top-level package of its own

@@ -26,11 +26,9 @@ import math
 import numpy as np
 
 from sff.plant.dynamics import saturate_kernel
-from sff.plant.settings import FollowerSettings
+from sff.plant.settings import MASS_FLOOR, STANDARD_GRAVITY_M_S2, FollowerSettings
 
-STANDARD_GRAVITY_M_S2 = 9.80665
 NOISE_STREAM, AXIS_STREAM, NAVIGATION_STREAM = 1, 2, 3
-MASS_FLOOR = 1e-3  # of the initial mass: a spacecraft that burnt everything keeps a dry mass
 
 
 def rotation_matrix(axis, angle_rad: float) -> np.ndarray:

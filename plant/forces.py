@@ -22,11 +22,11 @@ import numpy as np
 from numba import njit
 
 from sff.plant import check_numba_cache
+from sff.plant.settings import EARTH_RADIUS_M
 
 check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 
 # -- constants -----------------------------------------------------------------------------------
-EARTH_RADIUS_M = 6378136.3  # EGM96 equatorial radius (Vallado table D-1)
 # Unnormalised zonal coefficients J2..J6 of EGM96 (J_n = -C_n0 sqrt(2n + 1) of the normalised C_n0)
 ZONAL_J = (1.08262668e-3, -2.53265649e-6, -1.61962159e-6, -2.27296083e-7, 5.40681239e-7)
 EARTH_ROTATION_RAD_S = 7.292115e-5  # the Earth's spin about ECI z (the atmosphere co-rotates)

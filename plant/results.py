@@ -8,7 +8,6 @@ import math
 import os
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 # The recorded time series the digest covers, in this order. Everything in them is a
@@ -19,6 +18,8 @@ DIGEST_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "u_cmd", "s", "f_true",
 
 
 def read_datasets(path: Path, names: tuple[str, ...] = DIGEST_DATASETS) -> dict[str, np.ndarray]:
+    import h5py  # here: the launcher writes JSON with this module and reads no HDF5
+
     with h5py.File(path, "r") as f:
         return {name: f[name][()] for name in names if name in f}
 

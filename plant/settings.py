@@ -9,6 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# Physical constants the scenario's checks use too: here, where reading them loads no compiled kernel.
+STANDARD_GRAVITY_M_S2 = 9.80665  # plant.actuators: propellant burnt per unit of impulse, with the Isp
+MASS_FLOOR = 1e-3  # of the initial mass: a spacecraft that burnt everything keeps a dry mass (plant.actuators)
+EARTH_RADIUS_M = 6378136.3  # EGM96 equatorial radius (Vallado table D-1; plant.forces)
+
 
 @dataclass(frozen=True)
 class ActuatorSettings:

@@ -37,8 +37,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
 from sff.bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
 from sff.bus.inbox import Event, Inbox
 from sff.bus.keys import Keys
@@ -55,8 +53,6 @@ from sff.bus.process import (
 )
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from sff.bus.session import close as close_session
-from sff.plant.recorder import recover
-from sff.plant.report import fault_phases, write_run_report
 from sff.plant.results import write_json_atomic
 from sff.scenarios.spec.checks import scenario_warnings
 from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
@@ -603,6 +599,7 @@ class Launcher:
     def _record_fault(self, request: dict) -> None:
         """The fault just carried out, as the plant's event log has it (``plant.lockstep``): the
         summary of a plant that died keeps it (the plant's own log died with it)."""
+        from sff.plant.report import fault_phases
         from sff.scenarios.spec.model import plant_settings
 
         due = next(f for f in fault_phases(plant_settings(self.scenario))
@@ -650,6 +647,9 @@ class Launcher:
 
     def _run(self) -> RunResult:
         connect = self._start()
+        from tqdm import tqdm  # here: the plant is starting meanwhile
+
+
         steps = self.scenario.sim.steps
         session = open_session(connect=[connect], lease_s=self.scenario.bus.lease_s, zenoh_config=self.zenoh_config)
         inbox = self.inbox = Inbox(run_key=self.run_key)
@@ -666,7 +666,7 @@ class Launcher:
             close_session(session)
         return self._conclude(failure)
 
-    def _watch(self, inbox: Inbox, bar: tqdm) -> str | None:
+    def _watch(self, inbox: Inbox, bar) -> str | None:
         """Follow progress until the plant exits; the first unexpected child exit is a failure."""
         total_sim_s = self.scenario.sim.duration_s
         failure = None
@@ -775,6 +775,8 @@ class Launcher:
         (every completed step, after the journal's recovery) and what the launcher saw: the faults
         it carried out, and the times (the stepping time: the newest Progress's, and the wall
         time from it until the plant was gone - it stepped until then)."""
+        from sff.plant.recorder import recover
+        from sff.plant.report import write_run_report
         from sff.scenarios.spec.model import plant_settings
 
         results = self.run_dir / "results.h5"
@@ -809,11 +811,12 @@ class Launcher:
 def compile_numeric_core(scenario: Scenario) -> None:
     """Compile the plant's kernels here, saying so, when numba's cache does not hold them yet
     (a fresh install): otherwise the progress bar would sit at 0 for half a minute."""
-    from sff.plant.core import PlantCore
-    from sff.plant.stepper import numeric_core_is_cached
-    from sff.scenarios.spec.model import plant_settings
+    from sff.plant import numeric_core_is_cached
 
     if not numeric_core_is_cached(scenario.inertial):
+        from sff.plant.core import PlantCore
+        from sff.scenarios.spec.model import plant_settings
+
         print("sff: compiling the numeric core once, about 30 s (numba keeps it for every later run)...",
               file=sys.stderr, flush=True)
         PlantCore(plant_settings(scenario)).warm_up()

@@ -634,7 +634,7 @@ class PropellantBurn:
 
     @property
     def per_step_kg(self) -> float:
-        from sff.plant.actuators import STANDARD_GRAVITY_M_S2
+        from sff.plant.settings import STANDARD_GRAVITY_M_S2
 
         return self.step_s * self.thrust_n / (self.isp_s * STANDARD_GRAVITY_M_S2)
 
@@ -653,7 +653,7 @@ def propellant_burn(scenario: Scenario, follower: Follower, actuator: Actuator) 
     """The worst case of a follower's propellant (None: no isp_s, the mass stays)."""
     if actuator.isp_s is None:
         return None
-    from sff.plant.actuators import MASS_FLOOR
+    from sff.plant.settings import MASS_FLOOR
 
     plant = scenario.plant
     axes = 3 if plant.thrust_limit_mode == "per_axis" else 1
@@ -749,7 +749,7 @@ class Scenario(Section):
             if forces.any:
                 raise ValueError("plant.dynamics = \"relative\" has no perturbations; [plant.forces] needs "
                                  "\"inertial\" (or \"auto\")")
-        from sff.plant.forces import EARTH_RADIUS_M
+        from sff.plant.settings import EARTH_RADIUS_M
 
         # Whatever the forces: the central body is the Earth, and an orbit that dips below its
         # surface (EGM96's equatorial radius) is a collision, whichever dynamics integrate it.
