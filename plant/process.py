@@ -22,6 +22,7 @@ import logging
 import signal
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
@@ -54,12 +55,15 @@ from sff.bus.query import first, query, replier_of
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from sff.bus.session import close as close_session
 from sff.bus.wiring import declare_receivers
-from sff.plant.core import PlantCore
-from sff.plant.links import LinkSeries
 from sff.plant.lockstep import ACCEPTED, LIVE, Limits, Lockstep, ScheduledFault
-from sff.plant.recorder import DiskFull, Recorder
 from sff.plant.report import write_run_report
+from sff.plant.results import DiskFull
 from sff.plant.settings import PlantSettings
+
+if TYPE_CHECKING:
+    from sff.plant.core import PlantCore
+    from sff.plant.links import LinkSeries
+    from sff.plant.recorder import Recorder
 
 log = logging.getLogger(__name__)
 
@@ -119,7 +123,7 @@ class PlantProcess:
         self.bare = bare
         self.ids = settings.follower_ids
         self.index = {fid: i for i, fid in enumerate(self.ids)}
-        self.core = PlantCore(settings, bare=bare)
+        self.core: PlantCore | None = None  # built once the session listens (load_numeric_core)
         self.lockstep = Lockstep(self.ids, lockstep_limits(settings), self, scheduled_faults(settings))
         self.counters: dict[int, dict[str, int]] = {}
         self.rejections = Rejections()
@@ -485,10 +489,20 @@ class PlantProcess:
         self.stop_pub = declare_publisher(session, keys.stop, run_key=run_key)
         self.token = session.liveliness().declare_token(keys.alive_plant)
 
+    def load_numeric_core(self) -> None:
+        """Import and build the numeric core and load its compiled step from numba's cache (over a
+        second, numba's import most of it), and import h5py for the record: once the session listens
+        and answers, so that the agents connect and fetch the scenario meanwhile."""
+        from sff.plant.core import PlantCore
+        from sff.plant.links import LinkSeries  # noqa: F401 - h5py's import: here, not at step 0
+
+        self.core = PlantCore(self.settings, bare=self.bare)
+        self.core.warm_up()
+
     def _wait_for_agents(self) -> None:
         """Until every follower has answered from a session of its own and every state publisher
         has matched (polled: a matching listener would hold a thread per follower)."""
-        self.core.warm_up()
+        self.load_numeric_core()
         waiting = dict(enumerate(self.state_pubs))
         timeout = self.settings.startup_timeout_s
         lockstep = self.lockstep
@@ -517,6 +531,9 @@ class PlantProcess:
         # chunks of about one report's records: an append rewrites at most the partial chunk it starts in
         chunk_rows = min(max(s.steps, 1), s.link_report_steps or LINK_CHUNK_ROWS, LINK_CHUNK_ROWS)
         links = {(j, f.id) for f in s.followers for j in f.neighbours}
+        from sff.plant.links import LinkSeries
+        from sff.plant.recorder import Recorder
+
         if not self.bare:
             self.recorder = Recorder(self.run_dir / "results.h5", len(self.ids), self._attrs(), s.record_flush_steps,
                                      self.core.extras)

@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from sff.plant import check_numba_cache
+from sff.plant.results import DiskFull
 
 check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 
@@ -172,10 +173,6 @@ def _append_block(f: h5py.File, records: np.ndarray, n_followers: int, extras: t
 
 
 RESERVE_BYTES = 2**20  # kept free on the run's disk for the summary and HDF5's metadata
-
-
-class DiskFull(Exception):
-    """The run's disk has no room for the next block: the run stops with every written row valid."""
 
 
 def require_room(directory: Path, nbytes: int, what: str) -> None:

@@ -17,6 +17,10 @@ DIGEST_DATASETS = ("t", "q", "v", "q_des", "v_des", "u", "u_cmd", "s", "f_true",
                    "leader_r_eci_m", "leader_v_eci_m_s", "q_nav", "v_nav", "mass_kg")
 
 
+class DiskFull(Exception):
+    """The run's disk has no room for the next block: the run stops with every written row valid."""
+
+
 def read_datasets(path: Path, names: tuple[str, ...] = DIGEST_DATASETS) -> dict[str, np.ndarray]:
     import h5py  # here: the launcher writes JSON with this module and reads no HDF5
 

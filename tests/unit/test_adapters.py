@@ -145,6 +145,7 @@ def plant(tmp_path, signals):
     process = PlantProcess(plant_settings(scenario), dump_scenario(scenario), tmp_path, RUN, listen=[], bare=True)
     session = Session("plant")
     process._declare(session)
+    process.load_numeric_core()  # in a run: once the session listens, while the agents start
     for fid in process.ids:
         assert process.lockstep.on_pong(fid, f"agent{fid}", -1) is None
     process.lockstep.start()
