@@ -25,7 +25,8 @@ from sff.bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
 from sff.bus.inbox import Rejections, Senders
 from sff.bus.keys import Keys
 from sff.bus.messages import PROTOCOL_VERSION, Checkpoint, MessageRejected, hex_field, protocol_attachment, protocol_fields
-from sff.bus.query import first, query, replier_of
+from sff.bus.protocol import SCENARIO_QUERY_TIMEOUT_S
+from sff.bus.query import QueryableWatch, first, query, replier_of
 from sff.bus.session import file_endpoints
 
 log = logging.getLogger(__name__)
@@ -107,12 +108,22 @@ class Handshake:
         Each query carries a fresh challenge; a reply counts only if it is signed for it (in a keyed
         run) - checked before anything else of the reply is read. The reply names the run instance
         (its nonce), to which every later MAC of the run is bound."""
-        session, deadline = self.session, time.monotonic() + self.startup_timeout_s
+        deadline = time.monotonic() + self.startup_timeout_s
+        keyed = self.run_key.enabled
+        plant = QueryableWatch(self.session, self.keys.scenario)  # the plant may start after us: sff run starts both at once
+        try:
+            return self._ask_for_scenario(plant, deadline, keyed)
+        finally:
+            plant.close()
+
+    def _ask_for_scenario(self, plant: QueryableWatch, deadline: float, keyed: bool) -> dict:
+        session = self.session
         unsigned: set[str] = set()  # sessions that answered without a valid MAC
         refusal, refused_at, versions = None, None, set()
         mismatch_at = None  # when a reply signed with another key came (a stranger's, or the plant's with another key)
-        keyed = self.run_key.enabled
         while time.monotonic() < deadline:
+            # Ask once a queryable is in reach (at most a query's timeout later: ask anyway).
+            plant.wait(min(SCENARIO_QUERY_TIMEOUT_S, deadline - time.monotonic()))
             answers = {}  # replier session -> (nonce, scenario text); every reply, not Zenoh's consolidated one
             challenge = new_nonce()
             attachment = protocol_attachment(challenge=challenge)

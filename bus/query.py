@@ -11,6 +11,7 @@ as it comes, none is held back for another), and the caller reads them until the
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterable
 from typing import TypeVar
 
@@ -54,3 +55,32 @@ def first(replies: Iterable[zenoh.Reply], accept: Callable[[zenoh.Reply], T | No
 def replier_of(reply: zenoh.Reply) -> str | None:
     """The Zenoh session id of a reply's replier, as sff writes session ids."""
     return str(reply.replier_id.zid) if reply.replier_id is not None else None
+
+
+class QueryableWatch:
+    """Whether a queryable on ``key`` is within reach, with a wait until one is (the matching
+    status of a querier on it): a process started before the one that answers - an agent before
+    its plant - waits for that queryable instead of asking again and again (a query that no
+    queryable matches comes back at once, empty). One listener thread while it lasts: ``close``
+    it once the answer has come."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self._matched = threading.Event()
+        self._querier = session.declare_querier(key, target=TARGETS["all"])
+        self._listener = self._querier.declare_matching_listener(self._on_status)
+        if self._querier.matching_status.matching:
+            self._matched.set()
+
+    def _on_status(self, status) -> None:
+        if status.matching:
+            self._matched.set()
+        else:
+            self._matched.clear()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Until a queryable matches (True), or ``timeout_s`` has passed (False)."""
+        return self._matched.wait(max(0.0, timeout_s))
+
+    def close(self) -> None:
+        self._listener.undeclare()
+        self._querier.undeclare()

@@ -495,35 +495,43 @@ class Launcher:
                                                                  CLAIMED_ENV: str(self.run_dir.resolve())})
         self.children.append(self.plant)
         self.plant_started_at = time.monotonic()
-        endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
-        connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+        # The plant's endpoint is ours to choose, so the first agents start with the plant, not after
+        # it: they import while it does, retry their connections until it listens and wait for its
+        # scenario queryable (agents.handshake). The rest follow as those are done.
+        connect = listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
         self.endpoint = connect
         star = self.scenario.bus.topology == "star"
         taken: set[int] = set()
         self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_listen_port(taken)}" for _ in self.hosts]
-        self._start_agents(logs)
-        return connect
-
-    def _start_agents(self, logs: Path) -> None:
-        """Start the agent processes a few at a time: start-up (imports, the scenario, the
-        session) is CPU-bound, and a hundred at once on two cores starve each other's Zenoh
-        threads. The next starts when one has printed its
-        AGENT_READY_LINE (or ended)."""
         pending = list(range(len(self.hosts)))
         starting: dict[int, Child] = {}
         if self.show_progress and len(pending) > STARTING_AT_ONCE:  # a large swarm takes seconds to start
             print(f"sff: starting {len(pending)} agent processes, {STARTING_AT_ONCE} at a time...",
                   file=sys.stderr, flush=True)
+        self._start_next_agents(pending, starting, logs)
+        wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
+        self._start_agents(pending, starting, logs)
+        return connect
+
+    def _start_next_agents(self, pending: list[int], starting: dict[int, Child], logs: Path) -> None:
+        """Start the next agent processes of ``pending`` until STARTING_AT_ONCE are starting
+        (``starting``: by the descriptor of their stdout)."""
+        while pending and len(starting) < STARTING_AT_ONCE:
+            h = pending.pop(0)
+            role = self._role(h)
+            child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE,
+                                run_key=self.run_key, cpu=self._cpu(h))
+            self.children.append(child)
+            starting[child.process.stdout.fileno()] = child
+            self._write_process_table(self.endpoint)
+
+    def _start_agents(self, pending: list[int], starting: dict[int, Child], logs: Path) -> None:
+        """Start the agent processes a few at a time: start-up (imports, the scenario, the
+        session) is CPU-bound, and a hundred at once on two cores starve each other's Zenoh
+        threads. The next starts when one has printed its AGENT_READY_LINE (or ended)."""
         deadline = time.monotonic() + self.scenario.sim.startup_timeout_s
         while pending or starting:
-            while pending and len(starting) < STARTING_AT_ONCE:
-                h = pending.pop(0)
-                role = self._role(h)
-                child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE,
-                                    run_key=self.run_key, cpu=self._cpu(h))
-                self.children.append(child)
-                starting[child.process.stdout.fileno()] = child
-                self._write_process_table(self.endpoint)
+            self._start_next_agents(pending, starting, logs)
             if time.monotonic() > deadline or not self.plant.alive():
                 break  # the plant's own start-up timeout (or its exit) reports what is missing
             ready, _, _ = select.select(list(starting), [], [], POLL_S)
