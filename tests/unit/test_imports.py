@@ -108,3 +108,33 @@ def test_the_exit_codes_are_defined_once():
             if any(name.startswith("EXIT_") for name in names):
                 defining.add(str(path.relative_to(ROOT)))
     assert defining == {"bus/process.py"}
+
+
+def loaded_after(code: str, modules: tuple[str, ...]) -> list[str]:
+    """Which of ``modules`` a fresh interpreter holds after running ``code``."""
+    probe = f"import sys\n{code}\nprint(sorted(m for m in {modules!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, check=True)
+    return ast.literal_eval(out.stdout.strip())
+
+
+def test_sff_run_starts_its_plant_without_the_plants_libraries():
+    """What `sff run` does before it starts the plant (load and check the scenario, claim the run
+    directory) loads neither numba nor h5py, scipy, matplotlib: each would delay the plant's start."""
+    code = ("import sff.scenarios.cli as c; c.build_parser()\n"
+            "from sff.scenarios.launch.launcher import Launcher, check_laws, dump_scenario, run_scenario\n"
+            "from sff.scenarios.spec.checks import scenario_warnings\n"
+            "from sff.scenarios.spec.loader import load_scenario\n"
+            "s = load_scenario('paper'); check_laws(s); scenario_warnings(s); dump_scenario(s)")
+    assert loaded_after(code, ("numba", "h5py", "scipy", "matplotlib", "pandas", "xarray")) == []
+
+
+def test_the_plant_listens_before_it_loads_numba():
+    """A plant process builds itself and opens its session with no compiled kernel loaded: numba and
+    h5py come after (PlantProcess.load_numeric_core), while the agents connect."""
+    code = ("import sff.scenarios.cli as c; c.build_parser()\n"
+            "from sff.plant.process import PlantProcess\n"
+            "from sff.scenarios.launch.launcher import claim_run_dir\n"
+            "from sff.scenarios.spec.loader import dump_scenario, load_scenario\n"
+            "from sff.scenarios.spec.model import plant_settings\n"
+            "s = load_scenario('paper'); PlantProcess(plant_settings(s), dump_scenario(s), 'unused', 'r', listen=[])")
+    assert loaded_after(code, ("numba", "h5py", "scipy", "matplotlib", "pandas", "xarray")) == []
