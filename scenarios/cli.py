@@ -23,6 +23,7 @@ arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
@@ -857,5 +858,17 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def command() -> None:
+    """The ``sff`` command, and ``python -m sff.scenarios.cli`` (how sff run starts its processes).
+
+    Its work done, the process leaves without the interpreter's last collection over every object
+    it still holds (``gc.freeze``), which is time after the run's results were written: measured on
+    2 cores, the exit of a process holding the launcher's imports and a scenario took 0.07-0.16 s
+    with it and 0.02-0.03 s without; one holding the plant's loaded numeric core 0.45 s and 0.04 s."""
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    command()

@@ -1,7 +1,5 @@
 """``python -m sff ...`` is the ``sff`` command."""
 
-import sys
+from sff.scenarios.cli import command
 
-from sff.scenarios.cli import main
-
-sys.exit(main())
+command()
