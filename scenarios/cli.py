@@ -14,7 +14,7 @@
               [--router-endpoint tls/HOST:PORT]
     sff bench [--steps N] [--repeats R] [--ring-repeats R] [--sizes 3,10,30,100,1000] [--floor PATH]
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
-    sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
+    sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns] | --startup [--repeats R]
 
 Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
 arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
@@ -144,7 +144,7 @@ def fault_lines(s: dict, quiet: bool = False) -> list[str]:
 def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
-    from sff.scenarios.launch.launcher import run_scenario
+    from sff.scenarios.launch.launcher import process_start_time, run_scenario
     from sff.scenarios.spec.loader import ScenarioError
 
     signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)  # SIGTERM stops the run as Ctrl-C does
@@ -157,7 +157,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"processes.followers_per_process={args.followers_per_process}")
     try:
         result = run_scenario(args.scenario, overrides, args.out, args.listen, show_progress=not args.quiet,
-                              faults=args.fault, zenoh_config=args.zenoh_config, figures=False, label=args.label)
+                              faults=args.fault, zenoh_config=args.zenoh_config, figures=False, label=args.label,
+                              started_at=process_start_time())  # summary.json's startup_s: from `sff run` itself
     except ScenarioError as error:
         return _bad_input(str(error))
     # the result first: a swarm's figures take a while
@@ -520,6 +521,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from sff.scenarios.bench.trust import silent_trials
 
         return EXIT_FAILED if silent_trials(report) else EXIT_OK
+    if args.startup:
+        from sff.scenarios.bench.startup import print_report, run_startup
+
+        out = args.out or Path("runs") / f"startup-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        print_report(run_startup(args.repeats or 5, Path(out)))
+        print(f"report: {out}")
+        return EXIT_OK
     if args.soak:
         from sff.scenarios.bench.soak import print_report, run_soak
 
@@ -823,6 +831,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--trials", type=_positive_int, default=10, help="--trust: trials of each case (default 10)")
     bench.add_argument("--flood-s", type=float, default=300.0,
                        help="--trust: seconds of the flood case, each with and without the flood (default 300; 0 skips)")
+    bench.add_argument("--startup", action="store_true",
+                       help="instead of speed: cold `sff run paper` runs (caches warm): the time from the command "
+                            "to step 0 and from the last step to exit, medians of --repeats (default 5)")
     bench.add_argument("--soak", action="store_true",
                        help="instead of speed: one long paced run, the RSS of each of its processes sampled, and "
                             "their growth per 100,000 steps (target: at most 1 MB)")

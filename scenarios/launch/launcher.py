@@ -215,6 +215,16 @@ def cpu_assignment(setting: bool | str, followers: int, hosts: int, cpus: list[i
     return [cpus[0]] + [cpus[(h + 1) % len(cpus)] for h in range(hosts)]
 
 
+def process_start_time() -> float:
+    """When this process started (Unix time), from the kernel's record (clock ticks since boot in
+    /proc/self/stat): the interpreter's own start-up and imports count. Now where there is none."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        return time.time() - (time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.time()
+
+
 def runs_directory() -> Path:
     return Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()) / "sff-runs"
 
@@ -429,8 +439,10 @@ class Launcher:
         bare: bool = False,
         show_progress: bool = True,
         zenoh_config: Path | None = None,
+        started_at: float | None = None,
     ) -> None:
         self.scenario = scenario
+        self.started_at = time.time() if started_at is None else started_at  # Unix time: summary's startup_s
         self.zenoh_args = [] if zenoh_config is None else ["--zenoh-config", str(Path(zenoh_config).resolve())]
         self.zenoh_config = zenoh_config
         self.run_dir = run_dir
@@ -664,6 +676,7 @@ class Launcher:
         try:
             sub = session.declare_subscriber(self.keys.progress, inbox.messages("progress"))
             faults = session.declare_queryable(self.keys.fault_all, self._on_fault)
+            threading.Thread(target=self._wake_when_the_plant_exits, daemon=True).start()
             bar = tqdm(total=steps, unit="step", disable=not self.show_progress, dynamic_ncols=True,
                        desc=self.scenario.name, mininterval=0.25, file=sys.stderr)
             failure = self._watch(inbox, bar)
@@ -673,6 +686,11 @@ class Launcher:
         finally:
             close_session(session)
         return self._conclude(failure)
+
+    def _wake_when_the_plant_exits(self) -> None:
+        """Wake ``_watch`` the moment the plant exits, rather than at its next look (POLL_S)."""
+        self.plant.process.wait()
+        self.inbox.post(Event("exited", "plant", authentic=False))  # nothing to read: _watch sees the plant gone
 
     def _watch(self, inbox: Inbox, bar) -> str | None:
         """Follow progress until the plant exits; the first unexpected child exit is a failure."""
@@ -744,6 +762,8 @@ class Launcher:
             failure = failure or f"the plant process ended ({describe_exit(code)}); see {self.plant.log_path}"
             self._write_summary_for_dead_plant(failure)
         summary = json.loads(summary_path.read_text())
+        summary.update(self._timings(summary))
+        write_json_atomic(summary_path, summary)
         self._excuse_late_restarts(summary)
         if summary.get("status") == RunStatus.COMPLETED and failure is None:
             for child in self.children[1:]:
@@ -767,6 +787,16 @@ class Launcher:
                 message = f"{failure}\nplant: {summary['error']}"
             return RunResult(EXIT_FAILED, self.run_dir, summary, message)
         return RunResult(EXIT_OK, self.run_dir, summary, "")
+
+    def _timings(self, summary: dict) -> dict:
+        """What the run cost beside its steps (wall time, s): ``startup_s`` from the start of
+        ``sff run`` (of ``run_scenario`` through the API) to step 0, ``shutdown_s`` from the end of
+        the last step until every process of the run had exited (``sff bench --startup``)."""
+        step0 = summary.get("step0_wall_time")
+        if step0 is None:
+            return {}
+        return {"startup_s": step0 - self.started_at,
+                "shutdown_s": time.time() - (step0 + summary.get("stepping_time_s", 0.0))}
 
     def _excuse_late_restarts(self, summary: dict) -> None:
         """A process started by a restart fault that the end of the run cut off before its follower
@@ -889,9 +919,12 @@ def run_scenario(
     faults: list[str] | None = None,
     zenoh_config: Path | None = None,
     label: str | None = None,
+    started_at: float | None = None,
 ) -> RunResult:
     """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input.
-    ``label``: how the figures and ``sff compare`` name the run (the scenario's ``label``)."""
+    ``label``: how the figures and ``sff compare`` name the run (the scenario's ``label``);
+    ``started_at``: when the run was asked for (Unix time; default now), for summary.json's startup_s."""
+    started_at = time.time() if started_at is None else started_at
     if label is not None:  # a TOML string, whatever it looks like ("1e3" stays text)
         overrides = [*(overrides or []), f"label={json.dumps(label)}"]
     scenario = load_scenario(ref, overrides, faults)
@@ -907,7 +940,7 @@ def run_scenario(
     if not bare:
         compile_numeric_core(scenario)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress,
-                      zenoh_config=zenoh_config).run()
+                      zenoh_config=zenoh_config, started_at=started_at).run()
     if figures and not bare:
         why_not = draw_figures(result)
         if why_not:
