@@ -37,8 +37,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
 from sff.bus.auth import ENV, NONCE_ENV, RunKey, new_nonce
 from sff.bus.inbox import Event, Inbox
 from sff.bus.keys import Keys
@@ -55,8 +53,6 @@ from sff.bus.process import (
 )
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from sff.bus.session import close as close_session
-from sff.plant.recorder import recover
-from sff.plant.report import fault_phases, write_run_report
 from sff.plant.results import write_json_atomic
 from sff.scenarios.launch.zygote import ZYGOTE_ENV, ForkedProcess, fork
 from sff.scenarios.spec.checks import scenario_warnings
@@ -218,6 +214,16 @@ def cpu_assignment(setting: bool | str, followers: int, hosts: int, cpus: list[i
     if len(cpus) < 2 or setting is False or (setting == "auto" and followers > PIN_FOLLOWERS_PER_CPU * len(cpus)):
         return None
     return [cpus[0]] + [cpus[(h + 1) % len(cpus)] for h in range(hosts)]
+
+
+def process_start_time() -> float:
+    """When this process started (Unix time), from the kernel's record (clock ticks since boot in
+    /proc/self/stat): the interpreter's own start-up and imports count. Now where there is none."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        return time.time() - (time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.time()
 
 
 def runs_directory() -> Path:
@@ -438,8 +444,10 @@ class Launcher:
         bare: bool = False,
         show_progress: bool = True,
         zenoh_config: Path | None = None,
+        started_at: float | None = None,
     ) -> None:
         self.scenario = scenario
+        self.started_at = time.time() if started_at is None else started_at  # Unix time: summary's startup_s
         self.zenoh_args = [] if zenoh_config is None else ["--zenoh-config", str(Path(zenoh_config).resolve())]
         self.zenoh_config = zenoh_config
         self.run_dir = run_dir
@@ -504,35 +512,43 @@ class Launcher:
                                                                  CLAIMED_ENV: str(self.run_dir.resolve())})
         self.children.append(self.plant)
         self.plant_started_at = time.monotonic()
-        endpoint = wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
-        connect = endpoint.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+        # The plant's endpoint is ours to choose, so the first agents start with the plant, not after
+        # it: they import while it does, retry their connections until it listens and wait for its
+        # scenario queryable (agents.handshake). The rest follow as those are done.
+        connect = listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
         self.endpoint = connect
         star = self.scenario.bus.topology == "star"
         taken: set[int] = set()
         self.host_listen = [] if star else [f"tcp/127.0.0.1:{free_listen_port(taken)}" for _ in self.hosts]
-        self._start_agents(logs)
-        return connect
-
-    def _start_agents(self, logs: Path) -> None:
-        """Start the agent processes a few at a time: start-up (imports, the scenario, the
-        session) is CPU-bound, and a hundred at once on two cores starve each other's Zenoh
-        threads. The next starts when one has printed its
-        AGENT_READY_LINE (or ended)."""
         pending = list(range(len(self.hosts)))
         starting: dict[int, Child] = {}
         if self.show_progress and len(pending) > STARTING_AT_ONCE:  # a large swarm takes seconds to start
             print(f"sff: starting {len(pending)} agent processes, {STARTING_AT_ONCE} at a time...",
                   file=sys.stderr, flush=True)
+        self._start_next_agents(pending, starting, logs)
+        wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
+        self._start_agents(pending, starting, logs)
+        return connect
+
+    def _start_next_agents(self, pending: list[int], starting: dict[int, Child], logs: Path) -> None:
+        """Start the next agent processes of ``pending`` until STARTING_AT_ONCE are starting
+        (``starting``: by the descriptor of their stdout)."""
+        while pending and len(starting) < STARTING_AT_ONCE:
+            h = pending.pop(0)
+            role = self._role(h)
+            child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE,
+                                run_key=self.run_key, cpu=self._cpu(h))
+            self.children.append(child)
+            starting[child.process.stdout.fileno()] = child
+            self._write_process_table(self.endpoint)
+
+    def _start_agents(self, pending: list[int], starting: dict[int, Child], logs: Path) -> None:
+        """Start the agent processes a few at a time: start-up (imports, the scenario, the
+        session) is CPU-bound, and a hundred at once on two cores starve each other's Zenoh
+        threads. The next starts when one has printed its AGENT_READY_LINE (or ended)."""
         deadline = time.monotonic() + self.scenario.sim.startup_timeout_s
         while pending or starting:
-            while pending and len(starting) < STARTING_AT_ONCE:
-                h = pending.pop(0)
-                role = self._role(h)
-                child = start_child(role, self._agent_args(h), logs / f"{role}.log", stdout=subprocess.PIPE,
-                                    run_key=self.run_key, cpu=self._cpu(h))
-                self.children.append(child)
-                starting[child.process.stdout.fileno()] = child
-                self._write_process_table(self.endpoint)
+            self._start_next_agents(pending, starting, logs)
             if time.monotonic() > deadline or not self.plant.alive():
                 break  # the plant's own start-up timeout (or its exit) reports what is missing
             ready, _, _ = select.select(list(starting), [], [], POLL_S)
@@ -608,6 +624,7 @@ class Launcher:
     def _record_fault(self, request: dict) -> None:
         """The fault just carried out, as the plant's event log has it (``plant.lockstep``): the
         summary of a plant that died keeps it (the plant's own log died with it)."""
+        from sff.plant.report import fault_phases
         from sff.scenarios.spec.model import plant_settings
 
         due = next(f for f in fault_phases(plant_settings(self.scenario))
@@ -655,12 +672,16 @@ class Launcher:
 
     def _run(self) -> RunResult:
         connect = self._start()
+        from tqdm import tqdm  # here: the plant is starting meanwhile
+
+
         steps = self.scenario.sim.steps
         session = open_session(connect=[connect], lease_s=self.scenario.bus.lease_s, zenoh_config=self.zenoh_config)
         inbox = self.inbox = Inbox(run_key=self.run_key)
         try:
             sub = session.declare_subscriber(self.keys.progress, inbox.messages("progress"))
             faults = session.declare_queryable(self.keys.fault_all, self._on_fault)
+            threading.Thread(target=self._wake_when_the_plant_exits, daemon=True).start()
             bar = tqdm(total=steps, unit="step", disable=not self.show_progress, dynamic_ncols=True,
                        desc=self.scenario.name, mininterval=0.25, file=sys.stderr)
             failure = self._watch(inbox, bar)
@@ -671,7 +692,12 @@ class Launcher:
             close_session(session)
         return self._conclude(failure)
 
-    def _watch(self, inbox: Inbox, bar: tqdm) -> str | None:
+    def _wake_when_the_plant_exits(self) -> None:
+        """Wake ``_watch`` the moment the plant exits, rather than at its next look (POLL_S)."""
+        self.plant.process.wait()
+        self.inbox.post(Event("exited", "plant", authentic=False))  # nothing to read: _watch sees the plant gone
+
+    def _watch(self, inbox: Inbox, bar) -> str | None:
         """Follow progress until the plant exits; the first unexpected child exit is a failure."""
         total_sim_s = self.scenario.sim.duration_s
         failure = None
@@ -741,6 +767,8 @@ class Launcher:
             failure = failure or f"the plant process ended ({describe_exit(code)}); see {self.plant.log_path}"
             self._write_summary_for_dead_plant(failure)
         summary = json.loads(summary_path.read_text())
+        summary.update(self._timings(summary))
+        write_json_atomic(summary_path, summary)
         self._excuse_late_restarts(summary)
         if summary.get("status") == RunStatus.COMPLETED and failure is None:
             for child in self.children[1:]:
@@ -765,6 +793,16 @@ class Launcher:
             return RunResult(EXIT_FAILED, self.run_dir, summary, message)
         return RunResult(EXIT_OK, self.run_dir, summary, "")
 
+    def _timings(self, summary: dict) -> dict:
+        """What the run cost beside its steps (wall time, s): ``startup_s`` from the start of
+        ``sff run`` (of ``run_scenario`` through the API) to step 0, ``shutdown_s`` from the end of
+        the last step until every process of the run had exited (``sff bench --startup``)."""
+        step0 = summary.get("step0_wall_time")
+        if step0 is None:
+            return {}
+        return {"startup_s": step0 - self.started_at,
+                "shutdown_s": time.time() - (step0 + summary.get("stepping_time_s", 0.0))}
+
     def _excuse_late_restarts(self, summary: dict) -> None:
         """A process started by a restart fault that the end of the run cut off before its follower
         was back (no ``rejoined_at_step`` in the summary) leaves with an error of its own (the plant
@@ -780,6 +818,8 @@ class Launcher:
         (every completed step, after the journal's recovery) and what the launcher saw: the faults
         it carried out, and the times (the stepping time: the newest Progress's, and the wall
         time from it until the plant was gone - it stepped until then)."""
+        from sff.plant.recorder import recover
+        from sff.plant.report import write_run_report
         from sff.scenarios.spec.model import plant_settings
 
         results = self.run_dir / "results.h5"
@@ -814,11 +854,12 @@ class Launcher:
 def compile_numeric_core(scenario: Scenario) -> None:
     """Compile the plant's kernels here, saying so, when numba's cache does not hold them yet
     (a fresh install): otherwise the progress bar would sit at 0 for half a minute."""
-    from sff.plant.core import PlantCore
-    from sff.plant.stepper import numeric_core_is_cached
-    from sff.scenarios.spec.model import plant_settings
+    from sff.plant import numeric_core_is_cached
 
     if not numeric_core_is_cached(scenario.inertial):
+        from sff.plant.core import PlantCore
+        from sff.scenarios.spec.model import plant_settings
+
         print("sff: compiling the numeric core once, about 30 s (numba keeps it for every later run)...",
               file=sys.stderr, flush=True)
         PlantCore(plant_settings(scenario)).warm_up()
@@ -883,9 +924,12 @@ def run_scenario(
     faults: list[str] | None = None,
     zenoh_config: Path | None = None,
     label: str | None = None,
+    started_at: float | None = None,
 ) -> RunResult:
     """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input.
-    ``label``: how the figures and ``sff compare`` name the run (the scenario's ``label``)."""
+    ``label``: how the figures and ``sff compare`` name the run (the scenario's ``label``);
+    ``started_at``: when the run was asked for (Unix time; default now), for summary.json's startup_s."""
+    started_at = time.time() if started_at is None else started_at
     if label is not None:  # a TOML string, whatever it looks like ("1e3" stays text)
         overrides = [*(overrides or []), f"label={json.dumps(label)}"]
     scenario = load_scenario(ref, overrides, faults)
@@ -901,7 +945,7 @@ def run_scenario(
     if not bare:
         compile_numeric_core(scenario)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress,
-                      zenoh_config=zenoh_config).run()
+                      zenoh_config=zenoh_config, started_at=started_at).run()
     if figures and not bare:
         why_not = draw_figures(result)
         if why_not:

@@ -27,6 +27,7 @@ the sweep use (pid, poll, wait, returncode, stdout). A launcher uses the zygote 
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import select
@@ -403,7 +404,9 @@ def main(argv: list[str]) -> int:
         return 0
     from sff.scenarios.cli import main as sff_main
 
-    return sff_main(forked)
+    code = sff_main(forked)
+    gc.freeze()  # as the sff command: no last collection over everything it holds (scenarios.cli.command)
+    return code
 
 
 if __name__ == "__main__":
