@@ -36,6 +36,7 @@ class RunSettings:
     checkpoint_every_steps: int
     topology: str  # bus.topology: "graph" (agents are peers) or "star" (agents are clients of the plant's router)
     realtime: bool = False  # sim.realtime: act on what has arrived, no waiting for the neighbours
+    batch_sliding: bool = True  # bus.batch_sliding: a process of several puts its s_i in Batches where it can
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ def run_settings(data: dict) -> RunSettings:
             checkpoint_every_steps=max(1, round(float(degraded["checkpoint_every_s"]) / dt)),
             topology=str(data.get("bus", {}).get("topology", "graph")),
             realtime=bool(sim.get("realtime", False)),
+            batch_sliding=bool(data.get("bus", {}).get("batch_sliding", True)),
         )
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario lacks or mistypes {error}") from None

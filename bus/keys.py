@@ -40,6 +40,11 @@ class Keys:
     def sliding_all(self) -> str:
         return f"{self.prefix}/sliding/*"
 
+    def slidings(self, session_id: str) -> str:
+        """The s_i of one step of the followers of the process whose session is this (a Batch), for
+        the processes that host their neighbours."""
+        return f"{self.prefix}/slidings/{session_id}"
+
     def control(self, follower_id: int) -> str:
         return f"{self.prefix}/control/{follower_id}"
 
@@ -60,7 +65,7 @@ class Keys:
         return f"{self.prefix}/controls/*"
 
     def session_in(self, key: str, kind: str) -> str | None:
-        """The Zenoh session id that ``key`` names as a key of ``kind`` ("states", "controls"), or None."""
+        """The Zenoh session id that ``key`` names as a key of ``kind`` ("states", "controls", "slidings"), or None."""
         prefix = f"{self.prefix}/{kind}/"
         tail = key[len(prefix):] if key.startswith(prefix) else ""
         return tail if SESSION_ID_PATTERN.fullmatch(tail) else None

@@ -21,6 +21,9 @@ the attachment of its scenario query and the plant in its reply; either refuses 
     9    Pong      sff/<run>/report/<i>          agent i -> plant (the reply to a Ping)
     10   ReportRequest sff/<run>/report/<i>      plant -> agent i (a query's payload, every
                                                  plant.link_report_steps: what it holds, send the rest)
+    11   Batch     sff/<run>/states/<z>          plant -> the process of session z (its States)
+                   sff/<run>/controls/<z>        process z -> plant (its Controls)
+                   sff/<run>/slidings/<z>        process z -> the processes that take Batches (its s_i)
 """
 
 from __future__ import annotations
@@ -336,9 +339,10 @@ CHECKPOINT_MAX_BYTES = 64 * 1024  # W_i of a network of up to 1,000 basis functi
 class Batch:
     """The messages of one step for the followers of one agent process, in one put: on
     ``states/<Z>`` the plant's States for the followers of the process whose Zenoh session is Z,
-    on ``controls/<Z>`` that process's Controls. ``messages[n]`` is exactly the message that
-    would have gone on follower ``followers[n]``'s own key (``state/I``, ``control/I``), and is
-    read as if it had come there."""
+    on ``controls/<Z>`` that process's Controls, on ``slidings/<Z>`` its followers' Slidings for
+    the other processes that take Batches. ``messages[n]`` is exactly the message that would have
+    gone on follower ``followers[n]``'s own key (``state/I``, ``control/I``, ``sliding/I``), and
+    is read as if it had come there."""
 
     KIND: ClassVar[str] = "batch"
     TAG: ClassVar[int] = 11

@@ -49,7 +49,8 @@ FAULT_TIMEOUT_S = 10.0  # the launcher carries the fault out (starts or kills a 
 
 class Role(enum.Enum):
     """Who takes part in a run. A FOLLOWER is an agent process of one follower, a PROCESS one of
-    several (it may take its States and send its Controls in Batches)."""
+    several (it may take its States, send its Controls and exchange its followers' sliding
+    variables in Batches)."""
 
     PLANT = "plant"
     FOLLOWER = "follower"
@@ -108,6 +109,8 @@ ROWS: tuple[Row, ...] = (
     Row("states", (Batch,), "states", "states/<Z>", frozenset({_P}), frozenset({_K}), BATCH_MAX_BYTES, PUT,
         batch_of="state"),
     Row("sliding", (Sliding,), "sliding", "sliding/<I>", AGENTS, AGENTS, MAX_PAYLOAD_BYTES, PUT),
+    Row("slidings", (Batch,), "slidings", "slidings/<Z>", frozenset({_K}), frozenset({_K}), BATCH_MAX_BYTES, PUT,
+        batch_of="sliding"),
     Row("control", (Control,), "control", "control/<I>", AGENTS, frozenset({_P}), MAX_PAYLOAD_BYTES, PUT),
     Row("controls", (Batch,), "controls", "controls/<Z>", frozenset({_K}), frozenset({_P}), BATCH_MAX_BYTES, PUT,
         batch_of="control"),

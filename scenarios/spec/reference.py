@@ -166,6 +166,10 @@ MEANINGS = {
     "bus.topology": "\"graph\": every agent process connects to the plant and to its neighbours' processes (peers, "
                     "gossip off); \"star\": the plant is a Zenoh router and the agents its clients (see "
                     "[Scale](architecture.md#scale-topology-and-processes))",
+    "bus.batch_sliding": "an agent process of several followers puts its followers' s_i of a step in one Batch on "
+                         "`slidings/<Z>` for the processes that take Batches (one by one on `sliding/I` for any other "
+                         "neighbour); false: every s_i one by one. The same result either way "
+                         "([Batches](PROTOCOL.md#batches-a-process-of-several-followers))",
     "processes.followers_per_process": "followers one agent process hosts (`sff run --followers-per-process K`)",
     "processes.pin_cpus": "`sff run` pins each process to one CPU (the plant to the first, agent processes round robin): "
                           "true, false, or \"auto\" (when there are at most 8 followers per CPU)",

@@ -593,6 +593,10 @@ class Bus(Section):
     # "graph": peers wired along the formation's graph (each agent process connects to the plant and
     # to its neighbours' processes); "star": the plant is a Zenoh router, the agents its clients.
     topology: Literal["graph", "star"] = "graph"
+    # A process of several followers puts its followers' s_i of a step in one Batch (slidings/<Z>) for
+    # the processes that take Batches, instead of one put per s_i; false: one put per s_i (the same
+    # result: each s_i still goes through its own link's emulation).
+    batch_sliding: bool = True
 
 
 class Processes(Section):

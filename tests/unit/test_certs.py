@@ -104,6 +104,9 @@ def test_the_policy_is_the_protocol_table_for_every_role():
     assert granted == expected
     assert ("process-3", "puts", f"sff/*/controls/{agents[1].session}") in granted  # its own Batch key, no other's
     assert not any(k.startswith("sff/*/controls/") for n, a, k in granted if n == "process-3" and agents[1].session not in k)
+    for kind in ("controls", "slidings"):  # a process of several puts its Batches on its own session's keys, no other's
+        assert ("process-3", "puts", f"sff/*/{kind}/{agents[1].session}") in granted
+        assert not any(k.startswith(f"sff/*/{kind}/") for n, a, k in granted if n in ("follower-9", "plant"))
 
 
 def test_a_process_of_several_gets_one_config_with_its_own_session_id(tmp_path):
