@@ -117,6 +117,9 @@ class AgentHost:
         self.batched = len(self.ids) > 1
         self.restored: dict[int, int] = {}  # follower -> the step of the checkpoint its W_i was restored from
         self.role = Role.PROCESS if self.batched else Role.FOLLOWER
+        # A process of several also puts its followers' s_i of a step in one Batch, for the processes
+        # that take Batches: those whose Batch of s_j came here (docs/PROTOCOL.md, "Batches").
+        self.batching_sessions: set[str] = set()
         self._handlers = dispatch_table(self, self.role, replies=(ANSWER, UNANSWERED))
 
     # -- events -------------------------------------------------------------------------
@@ -137,6 +140,27 @@ class AgentHost:
             if event.timestamp is not None else 0.0
         self.stepping.on_sliding(self.keys.follower_in(event.key, "sliding"), msg, event.source,
                                  event.timestamp is not None, latency_s)
+
+    def on_slidings(self, event: Event) -> None:
+        """Another process's s_i of a step, in one put on the key of its own session: each is read as
+        if it had come on its follower's key (``sliding/I``) from that session, and refused, or
+        ignored, as it would have been there. The followers this process has no use for are skipped
+        unread."""
+        source = event.source
+        if source is None or self.keys.session_in(event.key, "slidings") != source:
+            raise MessageRejected("batch", f"a batch on {event.key} from session {str(source)[:8]}..")
+        batch = Batch.decode(event.payload)
+        self.batching_sessions.add(source)  # it takes Batches: what its neighbours here send it can go in ours
+        stepping, rejections = self.stepping, self.rejections
+        watchers, followers = stepping.watchers, self.run_followers
+        latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9
+        for fid, payload in zip(batch.followers, batch.messages):
+            if fid not in watchers and fid in followers:
+                continue  # a neighbour of another process's
+            try:
+                stepping.on_sliding(fid, Sliding.decode(payload), source, True, latency_s)
+            except MessageRejected as error:
+                rejections.add(error, event.key)
 
     def on_state(self, event: Event) -> None:
         self.stepping.on_state(self.keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
@@ -172,9 +196,40 @@ class AgentHost:
     def put_sliding(self, fid: int, payload: bytes) -> None:
         stamp = self.session.new_timestamp()
         self.sliding_pubs[fid].put(payload, timestamp=stamp)
-        if fid in self.stepping.watchers:  # a neighbour hosted here: delivered here, as if it had come back
+        self._hand_over(fid, payload, stamp)
+
+    def _hand_over(self, fid: int, payload: bytes, stamp) -> None:
+        """Follower fid's s_i to its neighbours hosted here, as if it had come back."""
+        if fid in self.stepping.watchers:
             now = stamp.get_time_as_ntp64().as_nanos()
             self._handle(Event("sliding", self.keys.sliding(fid), payload, stamp, now, self.zid))
+
+    def put_slidings(self, slidings: list[tuple[int, bytes]]) -> None:
+        """A step's s_i. From a process that batches them: in one Batch on ``slidings/<Z>`` each s_i
+        whose neighbours elsewhere are all in processes that take Batches (the session that speaks
+        for each is one whose Batch came here), on ``sliding/I`` any other; none for a follower whose
+        neighbours are all hosted here. Each s_i goes once, in one form, through each receiver's
+        link model as before. The Batch goes every step, empty or not: it tells the other processes
+        that this one takes Batches."""
+        if self.slidings_pub is None:
+            for fid, payload in slidings:
+                self.put_sliding(fid, payload)
+            return
+        known, batching, away, session = self.senders.known, self.batching_sessions, self.neighbours_away, self.session
+        followers, payloads = [], []
+        stamp = session.new_timestamp()
+        for fid, payload in slidings:
+            elsewhere = away[fid]
+            if not elsewhere:
+                continue
+            if all(known.get(j) in batching for j in elsewhere):
+                followers.append(fid)
+                payloads.append(payload)
+            else:
+                self.sliding_pubs[fid].put(payload, timestamp=session.new_timestamp())
+        self.slidings_pub.put(Batch(tuple(followers), tuple(payloads)).encode(), timestamp=stamp)
+        for fid, payload in slidings:
+            self._hand_over(fid, payload, stamp)
 
     def put_control(self, fid: int, payload: bytes) -> None:
         self.control_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
@@ -292,13 +347,20 @@ class AgentHost:
         inbox.take_signals()  # a signal now ends the run at its next wait, never inside a compiled call
         # zenoh-python runs each callback on a thread of its own: as few callbacks as will do.
         self.zid = str(session.info.zid())
+        self.run_followers = set(self.settings.follower_ids)
+        self.neighbours_away = {fid: [j for j in core.neighbour_ids if j not in self.cores]  # whose s_j come over the bus
+                                for fid, core in self.cores.items()}
         self._entities = declare_receivers(session, inbox, self, self.role, keys.run_id, self._keys_of,
-                                           stamp_arrival=("sliding",))
+                                           stamp_arrival=("sliding", "slidings"))
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
+        self.slidings_pub = None
         if self.batched:  # one States put in and one Controls put out per step (the plant learns it from our Pongs)
             self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(self.zid),
                                                                            run_key=self.run_key)
+            if self.settings.batch_sliding:  # remote only: nothing this process puts comes back into its callbacks
+                self.slidings_pub = declare_publisher(session, keys.slidings(self.zid), remote_only=True,
+                                                      run_key=self.run_key)
         for fid in self.cores:
             # One put reaches every neighbour in other processes; a neighbour hosted here has it
             # handed over in the process (put_sliding): nothing this process puts comes back into
@@ -345,6 +407,8 @@ class AgentHost:
             if self.settings.topology == "graph":
                 return [wildcard(r, run_id)]
             return [key_of(r, run_id, j) for j in self.stepping.watchers]
+        if r.name == "slidings":  # any process's: which processes host our neighbours is learnt from their Batches
+            return [wildcard(r, run_id)]
         if r.variable == "follower":
             return [key_of(r, run_id, fid) for fid in self.ids]
         if r.variable == "session":

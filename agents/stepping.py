@@ -55,6 +55,7 @@ class Port(Protocol):
     """What the stepping has the agent process do."""
 
     def put_sliding(self, fid: int, payload: bytes) -> None: ...
+    def put_slidings(self, slidings: list[tuple[int, bytes]]) -> None: ...
     def put_control(self, fid: int, payload: bytes) -> None: ...
     def put_controls(self, controls: list[tuple[int, bytes]]) -> None: ...
     def put_checkpoint(self, fid: int, payload: bytes) -> None: ...
@@ -314,9 +315,10 @@ class Stepping:
         self.phase, self.phase_since = STATES, self.clock.now()
 
     def _send_sliding(self, k: int) -> dict[int, list[int]]:
-        """Phase 2: each s_i(k) (13), one put reaching every neighbour; returns, per follower, the
-        neighbours taking part in the step (from the state's membership)."""
-        expected = {}
+        """Phase 2: each s_i(k) (13), one put reaching every neighbour (or, from a process of several,
+        in its Batch of the step); returns, per follower, the neighbours taking part in the step
+        (from the state's membership)."""
+        expected, slidings = {}, []
         for core in self.cores.values():
             state = self.states[core.id]
             sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
@@ -324,9 +326,10 @@ class Stepping:
             if core.neighbour_ids:  # the sequence number is the step
                 payload = Sliding(core.id, k, state.time_s, k, sliding).encode()
                 self.last_sliding[core.id] = (k, payload)
-                self.port.put_sliding(core.id, payload)
+                slidings.append((core.id, payload))
                 core.messages_sent += 1
             expected[core.id] = core.expected(state.present)
+        self.port.put_slidings(slidings)
         return expected
 
     def _send_controls(self, k: int) -> None:

@@ -42,6 +42,9 @@ class Port:
     def put_sliding(self, fid, payload):
         self.sliding.append(payload)
 
+    def put_slidings(self, slidings):
+        self.sliding += [payload for _, payload in slidings]
+
     def put_control(self, fid, payload):
         self.controls.append(payload)
 
