@@ -295,3 +295,88 @@ def test_a_process_of_several_followers_takes_its_states_in_one_batch_on_its_own
     session.deliver(f"sff/{RUN}/states/ab12", Batch((1, 2), tuple(states)).encode(), "plant")
     drain(host)
     assert host.stepping.states.keys() == {1, 2}
+
+
+def test_a_process_of_several_sends_its_s_i_in_one_batch_to_processes_that_take_batches(signals):
+    """Followers 1, 2, 3 of a ring of 6 in one process (session aa01): 2's neighbours are all here, 1's
+    other neighbour 6 is a foreign agent (session f6, one by one), 3's other neighbour 4 is in a
+    process that takes Batches (aa04). Which s_i go in the Batch, which one by one, and what is refused."""
+    data = resolved_data(load_scenario("ring100", ["formation.followers=6"]))
+    from sff.agents.config import follower_config, run_settings
+
+    host = AgentHost([1, 2, 3], RUN, connect=["tcp/127.0.0.1:1"])
+    host.settings = settings = run_settings(data)
+    assert settings.batch_sliding
+    for fid in (1, 2, 3):
+        host.cores[fid] = AgentCore(follower_config(data, fid), settings)
+    host.senders.learn("plant", "plant")
+    host.on_declared = None
+    session = Session("aa01")
+    host._declare(session)
+    assert f"sff/{RUN}/slidings/*" in session.subscribers
+    batches = session.publishers[f"sff/{RUN}/slidings/aa01"].puts
+    one_by_one = {fid: session.publishers[f"sff/{RUN}/sliding/{fid}"].puts for fid in (1, 2, 3)}
+    for j in (1, 2, 3, 4, 6):
+        session.token_subscribers[f"sff/{RUN}/alive/**"](SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/{j}",
+                                                                        kind=zenoh.SampleKind.PUT))
+
+    def step(k: int, present: bytes = b"") -> None:
+        states = tuple(State(k, k * 0.01, (10.0, 0.0, 0.0), (0.0, 0.0, 0.0), present).encode() for _ in (1, 2, 3))
+        session.deliver(f"sff/{RUN}/states/aa01", Batch((1, 2, 3), states).encode(), "plant")
+        drain(host)
+        host.stepping.progress()
+
+    def sliding(j: int, k: int) -> bytes:
+        return Sliding(j, k, k * 0.01, k, (0.1 * j, 0.0, 0.0)).encode()
+
+    def neighbours(k: int, batch_of_4: bool = True) -> None:
+        session.deliver(f"sff/{RUN}/sliding/6", sliding(6, k), "f6")
+        if batch_of_4:  # 5's s_i is for 4's and 6's processes: skipped here, unread
+            session.deliver(f"sff/{RUN}/slidings/aa04", Batch((4, 5), (sliding(4, k), b"\xc1")).encode(), "aa04")
+        drain(host)
+        host.stepping.progress()
+
+    step(0)  # step 0: nobody is known to take Batches yet: every s_i that crosses goes one by one
+    assert [len(one_by_one[fid]) for fid in (1, 2, 3)] == [1, 0, 1]  # 2's neighbours are all here
+    assert Batch.decode(batches[-1]) == Batch((), ())  # the Batch goes all the same: p1 takes Batches
+    neighbours(0)
+    controls = session.publishers[f"sff/{RUN}/controls/aa01"].puts
+    assert [Control.decode(m).step for m in Batch.decode(controls[-1]).messages] == [0, 0, 0]
+    assert host.rejections.total == 0 and host.batching_sessions == {"aa04"}
+
+    step(1)  # 4 speaks from aa04, which takes Batches: 3's s_i goes in ours; 6 (f6) does not: 1's one by one
+    assert Batch.decode(batches[-1]).followers == (3,) and Sliding.decode(Batch.decode(batches[-1]).messages[0]).step == 1
+    assert [len(one_by_one[fid]) for fid in (1, 2, 3)] == [2, 0, 1]
+    neighbours(1)
+    assert Batch.decode(controls[-1]).followers == (1, 2, 3)
+
+    # Refused as on sliding/I, and counted: a Batch on another session's key, one that is not a Batch,
+    # a Sliding of 4 from a session that does not speak for it, and a replay of an older step's.
+    for key, payload, zid in ((f"sff/{RUN}/slidings/aa04", Batch((4,), (sliding(4, 2),)).encode(), "aa09"),
+                              (f"sff/{RUN}/slidings/aa04", b"\x93\x0b", "aa04"),
+                              (f"sff/{RUN}/slidings/aa09", Batch((4,), (sliding(4, 2),)).encode(), "aa09"),
+                              (f"sff/{RUN}/slidings/aa04", Batch((4,), (sliding(4, 0),)).encode(), "aa04")):
+        session.deliver(key, payload, zid)
+        drain(host)
+    assert host.rejections.by_kind == {"batch": 2, "sliding": 2}
+    assert "aa09" in host.batching_sessions and host.senders.known[4] == "aa04"
+
+    step(2, present=bytes([0b110111]))  # 4 is out of step 2: it may come back elsewhere, so 3's goes one by one
+    assert Batch.decode(batches[-1]).followers == () and [len(one_by_one[fid]) for fid in (1, 2, 3)] == [3, 0, 2]
+
+
+def test_with_batch_sliding_false_every_s_i_goes_one_by_one(signals):
+    data = resolved_data(load_scenario("ring100", ["formation.followers=6", "bus.batch_sliding=false"]))
+    from sff.agents.config import follower_config, run_settings
+
+    host = AgentHost([1, 2, 3], RUN, connect=["tcp/127.0.0.1:1"])
+    host.settings = settings = run_settings(data)
+    for fid in (1, 2, 3):
+        host.cores[fid] = AgentCore(follower_config(data, fid), settings)
+    host.senders.learn("plant", "plant")
+    host.on_declared = None
+    session = Session("aa01")
+    host._declare(session)
+    assert f"sff/{RUN}/slidings/aa01" not in session.publishers
+    host.put_slidings([(fid, Sliding(fid, 0, 0.0, 0, (0.0, 0.0, 0.0)).encode()) for fid in (1, 2, 3)])
+    assert [len(session.publishers[f"sff/{RUN}/sliding/{fid}"].puts) for fid in (1, 2, 3)] == [1, 1, 1]
