@@ -120,6 +120,7 @@ class AgentHost:
         # A process of several also puts its followers' s_i of a step in one Batch, for the processes
         # that take Batches: those whose Batch of s_j came here (docs/PROTOCOL.md, "Batches").
         self.batching_sessions: set[str] = set()
+        self.sliding_puts = {"batches": 0, "in_batches": 0, "one_by_one": 0}  # of put_slidings: logged at the end
         self._handlers = dispatch_table(self, self.role, replies=(ANSWER, UNANSWERED))
 
     # -- events -------------------------------------------------------------------------
@@ -228,6 +229,10 @@ class AgentHost:
             else:
                 self.sliding_pubs[fid].put(payload, timestamp=session.new_timestamp())
         self.slidings_pub.put(Batch(tuple(followers), tuple(payloads)).encode(), timestamp=stamp)
+        puts = self.sliding_puts
+        puts["batches"] += 1
+        puts["in_batches"] += len(followers)
+        puts["one_by_one"] += len(slidings) - len(followers)
         for fid, payload in slidings:
             self._hand_over(fid, payload, stamp)
 
@@ -426,3 +431,7 @@ class AgentHost:
         gc.freeze()  # what start-up built is never collected: the collector looks at the step's objects only
         self.dispatcher = Dispatcher(self.inbox, self._handle, stepping.progress)
         self.dispatcher.watch(stepping.tick, WATCH_POLL_S)
+        if self.slidings_pub is not None:
+            puts = self.sliding_puts
+            log.info("%s: %d s_i went in %d Batches, %d one by one or to this process's own", self.name,
+                     puts["in_batches"], puts["batches"], puts["one_by_one"])

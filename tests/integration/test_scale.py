@@ -245,3 +245,33 @@ def test_the_ring_floors_followers_leave_when_its_plant_is_killed():
         for pid in kids:
             if pid_alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_sliding_batches_give_the_digest_and_the_link_records_of_one_put_per_s_i(tmp_path):
+    """Issue 27: a process of several puts its followers' s_i in one Batch per step for the other
+    processes; each s_i in it still goes through its own link's model (here lossy, jittered and
+    duplicating) and records: the same digest and the same /links as one put per s_i."""
+    sets = ["formation.kind=random_sparse", "formation.degree=4", "formation.followers=12", "sim.duration_s=0.5",
+            "network.default.loss.kind=bernoulli", "network.default.loss.p=0.1", "network.default.duplicate_p=0.1",
+            "network.default.delay.kind=uniform", "network.default.delay.low_s=0.0",
+            "network.default.delay.high_s=0.03"]
+    links = {}
+    for batched in ("true", "false"):
+        out = tmp_path / batched
+        result = sff("run", "ring100", "--out", str(out), "--followers-per-process", "4", "--quiet", "--no-figures",
+                     *[a for kv in [*sets, f"bus.batch_sliding={batched}"] for a in ("--set", kv)])
+        assert result.returncode == 0, result.stderr[-2000:]
+        summary = summary_of(out)
+        assert summary["status"] == "completed" and [f["messages_rejected"] for f in summary["followers"]] == [0] * 12
+        with h5py.File(out / "results.h5") as f:  # all but the wall-clock measurements
+            links[batched] = {name: f["links"][name][()] for name in f["links"]
+                              if name not in ("transport_latency_s", "measured_delay_s")}
+        logs = " ".join(p.read_text() for p in (out / "logs").glob("agents-*.log"))
+        assert "rejected" not in logs
+        if batched == "true":  # after step 0, nearly every s_i that crosses goes in a Batch
+            assert logs.count("s_i went in 50 Batches") == 3, logs
+    assert summary_of(tmp_path / "true")["digest"] == summary_of(tmp_path / "false")["digest"] == \
+        digest_of(simulate(load_scenario("ring100", sets)))
+    assert links["true"].keys() == links["false"].keys() and len(links["true"]["fate"]) > 0
+    for name, values in links["true"].items():
+        assert np.array_equal(values, links["false"][name]), name
