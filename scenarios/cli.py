@@ -16,6 +16,7 @@
     sff bench --trust [--trials N] [--flood-s S] | --soak [--soak-s S] [--soak-factor F]
     sff bench --perturbed [--orbits X] [--repeats R] | --cluster [--samples N] [--netns]
     sff bench --campaign [--samples N] [--repeats R] [--with-cluster]
+    sff bench --sparse [--sizes 300,1000] [--ring-repeats R]
 
 Exit codes (bus.process): 0 success, 1 a run that failed or was degraded, 2 bad input (scenario,
 arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
@@ -549,6 +550,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(report, indent=2))
         return EXIT_OK
+    if args.sparse:
+        from sff.scenarios.bench.speed import SPARSE, run_sparse_bench
+
+        try:
+            sizes = [int(n) for n in args.sizes.split(",")] if args.sizes else [300]
+        except ValueError:
+            sizes = []
+        if not sizes or not set(sizes) <= set(SPARSE):
+            return _bad_input(f"--sparse --sizes: expected some of {','.join(map(str, SPARSE))}, found {args.sizes!r}")
+        report = run_sparse_bench(sizes, repeats=args.ring_repeats, out=args.out)
+        if args.json:
+            print(json.dumps(report, indent=2))
+        return EXIT_OK
     if args.perturbed:
         from sff.scenarios.bench.perturbed import run_perturbed
 
@@ -844,6 +858,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="--soak: real-time factor (default 1: an hour of flight in an hour)")
     bench.add_argument("--soak-sample-s", type=float, default=60.0, help="--soak: seconds between samples (default 60)")
     bench.add_argument("--soak-scenario", default="paper", help="--soak: the scenario (default paper)")
+    bench.add_argument("--sparse", action="store_true",
+                       help="instead of the rings: random_sparse of degree 4 at --sizes 300 (K = 30; default) and/or "
+                            "1000 (K = 100), its s_i in Batches and one by one, against the ring of the same size, "
+                            "alternated --ring-repeats times")
     bench.add_argument("--perturbed", action="store_true",
                        help="one orbit at control_period_s = 0.1 with J2 and drag against the two-body plant")
     bench.add_argument("--orbits", type=float, default=1.0, help="--perturbed: orbits of each run (default 1)")

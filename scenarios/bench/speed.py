@@ -11,6 +11,9 @@
    all the run's processes together, threads and sockets per agent process, and the wall time
    from launch to step 0. The floor's own N30/N10 and N100/N10 say what the machine allows.
 
+   ``--sparse``: random_sparse of degree 4 at N = 300 (K = 30) and 1,000 (K = 100), its s_i in
+   Batches and one put per s_i, against the ring of the same N and K (issue 27).
+
 3. **Real time**: the paper preset in real-time mode (``sim.realtime``) at rising factors, each
    for about ``REALTIME_WALL_S`` of wall time (at least 1,000 steps): deadline misses, control
    latency (median, p99) and the plant's start lag; the highest factor with at most 0.1 % of the
@@ -287,6 +290,56 @@ def measure_thousand(repeats: int, workdir: Path, log) -> dict:
     result["targets"] = {name: {"measured": figures[name], "target": limit, "met": figures[name] <= limit}
                          for name, limit in THOUSAND_TARGETS.items()}
     return result
+
+
+SPARSE = {300: 30, 1000: 100}  # N -> followers per process of the random_sparse case (issue 27)
+SPARSE_STEPS = 200
+SPARSE_CASES = {  # what each run of the case sets beyond N and K
+    "sparse": ["formation.kind=random_sparse", "formation.degree=4"],
+    "sparse-unbatched": ["formation.kind=random_sparse", "formation.degree=4", "bus.batch_sliding=false"],
+    "ring": [],
+}
+
+
+def measure_sparse(n: int, repeats: int, workdir: Path, log) -> dict:
+    """random_sparse of degree 4 at N followers, K = SPARSE[N] per process, with its s_i in Batches
+    (bus.batch_sliding, the default) and one put per s_i, against the ring of the same N and K,
+    alternated: time per step of each, and each sparse one over the ring's."""
+    k = SPARSE[n]
+    base = [f"formation.followers={n}", f"sim.duration_s={SPARSE_STEPS * 0.01!r}",
+            f"processes.followers_per_process={k}", "sim.startup_timeout_s=300"]
+    rows: dict[str, list[dict]] = {case: [] for case in SPARSE_CASES}
+    for r in range(repeats):
+        for case in SPARSE_CASES if r % 2 == 0 else list(SPARSE_CASES)[::-1]:
+            row = one_run("ring100", base + SPARSE_CASES[case], workdir, f"{case}{n}-k{k}-{r}")
+            rows[case].append(row)
+            log(f"  N={n:4d} K={k:3d} {case:16s} run {r + 1}/{repeats}: {row['time_per_step_ms']:7.2f} ms/step")
+    result = {"n": n, "k": k, "steps": SPARSE_STEPS, "repeats": repeats, "runs": rows,
+              **{case: _median(case_rows, "time_per_step_ms") for case, case_rows in rows.items()}}
+    result["ratios_to_ring"] = {case: result[case] / result["ring"] for case in ("sparse", "sparse-unbatched")}
+    return result
+
+
+def run_sparse_bench(sizes: list[int], repeats: int = 3, out: Path | None = None) -> dict:
+    """``sff bench --sparse``: the random_sparse case at each N of ``sizes`` (300 and 1,000)."""
+    log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+    report: dict = {"machine": {"cores": os.cpu_count(), "python": sys.version.split()[0]}, "sparse": []}
+    with tempfile.TemporaryDirectory(prefix="sff-bench-") as tmp:
+        one_run("ring100", ["formation.followers=30", "sim.duration_s=0.1"], Path(tmp), "warmup")  # numba's cache
+        for n in sizes:
+            log(f"random_sparse of degree 4 against the ring, N = {n}, K = {SPARSE[n]} (alternated):")
+            report["sparse"].append(measure_sparse(n, repeats, Path(tmp), log))
+    out = out or Path("runs") / f"sparse-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    print(f"\n{'N':>5} {'K':>4} {'sparse ms':>10} {'unbatched ms':>13} {'ring ms':>8} {'sparse/ring':>12} "
+          f"{'unbatched/ring':>15}")
+    for m in report["sparse"]:
+        ratios = m["ratios_to_ring"]
+        print(f"{m['n']:5d} {m['k']:4d} {m['sparse']:10.1f} {m['sparse-unbatched']:13.1f} {m['ring']:8.1f} "
+              f"{ratios['sparse']:12.2f} {ratios['sparse-unbatched']:15.2f}")
+    print(f"report: {out}")
+    return report
 
 
 def measure_realtime(factors, workdir: Path, log) -> dict:
