@@ -38,6 +38,7 @@ class RunSettings:
     topology: str  # bus.topology: "graph" (agents are peers) or "star" (agents are clients of the plant's router)
     realtime: bool = False  # sim.realtime: act on what has arrived, no waiting for the neighbours
     phases: int = 3  # 2: State -> Control, each s_i(k) sent with u_i(k) (``step_phases``); 3: State -> Sliding -> Control
+    batch_sliding: bool = True  # bus.batch_sliding: a process of several puts its s_i in Batches where it can
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ def run_settings(data: dict) -> RunSettings:
             topology=str(data.get("bus", {}).get("topology", "graph")),
             realtime=bool(sim.get("realtime", False)),
             phases=step_phases(data)[0],
+            batch_sliding=bool(data.get("bus", {}).get("batch_sliding", True)),
         )
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario lacks or mistypes {error}") from None

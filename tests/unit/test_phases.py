@@ -145,6 +145,10 @@ class Port:
     def put_sliding(self, fid, payload):
         self.bus.sliding(fid, payload)
 
+    def put_slidings(self, slidings):  # one follower per process here: each s_i on its own
+        for fid, payload in slidings:
+            self.put_sliding(fid, payload)
+
     def put_control(self, fid, payload):
         self.bus.control(fid, payload)
 
