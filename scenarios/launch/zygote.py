@@ -232,6 +232,7 @@ def preload() -> None:
     """Import what a launcher, a plant and an agent import, and load numba's compiled core from
     its cache (never compile here: a launcher says so and compiles where it is needed)."""
     import h5py  # noqa: F401  the plant's results
+    import scipy.integrate  # noqa: F401  the summary's finite-time estimate (0.3-0.4 s to import, at a run's end)
     import zenoh  # noqa: F401  imported, never opened: a session's threads must not meet a fork
 
     import sff.agents.process  # noqa: F401
