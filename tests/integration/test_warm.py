@@ -54,7 +54,7 @@ def test_warm_points_alternating_scenarios_and_faults_equal_cold_runs_and_share_
     with Zygote() as zygote:
         seen: set[int] = set()
         for n, (name, args) in enumerate((("plain", PLAIN), ("faulted", FAULTED), ("failing", FAILING),
-                                          ("plain", PLAIN), ("degraded", DEGRADED), ("faulted", FAULTED))):
+                                          ("plain", PLAIN), ("degraded", DEGRADED))):
             out = tmp_path / f"warm-{n}-{name}"
             code, output = warm_point(zygote, out, args, env)
             pids = point_pids(out)

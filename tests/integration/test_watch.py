@@ -107,9 +107,15 @@ def test_watch_during_start_up_says_it_waits_for_step_0_and_who_has_joined(tmp_p
                                  start_new_session=True)
         children.append(agent)
         assert agent.stdout.readline().strip() == AGENT_READY_LINE
-        result = sff("watch", "--connect", endpoint, "--once", "--interval-s", "0.5", timeout=60)
+        # Its liveliness token reaches a new session a moment after the agent has declared: look
+        # again until it shows (each look must say the run is starting, never that anyone is gone).
+        for _ in range(20):
+            result = sff("watch", "--connect", endpoint, "--once", "--interval-s", "0.5", timeout=60)
+            assert result.returncode == 0, result.stdout
+            assert "run starting: plant live, starting up: waiting for step 0" in result.stdout, result.stdout
+            assert "gone" not in result.stdout, result.stdout
+            if "followers live 1/3" in result.stdout:
+                break
     finally:
         stop_children(children)
-    assert result.returncode == 0, result.stdout
-    assert "run starting: plant live, starting up: waiting for step 0" in result.stdout, result.stdout
-    assert "followers live 1/3, not joined yet: 2 3" in result.stdout and "gone" not in result.stdout, result.stdout
+    assert "followers live 1/3, not joined yet: 2 3" in result.stdout, result.stdout
