@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import signal
 import statistics
 import tempfile
 import time
@@ -59,7 +57,7 @@ def run_campaign_bench(samples: int = 20, duration_s: float = 10.0, repeats: int
                 log(f"  {case} #{n + 1}: {samples} runs in {result['wall_s']:.1f} s, stepping {result['stepping_sum_s']:.1f} s "
                     f"(x{result['ratio']:.2f}), overhead per point {result['overhead_median_s']:.2f} s (median)")
         if cluster:
-            from sff.scenarios.bench.cluster import start_cluster
+            from sff.scenarios.bench.cluster import start_cluster, stop_cluster
             from sff.scenarios.ops.dask_tls import DASK_DIR, DaskTLS, write_dask_tls
 
             certs = work / "certs"
@@ -77,12 +75,7 @@ def run_campaign_bench(samples: int = 20, duration_s: float = 10.0, repeats: int
                     f"{result['stepping_sum_s']:.1f} s (x{result['ratio']:.2f} of the sum; 2 at a time), overhead per "
                     f"point {result['overhead_median_s']:.2f} s (median)")
             finally:
-                for process in processes:
-                    try:
-                        os.killpg(process.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
-                    process.wait(timeout=20)
+                stop_cluster(processes)
     same = all(w["digests"] == c["digests"] for w, c in zip(cases["warm"], cases["cold"]))
     summary = {case: {"wall_s": statistics.median(r["wall_s"] for r in runs),
                       "ratio": statistics.median(r["ratio"] for r in runs),

@@ -59,6 +59,16 @@ def start_cluster(machines, work: Path, certs: Path) -> tuple[str, list[subproce
     return address, processes
 
 
+def stop_cluster(processes: list[subprocess.Popen]) -> None:
+    """End the scheduler and the workers ``start_cluster`` started (their process groups)."""
+    for process in processes:
+        try:
+            os.killpg(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        process.wait(timeout=20)
+
+
 def _cluster_sweep_in_namespace(machines, address: str, certs: Path, samples: int, duration_s: float,
                                 out: Path) -> None:
     """The client's sweep from the scheduler's namespace (the sff command a user there would type)."""
@@ -115,12 +125,7 @@ def run_cluster_bench(samples: int = 40, duration_s: float = 10.0, out: Path | N
                 timings[name] = time.perf_counter() - started
                 log(f"  {name:7s}: {samples} runs in {timings[name]:.1f} s")
         finally:
-            for process in processes:
-                try:
-                    os.killpg(process.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                process.wait(timeout=20)
+            stop_cluster(processes)
             if machines is not None:
                 machines.close()
     report = {"when": time.strftime("%Y-%m-%d %H:%M:%S"), "samples": samples, "duration_s": duration_s,
