@@ -90,7 +90,6 @@ class ForkedProcess:
     def __init__(self, sock: socket.socket, pid: int, stdout) -> None:
         self._sock, self._reader = sock, _Reader(sock)
         self.pid, self.stdout, self.returncode = pid, stdout, None
-        self.args = ()
 
     def _collect(self, timeout_s: float | None) -> None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s

@@ -298,22 +298,28 @@ def test_a_process_of_several_followers_takes_its_states_in_one_batch_on_its_own
     assert host.stepping.states.keys() == {1, 2}
 
 
-def test_a_process_of_several_sends_its_s_i_in_one_batch_to_processes_that_take_batches(signals):
-    """Followers 1, 2, 3 of a ring of 6 in one process (session aa01): 2's neighbours are all here, 1's
-    other neighbour 6 is a foreign agent (session f6, one by one), 3's other neighbour 4 is in a
-    process that takes Batches (aa04). Which s_i go in the Batch, which one by one, and what is refused."""
-    data = resolved_data(load_scenario("ring100", ["formation.followers=6"]))
+def ring_of_6_host_of_1_2_3(*overrides: str):
+    """An agent process hosting followers 1, 2, 3 of a ring of 6 (session aa01), declared on a fake session."""
     from sff.agents.config import follower_config, run_settings
 
+    data = resolved_data(load_scenario("ring100", ["formation.followers=6", *overrides]))
     host = AgentHost([1, 2, 3], RUN, connect=["tcp/127.0.0.1:1"])
     host.settings = settings = run_settings(data)
-    assert settings.batch_sliding
     for fid in (1, 2, 3):
         host.cores[fid] = AgentCore(follower_config(data, fid), settings)
     host.senders.learn("plant", "plant")
     host.on_declared = None
     session = Session("aa01")
     host._declare(session)
+    return host, session
+
+
+def test_a_process_of_several_sends_its_s_i_in_one_batch_to_processes_that_take_batches(signals):
+    """Followers 1, 2, 3 of a ring of 6 in one process (session aa01): 2's neighbours are all here, 1's
+    other neighbour 6 is a foreign agent (session f6, one by one), 3's other neighbour 4 is in a
+    process that takes Batches (aa04). Which s_i go in the Batch, which one by one, and what is refused."""
+    host, session = ring_of_6_host_of_1_2_3()
+    assert host.settings.batch_sliding
     assert f"sff/{RUN}/slidings/*" in session.subscribers
     batches = session.publishers[f"sff/{RUN}/slidings/aa01"].puts
     one_by_one = {fid: session.publishers[f"sff/{RUN}/sliding/{fid}"].puts for fid in (1, 2, 3)}
@@ -367,17 +373,7 @@ def test_a_process_of_several_sends_its_s_i_in_one_batch_to_processes_that_take_
 
 
 def test_with_batch_sliding_false_every_s_i_goes_one_by_one(signals):
-    data = resolved_data(load_scenario("ring100", ["formation.followers=6", "bus.batch_sliding=false"]))
-    from sff.agents.config import follower_config, run_settings
-
-    host = AgentHost([1, 2, 3], RUN, connect=["tcp/127.0.0.1:1"])
-    host.settings = settings = run_settings(data)
-    for fid in (1, 2, 3):
-        host.cores[fid] = AgentCore(follower_config(data, fid), settings)
-    host.senders.learn("plant", "plant")
-    host.on_declared = None
-    session = Session("aa01")
-    host._declare(session)
+    host, session = ring_of_6_host_of_1_2_3("bus.batch_sliding=false")
     assert f"sff/{RUN}/slidings/aa01" not in session.publishers
     host.put_slidings([(fid, Sliding(fid, 0, 0.0, 0, (0.0, 0.0, 0.0)).encode()) for fid in (1, 2, 3)])
     assert [len(session.publishers[f"sff/{RUN}/sliding/{fid}"].puts) for fid in (1, 2, 3)] == [1, 1, 1]
