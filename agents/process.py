@@ -267,7 +267,7 @@ class AgentHost:
         try:
             session = open_session(listen=self.listen, connect=self.connect, lease_s=self.lease_s, mode=self.mode,
                                    zenoh_config=self.zenoh_config, connect_timeout_s=self.startup_timeout_s,
-                                   max_message_bytes=AGENT_MAX_MESSAGE_BYTES)
+                                   max_message_bytes=AGENT_MAX_MESSAGE_BYTES, wait_for_peers=False)
         except SessionError as error:
             hint = (f" within {self.startup_timeout_s:g} s (--startup-timeout-s): a client needs the plant's or a "
                     "router's endpoint; is it right and reachable, and - with TLS or passwords - were this "

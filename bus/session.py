@@ -97,6 +97,7 @@ def session_config(
     zenoh_config: Path | str | None = None,
     connect_timeout_s: float | None = None,
     max_message_bytes: int | None = None,
+    wait_for_peers: bool = True,
 ) -> zenoh.Config:
     """The configuration every sff process uses: Zenoh's defaults, then the user's Zenoh config
     file if given (TLS, authentication, access control...), then sff's settings - those of
@@ -113,6 +114,12 @@ def session_config(
     default for a client is to try once: an agent started before the plant would fail at once).
     ``max_message_bytes`` is the largest message the session takes in (Zenoh drops larger ones
     before they reach us; its default is 1 GiB, so one hostile put could cost the process as much).
+
+    A peer's open waits for every connect endpoint to be reached (Zenoh's ``scouting/delay``, at most
+    0.5 s). ``wait_for_peers=False`` returns at once, the connections going on in the background:
+    for an agent of ``sff run``, started beside the plant and the neighbours it connects to, which
+    are often not listening yet (it then sat out the whole 0.5 s), and which waits for what it needs
+    anyway (the plant's scenario queryable, its publishers' subscribers, its neighbours' tokens).
     """
     pristine = zenoh.Config()
     conf = zenoh.Config() if zenoh_config is None else _load_file(zenoh_config)
@@ -130,6 +137,8 @@ def session_config(
         defaults += (("connect/timeout_ms", str(max(1, int(connect_timeout_s * 1000)))),)
     if max_message_bytes is not None:
         defaults += (("transport/link/rx/max_message_size", str(int(max_message_bytes))),)
+    if not wait_for_peers:
+        defaults += (("scouting/delay", "0"),)
     for key, value in defaults:
         if not user_set(key):
             conf.insert_json5(key, value)
@@ -151,9 +160,12 @@ def open_session(
     zenoh_config: Path | str | None = None,
     connect_timeout_s: float | None = None,
     max_message_bytes: int | None = None,
+    wait_for_peers: bool = True,
 ) -> zenoh.Session:
-    """Open the process's session; a bad endpoint or config raises SessionError (one line)."""
-    conf = session_config(listen, connect, lease_s, mode, zenoh_config, connect_timeout_s, max_message_bytes)
+    """Open the process's session (``session_config``'s arguments); a bad endpoint or config raises
+    SessionError (one line)."""
+    conf = session_config(listen, connect, lease_s, mode, zenoh_config, connect_timeout_s, max_message_bytes,
+                          wait_for_peers)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as error:

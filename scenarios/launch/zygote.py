@@ -399,14 +399,32 @@ def main(argv: list[str]) -> int:
     if os.getppid() != parent:
         return 1
     preload()
+    # What the zygote imported stays for good: a forked process's collections look at its own
+    # objects only. (Its first gc.collect() before step 0 walked all of them: 0.1-0.2 s of holding
+    # the GIL while the plant's first ping to it waited.)
+    gc.collect()
+    gc.freeze()
     forked = serve(argv[0], parent)
     if forked is None:
         return 0
     from sff.scenarios.cli import main as sff_main
 
     code = sff_main(forked)
-    gc.freeze()  # as the sff command: no last collection over everything it holds (scenarios.cli.command)
-    return code
+    _exit_now(code)
+
+
+def _exit_now(code: int) -> None:
+    """The end of a forked process, whose work is done and written: without the interpreter's
+    teardown of the zygote's modules and objects, which touched (copied) their pages - 0.09 s for a
+    launcher and 0.15 s for a plant, measured at each point's end (scenarios.cli.command does the
+    same for its own, smaller, heap with gc.freeze)."""
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":
