@@ -165,6 +165,20 @@ def safety_lines(s: dict) -> list[str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from sff.scenarios.launch.early import EarlyPlant
+    from sff.scenarios.launch.zygote import ZYGOTE_ENV
+
+    # The plant's process first, before this one's imports: its own (and numba's) go on meanwhile on
+    # the other core (scenarios.launch.early). A campaign's point forks its processes warm instead.
+    early = None if os.environ.get(ZYGOTE_ENV) else EarlyPlant()
+    try:
+        return _run(args, early)
+    finally:
+        if early is not None:
+            early.discard()  # not used (bad input, say): it ends
+
+
+def _run(args: argparse.Namespace, early) -> int:
     import signal
 
     from sff.scenarios.launch.launcher import process_start_time, run_scenario
@@ -181,7 +195,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run_scenario(args.scenario, overrides, args.out, args.listen, show_progress=not args.quiet,
                               faults=args.fault, zenoh_config=args.zenoh_config, figures=False, label=args.label,
-                              started_at=process_start_time())  # summary.json's startup_s: from `sff run` itself
+                              started_at=process_start_time(),  # summary.json's startup_s: from `sff run` itself
+                              early_plant=early)
     except ScenarioError as error:
         return _bad_input(str(error))
     # the result first: a swarm's figures take a while

@@ -42,7 +42,8 @@ import threading
 import time
 from pathlib import Path
 
-from sff.scenarios.launch.launcher import ephemeral_port_range, python_command, run_scenario
+from sff.scenarios.launch.children import python_command
+from sff.scenarios.launch.launcher import ephemeral_port_range, run_scenario
 
 _RANDOM = random.SystemRandom()
 
@@ -102,7 +103,8 @@ def run_floor(floor: Path, n: int, steps: int) -> float:
 def run_ring_floor(n: int, steps: int) -> dict:
     """The ring floor (``scenarios.bench.ringfloor``) at N, with the Zenoh runtimes sff's processes get
     and, where ``sff run`` would pin a ring of N (processes.pin_cpus = "auto"), the same CPUs."""
-    from sff.scenarios.launch.launcher import RunsHere, child_environment, placement
+    from sff.scenarios.launch.children import child_environment
+    from sff.scenarios.launch.launcher import RunsHere, placement
 
     port = free_port_block(n + 1)
     runs = RunsHere()

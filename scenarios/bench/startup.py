@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from sff.scenarios.launch.launcher import child_environment, python_command
+from sff.scenarios.launch.children import child_environment, python_command
 
 STARTUP_SCENARIO = ("paper", "sim.duration_s=10")
 FIGURES = ("startup_s", "stepping_s", "shutdown_s", "command_s")

@@ -104,7 +104,7 @@ def run_point_on_worker(scenario_text: str, figures: bool, stop_event: str) -> d
     group of its own; returns its exit code, its output and the run directory as a tar archive."""
     from distributed import Event, get_worker
 
-    from sff.scenarios.launch.launcher import child_environment, python_command
+    from sff.scenarios.launch.children import child_environment, python_command
     from sff.scenarios.launch.sweep import signal_group
 
     stop = Event(stop_event)

@@ -27,7 +27,6 @@ import re
 import secrets
 import select
 import signal
-import site
 import socket
 import subprocess
 import sys
@@ -54,6 +53,8 @@ from sff.bus.process import (
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from sff.bus.session import close as close_session
 from sff.plant.results import write_json_atomic
+from sff.scenarios.launch.children import child_command, child_environment
+from sff.scenarios.launch.early import EarlyPlant
 from sff.scenarios.launch.zygote import ZYGOTE_ENV, ForkedProcess, fork
 from sff.scenarios.spec.checks import scenario_warnings
 from sff.scenarios.spec.design import design_lines, formation_design
@@ -61,13 +62,6 @@ from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenari
 from sff.scenarios.spec.schema import Scenario
 
 STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # agent processes in start-up at a time (start-up is CPU-bound)
-# Thread pools for processes that each do one small thing: one worker per Zenoh runtime, one
-# thread for the numeric libraries (set only where the user has not set them).
-CHILD_ENV = {
-    "ZENOH_RUNTIME": "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
-                     "rx: (worker_threads: 1), net: (worker_threads: 1))",
-    "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-}
 # processes.pin_cpus = "auto" pins a run with at most this many followers per CPU. Measured on 2
 # cores (alternated pairs, taskset on live runs): +20-28 % steps/s at N = 3, +18 % at N = 10, no
 # difference at N = 30, 15 % slower at N = 100 and at N = 100 with 10 followers per process (many
@@ -309,30 +303,6 @@ def usable_cpus() -> list[int]:
     return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
 
 
-def sff_root() -> Path:
-    """The directory the running sff is imported from: a site-packages directory, or a checkout."""
-    import sff
-
-    return Path(sff.__file__).resolve().parent.parent
-
-
-def child_environment() -> dict[str, str]:
-    """The environment of a child process: ours, with CHILD_ENV's thread-pool sizes where we set none,
-    and the import path of the sff we run: a child imports the same copy (``python_command``)."""
-    env = {**os.environ, **{key: value for key, value in CHILD_ENV.items() if not os.environ.get(key)}}
-    root = str(sff_root())
-    if root not in {str(Path(p).resolve()) for p in site.getsitepackages()}:  # a checkout: put it first
-        given = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p and p != root]
-        env["PYTHONPATH"] = os.pathsep.join([root, *given])
-    return env
-
-
-def python_command(module: str, *args: str) -> list[str]:
-    """``python -m module`` in this interpreter, without the working directory on its import path
-    (-P): a checkout there would shadow the sff this process runs, and numba would compile both."""
-    return [sys.executable, "-P", "-m", module, *args]
-
-
 def pin(process: subprocess.Popen, cpu: int | None) -> None:
     """Pin a child that has just started (it is still importing, with one thread: the threads it
     starts later inherit the mask). A child that has already exited is left to the launcher."""
@@ -341,20 +311,23 @@ def pin(process: subprocess.Popen, cpu: int | None) -> None:
             os.sched_setaffinity(process.pid, {cpu})
 
 
-def child_command(*args: str) -> list[str]:
-    return python_command("sff.scenarios.cli", *args)
-
-
 def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None,
-                cpu: int | None = None, extra_env: dict[str, str] | None = None) -> Child:
+                cpu: int | None = None, extra_env: dict[str, str] | None = None,
+                early: EarlyPlant | None = None) -> Child:
+    """``sff ARGS`` as a child of this launcher: forked from a campaign's zygote, the ``early`` plant
+    process given its command (``scenarios.launch.early``; the plant, with stdout a pipe), or a new
+    interpreter."""
     env = {**child_environment(), PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {}),
            **(extra_env or {})}
     log = open(log_path, "ab")
     try:
         zygote = os.environ.get(ZYGOTE_ENV)
+        process = None
         if zygote:  # a campaign's warm processes: forked from its zygote, imports done (scenarios.launch.zygote)
             process = fork(zygote, args, env, stdout=stdout if stdout is not None else log, stderr=log)
-        else:
+        elif early is not None and stdout == subprocess.PIPE:
+            process = early.become(args, env, log_path, args[1])
+        if process is None:
             process = subprocess.Popen(
                 child_command(*args),
                 stdin=subprocess.DEVNULL,
@@ -446,8 +419,10 @@ class Launcher:
         show_progress: bool = True,
         zenoh_config: Path | None = None,
         started_at: float | None = None,
+        early_plant: EarlyPlant | None = None,
     ) -> None:
         self.scenario = scenario
+        self.early_plant = early_plant  # the plant's process, importing since sff run began (scenarios.launch.early)
         self.started_at = time.time() if started_at is None else started_at  # Unix time: summary's startup_s
         self.zenoh_args = [] if zenoh_config is None else ["--zenoh-config", str(Path(zenoh_config).resolve())]
         self.zenoh_config = zenoh_config
@@ -510,7 +485,8 @@ class Launcher:
                       "--out", str(self.run_dir)] + (["--bare"] if self.bare else []) + self.zenoh_args
         self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE, run_key=self.run_key,
                                  cpu=self._cpu(None), extra_env={NONCE_ENV: self.nonce.hex(),
-                                                                 CLAIMED_ENV: str(self.run_dir.resolve())})
+                                                                 CLAIMED_ENV: str(self.run_dir.resolve())},
+                                 early=self.early_plant)
         self.children.append(self.plant)
         self.plant_started_at = time.monotonic()
         # The plant's endpoint is ours to choose, so the first agents start with the plant, not after
@@ -926,10 +902,12 @@ def run_scenario(
     zenoh_config: Path | None = None,
     label: str | None = None,
     started_at: float | None = None,
+    early_plant: EarlyPlant | None = None,
 ) -> RunResult:
     """Load, prepare, launch, and (unless bare) draw the figures. Raises ScenarioError on bad input.
     ``label``: how the figures and ``sff compare`` name the run (the scenario's ``label``);
-    ``started_at``: when the run was asked for (Unix time; default now), for summary.json's startup_s."""
+    ``started_at``: when the run was asked for (Unix time; default now), for summary.json's startup_s;
+    ``early_plant``: a plant process started before this call (``sff run``; scenarios.launch.early)."""
     started_at = time.time() if started_at is None else started_at
     if label is not None:  # a TOML string, whatever it looks like ("1e3" stays text)
         overrides = [*(overrides or []), f"label={json.dumps(label)}"]
@@ -948,7 +926,7 @@ def run_scenario(
     if not bare:
         compile_numeric_core(scenario)
     result = Launcher(scenario, run_dir, listen=listen, bare=bare, show_progress=show_progress,
-                      zenoh_config=zenoh_config, started_at=started_at).run()
+                      zenoh_config=zenoh_config, started_at=started_at, early_plant=early_plant).run()
     if figures and not bare:
         why_not = draw_figures(result)
         if why_not:

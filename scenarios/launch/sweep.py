@@ -38,7 +38,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sff.bus.process import EXIT_INTERRUPTED, exit_code_of_signal
-from sff.scenarios.launch.launcher import child_environment, python_command
+from sff.scenarios.launch.children import child_environment, python_command
 from sff.scenarios.launch.montecarlo import MAX_SAMPLES, MonteCarlo, parse_random, split_values
 from sff.scenarios.launch.zygote import ForkedProcess, Zygote
 from sff.scenarios.report.sweep_figures import STATISTICS, error_bands, heat_maps, point_label, statistics

@@ -178,7 +178,7 @@ class Zygote:
 
     def __init__(self) -> None:
         from sff.bus.process import PARENT_ENV
-        from sff.scenarios.launch.launcher import child_environment, python_command
+        from sff.scenarios.launch.children import child_environment, python_command
 
         self.directory = tempfile.mkdtemp(prefix="sff-zygote-")  # 0700: the socket is ours alone
         self.socket_path = os.path.join(self.directory, "socket")

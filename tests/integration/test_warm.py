@@ -9,7 +9,7 @@ import os
 import subprocess
 import tempfile
 
-from sff.scenarios.launch.launcher import child_environment
+from sff.scenarios.launch.children import child_environment
 from sff.scenarios.launch.zygote import Zygote
 from tests.helpers import SFF, pid_alive
 from tests.integration.test_user_law import EXAMPLES, RAISING_LAW
@@ -18,9 +18,9 @@ PLAIN = ["--set", "sim.duration_s=2"]
 FAULTED = ["--set", "sim.duration_s=2", "--set", "follower.2.mass_kg=1.3", "--fault", "freeze:3@0.5-1",
            "--fault", "kill:1@1.2", "--fault", "restart:1@1.5"]
 FAILING = ["--set", "sim.duration_s=5", "--set", 'follower.2.law="failing_law:FailsAtStep50"']
-# a restarted follower cannot be back within 50 ms: its absence is no longer excused, the run is degraded
-DEGRADED = ["--set", "sim.duration_s=2", "--set", "sim.startup_timeout_s=0.05", "--fault", "kill:1@0.5",
-            "--fault", "restart:1@1"]
+# the leader's keep-out is larger than its closest approach to follower 1 (88.9 m): a degraded result
+# (a restart that misses sim.startup_timeout_s = 0.05 s did too, until warm agents got back within it)
+DEGRADED = ["--set", "sim.duration_s=2", "--set", "safety.keep_out_m=100", "--set", 'safety.on_violation="degrade"']
 
 
 def warm_point(zygote: Zygote, out, args: list[str], env: dict) -> tuple[int, str]:
@@ -66,7 +66,7 @@ def test_warm_points_alternating_scenarios_and_faults_equal_cold_runs_and_share_
                 assert json.loads((out / "summary.json").read_text())["status"] == "failed"
                 continue
             if name == "degraded":
-                assert code == 1 and json.loads((out / "summary.json").read_text())["status"] in ("degraded", "failed")
+                assert code == 1 and json.loads((out / "summary.json").read_text())["status"] == "degraded", output
                 continue
             assert code == 0, output
             assert digest(out) == cold[name], f"point {n} ({name}): warm digest differs from the cold run's"

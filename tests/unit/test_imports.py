@@ -138,3 +138,12 @@ def test_the_plant_listens_before_it_loads_numba():
             "from sff.scenarios.spec.model import plant_settings\n"
             "s = load_scenario('paper'); PlantProcess(plant_settings(s), dump_scenario(s), 'unused', 'r', listen=[])")
     assert loaded_after(code, ("numba", "h5py", "scipy", "matplotlib", "pandas", "xarray")) == []
+
+
+def test_sff_run_starts_its_early_plant_before_any_heavy_import():
+    """``sff run`` starts the plant's process first (scenarios.launch.early), so that its imports run
+    beside the launcher's: the CLI and the early plant's handle load none of them."""
+    code = ("import sff.scenarios.cli as c; c.build_parser()\n"
+            "from sff.scenarios.launch.early import EarlyPlant\n"
+            "from sff.scenarios.launch.zygote import ZYGOTE_ENV")
+    assert loaded_after(code, ("numpy", "pydantic", "zenoh", "msgpack", "numba", "h5py", "scipy")) == []

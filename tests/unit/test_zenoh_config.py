@@ -30,6 +30,15 @@ def test_the_files_settings_and_endpoints_are_kept_and_sffs_owned_settings_win(t
     assert conf.get_json("scouting/multicast/enabled") == "false"  # sff's default where the file is silent
 
 
+def test_an_agents_open_does_not_wait_for_peers_unless_its_file_says_so(tmp_path):
+    """sff run's agents start beside the peers they connect to: their open returns at once instead
+    of waiting out Zenoh's scouting delay for an endpoint that is not listening yet."""
+    assert json.loads(session_config(connect=["tcp/127.0.0.1:17803"]).get_json("scouting/delay")) is None  # Zenoh's 500 ms
+    assert session_config(connect=["tcp/127.0.0.1:17803"], wait_for_peers=False).get_json("scouting/delay") == "0"
+    path = write(tmp_path, "{ scouting: { delay: 200 } }")
+    assert session_config(zenoh_config=path, wait_for_peers=False).get_json("scouting/delay") == "200"
+
+
 @pytest.mark.parametrize("text, says", [
     ('{ transport: { link: { tx: { lease: 3000 } } } }', "sets transport/link/tx/lease = 3000, but sff sets it to 500"),
     ('{ mode: "router" }', 'sets mode = "router", but sff sets it to "peer"'),
