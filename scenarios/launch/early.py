@@ -39,8 +39,9 @@ class EarlyPlant:
 
     def __init__(self) -> None:
         env = {**child_environment(), PARENT_ENV: str(os.getpid())}
+        # ("plant": for ps, which shows this command line all along, the run's own arguments not among it)
         self.process: subprocess.Popen | None = subprocess.Popen(
-            python_command("sff.scenarios.launch.early"), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            python_command("sff.scenarios.launch.early", "plant"), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL, env=env, start_new_session=True)
 
     def become(self, args: list[str], env: dict[str, str], log_path, scenario_path) -> subprocess.Popen | None:
