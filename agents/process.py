@@ -64,6 +64,7 @@ from sff.bus.session import (
     file_setting,
     open_session,
     unmatched,
+    wait_for_links,
 )
 from sff.bus.session import close as close_session
 from sff.bus.wiring import declare_receivers
@@ -276,6 +277,8 @@ class AgentHost:
             log.error("%s: %s%s", self.name, error, hint)
             return EXIT_BAD_INPUT
         try:
+            if self.mode == "peer":  # (a client's open waited for its router)
+                wait_for_links(session, self.connect)
             handshake = Handshake(session, self.keys, self.run_key, self.senders, self.rejections, self.ids,
                                   self.startup_timeout_s, self.connect, self.zenoh_config, self.mode)
             data = handshake.fetch_scenario()

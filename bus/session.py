@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import time
 from pathlib import Path
 
 import zenoh
@@ -118,8 +119,8 @@ def session_config(
     A peer's open waits for every connect endpoint to be reached (Zenoh's ``scouting/delay``, at most
     0.5 s). ``wait_for_peers=False`` returns at once, the connections going on in the background:
     for an agent of ``sff run``, started beside the plant and the neighbours it connects to, which
-    are often not listening yet (it then sat out the whole 0.5 s), and which waits for what it needs
-    anyway (the plant's scenario queryable, its publishers' subscribers, its neighbours' tokens).
+    are often not listening yet (it then sat out the whole 0.5 s though they listened within 20 ms),
+    and which then waits for the links themselves (``wait_for_links``).
     """
     pristine = zenoh.Config()
     conf = zenoh.Config() if zenoh_config is None else _load_file(zenoh_config)
@@ -171,6 +172,33 @@ def open_session(
     except zenoh.ZError as error:
         raise SessionError(f"cannot open a Zenoh session ({mode}, listen {listen or []}, connect {connect or []}): "
                            f"{zenoh_reason(error)}") from None
+
+
+PEER_WAIT_S = 0.5  # Zenoh's own bound on a peer's wait for its connect endpoints (scouting/delay)
+
+
+def _locator(endpoint: str) -> str:
+    return endpoint.split("#", 1)[0].split("?", 1)[0]
+
+
+def wait_for_links(session: zenoh.Session, endpoints: list[str], timeout_s: float = PEER_WAIT_S) -> bool:
+    """Until the session has a link to each of ``endpoints`` (polled), at most ``timeout_s``: what a
+    peer's open waits for, without the rest of Zenoh's wait. An agent asks for its run's scenario
+    only then, so that every plant it can reach answers - two are refused - not just the first
+    one up. Whether every endpoint was reached (a hostname's link is to its address: it waits the
+    whole bound, as Zenoh's open did)."""
+    wanted = {_locator(e) for e in endpoints}
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            linked = {str(link.dst) for link in session.info.links()}
+        except (AttributeError, zenoh.ZError):  # a Zenoh without the links API: its open waited already
+            return True
+        if wanted <= linked:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.002)
 
 
 class SignedPublisher:

@@ -43,6 +43,7 @@ ZYGOTE_ENV = "SFF_ZYGOTE"  # the socket of the zygote a launcher forks its proce
 READY_LINE = "SFF-ZYGOTE-READY"
 MAX_MESSAGE_BYTES = 1 << 20  # a request: the argv and the environment
 READY_TIMEOUT_S = 120.0  # the zygote's imports (and numba's cache) on a busy machine
+WAIT_LOOK_S = 0.25
 
 
 # --------------------------------------------------------------------------
@@ -90,22 +91,37 @@ class ForkedProcess:
     def __init__(self, sock: socket.socket, pid: int, stdout) -> None:
         self._sock, self._reader = sock, _Reader(sock)
         self.pid, self.stdout, self.returncode = pid, stdout, None
+        # Two threads may wait for it at once (the launcher's main thread polls the plant while
+        # another waits for its exit): one reads the socket at a time, and the one that finds the
+        # exit closes it - the other must not take the closed socket for a dead zygote.
+        self._lock = threading.Lock()
 
     def _collect(self, timeout_s: float | None) -> None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while self.returncode is None:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            ready, _, _ = select.select([self._sock], [], [], left)
-            if not ready:
-                return
+            # (a wait without a deadline looks again every WAIT_LOOK_S: the other thread may have
+            # taken the exit and closed the socket meanwhile)
+            left = WAIT_LOOK_S if deadline is None else max(0.0, deadline - time.monotonic())
             try:
-                message = self._reader.read()
-            except (EOFError, OSError):  # the zygote itself died: the process died with it
-                self.returncode = -signal.SIGKILL
-                break
-            if message is not None and "exit" in message:
-                self.returncode = int(message["exit"])
-        self._sock.close()
+                ready, _, _ = select.select([self._sock], [], [], left)
+            except (OSError, ValueError):  # closed by the other thread, which has the exit code
+                ready = [self._sock]
+            with self._lock:
+                if self.returncode is not None:
+                    break
+                if not ready:
+                    if deadline is None:
+                        continue
+                    return
+                try:
+                    message = self._reader.read()
+                except (EOFError, OSError):  # the zygote itself died: the process died with it
+                    self.returncode = -signal.SIGKILL
+                    break
+                if message is not None and "exit" in message:
+                    self.returncode = int(message["exit"])
+        with self._lock:
+            self._sock.close()
 
     def poll(self) -> int | None:
         if self.returncode is None:

@@ -97,3 +97,22 @@ def test_a_forked_process_reports_its_exit_and_ends_when_its_launcher_goes(tmp_p
         assert b"router listening on" in orphan.stdout.readline()
         orphan._sock.shutdown(socket.SHUT_RDWR)  # its launcher is gone
         wait_for(lambda: not pid_alive(orphan.pid), 30, "the orphaned process to end")
+
+
+def test_a_forked_process_waited_for_by_two_threads_reports_its_own_exit_code():
+    """The launcher polls its plant from one thread while another waits for its exit: the thread
+    that did not read the exit saw a closed socket and took it for a dead zygote, and a completed
+    run was reported as its plant killed by SIGKILL (1 point in 5 of a sweep, once)."""
+    import threading
+
+    with Zygote() as zygote:
+        for _ in range(10):
+            process = zygote.fork(["--help"], child_environment(), stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+            waiter = threading.Thread(target=process.wait)
+            waiter.start()
+            while process.poll() is None:
+                pass
+            waiter.join(timeout=30)
+            assert not waiter.is_alive()
+            assert process.returncode == 0
