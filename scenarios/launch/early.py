@@ -85,21 +85,20 @@ def _load_numeric_core(command_came: threading.Event, request: dict) -> None:
     """The thread that imports numba, h5py and the numeric core, then - once the command has named
     the run's scenario - loads its compiled step from numba's cache (never compiles: ``sff run``
     compiled it before it started anything)."""
-    from sff.plant.core import PlantCore
+    import sff.plant.core  # noqa: F401 - numba's import
     from sff.plant.links import LinkSeries  # noqa: F401 - h5py's import
-    from sff.plant.stepper import numeric_core_is_cached
+    from sff.scenarios.launch.zygote import load_numeric_core
+
     command_came.wait()
     if "scenario" not in request or "--bare" in request.get("argv", []):
         return
     from sff.scenarios.spec.loader import ScenarioError, load_scenario
-    from sff.scenarios.spec.model import plant_settings
 
     try:
         scenario = load_scenario(request["scenario"])
     except (ScenarioError, OSError):
         return  # the plant's own reading of it says what is wrong
-    if numeric_core_is_cached(scenario.inertial):
-        PlantCore(plant_settings(scenario)).warm_up()
+    load_numeric_core(scenario)
 
 
 def main() -> int:
