@@ -359,8 +359,11 @@ class AgentHost:
         self.run_followers = set(self.settings.follower_ids)
         self.neighbours_away = {fid: [j for j in core.neighbour_ids if j not in self.cores]  # whose s_j come over the bus
                                 for fid, core in self.cores.items()}
+        # Two phases: the s_j(k - 1) a step takes came before its State(k), nearly always; they wait in
+        # Zenoh's channel for the State's callback instead of waking a thread each (``Inbox.defer``).
+        deferred = ("sliding", "slidings") if stepping.two_phase else ()
         self._entities = declare_receivers(session, inbox, self, self.role, keys.run_id, self._keys_of,
-                                           stamp_arrival=("sliding", "slidings"))
+                                           stamp_arrival=("sliding", "slidings"), deferred=deferred)
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
         self.slidings_pub = None
@@ -433,7 +436,7 @@ class AgentHost:
         stepping.phase_since = stepping.clock.now()
         gc.collect()
         gc.freeze()  # what start-up built is never collected: the collector looks at the step's objects only
-        self.dispatcher = Dispatcher(self.inbox, self._handle, stepping.progress)
+        self.dispatcher = Dispatcher(self.inbox, self._handle, stepping.progress, stepping.awaiting_neighbours)
         self.dispatcher.watch(stepping.tick, WATCH_POLL_S)
         if self.slidings_pub is not None:
             puts = self.sliding_puts

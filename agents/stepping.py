@@ -19,7 +19,8 @@ In a two-phase run (``RunSettings.phases == 2``: every link delays s_j by at lea
 ``agents.config.step_phases``) the step is STATES, then NEIGHBOURS for the s_j(k - 1) of every
 neighbour that took part in step k - 1 and takes part in step k - which came with their controls
 of step k - 1, before the plant put State(k), so nearly always before this process wakes - then
-each s_i(k) put just before its u_i(k): one wake a step. The run's last step keeps three phases
+each s_i(k) computed before its u_i(k) and put right after it: one wake a step (the s_j wait in
+Zenoh's channel for the State: ``agents.process``). The run's last step keeps three phases
 (s_i(K - 1) out first, then every s_j(K - 1) awaited), so that every message of the run goes
 through its link's emulation as in three phases. A neighbour speaking three phases (a foreign
 agent) is served all the same: it waits for our s_i(k), which we send without waiting for anything
@@ -326,6 +327,10 @@ class Stepping:
         return previous is not None and any(core.missing_before(k, previous[core.id], expected[core.id])
                                             for core in self.cores.values())
 
+    def awaiting_neighbours(self) -> bool:
+        """Whether the step in hand waits for a neighbour's s_j (after ``progress``)."""
+        return self.phase is NEIGHBOURS and self.stopped is None
+
     def _unseen_neighbours(self) -> list[int]:
         """Before the first put of the run, the neighbours whose liveliness token has not reached
         us. A sliding put has several subscribers, and Zenoh's matching status only says that one
@@ -338,12 +343,15 @@ class Stepping:
 
     def _complete_step(self) -> None:
         k = self.step
-        if not self.sliding_out:  # two phases: s_i(k) just before u_i(k), for the neighbours' step k + 1
-            self._send_sliding(k)
+        later = None
+        if not self.sliding_out:  # two phases: s_i(k), for the neighbours' step k + 1, computed before u_i(k)
+            later = self._slidings(k)[1]
             self.sliding_out = True
         if self.two_phase:
             self.previous = {fid: set(expected) for fid, expected in self.expected.items()}
         self._send_controls(k)
+        if later is not None:  # ... and put after it: the plant's next State, which the neighbours await first, waits for u_i(k)
+            self.port.put_slidings(later)
         self._advance(k)  # the weight law (16) and the next step's preparation, while the controls travel
         self.previous_payloads = self.state_payloads
         self.states, self.state_payloads = {}, {}
@@ -354,6 +362,12 @@ class Stepping:
         """Phase 2: each s_i(k) (13), one put reaching every neighbour (or, from a process of several,
         in its Batch of the step); returns, per follower, the neighbours taking part in the step
         (from the state's membership)."""
+        expected, slidings = self._slidings(k)
+        self.port.put_slidings(slidings)
+        return expected
+
+    def _slidings(self, k: int) -> tuple[dict[int, list[int]], list[tuple[int, bytes]]]:
+        """Each s_i(k) (13), encoded, and per follower the neighbours taking part in the step."""
         expected, slidings = {}, []
         for core in self.cores.values():
             state = self.states[core.id]
@@ -365,8 +379,7 @@ class Stepping:
                 slidings.append((core.id, payload))
                 core.messages_sent += 1
             expected[core.id] = core.expected(state.present)
-        self.port.put_slidings(slidings)
-        return expected
+        return expected, slidings
 
     def _send_controls(self, k: int) -> None:
         """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""

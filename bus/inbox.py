@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 
 SIGNAL = "signal"  # the kind of the event a SIGINT or SIGTERM becomes (see take_signals)
 QUEUE_LIMIT = 10_000  # events waiting for the main thread at most (each at most MAX_PAYLOAD_BYTES): more are dropped
+DEFERRED_CAPACITY = 4096  # samples a deferred subscriber holds (Inbox.defer); a step brings a few per neighbour process
 
 
 class Event(NamedTuple):
@@ -50,28 +51,52 @@ class Inbox:
         self.run_key = run_key if run_key is not None and run_key.enabled else None
         self.dropped = 0  # events dropped because the queue was full (a flood before the process stepped)
         self.deliver: Callable[[Event], None] = self.post  # a Dispatcher's once it has started
+        self._deferred: list[tuple[zenoh.Subscriber, str, bool, int]] = []  # (subscriber, kind, stamp_arrival, max_bytes)
 
     def messages(self, kind: str, stamp_arrival: bool = False,
                  max_bytes: int = MAX_PAYLOAD_BYTES) -> Callable[[zenoh.Sample], None]:
         """A subscriber callback that delivers each sample as an Event of this kind. A payload over
         ``max_bytes`` is not even copied out of Zenoh: a flood of large puts costs no memory (a
         callback slower than the flood would let Zenoh's queue of 256 samples fill with them)."""
-        session = self._session
-
         def on_sample(sample: zenoh.Sample) -> None:
-            size = len(sample.payload)
-            if size > max_bytes:
-                self.deliver(Event(kind, str(sample.key_expr), authentic=False, oversized=size))
-                return
-            received = session.new_timestamp().get_time_as_ntp64().as_nanos() if stamp_arrival and session else 0
-            stamp = sample.timestamp
-            source = str(stamp.get_id()) if stamp is not None else None
-            key, payload = str(sample.key_expr), sample.payload.to_bytes()
-            run_key = self.run_key  # read at each sample: an agent binds its key to the run instance after start-up
-            authentic = run_key is None or run_key.check(key, payload, attachment_bytes(sample.attachment))
-            self.deliver(Event(kind, key, payload, stamp, received, source, authentic))
+            self.deliver(self._event(kind, sample, stamp_arrival, max_bytes))
 
         return on_sample
+
+    def _event(self, kind: str, sample: zenoh.Sample, stamp_arrival: bool, max_bytes: int) -> Event:
+        size = len(sample.payload)
+        if size > max_bytes:
+            return Event(kind, str(sample.key_expr), authentic=False, oversized=size)
+        session = self._session
+        received = session.new_timestamp().get_time_as_ntp64().as_nanos() if stamp_arrival and session else 0
+        stamp = sample.timestamp
+        source = str(stamp.get_id()) if stamp is not None else None
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        run_key = self.run_key  # read at each sample: an agent binds its key to the run instance after start-up
+        authentic = run_key is None or run_key.check(key, payload, attachment_bytes(sample.attachment))
+        return Event(kind, key, payload, stamp, received, source, authentic)
+
+    def defer(self, session: zenoh.Session, key: str, kind: str, stamp_arrival: bool = False,
+              max_bytes: int = MAX_PAYLOAD_BYTES) -> zenoh.Subscriber:
+        """A subscriber whose samples wait in Zenoh's own channel (no Python thread wakes for them)
+        until the process takes them (``take_deferred``: before each event a callback delivers, and
+        whenever the main thread looks). For messages that are nearly always there before they are
+        needed: a two-phase agent's s_j(k - 1) come before its State(k). Their arrival time, if
+        stamped, is when they are taken. The channel is bounded (DEFERRED_CAPACITY): when it is
+        full, Zenoh waits for room, so nothing is lost."""
+        subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(DEFERRED_CAPACITY))
+        self._deferred.append((subscriber, kind, stamp_arrival, max_bytes))
+        return subscriber
+
+    def take_deferred(self, handle: Callable[[Event], None]) -> int:
+        """Hand every sample waiting on a deferred subscriber to ``handle``, in the order each came;
+        returns how many."""
+        taken = 0
+        for subscriber, kind, stamp_arrival, max_bytes in self._deferred:
+            while (sample := subscriber.try_recv()) is not None:
+                handle(self._event(kind, sample, stamp_arrival, max_bytes))
+                taken += 1
+        return taken
 
     def liveliness(self) -> Callable[[zenoh.Sample], None]:
         """A liveliness-subscriber callback: tokens appearing ("alive") and vanishing ("gone")."""
@@ -123,6 +148,13 @@ class Inbox:
             return None
 
 
+LOOK_FIRST_S, LOOK_LAST_S = 50e-6, 2e-3  # how often the main thread looks for deferred messages a step waits for
+
+
+def _never() -> bool:
+    return False
+
+
 class Dispatcher:
     """Live stepping without a hand-off: each event is handled (``handle``) on the Zenoh thread that
     delivered it, one at a time under ``lock``, and ``advance()`` then does whatever step work the
@@ -141,13 +173,21 @@ class Dispatcher:
     lock, what is still queued (a signal raises there; events that raced the start are handled),
     raises what a handler raised, and calls ``check()``, which may raise (a deadline passed), do
     work itself (a grace period ended) or return True (the run is over).
+
+    Messages of a deferred subscriber (``Inbox.defer``) wake no thread: each delivered event is
+    preceded by what waits there, and while ``waiting()`` says the step needs some that have not
+    come, the main thread looks for them every LOOK_FIRST_S, less often the longer they take (at
+    most every LOOK_LAST_S).
     """
 
-    def __init__(self, inbox: Inbox, handle: Callable[[Event], None], advance: Callable[[], None]) -> None:
+    def __init__(self, inbox: Inbox, handle: Callable[[Event], None], advance: Callable[[], None],
+                 waiting: Callable[[], bool] | None = None) -> None:
         self.inbox = inbox
         self.lock = threading.RLock()  # reentrant: a handler may ask for a report while it holds it
         self._handle = handle
         self._advance = advance
+        self._deferring = bool(inbox._deferred)
+        self._waiting = waiting if waiting is not None and self._deferring else _never  # for deferred messages
         self._woken = threading.Event()
         self._error: BaseException | None = None
         self._closed = False
@@ -157,8 +197,12 @@ class Dispatcher:
             if self._closed or self._error is not None:
                 return
             try:
+                if self._deferring:  # what came before this event on the deferred subscribers, first
+                    self.inbox.take_deferred(self._handle)
                 self._handle(event)
                 self._advance()
+                if self._waiting():  # the step needs deferred messages that have not come: the main thread looks
+                    self._woken.set()
             except Exception as error:  # for the main thread to raise
                 self._error = error
                 self._woken.set()
@@ -174,6 +218,8 @@ class Dispatcher:
                 raise interruption(int(event.key))
             self._handle(event)
             self._advance()
+        if self._deferring and inbox.take_deferred(self._handle):
+            self._advance()
 
     def watch(self, check: Callable[[], bool], poll_s: float, next_wake: Callable[[], float] | None = None) -> None:
         """Start delivering here, then watch until ``check()`` is True, waking every ``poll_s`` or
@@ -183,6 +229,7 @@ class Dispatcher:
                 self.inbox.deliver = self.deliver
                 self._take_queued()  # what came before the switch, in order
                 self._advance()
+            look_s = LOOK_FIRST_S
             while True:
                 with self.lock:
                     if self._error is not None:
@@ -191,6 +238,10 @@ class Dispatcher:
                     if check():
                         return
                     wait_s = poll_s if next_wake is None else min(poll_s, next_wake() - time.monotonic())
+                    if self._waiting():  # deferred messages the step needs: look again soon, then less often
+                        wait_s, look_s = min(wait_s, look_s), min(2.0 * look_s, LOOK_LAST_S)
+                    else:
+                        look_s = LOOK_FIRST_S
                 if wait_s > 0.0:
                     self._woken.wait(wait_s)
                 self._woken.clear()

@@ -23,6 +23,16 @@ def directed_links(graph: dict, ids: list[int]) -> Iterator[tuple[int, int]]:
                 yield ids[m], ids[n]
 
 
+# What a receiver's transport latency of an s_j runs to (summary.json ``transport_latency_to``): its
+# arrival (three phases: each s_j is taken on a callback as it comes), or when the agent took it (two
+# phases: the s_j(k - 1) wait in Zenoh's channel for State(k), ``bus.inbox.Inbox.defer``).
+ARRIVAL, TAKEN = "arrival", "taken"
+
+
+def latency_to(phases: int) -> str:
+    return TAKEN if phases == 2 else ARRIVAL
+
+
 # Margin over the link model's rounding (bus.network.delivery_step: a delay above 1e-9 T is
 # delivered at the next step at the earliest), so that no rounding of a floor can matter.
 DELAY_FLOOR_MARGIN = 1e-6

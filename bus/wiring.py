@@ -33,15 +33,20 @@ def token_key(rows: list[Row], run_id: str) -> str:
 
 
 def declare_receivers(session: zenoh.Session, inbox: Inbox, adapter, role: Role, run_id: str,
-                      keys_of: Callable[[Row], list[str]] | None = None, stamp_arrival: tuple[str, ...] = ()) -> list:
+                      keys_of: Callable[[Row], list[str]] | None = None, stamp_arrival: tuple[str, ...] = (),
+                      deferred: tuple[str, ...] = ()) -> list:
     """Declare every subscriber and queryable ``role`` has in the table; returns the entities (keep
     them: an undeclared entity hears nothing). ``keys_of(row)`` gives the keys a row is taken on
     (default: every key of it in the run); ``stamp_arrival`` names the rows whose events carry their
-    arrival time."""
+    arrival time, ``deferred`` those taken only when the process looks (``Inbox.defer``)."""
     keys_of = keys_of or (lambda r: [wildcard(r, run_id)])
     entities = []
     for r in subscribed_by(role):
-        callback = inbox.messages(r.name, stamp_arrival=r.name in stamp_arrival, max_bytes=r.max_bytes)
+        stamp = r.name in stamp_arrival
+        if r.name in deferred:
+            entities += [inbox.defer(session, key, r.name, stamp, r.max_bytes) for key in keys_of(r)]
+            continue
+        callback = inbox.messages(r.name, stamp_arrival=stamp, max_bytes=r.max_bytes)
         entities += [session.declare_subscriber(key, callback) for key in keys_of(r)]
     tokens = received_by(role, TOKEN)
     if tokens:

@@ -49,7 +49,7 @@ from sff.bus.messages import (
     protocol_attachment,
     protocol_fields,
 )
-from sff.bus.phases import step_phases
+from sff.bus.phases import latency_to, step_phases
 from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from sff.bus.process import RunFailed, RunStatus, Terminated, exit_code_of, id_list
 from sff.bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
@@ -723,6 +723,7 @@ class PlantProcess:
                      "step0_wall_time": self.step0_wall_time,
                      "steps_completed": self.steps_done, "steps_in_journal": in_journal,
                      "phases": self.phases, "phases_reason": self.phases_reason,
+                     "transport_latency_to": latency_to(self.phases),
                      "absence": lockstep.absence(), "plant_stalls": lockstep.stall_summary(),
                      "slow_steps": lockstep.slow_steps, "run_instance": self.nonce.hex(),
                      "inbox_dropped": self.inbox.dropped if self.inbox is not None else 0,

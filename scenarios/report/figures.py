@@ -42,6 +42,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
+from sff.bus.phases import TAKEN
 from sff.plant.results import thrust_norm, write_json_atomic
 from sff.scenarios.report.rundir import run_label
 
@@ -823,8 +824,10 @@ def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pa
     return save_figure(fig, out_path)
 
 
-def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.Path) -> pathlib.Path:
-    """Histogram of the wall-clock latency on the wire (receiver HLC minus sender HLC)."""
+def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.Path,
+                           to_taken: bool = False) -> pathlib.Path:
+    """Histogram of the wall-clock latency on the wire (receiver HLC minus sender HLC); ``to_taken``:
+    the receivers stamped a message when they took it, not when it came (a two-phase run)."""
     fig = new_figure()
     ax = fig.subplots()
     measured = [link for link in links if len(link["transport_latency_s"])]
@@ -846,10 +849,13 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
             for link, v in zip(measured, values):
                 ax.hist(np.clip(v, 0.0, bins[-1]), bins=bins, histtype="step", label=link["name"])
         ax.legend(fontsize=8, ncols=2)
-    ax.set_xlabel("transport latency [us] (last bin: everything beyond the 99.5th percentile)")
+    what = "latency to when taken" if to_taken else "transport latency"
+    ax.set_xlabel(f"{what} [us] (last bin: everything beyond the 99.5th percentile)")
     ax.set_ylabel("messages")
     ax.grid(True, alpha=0.3)
-    ax.set_title(f"{scenario}: latency of sliding-variable messages on the wire")
+    ax.set_title(f"{scenario}: latency of sliding-variable messages\nfrom their send to when taken, at the "
+                 "receiver's next State (two phases)" if to_taken else
+                 f"{scenario}: latency of sliding-variable messages on the wire")
     return save_figure(fig, out_path)
 
 
@@ -1032,7 +1038,9 @@ def make_figures(run_dir: str | pathlib.Path, progress: bool = False) -> list[pa
                 drawn.append(("network_delays", lambda path: plot_link_delays(links, dt_s, data["scenario"], path)))
             else:
                 (figures_dir / "network_delays.png").unlink(missing_ok=True)
-            drawn.append(("transport_latency", lambda path: plot_transport_latency(links, data["scenario"], path)))
+            to_taken = summary.get("transport_latency_to") == TAKEN
+            drawn.append(("transport_latency", lambda path: plot_transport_latency(links, data["scenario"], path,
+                                                                                   to_taken)))
         if summary.get("realtime"):
             drawn.append(("realtime", lambda path: plot_realtime(summary["realtime"], data["scenario"], path)))
         bar.reset(total=len(drawn))

@@ -154,6 +154,8 @@ def test_the_two_phase_step_gives_the_three_phase_digest(tmp_path):
     two, three = runs["auto"]["summary"], runs["three"]["summary"]
     assert (two["phases"], three["phases"]) == (2, 3), (two["phases_reason"], three["phases_reason"])
     assert "at least 0.7 s" in two["phases_reason"] and three["phases_reason"] == 'sim.phases = "three"'
+    # two phases: the s_j wait for the next State, so their latency runs to when they were taken
+    assert (two["transport_latency_to"], three["transport_latency_to"]) == ("taken", "arrival")
     assert two["digest"] == three["digest"] == digest_of(simulate(load_scenario("paper-delay", ["sim.duration_s=3"])))
     assert two["rejected_by_kind"] == {} and all(f["messages_rejected"] == 0 for f in two["followers"])
     for link, series in runs["auto"]["links"].items():  # every message through its link's emulation, as in three

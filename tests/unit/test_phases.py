@@ -73,7 +73,8 @@ class Bus:
     """The plant and the links between three agents: what each puts is queued and handed over in
     order; ``late_sliding``: every s_j comes after the plant's States of the next step if those are
     on their way, else once nothing else is (the graph topology allows it: s_j goes agent to
-    agent, the State plant to agent)."""
+    agent, the State plant to agent). The plant integrates once the handler that put a step's
+    last control has returned: what that handler put after it travels ahead of the States."""
 
     def __init__(self, data: dict, phases_of: dict[int, int], late_sliding: bool) -> None:
         base = run_settings(data)
@@ -96,6 +97,8 @@ class Bus:
             for j in stepping.watchers:
                 stepping.on_token(j, True)
         self.handling = ""  # the kind of the message being handed over
+        self.integrated: int | None = None  # the step whose controls are all in, its States not yet out
+        self.puts: dict[int, list[tuple[str, int]]] = {fid: [] for fid in self.ids}  # each agent's, in order
         self.triggers: dict[int, dict[int, str]] = {fid: {} for fid in self.ids}  # what each control came on
 
     def publish_states(self, k: int) -> None:
@@ -119,20 +122,25 @@ class Bus:
                 stepping.on_sliding(msg.sender, msg, f"agent-{msg.sender}", True, 0.0)
             self.handling = what
             stepping.progress()
+            if self.integrated is not None:
+                self.publish_states(self.integrated + 1)
+                self.integrated = None
         assert all(len(c) == self.steps for c in self.controls.values()), {f: len(c) for f, c in self.controls.items()}
         for stepping in self.agents.values():
             assert stepping.rejections.total == 0
 
     def control(self, fid: int, payload: bytes) -> None:
         k = Control.decode(payload).step
+        self.puts[fid].append(("control", k))
         assert k not in self.controls[fid]
         self.controls[fid][k] = payload
         self.triggers[fid][k] = self.handling
         if all(k in c for c in self.controls.values()) and k + 1 < self.steps:
-            self.publish_states(k + 1)
+            self.integrated = k
 
     def sliding(self, fid: int, payload: bytes) -> None:
         msg = Sliding.decode(payload)
+        self.puts[fid].append(("sliding", msg.step))
         for j, stepping in self.agents.items():
             if fid in stepping.watchers:
                 (self.held if self.late_sliding else self.queue).append(("sliding", j, msg, payload))
@@ -191,4 +199,7 @@ def test_two_phase_agents_send_the_three_phase_controls_beside_a_three_phase_one
     elif 3 not in phases_of.values():  # s_j(k - 1) after State(k): awaited
         assert {mixed.triggers[fid][k] for fid in two for k in range(1, last)} == {"sliding"}
     assert {mixed.triggers[fid][last] for fid in two} == {"sliding"}
+    for fid in two:  # u_i(k) first (the plant's next State waits for it), s_i(k) right after; the last step in three phases
+        assert mixed.puts[fid] == [(kind, k) for k in range(last) for kind in ("control", "sliding")] + \
+            [("sliding", last), ("control", last)]
     assert set(three.triggers[1].values()) == {"sliding"}
