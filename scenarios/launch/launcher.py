@@ -62,11 +62,13 @@ from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenari
 from sff.scenarios.spec.schema import Scenario
 
 STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # agent processes in start-up at a time (start-up is CPU-bound)
-# processes.pin_cpus = "auto" pins a run with at most this many followers per CPU. Measured on 2
-# cores (alternated pairs, taskset on live runs): +20-28 % steps/s at N = 3, +18 % at N = 10, no
-# difference at N = 30, 15 % slower at N = 100 and at N = 100 with 10 followers per process (many
-# processes, or heavy ones, need the scheduler's balancing more than warm caches).
-PIN_FOLLOWERS_PER_CPU = 8
+# processes.pin_cpus = "auto" pins a run only where every process has a CPU of its own. Pinning a
+# process per CPU was measured on 2 cores in December 2026 (alternated runs of one tree, medians):
+# the paper's example with its four processes on the two CPUs ran 6-7 % faster unpinned (10 of 10
+# pairs), paper-delay 7 % and ring10 5 %; earlier (before the agents stepped on their callback
+# threads) pinned had been faster at N = 3 and 10, and slower at N = 100. Two processes that share a
+# CPU wait for each other's Zenoh threads (a put wakes the transmit thread, which then takes the
+# CPU: a put's wall time was 100 us pinned against 40 us unpinned) while the other CPU idles.
 PLANT_READY_TIMEOUT_S = 30.0
 STOP_GRACE_S = (5.0, 3.0, 2.0)  # after SIGINT, after SIGTERM, after SIGKILL
 POLL_S = 0.1
@@ -204,9 +206,11 @@ def prepare_run_dir(scenario: Scenario, out: Path | None) -> Path:
 def cpu_assignment(setting: bool | str, followers: int, hosts: int, cpus: list[int]) -> list[int] | None:
     """The CPU of the plant and of each agent process (the plant first), or None for no pinning.
 
-    With a process per CPU the threads of a process stay on one core and keep its caches warm
-    between the messages of a step, instead of following the scheduler from core to core."""
-    if len(cpus) < 2 or setting is False or (setting == "auto" and followers > PIN_FOLLOWERS_PER_CPU * len(cpus)):
+    With a CPU per process the threads of a process stay on one core and keep its caches warm
+    between the messages of a step, instead of following the scheduler from core to core; "auto"
+    pins only then (``hosts + 1`` processes, at most one per CPU). ``True`` pins round robin
+    whatever the count."""
+    if len(cpus) < 2 or setting is False or (setting == "auto" and hosts + 1 > len(cpus)):
         return None
     return [cpus[0]] + [cpus[(h + 1) % len(cpus)] for h in range(hosts)]
 

@@ -197,7 +197,7 @@ MEANINGS = {
                          "([Batches](PROTOCOL.md#batches-a-process-of-several-followers))",
     "processes.followers_per_process": "followers one agent process hosts (`sff run --followers-per-process K`)",
     "processes.pin_cpus": "`sff run` pins each process to one CPU (the plant to the first, agent processes round robin): "
-                          "true, false, or \"auto\" (when there are at most 8 followers per CPU)",
+                          "true, false, or \"auto\" (when every process has a CPU of its own and no other run is on the machine)",
     "network.default.delay.kind": "the delay model of every link",
     "network.default.delay.value_s": "a constant delay",
     "network.default.delay.c_s": "T(t) = c_s + amplitude_s sin(omega_rad_s t + phase_rad), the form of the paper's (51)",

@@ -646,8 +646,8 @@ class Bus(Section):
 class Processes(Section):
     followers_per_process: Annotated[int, Field(ge=1, le=1000)] = 1  # followers hosted by one agent process
     # sff run pins each process to one CPU (the plant to the first, agent processes round robin over
-    # the rest): true, false, or "auto" (pinned when there are at most PIN_FOLLOWERS_PER_CPU followers
-    # per CPU and more than one CPU; see scenarios.launch.launcher.cpu_assignment).
+    # the rest): true, false, or "auto" (pinned when every process has a CPU of its own and the run is
+    # the only one on the machine; see scenarios.launch.launcher.cpu_assignment).
     pin_cpus: bool | Literal["auto"] = "auto"
 
 

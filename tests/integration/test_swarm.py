@@ -110,14 +110,14 @@ def test_a_killed_agent_fails_the_run_fast_with_a_clear_error_and_no_orphans(tmp
 
 def test_ctrl_c_stops_everything_and_keeps_the_completed_steps(tmp_path):
     out = tmp_path / "interrupted"
-    # alone on the machine by construction (its own register of runs: another sff run beside the
-    # tests would unpin it), so that "auto" pins
+    # alone on the machine by construction (its own register of runs), and pinned as asked
     (tmp_path / "runtime").mkdir()
-    with LiveRun(out, "--set", "sim.duration_s=600", env={"XDG_RUNTIME_DIR": str(tmp_path / "runtime")}) as run:
+    with LiveRun(out, "--set", "sim.duration_s=600", "--set", "processes.pin_cpus=true",
+                 env={"XDG_RUNTIME_DIR": str(tmp_path / "runtime")}) as run:
         run.wait_until_stepping()
         wait_for(lambda: steps_written(out) >= 250, 60, "a first block of results")
         pids = run.pids()
-        # processes.pin_cpus = "auto": three followers are pinned, the plant to the first CPU, each
+        # processes.pin_cpus = true: the plant to the first CPU, the agent processes round robin, each
         # thread of a process to its process's CPU
         cpus = process_table(out)["cpus"]
         usable = sorted(os.sched_getaffinity(0))

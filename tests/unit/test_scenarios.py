@@ -706,15 +706,15 @@ def test_arbitrary_override_text_gives_a_scenario_or_an_error(text):
     assert isinstance(scenario, Scenario)
 
 
-def test_cpu_pinning_puts_the_plant_first_and_agents_round_robin_and_auto_spares_large_runs():
-    from sff.scenarios.launch.launcher import PIN_FOLLOWERS_PER_CPU, cpu_assignment
+def test_cpu_pinning_puts_the_plant_first_and_agents_round_robin_and_auto_only_a_cpu_per_process():
+    from sff.scenarios.launch.launcher import cpu_assignment
 
-    assert cpu_assignment("auto", 3, 3, [0, 1]) == [0, 1, 0, 1]  # plant, agent processes 1..3
+    assert cpu_assignment(True, 3, 3, [0, 1]) == [0, 1, 0, 1]  # plant, agent processes 1..3
     assert cpu_assignment(True, 10, 4, [2, 5, 7]) == [2, 5, 7, 2, 5]  # the CPUs the launcher may use
-    limit = PIN_FOLLOWERS_PER_CPU * 2
-    assert cpu_assignment("auto", limit, limit, [0, 1]) is not None
-    assert cpu_assignment("auto", limit + 1, limit + 1, [0, 1]) is None  # many processes: the scheduler balances
-    assert cpu_assignment("auto", 100, 10, [0, 1]) is None  # ten heavy hosts: likewise
+    assert cpu_assignment("auto", 3, 3, [0, 1, 2, 3]) == [0, 1, 2, 3]  # a CPU per process
+    assert cpu_assignment("auto", 3, 3, [0, 1, 2]) is None  # four processes on three CPUs would share
+    assert cpu_assignment("auto", 3, 3, [0, 1]) is None  # the paper's example on two cores: unpinned is faster
+    assert cpu_assignment("auto", 100, 1, [0, 1]) == [0, 1]  # one process of 100 beside the plant
     assert cpu_assignment(True, 100, 100, [0, 1]) is not None  # asked for, pinned at any size
     assert cpu_assignment(False, 3, 3, [0, 1]) is None
     assert cpu_assignment(True, 3, 3, [0]) is None  # one CPU: nothing to choose
@@ -731,10 +731,11 @@ def test_auto_pins_only_a_run_alone_on_the_machine_and_a_killed_launcher_does_no
     monkeypatch.setattr("sff.scenarios.launch.launcher.usable_cpus", lambda: [0, 1])
     first, second = RunsHere(tmp_path), RunsHere(tmp_path)
     first.enter()
-    assert placement("auto", 3, 3, first) == [0, 1, 0, 1]  # alone: pinned
+    assert placement("auto", 3, 1, first) == [0, 1]  # alone, a CPU per process: pinned
+    assert placement("auto", 3, 3, first) is None  # alone, but four processes on two CPUs
     second.enter()
     assert first.others() == 1 and second.others() == 1
-    assert placement("auto", 3, 3, second) is None  # beside another run: not pinned
+    assert placement("auto", 3, 1, second) is None  # beside another run: not pinned
     assert placement(True, 3, 3, second) == [0, 1, 0, 1]  # asked for: pinned all the same
     second.leave()
     assert first.others() == 0
