@@ -100,3 +100,23 @@ def test_a_step_that_waits_for_a_deferred_sample_has_the_watching_thread_take_it
     finally:
         receiver.close()
         close(sender)
+
+
+def test_more_samples_than_the_channel_holds_are_all_taken_in_order_and_nothing_is_lost():
+    from sff.bus.inbox import DEFERRED_CAPACITY
+
+    count = DEFERRED_CAPACITY + 2000  # Zenoh waits for room while the channel is full; the watcher's looks make it
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sender = open_session(listen=[endpoint])
+    receiver = Receiver(endpoint)
+    try:
+        later, now = declare_publisher(sender, "test/later/3"), declare_publisher(sender, "test/now")
+        _matched(later, now)
+        for n in range(count):
+            later.put(b"%d" % n)
+        now.put(b"after")
+        _until(lambda: len(receiver.kinds()) == count + 1, "samples were lost or never taken")
+        assert receiver.kinds() == [("later", b"%d" % n) for n in range(count)] + [("now", b"after")]
+    finally:
+        receiver.close()
+        close(sender)
