@@ -64,11 +64,12 @@ from sff.scenarios.spec.schema import Scenario
 STARTING_AT_ONCE = 2 * (os.cpu_count() or 1)  # agent processes in start-up at a time (start-up is CPU-bound)
 # processes.pin_cpus = "auto" pins a run only where every process has a CPU of its own. Pinning a
 # process per CPU was measured on 2 cores in December 2026 (alternated runs of one tree, medians):
-# the paper's example with its four processes on the two CPUs ran 6-7 % faster unpinned (10 of 10
-# pairs), paper-delay 7 % and ring10 5 %; earlier (before the agents stepped on their callback
-# threads) pinned had been faster at N = 3 and 10, and slower at N = 100. Two processes that share a
-# CPU wait for each other's Zenoh threads (a put wakes the transmit thread, which then takes the
-# CPU: a put's wall time was 100 us pinned against 40 us unpinned) while the other CPU idles.
+# the paper's example with its four processes on the two CPUs ran 6-7 % faster unpinned (faster in
+# 8 of 10 pairs, level in 1), paper-delay 7 % and ring10 5 %; earlier (before the agents stepped on
+# their callback threads) pinned had been faster at N = 3 and 10, and slower at N = 100. Two
+# processes that share a CPU wait for each other's Zenoh threads (a put wakes the transmit thread,
+# which then takes the CPU: a put's wall time was 100 us pinned against 40 us unpinned) while the
+# other CPU idles.
 PLANT_READY_TIMEOUT_S = 30.0
 STOP_GRACE_S = (5.0, 3.0, 2.0)  # after SIGINT, after SIGTERM, after SIGKILL
 POLL_S = 0.1
