@@ -130,12 +130,13 @@ def test_sff_certs_groups_the_followers_as_sff_run_does(tmp_path, capsys):
     assert agent_groups(list(range(1, 11)), 4) == [[1, 2, 3, 4], [5, 6, 7, 8], [9, 10]]
 
 
+# Each case starts an interpreter (0.6 s): one in the unit tier, the others in the slow tier (CI runs both).
 @pytest.mark.parametrize("args, says", [
     (["--plant-endpoint", "tcp/10.0.0.1:7447"], "a secured endpoint is tls/HOST:PORT"),
-    (["--plant-endpoint", "tls/10.0.0.1"], "expected tls/HOST:PORT"),
-    (["--plant-endpoint", "tls/0.0.0.0:7447"], "not a wildcard"),
-    (["--router-endpoint", "tls/r:99999"], "--router-endpoint"),
-    (["--scenario", "no-such-scenario"], "no-such-scenario"),
+    pytest.param(["--plant-endpoint", "tls/10.0.0.1"], "expected tls/HOST:PORT", marks=pytest.mark.slow),
+    pytest.param(["--plant-endpoint", "tls/0.0.0.0:7447"], "not a wildcard", marks=pytest.mark.slow),
+    pytest.param(["--router-endpoint", "tls/r:99999"], "--router-endpoint", marks=pytest.mark.slow),
+    pytest.param(["--scenario", "no-such-scenario"], "no-such-scenario", marks=pytest.mark.slow),
 ])
 def test_bad_arguments_exit_2_naming_what_was_wrong(tmp_path, args, says):
     result = sff("certs", str(tmp_path / "d"), *args)

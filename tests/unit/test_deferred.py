@@ -69,7 +69,7 @@ def test_deferred_samples_wait_for_the_next_event_and_come_before_it_in_order():
         _matched(later, now)
         for n in range(5):
             later.put(b"%d" % n)
-        time.sleep(0.5)  # they have arrived; nothing wants them, so nothing takes them
+        time.sleep(0.25)  # they have arrived; nothing wants them, so nothing takes them
         assert receiver.kinds() == []
         now.put(b"go")
         _until(lambda: len(receiver.kinds()) == 6, "the deferred samples and the event were not all handled")

@@ -814,9 +814,10 @@ def test_trace_file_is_read_relative_to_the_scenario(tmp_path, monkeypatch):
     assert again.network.link_spec(1, 2).delay.delays_s == [0.1, 0.3, 0.2]
 
 
-@pytest.mark.parametrize("network, key", [
+@pytest.mark.parametrize("network, key", [  # (an interpreter each: the second in the slow tier)
     ({"default": {"delay": {"kind": "constant", "value_s": -0.1}}}, "network.default.delay.constant.value_s"),
-    ({"partition": [{"start_s": 5.0, "end_s": 6.0, "followers": [9]}]}, "network.partition.0"),
+    pytest.param({"partition": [{"start_s": 5.0, "end_s": 6.0, "followers": [9]}]}, "network.partition.0",
+                 marks=pytest.mark.slow),
 ], ids=["negative-delay", "partition-unknown-follower"])
 def test_sff_run_bad_network_exits_2(tmp_path, network, key):
     path = write_scenario(tmp_path, paper(network))

@@ -470,7 +470,9 @@ def run_cli(args, cwd, module=False):
     return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=60)
 
 
-@pytest.mark.parametrize("case", sorted(CLI_BAD_FILES))
+# Each case starts an interpreter (0.7 s): one in the unit tier, the others in the slow tier (CI runs both).
+@pytest.mark.parametrize("case", [pytest.param(case, marks=() if n == 0 else pytest.mark.slow)
+                                  for n, case in enumerate(sorted(CLI_BAD_FILES))])
 def test_cli_run_bad_file_exits_2(tmp_path, case):  # `python -m sff.scenarios.cli` too: test_cli_run_bad_set_exits_2
     _, build, must_contain = CLI_BAD_FILES[case]
     path = write(tmp_path, build(), f"{case}.toml")
