@@ -303,7 +303,7 @@ class Stepping:
                     return
                 k = self.step
                 if self.two_phase and k < self.settings.steps - 1:  # s_i(k) goes with u_i(k)
-                    self.expected = {fid: core.expected(self.states[fid].present) for fid, core in self.cores.items()}
+                    self.expected = self._expected()
                     self.sliding_out = False
                 else:
                     self.expected = self._send_sliding(k)
@@ -345,7 +345,7 @@ class Stepping:
         k = self.step
         later = None
         if not self.sliding_out:  # two phases: s_i(k), for the neighbours' step k + 1, computed before u_i(k)
-            later = self._slidings(k)[1]
+            later = self._slidings(k)
             self.sliding_out = True
         if self.two_phase:
             self.previous = {fid: set(expected) for fid, expected in self.expected.items()}
@@ -362,13 +362,16 @@ class Stepping:
         """Phase 2: each s_i(k) (13), one put reaching every neighbour (or, from a process of several,
         in its Batch of the step); returns, per follower, the neighbours taking part in the step
         (from the state's membership)."""
-        expected, slidings = self._slidings(k)
-        self.port.put_slidings(slidings)
-        return expected
+        self.port.put_slidings(self._slidings(k))
+        return self._expected()
 
-    def _slidings(self, k: int) -> tuple[dict[int, list[int]], list[tuple[int, bytes]]]:
-        """Each s_i(k) (13), encoded, and per follower the neighbours taking part in the step."""
-        expected, slidings = {}, []
+    def _expected(self) -> dict[int, list[int]]:
+        """Per follower, the neighbours taking part in the step in hand (its state's membership)."""
+        return {fid: core.expected(self.states[fid].present) for fid, core in self.cores.items()}
+
+    def _slidings(self, k: int) -> list[tuple[int, bytes]]:
+        """Each s_i(k) (13), encoded: (follower, payload) for the followers that have neighbours."""
+        slidings = []
         for core in self.cores.values():
             state = self.states[core.id]
             sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
@@ -378,8 +381,7 @@ class Stepping:
                 self.last_sliding[core.id] = (k, payload)
                 slidings.append((core.id, payload))
                 core.messages_sent += 1
-            expected[core.id] = core.expected(state.present)
-        return expected, slidings
+        return slidings
 
     def _send_controls(self, k: int) -> None:
         """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""

@@ -88,6 +88,11 @@ class Inbox:
         self._deferred.append((subscriber, kind, stamp_arrival, max_bytes))
         return subscriber
 
+    @property
+    def deferring(self) -> bool:
+        """Whether any subscriber is deferred (``defer``)."""
+        return bool(self._deferred)
+
     def take_deferred(self, handle: Callable[[Event], None]) -> int:
         """Hand every sample waiting on a deferred subscriber to ``handle``, in the order each came;
         returns how many."""
@@ -186,7 +191,7 @@ class Dispatcher:
         self.lock = threading.RLock()  # reentrant: a handler may ask for a report while it holds it
         self._handle = handle
         self._advance = advance
-        self._deferring = bool(inbox._deferred)
+        self._deferring = inbox.deferring
         self._waiting = waiting if waiting is not None and self._deferring else _never  # for deferred messages
         self._woken = threading.Event()
         self._error: BaseException | None = None
