@@ -21,7 +21,7 @@ from sff.plant.dynamics import THRUST_LIMIT_MODES, CircularOrbit, RelativeDynami
 from sff.plant.navigation import Navigation
 from sff.plant.recorder import base_record_width, extra_columns
 from sff.plant.settings import PlantSettings
-from sff.plant.stepper import InertialStepper, PlantStepper
+from sff.plant.stepper import InertialStepper, PlantStepper, load_cached_code_lightly
 
 ESTIMATE_DATASETS = ("q_est", "v_est", "p_diag", "nees")  # recorded when an agent flies a navigation filter
 UPPER = np.triu_indices(6)  # the order of a Control's 21 covariance entries
@@ -111,6 +111,7 @@ class PlantCore:
         """Compile (or load from numba's cache) the compiled step before the run starts."""
         if self.bare:
             return
+        load_cached_code_lightly()
         n = len(self.q)
         zeros = np.zeros((n, 3))
         record = np.zeros(self.base_width)

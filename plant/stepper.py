@@ -30,6 +30,42 @@ from sff.plant.settings import PlantSettings
 
 check_numba_cache()  # before any kernel here loads from numba's cache (plant/__init__.py)
 
+
+def _load_overload_without_refresh(self, sig, target_context):
+    """numba's ``Cache.load_overload`` without its first line, ``target_context.refresh()``: only
+    numba's runtime (NRT), which the loaded code allocates with, is started."""
+    from numba.core.runtime import nrt
+
+    nrt.rtsys.initialize(target_context)
+    with self._guard_against_spurious_io_errors():
+        return self._load_overload(sig, target_context)
+
+
+def load_cached_code_lightly() -> bool:
+    """Load compiled kernels from numba's cache without refreshing numba's whole target context
+    first (issue 27, item 4: step 0 within 1 s of ``sff run``).
+
+    Before each load from its cache, numba refreshes its target context: it imports about a hundred
+    of its modules (and, through its linear algebra, scipy.linalg, which with scipy's array-API
+    layer imports numpy.f2py) and builds about 1,000 typing templates: 0.4-0.5 s of the plant's CPU
+    before step 0, for code that needs none of it - a loaded function is machine code, its types
+    come pickled from the cache, and what it calls at run time is numba's runtime, started here. A
+    compile still refreshes everything first (numba's ``CompilerBase``), so a kernel that is not
+    in the cache compiles as before. Applied only where ``Cache.load_overload`` is the method this
+    replaces (numba 0.5x-0.6x); elsewhere numba is left as it is (slower, never wrong). Returns
+    whether it applies."""
+    from numba.core import caching
+
+    current = caching.Cache.load_overload
+    if current is _load_overload_without_refresh:
+        return True
+    code = getattr(current, "__code__", None)
+    if (code is None or code.co_names[:1] != ("refresh",) or "_load_overload" not in code.co_names
+            or not hasattr(caching.Cache, "_guard_against_spurious_io_errors")):
+        return False
+    caching.Cache.load_overload = _load_overload_without_refresh
+    return True
+
 # The parameter vector of the compiled step: one definition, the offsets derived from it.
 PARAMETERS = (("mean_motion", 1), ("radius", 1), ("mu", 1), ("disturbance", 1), ("leader_acc", 3))
 OFFSETS = {name: sum(size for _, size in PARAMETERS[:n]) for n, (name, _) in enumerate(PARAMETERS)}
