@@ -32,6 +32,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from sff.bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, id_list
@@ -393,32 +394,59 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return code
 
 
-def cmd_plant(args: argparse.Namespace) -> int:
+@dataclass(frozen=True)
+class PlantInputs:
+    """What ``sff plant`` makes of its scenario before it starts: the scenario's name, the plant's
+    settings, the resolved scenario's text and the checks' warnings. ``sff run`` computes them for
+    the plant it started early (scenarios.launch.early), which then never imports the scenario's
+    models (pydantic, 0.2 s of its CPU before step 0)."""
+
+    name: str
+    settings: object  # plant.settings.PlantSettings
+    text: str
+    warnings: list[str]
+
+
+def plant_inputs(args: argparse.Namespace) -> PlantInputs:
+    """The scenario of ``sff plant ARGS`` read, validated and made the plant's (ScenarioError)."""
+    from sff.scenarios.spec.checks import scenario_warnings
+    from sff.scenarios.spec.loader import dump_scenario, load_scenario
+    from sff.scenarios.spec.model import plant_settings
+
+    scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
+    return PlantInputs(scenario.name, plant_settings(scenario), dump_scenario(scenario), scenario_warnings(scenario))
+
+
+def cmd_plant(args: argparse.Namespace, inputs: PlantInputs | None = None) -> int:
+    """``sff plant``; ``inputs``: its scenario already read (``plant_inputs``, by sff run)."""
     from sff.bus.process import READY_LINE, die_with_parent, install_signal_handlers, setup_logging
-    from sff.scenarios.spec.loader import ScenarioError, dump_scenario, load_scenario
+    from sff.scenarios.launch.children import CLAIMED_ENV
 
     setup_logging("plant")
     install_signal_handlers()
     die_with_parent()
-    try:
-        scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
-    except ScenarioError as error:
-        return _bad_input(str(error))
+    if inputs is None:
+        from sff.scenarios.spec.loader import ScenarioError
+
+        try:
+            inputs = plant_inputs(args)
+        except ScenarioError as error:
+            return _bad_input(str(error))
     from sff.bus.auth import RunKey, RunKeyError, nonce_from_environment
     from sff.bus.session import SessionError, file_endpoints
     from sff.plant.process import PlantProcess
-    from sff.scenarios.launch.launcher import CLAIMED_ENV, claim_run_dir
-    from sff.scenarios.spec.checks import scenario_warnings
-    from sff.scenarios.spec.model import plant_settings
 
     try:
         run_key = RunKey.from_environment(args.run_key_file)
         nonce = nonce_from_environment()  # sff run's choice of the run instance, else the plant draws one
     except RunKeyError as error:
         return _bad_input(f"sff plant: {error}")
-    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.run_id}"
-    text = dump_scenario(scenario)
+    out = Path(args.out) if args.out else Path("runs") / f"{inputs.name}-{args.run_id}"
+    text = inputs.text
     if os.environ.get(CLAIMED_ENV) != str(out.resolve()):  # sff run claimed it for this plant already
+        from sff.scenarios.launch.launcher import claim_run_dir
+        from sff.scenarios.spec.loader import ScenarioError
+
         try:
             claim_run_dir(out, text)
         except ScenarioError as error:
@@ -430,9 +458,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
     except SessionError as error:
         print(f"sff plant: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    plant = PlantProcess(plant_settings(scenario), text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
-                  warnings=scenario_warnings(scenario), zenoh_config=args.zenoh_config, run_key=run_key,
-                  nonce=nonce)
+    plant = PlantProcess(inputs.settings, text, out, args.run_id, listen=listen, connect=args.connect, bare=args.bare,
+                         warnings=inputs.warnings, zenoh_config=args.zenoh_config, run_key=run_key, nonce=nonce)
     try:
         # The session opens inside run(); announce readiness from its first moment.
         # The marker is for a launcher reading the plant's stdout (a pipe), not for a person's terminal.
@@ -1006,14 +1033,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser = build_parser()
     args, unknown = parser.parse_known_args(argv)
     if unknown:  # argparse would name them under the top-level usage: show the subcommand's own
         subcommands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         subcommands.choices[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
+    return args
+
+
+def main(argv: list[str] | None = None, inputs: PlantInputs | None = None) -> int:
+    """``sff ARGV``; ``inputs``: an ``sff plant``'s scenario, already read (``plant_inputs``)."""
+    args = parse(argv)
     try:
-        return args.func(args)
+        return args.func(args) if inputs is None or args.func is not cmd_plant else cmd_plant(args, inputs)
     except KeyboardInterrupt:  # before a command's own handling of it (importing, reading): a line, not a traceback
         print(f"sff {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -1026,7 +1059,11 @@ def command() -> None:
     it still holds (``gc.freeze``), which is time after the run's results were written: measured on
     2 cores, the exit of a process holding the launcher's imports and a scenario took 0.07-0.16 s
     with it and 0.02-0.03 s without; one holding the plant's loaded numeric core 0.45 s and 0.04 s."""
-    code = main()
+    finish(main())
+
+
+def finish(code: int) -> None:
+    """Leave with ``code``, skipping the last collection (``command``)."""
     gc.freeze()
     sys.exit(code)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 # Thread pools for processes that each do one small thing: one worker per Zenoh runtime, one
 # thread for the numeric libraries (set only where the user has not set them).
+CLAIMED_ENV = "SFF_CLAIMED_RUN_DIR"  # the launcher tells its plant that the directory is claimed for it
 CHILD_ENV = {
     "ZENOH_RUNTIME": "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
                      "rx: (worker_threads: 1), net: (worker_threads: 1))",

@@ -9,10 +9,15 @@ So ``sff run`` starts the plant's process first (``EarlyPlant``, with the standa
 only): it imports what a plant imports while the launcher imports what a launcher imports, on
 the other core, and takes numba's part in a thread of its own. When the launcher has checked the
 scenario and prepared the run directory it hands the process its command (``become``): one JSON
-line on its stdin, ``{"argv", "env", "log", "scenario"}`` - the ``sff plant`` arguments, the child
-environment (the run key among it), the plant's log (its stderr from then on) and the resolved
-scenario whose compiled step to load. From there it is the ``sff plant`` a cold start would have
-run, in the same environment, so the run and its digest are the same.
+line on its stdin, ``{"argv", "env", "log", "inputs"}`` - the ``sff plant`` arguments, the child
+environment (the run key among it), the plant's log (its stderr from then on) and what ``sff
+plant`` makes of its scenario file before it starts (``cli.plant_inputs``: the plant's settings,
+the resolved text, the checks' warnings), which the launcher computes from the same file with the
+same function, pickled. So the plant never imports the scenario's models (pydantic: 0.2 s of its
+CPU, on the path to step 0), and its numba thread loads the compiled step as soon as the command
+came. From there it is the ``sff plant`` a cold start would have run, in the same environment, so
+the run and its digest are the same. (``inputs`` is null where the launcher could not compute
+them: the plant then reads the scenario itself and says what is wrong.)
 
 A launcher that does not need it (a bad scenario, a fault in the launcher) ends it (``discard``:
 SIGKILL, as it has done nothing but import; a closed stdin also ends it). One that died before its command came takes
@@ -22,9 +27,11 @@ starts cold (``start_child``).
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -44,14 +51,14 @@ class EarlyPlant:
             python_command("sff.scenarios.launch.early", "plant"), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL, env=env, start_new_session=True)
 
-    def become(self, args: list[str], env: dict[str, str], log_path, scenario_path) -> subprocess.Popen | None:
+    def become(self, args: list[str], env: dict[str, str], log_path) -> subprocess.Popen | None:
         """Hand the process its ``sff plant`` command; the process (its stdout the launcher's pipe),
         or None when it is gone (the caller starts the plant cold)."""
         process, self.process = self.process, None
         if process is None or process.poll() is not None:
             _end(process)
             return None
-        request = {"argv": list(args), "env": env, "log": str(log_path), "scenario": str(scenario_path)}
+        request = {"argv": list(args), "env": env, "log": str(log_path), "inputs": _plant_inputs(args)}
         try:
             process.stdin.write(json.dumps(request).encode() + b"\n")
             process.stdin.close()
@@ -64,6 +71,19 @@ class EarlyPlant:
         """Not needed after all: it ends (it has done nothing yet but import)."""
         process, self.process = self.process, None
         _end(process)
+
+
+def _plant_inputs(args: list[str]) -> str | None:
+    """What ``sff plant ARGS`` would make of its scenario (``cli.plant_inputs``), pickled: the
+    same function on the same file, here, where the scenario's models are imported already.
+    None where that fails: the plant reads the scenario itself and says what is wrong."""
+    from sff.scenarios.cli import parse, plant_inputs
+    from sff.scenarios.spec.loader import ScenarioError
+
+    try:
+        return base64.b64encode(pickle.dumps(plant_inputs(parse(args)))).decode()
+    except (ScenarioError, OSError):
+        return None
 
 
 def _end(process: subprocess.Popen | None) -> None:
@@ -82,23 +102,17 @@ def _end(process: subprocess.Popen | None) -> None:
 # --------------------------------------------------------------------------
 
 def _load_numeric_core(command_came: threading.Event, request: dict) -> None:
-    """The thread that imports numba, h5py and the numeric core, then - once the command has named
-    the run's scenario - loads its compiled step from numba's cache (never compiles: ``sff run``
-    compiled it before it started anything)."""
+    """The thread that imports numba, h5py and the numeric core, then - once the command has
+    brought the plant's settings - loads its compiled step from numba's cache (never compiles:
+    ``sff run`` compiled it before it started anything)."""
     import sff.plant.core  # noqa: F401 - numba's import
     from sff.plant.links import LinkSeries  # noqa: F401 - h5py's import
-    from sff.scenarios.launch.zygote import load_numeric_core
+    from sff.scenarios.launch.zygote import load_compiled_step
 
     command_came.wait()
-    if "scenario" not in request or "--bare" in request.get("argv", []):
-        return
-    from sff.scenarios.spec.loader import ScenarioError, load_scenario
-
-    try:
-        scenario = load_scenario(request["scenario"])
-    except (ScenarioError, OSError):
-        return  # the plant's own reading of it says what is wrong
-    load_numeric_core(scenario)
+    inputs = request.get("inputs")
+    if inputs is not None and "--bare" not in request["argv"]:
+        load_compiled_step(inputs.settings)
 
 
 def main() -> int:
@@ -106,9 +120,7 @@ def main() -> int:
 
     die_with_parent()  # the launcher died before it had a use for us
     import sff.plant.process  # noqa: F401 - zenoh, numpy, msgpack
-    import sff.scenarios.cli  # noqa: F401
-    import sff.scenarios.launch.launcher  # noqa: F401 - pydantic and the scenario's models (cmd_plant's imports)
-    import sff.scenarios.spec.checks  # noqa: F401
+    import sff.scenarios.cli  # noqa: F401 - (not the scenario's models: the launcher has read the scenario)
 
     command_came, request = threading.Event(), {}
     threading.Thread(target=_load_numeric_core, args=(command_came, request), daemon=True,
@@ -120,7 +132,9 @@ def main() -> int:
     try:
         request.update(json.loads(line))
         argv, env, log = list(request["argv"]), dict(request["env"]), request["log"]
-    except (ValueError, KeyError, TypeError):
+        if request.get("inputs") is not None:
+            request["inputs"] = pickle.loads(base64.b64decode(request["inputs"]))
+    except (ValueError, KeyError, TypeError, pickle.UnpicklingError):
         command_came.set()
         return 2
     command_came.set()
@@ -134,9 +148,10 @@ def main() -> int:
     for key in set(os.environ) - set(env):
         del os.environ[key]
     sys.argv = ["sff", *argv]
-    from sff.scenarios.cli import command
+    from sff.scenarios.cli import finish
+    from sff.scenarios.cli import main as sff_main
 
-    command()
+    finish(sff_main(argv, request.get("inputs")))
     return 0
 
 

@@ -53,7 +53,7 @@ from sff.bus.process import (
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, open_session
 from sff.bus.session import close as close_session
 from sff.plant.results import write_json_atomic
-from sff.scenarios.launch.children import child_command, child_environment
+from sff.scenarios.launch.children import CLAIMED_ENV, child_command, child_environment
 from sff.scenarios.launch.early import EarlyPlant
 from sff.scenarios.launch.zygote import ZYGOTE_ENV, ForkedProcess, fork
 from sff.scenarios.spec.checks import scenario_warnings
@@ -165,7 +165,6 @@ SCENARIO_MAX_BYTES = AGENT_MAX_MESSAGE_BYTES - 2**20  # the agents fetch it in o
 
 
 CLAIM_FILE = ".sff-run"  # created exclusively by the run that takes a directory: the claim itself
-CLAIMED_ENV = "SFF_CLAIMED_RUN_DIR"  # the launcher tells its plant that the directory is claimed for it
 
 
 def claim_run_dir(run_dir: Path, scenario_text: str) -> Path:
@@ -331,7 +330,7 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
         if zygote:  # a campaign's warm processes: forked from its zygote, imports done (scenarios.launch.zygote)
             process = fork(zygote, args, env, stdout=stdout if stdout is not None else log, stderr=log)
         elif early is not None and stdout == subprocess.PIPE:
-            process = early.become(args, env, log_path, args[1])
+            process = early.become(args, env, log_path)
         if process is None:
             process = subprocess.Popen(
                 child_command(*args),

@@ -262,12 +262,18 @@ def preload() -> None:
 def load_numeric_core(scenario) -> None:
     """Load the scenario's compiled step from numba's cache into this process, if it is there
     (never compile here: a launcher says so and compiles where it is needed)."""
-    from sff.plant.core import PlantCore
-    from sff.plant.stepper import numeric_core_is_cached
     from sff.scenarios.spec.model import plant_settings
 
-    if numeric_core_is_cached(scenario.inertial):
-        PlantCore(plant_settings(scenario)).warm_up()
+    load_compiled_step(plant_settings(scenario))
+
+
+def load_compiled_step(settings) -> None:
+    """``load_numeric_core`` for a plant's settings (plant.settings.PlantSettings)."""
+    from sff.plant.core import PlantCore
+    from sff.plant.stepper import numeric_core_is_cached
+
+    if numeric_core_is_cached(settings.inertial):
+        PlantCore(settings).warm_up()
 
 
 def _child(request: dict, fds: list[int]) -> list[str]:

@@ -73,8 +73,7 @@ def test_a_dead_early_plant_is_not_handed_a_command(tmp_path):
     pid = early.process.pid
     os.killpg(pid, signal.SIGKILL)
     early.process.wait()
-    assert early.become(["plant", str(tmp_path / "scenario.toml")], {}, tmp_path / "plant.log",
-                        tmp_path / "scenario.toml") is None
+    assert early.become(["plant", str(tmp_path / "scenario.toml")], {}, tmp_path / "plant.log") is None
     assert early.process is None
     early.discard()  # nothing left to end
 
@@ -86,3 +85,19 @@ def test_a_discarded_early_plant_ends_and_its_pipes_close():
     assert process.returncode is not None
     assert process.stdout.closed and process.stdin.closed
     assert early.process is None
+
+
+def test_an_early_plant_whose_scenario_the_launcher_cannot_read_reads_it_itself(tmp_path):
+    """The launcher hands the plant what it made of the scenario (cli.plant_inputs); where that fails
+    the command carries none, and the plant's own reading says what is wrong, as a cold plant's."""
+    (tmp_path / "scenario.toml").write_text("[sim]\ndt_sx = 0.01\n")
+    early = EarlyPlant()
+    process = early.become(["plant", str(tmp_path / "scenario.toml"), "--run-id", "r", "--out", str(tmp_path / "run")],
+                           child_environment(), tmp_path / "plant.log")
+    try:
+        assert process.wait(timeout=30) == EXIT_BAD_INPUT
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+        process.stdout.close()
+    assert "dt_sx" in (tmp_path / "plant.log").read_text()

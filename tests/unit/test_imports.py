@@ -11,6 +11,8 @@
 from __future__ import annotations
 
 import ast
+import base64
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -147,3 +149,33 @@ def test_sff_run_starts_its_early_plant_before_any_heavy_import():
             "from sff.scenarios.launch.early import EarlyPlant\n"
             "from sff.scenarios.launch.zygote import ZYGOTE_ENV")
     assert loaded_after(code, ("numpy", "pydantic", "zenoh", "msgpack", "numba", "h5py", "scipy")) == []
+
+
+def test_an_early_plant_builds_its_run_without_the_scenario_models_or_numbas_compiler():
+    """What ``sff run`` hands the plant it started early (``cli.plant_inputs``, pickled:
+    scenarios.launch.early) builds the plant and loads its compiled step from numba's cache with
+    neither pydantic nor numba's compiler registries loaded (``plant.stepper.load_cached_code_lightly``:
+    0.4-0.5 s of the plant's CPU before step 0); a kernel that is not in the cache still compiles,
+    and that loads them."""
+    from sff.scenarios.cli import parse, plant_inputs
+
+    inputs = base64.b64encode(pickle.dumps(plant_inputs(parse(["plant", "paper", "--run-id", "r"])))).decode()
+    registries = ("pydantic", "numba.np.arraymath", "scipy.linalg")
+    probe = (f"import base64, pickle, sys\n"
+             f"import sff.plant.process, sff.scenarios.cli\n"
+             f"from sff.plant.process import PlantProcess\n"
+             f"from sff.plant.stepper import numeric_core_is_cached\n"
+             f"from sff.scenarios.launch.zygote import load_compiled_step\n"
+             f"inputs = pickle.loads(base64.b64decode({inputs!r}))\n"
+             f"PlantProcess(inputs.settings, inputs.text, 'unused', 'r', listen=[], warnings=inputs.warnings)\n"
+             f"assert numeric_core_is_cached(inputs.settings.inertial)\n"
+             f"load_compiled_step(inputs.settings)\n"
+             f"import sff.plant.stepper as s\n"
+             f"print(len(s._plant_step.overloads), sorted(m for m in {registries!r} if m in sys.modules))\n"
+             f"from numba import njit\n"
+             f"print(njit(lambda x: x * 2.0)(1.5), 'numba.np.arraymath' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    loaded, compiled = out.stdout.splitlines()
+    assert loaded == "1 []"
+    assert compiled == "3.0 True"
