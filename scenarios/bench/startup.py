@@ -3,13 +3,15 @@
 Each repeat is a cold ``sff run paper --set sim.duration_s=10 --no-figures --quiet`` in a process
 of its own (so the interpreter's start and every import count) after one warm-up run that fills
 numba's cache and Python's bytecode cache. The bytecode goes to a directory of the bench's own
-(``PYTHONPYCACHEPREFIX``), with writing it allowed even where ``PYTHONDONTWRITEBYTECODE`` forbids it:
-an installed sff has its bytecode (pip compiles it), and a checkout whose every process compiled
-each module from source again measured 0.1-0.4 s later to step 0 on this machine. From its summary.json: ``startup_s`` (the start of ``sff run`` to step 0, which the
-launcher takes from the kernel's record of its own start), the stepping time and ``shutdown_s``
-(the end of the last step until every process of the run had exited); and, measured here, the
-wall time from the command to its exit. Medians over the repeats; the machine's other load counts,
-so compare trees by alternating them (docs/performance.md, "Start-up").
+(``PYTHONPYCACHEPREFIX``), with writing it allowed even where ``PYTHONDONTWRITEBYTECODE`` forbids
+it: an installed sff has its bytecode (pip compiles it), and a checkout whose every process
+compiled each module from source again reached step 0 0.37 s later on this machine (medians of 6
+alternated pairs). From its summary.json: ``startup_s`` (the start of ``sff run`` to step 0, which
+the launcher takes from the kernel's record of its own start), the stepping time and
+``shutdown_s`` (the end of the last step until every process of the run had exited); and,
+measured here, the wall time from the command to its exit. Medians over the repeats; the
+machine's other load counts, so compare trees by alternating them (docs/performance.md,
+"Start-up").
 """
 
 from __future__ import annotations
