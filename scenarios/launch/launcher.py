@@ -648,6 +648,7 @@ class Launcher:
                  "endpoints": {self._role(h): ep for h, ep in enumerate(self.host_listen)},
                  "processes": {c.role: c.process.pid for c in self.children},
                  "cpus": {c.role: c.cpu for c in self.children if c.cpu is not None},
+                 "followers": {self._role(h): group for h, group in enumerate(self.hosts)},
                  "all": [c.process.pid for c in self.children]}
         write_json_atomic(self.run_dir / "processes.json", table)
 

@@ -824,39 +824,97 @@ def plot_link_delays(links: list[dict], dt_s: float, scenario: str, out_path: pa
     return save_figure(fig, out_path)
 
 
+LATENCY_FLOOR_US = 1.0  # the transport-latency figure's leftmost edge: below it (or negative, clocks apart), drawn at it
+LATENCY_POINTS = 400  # where each curve of that figure is evaluated (log-spaced)
+
+
+def _slower_than(values_us: np.ndarray, grid_us: np.ndarray) -> np.ndarray:
+    """The fraction of ``values_us`` above each point of ``grid_us`` (the complementary CDF)."""
+    ordered = np.sort(values_us)
+    return 1.0 - np.searchsorted(ordered, grid_us, side="right") / len(ordered)
+
+
+def _latency_label(what: str, values_us: np.ndarray) -> str:
+    return f"{what}: median {np.median(values_us):.3g} us, p99 {np.percentile(values_us, 99):.3g} us"
+
+
 def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.Path,
-                           to_taken: bool = False) -> pathlib.Path:
-    """Histogram of the wall-clock latency on the wire (receiver HLC minus sender HLC); ``to_taken``:
-    the receivers stamped a message when they took it, not when it came (a two-phase run)."""
+                           to_taken: bool = False, process_of: dict[int, str] | None = None) -> pathlib.Path:
+    """The wall-clock latency of the s_j messages (receiver HLC minus sender HLC), as the fraction
+    of messages slower than x, on log axes: the median is where a curve crosses 0.5, the p99 where
+    it crosses 0.01, and a tail of a few messages in a million stays visible beside a swarm's
+    millions. Up to MAX_PANELS links a curve each; beyond, the messages between processes in one,
+    the slowest link (by p99) named, and - where ``process_of`` (follower id -> its process, from
+    processes.json) puts both ends of a link in one process - the messages that never left their
+    process in a curve of their own (with 100 followers a process, nearly all of them: a
+    histogram of everything showed a spike at 0 and nothing else). ``to_taken``: the receivers
+    stamped a message when they took it, not when it came (a two-phase run)."""
     fig = new_figure()
     ax = fig.subplots()
     measured = [link for link in links if len(link["transport_latency_s"])]
     values = [link["transport_latency_s"] * 1e6 for link in measured]
+    within = [process_of is not None and "from" in link and process_of.get(int(link["from"])) is not None
+              and process_of.get(int(link["from"])) == process_of.get(int(link["to"])) for link in measured]
+    left = LATENCY_FLOOR_US
     if values:
-        upper = float(np.percentile(np.concatenate(values), 99.5))
-        bins = np.linspace(0.0, max(upper, 1.0), 60)
-        if len(values) > MAX_PANELS:  # a histogram of every link: the messages of all, and the slowest link named
-            named = [link["name"] for link in measured]
-            p99 = [float(np.percentile(v, 99)) for v in values]
-            slowest = int(np.argmax(p99))
-            everything = np.concatenate(values)
-            ax.hist(np.clip(everything, 0.0, bins[-1]), bins=bins, histtype="stepfilled", alpha=0.5, color="C0",
-                    label=f"all {len(values)} links: median {np.median(everything):.3g} us, "
-                          f"p99 {np.percentile(everything, 99):.3g} us")
-            ax.hist(np.clip(values[slowest], 0.0, bins[-1]), bins=bins, histtype="step", color="C3",
-                    label=f"slowest link {named[slowest]}: p99 {p99[slowest]:.3g} us")
+        top = max(float(max(np.max(v) for v in values)), LATENCY_FLOOR_US * 10.0)
+        above = [v[v > LATENCY_FLOOR_US] for v in values]
+        lows = [float(np.percentile(v, 0.5)) for v in above if len(v)]
+        left = max(LATENCY_FLOOR_US, 10.0 ** np.floor(np.log10(min(lows)))) if lows else LATENCY_FLOOR_US
+        top = max(top, left * 10.0)
+        grid = np.geomspace(left, top, LATENCY_POINTS)
+
+        def curve(v: np.ndarray, label: str, **style) -> None:
+            ax.step(grid, _slower_than(np.maximum(v, left), grid), where="post", label=label, **style)
+
+        if len(values) > MAX_PANELS:
+            wire = [v for v, inside in zip(values, within) if not inside]
+            local = [v for v, inside in zip(values, within) if inside]
+            if wire:
+                named = [link["name"] for link, inside in zip(measured, within) if not inside]
+                p99 = [float(np.percentile(v, 99)) for v in wire]
+                slowest = int(np.argmax(p99))
+                what = f"all {len(wire)} links" if not local else f"{len(wire)} links between processes"
+                curve(np.concatenate(wire), _latency_label(what, np.concatenate(wire)), color="C0", lw=1.6)
+                curve(wire[slowest], f"slowest link {named[slowest]}: p99 {p99[slowest]:.3g} us", color="C3", lw=1.2)
+            if local:
+                inside = np.concatenate(local)
+                what = f"{len(local)} links within a process (never on the wire)"
+                off_axis = " (left of the axis)" if np.percentile(inside, 99) < left else ""
+                curve(inside, _latency_label(what, inside) + off_axis, color="0.45", lw=1.2, ls="--")
         else:
-            for link, v in zip(measured, values):
-                ax.hist(np.clip(v, 0.0, bins[-1]), bins=bins, histtype="step", label=link["name"])
-        ax.legend(fontsize=8, ncols=2)
+            for link, v, inside in zip(measured, values, within):
+                curve(v, link["name"] + (" (within a process)" if inside else ""), ls="--" if inside else "-")
+        for level, name in ((0.5, "median"), (0.01, "p99")):
+            ax.axhline(level, color="k", lw=0.6, ls=":")
+            ax.annotate(name, (0.0, level), xycoords=("axes fraction", "data"), xytext=(4, 2),
+                        textcoords="offset points", ha="left", va="bottom", fontsize=8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlim(left, top)
+        smallest = min(len(v) for v in values)
+        ax.set_ylim(min(0.5 / smallest, 1e-3), 1.5)
+        ax.legend(fontsize=8, loc="lower left")
     what = "latency to when taken" if to_taken else "transport latency"
-    ax.set_xlabel(f"{what} [us] (last bin: everything beyond the 99.5th percentile)")
-    ax.set_ylabel("messages")
-    ax.grid(True, alpha=0.3)
+    ax.set_xlabel(f"{what} x [us] (below {left:g} us: at the left edge)")
+    ax.set_ylabel("fraction of messages slower than x")
+    ax.grid(True, which="both", alpha=0.3)
     ax.set_title(f"{scenario}: latency of sliding-variable messages\nfrom their send to when taken, at the "
                  "receiver's next State (two phases)" if to_taken else
-                 f"{scenario}: latency of sliding-variable messages on the wire")
+                 f"{scenario}: latency of sliding-variable messages, sender to receiver")
     return save_figure(fig, out_path)
+
+
+def followers_by_process(run_dir: pathlib.Path) -> dict[int, str] | None:
+    """Follower id -> the agent process that ran it, from the run's processes.json (None where it is
+    absent or older than its ``followers``: a swarm started by hand)."""
+    try:
+        table = json.loads((run_dir / "processes.json").read_text()).get("followers")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(table, dict):
+        return None
+    return {int(fid): role for role, group in table.items() for fid in group}
 
 
 def plot_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pathlib.Path:
@@ -1039,8 +1097,9 @@ def make_figures(run_dir: str | pathlib.Path, progress: bool = False) -> list[pa
             else:
                 (figures_dir / "network_delays.png").unlink(missing_ok=True)
             to_taken = summary.get("transport_latency_to") == TAKEN
+            process_of = followers_by_process(run_dir)
             drawn.append(("transport_latency", lambda path: plot_transport_latency(links, data["scenario"], path,
-                                                                                   to_taken)))
+                                                                                   to_taken, process_of)))
         if summary.get("realtime"):
             drawn.append(("realtime", lambda path: plot_realtime(summary["realtime"], data["scenario"], path)))
         bar.reset(total=len(drawn))

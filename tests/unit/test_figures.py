@@ -280,6 +280,19 @@ def test_a_swarm_figures_show_spread_not_a_line_per_follower(tmp_path):
     (histogram,) = figures["transport_latency.png"]["axes"]
     assert histogram["series"][0].startswith(f"all {2 * n} links: median ")
     assert histogram["series"][1].startswith("slowest link 7->8: p99 ")
+    assert histogram["xscale"] == "log" and histogram["yscale"] == "log"  # fractions slower than x: tails stay visible
+    # Followers in two processes: the messages that never left theirs are a curve of their own.
+    half = {fid: "agents-a" if fid <= n // 2 else "agents-b" for fid in range(1, n + 1)}
+    ring = [(i, i % n + 1) for i in range(1, n + 1)] + [(i % n + 1, i) for i in range(1, n + 1)]
+    split = [{"name": f"{a}->{b}", "from": a, "to": b,
+              "transport_latency_s": np.zeros(30) if half[a] == half[b] else 1e-4 + rng.random(30) * 1e-3}
+             for a, b in ring]
+    plot_transport_latency(split, "big", tmp_path / "split.png", process_of=half)
+    (curves,) = json.loads((tmp_path / "figures.json").read_text())["split.png"]["axes"]
+    assert curves["series"][0].startswith("4 links between processes: median ")
+    assert curves["series"][1].startswith("slowest link ")
+    assert curves["series"][2] == (f"{2 * n - 4} links within a process (never on the wire): median 0 us, p99 0 us "
+                                   "(left of the axis)")
 
 
 def test_an_interrupted_figure_leaves_no_broken_file(tmp_path, monkeypatch):
