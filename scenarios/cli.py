@@ -397,9 +397,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 @dataclass(frozen=True)
 class PlantInputs:
     """What ``sff plant`` makes of its scenario before it starts: the scenario's name, the plant's
-    settings, the resolved scenario's text and the checks' warnings. ``sff run`` computes them for
-    the plant it started early (scenarios.launch.early), which then never imports the scenario's
-    models (pydantic, 0.2 s of its CPU before step 0)."""
+    settings, the resolved scenario's text and the checks' warnings. ``sff run`` makes them from the
+    scenario it has validated for the plant it started early (scenarios.launch.early), which then
+    never imports the scenario's models (pydantic, 0.2 s of its CPU before step 0)."""
 
     name: str
     settings: object  # plant.settings.PlantSettings
@@ -407,14 +407,22 @@ class PlantInputs:
     warnings: list[str]
 
 
-def plant_inputs(args: argparse.Namespace) -> PlantInputs:
-    """The scenario of ``sff plant ARGS`` read, validated and made the plant's (ScenarioError)."""
+def plant_inputs_of(scenario) -> PlantInputs:
+    """The plant's inputs of a validated scenario: what ``plant_inputs`` makes of the scenario's
+    resolved file (``dump_scenario``) without reading it again (tests/unit/test_early_plant.py holds
+    the two equal for every shipped preset)."""
     from sff.scenarios.spec.checks import scenario_warnings
-    from sff.scenarios.spec.loader import dump_scenario, load_scenario
+    from sff.scenarios.spec.loader import dump_scenario
     from sff.scenarios.spec.model import plant_settings
 
-    scenario = load_scenario(args.scenario, args.set + _realtime_sets(args.realtime))
     return PlantInputs(scenario.name, plant_settings(scenario), dump_scenario(scenario), scenario_warnings(scenario))
+
+
+def plant_inputs(args: argparse.Namespace) -> PlantInputs:
+    """The scenario of ``sff plant ARGS`` read, validated and made the plant's (ScenarioError)."""
+    from sff.scenarios.spec.loader import load_scenario
+
+    return plant_inputs_of(load_scenario(args.scenario, args.set + _realtime_sets(args.realtime)))
 
 
 def cmd_plant(args: argparse.Namespace, inputs: PlantInputs | None = None) -> int:

@@ -51,14 +51,15 @@ class EarlyPlant:
             python_command("sff.scenarios.launch.early", "plant"), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL, env=env, start_new_session=True)
 
-    def become(self, args: list[str], env: dict[str, str], log_path) -> subprocess.Popen | None:
-        """Hand the process its ``sff plant`` command; the process (its stdout the launcher's pipe),
-        or None when it is gone (the caller starts the plant cold)."""
+    def become(self, args: list[str], env: dict[str, str], log_path, inputs=None) -> subprocess.Popen | None:
+        """Hand the process its ``sff plant`` command, with ``inputs`` (``cli.PlantInputs``: what
+        it would make of its scenario); the process (its stdout the launcher's pipe), or None when
+        it is gone (the caller starts the plant cold)."""
+        request = {"argv": list(args), "env": env, "log": str(log_path), "inputs": _pickled(inputs)}
         process, self.process = self.process, None
         if process is None or process.poll() is not None:
             _end(process)
             return None
-        request = {"argv": list(args), "env": env, "log": str(log_path), "inputs": _plant_inputs(args)}
         try:
             process.stdin.write(json.dumps(request).encode() + b"\n")
             process.stdin.close()
@@ -73,16 +74,14 @@ class EarlyPlant:
         _end(process)
 
 
-def _plant_inputs(args: list[str]) -> str | None:
-    """What ``sff plant ARGS`` would make of its scenario (``cli.plant_inputs``), pickled: the
-    same function on the same file, here, where the scenario's models are imported already.
-    None where that fails: the plant reads the scenario itself and says what is wrong."""
-    from sff.scenarios.cli import parse, plant_inputs
-    from sff.scenarios.spec.loader import ScenarioError
-
+def _pickled(inputs) -> str | None:
+    """``inputs`` as the command carries them; None (the plant reads the scenario itself and says
+    what is wrong, as a cold plant does) where there are none or they cannot be pickled."""
+    if inputs is None:
+        return None
     try:
-        return base64.b64encode(pickle.dumps(plant_inputs(parse(args)))).decode()
-    except (ScenarioError, OSError):
+        return base64.b64encode(pickle.dumps(inputs)).decode()
+    except Exception:  # whatever it is, the plant's own reading of the scenario will say
         return None
 
 
@@ -132,11 +131,13 @@ def main() -> int:
     try:
         request.update(json.loads(line))
         argv, env, log = list(request["argv"]), dict(request["env"]), request["log"]
-        if request.get("inputs") is not None:
-            request["inputs"] = pickle.loads(base64.b64decode(request["inputs"]))
-    except (ValueError, KeyError, TypeError, pickle.UnpicklingError):
+    except (ValueError, KeyError, TypeError):
         command_came.set()
         return 2
+    try:
+        request["inputs"] = pickle.loads(base64.b64decode(request["inputs"])) if request.get("inputs") else None
+    except Exception:  # unusable inputs: the plant reads the scenario itself, as a cold one
+        request["inputs"] = None
     command_came.set()
     fd = os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     os.dup2(fd, 2)

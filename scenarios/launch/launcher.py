@@ -317,10 +317,10 @@ def pin(process: subprocess.Popen, cpu: int | None) -> None:
 
 def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key: RunKey | None = None,
                 cpu: int | None = None, extra_env: dict[str, str] | None = None,
-                early: EarlyPlant | None = None) -> Child:
+                early: EarlyPlant | None = None, plant_inputs=None) -> Child:
     """``sff ARGS`` as a child of this launcher: forked from a campaign's zygote, the ``early`` plant
-    process given its command (``scenarios.launch.early``; the plant, with stdout a pipe), or a new
-    interpreter."""
+    process given its command and ``plant_inputs`` (``scenarios.launch.early``; the plant, with
+    stdout a pipe), or a new interpreter."""
     env = {**child_environment(), PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {}),
            **(extra_env or {})}
     log = open(log_path, "ab")
@@ -330,7 +330,7 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
         if zygote:  # a campaign's warm processes: forked from its zygote, imports done (scenarios.launch.zygote)
             process = fork(zygote, args, env, stdout=stdout if stdout is not None else log, stderr=log)
         elif early is not None and stdout == subprocess.PIPE:
-            process = early.become(args, env, log_path)
+            process = early.become(args, env, log_path, plant_inputs)
         if process is None:
             process = subprocess.Popen(
                 child_command(*args),
@@ -490,7 +490,7 @@ class Launcher:
         self.plant = start_child("plant", plant_args, logs / "plant.log", stdout=subprocess.PIPE, run_key=self.run_key,
                                  cpu=self._cpu(None), extra_env={NONCE_ENV: self.nonce.hex(),
                                                                  CLAIMED_ENV: str(self.run_dir.resolve())},
-                                 early=self.early_plant)
+                                 early=self.early_plant, plant_inputs=self._plant_inputs())
         self.children.append(self.plant)
         self.plant_started_at = time.monotonic()
         # The plant's endpoint is ours to choose, so the first agents start with the plant, not after
@@ -510,6 +510,19 @@ class Launcher:
         wait_for_ready_line(self.plant, PLANT_READY_TIMEOUT_S)
         self._start_agents(pending, starting, logs)
         return connect
+
+    def _plant_inputs(self):
+        """What the early plant would make of the run's scenario.toml (``cli.plant_inputs_of`` of
+        the scenario it was written from), or None: no early plant, or - never seen - a failure,
+        which the plant's own reading of the file then reports."""
+        if self.early_plant is None or self.early_plant.process is None:
+            return None
+        from sff.scenarios.cli import plant_inputs_of
+
+        try:
+            return plant_inputs_of(self.scenario)
+        except Exception:  # the plant reads the file itself and says what is wrong
+            return None
 
     def _start_next_agents(self, pending: list[int], starting: dict[int, Child], logs: Path) -> None:
         """Start the next agent processes of ``pending`` until STARTING_AT_ONCE are starting

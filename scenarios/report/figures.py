@@ -851,10 +851,18 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
     stamped a message when they took it, not when it came (a two-phase run)."""
     fig = new_figure()
     ax = fig.subplots()
-    measured = [link for link in links if len(link["transport_latency_s"])]
-    values = [link["transport_latency_s"] * 1e6 for link in measured]
-    within = [process_of is not None and "from" in link and process_of.get(int(link["from"])) is not None
-              and process_of.get(int(link["from"])) == process_of.get(int(link["to"])) for link in measured]
+    finite = [(link, np.asarray(link["transport_latency_s"], dtype=float)) for link in links]
+    finite = [(link, v[np.isfinite(v)] * 1e6) for link, v in finite]
+    measured = [link for link, v in finite if len(v)]
+    values = [v for _, v in finite if len(v)]
+    process_of = process_of or {}
+
+    def shared(link: dict) -> bool:
+        ends = [process_of.get(link.get(end, -1)) for end in ("from", "to")]
+        return ends[0] is not None and ends[0] == ends[1]
+
+    within = [shared(link) for link in measured]
+    drawn: list[int] = []  # the messages of each curve
     left = LATENCY_FLOOR_US
     if values:
         top = max(float(max(np.max(v) for v in values)), LATENCY_FLOOR_US * 10.0)
@@ -865,7 +873,11 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
         grid = np.geomspace(left, top, LATENCY_POINTS)
 
         def curve(v: np.ndarray, label: str, **style) -> None:
+            drawn.append(len(v))
             ax.step(grid, _slower_than(np.maximum(v, left), grid), where="post", label=label, **style)
+
+        def off_axis(v: np.ndarray) -> str:
+            return " (left of the axis)" if np.percentile(v, 99) < left else ""
 
         if len(values) > MAX_PANELS:
             wire = [v for v, inside in zip(values, within) if not inside]
@@ -880,11 +892,10 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
             if local:
                 inside = np.concatenate(local)
                 what = f"{len(local)} links within a process (never on the wire)"
-                off_axis = " (left of the axis)" if np.percentile(inside, 99) < left else ""
-                curve(inside, _latency_label(what, inside) + off_axis, color="0.45", lw=1.2, ls="--")
+                curve(inside, _latency_label(what, inside) + off_axis(inside), color="0.45", lw=1.2, ls="--")
         else:
             for link, v, inside in zip(measured, values, within):
-                curve(v, link["name"] + (" (within a process)" if inside else ""), ls="--" if inside else "-")
+                curve(v, link["name"] + (" (within a process)" if inside else "") + off_axis(v), ls="--" if inside else "-")
         for level, name in ((0.5, "median"), (0.01, "p99")):
             ax.axhline(level, color="k", lw=0.6, ls=":")
             ax.annotate(name, (0.0, level), xycoords=("axes fraction", "data"), xytext=(4, 2),
@@ -892,8 +903,7 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlim(left, top)
-        smallest = min(len(v) for v in values)
-        ax.set_ylim(min(0.5 / smallest, 1e-3), 1.5)
+        ax.set_ylim(min(0.5 / max(drawn), 1e-3), 1.5)  # down to the largest curve's slowest message
         ax.legend(fontsize=8, loc="lower left")
     what = "latency to when taken" if to_taken else "transport latency"
     ax.set_xlabel(f"{what} x [us] (below {left:g} us: at the left edge)")
@@ -910,11 +920,9 @@ def followers_by_process(run_dir: pathlib.Path) -> dict[int, str] | None:
     absent or older than its ``followers``: a swarm started by hand)."""
     try:
         table = json.loads((run_dir / "processes.json").read_text()).get("followers")
-    except (OSError, ValueError, AttributeError):
+        return {int(fid): role for role, group in table.items() for fid in group}
+    except (OSError, ValueError, TypeError, AttributeError):  # absent, older, or not ours
         return None
-    if not isinstance(table, dict):
-        return None
-    return {int(fid): role for role, group in table.items() for fid in group}
 
 
 def plot_comparison(runs: list[tuple[str, dict]], out_path: pathlib.Path) -> pathlib.Path:

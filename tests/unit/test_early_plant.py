@@ -12,9 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from sff.bus.process import EXIT_BAD_INPUT, PARENT_ENV
+from sff.scenarios.cli import parse, plant_inputs, plant_inputs_of
 from sff.scenarios.launch.children import child_environment, python_command
 from sff.scenarios.launch.early import EarlyPlant
+from sff.scenarios.spec.loader import dump_scenario, load_scenario
 
 
 def children_of(launcher_pid: int) -> list[int]:
@@ -101,3 +105,22 @@ def test_an_early_plant_whose_scenario_the_launcher_cannot_read_reads_it_itself(
             os.killpg(process.pid, signal.SIGKILL)
         process.stdout.close()
     assert "dt_sx" in (tmp_path / "plant.log").read_text()
+
+
+PRESETS = sorted(p.stem for p in (Path(__file__).resolve().parents[2] / "scenarios" / "spec" / "presets").glob("*.toml"))
+VARIANTS = [(name, []) for name in PRESETS] + [
+    ("paper", ["plant.dynamics=inertial", "plant.forces.j2=true", "plant.forces.drag=true"]),
+    ("paper", ["network.default.delay.kind=uniform", "network.default.delay.low_s=0.01", "network.default.delay.high_s=0.03",
+               "network.default.loss.kind=bernoulli", "network.default.loss.p=0.1"]),
+    ("ring100", ["formation.followers=300"]),
+]
+
+
+@pytest.mark.parametrize(("name", "sets"), VARIANTS, ids=lambda v: v if isinstance(v, str) else ",".join(v) or "-")
+def test_what_sff_run_hands_its_plant_is_what_the_plant_makes_of_the_file(tmp_path, name, sets):
+    """The launcher makes the early plant's inputs from the scenario it validated (cli.plant_inputs_of);
+    a cold plant makes them from the file that scenario was written to (cli.plant_inputs): the same."""
+    scenario = load_scenario(name, sets)
+    path = tmp_path / "scenario.toml"
+    path.write_text(dump_scenario(scenario))
+    assert plant_inputs_of(scenario) == plant_inputs(parse(["plant", str(path), "--run-id", "r"]))
