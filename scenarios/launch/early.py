@@ -11,9 +11,10 @@ the other core, and takes numba's part in a thread of its own. When the launcher
 scenario and prepared the run directory it hands the process its command (``become``): one JSON
 line on its stdin, ``{"argv", "env", "log", "inputs"}`` - the ``sff plant`` arguments, the child
 environment (the run key among it), the plant's log (its stderr from then on) and what ``sff
-plant`` makes of its scenario file before it starts (``cli.plant_inputs``: the plant's settings,
-the resolved text, the checks' warnings), which the launcher computes from the same file with the
-same function, pickled. So the plant never imports the scenario's models (pydantic: 0.2 s of its
+plant`` makes of its scenario file before it starts (``cli.PlantInputs``: the plant's settings,
+the resolved text, the checks' warnings), which the launcher makes from the scenario it validated
+and wrote to that file (``cli.plant_inputs_of``; a test holds them equal to the plant's own
+reading of the file, ``cli.plant_inputs``), pickled. So the plant never imports the scenario's models (pydantic: 0.2 s of its
 CPU, on the path to step 0), and its numba thread loads the compiled step as soon as the command
 came. From there it is the ``sff plant`` a cold start would have run, in the same environment, so
 the run and its digest are the same. (``inputs`` is null where the launcher could not compute
