@@ -1054,7 +1054,7 @@ def main(argv: list[str] | None = None, inputs: PlantInputs | None = None) -> in
     """``sff ARGV``; ``inputs``: an ``sff plant``'s scenario, already read (``plant_inputs``)."""
     args = parse(argv)
     try:
-        return args.func(args) if inputs is None or args.func is not cmd_plant else cmd_plant(args, inputs)
+        return cmd_plant(args, inputs) if inputs is not None and args.func is cmd_plant else args.func(args)
     except KeyboardInterrupt:  # before a command's own handling of it (importing, reading): a line, not a traceback
         print(f"sff {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

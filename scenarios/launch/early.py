@@ -14,11 +14,12 @@ environment (the run key among it), the plant's log (its stderr from then on) an
 plant`` makes of its scenario file before it starts (``cli.PlantInputs``: the plant's settings,
 the resolved text, the checks' warnings), which the launcher makes from the scenario it validated
 and wrote to that file (``cli.plant_inputs_of``; a test holds them equal to the plant's own
-reading of the file, ``cli.plant_inputs``), pickled. So the plant never imports the scenario's models (pydantic: 0.2 s of its
-CPU, on the path to step 0), and its numba thread loads the compiled step as soon as the command
-came. From there it is the ``sff plant`` a cold start would have run, in the same environment, so
-the run and its digest are the same. (``inputs`` is null where the launcher could not compute
-them: the plant then reads the scenario itself and says what is wrong.)
+reading of the file, ``cli.plant_inputs``), pickled. So the plant never imports the scenario's
+models (pydantic: 0.2 s of its CPU, on the path to step 0), and its numba thread loads the
+compiled step as soon as the command came. From there it is the ``sff plant`` a cold start would
+have run, in the same environment, so the run and its digest are the same. (``inputs`` is null
+where the launcher could not make them: the plant then reads the scenario itself and says what
+is wrong.)
 
 A launcher that does not need it (a bad scenario, a fault in the launcher) ends it (``discard``:
 SIGKILL, as it has done nothing but import; a closed stdin also ends it). One that died before its command came takes

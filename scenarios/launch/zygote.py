@@ -255,20 +255,15 @@ def preload() -> None:
     import sff.scenarios.cli  # noqa: F401
     import sff.scenarios.launch.launcher  # noqa: F401
     from sff.scenarios.spec.loader import load_scenario
-
-    load_numeric_core(load_scenario("paper"))
-
-
-def load_numeric_core(scenario) -> None:
-    """Load the scenario's compiled step from numba's cache into this process, if it is there
-    (never compile here: a launcher says so and compiles where it is needed)."""
     from sff.scenarios.spec.model import plant_settings
 
-    load_compiled_step(plant_settings(scenario))
+    load_compiled_step(plant_settings(load_scenario("paper")))
 
 
 def load_compiled_step(settings) -> None:
-    """``load_numeric_core`` for a plant's settings (plant.settings.PlantSettings)."""
+    """Load the compiled step of a plant's settings (plant.settings.PlantSettings) from numba's
+    cache into this process, if it is there (never compile here: a launcher says so and compiles
+    where it is needed)."""
     from sff.plant.core import PlantCore
     from sff.plant.stepper import numeric_core_is_cached
 
