@@ -43,6 +43,8 @@ import importlib
 import math
 import re
 from dataclasses import dataclass, field
+from itertools import chain
+from operator import mul
 
 from sff.agents.chebyshev import ChebyshevBasis
 from sff.agents.surface import sat, sig
@@ -173,10 +175,11 @@ class NftsmCnnController(Law):
         """Phase 1 for step t_k: everything that does not depend on the measured state."""
         self.reference = self.desired.motion(time_s, self.n_rad_s)
         zeta = self.zeta = self.basis(self.reference)  # (9)-(10)
-        net = self.network_output_m_s2 = tuple(sum(w * z for w, z in zip(row, zeta)) for row in self.weights)  # (11)
+        net = self.network_output_m_s2 = tuple(sum(map(mul, row, zeta)) for row in self.weights)  # (11)
         self.nn_active = math.sqrt(net[0] ** 2 + net[1] ** 2 + net[2] ** 2) <= self.gains.switch_threshold  # (15)
         if self._weights_changed:  # |W_i|_F; W_i changes only while mu_i = 1
-            self.weights_norm = math.sqrt(sum(w * w for row in self.weights for w in row))
+            flat = list(chain.from_iterable(self.weights))
+            self.weights_norm = math.sqrt(sum(map(mul, flat, flat)))
             self._weights_changed = False
         self._prepared_for = time_s
 
@@ -241,8 +244,7 @@ class NftsmCnnController(Law):
             rate, decay = dt_s * g.sigma1, g.sigma2
             zeta = self.zeta
             for row, s_k in zip(self.weights, self.sliding_m):
-                for j, z in enumerate(zeta):
-                    row[j] += rate * (s_k * z - decay * row[j])
+                row[:] = [w + rate * (s_k * z - decay * w) for w, z in zip(row, zeta)]
             self._weights_changed = True
         self.prepare(next_time_s)
 

@@ -274,6 +274,10 @@ class LinkModel:
     duplicate_draws: DrawStream | None = None
     reorder_draws: DrawStream | None = None
     duplicate_delay_draws: DrawStream | None = None
+    # "receive": T_ij(t_k) is a function of the step alone, and each message's search looks at the
+    # steps around its delivery, mostly the same ones as the message before: each is computed once.
+    _lags: dict[float, dict[int, tuple[int, float]]] = field(default_factory=dict, init=False, repr=False,
+                                                             compare=False)  # dt_s -> step -> lag
 
     @property
     def is_ideal(self) -> bool:
@@ -295,10 +299,24 @@ class LinkModel:
             imposed = self.imposed_delay_s(send_step * dt_s, seq)
             return delivery_step(send_step, imposed, dt_s), imposed
         extra = self._extra_s(seq)
+        lags = self._lags.get(dt_s)
+        if lags is None:
+            lags = self._lags[dt_s] = {}
+        elif len(lags) > LAG_PRUNE_STEPS and send_step - next(iter(lags)) > LAG_PRUNE_STEPS:
+            for key in [key for key in lags if key < send_step]:  # the steps before the send step are not looked at again
+                del lags[key]
+            if len(lags) > LAG_KEEP_STEPS:  # messages far out of order: start again
+                lags.clear()
 
         def lag(k: int) -> tuple[int, float]:  # T_ij(t_k) in whole steps (rounded up), and in seconds
+            known = lags.get(k) if extra == 0.0 else None
+            if known is not None:
+                return known
             delay = self.delay_scale * self.delay.delay_s(k * dt_s, k) + extra
-            return delivery_step(0, delay, dt_s), delay
+            found = delivery_step(0, delay, dt_s), delay
+            if extra == 0.0:
+                lags[k] = found
+            return found
 
         k = send_step + lag(send_step)[0]  # a first guess: the delay at the send time
         steps, delay = lag(k)
@@ -320,6 +338,8 @@ class LinkModel:
         return any(w.covers(time_s) for w in self.partitions)
 
 
+LAG_PRUNE_STEPS = 512  # LinkModel._lags forgets the steps before a message's send step this often,
+LAG_KEEP_STEPS = 100_000  # ... and keeps at most this many
 NEVER = 2**62  # the delivery step of a message whose delay outgrows time itself (dT/dt >= 1 throughout)
 MAX_RECEIVE_SEARCH_STEPS = 1_000_000
 
@@ -351,7 +371,7 @@ class LinkReceiver:
         self.model = model
         self.dt_s = dt_s
         self.ideal = model.is_ideal
-        self.pending: list[Delivery] = []
+        self.pending: list[tuple[int, int, bool, Delivery]] = []  # a heap, by (delivery step, seq, duplicate)
         self.value = initial_value  # the newest delivered s_j by send time, or the initial value
         self.value_send_step = -1
         self.delivered_seqs = bytearray()  # bit seq set once delivered (1 bit a step, not a set entry)
@@ -378,17 +398,19 @@ class LinkReceiver:
         if self.ideal:
             self.received_imposed_s.append(0.0)
             self.received_fate.append(0)
-            heapq.heappush(self.pending, Delivery(send_step, seq, send_step, 0.0, value, False))
+            heapq.heappush(self.pending, (send_step, seq, False, Delivery(send_step, seq, send_step, 0.0, value, False)))
             return
         step, imposed = m.delivery(send_step, seq, self.dt_s)
         self.received_imposed_s.append(imposed)
-        if step == NEVER or m.loss.lost(seq) or m.partitioned(time_s) or m.partitioned(step * self.dt_s):
+        if step == NEVER or m.loss.lost(seq) or (m.partitions and (m.partitioned(time_s)
+                                                                 or m.partitioned(step * self.dt_s))):
             self.received_fate.append(1)
             return
-        heapq.heappush(self.pending, Delivery(step, seq, send_step, imposed, value, False))
+        heapq.heappush(self.pending, (step, seq, False, Delivery(step, seq, send_step, imposed, value, False)))
         if m.duplicate_p > 0 and m.duplicate_draws[seq] < m.duplicate_p:
             extra_steps = 1 + int(m.duplicate_delay_draws[seq] * 3)  # the copy trails by 1-3 steps
-            heapq.heappush(self.pending, Delivery(step + extra_steps, seq, send_step, imposed, value, True))
+            copy = Delivery(step + extra_steps, seq, send_step, imposed, value, True)
+            heapq.heappush(self.pending, (copy.step, seq, True, copy))
             self.received_fate.append(2)
         else:
             self.received_fate.append(0)
@@ -413,8 +435,9 @@ class LinkReceiver:
 
     def advance_to(self, step: int) -> tuple:
         """Deliver everything due by ``step``; returns the value to use at that step."""
-        while self.pending and self.pending[0].step <= step:
-            d = heapq.heappop(self.pending)
+        pending = self.pending
+        while pending and pending[0][0] <= step:
+            d = heapq.heappop(pending)[3]
             if self._seen(d.seq):
                 self.duplicates_discarded += 1
                 continue

@@ -1011,6 +1011,26 @@ def test_receive_convention_uses_the_newest_message_sent_by_t_minus_T_of_t(delay
     assert in_use == expected_values(expected)
 
 
+@pytest.mark.parametrize("delay", [
+    lambda: SinusoidDelay(1.0, -0.3, 0.1),
+    lambda: JitterDelay("uniform", 0.0, 0.5, DrawStream(7, 1, 2, net.DELAY)),
+    lambda: TraceDelay(np.array([0.0, 1.0, 2.0, 4.0]), np.array([0.05, 0.4, 0.1, 0.3]), "loop"),
+], ids=["paper-51", "jitter", "trace"])
+def test_receive_convention_remembers_each_steps_delay_without_changing_a_delivery(delay):
+    """A link keeps T_ij(t_k) of the steps its searches looked at (``LinkModel._lags``): every
+    message's (delivery step, delay) equals that of a link that never saw another message - in
+    order, out of order, after a jump far beyond what it keeps, and with a reordering extra."""
+    def model(reorder_p=0.0):
+        return link(delay(), reference="receive", reorder_p=reorder_p, reorder_extra_s=0.07)
+
+    sends = [*range(0, 800), 700, 30, 799, *range(5000, 5040), 2, 4000]
+    for reorder_p in (0.0, 0.3):
+        kept = model(reorder_p)
+        for seq, send in enumerate(sends):
+            assert kept.delivery(send, seq, DT) == model(reorder_p).delivery(send, seq, DT), (send, seq)
+        assert len(kept._lags[DT]) < 2 * net.LAG_PRUNE_STEPS + 300  # what is behind the send steps is forgotten
+
+
 def test_the_two_conventions_differ_by_the_delays_change_over_one_delay():
     """For (51) t - T(t) and tau + T(tau) differ by about T T' <= 1.3 * 0.03 s: a few steps."""
     delay = SinusoidDelay(1.0, -0.3, 0.1)
