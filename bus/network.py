@@ -250,6 +250,13 @@ class GilbertElliottLoss(LossModel):
 
 
 # -- one link ---------------------------------------------------------------------------------
+class _Lags(dict):
+    """A receive-convention link's T_ij(t_k) of the steps it has looked at: step -> (whole steps,
+    seconds); ``pruned_at``, the send step at which it last forgot those before it."""
+
+    pruned_at = 0
+
+
 @dataclass(frozen=True)
 class Window:
     start_s: float
@@ -276,8 +283,7 @@ class LinkModel:
     duplicate_delay_draws: DrawStream | None = None
     # "receive": T_ij(t_k) is a function of the step alone, and each message's search looks at the
     # steps around its delivery, mostly the same ones as the message before: each is computed once.
-    _lags: dict[float, dict[int, tuple[int, float]]] = field(default_factory=dict, init=False, repr=False,
-                                                             compare=False)  # dt_s -> step -> lag
+    _lags: dict[float, _Lags] = field(default_factory=dict, init=False, repr=False, compare=False)  # by dt_s
 
     @property
     def is_ideal(self) -> bool:
@@ -301,10 +307,11 @@ class LinkModel:
         extra = self._extra_s(seq)
         lags = self._lags.get(dt_s)
         if lags is None:
-            lags = self._lags[dt_s] = {}
-        elif len(lags) > LAG_PRUNE_STEPS and send_step - next(iter(lags)) > LAG_PRUNE_STEPS:
+            lags = self._lags[dt_s] = _Lags()
+        elif len(lags) > LAG_PRUNE_STEPS and abs(send_step - lags.pruned_at) > LAG_PRUNE_STEPS:
             for key in [key for key in lags if key < send_step]:  # the steps before the send step are not looked at again
                 del lags[key]
+            lags.pruned_at = send_step
             if len(lags) > LAG_KEEP_STEPS:  # messages far out of order: start again
                 lags.clear()
 

@@ -1019,15 +1019,19 @@ def test_receive_convention_uses_the_newest_message_sent_by_t_minus_T_of_t(delay
 def test_receive_convention_remembers_each_steps_delay_without_changing_a_delivery(delay):
     """A link keeps T_ij(t_k) of the steps its searches looked at (``LinkModel._lags``): every
     message's (delivery step, delay) equals that of a link that never saw another message - in
-    order, out of order, after a jump far beyond what it keeps, and with a reordering extra."""
+    order, out of order, after a jump far beyond what it keeps, and with a reordering extra - and
+    what it keeps stays bounded, also after one message from far in the future."""
     def model(reorder_p=0.0):
         return link(delay(), reference="receive", reorder_p=reorder_p, reorder_extra_s=0.07)
 
-    sends = [*range(0, 800), 700, 30, 799, *range(5000, 5040), 2, 4000]
+    sends = [*range(0, 800), 700, 30, 799, *range(5000, 5040), 2, 4000, 10**5, *range(4000, 4100)]
     for reorder_p in (0.0, 0.3):
         kept = model(reorder_p)
         for seq, send in enumerate(sends):
             assert kept.delivery(send, seq, DT) == model(reorder_p).delivery(send, seq, DT), (send, seq)
+    kept = model()
+    for seq, send in enumerate([*range(0, 1000), 10**5, *range(1000, 4000)]):
+        kept.delivery(send, seq, DT)
         assert len(kept._lags[DT]) < 2 * net.LAG_PRUNE_STEPS + 300  # what is behind the send steps is forgotten
 
 
