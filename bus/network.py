@@ -252,9 +252,9 @@ class GilbertElliottLoss(LossModel):
 # -- one link ---------------------------------------------------------------------------------
 class _Lags(dict):
     """A receive-convention link's T_ij(t_k) of the steps it has looked at: step -> (whole steps,
-    seconds); ``pruned_at``, the send step at which it last forgot those before it."""
+    seconds); at more than ``limit`` of them it forgets those before the message in hand."""
 
-    pruned_at = 0
+    limit = 512  # LAG_PRUNE_STEPS
 
 
 @dataclass(frozen=True)
@@ -308,21 +308,26 @@ class LinkModel:
         lags = self._lags.get(dt_s)
         if lags is None:
             lags = self._lags[dt_s] = _Lags()
-        elif len(lags) > LAG_PRUNE_STEPS and abs(send_step - lags.pruned_at) > LAG_PRUNE_STEPS:
-            for key in [key for key in lags if key < send_step]:  # the steps before the send step are not looked at again
+        elif len(lags) > lags.limit:  # the steps before the send step are not looked at again: forget them
+            for key in [key for key in lags if key < send_step]:
                 del lags[key]
-            lags.pruned_at = send_step
             if len(lags) > LAG_KEEP_STEPS:  # messages far out of order: start again
                 lags.clear()
+            lags.limit = min(max(LAG_PRUNE_STEPS, 2 * len(lags)), LAG_KEEP_STEPS)  # a scan per as many new steps
+        shared = extra == 0.0 and math.copysign(1.0, extra) > 0.0  # a reordered message's sum is its own (-0.0 too)
+        budget = LAG_PRUNE_STEPS  # steps this message adds at most (a search of a million steps keeps few)
 
         def lag(k: int) -> tuple[int, float]:  # T_ij(t_k) in whole steps (rounded up), and in seconds
-            known = lags.get(k) if extra == 0.0 else None
-            if known is not None:
-                return known
+            nonlocal budget
+            if shared:
+                known = lags.get(k)
+                if known is not None:
+                    return known
             delay = self.delay_scale * self.delay.delay_s(k * dt_s, k) + extra
             found = delivery_step(0, delay, dt_s), delay
-            if extra == 0.0:
+            if shared and budget:
                 lags[k] = found
+                budget -= 1
             return found
 
         k = send_step + lag(send_step)[0]  # a first guess: the delay at the send time
@@ -345,8 +350,8 @@ class LinkModel:
         return any(w.covers(time_s) for w in self.partitions)
 
 
-LAG_PRUNE_STEPS = 512  # LinkModel._lags forgets the steps before a message's send step this often,
-LAG_KEEP_STEPS = 100_000  # ... and keeps at most this many
+LAG_PRUNE_STEPS = 512  # LinkModel._lags: the least size at which it forgets the steps before a message's
+LAG_KEEP_STEPS = 100_000  # ... and the most it keeps
 NEVER = 2**62  # the delivery step of a message whose delay outgrows time itself (dT/dt >= 1 throughout)
 MAX_RECEIVE_SEARCH_STEPS = 1_000_000
 

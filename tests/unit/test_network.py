@@ -1019,8 +1019,7 @@ def test_receive_convention_uses_the_newest_message_sent_by_t_minus_T_of_t(delay
 def test_receive_convention_remembers_each_steps_delay_without_changing_a_delivery(delay):
     """A link keeps T_ij(t_k) of the steps its searches looked at (``LinkModel._lags``): every
     message's (delivery step, delay) equals that of a link that never saw another message - in
-    order, out of order, after a jump far beyond what it keeps, and with a reordering extra - and
-    what it keeps stays bounded, also after one message from far in the future."""
+    order, out of order, after a jump far ahead, and with a reordering extra."""
     def model(reorder_p=0.0):
         return link(delay(), reference="receive", reorder_p=reorder_p, reorder_extra_s=0.07)
 
@@ -1028,11 +1027,50 @@ def test_receive_convention_remembers_each_steps_delay_without_changing_a_delive
     for reorder_p in (0.0, 0.3):
         kept = model(reorder_p)
         for seq, send in enumerate(sends):
-            assert kept.delivery(send, seq, DT) == model(reorder_p).delivery(send, seq, DT), (send, seq)
+            assert repr(kept.delivery(send, seq, DT)) == repr(model(reorder_p).delivery(send, seq, DT)), (send, seq)
+
+
+def test_remembered_delays_keep_the_sign_of_a_zero_delay():
+    """A reordered message's delay is its own sum: with an extra of -0.0 on a delay of -0.0 it is
+    -0.0, and the unreordered message of the same step still gets 0.0, as without the memo."""
+    class Draws:  # message 0 reordered, message 1 not
+        def __getitem__(self, seq: int) -> float:
+            return 0.0 if seq == 0 else 0.99
+
+    def model():
+        return LinkModel(1, 2, ConstantDelay(0.02), NoLoss(), reorder_p=0.5, reorder_extra_s=-0.0, delay_scale=-0.0,
+                         reference="receive", reorder_draws=Draws())
+
     kept = model()
+    for seq in (0, 1, 0, 1):
+        assert repr(kept.delivery(5, seq, DT)) == repr(model().delivery(5, seq, DT))
+    assert repr(kept.delivery(5, 1, DT)) == "(5, 0.0)"
+
+
+def test_remembered_delays_stay_bounded_in_any_order_of_send_steps(monkeypatch):
+    """What a link keeps stays within its bounds and its scans stay few: after a message from far
+    ahead, with send steps falling by more than the pruning step each message (until the memo
+    starts again), and through a search that never ends (a delay growing as fast as time)."""
+    kept = link(SinusoidDelay(1.0, -0.3, 0.1), reference="receive")
     for seq, send in enumerate([*range(0, 1000), 10**5, *range(1000, 4000)]):
         kept.delivery(send, seq, DT)
-        assert len(kept._lags[DT]) < 2 * net.LAG_PRUNE_STEPS + 300  # what is behind the send steps is forgotten
+        assert len(kept._lags[DT]) <= 2 * net.LAG_PRUNE_STEPS + 300
+    falling = link(SinusoidDelay(1.0, -0.3, 0.1), reference="receive")
+    sizes = []
+    for seq in range(25_000):
+        falling.delivery(10**8 - 600 * seq, seq, DT)
+        sizes.append(len(falling._lags[DT]))
+    assert max(sizes) <= net.LAG_KEEP_STEPS + net.LAG_PRUNE_STEPS
+    assert min(sizes[20_000:]) < net.LAG_PRUNE_STEPS  # it started again
+
+    class Growing(net.DelayModel):  # T(t) = 2 t: a message is never visible
+        def delay_s(self, time_s: float, seq: int) -> float:
+            return 2.0 * time_s
+
+    monkeypatch.setattr(net, "MAX_RECEIVE_SEARCH_STEPS", 20_000)
+    never = link(Growing(), reference="receive")
+    assert never.delivery(100, 0, DT)[0] == net.NEVER
+    assert len(never._lags[DT]) <= net.LAG_PRUNE_STEPS
 
 
 def test_the_two_conventions_differ_by_the_delays_change_over_one_delay():
