@@ -12,6 +12,7 @@ as it comes, none is held back for another), and the caller reads them until the
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Iterable
 from typing import TypeVar
 
@@ -24,6 +25,7 @@ TARGETS = {"all": zenoh.QueryTarget.ALL}
 CONSOLIDATIONS = {"none": zenoh.ConsolidationMode.NONE}
 
 T = TypeVar("T")
+RETRY_S = 0.05  # ``ask``: a query that got no valid answer is asked again after this long
 
 
 def query(session: zenoh.Session, kind: str, key: str, attachment: bytes | None = None,
@@ -84,3 +86,26 @@ class QueryableWatch:
     def close(self) -> None:
         self._listener.undeclare()
         self._querier.undeclare()
+
+
+def ask(session: zenoh.Session, kind: str, key: str,
+        attempt: Callable[[], tuple[bytes | None, Callable[[zenoh.Reply], T | None]]], timeout_s: float) -> T | None:
+    """The first valid answer to a query on ``key`` within ``timeout_s``, asking until then: once a
+    queryable is in reach (a query that none matches comes back at once, empty - the answering
+    process may not have joined yet), and again RETRY_S after a query that brought no valid answer (only
+    a stranger's, or none). ``attempt()`` gives each query its attachment (a fresh challenge) and the
+    ``accept`` of ``first`` for it. For an answerer that does what is asked once and answers a repeat
+    the same (the launcher and the plant's faults)."""
+    deadline = time.monotonic() + timeout_s
+    watch = QueryableWatch(session, key)
+    try:
+        while True:
+            watch.wait(deadline - time.monotonic())
+            attachment, accept = attempt()
+            value = first(query(session, kind, key, attachment, timeout_s=max(0.01, deadline - time.monotonic())),
+                          accept)
+            if value is not None or time.monotonic() + RETRY_S >= deadline:
+                return value
+            time.sleep(RETRY_S)
+    finally:
+        watch.close()

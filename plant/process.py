@@ -53,7 +53,7 @@ from sff.bus.phases import latency_to, step_phases
 from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from sff.bus.process import RunFailed, RunStatus, Terminated, exit_code_of, id_list
 from sff.bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
-from sff.bus.query import first, query, replier_of
+from sff.bus.query import ask, first, query, replier_of
 from sff.bus.session import AGENT_MAX_MESSAGE_BYTES, declare_publisher, open_session, unmatched
 from sff.bus.session import close as close_session
 from sff.bus.wiring import declare_receivers
@@ -463,9 +463,8 @@ class PlantProcess:
         without them is not the test the scenario asks for."""
         fault = self.settings.faults[number]
         key = self.keys.fault(f"{number}-{phase}")
-        challenge, attachment = self.run_key.query_attachment(key)
 
-        def executed_at(reply) -> float | None:
+        def executed_at(reply, challenge: bytes) -> float | None:
             if reply.ok is None or not self._signed_reply(reply.ok, "fault", challenge):
                 return None
             try:
@@ -473,7 +472,13 @@ class PlantProcess:
             except (ValueError, KeyError, TypeError):
                 return None
 
-        executed = first(query(self.session, "fault", key, attachment), executed_at)
+        def attempt():
+            challenge, attachment = self.run_key.query_attachment(key)
+            return attachment, lambda reply: executed_at(reply, challenge)
+
+        # Asked until the launcher answers: a fault early in the run can come before the launcher's
+        # session has joined (its queryable then matches nothing, and a query comes back at once).
+        executed = ask(self.session, "fault", key, attempt, FAULT_TIMEOUT_S)
         if executed is None:
             who = f" of follower {fault.follower}" if fault.follower is not None else ""
             raise RunFailed(f"fault {number} ({fault.kind}{who} at {fault.at_s:g} s, {phase}) was not carried out: no "
