@@ -7,6 +7,8 @@ on loopback."""
 import threading
 import time
 
+import pytest
+
 from sff.bus.query import ask
 from sff.bus.session import close, open_session
 from sff.scenarios.launch.launcher import free_port
@@ -26,62 +28,54 @@ def _answering(session, text: bytes):
     return session.declare_queryable("test/fault/*", lambda query: query.reply(query.key_expr, text))
 
 
-def _sessions():
+@pytest.fixture
+def pair():
+    """An asking and an answering session on loopback, and the answerer's queryables (undeclared after)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    return open_session(listen=[endpoint]), open_session(connect=[endpoint])
+    asker, answerer = open_session(listen=[endpoint]), open_session(connect=[endpoint])
+    entities: list = []
+    yield asker, answerer, entities
+    for entity in entities:
+        entity.undeclare()
+    close(asker)
+    close(answerer)
 
 
-def test_a_queryable_that_joins_late_is_waited_for_and_answers():
-    asker, answerer = _sessions()
-    entities = []
-    try:
-        def join_later():
-            time.sleep(0.5)
-            entities.append(_answering(answerer, b"ok"))
+def _later(action) -> threading.Thread:
+    def run():
+        time.sleep(0.5)
+        action()
 
-        joiner = threading.Thread(target=join_later)
-        joiner.start()
-        started = time.monotonic()
-        assert ask(asker, "fault", KEY, _accept_ok, 20.0) == b"ok"
-        assert time.monotonic() - started >= 0.4  # it was not there at first
-        joiner.join()
-    finally:
-        for entity in entities:
-            entity.undeclare()
-        close(asker)
-        close(answerer)
+    thread = threading.Thread(target=run)
+    thread.start()
+    return thread
 
 
-def test_a_strangers_answers_are_passed_over_until_a_valid_one_comes():
-    asker, answerer = _sessions()
-    entities = [_answering(answerer, b"bad")]  # a stranger that answers at once, and wrongly
-    try:
-        def valid_later():
-            time.sleep(0.5)
-            entities.append(_answering(answerer, b"ok"))
-
-        joiner = threading.Thread(target=valid_later)
-        joiner.start()
-        assert ask(asker, "fault", KEY, _accept_ok, 20.0) == b"ok"
-        joiner.join()
-    finally:
-        for entity in entities:
-            entity.undeclare()
-        close(asker)
-        close(answerer)
+def test_a_queryable_that_joins_late_is_waited_for_and_answers(pair):
+    asker, answerer, entities = pair
+    joiner = _later(lambda: entities.append(_answering(answerer, b"ok")))
+    started = time.monotonic()
+    assert ask(asker, "fault", KEY, _accept_ok, 20.0) == b"ok"
+    assert time.monotonic() - started >= 0.4  # it was not there at first
+    joiner.join()
 
 
-def test_with_no_answer_it_waits_out_its_time_and_says_none():
-    asker, answerer = _sessions()
+def test_a_strangers_answers_are_passed_over_until_a_valid_one_comes(pair):
+    asker, answerer, entities = pair
+    entities.append(_answering(answerer, b"bad"))  # a stranger that answers at once, and wrongly
+    joiner = _later(lambda: entities.append(_answering(answerer, b"ok")))
+    assert ask(asker, "fault", KEY, _accept_ok, 20.0) == b"ok"
+    joiner.join()
+
+
+def test_with_no_answer_it_waits_out_its_time_and_says_none(pair):
+    asker = pair[0]
     asked = []
-    try:
-        def attempt():
-            asked.append(time.monotonic())
-            return _accept_ok()
 
-        started = time.monotonic()
-        assert ask(asker, "fault", KEY, attempt, 0.6) is None
-        assert time.monotonic() - started >= 0.55 and len(asked) >= 1
-    finally:
-        close(asker)
-        close(answerer)
+    def attempt():
+        asked.append(time.monotonic())
+        return _accept_ok()
+
+    started = time.monotonic()
+    assert ask(asker, "fault", KEY, attempt, 0.6) is None
+    assert time.monotonic() - started >= 0.55 and len(asked) >= 1
