@@ -250,11 +250,15 @@ class GilbertElliottLoss(LossModel):
 
 
 # -- one link ---------------------------------------------------------------------------------
+LAG_PRUNE_STEPS = 512  # LinkModel._lags: the least size at which it forgets the steps before a message's
+LAG_KEEP_STEPS = 100_000  # ... and the most it keeps
+
+
 class _Lags(dict):
     """A receive-convention link's T_ij(t_k) of the steps it has looked at: step -> (whole steps,
     seconds); at more than ``limit`` of them it forgets those before the message in hand."""
 
-    limit = 512  # LAG_PRUNE_STEPS
+    limit = LAG_PRUNE_STEPS
 
 
 @dataclass(frozen=True)
@@ -350,8 +354,6 @@ class LinkModel:
         return any(w.covers(time_s) for w in self.partitions)
 
 
-LAG_PRUNE_STEPS = 512  # LinkModel._lags: the least size at which it forgets the steps before a message's
-LAG_KEEP_STEPS = 100_000  # ... and the most it keeps
 NEVER = 2**62  # the delivery step of a message whose delay outgrows time itself (dT/dt >= 1 throughout)
 MAX_RECEIVE_SEARCH_STEPS = 1_000_000
 
