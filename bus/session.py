@@ -24,16 +24,18 @@ from sff.bus.files import not_a_regular_file
 
 # Settings sff chooses, which a user's Zenoh config file may change: (key, JSON5 value).
 # Shared memory would map a segment (and a watchdog thread) into every process on the host:
-# ~18 MB more RSS each, for payloads of a few dozen bytes. Connect retries come every 50-100 ms
-# (Zenoh's default: from 1 s, doubling) so that a process started before its peer - sff run starts
-# the agents with the plant - joins within 0.1 s of the peer's listening (doubling from 100 ms, an
-# agent that started 1.5 s before its plant connected 1 s after the plant listened).
+# ~18 MB more RSS each, for payloads of a few dozen bytes. Connect retries come after 5 ms, doubling
+# to every 100 ms (Zenoh's default: from 1 s, doubling) so that a process started before its peer -
+# sff run starts the agents with the plant - joins within 0.1 s of the peer's listening, and within
+# milliseconds when it was only milliseconds early, as a campaign's forked agents often are (a first
+# retry after 50 ms held their step 0 back by 50 ms; doubling from 100 ms, an agent that started
+# 1.5 s before its plant connected 1 s after the plant listened).
 AGENT_MAX_MESSAGE_BYTES = 16 * 2**20  # an agent's largest: the resolved scenario (a trace inside it)
 DEFAULTS = (
     ("scouting/multicast/enabled", "false"),
     ("scouting/gossip/enabled", "false"),
     ("transport/shared_memory/enabled", "false"),
-    ("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 100, "period_increase_factor": 1.5})),
+    ("connect/retry", json.dumps({"period_init_ms": 5, "period_max_ms": 100, "period_increase_factor": 2})),
 )
 
 
