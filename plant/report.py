@@ -53,14 +53,14 @@ def write_run_report(run_dir: Path, settings: PlantSettings, status: str, error:
     recorded = recorded and results.exists()
     events = list(events or [])
     ids = settings.follower_ids
+    data = read_datasets(results) if recorded else {}
     summary = summarize(
-        results if recorded else None,
+        data,
         scenario_name=settings.name, follower_ids=ids, dt_s=settings.dt_s, tolerance_m=settings.tolerance_m,
         status=status, wall_time_s=wall_time_s, stepping_time_s=stepping_time_s, agent_counters=agent_counters or {},
         extra={"error": error, **(extra or {})}, surface=settings.surface,
         masses_kg=[f.true_mass_kg for f in settings.followers],
     )
-    data = read_datasets(results) if recorded else {}
     found = network_warnings(data, ids, settings.kappa1) + divergence_warnings(data, ids, settings.tolerance_m)
     summary["safety"] = None  # no steps recorded: no distances
     if len(data.get("t", ())):

@@ -255,7 +255,7 @@ def write_json_atomic(path: Path, content: dict) -> None:
 
 
 def summarize(
-    results_path: Path | None,
+    data: dict[str, np.ndarray],
     *,
     scenario_name: str,
     follower_ids: list[int],
@@ -269,8 +269,8 @@ def summarize(
     surface: dict | None = None,
     masses_kg: list[float] | None = None,
 ) -> dict:
-    """The content of summary.json, computed from results.h5 (None for a run that records nothing)."""
-    data = read_datasets(results_path) if results_path is not None and Path(results_path).exists() else {}
+    """The content of summary.json, computed from what results.h5 holds (``read_datasets``; {} for
+    a run that records nothing)."""
     steps = int(len(data["t"])) if "t" in data else int((extra or {}).get("steps", 0))
     followers = follower_metrics(data, follower_ids, tolerance_m, surface, dt_s, masses_kg) if data else \
         [{"id": i} for i in follower_ids]
