@@ -27,6 +27,7 @@ arguments), 130 interrupted (a sweep stopped by SIGTERM: 143).
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import json
 import os
@@ -1041,11 +1042,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@functools.cache
+def parser() -> argparse.ArgumentParser:
+    """The command line's parser, built once per process (10-17 ms): a campaign's zygote builds it
+    before it forks, so a point's launcher, plant and agents parse at once."""
+    return build_parser()
+
+
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = build_parser()
-    args, unknown = parser.parse_known_args(argv)
+    command_line = parser()
+    args, unknown = command_line.parse_known_args(argv)
     if unknown:  # argparse would name them under the top-level usage: show the subcommand's own
-        subcommands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        subcommands = next(a for a in command_line._actions if isinstance(a, argparse._SubParsersAction))
         subcommands.choices[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     return args
 

@@ -252,11 +252,12 @@ def preload() -> None:
 
     import sff.agents.process  # noqa: F401
     import sff.plant.process  # noqa: F401
-    import sff.scenarios.cli  # noqa: F401
+    import sff.scenarios.cli
     import sff.scenarios.launch.launcher  # noqa: F401
     from sff.scenarios.spec.loader import load_scenario
     from sff.scenarios.spec.model import plant_settings
 
+    sff.scenarios.cli.parser()  # each forked process parses its command line with it
     load_compiled_step(plant_settings(load_scenario("paper")))
 
 
