@@ -248,6 +248,7 @@ def preload() -> None:
     its cache (never compile here: a launcher says so and compiles where it is needed)."""
     import h5py  # noqa: F401  the plant's results
     import scipy.integrate  # noqa: F401  the summary's finite-time estimate (0.3-0.4 s to import, at a run's end)
+    import tqdm  # noqa: F401  the launcher's progress bar (10 ms at each point: it reads its package's metadata)
     import zenoh  # noqa: F401  imported, never opened: a session's threads must not meet a fork
 
     import sff.agents.process  # noqa: F401
