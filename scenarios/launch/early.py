@@ -57,7 +57,7 @@ class EarlyPlant:
         """Hand the process its ``sff plant`` command, with ``inputs`` (``cli.PlantInputs``: what
         it would make of its scenario); the process (its stdout the launcher's pipe), or None when
         it is gone (the caller starts the plant cold)."""
-        request = {"argv": list(args), "env": env, "log": str(log_path), "inputs": _pickled(inputs)}
+        request = {"argv": list(args), "env": env, "log": str(log_path), "inputs": pickled(inputs)}
         process, self.process = self.process, None
         if process is None or process.poll() is not None:
             _end(process)
@@ -76,14 +76,26 @@ class EarlyPlant:
         _end(process)
 
 
-def _pickled(inputs) -> str | None:
-    """``inputs`` as the command carries them; None (the plant reads the scenario itself and says
-    what is wrong, as a cold plant does) where there are none or they cannot be pickled."""
+def pickled(inputs) -> str | None:
+    """``inputs`` as a command carries them (this one's, or a zygote's request); None (the plant
+    reads the scenario itself and says what is wrong, as a cold plant does) where there are none
+    or they cannot be pickled."""
     if inputs is None:
         return None
     try:
         return base64.b64encode(pickle.dumps(inputs)).decode()
     except Exception:  # whatever it is, the plant's own reading of the scenario will say
+        return None
+
+
+def unpickled(text: str | None):
+    """The inputs ``pickled`` made, or None where there are none or they are unusable (the plant
+    then reads the scenario itself, as a cold one)."""
+    if not text:
+        return None
+    try:
+        return pickle.loads(base64.b64decode(text))
+    except Exception:
         return None
 
 
@@ -136,10 +148,7 @@ def main() -> int:
     except (ValueError, KeyError, TypeError):
         command_came.set()
         return 2
-    try:
-        request["inputs"] = pickle.loads(base64.b64decode(request["inputs"])) if request.get("inputs") else None
-    except Exception:  # unusable inputs: the plant reads the scenario itself, as a cold one
-        request["inputs"] = None
+    request["inputs"] = unpickled(request.get("inputs"))
     command_came.set()
     fd = os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     os.dup2(fd, 2)

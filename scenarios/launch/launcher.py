@@ -319,8 +319,9 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
                 cpu: int | None = None, extra_env: dict[str, str] | None = None,
                 early: EarlyPlant | None = None, plant_inputs=None) -> Child:
     """``sff ARGS`` as a child of this launcher: forked from a campaign's zygote, the ``early`` plant
-    process given its command and ``plant_inputs`` (``scenarios.launch.early``; the plant, with
-    stdout a pipe), or a new interpreter."""
+    process given its command (``scenarios.launch.early``; the plant, with stdout a pipe), or a new
+    interpreter. ``plant_inputs``: the plant's scenario as read here (``cli.PlantInputs``), which a
+    forked or early plant takes instead of reading its file again."""
     env = {**child_environment(), PARENT_ENV: str(os.getpid()), **(run_key.environment() if run_key is not None else {}),
            **(extra_env or {})}
     log = open(log_path, "ab")
@@ -328,7 +329,8 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
         zygote = os.environ.get(ZYGOTE_ENV)
         process = None
         if zygote:  # a campaign's warm processes: forked from its zygote, imports done (scenarios.launch.zygote)
-            process = fork(zygote, args, env, stdout=stdout if stdout is not None else log, stderr=log)
+            process = fork(zygote, args, env, stdout=stdout if stdout is not None else log, stderr=log,
+                           inputs=plant_inputs)
         elif early is not None and stdout == subprocess.PIPE:
             process = early.become(args, env, log_path, plant_inputs)
         if process is None:
@@ -512,10 +514,12 @@ class Launcher:
         return connect
 
     def _plant_inputs(self):
-        """What the early plant would make of the run's scenario.toml (``cli.plant_inputs_of`` of
-        the scenario it was written from), or None: no early plant, or - never seen - a failure,
-        which the plant's own reading of the file then reports."""
-        if self.early_plant is None or self.early_plant.process is None:
+        """What a plant forked from a campaign's zygote or the early plant would make of the run's
+        scenario.toml (``cli.plant_inputs_of`` of the scenario it was written from), or None: a
+        plant started cold, or - never seen - a failure, which the plant's own reading of the file
+        then reports."""
+        early = self.early_plant is not None and self.early_plant.process is not None
+        if not early and not os.environ.get(ZYGOTE_ENV):
             return None
         from sff.scenarios.cli import plant_inputs_of
 

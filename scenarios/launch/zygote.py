@@ -39,6 +39,8 @@ import tempfile
 import threading
 import time
 
+from sff.scenarios.launch.early import pickled, unpickled
+
 ZYGOTE_ENV = "SFF_ZYGOTE"  # the socket of the zygote a launcher forks its processes from
 READY_LINE = "SFF-ZYGOTE-READY"
 MAX_MESSAGE_BYTES = 1 << 20  # a request: the argv and the environment
@@ -145,10 +147,12 @@ class ForkedProcess:
 
 
 def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, stderr=None,
-         cwd: str | None = None) -> ForkedProcess:
+         cwd: str | None = None, inputs=None) -> ForkedProcess:
     """``sff ARGV`` forked from the zygote at socket_path. stdout / stderr: a file object or
     descriptor, ``subprocess.PIPE`` (stdout only: the handle's ``stdout`` reads it),
-    ``subprocess.DEVNULL``, or None (this process's own); stdin is /dev/null."""
+    ``subprocess.DEVNULL``, or None (this process's own); stdin is /dev/null. ``inputs``: an ``sff
+    plant``'s scenario as its launcher read it (``cli.PlantInputs``), so that the plant does not
+    read the file again (as the early plant of a cold ``sff run``: scenarios.launch.early)."""
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     sock.connect(socket_path)
     read_end = None
@@ -171,7 +175,7 @@ def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, st
     close_after.append(devnull)
     try:
         fds = [devnull, descriptor(stdout, 1), descriptor(stderr, 2)]
-        _send(sock, {"argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd()}, fds)
+        _send(sock, {"argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(), "inputs": pickled(inputs)}, fds)
     finally:
         for fd in close_after:
             os.close(fd)
@@ -213,8 +217,8 @@ class Zygote:
         """What a launcher's environment needs to fork its processes from this zygote."""
         return {ZYGOTE_ENV: self.socket_path}
 
-    def fork(self, argv: list[str], env: dict[str, str], stdout=None, stderr=None) -> ForkedProcess:
-        return fork(self.socket_path, argv, {**env, **self.environment()}, stdout=stdout, stderr=stderr)
+    def fork(self, argv: list[str], env: dict[str, str], stdout=None, stderr=None, inputs=None) -> ForkedProcess:
+        return fork(self.socket_path, argv, {**env, **self.environment()}, stdout=stdout, stderr=stderr, inputs=inputs)
 
     def close(self) -> None:
         if self.process.poll() is None:
@@ -273,9 +277,10 @@ def load_compiled_step(settings) -> None:
         PlantCore(settings).warm_up()
 
 
-def _child(request: dict, fds: list[int]) -> list[str]:
+def _child(request: dict, fds: list[int]) -> tuple[list[str], object]:
     """In the forked process: become the process the request asks for (a session of its own,
-    its standard streams, environment and directory, default signal handlers); its argv."""
+    its standard streams, environment and directory, default signal handlers); its argv and
+    inputs (``fork``)."""
     os.setsid()
     for target, fd in zip((0, 1, 2), fds):
         os.dup2(fd, target)
@@ -298,12 +303,12 @@ def _child(request: dict, fds: list[int]) -> list[str]:
         signal.signal(sig, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.argv = ["sff", *request["argv"]]
-    return list(request["argv"])
+    return list(request["argv"]), unpickled(request.get("inputs"))
 
 
-def serve(socket_path: str, parent: int) -> list[str] | None:
+def serve(socket_path: str, parent: int) -> tuple[list[str], object] | None:
     """The zygote's loop: fork on each request, report each exit. Returns (in a forked process
-    only) the argv that process is to run; the zygote itself returns None when stopped."""
+    only) the argv and inputs that process is to run; the zygote itself returns None when stopped."""
     wake_read, wake_write = socket.socketpair()
     wake_read.setblocking(False)
     wake_write.setblocking(False)
@@ -332,15 +337,15 @@ def serve(socket_path: str, parent: int) -> list[str] | None:
                     with contextlib.suppress(BlockingIOError):
                         wake_read.recv(4096)
                 else:
-                    argv = _on_request(sock, readers, by_pid, of_connection)
-                    if argv is not None:  # the forked process: leave the loop, close what is the zygote's
+                    command = _on_request(sock, readers, by_pid, of_connection)
+                    if command is not None:  # the forked process: leave the loop, close what is the zygote's
                         for conn in readers:
                             conn.close()
                         listener.close()
                         signal.set_wakeup_fd(-1)
                         wake_read.close()
                         wake_write.close()
-                        return argv
+                        return command
             _reap(by_pid, of_connection)
             if os.getppid() != parent:
                 break
@@ -357,7 +362,7 @@ def serve(socket_path: str, parent: int) -> list[str] | None:
 _ZYGOTE_PID = [0]
 
 
-def _on_request(conn, readers, by_pid, of_connection) -> list[str] | None:
+def _on_request(conn, readers, by_pid, of_connection) -> tuple[list[str], object] | None:
     reader = readers[conn]
     try:
         request = reader.read()
@@ -434,7 +439,8 @@ def main(argv: list[str]) -> int:
         return 0
     from sff.scenarios.cli import main as sff_main
 
-    code = sff_main(forked)
+    argv, inputs = forked
+    code = sff_main(argv, inputs)
     _exit_now(code)
 
 

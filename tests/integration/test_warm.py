@@ -99,6 +99,29 @@ def test_a_forked_process_reports_its_exit_and_ends_when_its_launcher_goes(tmp_p
         wait_for(lambda: not pid_alive(orphan.pid), 30, "the orphaned process to end")
 
 
+def test_a_forked_plant_given_its_launchers_reading_of_the_scenario_does_not_read_the_file(tmp_path):
+    """A point's launcher hands its plant the scenario it read (cli.PlantInputs), as sff run does its
+    early plant: the plant forked with them never opens its scenario file (a missing one stops only
+    the plant forked without them), and waits for its agents (none come: the start-up timeout)."""
+    from sff.scenarios.cli import plant_inputs_of
+    from sff.scenarios.launch.launcher import free_port
+    from sff.scenarios.spec.loader import load_scenario
+
+    inputs = plant_inputs_of(load_scenario("paper", ["sim.startup_timeout_s=0.3"]))
+    codes = {}
+    with Zygote() as zygote:
+        for name, given in (("without", None), ("with", inputs)):
+            args = ["plant", str(tmp_path / "no-such-scenario.toml"), "--run-id", f"inputs-{name}",
+                    "--listen", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path / name)]
+            with open(tmp_path / f"{name}.log", "wb") as log:
+                codes[name] = zygote.fork(args, child_environment(), stdout=log, stderr=log,
+                                          inputs=given).wait(timeout=60)
+    assert codes["without"] == 2 and "no-such-scenario.toml" in (tmp_path / "without.log").read_text()
+    summary = json.loads((tmp_path / "with" / "summary.json").read_text())
+    assert codes["with"] == 1 and summary["status"] == "failed", (tmp_path / "with.log").read_text()
+    assert "not live within 0.3 s" in summary["error"]
+
+
 def test_a_forked_process_waited_for_by_two_threads_reports_its_own_exit_code():
     """The launcher polls its plant from one thread while another waits for its exit: the thread
     that did not read the exit saw a closed socket and took it for a dead zygote, and a completed
