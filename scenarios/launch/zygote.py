@@ -12,8 +12,10 @@ environment, the working directory and the standard streams of the request, so i
 bit for bit those of a cold run.
 
 The protocol (a Unix socket of the zygote's, one connection per process): the client sends one
-JSON request ``{"argv", "env", "cwd"}`` with the file descriptors for stdin, stdout and stderr
-(``SCM_RIGHTS``); the zygote answers ``{"pid": P}`` when it has forked, and ``{"exit": CODE}``
+JSON request ``{"argv", "env", "cwd", "inputs"}`` with the file descriptors for stdin, stdout and
+stderr (``SCM_RIGHTS``) - ``inputs``, for a plant, is the scenario as its launcher read it
+(``cli.PlantInputs``, pickled as for the early plant of ``scenarios.launch.early``; null: the
+plant reads its file) -; the zygote answers ``{"pid": P}`` when it has forked, and ``{"exit": CODE}``
 (``subprocess``'s returncode: negative for a signal) when the process has ended. A connection
 that closes before its process has ended - its launcher died - makes the zygote SIGTERM the
 process's group, as the kernel's parent-death signal does for a cold one (``die_with_parent``).
@@ -375,7 +377,7 @@ def _on_request(conn, readers, by_pid, of_connection) -> tuple[list[str], object
     if len(fds) != 3 or not isinstance(request.get("argv"), list):
         for fd in fds:
             os.close(fd)
-        _send(conn, {"error": "a request is {argv, env, cwd} with three descriptors"})
+        _send(conn, {"error": "a request is {argv, env, cwd, inputs} with three descriptors"})
         return None
     if threading.active_count() > 1:  # never fork with threads of ours (a Zenoh session's would hang)
         for fd in fds:
