@@ -531,6 +531,7 @@ class Launcher:
     def _start_next_agents(self, pending: list[int], starting: dict[int, Child], logs: Path) -> None:
         """Start the next agent processes of ``pending`` until STARTING_AT_ONCE are starting
         (``starting``: by the descriptor of their stdout)."""
+        started = False
         while pending and len(starting) < STARTING_AT_ONCE:
             h = pending.pop(0)
             role = self._role(h)
@@ -538,6 +539,8 @@ class Launcher:
                                 run_key=self.run_key, cpu=self._cpu(h))
             self.children.append(child)
             starting[child.process.stdout.fileno()] = child
+            started = True
+        if started:  # (after the lot: a forked process's pid is known once the zygote has forked it)
             self._write_process_table(self.endpoint)
 
     def _start_agents(self, pending: list[int], starting: dict[int, Child], logs: Path) -> None:

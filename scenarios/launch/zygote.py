@@ -90,15 +90,57 @@ class _Reader:
 
 
 class ForkedProcess:
-    """A process the zygote forked: what the launcher and the sweep use of ``subprocess.Popen``."""
+    """A process the zygote forked: what the launcher and the sweep use of ``subprocess.Popen``.
 
-    def __init__(self, sock: socket.socket, pid: int, stdout) -> None:
+    The request is sent when the handle is made; its pid is read when it is first needed (or with
+    the exit), so that a launcher asks for all of a point's processes before the zygote has forked
+    the first (one round trip each, in turn, held the last agent back by 30-50 ms). A request the
+    zygote refuses raises OSError there."""
+
+    def __init__(self, sock: socket.socket, stdout) -> None:
         self._sock, self._reader = sock, _Reader(sock)
-        self.pid, self.stdout, self.returncode = pid, stdout, None
+        self._pid: int | None = None
+        self.stdout, self.returncode = stdout, None
         # Two threads may wait for it at once (the launcher's main thread polls the plant while
         # another waits for its exit): one reads the socket at a time, and the one that finds the
         # exit closes it - the other must not take the closed socket for a dead zygote.
         self._lock = threading.Lock()
+
+    @property
+    def pid(self) -> int:
+        while self._pid is None:
+            with self._lock:
+                if self._pid is not None:
+                    break
+                if self.returncode is not None:
+                    raise OSError("the zygote went before it forked")
+                select.select([self._sock], [], [], WAIT_LOOK_S)
+                try:
+                    message = self._reader.read()
+                except (EOFError, OSError):
+                    self.returncode = -signal.SIGKILL
+                    self._sock.close()
+                    raise OSError("the zygote went before it forked") from None
+                self._take(message)  # (OSError naming a refusal)
+        return self._pid
+
+    def _take(self, message: dict | None) -> None:
+        """A message of the zygote's about this process (under the lock): its pid, its exit or a
+        refusal."""
+        while message is not None:
+            if "pid" in message:
+                self._pid = int(message["pid"])
+            elif "exit" in message:
+                self.returncode = int(message["exit"])
+                return
+            else:
+                self.returncode = -signal.SIGKILL  # nothing was forked: there is nothing to wait for
+                self._sock.close()
+                raise OSError(f"the zygote did not fork: {message.get('error', message)}")
+            try:
+                message = self._reader.read()  # the exit may have come with the pid
+            except (EOFError, OSError):
+                return  # (the next read finds the end again)
 
     def _collect(self, timeout_s: float | None) -> None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -122,8 +164,7 @@ class ForkedProcess:
                 except (EOFError, OSError):  # the zygote itself died: the process died with it
                     self.returncode = -signal.SIGKILL
                     break
-                if message is not None and "exit" in message:
-                    self.returncode = int(message["exit"])
+                self._take(message)  # (OSError naming a refusal)
         with self._lock:
             self._sock.close()
 
@@ -181,17 +222,8 @@ def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, st
     finally:
         for fd in close_after:
             os.close(fd)
-    reader = _Reader(sock)
-    answer = None
-    while answer is None:
-        select.select([sock], [], [], None)
-        answer = reader.read()
-    if "pid" not in answer:
-        sock.close()
-        raise OSError(f"the zygote did not fork: {answer.get('error', answer)}")
     sock.setblocking(False)
-    return ForkedProcess(sock, int(answer["pid"]), os.fdopen(read_end, "rb", buffering=0) if read_end is not None
-                         else None)
+    return ForkedProcess(sock, os.fdopen(read_end, "rb", buffering=0) if read_end is not None else None)
 
 
 class Zygote:

@@ -95,8 +95,9 @@ def test_a_forked_process_reports_its_exit_and_ends_when_its_launcher_goes(tmp_p
         assert router.wait(timeout=30) == -signal.SIGKILL
         orphan = zygote.fork(["router", "--listen", f"tcp/127.0.0.1:{free_port()}"], env, stdout=sp.PIPE)
         assert b"router listening on" in orphan.stdout.readline()
+        pid = orphan.pid  # (the zygote's answer, read before the connection goes)
         orphan._sock.shutdown(socket.SHUT_RDWR)  # its launcher is gone
-        wait_for(lambda: not pid_alive(orphan.pid), 30, "the orphaned process to end")
+        wait_for(lambda: not pid_alive(pid), 30, "the orphaned process to end")
 
 
 def test_a_forked_plant_given_its_launchers_reading_of_the_scenario_does_not_read_the_file(tmp_path):
