@@ -1055,7 +1055,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     if unknown:  # argparse would name them under the top-level usage: show the subcommand's own
         subcommands = next(a for a in command_line._actions if isinstance(a, argparse._SubParsersAction))
         subcommands.choices[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
-    return args
+    # (a list left at its default is the parser's own object: each parse gets a copy of its own)
+    return argparse.Namespace(**{k: list(v) if isinstance(v, list) else v for k, v in vars(args).items()})
 
 
 def main(argv: list[str] | None = None, inputs: PlantInputs | None = None) -> int:

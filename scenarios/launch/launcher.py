@@ -330,7 +330,7 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
         process = None
         if zygote:  # a campaign's warm processes: forked from its zygote, imports done (scenarios.launch.zygote)
             process = fork(zygote, args, env, stdout=stdout if stdout is not None else log, stderr=log,
-                           inputs=plant_inputs)
+                           inputs=plant_inputs, cpu=cpu)  # (pinned as it is forked: its pid is not awaited here)
         elif early is not None and stdout == subprocess.PIPE:
             process = early.become(args, env, log_path, plant_inputs)
         if process is None:
@@ -344,7 +344,8 @@ def start_child(role: str, args: list[str], log_path: Path, stdout=None, run_key
             )
     finally:
         log.close()
-    pin(process, cpu)
+    if not isinstance(process, ForkedProcess):
+        pin(process, cpu)
     return Child(role, process, log_path, cpu)
 
 

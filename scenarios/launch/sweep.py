@@ -503,6 +503,7 @@ class PointRunner:
 
 
 def signal_group(process: subprocess.Popen, sig: int) -> None:
-    """Send sig to the process group a run was started in (gone already: nothing to do)."""
-    with contextlib.suppress(ProcessLookupError, PermissionError):
+    """Send sig to the process group a run was started in (gone already, or - forked - never
+    started: nothing to do)."""
+    with contextlib.suppress(OSError):
         os.killpg(process.pid, sig)

@@ -45,7 +45,7 @@ from sff.scenarios.launch.early import pickled, unpickled
 
 ZYGOTE_ENV = "SFF_ZYGOTE"  # the socket of the zygote a launcher forks its processes from
 READY_LINE = "SFF-ZYGOTE-READY"
-MAX_MESSAGE_BYTES = 1 << 20  # a request: the argv and the environment
+MAX_MESSAGE_BYTES = 1 << 20  # a request: the argv, the environment and a plant's inputs (those of a larger scenario stay out)
 READY_TIMEOUT_S = 120.0  # the zygote's imports (and numba's cache) on a busy machine
 WAIT_LOOK_S = 0.25
 
@@ -63,6 +63,10 @@ def _send(sock: socket.socket, message: dict, fds: list[int] = ()) -> None:
         sock.sendall(payload)
 
 
+class Oversized(EOFError):
+    """A message over MAX_MESSAGE_BYTES: the connection is not read further."""
+
+
 class _Reader:
     """Length-prefixed JSON messages from a stream socket (and the descriptors sent with them)."""
 
@@ -75,7 +79,7 @@ class _Reader:
             if len(self.buffer) >= 4:
                 size = int.from_bytes(self.buffer[:4], "big")
                 if size > MAX_MESSAGE_BYTES:
-                    raise EOFError(f"a message of {size} bytes")
+                    raise Oversized(f"a message of {size} bytes, over the zygote's {MAX_MESSAGE_BYTES}")
                 if len(self.buffer) >= 4 + size:
                     data, self.buffer = self.buffer[4:4 + size], self.buffer[4 + size:]
                     return json.loads(data)
@@ -92,10 +96,12 @@ class _Reader:
 class ForkedProcess:
     """A process the zygote forked: what the launcher and the sweep use of ``subprocess.Popen``.
 
-    The request is sent when the handle is made; its pid is read when it is first needed (or with
-    the exit), so that a launcher asks for all of a point's processes before the zygote has forked
-    the first (one round trip each, in turn, held the last agent back by 30-50 ms). A request the
-    zygote refuses raises OSError there."""
+    The request is sent when the handle is made; its pid is read from the zygote's answer when it is
+    first needed (or with the exit), so that a launcher sends all of a point's requests without
+    waiting for each answer in turn (one round trip each held the last agent back by 30-50 ms).
+    Reading ``pid`` may wait for that answer; a request the zygote refused, or a zygote that died
+    before it answered, raises OSError there, and in the first ``poll`` or ``wait`` (then
+    ``returncode`` is -SIGKILL: nothing runs)."""
 
     def __init__(self, sock: socket.socket, stdout) -> None:
         self._sock, self._reader = sock, _Reader(sock)
@@ -132,6 +138,7 @@ class ForkedProcess:
                 self._pid = int(message["pid"])
             elif "exit" in message:
                 self.returncode = int(message["exit"])
+                self._sock.close()  # nothing more comes (whoever waits finds the returncode)
                 return
             else:
                 self.returncode = -signal.SIGKILL  # nothing was forked: there is nothing to wait for
@@ -190,12 +197,14 @@ class ForkedProcess:
 
 
 def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, stderr=None,
-         cwd: str | None = None, inputs=None) -> ForkedProcess:
+         cwd: str | None = None, inputs=None, cpu: int | None = None) -> ForkedProcess:
     """``sff ARGV`` forked from the zygote at socket_path. stdout / stderr: a file object or
     descriptor, ``subprocess.PIPE`` (stdout only: the handle's ``stdout`` reads it),
     ``subprocess.DEVNULL``, or None (this process's own); stdin is /dev/null. ``inputs``: an ``sff
     plant``'s scenario as its launcher read it (``cli.PlantInputs``), so that the plant does not
-    read the file again (as the early plant of a cold ``sff run``: scenarios.launch.early)."""
+    read the file again (as the early plant of a cold ``sff run``: scenarios.launch.early; not sent
+    where they would make the request larger than MAX_MESSAGE_BYTES). ``cpu``: the CPU the process
+    is pinned to, before it runs anything (``launcher.pin``'s, for a cold child)."""
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     sock.connect(socket_path)
     read_end = None
@@ -218,7 +227,10 @@ def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, st
     close_after.append(devnull)
     try:
         fds = [devnull, descriptor(stdout, 1), descriptor(stderr, 2)]
-        _send(sock, {"argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(), "inputs": pickled(inputs)}, fds)
+        request = {"argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(), "inputs": pickled(inputs), "cpu": cpu}
+        if request["inputs"] is not None and len(json.dumps(request)) > MAX_MESSAGE_BYTES:
+            request["inputs"] = None  # a scenario this large: the plant reads its file, as a cold one
+        _send(sock, request, fds)
     finally:
         for fd in close_after:
             os.close(fd)
@@ -316,6 +328,9 @@ def _child(request: dict, fds: list[int]) -> tuple[list[str], object]:
     its standard streams, environment and directory, default signal handlers); its argv and
     inputs (``fork``)."""
     os.setsid()
+    if request.get("cpu") is not None:  # (one thread: those it starts inherit the mask)
+        with contextlib.suppress(OSError, TypeError, ValueError):
+            os.sched_setaffinity(0, {int(request["cpu"])})
     for target, fd in zip((0, 1, 2), fds):
         os.dup2(fd, target)
     for fd in set(fds):
@@ -373,7 +388,10 @@ def serve(socket_path: str, parent: int) -> tuple[list[str], object] | None:
                 else:
                     command = _on_request(sock, readers, by_pid, of_connection)
                     if command is not None:  # the forked process: leave the loop, close what is the zygote's
-                        for conn in readers:
+                        for conn, pending in readers.items():
+                            for fd in pending.fds:  # another request's descriptors, received before its whole JSON
+                                with contextlib.suppress(OSError):
+                                    os.close(fd)
                             conn.close()
                         listener.close()
                         signal.set_wakeup_fd(-1)
@@ -400,6 +418,10 @@ def _on_request(conn, readers, by_pid, of_connection) -> tuple[list[str], object
     reader = readers[conn]
     try:
         request = reader.read()
+    except Oversized as error:
+        _answer(conn, {"error": str(error)}, readers, by_pid, of_connection)
+        _drop(conn, readers, by_pid, of_connection)
+        return None
     except (EOFError, OSError, ValueError):
         _drop(conn, readers, by_pid, of_connection)
         return None
@@ -409,12 +431,14 @@ def _on_request(conn, readers, by_pid, of_connection) -> tuple[list[str], object
     if len(fds) != 3 or not isinstance(request.get("argv"), list):
         for fd in fds:
             os.close(fd)
-        _send(conn, {"error": "a request is {argv, env, cwd, inputs} with three descriptors"})
+        _answer(conn, {"error": "a request is {argv, env, cwd, inputs, cpu} with three descriptors"}, readers, by_pid,
+                of_connection)
         return None
     if threading.active_count() > 1:  # never fork with threads of ours (a Zenoh session's would hang)
         for fd in fds:
             os.close(fd)
-        _send(conn, {"error": f"the zygote has {threading.active_count()} threads; it forks with one"})
+        _answer(conn, {"error": f"the zygote has {threading.active_count()} threads; it forks with one"}, readers,
+                by_pid, of_connection)
         return None
     pid = os.fork()
     if pid == 0:
@@ -423,8 +447,20 @@ def _on_request(conn, readers, by_pid, of_connection) -> tuple[list[str], object
         os.close(fd)
     by_pid[pid] = conn
     of_connection[conn] = pid
-    _send(conn, {"pid": pid})
+    _answer(conn, {"pid": pid}, readers, by_pid, of_connection)
     return None
+
+
+def _answer(conn, message: dict, readers, by_pid, of_connection) -> None:
+    """Tell a client; one that has gone meanwhile (its launcher killed before the answer) is
+    dropped, its process with it - the zygote and every other point's processes carry on."""
+    try:
+        conn.setblocking(True)
+        _send(conn, message)
+        conn.setblocking(False)
+    except OSError:
+        if conn in readers:
+            _drop(conn, readers, by_pid, of_connection)
 
 
 def _drop(conn, readers, by_pid, of_connection) -> None:

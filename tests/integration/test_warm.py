@@ -123,6 +123,70 @@ def test_a_forked_plant_given_its_launchers_reading_of_the_scenario_does_not_rea
     assert "not live within 0.3 s" in summary["error"]
 
 
+def open_files(pid: int) -> set[str]:
+    """What the descriptors of a running process point to (those closed while looking: left out)."""
+    found = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            found.add(os.readlink(f"/proc/{pid}/fd/{fd}"))
+        except FileNotFoundError:
+            pass
+    return found
+
+
+def test_the_zygote_outlives_a_launcher_gone_unanswered_keeps_requests_apart_and_forks_a_large_plant(tmp_path):
+    """Found on review of the pipelined requests: a launcher gone before the zygote's answer made
+    the answer's EPIPE end the zygote, and every process it had forked; a request still arriving
+    left its descriptors in a process forked meanwhile; a plant's inputs over the request limit
+    (a 1,000-follower scenario) made the zygote drop the request unanswered."""
+    import json
+    import signal
+    import socket
+
+    from sff.scenarios.cli import plant_inputs_of
+    from sff.scenarios.launch.launcher import free_port
+    from sff.scenarios.launch.zygote import fork
+    from sff.scenarios.spec.loader import load_scenario
+
+    env = child_environment()
+    with Zygote() as zygote:
+        other = zygote.fork(["router", "--listen", f"tcp/127.0.0.1:{free_port()}"], env, stdout=subprocess.PIPE)
+        assert b"router listening on" in other.stdout.readline()  # another point's process, running
+        gone = fork(zygote.socket_path, ["--help"], env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        gone._sock.close()  # its launcher died with the request unanswered
+        # half a request, with its descriptors, while another process is forked
+        read_end, write_end = os.pipe()
+        half = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        half.connect(zygote.socket_path)
+        data = json.dumps({"argv": ["--help"], "env": env, "cwd": os.getcwd(), "inputs": None}).encode()
+        payload = len(data).to_bytes(4, "big") + data
+        devnull = os.open(os.devnull, os.O_RDONLY)
+        socket.send_fds(half, [payload[:100]], [devnull, write_end, 2])
+        os.close(write_end)
+        os.close(devnull)
+        try:
+            meanwhile = zygote.fork(["router", "--listen", f"tcp/127.0.0.1:{free_port()}"], env, stdout=subprocess.PIPE)
+            assert b"router listening on" in meanwhile.stdout.readline()
+            pipe = os.readlink(f"/proc/self/fd/{read_end}")
+            assert pipe not in open_files(meanwhile.pid), "a process forked meanwhile holds another request's stdout"
+            os.killpg(meanwhile.pid, signal.SIGKILL)
+            meanwhile.wait(timeout=30)
+        finally:
+            half.close()
+            os.close(read_end)
+        assert zygote.process.poll() is None and other.poll() is None, "the zygote (or its processes) ended"
+        # a plant whose inputs are over the request's limit reads its scenario file itself (here: missing)
+        inputs = plant_inputs_of(load_scenario("ring100", ["formation.followers=1000"]))
+        with open(tmp_path / "large.log", "wb") as log:
+            large = zygote.fork(["plant", str(tmp_path / "no-such-scenario.toml"), "--run-id", "large", "--listen",
+                                 f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path / "large")], env,
+                                stdout=log, stderr=log, inputs=inputs)
+            assert large.wait(timeout=60) == 2, (tmp_path / "large.log").read_text()
+        assert "no-such-scenario.toml" in (tmp_path / "large.log").read_text()
+        os.killpg(other.pid, signal.SIGKILL)
+        assert other.wait(timeout=30) == -signal.SIGKILL
+
+
 def test_a_forked_process_waited_for_by_two_threads_reports_its_own_exit_code():
     """The launcher polls its plant from one thread while another waits for its exit: the thread
     that did not read the exit saw a closed socket and took it for a dead zygote, and a completed
