@@ -138,7 +138,8 @@ def test_the_zygote_outlives_a_launcher_gone_unanswered_keeps_requests_apart_and
     """Found on review of the pipelined requests: a launcher gone before the zygote's answer made
     the answer's EPIPE end the zygote, and every process it had forked; a request still arriving
     left its descriptors in a process forked meanwhile; a plant's inputs over the request limit
-    (a 1,000-follower scenario) made the zygote drop the request unanswered."""
+    (a 1,000-follower scenario) made the zygote drop the request unanswered; and a process forked
+    pinned (``cpu``) is pinned by the zygote, so that its launcher need not wait for its pid."""
     import json
     import signal
     import socket
@@ -149,9 +150,13 @@ def test_the_zygote_outlives_a_launcher_gone_unanswered_keeps_requests_apart_and
     from sff.scenarios.spec.loader import load_scenario
 
     env = child_environment()
+    cpu = sorted(os.sched_getaffinity(0))[-1]
     with Zygote() as zygote:
-        other = zygote.fork(["router", "--listen", f"tcp/127.0.0.1:{free_port()}"], env, stdout=subprocess.PIPE)
+        other = fork(zygote.socket_path, ["router", "--listen", f"tcp/127.0.0.1:{free_port()}"], {**env,
+                     **zygote.environment()}, stdout=subprocess.PIPE, cpu=cpu)  # pinned, as processes.pin_cpus does
         assert b"router listening on" in other.stdout.readline()  # another point's process, running
+        assert {frozenset(os.sched_getaffinity(int(tid))) for tid in os.listdir(f"/proc/{other.pid}/task")} == \
+            {frozenset({cpu})}, "every thread of a pinned forked process on its CPU"
         gone = fork(zygote.socket_path, ["--help"], env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         gone._sock.close()  # its launcher died with the request unanswered
         # half a request, with its descriptors, while another process is forked
