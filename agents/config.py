@@ -8,6 +8,7 @@ nor the scenario schema, and one definition (the schema) says what a valid scena
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -100,6 +101,17 @@ def filter_settings(data: dict, follower: dict, mass_kg: float, dt_s: float):
 
 
 def parse_scenario(text: str) -> dict:
+    """The plant's scenario reply: TOML, or the JSON of the same values that an agent asking with
+    ``format=json`` may get (``bus.messages.scenario_as_json``; a TOML document never begins
+    with "{")."""
+    if text.lstrip().startswith("{"):
+        try:
+            data = json.loads(text)
+        except (ValueError, RecursionError) as error:
+            raise ConfigError(f"not a JSON scenario: {error}") from None
+        if not isinstance(data, dict):
+            raise ConfigError("not a JSON scenario: not an object")
+        return data
     try:
         return tomllib.loads(text)
     except (tomllib.TOMLDecodeError, RecursionError) as error:

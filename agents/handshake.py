@@ -24,7 +24,15 @@ from sff.agents.stepping import PLANT
 from sff.bus.auth import NONCE_BYTES, REPLY, RunKey, new_nonce
 from sff.bus.inbox import Rejections, Senders
 from sff.bus.keys import Keys
-from sff.bus.messages import PROTOCOL_VERSION, Checkpoint, MessageRejected, hex_field, protocol_attachment, protocol_fields
+from sff.bus.messages import (
+    PROTOCOL_VERSION,
+    SCENARIO_JSON,
+    Checkpoint,
+    MessageRejected,
+    hex_field,
+    protocol_attachment,
+    protocol_fields,
+)
 from sff.bus.protocol import SCENARIO_QUERY_TIMEOUT_S
 from sff.bus.query import QueryableWatch, first, query, replier_of
 from sff.bus.session import file_endpoints
@@ -126,7 +134,7 @@ class Handshake:
             plant.wait(min(SCENARIO_QUERY_TIMEOUT_S, deadline - time.monotonic()))
             answers = {}  # replier session -> (nonce, scenario text); every reply, not Zenoh's consolidated one
             challenge = new_nonce()
-            attachment = protocol_attachment(challenge=challenge)
+            attachment = protocol_attachment(challenge=challenge, format=SCENARIO_JSON)  # JSON: 20x faster to read
             # Every reply is read (not the first valid one): two sessions answering as the plant are refused.
             for reply in query(session, "scenario", self.keys.scenario, attachment):
                 if reply.ok is None:

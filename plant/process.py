@@ -34,6 +34,7 @@ from sff.bus.keys import Keys
 from sff.bus.messages import (
     PROTOCOL_PREFIX,
     PROTOCOL_VERSION,
+    SCENARIO_JSON,
     Batch,
     Checkpoint,
     Control,
@@ -48,6 +49,7 @@ from sff.bus.messages import (
     hex_field,
     protocol_attachment,
     protocol_fields,
+    scenario_as_json,
 )
 from sff.bus.phases import latency_to, step_phases
 from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
@@ -122,7 +124,9 @@ class PlantProcess:
         # Two phases or three (docs/PROTOCOL.md, "The step cycle"): each agent decides it with the
         # same function from the same resolved scenario; the plant's own step is the same either
         # way (State out, every Control in), it only says which in summary.json.
-        self.phases, self.phases_reason = step_phases(tomllib.loads(scenario_text))
+        data = tomllib.loads(scenario_text)
+        self.phases, self.phases_reason = step_phases(data)
+        self.scenario_json = scenario_as_json(data)  # for agents that ask for it (answer_scenario)
         self.run_dir = Path(run_dir)
         self.keys = Keys(run_id)
         self.listen = listen
@@ -368,7 +372,8 @@ class PlantProcess:
             query.reply_err(refusal.encode())
             return
         challenge = hex_field(fields, "challenge", 16) or b""
-        text = self.scenario_bytes
+        json_asked = hex_field(fields, "format", len(SCENARIO_JSON)) == SCENARIO_JSON and self.scenario_json is not None
+        text = self.scenario_json if json_asked else self.scenario_bytes
         mac = self.run_key.sign(self.keys.scenario, text, REPLY, challenge)
         query.reply(self.keys.scenario, text, attachment=protocol_attachment(nonce=self.nonce, mac=mac))
 

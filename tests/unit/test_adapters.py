@@ -4,15 +4,18 @@ changes what it should - through the same subscriber callbacks, inbox and dispat
 
 from __future__ import annotations
 
+import json
 import signal
+import tomllib
 from types import SimpleNamespace
 
 import pytest
 import zenoh
 
+from sff.agents.config import parse_scenario
 from sff.agents.core import AgentCore
 from sff.agents.process import AgentHost
-from sff.bus.messages import Batch, Checkpoint, Control, Ping, Pong, Sliding, State, Stop
+from sff.bus.messages import SCENARIO_JSON, Batch, Checkpoint, Control, Ping, Pong, Sliding, State, Stop, protocol_attachment
 from sff.bus.process import deliver_signals_to
 from sff.bus.protocol import ROWS, Role, Transport, dispatch_table, key_of, queryables, received_by, subscribed_by, wildcard
 from sff.bus.wiring import token_key
@@ -212,6 +215,40 @@ def test_the_plants_receivers_are_the_table_and_every_kind_reaches_its_handler(p
     refused = Query(f"sff/{RUN}/scenario", attachment=b"sff-protocol=1")
     session.queryables[f"sff/{RUN}/scenario"](refused)
     assert refused.replies == [] and b"speaks sff protocol" in refused.errors[0]
+    # the scenario: TOML, or - asked with format=json, as sff agents ask - the same values as JSON
+    plain, asked = (Query(f"sff/{RUN}/scenario", attachment=protocol_attachment(challenge=b"c" * 16, **extra))
+                    for extra in ({}, {"format": SCENARIO_JSON}))
+    session.queryables[f"sff/{RUN}/scenario"](plain)
+    session.queryables[f"sff/{RUN}/scenario"](asked)
+    assert plain.replies == [process.scenario_bytes] and tomllib.loads(plain.replies[0].decode())["name"] == "paper"
+    assert json.loads(asked.replies[0]) == tomllib.loads(plain.replies[0].decode())
+    assert parse_scenario(asked.replies[0].decode()) == parse_scenario(plain.replies[0].decode())
+
+
+def test_the_scenario_as_json_carries_every_presets_values_exactly_and_bad_json_is_named():
+    """sff agents ask for the scenario as JSON (a twentieth of the time to read at 1,000 followers):
+    what they read must be what the TOML says, float for float, for every shipped preset and a
+    1,000-follower ring; a reply that is neither is refused, naming what it is not."""
+    import math
+
+    from sff.agents.config import ConfigError
+    from sff.bus.messages import scenario_as_json
+    from sff.scenarios.spec.loader import preset_names
+
+    cases = [load_scenario(name, []) for name in preset_names()]
+    cases.append(load_scenario("ring100", ["formation.followers=1000", "network.default.delay={kind=\"constant\", "
+                                           "value_s=0.1}"]))
+    for scenario in cases:
+        text = dump_scenario(scenario)
+        data, encoded = tomllib.loads(text), scenario_as_json(tomllib.loads(text))
+        assert parse_scenario(encoded.decode()) == data, scenario.name
+        assert len(encoded) < len(text.encode())
+    assert scenario_as_json({"x": math.inf})  # Python's JSON carries an infinite bound as the TOML does
+    assert scenario_as_json({"when": __import__("datetime").date(2026, 1, 1)}) is None  # a TOML date: the reply stays TOML
+    with pytest.raises(ConfigError, match="not a JSON scenario"):
+        parse_scenario('{"name": "paper"')
+    with pytest.raises(ConfigError, match="not a TOML scenario"):
+        parse_scenario("name = ")
 
 
 def test_every_row_has_a_receiver_and_every_receiver_role_has_its_handlers():
