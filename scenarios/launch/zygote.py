@@ -12,13 +12,14 @@ environment, the working directory and the standard streams of the request, so i
 bit for bit those of a cold run.
 
 The protocol (a Unix socket of the zygote's, one connection per process): the client sends one
-JSON request ``{"argv", "env", "cwd", "inputs"}`` with the file descriptors for stdin, stdout and
-stderr (``SCM_RIGHTS``) - ``inputs``, for a plant, is the scenario as its launcher read it
-(``cli.PlantInputs``, pickled as for the early plant of ``scenarios.launch.early``; null: the
-plant reads its file) -; the zygote answers ``{"pid": P}`` when it has forked, and ``{"exit": CODE}``
-(``subprocess``'s returncode: negative for a signal) when the process has ended. A connection
-that closes before its process has ended - its launcher died - makes the zygote SIGTERM the
-process's group, as the kernel's parent-death signal does for a cold one (``die_with_parent``).
+JSON request ``{"argv", "env", "cwd", "inputs", "cpu"}`` with the file descriptors for stdin,
+stdout and stderr (``SCM_RIGHTS``) - ``inputs``, for a plant, is the scenario as its launcher read
+it (``cli.PlantInputs``, pickled as for the early plant of ``scenarios.launch.early``; null: the
+plant reads its file), ``cpu`` the CPU to pin the process to (null: none) -; the zygote answers
+``{"pid": P}`` when it has forked, and ``{"exit": CODE}`` (``subprocess``'s returncode: negative
+for a signal) when the process has ended. A connection that closes before its process has ended -
+its launcher died - makes the zygote SIGTERM the process's group, as the kernel's parent-death
+signal does for a cold one (``die_with_parent``).
 
 ``ForkedProcess`` is the client's handle, with the parts of ``subprocess.Popen`` the launcher and
 the sweep use (pid, poll, wait, returncode, stdout). A launcher uses the zygote named by
@@ -54,8 +55,9 @@ WAIT_LOOK_S = 0.25
 # the client
 # --------------------------------------------------------------------------
 
-def _send(sock: socket.socket, message: dict, fds: list[int] = ()) -> None:
-    data = json.dumps(message).encode()
+def _send(sock: socket.socket, message: dict | bytes, fds: list[int] = ()) -> None:
+    """One length-prefixed message (a dict, or its JSON already encoded)."""
+    data = message if isinstance(message, bytes) else json.dumps(message).encode()
     payload = len(data).to_bytes(4, "big") + data
     if fds:
         socket.send_fds(sock, [payload], list(fds))
@@ -228,9 +230,11 @@ def fork(socket_path: str, argv: list[str], env: dict[str, str], stdout=None, st
     try:
         fds = [devnull, descriptor(stdout, 1), descriptor(stderr, 2)]
         request = {"argv": list(argv), "env": dict(env), "cwd": cwd or os.getcwd(), "inputs": pickled(inputs), "cpu": cpu}
-        if request["inputs"] is not None and len(json.dumps(request)) > MAX_MESSAGE_BYTES:
+        data = json.dumps(request).encode()
+        if request["inputs"] is not None and len(data) > MAX_MESSAGE_BYTES:
             request["inputs"] = None  # a scenario this large: the plant reads its file, as a cold one
-        _send(sock, request, fds)
+            data = json.dumps(request).encode()
+        _send(sock, data, fds)
     finally:
         for fd in close_after:
             os.close(fd)
