@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from sff.agents.chebyshev import ChebyshevBasis
 from sff.agents.law import Law, LawContext, LawError, LawGains, law_class
 from sff.bus.network import LinkModel, build_link_model
-from sff.bus.phases import step_phases
+from sff.bus.phases import sliding_hold_steps, step_phases
 from sff.plant.desired import DesiredMotion, desired_spec, mean_motion_rad_s
 
 
@@ -41,6 +41,7 @@ class RunSettings:
     realtime: bool = False  # sim.realtime: act on what has arrived, no waiting for the neighbours
     phases: int = 3  # 2: State -> Control, each s_i(k) sent with u_i(k) (``step_phases``); 3: State -> Sliding -> Control
     batch_sliding: bool = True  # bus.batch_sliding: a process of several puts its s_i in Batches where it can
+    sliding_hold_steps: int = 1  # two phases: an agent of one follower may put H steps' s_i in one Batch (bus.phases)
 
 
 @dataclass(frozen=True)
@@ -141,6 +142,7 @@ def run_settings(data: dict) -> RunSettings:
             realtime=bool(sim.get("realtime", False)),
             phases=step_phases(data)[0],
             batch_sliding=bool(data.get("bus", {}).get("batch_sliding", True)),
+            sliding_hold_steps=sliding_hold_steps(data),
         )
     except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
         raise ConfigError(f"the scenario lacks or mistypes {error}") from None

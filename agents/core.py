@@ -17,7 +17,7 @@ In a two-phase run (``RunSettings.phases``, ``agents.config.step_phases``) step 
 only what its neighbours sent up to step k - 1 (every link delays s_j by at least a step), so
 ``control(k)`` takes every message held up to step k through its link - those of step k only
 queue there, due at k + 1 at the earliest - and ``missing_before(k, ...)`` says whose s_j(k - 1)
-has not come.
+has not come. (Held Slidings: s_j of up to H steps come in one Batch, up to H steps behind.)
 """
 
 from __future__ import annotations
@@ -56,6 +56,9 @@ class AgentCore:
         self._weights = list(self._a)
         self.realtime = settings.realtime
         self.two_phase = settings.phases == 2
+        # How far behind this agent's step a neighbour's s_j may be: one step (it is at most one step
+        # ahead of us), or a held Batch's H steps (``RunSettings.sliding_hold_steps``).
+        self._behind = settings.sliding_hold_steps if self.two_phase else 1
         self._newest = [-1] * len(self.neighbour_ids)  # per neighbour, the newest step of an s_j that came
         self._position = {j: n for n, j in enumerate(self.neighbour_ids)}
         self.sliding_m = ZERO
@@ -73,9 +76,10 @@ class AgentCore:
             return f"sender {sender} is not a neighbour of {self.id}"
         if sequence <= self.last_sequence.get(sender, -1):
             return f"sequence {sequence} from {sender} already seen"
-        # Neighbours are at most one step ahead, unless this agent lags (it was frozen); in real
-        # time a message may come any number of steps late (its link delivers it at once).
-        oldest = 0 if self.realtime else current_step - 1 if current_step is not None else 0
+        # Neighbours are at most one step ahead, unless this agent lags (it was frozen); their s_j come
+        # at most a step late, or a held Batch's steps late; in real time a message may come any
+        # number of steps late (its link delivers it at once).
+        oldest = 0 if self.realtime else current_step - self._behind if current_step is not None else 0
         if current_step is not None and not oldest <= step <= current_step + MAX_STEPS_AHEAD:
             return f"step {step} implausible at step {current_step}"
         return None

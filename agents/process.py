@@ -33,6 +33,8 @@ from sff.bus.auth import RunKey
 from sff.bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
 from sff.bus.keys import Keys
 from sff.bus.messages import (
+    EMPTY_BATCH,
+    HELD_PREFIX,
     LIVE_MAX_BYTES,
     Batch,
     LinkReport,
@@ -122,6 +124,8 @@ class AgentHost:
         # A process of several also puts its followers' s_i of a step in one Batch, for the processes
         # that take Batches: those whose Batch of s_j came here (docs/PROTOCOL.md, "Batches").
         self.batching_sessions: set[str] = set()
+        self.held_seen: dict[int, bytes] = {}  # per neighbour, the last Batch of its held s_i that came
+        self.holding_sessions: set[str] = set()  # the sessions that read held Slidings (their word on held/<Z>)
         self.sliding_puts = {"batches": 0, "in_batches": 0, "one_by_one": 0}  # of put_slidings: logged at the end
         self._handlers = dispatch_table(self, self.role, replies=(ANSWER, UNANSWERED))
 
@@ -138,11 +142,35 @@ class AgentHost:
             self.rejections.add(error, event.key)
 
     def on_sliding(self, event: Event) -> None:
-        msg = Sliding.decode(event.payload)
         latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9 \
             if event.timestamp is not None else 0.0
-        self.stepping.on_sliding(self.keys.follower_in(event.key, "sliding"), msg, event.source,
-                                 event.timestamp is not None, latency_s)
+        sender = self.keys.follower_in(event.key, "sliding")
+        if event.payload[:2] == HELD_PREFIX:
+            self._on_held_batch(sender, event, latency_s)
+            return
+        self.stepping.on_sliding(sender, Sliding.decode(event.payload), event.source, event.timestamp is not None,
+                                 latency_s)
+
+    def _on_held_batch(self, sender: int | None, event: Event, latency_s: float) -> None:
+        """A Batch on ``sliding/J``: follower J's s_j of several steps, in step order, held and put
+        together (docs/PROTOCOL.md, "Held Slidings"). Each is read as if it had come alone; the same
+        Batch again (J's latest, put again) is ignored. Its session takes Batches."""
+        if sender is not None and event.payload == self.held_seen.get(sender):
+            self.senders.check(sender, event.source, "sliding")  # (a stranger's replay of it is refused)
+            return
+        batch = Batch.decode(event.payload)
+        if any(fid != sender for fid in batch.followers):
+            raise MessageRejected("batch", f"a batch on {event.key} names another follower than its key's")
+        if event.source is not None:
+            self.holding_sessions.add(event.source)
+        stepping, rejections, stamped = self.stepping, self.rejections, event.timestamp is not None
+        for payload in batch.messages:
+            try:
+                stepping.on_sliding(sender, Sliding.decode(payload), event.source, stamped, latency_s)
+            except MessageRejected as error:
+                rejections.add(error, event.key)
+        if event.source is not None and event.source == self.senders.known.get(sender):
+            self.held_seen[sender] = event.payload
 
     def on_slidings(self, event: Event) -> None:
         """Another process's s_i of a step, in one put on the key of its own session: each is read as
@@ -164,6 +192,16 @@ class AgentHost:
                 stepping.on_sliding(fid, Sliding.decode(payload), source, True, latency_s)
             except MessageRejected as error:
                 rejections.add(error, event.key)
+
+    def on_held(self, event: Event) -> None:
+        """An agent process's word, on its own ``held/<Z>``, that it reads held Slidings: its
+        neighbours here may hold theirs for it (docs/PROTOCOL.md, "Held Slidings")."""
+        source = event.source
+        if source is None or self.keys.session_in(event.key, "held") != source:
+            raise MessageRejected("held", f"a word on {event.key} from session {str(source)[:8]}..")
+        if Batch.decode(event.payload).followers:
+            raise MessageRejected("held", "a word on held/<Z> is an empty Batch")
+        self.holding_sessions.add(source)
 
     def on_state(self, event: Event) -> None:
         self.stepping.on_state(self.keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
@@ -214,6 +252,11 @@ class AgentHost:
         neighbours are all hosted here. Each s_i goes once, in one form, through each receiver's
         link model as before. The Batch goes every step, empty or not: it tells the other processes
         that this one takes Batches."""
+        if self.held_pub is not None:
+            self._since_word += 1
+            if self._since_word >= self.settings.sliding_hold_steps:  # it reads held Slidings: its neighbours may hold
+                self._since_word = 0
+                self.held_pub.put(EMPTY_BATCH, timestamp=self.session.new_timestamp())
         if self.slidings_pub is None:
             for fid, payload in slidings:
                 self.put_sliding(fid, payload)
@@ -237,6 +280,14 @@ class AgentHost:
         puts["one_by_one"] += len(slidings) - len(followers)
         for fid, payload in slidings:
             self._hand_over(fid, payload, stamp)
+
+    def holds(self, fid: int) -> bool:
+        """Whether follower fid may hold its s_i for a Batch of several steps on ``sliding/I``: the run
+        holds Slidings, this process hosts it alone, and every neighbour's session reads them."""
+        if self.hold_steps == 1:
+            return False
+        known, holding = self.senders.known, self.holding_sessions
+        return all(known.get(j) in holding for j in self.neighbours_away[fid])
 
     def put_control(self, fid: int, payload: bytes) -> None:
         self.control_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
@@ -361,12 +412,18 @@ class AgentHost:
                                 for fid, core in self.cores.items()}
         # Two phases: the s_j(k - 1) a step takes came before its State(k), nearly always; they wait in
         # Zenoh's channel for the State's callback instead of waking a thread each (``Inbox.defer``).
-        deferred = ("sliding", "slidings") if stepping.two_phase else ()
+        deferred = ("sliding", "slidings", "held") if stepping.two_phase else ()
         self._entities = declare_receivers(session, inbox, self, self.role, keys.run_id, self._keys_of,
                                            stamp_arrival=("sliding", "slidings"), deferred=deferred)
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
-        self.slidings_pub = None
+        self.slidings_pub = self.held_pub = None
+        # In a run that holds Slidings every process says on its held/<Z> that it reads them (an
+        # empty Batch every H puts); a process of one follower holds its own where it may.
+        self.hold_steps = 1 if self.batched else self.settings.sliding_hold_steps
+        if self.settings.sliding_hold_steps > 1:
+            self.held_pub = declare_publisher(session, keys.held(self.zid), remote_only=True, run_key=self.run_key)
+            self._since_word = self.settings.sliding_hold_steps  # the first put says it at once
         if self.batched:  # one States put in and one Controls put out per step (the plant learns it from our Pongs)
             self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(self.zid),
                                                                            run_key=self.run_key)
@@ -421,6 +478,8 @@ class AgentHost:
             return [key_of(r, run_id, j) for j in self.stepping.watchers]
         if r.name == "slidings":  # any process's: which processes host our neighbours is learnt from their Batches
             return [wildcard(r, run_id)]
+        if r.name == "held":  # the processes that read held Slidings: only one that holds asks
+            return [wildcard(r, run_id)] if not self.batched and self.settings.sliding_hold_steps > 1 else []
         if r.variable == "follower":
             return [key_of(r, run_id, fid) for fid in self.ids]
         if r.variable == "session":
@@ -438,6 +497,10 @@ class AgentHost:
         gc.freeze()  # what start-up built is never collected: the collector looks at the step's objects only
         self.dispatcher = Dispatcher(self.inbox, self._handle, stepping.progress, stepping.awaiting_neighbours)
         self.dispatcher.watch(stepping.tick, WATCH_POLL_S)
+        if self.hold_steps > 1:
+            held = stepping.held_puts
+            log.info("%s: %d s_i went in %d held Batches (of up to %d steps)", self.name, held["in_batches"],
+                     held["batches"], self.hold_steps)
         if self.slidings_pub is not None:
             puts = self.sliding_puts
             log.info("%s: %d s_i went in %d Batches, %d one by one or to this process's own", self.name,

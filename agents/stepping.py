@@ -22,7 +22,10 @@ of step k - 1, before the plant put State(k), so nearly always before this proce
 each s_i(k) computed before its u_i(k) and put right after it: one wake a step (the s_j wait in
 Zenoh's channel for the State: ``agents.process``). The run's last step keeps three phases
 (s_i(K - 1) out first, then every s_j(K - 1) awaited), so that every message of the run goes
-through its link's emulation as in three phases. A neighbour speaking three phases (a foreign
+through its link's emulation as in three phases. Where every link delays s_j by H periods or more
+(``RunSettings.sliding_hold_steps``), a follower whose neighbours all read held Slidings holds its
+s_i and puts H steps' in one Batch after u_i of the last of them, and only the step after such a
+Batch awaits the neighbours' (docs/PROTOCOL.md, "Held Slidings"). A neighbour speaking three phases (a foreign
 agent) is served all the same: it waits for our s_i(k), which we send without waiting for anything
 of step k.
 
@@ -44,7 +47,7 @@ from typing import Protocol
 from sff.agents.config import RunSettings
 from sff.agents.core import AgentCore
 from sff.bus.clock import StallClock
-from sff.bus.messages import Checkpoint, Control, MessageRejected, Sliding, State, Stop
+from sff.bus.messages import Batch, Checkpoint, Control, MessageRejected, Sliding, State, Stop
 from sff.bus.process import RunFailed, RunStatus
 from sff.bus.rejections import Rejections, Senders
 
@@ -67,6 +70,7 @@ class Port(Protocol):
 
     def put_sliding(self, fid: int, payload: bytes) -> None: ...
     def put_slidings(self, slidings: list[tuple[int, bytes]]) -> None: ...
+    def holds(self, fid: int) -> bool: ...
     def put_control(self, fid: int, payload: bytes) -> None: ...
     def put_controls(self, controls: list[tuple[int, bytes]]) -> None: ...
     def put_checkpoint(self, fid: int, payload: bytes) -> None: ...
@@ -121,6 +125,11 @@ class Stepping:
         self.two_phase = settings.phases == 2 and not settings.realtime
         self.previous: dict[int, set[int]] | None = None  # two phases: the neighbours each core awaited at the step before
         self.sliding_out = False  # s_i of the step in hand has been put
+        # Two phases, where every link delays s_j by H steps or more: a follower whose neighbours all
+        # take Batches holds its s_i and puts H steps' in one (docs/PROTOCOL.md, "Held Slidings").
+        self.hold_steps = settings.sliding_hold_steps if self.two_phase else 1
+        self.held: dict[int, list[bytes]] = {}  # follower -> its s_i held since its last put, in step order
+        self.held_puts = {"batches": 0, "in_batches": 0}  # what went in held Batches (logged at the end)
         self.live = False  # the tokens are declared: the process takes part from its next state
         self.stopped: Stop | None = None
         self.watchers: dict[int, list[AgentCore]] = {}  # neighbour id -> the cores that have it as neighbour
@@ -164,6 +173,8 @@ class Stepping:
                 self.states.clear()
                 self.state_payloads.clear()
                 self.previous = None  # two phases: nothing of the steps it missed is awaited
+                if self.held:  # what it held from before goes now
+                    self.port.put_slidings([self._held_batch(other, step - 1) for other in list(self.held)])
         if msg.present:
             self._forget_absent(msg.present)
         self.states[fid] = msg
@@ -323,9 +334,9 @@ class Stepping:
         k, expected = self.step, self.expected
         if self.sliding_out and any(core.missing(k, expected[core.id]) for core in self.cores.values()):
             return True
-        previous = self.previous
-        return previous is not None and any(core.missing_before(k, previous[core.id], expected[core.id])
-                                            for core in self.cores.values())
+        previous = self.previous  # (held Slidings: s_j(k - 1) comes in a Batch of H steps, put after u_j(k - 1))
+        return previous is not None and k % self.hold_steps == 0 and \
+            any(core.missing_before(k, previous[core.id], expected[core.id]) for core in self.cores.values())
 
     def awaiting_neighbours(self) -> bool:
         """Whether the step in hand waits for a neighbour's s_j (after ``progress``)."""
@@ -351,7 +362,7 @@ class Stepping:
             self.previous = {fid: set(expected) for fid, expected in self.expected.items()}
         self._send_controls(k)
         if later is not None:  # ... and put after it: the plant's next State, which the neighbours await first, waits for u_i(k)
-            self.port.put_slidings(later)
+            self._put_slidings(k, later, (k + 1) % self.hold_steps == 0)
         self._advance(k)  # the weight law (16) and the next step's preparation, while the controls travel
         self.previous_payloads = self.state_payloads
         self.states, self.state_payloads = {}, {}
@@ -362,7 +373,7 @@ class Stepping:
         """Phase 2: each s_i(k) (13), one put reaching every neighbour (or, from a process of several,
         in its Batch of the step); returns, per follower, the neighbours taking part in the step
         (from the state's membership)."""
-        self.port.put_slidings(self._slidings(k))
+        self._put_slidings(k, self._slidings(k), True)
         return self._expected()
 
     def _expected(self) -> dict[int, list[int]]:
@@ -377,11 +388,42 @@ class Stepping:
             sliding = core.sliding(k, state.time_s, state.position_m + state.velocity_m_s)
             require_finite(core.id, k, "sliding variable s_i", sliding, state)
             if core.neighbour_ids:  # the sequence number is the step
-                payload = Sliding(core.id, k, state.time_s, k, sliding).encode()
-                self.last_sliding[core.id] = (k, payload)
-                slidings.append((core.id, payload))
+                slidings.append((core.id, Sliding(core.id, k, state.time_s, k, sliding).encode()))
                 core.messages_sent += 1
         return slidings
+
+    def _put_slidings(self, k: int, slidings: list[tuple[int, bytes]], flush: bool) -> None:
+        """Step k's s_i out: each put now, or - where the run holds Slidings, from a follower whose
+        neighbours all take Batches (``Port.holds``) - held, and put with the others of its H steps
+        in one Batch on its own key (docs/PROTOCOL.md, "Held Slidings"). ``flush``: what is held goes
+        now (the last step of H, or of the run). What went last is what a resend puts again."""
+        if self.hold_steps == 1:
+            for fid, payload in slidings:
+                self.last_sliding[fid] = (k, payload)
+            self.port.put_slidings(slidings)
+            return
+        held, out = self.held, []
+        for fid, payload in slidings:
+            if self.port.holds(fid):
+                held.setdefault(fid, []).append(payload)
+                continue
+            if fid in held:  # its neighbours no longer all take Batches: what it held goes first
+                out.append(self._held_batch(fid, k - 1))
+            self.last_sliding[fid] = (k, payload)
+            out.append((fid, payload))
+        if flush:
+            out += [self._held_batch(fid, k) for fid in list(held)]
+        if out or not held:  # (a process that holds nothing puts every step, as without holding)
+            self.port.put_slidings(out)
+
+    def _held_batch(self, fid: int, step: int) -> tuple[int, bytes]:
+        """Follower fid's held s_i, up to step ``step``, as one Batch (no longer held)."""
+        payloads = self.held.pop(fid)
+        payload = Batch((fid,) * len(payloads), tuple(payloads)).encode()
+        self.held_puts["batches"] += 1
+        self.held_puts["in_batches"] += len(payloads)
+        self.last_sliding[fid] = (step, payload)
+        return fid, payload
 
     def _send_controls(self, k: int) -> None:
         """Phase 4: each u_i(k) of (14)/(43), with what the plant records of the agent."""

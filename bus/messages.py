@@ -24,6 +24,9 @@ the attachment of its scenario query and the plant in its reply; either refuses 
     11   Batch     sff/<run>/states/<z>          plant -> the process of session z (its States)
                    sff/<run>/controls/<z>        process z -> plant (its Controls)
                    sff/<run>/slidings/<z>        process z -> the processes that take Batches (its s_i)
+                   sff/<run>/sliding/<i>         agent i -> its neighbours that read held Slidings (its
+                                                 s_i of several steps), and empty on
+                   sff/<run>/held/<z>            process z -> agents: it reads held Slidings
 """
 
 from __future__ import annotations
@@ -393,6 +396,10 @@ class Batch:
             if type(message) is not bytes or len(message) > MAX_PAYLOAD_BYTES:
                 raise MessageRejected(cls.KIND, f"each message must be a bin of at most {MAX_PAYLOAD_BYTES} bytes")
         return cls(tuple(followers), tuple(messages))
+
+
+EMPTY_BATCH = Batch((), ()).encode()
+HELD_PREFIX = EMPTY_BATCH[:2]  # a Batch's first two bytes (an array of 3, tag 11): a Sliding's are an array of 8's
 
 
 REPORT_REQUEST_MAX_BYTES = 2**19  # 10,000 links of three integers

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 
 from sff.bus.network import delay_floor_s, link_spec
@@ -59,14 +60,7 @@ def step_phases(data: dict) -> tuple[int, str]:
     if data.get("faults"):
         return 3, "the scenario schedules faults (their exact replay is the three-phase step's)"
     period_s = float(sim.get("control_period_s", sim["dt_s"]))
-    network = data.get("network", {})
-    scale = float(network.get("delay_scale", 1.0))
-    ids = [int(f["id"]) for f in data["follower"]]
-    least: tuple[float, int, int] | None = None
-    for sender, receiver in directed_links(data["graph"], ids):
-        floor_s = scale * delay_floor_s(link_spec(network, sender, receiver).get("delay", {}))
-        if least is None or floor_s < least[0]:
-            least = (floor_s, sender, receiver)
+    least = least_delay(data)
     if least is None:
         return 2, "no follower has a neighbour: no step waits for an s_j"
     floor_s, sender, receiver = least
@@ -75,3 +69,41 @@ def step_phases(data: dict) -> tuple[int, str]:
                    f"used at step k (the control period is {period_s:g} s)")
     return 2, (f"every link's delay is at least {floor_s:g} s for the whole run (link {sender} -> {receiver} the "
                f"shortest; the control period is {period_s:g} s): no law uses a neighbour's s_j of the current step")
+
+
+def least_delay(data: dict) -> tuple[float, int, int] | None:
+    """The least delay any graph link can impose over the run (``bus.network.delay_floor_s`` times
+    ``network.delay_scale``), with that link (sender, receiver); None if the graph has no link."""
+    network = data.get("network", {})
+    scale = float(network.get("delay_scale", 1.0))
+    ids = [int(f["id"]) for f in data["follower"]]
+    least: tuple[float, int, int] | None = None
+    for sender, receiver in directed_links(data["graph"], ids):
+        floor_s = scale * delay_floor_s(link_spec(network, sender, receiver).get("delay", {}))
+        if least is None or floor_s < least[0]:
+            least = (floor_s, sender, receiver)
+    return least
+
+
+# The most steps of s_i an agent holds for one put (docs/PROTOCOL.md, "Held Slidings"): ten steps
+# take nine puts in ten off the wire; more would save little and make each Batch longer.
+MAX_HOLD_STEPS = 10
+
+
+def sliding_hold_steps(data: dict) -> int:
+    """In a two-phase run, for how many steps an sff agent of one follower may hold its s_i before
+    it puts them in one Batch (docs/PROTOCOL.md, "Held Slidings"): H steps where every link delays
+    every s_j by at least H control periods, so that s_j(k) is never used before step k + H and the
+    Batch put after u_j(k) of its last step, k = mH - 1, comes before any step needs what it holds.
+    1 (each s_i put in its step) in three phases, with ``bus.batch_sliding = false``, or where a
+    link's least delay is under two periods."""
+    if step_phases(data)[0] != 2 or not data.get("bus", {}).get("batch_sliding", True):
+        return 1
+    least = least_delay(data)
+    if least is None:
+        return 1
+    sim = data["sim"]
+    period_s = float(sim.get("control_period_s", sim["dt_s"]))
+    # The link model delivers s_j(m) at step m + ceil(T / period - 1e-9) at the earliest
+    # (bus.network.delivery_step); floor(x + 1e-6) never exceeds that for x = T / period.
+    return max(1, min(MAX_HOLD_STEPS, math.floor(least[0] / period_s + 1e-6)))

@@ -51,7 +51,7 @@ from sff.bus.messages import (
     protocol_fields,
     scenario_as_json,
 )
-from sff.bus.phases import latency_to, step_phases
+from sff.bus.phases import latency_to, sliding_hold_steps, step_phases
 from sff.bus.ping import ANSWER, REACHABLE, UNANSWERED, ping
 from sff.bus.process import RunFailed, RunStatus, Terminated, exit_code_of, id_list
 from sff.bus.protocol import FAULT_TIMEOUT_S, REPORT_TIMEOUT_S, Role, dispatch_table
@@ -126,6 +126,7 @@ class PlantProcess:
         # way (State out, every Control in), it only says which in summary.json.
         data = tomllib.loads(scenario_text)
         self.phases, self.phases_reason = step_phases(data)
+        self.sliding_hold_steps = sliding_hold_steps(data)  # ... and for how many steps an agent may hold its s_i
         self.scenario_json = scenario_as_json(data)  # for agents that ask for it (answer_scenario)
         self.run_dir = Path(run_dir)
         self.keys = Keys(run_id)
@@ -733,6 +734,7 @@ class PlantProcess:
                      "step0_wall_time": self.step0_wall_time,
                      "steps_completed": self.steps_done, "steps_in_journal": in_journal,
                      "phases": self.phases, "phases_reason": self.phases_reason,
+                     "sliding_hold_steps": self.sliding_hold_steps,
                      "transport_latency_to": latency_to(self.phases),
                      "absence": lockstep.absence(), "plant_stalls": lockstep.stall_summary(),
                      "slow_steps": lockstep.slow_steps, "run_instance": self.nonce.hex(),

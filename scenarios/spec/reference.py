@@ -193,8 +193,10 @@ MEANINGS = {
                     "[Scale](architecture.md#scale-topology-and-processes))",
     "bus.batch_sliding": "an agent process of several followers puts its followers' s_i of a step in one Batch on "
                          "`slidings/<Z>` for the processes that take Batches (one by one on `sliding/I` for any other "
-                         "neighbour); false: every s_i one by one. The same result either way "
-                         "([Batches](PROTOCOL.md#batches-a-process-of-several-followers))",
+                         "neighbour), and in a two-phase run whose links all delay s_j by two control periods or "
+                         "more an agent of one follower holds its s_i and puts up to ten steps' in one Batch on "
+                         "`sliding/I` ([held Slidings](PROTOCOL.md#held-slidings)); false: every s_i one by one, in "
+                         "its step. The same result either way ([Batches](PROTOCOL.md#batches-a-process-of-several-followers))",
     "processes.followers_per_process": "followers one agent process hosts (`sff run --followers-per-process K`)",
     "processes.pin_cpus": "`sff run` pins each process to one CPU (the plant to the first, agent processes round robin): "
                           "true, false, or \"auto\" (when every process has a CPU of its own and no other run is on the machine)",

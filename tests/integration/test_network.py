@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -156,6 +157,11 @@ def test_the_two_phase_step_gives_the_three_phase_digest(tmp_path):
     assert "at least 0.7 s" in two["phases_reason"] and three["phases_reason"] == 'sim.phases = "three"'
     # two phases: the s_j wait for the next State, so their latency runs to when they were taken
     assert (two["transport_latency_to"], three["transport_latency_to"]) == ("taken", "arrival")
+    # every link delays by 70 periods or more: each agent held its s_i and put ten steps' in one Batch
+    assert (two["sliding_hold_steps"], three["sliding_hold_steps"]) == (10, 1)
+    for fid in (1, 2, 3):
+        held = re.search(r"(\d+) s_i went in (\d+) held Batches", (tmp_path / "auto" / "logs" / f"agent-{fid}.log").read_text())
+        assert held is not None and int(held[1]) >= 290 and 29 <= int(held[2]) <= 30, held
     assert two["digest"] == three["digest"] == digest_of(simulate(load_scenario("paper-delay", ["sim.duration_s=3"])))
     assert two["rejected_by_kind"] == {} and all(f["messages_rejected"] == 0 for f in two["followers"])
     for link, series in runs["auto"]["links"].items():  # every message through its link's emulation, as in three

@@ -414,3 +414,77 @@ def test_with_batch_sliding_false_every_s_i_goes_one_by_one(signals):
     assert f"sff/{RUN}/slidings/aa01" not in session.publishers
     host.put_slidings([(fid, Sliding(fid, 0, 0.0, 0, (0.0, 0.0, 0.0)).encode()) for fid in (1, 2, 3)])
     assert [len(session.publishers[f"sff/{RUN}/sliding/{fid}"].puts) for fid in (1, 2, 3)] == [1, 1, 1]
+
+
+def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_reads_theirs(signals):
+    """Follower 1 of paper-delay (delays of 0.7 s or more: s_i held for ten steps) alone in a process
+    (session a1). Until its neighbours' sessions have said they read held Slidings, each s_i goes one
+    by one; then ten steps' go in one Batch on sliding/1, after u_1 of the last. A neighbour's Batch
+    on sliding/J is read as its Slidings; one naming another follower is refused; the same again is
+    ignored; a neighbour's token coming back has the last Batch put again, byte for byte."""
+    from sff.agents.config import follower_config, run_settings
+    from sff.bus.inbox import Event
+
+    data = resolved_data(load_scenario("paper-delay", []))
+    host = AgentHost([1], RUN, connect=["tcp/127.0.0.1:1"])
+    host.settings = settings = run_settings(data)
+    assert (settings.phases, settings.sliding_hold_steps) == (2, 10)
+    host.cores[1] = AgentCore(follower_config(data, 1), settings)
+    host.senders.learn("plant", "plant")
+    host.on_declared = None
+    session = Session("a1")
+    host._declare(session)
+    assert host.role is Role.FOLLOWER and f"sff/{RUN}/held/*" in session.subscribers
+    mine, words = session.publishers[f"sff/{RUN}/sliding/1"].puts, session.publishers[f"sff/{RUN}/held/a1"].puts
+    controls = session.publishers[f"sff/{RUN}/control/1"].puts
+    alive = session.token_subscribers[f"sff/{RUN}/alive/**"]
+    for j in (2, 3):
+        alive(SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/{j}", kind=zenoh.SampleKind.PUT))
+    drain(host)
+
+    def event(key: str, payload: bytes, source: str) -> None:
+        host._handle(Event(key.rsplit("/", 2)[-2], f"sff/{RUN}/{key}", payload, Stamp(source), 1, source))
+        host.stepping.progress()
+
+    def step(k: int) -> None:
+        event("state/1", State(k, k * 0.01, (10.0, 0.0, 0.0), (0.0, 0.0, 0.0)).encode(), "plant")
+
+    def sliding(j: int, k: int) -> bytes:
+        return Sliding(j, k, k * 0.01, k, (0.1 * j, 0.0, 0.0)).encode()
+
+    step(0)
+    assert [Sliding.decode(m).step for m in mine] == [0] and words == [Batch((), ()).encode()]
+    for j in (2, 3):  # their s_j(0), one by one, and their word that they read held Slidings
+        event(f"sliding/{j}", sliding(j, 0), f"a{j}")
+        assert not host.holds(1)
+        event(f"held/a{j}", Batch((), ()).encode(), f"a{j}")
+    assert host.holding_sessions == {"a2", "a3"} and host.holds(1)
+    for k in range(1, 10):
+        step(k)
+        assert len(controls) == k + 1  # u_1(k) waits for nothing: s_j(k - 1) is no step's but the next Batch's
+        assert len(mine) == (1 if k < 9 else 2)
+    assert [Sliding.decode(m).step for m in Batch.decode(mine[-1]).messages] == list(range(1, 10))
+    assert Batch.decode(mine[-1]).followers == (1,) * 9
+
+    step(10)  # the step after a Batch waits for the neighbours' Batches of steps 1-9
+    assert len(controls) == 10
+    theirs = {j: Batch((j,) * 9, tuple(sliding(j, k) for k in range(1, 10))).encode() for j in (2, 3)}
+    event("sliding/2", theirs[2], "a2")
+    assert len(controls) == 10
+    event("sliding/3", theirs[3], "a3")
+    assert len(controls) == 11 and host.rejections.total == 0
+    assert all(host.cores[1].last_sequence[j] == 9 for j in (2, 3))
+
+    event("sliding/2", theirs[2], "a2")  # the same Batch again: ignored
+    assert host.rejections.total == 0
+    event("sliding/2", Batch((3,), (sliding(3, 10),)).encode(), "a2")  # on 2's key, a Batch naming 3
+    assert host.rejections.by_kind == {"batch": 1}
+
+    before = len(mine)
+    alive(SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/2", kind=zenoh.SampleKind.PUT))
+    drain(host)
+    assert len(mine) == before + 1 and mine[-1] == mine[-2]  # 2's link came back: the last Batch again
+    event("sliding/2", theirs[2], "a9")  # 2's Batch again, from a stranger's session
+    event("held/a2", Batch((), ()).encode(), "a9")  # a word on another session's key
+    event("held/a9", Batch((2,), (sliding(2, 11),)).encode(), "a9")  # one that is not empty
+    assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 2} and "a9" not in host.holding_sessions

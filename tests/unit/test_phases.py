@@ -12,9 +12,9 @@ import pytest
 from sff.agents.config import follower_config, run_settings
 from sff.agents.core import AgentCore
 from sff.agents.stepping import Stepping
-from sff.bus.messages import Control, Sliding, State
+from sff.bus.messages import HELD_PREFIX, Batch, Control, Sliding, State
 from sff.bus.network import delay_floor_s
-from sff.bus.phases import step_phases
+from sff.bus.phases import MAX_HOLD_STEPS, sliding_hold_steps, step_phases
 from sff.bus.rejections import Rejections, Senders
 from sff.scenarios.spec.loader import load_scenario
 from sff.scenarios.spec.model import resolved_data
@@ -76,8 +76,10 @@ class Bus:
     agent, the State plant to agent). The plant integrates once the handler that put a step's
     last control has returned: what that handler put after it travels ahead of the States."""
 
-    def __init__(self, data: dict, phases_of: dict[int, int], late_sliding: bool) -> None:
+    def __init__(self, data: dict, phases_of: dict[int, int], late_sliding: bool, holding: bool = False) -> None:
         base = run_settings(data)
+        self.phases_of = phases_of
+        self.holding = holding  # the two-phase agents hold their s_i where the run does, for two-phase neighbours
         self.ids = list(base.follower_ids)
         self.steps = base.steps
         self.late_sliding = late_sliding
@@ -139,11 +141,19 @@ class Bus:
             self.integrated = k
 
     def sliding(self, fid: int, payload: bytes) -> None:
-        msg = Sliding.decode(payload)
-        self.puts[fid].append(("sliding", msg.step))
+        if payload[:2] == HELD_PREFIX:  # held Slidings: several steps' in one put
+            messages = [Sliding.decode(m) for m in Batch.decode(payload).messages]
+            self.puts[fid].append(("held", tuple(m.step for m in messages)))
+        else:
+            messages = [Sliding.decode(payload)]
+            self.puts[fid].append(("sliding", messages[0].step))
         for j, stepping in self.agents.items():
             if fid in stepping.watchers:
-                (self.held if self.late_sliding else self.queue).append(("sliding", j, msg, payload))
+                for msg in messages:
+                    (self.held if self.late_sliding else self.queue).append(("sliding", j, msg, msg.encode()))
+
+    def holds(self, fid: int) -> bool:
+        return self.holding and all(self.phases_of[j] == 2 for j in self.agents[fid].watchers)
 
 
 class Port:
@@ -156,6 +166,9 @@ class Port:
     def put_slidings(self, slidings):  # one follower per process here: each s_i on its own
         for fid, payload in slidings:
             self.put_sliding(fid, payload)
+
+    def holds(self, fid):
+        return self.bus.holds(fid)
 
     def put_control(self, fid, payload):
         self.bus.control(fid, payload)
@@ -203,3 +216,51 @@ def test_two_phase_agents_send_the_three_phase_controls_beside_a_three_phase_one
         assert mixed.puts[fid] == [(kind, k) for k in range(last) for kind in ("control", "sliding")] + \
             [("sliding", last), ("control", last)]
     assert set(three.triggers[1].values()) == {"sliding"}
+
+
+@pytest.mark.parametrize("name, sets, expected", [
+    ("paper-delay", [], MAX_HOLD_STEPS),  # 0.7 s: 70 periods, held for ten
+    ("paper-delay", ["bus.batch_sliding=false"], 1),
+    ("paper-delay", ["sim.phases=three"], 1),
+    ("paper-delay", ["network.delay_scale=0.05"], 3),  # 0.035 s: three whole periods
+    ("paper", [default_delay('{kind="constant",value_s=0.03}')], 3),  # exactly three periods: s_j(k) used at k + 3
+    ("paper", [default_delay('{kind="constant",value_s=0.029}')], 2),  # rounded up to three steps, held for two
+    ("paper", [default_delay('{kind="constant",value_s=0.015}')], 1),
+    ("paper", [default_delay('{kind="constant",value_s=0.05}'), "sim.control_period_s=0.02"], 2),
+    ("paper", [], 1),
+])
+def test_slidings_are_held_for_as_many_whole_periods_as_every_link_delays_them(name, sets, expected):
+    assert sliding_hold_steps(resolved_data(load_scenario(name, sets))) == expected
+
+
+@pytest.mark.parametrize("late_sliding", [False, True])
+def test_held_slidings_give_the_three_phase_controls_and_a_boundary_waits_for_its_batch(late_sliding):
+    """Delays of five periods: each two-phase agent holds five steps' s_i and puts them in one Batch
+    after u_i of the last; only the step after a Batch waits for the neighbours' (and the last, in
+    three phases); every control is the all-three-phase exchange's."""
+    data = resolved_data(load_scenario("paper", ["sim.duration_s=0.3", default_delay('{kind="constant",value_s=0.05}')]))
+    hold = sliding_hold_steps(data)
+    assert hold == 5
+    three = Bus(data, {1: 3, 2: 3, 3: 3}, late_sliding)
+    three.run()
+    held = Bus(data, {1: 2, 2: 2, 3: 2}, late_sliding, holding=True)
+    held.run()
+    assert held.controls == three.controls
+    last = held.steps - 1
+    expected = []
+    for k in range(last):
+        expected.append(("control", k))
+        if (k + 1) % hold == 0:
+            expected.append(("held", tuple(range(k + 1 - hold, k + 1))))
+    expected += [("held", tuple(range(last - last % hold, last + 1))), ("control", last)]
+    for fid in held.ids:
+        assert held.puts[fid] == expected
+        for link in held.agents[fid].cores[fid].links.values():  # every message through its link
+            assert len(link.received_send_steps) == held.steps
+    if late_sliding:  # the Batch comes after the State of the step after it: that step waits for it, no other
+        for fid in held.ids:
+            assert {k for k in range(1, last) if held.triggers[fid][k] == "sliding"} == set(range(hold, last, hold))
+    # A three-phase neighbour (a foreign agent's protocol) takes no Batches: nobody holds for it.
+    mixed = Bus(data, {1: 2, 2: 3, 3: 2}, late_sliding, holding=True)
+    mixed.run()
+    assert mixed.controls == three.controls and not any(kind == "held" for kind, _ in mixed.puts[1])
