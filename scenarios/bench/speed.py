@@ -16,7 +16,8 @@
    so its step can be two-phase: docs/PROTOCOL.md) against the paper preset (three phases: its
    links have no delay), alternated, each pair's ratio of steps/s; and, where the scenario key
    exists, paper-delay forced to three phases (``sim.phases = "three"``) in the same pairs, the
-   speed of the same run before the two-phase step.
+   speed of the same run before the two-phase step, and paper-delay with each s_i put in its own
+   step (``bus.batch_sliding = false``: no held Slidings), the two-phase step before them.
 4. **Real time**: the paper preset in real-time mode (``sim.realtime``) at rising factors, each
    for about ``REALTIME_WALL_S`` of wall time (at least 1,000 steps): deadline misses, control
    latency (median, p99) and the plant's start lag; the highest factor with at most 0.1 % of the
@@ -283,7 +284,8 @@ THOUSAND_TARGETS = {"step0_s": 120.0, "ratio": 12.0, "peak_rss_mb": 6 * 1024.0}
 
 
 DELAY_CASES = (("paper", "paper", []), ("paper-delay", "paper-delay", []),
-               ("paper-delay-three", "paper-delay", ["sim.phases=three"]))
+               ("paper-delay-three", "paper-delay", ["sim.phases=three"]),
+               ("paper-delay-unheld", "paper-delay", ["bus.batch_sliding=false"]))
 DELAY_RATIO_TARGET = 1.2  # issue 27: paper-delay / paper steps per second, in the same minutes
 
 
@@ -295,6 +297,7 @@ def measure_delay(steps: int, repeats: int, workdir: Path, log, cases=DELAY_CASE
     one_run("paper-delay", overrides, workdir, "delay-warmup")  # numba's cache, the page cache
     rows: dict[str, list[float]] = {name: [] for name, _, _ in cases}
     phases: dict[str, int | None] = {}
+    held: dict[str, int] = {}
     for r in range(repeats):
         order = list(cases[r % len(cases):]) + list(cases[:r % len(cases)])
         for name, scenario, extra in order:
@@ -305,15 +308,21 @@ def measure_delay(steps: int, repeats: int, workdir: Path, log, cases=DELAY_CASE
             s = result.summary
             rows[name].append(s["steps"] / s["stepping_time_s"])
             phases[name] = s.get("phases")  # absent before the two-phase step existed
-            log(f"  {name:18s} round {r + 1}/{repeats}: {rows[name][-1]:7.0f} steps/s (phases {phases[name]})")
+            held[name] = s.get("sliding_hold_steps", 1)  # ... and before held Slidings
+            log(f"  {name:18s} round {r + 1}/{repeats}: {rows[name][-1]:7.0f} steps/s (phases {phases[name]}, "
+                f"s_i held for {held[name]})")
     ratios = {name: [x / p for x, p in zip(values, rows["paper"])] for name, values in rows.items() if name != "paper"}
-    result = {"steps": steps, "repeats": repeats, "steps_per_s": rows, "phases": phases,
+    result = {"steps": steps, "repeats": repeats, "steps_per_s": rows, "phases": phases, "sliding_hold_steps": held,
               "median_steps_per_s": {name: statistics.median(v) for name, v in rows.items()},
               "ratios_to_paper": ratios, "median_ratio_to_paper": {n: statistics.median(v) for n, v in ratios.items()}}
     if "paper-delay-three" in rows:  # the same run in one sitting, three phases against two
         speedups = [a / b for a, b in zip(rows["paper-delay"], rows["paper-delay-three"])]
         result["two_over_three"] = speedups
         result["median_two_over_three"] = statistics.median(speedups)
+    if "paper-delay-unheld" in rows:  # held Slidings against each s_i in its own put
+        speedups = [a / b for a, b in zip(rows["paper-delay"], rows["paper-delay-unheld"])]
+        result["held_over_unheld"] = speedups
+        result["median_held_over_unheld"] = statistics.median(speedups)
     ratio = result["median_ratio_to_paper"]["paper-delay"]
     result["target"] = {"measured": ratio, "target": DELAY_RATIO_TARGET, "met": ratio >= DELAY_RATIO_TARGET}
     return result
@@ -468,10 +477,13 @@ def print_tables(report: dict) -> None:
         print(f"\nthe two-phase step (medians of {d['repeats']} alternated rounds, {d['steps']} steps):")
         for name, median in d["median_steps_per_s"].items():
             ratio = d["median_ratio_to_paper"].get(name)
-            print(f"  {name:18s} {median:7.0f} steps/s  phases {d['phases'].get(name)}"
+            print(f"  {name:18s} {median:7.0f} steps/s  phases {d['phases'].get(name)}, "
+                  f"s_i held for {d.get('sliding_hold_steps', {}).get(name, 1)}"
                   + (f"  ratio to paper {ratio:.2f}" if ratio is not None else ""))
         if "median_two_over_three" in d:
             print(f"  paper-delay two phases / three phases: {d['median_two_over_three']:.2f}")
+        if "median_held_over_unheld" in d:
+            print(f"  paper-delay s_i held / each in its step: {d['median_held_over_unheld']:.2f}")
         t = d["target"]
         print(f"  paper-delay / paper {t['measured']:.2f} (target at least {t['target']:g}): "
               f"{'met' if t['met'] else 'NOT met'}")
