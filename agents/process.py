@@ -74,6 +74,7 @@ from sff.bus.wiring import declare_receivers
 log = logging.getLogger(__name__)
 
 MATCHING_POLL_S = 0.05
+MAX_HOLDING_SESSIONS = 4096  # sessions known to read held Slidings (a run has at most 1,000 processes)
 WATCH_POLL_S = 0.05  # how often the main thread looks at the plant while the callbacks step
 
 
@@ -161,16 +162,17 @@ class AgentHost:
         batch = Batch.decode(event.payload)
         if any(fid != sender for fid in batch.followers):
             raise MessageRejected("batch", f"a batch on {event.key} names another follower than its key's")
-        if event.source is not None:
-            self.holding_sessions.add(event.source)
         stepping, rejections, stamped = self.stepping, self.rejections, event.timestamp is not None
+        taken = 0
         for payload in batch.messages:
             try:
                 stepping.on_sliding(sender, Sliding.decode(payload), event.source, stamped, latency_s)
+                taken += 1
             except MessageRejected as error:
                 rejections.add(error, event.key)
-        if event.source is not None and event.source == self.senders.known.get(sender):
-            self.held_seen[sender] = event.payload
+        if taken and event.source is not None and event.source == self.senders.known.get(sender):
+            self.held_seen[sender] = event.payload  # (a replay under another session's id says nothing of that one)
+            self._reads_held(event.source)
 
     def on_slidings(self, event: Event) -> None:
         """Another process's s_i of a step, in one put on the key of its own session: each is read as
@@ -201,7 +203,16 @@ class AgentHost:
             raise MessageRejected("held", f"a word on {event.key} from session {str(source)[:8]}..")
         if Batch.decode(event.payload).followers:
             raise MessageRejected("held", "a word on held/<Z> is an empty Batch")
-        self.holding_sessions.add(source)
+        self._reads_held(source)
+
+    def _reads_held(self, session_id: str) -> None:
+        if len(self.holding_sessions) < MAX_HOLDING_SESSIONS:  # (beyond: strangers' words; nobody more is held for)
+            self.holding_sessions.add(session_id)
+
+    def _say_reads_held(self) -> None:
+        """On our held/<Z>: this process reads held Slidings."""
+        if self.held_pub is not None:
+            self.held_pub.put(EMPTY_BATCH, timestamp=self.session.new_timestamp())
 
     def on_state(self, event: Event) -> None:
         self.stepping.on_state(self.keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
@@ -224,6 +235,8 @@ class AgentHost:
         j = self.keys.follower_in(event.key, "alive/agent")
         if j is None:
             raise MessageRejected("liveliness", f"a token on {event.key} names no follower exactly")
+        if alive and j in self.stepping.watchers:  # its subscriptions came before its token: it hears us now
+            self._say_reads_held()
         self.stepping.on_token(j, alive)
 
     def on_answer(self, event: Event) -> None:
@@ -252,11 +265,6 @@ class AgentHost:
         neighbours are all hosted here. Each s_i goes once, in one form, through each receiver's
         link model as before. The Batch goes every step, empty or not: it tells the other processes
         that this one takes Batches."""
-        if self.held_pub is not None:
-            self._since_word += 1
-            if self._since_word >= self.settings.sliding_hold_steps:  # it reads held Slidings: its neighbours may hold
-                self._since_word = 0
-                self.held_pub.put(EMPTY_BATCH, timestamp=self.session.new_timestamp())
         if self.slidings_pub is None:
             for fid, payload in slidings:
                 self.put_sliding(fid, payload)
@@ -419,11 +427,10 @@ class AgentHost:
         publishers = {}
         self.slidings_pub = self.held_pub = None
         # In a run that holds Slidings every process says on its held/<Z> that it reads them (an
-        # empty Batch every H puts); a process of one follower holds its own where it may.
+        # empty Batch, whenever a neighbour's token appears); a process of one follower holds its own where it may.
         self.hold_steps = 1 if self.batched else self.settings.sliding_hold_steps
         if self.settings.sliding_hold_steps > 1:
             self.held_pub = declare_publisher(session, keys.held(self.zid), remote_only=True, run_key=self.run_key)
-            self._since_word = self.settings.sliding_hold_steps  # the first put says it at once
         if self.batched:  # one States put in and one Controls put out per step (the plant learns it from our Pongs)
             self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(self.zid),
                                                                            run_key=self.run_key)

@@ -358,11 +358,14 @@ class Stepping:
         if not self.sliding_out:  # two phases: s_i(k), for the neighbours' step k + 1, computed before u_i(k)
             later = self._slidings(k)
             self.sliding_out = True
+        # A step this process did not come to from the one before (its first, or one it resynchronised
+        # to) holds nothing back: a neighbour that awaits our s_i(k - 1) takes s_i(k) instead.
+        rejoined = self.previous is None
         if self.two_phase:
             self.previous = {fid: set(expected) for fid, expected in self.expected.items()}
         self._send_controls(k)
         if later is not None:  # ... and put after it: the plant's next State, which the neighbours await first, waits for u_i(k)
-            self._put_slidings(k, later, (k + 1) % self.hold_steps == 0)
+            self._put_slidings(k, later, rejoined or (k + 1) % self.hold_steps == 0)
         self._advance(k)  # the weight law (16) and the next step's preparation, while the controls travel
         self.previous_payloads = self.state_payloads
         self.states, self.state_payloads = {}, {}
@@ -417,11 +420,13 @@ class Stepping:
             self.port.put_slidings(out)
 
     def _held_batch(self, fid: int, step: int) -> tuple[int, bytes]:
-        """Follower fid's held s_i, up to step ``step``, as one Batch (no longer held)."""
+        """Follower fid's held s_i, up to step ``step``, as one Batch (no longer held; one alone goes as it is)."""
         payloads = self.held.pop(fid)
-        payload = Batch((fid,) * len(payloads), tuple(payloads)).encode()
-        self.held_puts["batches"] += 1
-        self.held_puts["in_batches"] += len(payloads)
+        payload = payloads[0]
+        if len(payloads) > 1:
+            payload = Batch((fid,) * len(payloads), tuple(payloads)).encode()
+            self.held_puts["batches"] += 1
+            self.held_puts["in_batches"] += len(payloads)
         self.last_sliding[fid] = (step, payload)
         return fid, payload
 

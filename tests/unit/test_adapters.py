@@ -441,6 +441,7 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     for j in (2, 3):
         alive(SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/{j}", kind=zenoh.SampleKind.PUT))
     drain(host)
+    assert words == [Batch((), ()).encode()] * 2  # each neighbour's token came after its subscriptions: it hears this
 
     def event(key: str, payload: bytes, source: str) -> None:
         host._handle(Event(key.rsplit("/", 2)[-2], f"sff/{RUN}/{key}", payload, Stamp(source), 1, source))
@@ -453,7 +454,7 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
         return Sliding(j, k, k * 0.01, k, (0.1 * j, 0.0, 0.0)).encode()
 
     step(0)
-    assert [Sliding.decode(m).step for m in mine] == [0] and words == [Batch((), ()).encode()]
+    assert [Sliding.decode(m).step for m in mine] == [0]
     for j in (2, 3):  # their s_j(0), one by one, and their word that they read held Slidings
         event(f"sliding/{j}", sliding(j, 0), f"a{j}")
         assert not host.holds(1)
@@ -484,7 +485,15 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     alive(SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/2", kind=zenoh.SampleKind.PUT))
     drain(host)
     assert len(mine) == before + 1 and mine[-1] == mine[-2]  # 2's link came back: the last Batch again
+    assert len(words) == 3  # ... and our word (2 may be a new process)
     event("sliding/2", theirs[2], "a9")  # 2's Batch again, from a stranger's session
     event("held/a2", Batch((), ()).encode(), "a9")  # a word on another session's key
     event("held/a9", Batch((2,), (sliding(2, 11),)).encode(), "a9")  # one that is not empty
     assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 2} and "a9" not in host.holding_sessions
+    # 2's Batches replayed under a third session's id - its last, and an older one: refused, and they
+    # say nothing of that session
+    host.holding_sessions.discard("a3")
+    rejected = host.rejections.total
+    event("sliding/2", theirs[2], "a3")
+    event("sliding/2", Batch((2, 2), (sliding(2, 3), sliding(2, 4))).encode(), "a3")
+    assert host.rejections.total == rejected + 3 and "a3" not in host.holding_sessions and not host.holds(1)

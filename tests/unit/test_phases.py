@@ -247,11 +247,11 @@ def test_held_slidings_give_the_three_phase_controls_and_a_boundary_waits_for_it
     held.run()
     assert held.controls == three.controls
     last = held.steps - 1
-    expected = []
-    for k in range(last):
+    expected = [("control", 0), ("sliding", 0)]  # the first step holds nothing back
+    for k in range(1, last):
         expected.append(("control", k))
         if (k + 1) % hold == 0:
-            expected.append(("held", tuple(range(k + 1 - hold, k + 1))))
+            expected.append(("held", tuple(range(max(1, k + 1 - hold), k + 1))))
     expected += [("held", tuple(range(last - last % hold, last + 1))), ("control", last)]
     for fid in held.ids:
         assert held.puts[fid] == expected
@@ -264,3 +264,36 @@ def test_held_slidings_give_the_three_phase_controls_and_a_boundary_waits_for_it
     mixed = Bus(data, {1: 2, 2: 3, 3: 2}, late_sliding, holding=True)
     mixed.run()
     assert mixed.controls == three.controls and not any(kind == "held" for kind, _ in mixed.puts[1])
+
+
+def test_an_agent_back_on_the_first_step_of_a_block_puts_its_s_i_there_and_nobody_waits_for_its_last():
+    """Delays of five periods (s_i held for five steps). Follower 2 misses State(4), the last step of a
+    block, and is back at step 5, where its neighbours - who saw it in step 4 - await its s_2(4) or a
+    later one: it puts s_2(5) right after u_2(5), holding nothing, and every agent goes on to step 6."""
+    data = resolved_data(load_scenario("paper", ["sim.duration_s=0.3", default_delay('{kind="constant",value_s=0.05}')]))
+    hold = sliding_hold_steps(data)
+    bus = Bus(data, {1: 2, 2: 2, 3: 2}, late_sliding=False, holding=True)
+
+    def state(fid: int, k: int) -> None:
+        msg = State(k, k * 0.01, (1.0 + fid, 2.0, 3.0), (0.1, 0.2, 0.3), b"")
+        bus.agents[fid].on_state(fid, msg, msg.encode(), "plant")
+        bus.agents[fid].progress()
+
+    def deliver() -> None:
+        while bus.queue:
+            _, j, msg, _ = bus.queue.popleft()
+            bus.agents[j].on_sliding(msg.sender, msg, f"agent-{msg.sender}", True, 0.0)
+            bus.agents[j].progress()
+
+    for k in range(hold - 1):
+        for fid in bus.ids:
+            state(fid, k)
+        deliver()
+    for fid in (1, 3):  # State(4) never reaches follower 2
+        state(fid, hold - 1)
+    deliver()
+    for fid in bus.ids:
+        state(fid, hold)
+    deliver()
+    assert bus.puts[2][-2:] == [("control", hold), ("sliding", hold)]
+    assert [bus.agents[fid].step for fid in bus.ids] == [hold + 1] * 3
