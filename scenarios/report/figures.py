@@ -839,7 +839,8 @@ def _latency_label(what: str, values_us: np.ndarray) -> str:
 
 
 def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.Path,
-                           to_taken: bool = False, process_of: dict[int, str] | None = None) -> pathlib.Path:
+                           to_taken: bool = False, process_of: dict[int, str] | None = None,
+                           held_steps: int = 1) -> pathlib.Path:
     """The wall-clock latency of the s_j messages (receiver HLC minus sender HLC), as the fraction
     of messages slower than x, on log axes: the median is where a curve crosses 0.5, the p99 where
     it crosses 0.01, and a tail of a few messages in a million stays visible beside a swarm's
@@ -848,7 +849,8 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
     processes.json) puts both ends of a link in one process - the messages that never left their
     process in a curve of their own (with 100 followers a process, nearly all of them: a
     histogram of everything showed a spike at 0 and nothing else). ``to_taken``: the receivers
-    stamped a message when they took it, not when it came (a two-phase run)."""
+    stamped a message when they took it, not when it came (a two-phase run); ``held_steps``: the
+    run's held Slidings (docs/PROTOCOL.md), whose steps' s_i share their put's one latency."""
     fig = new_figure()
     ax = fig.subplots()
     finite = [(link, np.asarray(link["transport_latency_s"], dtype=float)) for link in links]
@@ -909,7 +911,8 @@ def plot_transport_latency(links: list[dict], scenario: str, out_path: pathlib.P
     ax.set_xlabel(f"{what} x [us] (below {left:g} us: at the left edge)")
     ax.set_ylabel("fraction of messages slower than x")
     ax.grid(True, which="both", alpha=0.3)
-    ax.set_title(f"{scenario}: latency of sliding-variable messages\nfrom their send to when taken, at the "
+    sent = f"the put that carried them (up to {held_steps} steps' s_i in one)\n" if held_steps > 1 else "their send "
+    ax.set_title(f"{scenario}: latency of sliding-variable messages\nfrom {sent}to when taken, at the "
                  "receiver's next State (two phases)" if to_taken else
                  f"{scenario}: latency of sliding-variable messages, sender to receiver")
     return save_figure(fig, out_path)
@@ -1106,8 +1109,9 @@ def make_figures(run_dir: str | pathlib.Path, progress: bool = False) -> list[pa
                 (figures_dir / "network_delays.png").unlink(missing_ok=True)
             to_taken = summary.get("transport_latency_to") == TAKEN
             process_of = followers_by_process(run_dir)
+            held_steps = int(summary.get("sliding_hold_steps", 1))  # docs/PROTOCOL.md, "Held Slidings"
             drawn.append(("transport_latency", lambda path: plot_transport_latency(links, data["scenario"], path,
-                                                                                   to_taken, process_of)))
+                                                                                   to_taken, process_of, held_steps)))
         if summary.get("realtime"):
             drawn.append(("realtime", lambda path: plot_realtime(summary["realtime"], data["scenario"], path)))
         bar.reset(total=len(drawn))
