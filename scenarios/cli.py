@@ -1067,6 +1067,12 @@ def main(argv: list[str] | None = None, inputs: PlantInputs | None = None) -> in
     except KeyboardInterrupt:  # before a command's own handling of it (importing, reading): a line, not a traceback
         print(f"sff {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # whoever read our output left (`sff run ... | head -1`): leave as if by SIGPIPE
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (the interpreter's last flush would raise again)
+        return EXIT_BROKEN_PIPE
+
+
+EXIT_BROKEN_PIPE = 128 + 13  # 141, as a process ended by SIGPIPE: its output was cut short (what it wrote to disk is whole)
 
 
 def command() -> None:

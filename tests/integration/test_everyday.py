@@ -81,6 +81,21 @@ def test_plot_and_compare_of_a_truncated_run_say_so_in_one_line(tmp_path):
         assert result.returncode == 1 and f"{cut}/results.h5: cannot be read as HDF5 (truncated at byte" in one_line(result)
 
 
+def test_a_reader_that_leaves_early_cuts_the_output_not_the_run(tmp_path):
+    """`sff run ... | head -1`: the reader has gone when the result line is printed. The run's results
+    are whole and the command ends as if by SIGPIPE (141), without a traceback."""
+    out = tmp_path / "run"
+    reader, writer = os.pipe()
+    os.close(reader)  # nobody will read what it prints
+    try:
+        result = subprocess.run([*SFF, "run", "--out", str(out), "--set", "sim.duration_s=0.2", "--no-figures"],
+                                stdout=writer, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(writer)
+    assert result.returncode == 141 and "Traceback" not in result.stderr, result.stderr
+    assert summary_of(out)["status"] == "completed"
+
+
 def test_a_mistyped_flag_shows_the_subcommands_usage(tmp_path):
     result = sff("run", "--bogus", "--out", str(tmp_path / "x"))
     assert result.returncode == 2 and result.stderr.startswith("usage: sff run ") and "unrecognized arguments: --bogus" \
