@@ -74,7 +74,6 @@ from sff.bus.wiring import declare_receivers
 log = logging.getLogger(__name__)
 
 MATCHING_POLL_S = 0.05
-MAX_HOLDING_SESSIONS = 4096  # sessions known to read held Slidings (a run has at most 1,000 processes)
 WATCH_POLL_S = 0.05  # how often the main thread looks at the plant while the callbacks step
 
 
@@ -126,7 +125,7 @@ class AgentHost:
         # that take Batches: those whose Batch of s_j came here (docs/PROTOCOL.md, "Batches").
         self.batching_sessions: set[str] = set()
         self.held_seen: dict[int, bytes] = {}  # per neighbour, the last Batch of its held s_i that came
-        self.holding_sessions: set[str] = set()  # the sessions that read held Slidings (their word on held/<Z>)
+        self.holding: dict[int, str] = {}  # neighbour -> the session that said it reads held Slidings (on held/J)
         self.sliding_puts = {"batches": 0, "in_batches": 0, "one_by_one": 0}  # of put_slidings: logged at the end
         self._handlers = dispatch_table(self, self.role, replies=(ANSWER, UNANSWERED))
 
@@ -172,7 +171,7 @@ class AgentHost:
                 rejections.add(error, event.key)
         if taken and event.source is not None and event.source == self.senders.known.get(sender):
             self.held_seen[sender] = event.payload  # (a replay under another session's id says nothing of that one)
-            self._reads_held(event.source)
+            self.holding[sender] = event.source
 
     def on_slidings(self, event: Event) -> None:
         """Another process's s_i of a step, in one put on the key of its own session: each is read as
@@ -196,23 +195,25 @@ class AgentHost:
                 rejections.add(error, event.key)
 
     def on_held(self, event: Event) -> None:
-        """An agent process's word, on its own ``held/<Z>``, that it reads held Slidings: its
-        neighbours here may hold theirs for it (docs/PROTOCOL.md, "Held Slidings")."""
-        source = event.source
-        if source is None or self.keys.session_in(event.key, "held") != source:
-            raise MessageRejected("held", f"a word on {event.key} from session {str(source)[:8]}..")
+        """A neighbour's word, on its ``held/J``, that its process reads held Slidings: a follower
+        here may hold its own for it, while J speaks from that session (docs/PROTOCOL.md, "Held
+        Slidings")."""
+        j, source = self.keys.follower_in(event.key, "held"), event.source
+        if j not in self.stepping.watchers or source is None:
+            raise MessageRejected("held", f"a word on {event.key}, which names no neighbour here, or unstamped")
         if Batch.decode(event.payload).followers:
-            raise MessageRejected("held", "a word on held/<Z> is an empty Batch")
-        self._reads_held(source)
+            raise MessageRejected("held", "a word on held/J is an empty Batch")
+        self.senders.check(j, source, "held")  # once J's session is known, only it speaks for J
+        self.holding[j] = source
 
-    def _reads_held(self, session_id: str) -> None:
-        if len(self.holding_sessions) < MAX_HOLDING_SESSIONS:  # (beyond: strangers' words; nobody more is held for)
-            self.holding_sessions.add(session_id)
-
-    def _say_reads_held(self) -> None:
-        """On our held/<Z>: this process reads held Slidings."""
-        if self.held_pub is not None:
-            self.held_pub.put(EMPTY_BATCH, timestamp=self.session.new_timestamp())
+    def _say_reads_held(self, j: int) -> None:
+        """Neighbour j's token appeared: its subscriptions came before it, so it hears us now. On
+        held/I of each follower here that has it as neighbour: its process reads held Slidings."""
+        stamp = self.session.new_timestamp()
+        for core in self.stepping.watchers.get(j, ()):
+            pub = self.held_pubs.get(core.id)
+            if pub is not None:
+                pub.put(EMPTY_BATCH, timestamp=stamp)
 
     def on_state(self, event: Event) -> None:
         self.stepping.on_state(self.keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,
@@ -235,8 +236,8 @@ class AgentHost:
         j = self.keys.follower_in(event.key, "alive/agent")
         if j is None:
             raise MessageRejected("liveliness", f"a token on {event.key} names no follower exactly")
-        if alive and j in self.stepping.watchers:  # its subscriptions came before its token: it hears us now
-            self._say_reads_held()
+        if alive and self.held_pubs:
+            self._say_reads_held(j)
         self.stepping.on_token(j, alive)
 
     def on_answer(self, event: Event) -> None:
@@ -294,8 +295,8 @@ class AgentHost:
         holds Slidings, this process hosts it alone, and every neighbour's session reads them."""
         if self.hold_steps == 1:
             return False
-        known, holding = self.senders.known, self.holding_sessions
-        return all(known.get(j) in holding for j in self.neighbours_away[fid])
+        known, holding = self.senders.known, self.holding
+        return all(j in holding and holding[j] == known.get(j) for j in self.neighbours_away[fid])
 
     def put_control(self, fid: int, payload: bytes) -> None:
         self.control_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
@@ -421,16 +422,17 @@ class AgentHost:
         # Two phases: the s_j(k - 1) a step takes came before its State(k), nearly always; they wait in
         # Zenoh's channel for the State's callback instead of waking a thread each (``Inbox.defer``).
         deferred = ("sliding", "slidings", "held") if stepping.two_phase else ()
+        self.hold_steps = 1 if self.batched else self.settings.sliding_hold_steps  # (held Slidings: a follower alone)
         self._entities = declare_receivers(session, inbox, self, self.role, keys.run_id, self._keys_of,
                                            stamp_arrival=("sliding", "slidings"), deferred=deferred)
         self.sliding_pubs, self.control_pubs, self.checkpoint_pubs = {}, {}, {}
         publishers = {}
-        self.slidings_pub = self.held_pub = None
-        # In a run that holds Slidings every process says on its held/<Z> that it reads them (an
-        # empty Batch, whenever a neighbour's token appears); a process of one follower holds its own where it may.
-        self.hold_steps = 1 if self.batched else self.settings.sliding_hold_steps
-        if self.settings.sliding_hold_steps > 1:
-            self.held_pub = declare_publisher(session, keys.held(self.zid), remote_only=True, run_key=self.run_key)
+        self.slidings_pub = None
+        # In a run that holds Slidings every process says on held/I, for each follower I it hosts, that
+        # it reads them (an empty Batch, whenever a neighbour's token appears); a process of one
+        # follower holds its own where it may.
+        self.held_pubs = {fid: declare_publisher(session, keys.held(fid), remote_only=True, run_key=self.run_key)
+                          for fid in self.cores if self.settings.sliding_hold_steps > 1}
         if self.batched:  # one States put in and one Controls put out per step (the plant learns it from our Pongs)
             self.controls_pub = publishers["controls"] = declare_publisher(session, keys.controls(self.zid),
                                                                            run_key=self.run_key)
@@ -485,8 +487,8 @@ class AgentHost:
             return [key_of(r, run_id, j) for j in self.stepping.watchers]
         if r.name == "slidings":  # any process's: which processes host our neighbours is learnt from their Batches
             return [wildcard(r, run_id)]
-        if r.name == "held":  # the processes that read held Slidings: only one that holds asks
-            return [wildcard(r, run_id)] if not self.batched and self.settings.sliding_hold_steps > 1 else []
+        if r.name == "held":  # whether the neighbours read held Slidings: only a process that holds asks
+            return [key_of(r, run_id, j) for j in self.stepping.watchers] if self.hold_steps > 1 else []
         if r.variable == "follower":
             return [key_of(r, run_id, fid) for fid in self.ids]
         if r.variable == "session":

@@ -45,10 +45,10 @@ class Keys:
         the processes that host their neighbours."""
         return f"{self.prefix}/slidings/{session_id}"
 
-    def held(self, session_id: str) -> str:
-        """Where the agent process whose session is this says that it reads held Slidings (a Batch
-        of one follower's steps on ``sliding/I``: docs/PROTOCOL.md, "Held Slidings")."""
-        return f"{self.prefix}/held/{session_id}"
+    def held(self, follower_id: int) -> str:
+        """Where the agent process of this follower says that it reads held Slidings (a Batch of a
+        neighbour's steps on ``sliding/J``: docs/PROTOCOL.md, "Held Slidings")."""
+        return f"{self.prefix}/held/{follower_id}"
 
     def control(self, follower_id: int) -> str:
         return f"{self.prefix}/control/{follower_id}"
@@ -70,7 +70,7 @@ class Keys:
         return f"{self.prefix}/controls/*"
 
     def session_in(self, key: str, kind: str) -> str | None:
-        """The Zenoh session id that ``key`` names as a key of ``kind`` ("states", "controls", "slidings", "held"), or None."""
+        """The Zenoh session id that ``key`` names as a key of ``kind`` ("states", "controls", "slidings"), or None."""
         prefix = f"{self.prefix}/{kind}/"
         tail = key[len(prefix):] if key.startswith(prefix) else ""
         return tail if SESSION_ID_PATTERN.fullmatch(tail) else None

@@ -26,7 +26,7 @@ the attachment of its scenario query and the plant in its reply; either refuses 
                    sff/<run>/slidings/<z>        process z -> the processes that take Batches (its s_i)
                    sff/<run>/sliding/<i>         agent i -> its neighbours that read held Slidings (its
                                                  s_i of several steps), and empty on
-                   sff/<run>/held/<z>            process z -> agents: it reads held Slidings
+                   sff/<run>/held/<i>            agent i -> its neighbours: it reads held Slidings
 """
 
 from __future__ import annotations

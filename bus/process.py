@@ -32,6 +32,7 @@ EXIT_FAILED = 1  # the run failed or was degraded: it is not the clean result
 EXIT_BAD_INPUT = 2  # a scenario, an argument or a file is wrong: nothing ran
 EXIT_LAW_FAILED = 3  # an agent's control law raised: the launcher stops the run at once (it is not the law's result)
 EXIT_INTERRUPTED = 128 + signal.SIGINT  # 130: Ctrl-C (or SIGTERM: a process winds down as on Ctrl-C)
+EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE  # 141: the command did its work, but whoever read its output left first
 
 
 def exit_code_of(status: RunStatus) -> int:

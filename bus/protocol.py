@@ -111,7 +111,7 @@ ROWS: tuple[Row, ...] = (
     Row("sliding", (Sliding, Batch), "sliding", "sliding/<I>", AGENTS, AGENTS, MAX_PAYLOAD_BYTES, PUT),
     Row("slidings", (Batch,), "slidings", "slidings/<Z>", frozenset({_K}), frozenset({_K}), BATCH_MAX_BYTES, PUT,
         batch_of="sliding"),
-    Row("held", (Batch,), "held", "held/<Z>", AGENTS, AGENTS, MAX_PAYLOAD_BYTES, PUT),
+    Row("held", (Batch,), "held", "held/<I>", AGENTS, AGENTS, MAX_PAYLOAD_BYTES, PUT),
     Row("control", (Control,), "control", "control/<I>", AGENTS, frozenset({_P}), MAX_PAYLOAD_BYTES, PUT),
     Row("controls", (Batch,), "controls", "controls/<Z>", frozenset({_K}), frozenset({_P}), BATCH_MAX_BYTES, PUT,
         batch_of="control"),

@@ -36,7 +36,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sff.bus.process import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, id_list
+from sff.bus.process import EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, id_list
 
 DEFAULT_PLANT_LISTEN = "tcp/0.0.0.0:7447"
 
@@ -1067,12 +1067,39 @@ def main(argv: list[str] | None = None, inputs: PlantInputs | None = None) -> in
     except KeyboardInterrupt:  # before a command's own handling of it (importing, reading): a line, not a traceback
         print(f"sff {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:  # whoever read our output left (`sff run ... | head -1`): leave as if by SIGPIPE
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (the interpreter's last flush would raise again)
-        return EXIT_BROKEN_PIPE
 
 
-EXIT_BROKEN_PIPE = 128 + 13  # 141, as a process ended by SIGPIPE: its output was cut short (what it wrote to disk is whole)
+class ReaderMayLeave:
+    """Standard output whose reader may leave before we are done (`sff run ... | head -1`): what we
+    still print goes nowhere, and the command goes on - its stderr lines, its figures, its exit code."""
+
+    def __init__(self, stream) -> None:
+        self.stream = stream
+        self.cut = False
+
+    def write(self, text: str) -> int:
+        if not self.cut:
+            try:
+                return self.stream.write(text)
+            except BrokenPipeError:
+                self._cut()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.cut:
+            try:
+                self.stream.flush()
+            except BrokenPipeError:
+                self._cut()
+
+    def _cut(self) -> None:
+        self.cut = True
+        devnull = os.open(os.devnull, os.O_WRONLY)  # what the stream still buffers goes there at exit, silently
+        os.dup2(devnull, self.stream.fileno())
+        os.close(devnull)
+
+    def __getattr__(self, name: str):
+        return getattr(self.stream, name)
 
 
 def command() -> None:
@@ -1081,8 +1108,13 @@ def command() -> None:
     Its work done, the process leaves without the interpreter's last collection over every object
     it still holds (``gc.freeze``), which is time after the run's results were written: measured on
     2 cores, the exit of a process holding the launcher's imports and a scenario took 0.07-0.16 s
-    with it and 0.02-0.03 s without; one holding the plant's loaded numeric core 0.45 s and 0.04 s."""
-    finish(main())
+    with it and 0.02-0.03 s without; one holding the plant's loaded numeric core 0.45 s and 0.04 s.
+    A reader of its output that left makes a command that did its work end with 141, as SIGPIPE would;
+    any other code stands."""
+    sys.stdout = out = ReaderMayLeave(sys.stdout)
+    code = main()
+    out.flush()
+    finish(EXIT_BROKEN_PIPE if out.cut and code == EXIT_OK else code)
 
 
 def finish(code: int) -> None:

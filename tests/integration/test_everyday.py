@@ -81,19 +81,26 @@ def test_plot_and_compare_of_a_truncated_run_say_so_in_one_line(tmp_path):
         assert result.returncode == 1 and f"{cut}/results.h5: cannot be read as HDF5 (truncated at byte" in one_line(result)
 
 
-def test_a_reader_that_leaves_early_cuts_the_output_not_the_run(tmp_path):
-    """`sff run ... | head -1`: the reader has gone when the result line is printed. The run's results
-    are whole and the command ends as if by SIGPIPE (141), without a traceback."""
+@pytest.mark.parametrize("sets, code", [([], 141),
+                                        (["safety.keep_out_m=1000", 'safety.on_violation="degrade"'], 1)])
+def test_a_reader_that_leaves_early_cuts_the_output_not_the_run(tmp_path, sets, code):
+    """`sff run ... | head -1`: the reader has gone when the result line is printed (stdout buffered,
+    as in a shell). The run's results are whole; a clean run ends as if by SIGPIPE (141), a degraded
+    one still with 1 and its reason on stderr; no traceback."""
     out = tmp_path / "run"
     reader, writer = os.pipe()
     os.close(reader)  # nobody will read what it prints
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
     try:
-        result = subprocess.run([*SFF, "run", "--out", str(out), "--set", "sim.duration_s=0.2", "--no-figures"],
-                                stdout=writer, stderr=subprocess.PIPE, text=True, timeout=120)
+        result = subprocess.run([*SFF, "run", "--out", str(out), "--set", "sim.duration_s=0.2", "--no-figures",
+                                 *[a for s in sets for a in ("--set", s)]],
+                                stdout=writer, stderr=subprocess.PIPE, text=True, timeout=120, env=env)
     finally:
         os.close(writer)
-    assert result.returncode == 141 and "Traceback" not in result.stderr, result.stderr
-    assert summary_of(out)["status"] == "completed"
+    assert result.returncode == code and "Traceback" not in result.stderr, result.stderr
+    assert summary_of(out)["status"] == ("completed" if code == 141 else "degraded")
+    if code == 1:
+        assert "sff: keep-out violated" in result.stderr
 
 
 def test_a_mistyped_flag_shows_the_subcommands_usage(tmp_path):

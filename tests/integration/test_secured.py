@@ -21,6 +21,7 @@ from tests.helpers import SFF, sff, stop_children, wait_for
 
 PROBE = Path(__file__).resolve().parents[1] / "multihost" / "probe.py"
 DIGEST = digest_of(simulate(load_scenario("paper", ["sim.duration_s=2"])))
+DELAYED_DIGEST = digest_of(simulate(load_scenario("paper-delay", ["sim.duration_s=2"])))
 
 
 class Deployment:
@@ -35,10 +36,10 @@ class Deployment:
         self.children.append(child)
         return child
 
-    def plant(self, config: Path) -> subprocess.Popen:
+    def plant(self, config: Path, scenario: str = "paper") -> subprocess.Popen:
         """`sff plant` from its config alone, once it listens."""
         out = self.tmp_path / "plant.out"
-        plant = self.start("plant", "paper", "--run-id", "secured", "--zenoh-config", str(config), "--out",
+        plant = self.start("plant", scenario, "--run-id", "secured", "--zenoh-config", str(config), "--out",
                            str(self.tmp_path / "plant"), "--set", "sim.duration_s=2", log="plant.log",
                            stdout=open(out, "w"))
         wait_for(lambda: READY_LINE in out.read_text() or plant.poll() is not None, 120, "the plant to listen")
@@ -52,6 +53,8 @@ class Deployment:
 
 
 def test_plant_router_and_agents_from_sff_certs_configs_alone_keep_the_digest(tmp_path):
+    """paper-delay: each agent, a client of the router, holds its s_i for its neighbours (its word on
+    held/I is let through for its own follower) and keeps the digest."""
     certs = tmp_path / "certs"
     plant_at, router_at = f"tls/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
     made = sff("certs", str(certs), "--plant-endpoint", plant_at, "--router-endpoint", router_at)
@@ -59,7 +62,7 @@ def test_plant_router_and_agents_from_sff_certs_configs_alone_keep_the_digest(tm
     run = Deployment(tmp_path)
     try:
         run.start("router", "--zenoh-config", str(certs / "router.json5"), log="router.log")
-        plant = run.plant(certs / "plant.json5")
+        plant = run.plant(certs / "plant.json5", "paper-delay")
         # Follower 1's credentials, speaking for follower 2 (its Control, its s_2, a Batch naming it)
         # while the agents start and step; and, the yardstick, on follower 1's own checkpoint key.
         key = "sff/secured"
@@ -75,7 +78,9 @@ def test_plant_router_and_agents_from_sff_certs_configs_alone_keep_the_digest(tm
     finally:
         stop_children(run.children, signal.SIGTERM)
     assert forged["opened"] and forged["put"] > 100, forged
-    assert summary["status"] == "completed" and summary["digest"] == DIGEST
+    assert summary["status"] == "completed" and summary["digest"] == DELAYED_DIGEST
+    for fid in (1, 2, 3):  # 200 steps, s_i held for ten: s_i(0) alone, then Batches of steps 1-9, 10-19, ...
+        assert "199 s_i went in 20 held Batches" in (tmp_path / f"agent-{fid}.log").read_text()
     # What the access control lets through reaches the plant and is refused there; nothing on
     # follower 2's keys came through (the plant counted no control, no batch; the agents no sliding).
     assert set(summary["rejected_by_kind"]) == {"checkpoint"}, summary["rejected_by_kind"]

@@ -434,8 +434,8 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     host.on_declared = None
     session = Session("a1")
     host._declare(session)
-    assert host.role is Role.FOLLOWER and f"sff/{RUN}/held/*" in session.subscribers
-    mine, words = session.publishers[f"sff/{RUN}/sliding/1"].puts, session.publishers[f"sff/{RUN}/held/a1"].puts
+    assert host.role is Role.FOLLOWER and {f"sff/{RUN}/held/2", f"sff/{RUN}/held/3"} <= set(session.subscribers)
+    mine, words = session.publishers[f"sff/{RUN}/sliding/1"].puts, session.publishers[f"sff/{RUN}/held/1"].puts
     controls = session.publishers[f"sff/{RUN}/control/1"].puts
     alive = session.token_subscribers[f"sff/{RUN}/alive/**"]
     for j in (2, 3):
@@ -458,8 +458,8 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     for j in (2, 3):  # their s_j(0), one by one, and their word that they read held Slidings
         event(f"sliding/{j}", sliding(j, 0), f"a{j}")
         assert not host.holds(1)
-        event(f"held/a{j}", Batch((), ()).encode(), f"a{j}")
-    assert host.holding_sessions == {"a2", "a3"} and host.holds(1)
+        event(f"held/{j}", Batch((), ()).encode(), f"a{j}")
+    assert host.holding == {2: "a2", 3: "a3"} and host.holds(1)
     for k in range(1, 10):
         step(k)
         assert len(controls) == k + 1  # u_1(k) waits for nothing: s_j(k - 1) is no step's but the next Batch's
@@ -487,13 +487,15 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     assert len(mine) == before + 1 and mine[-1] == mine[-2]  # 2's link came back: the last Batch again
     assert len(words) == 3  # ... and our word (2 may be a new process)
     event("sliding/2", theirs[2], "a9")  # 2's Batch again, from a stranger's session
-    event("held/a2", Batch((), ()).encode(), "a9")  # a word on another session's key
-    event("held/a9", Batch((2,), (sliding(2, 11),)).encode(), "a9")  # one that is not empty
-    assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 2} and "a9" not in host.holding_sessions
+    event("held/2", Batch((), ()).encode(), "a9")  # a word for 2 from a session that does not speak for it
+    event("held/2", Batch((2,), (sliding(2, 11),)).encode(), "a2")  # one that is not empty
+    event("held/5", Batch((), ()).encode(), "a5")  # for a follower that is no neighbour here
+    assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 3} and host.holding[2] == "a2"
     # 2's Batches replayed under a third session's id - its last, and an older one: refused, and they
-    # say nothing of that session
-    host.holding_sessions.discard("a3")
+    # change nothing of who reads held Slidings
     rejected = host.rejections.total
     event("sliding/2", theirs[2], "a3")
     event("sliding/2", Batch((2, 2), (sliding(2, 3), sliding(2, 4))).encode(), "a3")
-    assert host.rejections.total == rejected + 3 and "a3" not in host.holding_sessions and not host.holds(1)
+    assert host.rejections.total == rejected + 3 and host.holding == {2: "a2", 3: "a3"}
+    host.senders.known[3] = "a7"  # 3 speaks from another session now (restarted): not held for until it says so
+    assert not host.holds(1)
