@@ -33,7 +33,6 @@ from sff.bus.auth import RunKey
 from sff.bus.inbox import Dispatcher, Event, Inbox, Rejections, Senders, reason_unusable
 from sff.bus.keys import Keys
 from sff.bus.messages import (
-    EMPTY_BATCH,
     HELD_PREFIX,
     LIVE_MAX_BYTES,
     Batch,
@@ -195,16 +194,16 @@ class AgentHost:
                 rejections.add(error, event.key)
 
     def on_held(self, event: Event) -> None:
-        """A neighbour's word, on its ``held/J``, that its process reads held Slidings: a follower
-        here may hold its own for it, while J speaks from that session (docs/PROTOCOL.md, "Held
-        Slidings")."""
+        """A neighbour's word, on its ``held/J``, that its process reads held Slidings: its payload is
+        that process's session id, which the run key's MAC covers (a timestamp's id does not). A
+        follower here may hold its own for J while J speaks from that session (docs/PROTOCOL.md,
+        "Held Slidings")."""
         j, source = self.keys.follower_in(event.key, "held"), event.source
-        if j not in self.stepping.watchers or source is None:
-            raise MessageRejected("held", f"a word on {event.key}, which names no neighbour here, or unstamped")
-        if Batch.decode(event.payload).followers:
-            raise MessageRejected("held", "a word on held/J is an empty Batch")
-        self.senders.check(j, source, "held")  # once J's session is known, only it speaks for J
-        self.holding[j] = source
+        if j not in self.stepping.watchers:
+            raise MessageRejected("held", f"a word on {event.key}, which names no neighbour here")
+        if source is None or event.payload != source.encode():
+            raise MessageRejected("held", f"a word on {event.key} naming another session than its sender's")
+        self.holding[j] = source  # (held for only while J's Slidings come from it: ``holds``)
 
     def _say_reads_held(self, j: int) -> None:
         """Neighbour j's token appeared: its subscriptions came before it, so it hears us now. On
@@ -213,7 +212,7 @@ class AgentHost:
         for core in self.stepping.watchers.get(j, ()):
             pub = self.held_pubs.get(core.id)
             if pub is not None:
-                pub.put(EMPTY_BATCH, timestamp=stamp)
+                pub.put(self.zid.encode(), timestamp=stamp)
 
     def on_state(self, event: Event) -> None:
         self.stepping.on_state(self.keys.follower_in(event.key, "state"), State.decode(event.payload), event.payload,

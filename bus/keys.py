@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 RUN_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 SESSION_ID_PATTERN = re.compile(r"[0-9a-f]{1,32}")  # a Zenoh session id as Zenoh writes it
+SESSION_ID_MAX_BYTES = 32
 
 
 def check_run_id(run_id: str) -> str:

@@ -25,8 +25,9 @@ the attachment of its scenario query and the plant in its reply; either refuses 
                    sff/<run>/controls/<z>        process z -> plant (its Controls)
                    sff/<run>/slidings/<z>        process z -> the processes that take Batches (its s_i)
                    sff/<run>/sliding/<i>         agent i -> its neighbours that read held Slidings (its
-                                                 s_i of several steps), and empty on
-                   sff/<run>/held/<i>            agent i -> its neighbours: it reads held Slidings
+                                                 s_i of several steps)
+    -    (a session id) sff/<run>/held/<i>     agent i -> its neighbours: its process (that session)
+                                                 reads held Slidings
 """
 
 from __future__ import annotations
@@ -398,8 +399,7 @@ class Batch:
         return cls(tuple(followers), tuple(messages))
 
 
-EMPTY_BATCH = Batch((), ()).encode()
-HELD_PREFIX = EMPTY_BATCH[:2]  # a Batch's first two bytes (an array of 3, tag 11): a Sliding's are an array of 8's
+HELD_PREFIX = Batch((), ()).encode()[:2]  # a Batch's first two bytes (an array of 3, tag 11): a Sliding's are an array of 8's
 
 
 REPORT_REQUEST_MAX_BYTES = 2**19  # 10,000 links of three integers

@@ -18,7 +18,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from sff.bus.keys import Keys
+from sff.bus.keys import SESSION_ID_MAX_BYTES, Keys
 from sff.bus.messages import (
     BATCH_MAX_BYTES,
     CHECKPOINT_MAX_BYTES,
@@ -111,7 +111,7 @@ ROWS: tuple[Row, ...] = (
     Row("sliding", (Sliding, Batch), "sliding", "sliding/<I>", AGENTS, AGENTS, MAX_PAYLOAD_BYTES, PUT),
     Row("slidings", (Batch,), "slidings", "slidings/<Z>", frozenset({_K}), frozenset({_K}), BATCH_MAX_BYTES, PUT,
         batch_of="sliding"),
-    Row("held", (Batch,), "held", "held/<I>", AGENTS, AGENTS, MAX_PAYLOAD_BYTES, PUT),
+    Row("held", (), "held", "held/<I>", AGENTS, frozenset({_F}), SESSION_ID_MAX_BYTES, PUT),
     Row("control", (Control,), "control", "control/<I>", AGENTS, frozenset({_P}), MAX_PAYLOAD_BYTES, PUT),
     Row("controls", (Batch,), "controls", "controls/<Z>", frozenset({_K}), frozenset({_P}), BATCH_MAX_BYTES, PUT,
         batch_of="control"),

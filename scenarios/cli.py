@@ -1070,8 +1070,9 @@ def main(argv: list[str] | None = None, inputs: PlantInputs | None = None) -> in
 
 
 class ReaderMayLeave:
-    """Standard output whose reader may leave before we are done (`sff run ... | head -1`): what we
-    still print goes nowhere, and the command goes on - its stderr lines, its figures, its exit code."""
+    """Standard output or error whose reader may leave before we are done (`sff run ... | head -1`):
+    what we still print there goes nowhere, and the command goes on - its other stream, its figures,
+    its exit code (a command that prints for as long as it runs, `sff watch`, stops at ``cut``)."""
 
     def __init__(self, stream) -> None:
         self.stream = stream
@@ -1111,10 +1112,15 @@ def command() -> None:
     with it and 0.02-0.03 s without; one holding the plant's loaded numeric core 0.45 s and 0.04 s.
     A reader of its output that left makes a command that did its work end with 141, as SIGPIPE would;
     any other code stands."""
-    sys.stdout = out = ReaderMayLeave(sys.stdout)
+    streams = []
+    for name in ("stdout", "stderr"):
+        if getattr(sys, name) is not None:  # (None: the descriptor was closed; print then writes nothing)
+            streams.append(ReaderMayLeave(getattr(sys, name)))
+            setattr(sys, name, streams[-1])
     code = main()
-    out.flush()
-    finish(EXIT_BROKEN_PIPE if out.cut and code == EXIT_OK else code)
+    for stream in streams:
+        stream.flush()
+    finish(EXIT_BROKEN_PIPE if code == EXIT_OK and any(stream.cut for stream in streams) else code)
 
 
 def finish(code: int) -> None:

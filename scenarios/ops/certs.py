@@ -10,7 +10,7 @@ per role; and one Zenoh JSON5 config per process:
   user names and passwords against ``users.txt``. Its access-control policy is made from the
   protocol's table (``bus.protocol``): it denies by default and lets each role put, answer, ask
   and declare tokens only on the keys of the kinds it sends - an agent process for its own
-  followers only (its ``sliding/I``, ``control/I``, ``checkpoint/I``, ``report/I``,
+  followers only (its ``sliding/I``, ``held/I``, ``control/I``, ``checkpoint/I``, ``report/I``,
   ``alive/agent/I``), a process of several also its own Batch key ``controls/<Z>`` (its config
   fixes its Zenoh session id Z), the plant its states, Batches, progress, stop and queryables.
   Every authenticated role may subscribe.

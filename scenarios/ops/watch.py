@@ -35,7 +35,7 @@ import zenoh
 from sff.bus.auth import MAC_BYTES, NONCE_BYTES, REPLY, RunKey, attachment_bytes, new_nonce
 from sff.bus.keys import RUN_ID_PATTERN
 from sff.bus.messages import MessageRejected, Progress, hex_field, protocol_attachment, protocol_fields
-from sff.bus.process import EXIT_FAILED, EXIT_OK
+from sff.bus.process import EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_OK
 from sff.bus.protocol import key_of, row, wildcard
 from sff.bus.query import query
 
@@ -273,5 +273,7 @@ def watch(session: zenoh.Session, endpoint: str, run_id: str | None, once: bool,
                 print(text, file=out, flush=True)
                 return EXIT_OK if view.runs else EXIT_FAILED
             print("\033[H\033[2J" + text, file=out, flush=True)
+            if getattr(out, "cut", False):  # the reader left (`sff watch | head`): nobody sees the next one
+                return EXIT_BROKEN_PIPE
     finally:
         view.close()

@@ -78,11 +78,17 @@ def test_watch_with_nothing_on_the_bus_says_so_and_exits_1():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([*SFF, "router", "--listen", endpoint], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, start_new_session=True)
+    reader, writer = os.pipe()
+    os.close(reader)  # `sff watch | head -1`: the reader has gone by the first status
     try:
         result = sff("watch", "--connect", endpoint, "--once", "--interval-s", "0.5", timeout=60)
+        cut = subprocess.run([*SFF, "watch", "--connect", endpoint, "--interval-s", "0.2"], stdout=writer,
+                             stderr=subprocess.PIPE, text=True, timeout=60)
     finally:
+        os.close(writer)
         os.killpg(router.pid, signal.SIGTERM)
         router.wait(timeout=20)
+    assert cut.returncode == 141 and "Traceback" not in cut.stderr, cut.stderr  # it stops, as on SIGPIPE
     assert result.returncode == 1 and "no run seen yet" in result.stdout, result.stdout
     assert "no plant has declared itself" in result.stdout, result.stdout
     # Nothing listening there at all (yet): said so, with the way on, not a bare Zenoh timeout.

@@ -441,7 +441,7 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     for j in (2, 3):
         alive(SimpleNamespace(key_expr=f"sff/{RUN}/alive/agent/{j}", kind=zenoh.SampleKind.PUT))
     drain(host)
-    assert words == [Batch((), ()).encode()] * 2  # each neighbour's token came after its subscriptions: it hears this
+    assert words == [b"a1"] * 2  # each neighbour's token came after its subscriptions: it hears this (our session id)
 
     def event(key: str, payload: bytes, source: str) -> None:
         host._handle(Event(key.rsplit("/", 2)[-2], f"sff/{RUN}/{key}", payload, Stamp(source), 1, source))
@@ -458,7 +458,7 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     for j in (2, 3):  # their s_j(0), one by one, and their word that they read held Slidings
         event(f"sliding/{j}", sliding(j, 0), f"a{j}")
         assert not host.holds(1)
-        event(f"held/{j}", Batch((), ()).encode(), f"a{j}")
+        event(f"held/{j}", f"a{j}".encode(), f"a{j}")
     assert host.holding == {2: "a2", 3: "a3"} and host.holds(1)
     for k in range(1, 10):
         step(k)
@@ -487,10 +487,13 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     assert len(mine) == before + 1 and mine[-1] == mine[-2]  # 2's link came back: the last Batch again
     assert len(words) == 3  # ... and our word (2 may be a new process)
     event("sliding/2", theirs[2], "a9")  # 2's Batch again, from a stranger's session
-    event("held/2", Batch((), ()).encode(), "a9")  # a word for 2 from a session that does not speak for it
-    event("held/2", Batch((2,), (sliding(2, 11),)).encode(), "a2")  # one that is not empty
-    event("held/5", Batch((), ()).encode(), "a5")  # for a follower that is no neighbour here
-    assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 3} and host.holding[2] == "a2"
+    event("held/2", b"a2", "a9")  # 2's word replayed under another session's id: it names its own
+    event("held/5", b"a5", "a5")  # for a follower that is no neighbour here
+    assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 2} and host.holding[2] == "a2"
+    event("held/2", b"a9", "a9")  # a session that does not speak for 2 says it: nothing is held for it
+    assert host.holding[2] == "a9" and not host.holds(1)
+    event("held/2", b"a2", "a2")  # 2's own word again (say, at its token's return)
+    assert host.holds(1)
     # 2's Batches replayed under a third session's id - its last, and an older one: refused, and they
     # change nothing of who reads held Slidings
     rejected = host.rejections.total
