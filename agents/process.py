@@ -73,6 +73,7 @@ from sff.bus.wiring import declare_receivers
 log = logging.getLogger(__name__)
 
 MATCHING_POLL_S = 0.05
+MAX_HELD_WORDS = 16  # sessions kept per neighbour as reading held Slidings (one a restart; beyond: strangers')
 WATCH_POLL_S = 0.05  # how often the main thread looks at the plant while the callbacks step
 
 
@@ -124,7 +125,7 @@ class AgentHost:
         # that take Batches: those whose Batch of s_j came here (docs/PROTOCOL.md, "Batches").
         self.batching_sessions: set[str] = set()
         self.held_seen: dict[int, bytes] = {}  # per neighbour, the last Batch of its held s_i that came
-        self.holding: dict[int, str] = {}  # neighbour -> the session that said it reads held Slidings (on held/J)
+        self.holding: dict[int, set[str]] = {}  # neighbour J -> the sessions that said on held/J they read held Slidings
         self.sliding_puts = {"batches": 0, "in_batches": 0, "one_by_one": 0}  # of put_slidings: logged at the end
         self._handlers = dispatch_table(self, self.role, replies=(ANSWER, UNANSWERED))
 
@@ -170,7 +171,7 @@ class AgentHost:
                 rejections.add(error, event.key)
         if taken and event.source is not None and event.source == self.senders.known.get(sender):
             self.held_seen[sender] = event.payload  # (a replay under another session's id says nothing of that one)
-            self.holding[sender] = event.source
+            self._reads_held(sender, event.source)
 
     def on_slidings(self, event: Event) -> None:
         """Another process's s_i of a step, in one put on the key of its own session: each is read as
@@ -203,7 +204,14 @@ class AgentHost:
             raise MessageRejected("held", f"a word on {event.key}, which names no neighbour here")
         if source is None or event.payload != source.encode():
             raise MessageRejected("held", f"a word on {event.key} naming another session than its sender's")
-        self.holding[j] = source  # (held for only while J's Slidings come from it: ``holds``)
+        self._reads_held(j, source)  # (held for only while J's Slidings come from it: ``holds``)
+
+    def _reads_held(self, j: int, source: str) -> None:
+        """Session ``source`` reads held Slidings for neighbour j. Every such session is kept - a
+        replay of a word J's earlier session said must not hide its present one's - up to a few."""
+        sessions = self.holding.setdefault(j, set())
+        if len(sessions) < MAX_HELD_WORDS:
+            sessions.add(source)
 
     def _say_reads_held(self, j: int) -> None:
         """Neighbour j's token appeared: its subscriptions came before it, so it hears us now. On
@@ -295,7 +303,7 @@ class AgentHost:
         if self.hold_steps == 1:
             return False
         known, holding = self.senders.known, self.holding
-        return all(j in holding and holding[j] == known.get(j) for j in self.neighbours_away[fid])
+        return all(known.get(j) in holding.get(j, ()) for j in self.neighbours_away[fid])
 
     def put_control(self, fid: int, payload: bytes) -> None:
         self.control_pubs[fid].put(payload, timestamp=self.session.new_timestamp())
@@ -428,7 +436,7 @@ class AgentHost:
         publishers = {}
         self.slidings_pub = None
         # In a run that holds Slidings every process says on held/I, for each follower I it hosts, that
-        # it reads them (an empty Batch, whenever a neighbour's token appears); a process of one
+        # it reads them (its session id, whenever a neighbour's token appears); a process of one
         # follower holds its own where it may.
         self.held_pubs = {fid: declare_publisher(session, keys.held(fid), remote_only=True, run_key=self.run_key)
                           for fid in self.cores if self.settings.sliding_hold_steps > 1}

@@ -26,7 +26,7 @@ the attachment of its scenario query and the plant in its reply; either refuses 
                    sff/<run>/slidings/<z>        process z -> the processes that take Batches (its s_i)
                    sff/<run>/sliding/<i>         agent i -> its neighbours that read held Slidings (its
                                                  s_i of several steps)
-    -    (a session id) sff/<run>/held/<i>     agent i -> its neighbours: its process (that session)
+    -    session id sff/<run>/held/<i>        agent i -> its neighbours: its process (that session)
                                                  reads held Slidings
 """
 

@@ -473,7 +473,7 @@ def cmd_plant(args: argparse.Namespace, inputs: PlantInputs | None = None) -> in
         # The session opens inside run(); announce readiness from its first moment.
         # The marker is for a launcher reading the plant's stdout (a pipe), not for a person's terminal.
         marker = (lambda: print(f"{READY_LINE} {' '.join(listen) or 'as configured'}", flush=True)) \
-            if not sys.stdout.isatty() else None
+            if sys.stdout is not None and not sys.stdout.isatty() else None
         code = plant.run(on_listening=marker)
     except SessionError as error:
         print(f"sff plant: {error}", file=sys.stderr)
@@ -521,7 +521,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
             pass
 
     # The marker is for a launcher reading the agent's stdout (a pipe), not for a person's terminal.
-    return host.run(on_declared=declared if not sys.stdout.isatty() else None)
+    return host.run(on_declared=declared if sys.stdout is not None and not sys.stdout.isatty() else None)
 
 
 def cmd_router(args: argparse.Namespace) -> int:

@@ -459,7 +459,7 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
         event(f"sliding/{j}", sliding(j, 0), f"a{j}")
         assert not host.holds(1)
         event(f"held/{j}", f"a{j}".encode(), f"a{j}")
-    assert host.holding == {2: "a2", 3: "a3"} and host.holds(1)
+    assert host.holding == {2: {"a2"}, 3: {"a3"}} and host.holds(1)
     for k in range(1, 10):
         step(k)
         assert len(controls) == k + 1  # u_1(k) waits for nothing: s_j(k - 1) is no step's but the next Batch's
@@ -489,16 +489,16 @@ def test_a_follower_alone_holds_its_s_i_for_neighbours_that_take_batches_and_rea
     event("sliding/2", theirs[2], "a9")  # 2's Batch again, from a stranger's session
     event("held/2", b"a2", "a9")  # 2's word replayed under another session's id: it names its own
     event("held/5", b"a5", "a5")  # for a follower that is no neighbour here
-    assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 2} and host.holding[2] == "a2"
-    event("held/2", b"a9", "a9")  # a session that does not speak for 2 says it: nothing is held for it
-    assert host.holding[2] == "a9" and not host.holds(1)
-    event("held/2", b"a2", "a2")  # 2's own word again (say, at its token's return)
-    assert host.holds(1)
+    assert host.rejections.by_kind == {"batch": 1, "sliding": 1, "held": 2} and host.holding[2] == {"a2"}
+    event("held/2", b"a9", "a9")  # a session that does not speak for 2 says it: kept, and changes nothing
+    assert host.holding[2] == {"a2", "a9"} and host.holds(1)
     # 2's Batches replayed under a third session's id - its last, and an older one: refused, and they
     # change nothing of who reads held Slidings
     rejected = host.rejections.total
     event("sliding/2", theirs[2], "a3")
     event("sliding/2", Batch((2, 2), (sliding(2, 3), sliding(2, 4))).encode(), "a3")
-    assert host.rejections.total == rejected + 3 and host.holding == {2: "a2", 3: "a3"}
+    assert host.rejections.total == rejected + 3 and host.holding == {2: {"a2", "a9"}, 3: {"a3"}}
     host.senders.known[3] = "a7"  # 3 speaks from another session now (restarted): not held for until it says so
     assert not host.holds(1)
+    event("held/3", b"a7", "a7")
+    assert host.holds(1)
