@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from sff.agents.chebyshev import ChebyshevBasis
 from sff.agents.law import Law, LawContext, LawError, LawGains, law_class
 from sff.bus.network import LinkModel, build_link_model
-from sff.bus.phases import sliding_hold_steps, step_phases
+from sff.bus.phases import sliding_hold_steps, step_phases, step_s
 from sff.plant.desired import DesiredMotion, desired_spec, mean_motion_rad_s
 
 
@@ -117,11 +117,6 @@ def parse_scenario(text: str) -> dict:
         return tomllib.loads(text)
     except (tomllib.TOMLDecodeError, RecursionError) as error:
         raise ConfigError(f"not a TOML scenario: {error}") from None
-
-
-def step_s(sim: dict) -> float:
-    """The agents' step: the control period, else the integration step."""
-    return float(sim.get("control_period_s", sim["dt_s"]))
 
 
 def run_settings(data: dict) -> RunSettings:

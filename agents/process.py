@@ -161,14 +161,7 @@ class AgentHost:
         batch = Batch.decode(event.payload)
         if any(fid != sender for fid in batch.followers):
             raise MessageRejected("batch", f"a batch on {event.key} names another follower than its key's")
-        stepping, rejections, stamped = self.stepping, self.rejections, event.timestamp is not None
-        taken = 0
-        for payload in batch.messages:
-            try:
-                stepping.on_sliding(sender, Sliding.decode(payload), event.source, stamped, latency_s)
-                taken += 1
-            except MessageRejected as error:
-                rejections.add(error, event.key)
+        taken = self._take_slidings(batch, event, latency_s)
         if taken and event.source is not None and event.source == self.senders.known.get(sender):
             self.held_seen[sender] = event.payload  # (a replay under another session's id says nothing of that one)
             self._reads_held(sender, event.source)
@@ -183,16 +176,24 @@ class AgentHost:
             raise MessageRejected("batch", f"a batch on {event.key} from session {str(source)[:8]}..")
         batch = Batch.decode(event.payload)
         self.batching_sessions.add(source)  # it takes Batches: what its neighbours here send it can go in ours
+        self._take_slidings(batch, event, (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9)
+
+    def _take_slidings(self, batch: Batch, event: Event, latency_s: float) -> int:
+        """Each Sliding of a Batch, read as if it had come alone on its follower's key from the
+        Batch's session (a refusal counted, as there); a follower this process has no use for is
+        skipped unread. Returns how many were taken."""
         stepping, rejections = self.stepping, self.rejections
-        watchers, followers = stepping.watchers, self.run_followers
-        latency_s = (event.received_ns - event.timestamp.get_time_as_ntp64().as_nanos()) * 1e-9
+        watchers, followers, stamped = stepping.watchers, self.run_followers, event.timestamp is not None
+        taken = 0
         for fid, payload in zip(batch.followers, batch.messages):
             if fid not in watchers and fid in followers:
                 continue  # a neighbour of another process's
             try:
-                stepping.on_sliding(fid, Sliding.decode(payload), source, True, latency_s)
+                stepping.on_sliding(fid, Sliding.decode(payload), event.source, stamped, latency_s)
+                taken += 1
             except MessageRejected as error:
                 rejections.add(error, event.key)
+        return taken
 
     def on_held(self, event: Event) -> None:
         """A neighbour's word, on its ``held/J``, that its process reads held Slidings: its payload is

@@ -52,26 +52,38 @@ def step_phases(data: dict) -> tuple[int, str]:
     ``sim.phases = "three"``, a link whose delay can fall below that bound, real time (no barrier:
     nothing waits for a neighbour anyway) or scheduled faults (whose exact replay is that of the
     three-phase step)."""
+    phases, reason, _ = _decided(data)
+    return phases, reason
+
+
+def step_s(sim: dict) -> float:
+    """The agents' step: the control period, else the integration step."""
+    return float(sim.get("control_period_s", sim["dt_s"]))
+
+
+def _decided(data: dict) -> tuple[int, str, float | None]:
+    """``step_phases``'s decision, and the least delay of any link where it rests on one."""
     sim = data["sim"]
     if sim.get("phases", "auto") == "three":
-        return 3, 'sim.phases = "three"'
+        return 3, 'sim.phases = "three"', None
     if sim.get("realtime", False):
-        return 3, "real time (sim.realtime): no barrier, so no step waits for a neighbour"
+        return 3, "real time (sim.realtime): no barrier, so no step waits for a neighbour", None
     if data.get("faults"):
-        return 3, "the scenario schedules faults (their exact replay is the three-phase step's)"
-    period_s = float(sim.get("control_period_s", sim["dt_s"]))
-    least = least_delay(data)
+        return 3, "the scenario schedules faults (their exact replay is the three-phase step's)", None
+    period_s = step_s(sim)
+    least = _least_delay(data)
     if least is None:
-        return 2, "no follower has a neighbour: no step waits for an s_j"
+        return 2, "no follower has a neighbour: no step waits for an s_j", None
     floor_s, sender, receiver = least
     if floor_s < DELAY_FLOOR_MARGIN * period_s:
         return 3, (f"the delay of link {sender} -> {receiver} can be as short as {floor_s:g} s: its s_j(k) may be "
-                   f"used at step k (the control period is {period_s:g} s)")
+                   f"used at step k (the control period is {period_s:g} s)"), floor_s
     return 2, (f"every link's delay is at least {floor_s:g} s for the whole run (link {sender} -> {receiver} the "
-               f"shortest; the control period is {period_s:g} s): no law uses a neighbour's s_j of the current step")
+               f"shortest; the control period is {period_s:g} s): no law uses a neighbour's s_j of the current step"), \
+        floor_s
 
 
-def least_delay(data: dict) -> tuple[float, int, int] | None:
+def _least_delay(data: dict) -> tuple[float, int, int] | None:
     """The least delay any graph link can impose over the run (``bus.network.delay_floor_s`` times
     ``network.delay_scale``), with that link (sender, receiver); None if the graph has no link."""
     network = data.get("network", {})
@@ -97,13 +109,9 @@ def sliding_hold_steps(data: dict) -> int:
     Batch put after u_j(k) of its last step, k = mH - 1, comes before any step needs what it holds.
     1 (each s_i put in its step) in three phases, with ``bus.batch_sliding = false``, or where a
     link's least delay is under two periods."""
-    if step_phases(data)[0] != 2 or not data.get("bus", {}).get("batch_sliding", True):
+    phases, _, floor_s = _decided(data)
+    if phases != 2 or floor_s is None or not data.get("bus", {}).get("batch_sliding", True):
         return 1
-    least = least_delay(data)
-    if least is None:
-        return 1
-    sim = data["sim"]
-    period_s = float(sim.get("control_period_s", sim["dt_s"]))
     # The link model delivers s_j(m) at step m + ceil(T / period - 1e-9) at the earliest
     # (bus.network.delivery_step); floor(x + 1e-6) never exceeds that for x = T / period.
-    return max(1, min(MAX_HOLD_STEPS, math.floor(least[0] / period_s + 1e-6)))
+    return max(1, min(MAX_HOLD_STEPS, math.floor(floor_s / step_s(data["sim"]) + 1e-6)))
